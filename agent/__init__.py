@@ -1,0 +1,4 @@
+"""The per-robot agent: drives one `Robot`, keeps a durable outbox, talks to the fleet over Zenoh.
+
+It imports the fleet's wire protocol (`fleet.protocol`) and nothing else of the coordinator.
+"""

@@ -1,0 +1,16 @@
+"""The `fleet` command line. Each command is a thin layer over a function in the packages."""
+
+from __future__ import annotations
+
+import typer
+
+from fleet.cli import agent_cmd, coordinator_cmd, status_cmd
+
+app = typer.Typer(help="Fleet: low-cost home robots that collect grasps and learn from them.", no_args_is_help=True, add_completion=False)
+app.add_typer(coordinator_cmd.app, name="coordinator")
+app.command("agent")(agent_cmd.agent)
+app.command("status")(status_cmd.status)
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,48 @@
+"""`fleet agent --robot-id ID`: one robot's agent process."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.protocol.session import DEFAULT_ENDPOINT
+
+
+def agent(
+    robot_id: Annotated[str, typer.Option(help="This robot's id.")],
+    connect: Annotated[list[str] | None, typer.Option(help="Router endpoint to connect to (repeatable).")] = None,
+    driver: Annotated[str, typer.Option(help="Robot driver: a registered name (fleet.robots entry point) or module:callable.")] = "sim",
+    driver_options: Annotated[str, typer.Option(help="JSON object of options for the driver.")] = "{}",
+    outbox: Annotated[Path | None, typer.Option(help="Outbox file (default agent-data/<robot-id>/outbox.db).")] = None,
+    fleet_id: Annotated[str, typer.Option(help="Fleet id.")] = "default",
+    collect: Annotated[bool, typer.Option(help="Collect at once, without waiting for a session from the coordinator.")] = False,
+    max_episodes: Annotated[int | None, typer.Option(help="Stop collecting after this many grasps.")] = None,
+    exit_when_done: Annotated[bool, typer.Option(help="Exit once --max-episodes are collected and acknowledged.")] = False,
+    grasp_interval: Annotated[float, typer.Option(help="Seconds to wait between grasps.")] = 0.0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Drive one robot: collect grasps in sessions, keep them in a durable outbox, deliver them."""
+    from agent.agent import Agent, AgentConfig
+    from agent.drivers import load_driver
+
+    setup_logging(verbose)
+    stop = stop_on_signals()
+    config = AgentConfig(
+        robot_id=robot_id,
+        fleet_id=fleet_id,
+        connect=connect or [DEFAULT_ENDPOINT],
+        outbox_path=outbox,
+        collect=collect,
+        max_episodes=max_episodes,
+        exit_when_done=exit_when_done,
+        grasp_interval_s=grasp_interval,
+    )
+    robot = load_driver(driver)(robot_id, json.loads(driver_options))
+    try:
+        Agent(config, robot).run(stop)
+    finally:
+        robot.close()

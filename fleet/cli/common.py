@@ -1,0 +1,26 @@
+"""Helpers shared by the CLI commands: logging and signal handling."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+
+from rich.logging import RichHandler
+
+
+def setup_logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(name)s: %(message)s", datefmt="[%X]", handlers=[RichHandler(show_path=False)])
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, so services can finish what they hold and exit cleanly."""
+    stop = threading.Event()
+
+    def _handler(signum: int, _frame: object) -> None:
+        logging.getLogger("fleet").info("%s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+    return stop

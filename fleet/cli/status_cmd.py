@@ -1,0 +1,64 @@
+"""`fleet status`: robots, homes and sessions, read from the coordinator's database."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+
+def status(
+    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
+    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")] = None,
+) -> None:
+    """Show robots (online, battery, home, state, episodes, model), homes and sessions."""
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.queries import fleet_overview
+
+    url = db or sqlite_url(data_dir / "fleet.db")
+    if db is None and not (data_dir / "fleet.db").exists():
+        raise typer.BadParameter(f"no database at {data_dir / 'fleet.db'}; is the coordinator's --data-dir elsewhere?")
+    engine = open_engine(url)
+    try:
+        overview = fleet_overview(session_factory(engine))
+    finally:
+        engine.dispose()
+    console = Console()
+    robots = Table(title="Robots")
+    for col in ("robot", "online", "state", "home", "battery base", "battery computer", "episodes", "pending", "model", "last seen"):
+        robots.add_column(col)
+    now = time.time()
+    for r in overview.robots:
+        robots.add_row(
+            r.robot_id,
+            "yes" if r.online else "no",
+            r.state,
+            r.home_id or "-",
+            _pct(r.battery_base),
+            _pct(r.battery_computer),
+            str(r.episodes),
+            str(r.pending_episodes),
+            r.model_version or "random",
+            f"{now - r.last_seen:.0f}s ago" if r.last_seen else "-",
+        )
+    console.print(robots)
+    homes = Table(title="Homes")
+    for col in ("home", "episodes", "success rate", "robots"):
+        homes.add_column(col)
+    for h in overview.homes:
+        homes.add_row(h.home_id, str(h.episodes), f"{h.success_rate:.1%}" if h.episodes else "-", str(h.robots))
+    console.print(homes)
+    sessions = Table(title="Sessions")
+    for col in ("session", "robot", "home", "status", "target", "end reason"):
+        sessions.add_column(col)
+    for s in overview.sessions:
+        sessions.add_row(s.session_id, s.robot_id, s.home_id, s.status, str(s.target_grasps), s.end_reason or "-")
+    console.print(sessions)
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0%}"

@@ -1,0 +1,1 @@
+"""The coordinator service: embedded Zenoh router, ingest, presence, and (later) scheduling."""

@@ -1,0 +1,131 @@
+"""The ingest path: episode queries in, durable storage, acks out.
+
+An agent sends each episode as a Zenoh query on `robots/<id>/episodes`; the reply is the ack.
+Queries wait in a bounded queue; one writer thread takes them in batches, validates each,
+stores the valid ones in one transaction and replies only after it commits. When the queue is
+full the query is answered "busy" at once, so a flood is refused, never buffered without bound,
+and the agent simply retries later from its outbox.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from dataclasses import dataclass, field
+
+import zenoh
+
+from fleet.protocol import Ack, AckStatus, Decoder, Episode, Keys, ProtocolError, encode
+from fleet.store.episodes import EpisodeStore
+
+log = logging.getLogger("fleet.ingest")
+
+
+@dataclass
+class IngestStats:
+    stored: int = 0
+    duplicates: int = 0
+    busy: int = 0
+    store_errors: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def add(self, **counts: int) -> None:
+        with self.lock:
+            for name, n in counts.items():
+                setattr(self, name, getattr(self, name) + n)
+
+
+class IngestPipeline:
+    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128) -> None:
+        self.store = store
+        self.keys = keys
+        self.decoder = decoder
+        self.batch_max = batch_max
+        self.stats = IngestStats()
+        self._queue: queue.Queue[zenoh.Query] = queue.Queue(maxsize=queue_max)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fleet-ingest", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def offer(self, query: zenoh.Query) -> None:
+        """Zenoh callback: enqueue, or answer busy at once when the queue is full."""
+        try:
+            self._queue.put_nowait(query)
+        except queue.Full:
+            self.stats.add(busy=1)
+            query.reply_err(b"busy: ingest queue full, retry later")
+            query.drop()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                first = self._queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            batch = [first]
+            while len(batch) < self.batch_max:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            self._ingest(batch)
+        self._drain_as_busy()
+
+    def _ingest(self, queries: list[zenoh.Query]) -> None:
+        valid: list[tuple[zenoh.Query, Episode]] = []
+        for q in queries:
+            try:
+                episode = self._decode(q)
+            except ProtocolError as exc:
+                self._reply(q, Ack(episode_id="", status=AckStatus.REJECTED, reason=str(exc)))
+                continue
+            valid.append((q, episode))
+        if not valid:
+            return
+        try:
+            statuses = self.store.store_batch([e for _, e in valid])
+        except Exception as exc:  # the disk or database failed: no ack, the agents keep them
+            self.stats.add(store_errors=len(valid))
+            log.error("storing %d episodes failed, not acknowledged: %s", len(valid), exc)
+            for q, _ in valid:
+                q.reply_err(f"store_failed: {exc}".encode())
+                q.drop()
+            return
+        self.stats.add(
+            stored=sum(s is AckStatus.STORED for s in statuses),
+            duplicates=sum(s is AckStatus.DUPLICATE for s in statuses),
+        )
+        for (q, episode), status in zip(valid, statuses):
+            self._reply(q, Ack(episode_id=episode.episode_id, status=status))
+
+    def _decode(self, q: zenoh.Query) -> Episode:
+        try:
+            key_robot = self.keys.robot_id_of(str(q.key_expr))
+        except ProtocolError as exc:
+            self.decoder.rejected.add(exc.reason)
+            raise
+        if q.payload is None:
+            self.decoder.rejected.add("empty")
+            raise ProtocolError("empty", "query carries no payload")
+        return self.decoder.decode(Episode, q.payload.to_bytes(), key_robot_id=key_robot)
+
+    @staticmethod
+    def _reply(q: zenoh.Query, ack: Ack) -> None:
+        q.reply(q.key_expr, encode(ack))
+        q.drop()
+
+    def _drain_as_busy(self) -> None:
+        while True:
+            try:
+                q = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            q.reply_err(b"busy: coordinator stopping")
+            q.drop()

@@ -1,0 +1,130 @@
+"""The coordinator process: `fleet coordinator up`.
+
+It opens an embedded Zenoh router (or joins existing routers), serves the episode ingest
+queryable, tracks presence and heartbeats, and keeps state in the database and blob store.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from fleet.coordinator.ingest import IngestPipeline
+from fleet.coordinator.presence import PresenceTracker
+from fleet.protocol import DEFAULT_FLEET_ID, Decoder, Keys
+from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
+from fleet.store.blobs import BlobStore
+from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.episodes import EpisodeStore
+
+log = logging.getLogger("fleet.coordinator")
+
+
+@dataclass(kw_only=True)
+class CoordinatorConfig:
+    # Folder for the default SQLite file and the blob store.
+    data_dir: Path = Path("fleet-data")
+    # Any SQLAlchemy URL; default: SQLite at <data_dir>/fleet.db.
+    db_url: str | None = None
+    fleet_id: str = DEFAULT_FLEET_ID
+    # Endpoints the embedded router listens on (loopback only by default).
+    listen: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    # Existing routers to join instead of embedding one.
+    connect: list[str] = field(default_factory=list)
+    # Bounded ingest queue: past it, episode queries are answered "busy".
+    ingest_queue_max: int = 2048
+    # Episodes committed per transaction at most (one WAL fsync each).
+    ingest_batch_max: int = 128
+
+    @property
+    def database_url(self) -> str:
+        return self.db_url or sqlite_url(self.data_dir / "fleet.db")
+
+    @property
+    def blob_dir(self) -> Path:
+        return self.data_dir / "blobs"
+
+
+class State(enum.Enum):
+    UNOPENED = "unopened"
+    OPEN = "open"
+    CLOSED = "closed"
+
+
+class Coordinator:
+    """Owns the Zenoh session, the database engine and the worker threads; use as a context manager."""
+
+    def __init__(self, config: CoordinatorConfig) -> None:
+        self.config = config
+        self.keys = Keys(config.fleet_id)
+        self.decoder = Decoder()
+        self.state = State.UNOPENED
+        self._declared: list = []
+
+    def open(self) -> "Coordinator":
+        if self.state is not State.UNOPENED:
+            raise RuntimeError(f"coordinator is {self.state.value}")
+        c = self.config
+        self.engine = open_engine(c.database_url)
+        self.sessions = session_factory(self.engine)
+        self.blobs = BlobStore(c.blob_dir)
+        self.ingest = IngestPipeline(EpisodeStore(self.sessions, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max)
+        self.presence = PresenceTracker(self.sessions, self.keys, self.decoder)
+        if c.connect:
+            conf = zenoh_config("peer", connect=c.connect, listen=c.listen if c.listen != [DEFAULT_ENDPOINT] else [])
+        else:
+            conf = zenoh_config("router", listen=c.listen)
+        self.session = zenoh.open(conf)
+        self.ingest.start()
+        self.presence.start()
+        s = self.session
+        self._declared = [
+            s.declare_queryable(self.keys.all_robots("episodes"), self.ingest.offer),
+            s.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
+            s.liveliness().declare_subscriber(self.keys.all_robots("alive"), self.presence.on_liveliness, history=True),
+        ]
+        self.state = State.OPEN
+        log.info("coordinator up: fleet %s, %s, db %s", c.fleet_id, "joining " + ",".join(c.connect) if c.connect else "router on " + ",".join(c.listen), c.database_url)
+        return self
+
+    def close(self) -> None:
+        if self.state is not State.OPEN:
+            self.state = State.CLOSED
+            return
+        for entity in self._declared:
+            entity.undeclare()
+        self.ingest.stop()
+        self.presence.stop()
+        self.session.close()
+        self.engine.dispose()
+        self.state = State.CLOSED
+
+    def __enter__(self) -> "Coordinator":
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def stats(self) -> dict[str, object]:
+        s = self.ingest.stats
+        return {
+            "stored": s.stored,
+            "duplicates": s.duplicates,
+            "busy": s.busy,
+            "store_errors": s.store_errors,
+            "heartbeats": self.presence.heartbeats,
+            "heartbeats_dropped": self.presence.dropped,
+            "rejected": self.decoder.rejected.snapshot(),
+        }
+
+
+def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_every_s: float = 10.0) -> None:
+    """Run until `stop` is set, logging a line of figures every `report_every_s` seconds."""
+    with Coordinator(config) as coordinator:
+        while not stop.wait(report_every_s):
+            log.info("%s", coordinator.stats())

@@ -1,0 +1,126 @@
+"""Encoding messages to bytes (msgpack) and decoding them back with validation.
+
+A receiver wraps every decode in a `Decoder`, which turns any failure into a ProtocolError with a
+reason code, counts it and logs it, so that no input can crash or stall the receiving loop.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+from typing import TypeVar
+
+import msgpack
+import pydantic
+
+from fleet.protocol.errors import ProtocolError
+from fleet.protocol.messages import Message
+
+M = TypeVar("M", bound=Message)
+
+# Big enough for a 1024x1024 RGB-D episode in PNG; anything larger is refused before parsing.
+MAX_PAYLOAD_BYTES = 8 * 1024 * 1024
+
+log = logging.getLogger("fleet.protocol")
+
+
+def encode(message: Message) -> bytes:
+    """The msgpack bytes of a message (field `schema` included)."""
+    return msgpack.packb(message.model_dump(mode="python", by_alias=True), use_bin_type=True)
+
+
+def decode(kind: type[M], payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> M:
+    """Parse and validate `payload` as a `kind` message, or raise ProtocolError saying why."""
+    if len(payload) > max_bytes:
+        raise ProtocolError("oversized", f"{len(payload)} bytes > limit {max_bytes}")
+    try:
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises several unrelated types for corrupt input
+        raise ProtocolError("not_msgpack", str(exc)) from None
+    if not isinstance(data, dict):
+        raise ProtocolError("not_a_map", f"top level is {type(data).__name__}")
+    if data.get("schema") != kind.SCHEMA:
+        raise ProtocolError("bad_schema", f"expected {kind.SCHEMA!r}, got {data.get('schema')!r}")
+    _lists_to_tuples(data)
+    try:
+        return kind.model_validate(data)
+    except pydantic.ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "message"
+        raise ProtocolError(_reason_of(first), f"{where}: {first['msg']}") from None
+
+
+def _lists_to_tuples(data: dict) -> None:
+    """msgpack gives lists; tuple-typed fields (poses, xyz) are strict about it."""
+    for key, value in data.items():
+        if isinstance(value, list) and all(isinstance(x, (int, float)) for x in value):
+            data[key] = tuple(value)
+        elif isinstance(value, dict):
+            _lists_to_tuples(value)
+
+
+def _reason_of(error: dict) -> str:
+    kind = error["type"]
+    if kind == "missing":
+        return "missing_field"
+    if kind == "extra_forbidden":
+        return "unknown_field"
+    if kind == "finite_number":
+        return "not_finite"
+    if kind in {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}:
+        return "out_of_range"
+    if kind == "value_error":
+        msg = error["msg"]
+        if "pixel" in msg:
+            return "out_of_range"
+        if "image" in msg or "depth" in msg:
+            return "bad_image"
+        if "bad_id" in msg:
+            return "bad_id"
+        return "invalid_value"
+    if kind.endswith("_type") or kind.endswith("_parsing") or kind == "literal_error":
+        return "wrong_type"
+    return "invalid_value"
+
+
+class RejectCounter:
+    """Thread-safe counts of refused messages by reason."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: collections.Counter[str] = collections.Counter()
+
+    def add(self, reason: str) -> None:
+        with self._lock:
+            self._counts[reason] += 1
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self._counts.values())
+
+
+class Decoder:
+    """Decodes for one receiver, counting and logging what it refuses."""
+
+    def __init__(self, counter: RejectCounter | None = None, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
+        self.rejected = counter or RejectCounter()
+        self.max_bytes = max_bytes
+
+    def decode(self, kind: type[M], payload: bytes, *, key_robot_id: str | None = None) -> M:
+        """Decode, and also check the payload's robot id against the key's (when it has one)."""
+        try:
+            message = decode(kind, payload, max_bytes=self.max_bytes)
+            robot_id = getattr(message, "robot_id", None)
+            if key_robot_id is not None and robot_id is not None and robot_id != key_robot_id:
+                raise ProtocolError("robot_mismatch", f"payload robot {robot_id!r} on key of {key_robot_id!r}")
+            return message
+        except ProtocolError as exc:
+            self.rejected.add(exc.reason)
+            log.warning("refused %s: %s", kind.SCHEMA, exc)
+            raise

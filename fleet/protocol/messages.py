@@ -1,0 +1,225 @@
+"""Message schemas of the wire protocol, one versioned pydantic model each.
+
+Every message carries `schema` ("fleet.<kind>/<major>"). A receiver accepts only the major
+versions it knows, so a change that breaks readers bumps the major. Validation is strict: no type
+coercion, no NaN or infinity, no unknown fields, ranges checked, and an episode's image must
+decode to the shape it claims.
+"""
+
+from __future__ import annotations
+
+import enum
+import uuid
+from typing import Annotated, Any, ClassVar, Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from fleet.protocol.keys import check_id
+
+# Angle bins of the grasp (the paper: 18 bins, 10 degrees apart, -90 to +80).
+N_ANGLE_BINS = 18
+MAX_IMAGE_SIDE = 1024
+
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+Id = Annotated[str, Field(min_length=1, max_length=64)]
+
+
+class Message(BaseModel):
+    """Base of all messages: strict, frozen, finite floats, no unknown fields."""
+
+    model_config = ConfigDict(strict=True, frozen=True, extra="forbid", allow_inf_nan=False)
+    # Each subclass sets SCHEMA and a `schema_` field (on the wire: "schema") fixed to it.
+    SCHEMA: ClassVar[str]
+
+
+def _valid_id(value: str) -> str:
+    return check_id(value)
+
+
+class RobotState(str, enum.Enum):
+    IDLE = "idle"
+    COLLECTING = "collecting"
+    CHARGING = "charging"
+    OFFLINE = "offline"
+
+
+class Battery(BaseModel):
+    """Charge of the base battery (drives base and arm) and of the on-board computer, 0..1."""
+
+    model_config = ConfigDict(strict=True, frozen=True, extra="forbid", allow_inf_nan=False)
+    base: Fraction
+    computer: Fraction
+
+    @property
+    def lowest(self) -> float:
+        return min(self.base, self.computer)
+
+
+class Heartbeat(Message):
+    SCHEMA: ClassVar[str] = "fleet.heartbeat/1"
+    schema_: Literal["fleet.heartbeat/1"] = Field("fleet.heartbeat/1", alias="schema")
+    robot_id: Id
+    time: float  # the fleet's clock (simulated in the simulator), seconds
+    battery: Battery
+    state: RobotState = Field(strict=False)  # enums arrive as their string values
+    home_id: Id | None = None
+    session_id: Id | None = None
+    model_version: Id | None = None
+    docked: bool = False
+    pending_episodes: Annotated[int, Field(ge=0)] = 0
+
+    _ids = field_validator("robot_id", "home_id")(lambda v: v if v is None else _valid_id(v))
+
+
+class Grasp(BaseModel):
+    """A planar grasp as commanded: pixel (u, v) in the scene image and angle theta."""
+
+    model_config = ConfigDict(strict=True, frozen=True, extra="forbid", allow_inf_nan=False)
+    u: float
+    v: float
+    theta_deg: Annotated[float, Field(ge=-90.0, lt=90.0)]
+    angle_bin: Annotated[int, Field(ge=0, lt=N_ANGLE_BINS)]
+    world_xyz: tuple[float, float, float] | None = None
+
+
+class GroundTruth(BaseModel):
+    """What only a simulator knows: where the grasp was really executed. Never a training input."""
+
+    model_config = ConfigDict(strict=True, frozen=True, extra="forbid", allow_inf_nan=False)
+    executed_u: float
+    executed_v: float
+    patch_index: Annotated[int, Field(ge=0, lt=9)]
+    executed_world_xyz: tuple[float, float, float] | None = None
+
+
+class Episode(Message):
+    """One grasp attempt: scene image, commanded grasp, success label, robot state."""
+
+    SCHEMA: ClassVar[str] = "fleet.episode/1"
+    schema_: Literal["fleet.episode/1"] = Field("fleet.episode/1", alias="schema")
+    episode_id: Annotated[str, Field(min_length=36, max_length=36)]
+    robot_id: Id
+    home_id: Id
+    session_id: Id | None = None
+    model_version: Id | None = None  # None: the grasp was chosen at random
+    time: float
+    image_png: bytes
+    image_width: Annotated[int, Field(gt=0, le=MAX_IMAGE_SIDE)]
+    image_height: Annotated[int, Field(gt=0, le=MAX_IMAGE_SIDE)]
+    depth_png: bytes | None = None  # 16-bit PNG, millimetres
+    grasp: Grasp
+    success: bool
+    battery: Battery
+    base_pose: tuple[float, float, float]  # x, y (m), yaw (rad)
+    ground_truth: GroundTruth | None = None
+
+    _ids = field_validator("robot_id", "home_id")(lambda v: _valid_id(v))
+
+    @field_validator("episode_id")
+    @classmethod
+    def _uuid(cls, value: str) -> str:
+        if str(uuid.UUID(value)) != value:
+            raise ValueError("episode_id must be a canonical lowercase UUID")
+        return value
+
+    @model_validator(mode="after")
+    def _check_image_and_pixels(self) -> "Episode":
+        w, h = self.image_width, self.image_height
+        if not (0 <= self.grasp.u < w and 0 <= self.grasp.v < h):
+            raise ValueError(f"grasp pixel ({self.grasp.u}, {self.grasp.v}) outside the {w}x{h} image")
+        rgb = decode_png(self.image_png, cv2.IMREAD_UNCHANGED)
+        if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
+            raise ValueError(f"image decodes to {rgb.shape} {rgb.dtype}, expected {(h, w, 3)} uint8")
+        if self.depth_png is not None:
+            depth = decode_png(self.depth_png, cv2.IMREAD_UNCHANGED)
+            if depth.shape != (h, w) or depth.dtype != np.uint16:
+                raise ValueError(f"depth decodes to {depth.shape} {depth.dtype}, expected {(h, w)} uint16")
+        return self
+
+    def rgb(self) -> np.ndarray:
+        """The scene image as an HxWx3 uint8 RGB array."""
+        return cv2.cvtColor(decode_png(self.image_png, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def decode_png(data: bytes, flags: int) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    if image is None:
+        raise ValueError("image does not decode")
+    return image
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an HxWx3 RGB uint8 image or an HxW uint16 depth image."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ValueError("image does not encode as PNG")
+    return buf.tobytes()
+
+
+class AckStatus(str, enum.Enum):
+    STORED = "stored"  # committed now
+    DUPLICATE = "duplicate"  # committed earlier: the agent may drop it too
+    REJECTED = "rejected"  # will never be stored: the agent drops it and logs the reason
+
+
+class Ack(Message):
+    """The coordinator's reply to an episode query, sent only after the DB transaction commits."""
+
+    SCHEMA: ClassVar[str] = "fleet.ack/1"
+    schema_: Literal["fleet.ack/1"] = Field("fleet.ack/1", alias="schema")
+    episode_id: str
+    status: AckStatus = Field(strict=False)
+    reason: str = ""
+
+
+class CommandKind(str, enum.Enum):
+    START_SESSION = "start_session"
+    STOP_SESSION = "stop_session"
+    CHARGE = "charge"
+    MODEL_AVAILABLE = "model_available"
+
+
+class Command(Message):
+    SCHEMA: ClassVar[str] = "fleet.command/1"
+    schema_: Literal["fleet.command/1"] = Field("fleet.command/1", alias="schema")
+    command_id: Annotated[str, Field(min_length=1, max_length=64)]
+    robot_id: Id
+    kind: CommandKind = Field(strict=False)
+    time: float
+    session_id: Id | None = None
+    home_id: Id | None = None
+    target_grasps: Annotated[int, Field(ge=0)] | None = None
+    ends_at: float | None = None
+    model_version: Id | None = None
+
+    _ids = field_validator("robot_id")(lambda v: _valid_id(v))
+
+
+class ModelManifest(Message):
+    """What describes a weight file: its hash, how it was trained and how it scored."""
+
+    SCHEMA: ClassVar[str] = "fleet.model/1"
+    schema_: Literal["fleet.model/1"] = Field("fleet.model/1", alias="schema")
+    version: Id
+    sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+    size_bytes: Annotated[int, Field(ge=0)]
+    created_at: float
+    backbone: str
+    config: dict[str, Any] = Field(default_factory=dict)
+    metrics: dict[str, float] = Field(default_factory=dict)
+    dataset: dict[str, Any] = Field(default_factory=dict)
+    signature: str | None = None
+
+
+class Event(Message):
+    """A fleet-level event for viewers: training started/finished, promotion, session change."""
+
+    SCHEMA: ClassVar[str] = "fleet.event/1"
+    schema_: Literal["fleet.event/1"] = Field("fleet.event/1", alias="schema")
+    kind: Id
+    time: float
+    data: dict[str, Any] = Field(default_factory=dict)

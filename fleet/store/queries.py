@@ -1,0 +1,60 @@
+"""Read-side queries of the store: what `fleet status` and reports show."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import case, func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from fleet.store.schema import CollectionSession, Episode, Home, Robot
+
+
+@dataclass(frozen=True)
+class RobotRow:
+    robot_id: str
+    online: bool
+    state: str
+    home_id: str | None
+    battery_base: float | None
+    battery_computer: float | None
+    episodes: int
+    pending_episodes: int
+    model_version: str | None
+    last_seen: float | None
+
+
+@dataclass(frozen=True)
+class HomeRow:
+    home_id: str
+    episodes: int
+    success_rate: float
+    robots: int
+
+
+@dataclass(frozen=True)
+class Overview:
+    robots: list[RobotRow]
+    homes: list[HomeRow]
+    sessions: list[CollectionSession]
+
+
+def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -> Overview:
+    with sessions() as db:
+        per_robot = dict(db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all())
+        robots = [
+            RobotRow(r.robot_id, r.online, r.state, r.home_id, r.battery_base, r.battery_computer, per_robot.get(r.robot_id, 0), r.pending_episodes, r.model_version, r.last_seen)
+            for r in db.scalars(select(Robot).order_by(Robot.robot_id))
+        ]
+        per_home = {
+            home: (n, succ or 0, nrob)
+            for home, n, succ, nrob in db.execute(
+                select(Episode.home_id, func.count(), func.sum(case((Episode.success, 1), else_=0)), func.count(func.distinct(Episode.robot_id))).group_by(Episode.home_id)
+            ).all()
+        }
+        homes = []
+        for h in db.scalars(select(Home).order_by(Home.home_id)):
+            n, succ, nrob = per_home.get(h.home_id, (0, 0, 0))
+            homes.append(HomeRow(h.home_id, n, succ / n if n else 0.0, nrob))
+        recent = list(db.scalars(select(CollectionSession).order_by(CollectionSession.created_at.desc()).limit(recent_sessions)))
+    return Overview(robots, homes, recent)

@@ -1,0 +1,118 @@
+"""The coordinator's tables (SQLAlchemy 2.x declarative).
+
+Episodes hold metadata and the sha256 of their images; the image bytes live in the blob store.
+Robots hold their latest reported state; battery readings keep the time series.
+"""
+
+from __future__ import annotations
+
+from sqlalchemy import JSON, Boolean, Float, ForeignKey, Index, Integer, String
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Home(Base):
+    __tablename__ = "homes"
+    home_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), default="")
+    created_at: Mapped[float] = mapped_column(Float)
+    notes: Mapped[str] = mapped_column(String(2000), default="")
+
+
+class Robot(Base):
+    __tablename__ = "robots"
+    robot_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    home_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    online: Mapped[bool] = mapped_column(Boolean, default=False)
+    state: Mapped[str] = mapped_column(String(32), default="offline")
+    battery_base: Mapped[float | None] = mapped_column(Float, nullable=True)
+    battery_computer: Mapped[float | None] = mapped_column(Float, nullable=True)
+    model_version: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    session_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    docked: Mapped[bool] = mapped_column(Boolean, default=False)
+    pending_episodes: Mapped[int] = mapped_column(Integer, default=0)
+    last_heartbeat: Mapped[float | None] = mapped_column(Float, nullable=True)  # fleet clock
+    last_seen: Mapped[float | None] = mapped_column(Float, nullable=True)  # coordinator wall clock
+    first_seen: Mapped[float] = mapped_column(Float)
+
+
+class CollectionSession(Base):
+    __tablename__ = "sessions"
+    session_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    robot_id: Mapped[str] = mapped_column(String(64), index=True)
+    home_id: Mapped[str] = mapped_column(String(64), index=True)
+    status: Mapped[str] = mapped_column(String(32), default="planned")  # planned|active|ended
+    starts_at: Mapped[float] = mapped_column(Float)
+    ends_at: Mapped[float] = mapped_column(Float)
+    target_grasps: Mapped[int] = mapped_column(Integer)
+    end_reason: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    created_at: Mapped[float] = mapped_column(Float)
+
+
+class Episode(Base):
+    __tablename__ = "episodes"
+    episode_id: Mapped[str] = mapped_column(String(36), primary_key=True)
+    robot_id: Mapped[str] = mapped_column(String(64))
+    home_id: Mapped[str] = mapped_column(String(64))
+    session_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    model_version: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    time: Mapped[float] = mapped_column(Float)
+    received_at: Mapped[float] = mapped_column(Float)
+    image_sha256: Mapped[str] = mapped_column(String(64))
+    depth_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    image_width: Mapped[int] = mapped_column(Integer)
+    image_height: Mapped[int] = mapped_column(Integer)
+    u: Mapped[float] = mapped_column(Float)
+    v: Mapped[float] = mapped_column(Float)
+    theta_deg: Mapped[float] = mapped_column(Float)
+    angle_bin: Mapped[int] = mapped_column(Integer)
+    world_xyz: Mapped[list | None] = mapped_column(JSON, nullable=True)
+    success: Mapped[bool] = mapped_column(Boolean)
+    battery_base: Mapped[float] = mapped_column(Float)
+    battery_computer: Mapped[float] = mapped_column(Float)
+    base_pose: Mapped[list] = mapped_column(JSON)
+    # Simulator ground truth, kept apart from the training inputs above.
+    ground_truth: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+
+    __table_args__ = (
+        Index("ix_episodes_home", "home_id"),
+        Index("ix_episodes_robot", "robot_id"),
+        Index("ix_episodes_received", "received_at"),
+    )
+
+
+class BatteryReading(Base):
+    __tablename__ = "battery_readings"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    robot_id: Mapped[str] = mapped_column(String(64))
+    time: Mapped[float] = mapped_column(Float)
+    base: Mapped[float] = mapped_column(Float)
+    computer: Mapped[float] = mapped_column(Float)
+    state: Mapped[str] = mapped_column(String(32))
+
+    __table_args__ = (Index("ix_battery_robot_time", "robot_id", "time"),)
+
+
+class Model(Base):
+    __tablename__ = "models"
+    version: Mapped[str] = mapped_column(String(64), primary_key=True)
+    created_at: Mapped[float] = mapped_column(Float)
+    sha256: Mapped[str] = mapped_column(String(64))
+    path: Mapped[str] = mapped_column(String(1000))
+    manifest: Mapped[dict] = mapped_column(JSON)
+    metrics: Mapped[dict] = mapped_column(JSON, default=dict)
+    episodes_used: Mapped[int] = mapped_column(Integer, default=0)
+    status: Mapped[str] = mapped_column(String(32), default="candidate")  # candidate|promoted|rejected|retired
+    promoted_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+
+class Rejection(Base):
+    """Counts of refused messages, by reason, so that `fleet status` can show them after a restart."""
+
+    __tablename__ = "rejections"
+    reason: Mapped[str] = mapped_column(String(64), primary_key=True)
+    count: Mapped[int] = mapped_column(Integer, default=0)
+
