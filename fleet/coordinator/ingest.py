@@ -1,8 +1,10 @@
 """The ingest path: episode queries in, durable storage, acks out.
 
 An agent sends each episode as a Zenoh query on `robots/<id>/episodes`; the reply is the ack.
-Queries wait in a bounded queue; one writer thread takes them in batches, validates each,
-stores the valid ones in one transaction and replies only after it commits. When the queue is
+Queries wait in a bounded queue. Two threads form a pipeline: the validator takes them in
+batches and decodes each (refusals are answered at once); the writer stores each valid batch in
+one transaction and replies only after it commits. While the writer waits on fsync, the
+validator is already decoding the next batch. When the queue is
 full the query is answered "busy" at once, so a flood is refused, never buffered without bound,
 and the agent simply retries later from its outbox.
 """
@@ -44,15 +46,21 @@ class IngestPipeline:
         self.batch_max = batch_max
         self.stats = IngestStats()
         self._queue: queue.Queue[zenoh.Query] = queue.Queue(maxsize=queue_max)
+        self._valid: queue.Queue[list[tuple[zenoh.Query, Episode]] | None] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fleet-ingest", daemon=True)
+        self._threads = [
+            threading.Thread(target=self._validate_loop, name="fleet-ingest-validate", daemon=True),
+            threading.Thread(target=self._write_loop, name="fleet-ingest-write", daemon=True),
+        ]
 
     def start(self) -> None:
-        self._thread.start()
+        for t in self._threads:
+            t.start()
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=10)
+        for t in self._threads:
+            t.join(timeout=10)
 
     def offer(self, query: zenoh.Query) -> None:
         """Zenoh callback: enqueue, or answer busy at once when the queue is full."""
@@ -63,7 +71,7 @@ class IngestPipeline:
             query.reply_err(b"busy: ingest queue full, retry later")
             query.drop()
 
-    def _run(self) -> None:
+    def _validate_loop(self) -> None:
         while not self._stop.is_set():
             try:
                 first = self._queue.get(timeout=0.2)
@@ -75,10 +83,13 @@ class IngestPipeline:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            self._ingest(batch)
+            valid = self._validate(batch)
+            if valid:
+                self._valid.put(valid)
+        self._valid.put(None)
         self._drain_as_busy()
 
-    def _ingest(self, queries: list[zenoh.Query]) -> None:
+    def _validate(self, queries: list[zenoh.Query]) -> list[tuple[zenoh.Query, Episode]]:
         valid: list[tuple[zenoh.Query, Episode]] = []
         for q in queries:
             try:
@@ -87,8 +98,28 @@ class IngestPipeline:
                 self._reply(q, Ack(episode_id="", status=AckStatus.REJECTED, reason=str(exc)))
                 continue
             valid.append((q, episode))
-        if not valid:
-            return
+        return valid
+
+    def _write_loop(self) -> None:
+        """Write everything validated so far as one transaction: the busier, the bigger the batch."""
+        stopping = False
+        while not stopping:
+            first = self._valid.get()
+            if first is None:
+                return
+            batch = list(first)
+            while len(batch) < self.batch_max:
+                try:
+                    more = self._valid.get_nowait()
+                except queue.Empty:
+                    break
+                if more is None:
+                    stopping = True
+                    break
+                batch.extend(more)
+            self._write(batch)
+
+    def _write(self, valid: list[tuple[zenoh.Query, Episode]]) -> None:
         try:
             statuses = self.store.store_batch([e for _, e in valid])
         except Exception as exc:  # the disk or database failed: no ack, the agents keep them

@@ -73,7 +73,7 @@ class Coordinator:
         self.engine = open_engine(c.database_url)
         self.sessions = session_factory(self.engine)
         self.blobs = BlobStore(c.blob_dir)
-        self.ingest = IngestPipeline(EpisodeStore(self.sessions, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max)
+        self.ingest = IngestPipeline(EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max)
         self.presence = PresenceTracker(self.sessions, self.keys, self.decoder)
         if c.connect:
             conf = zenoh_config("peer", connect=c.connect, listen=c.listen if c.listen != [DEFAULT_ENDPOINT] else [])
@@ -101,6 +101,7 @@ class Coordinator:
         self.ingest.stop()
         self.presence.stop()
         self.session.close()
+        self.blobs.close()
         self.engine.dispose()
         self.state = State.CLOSED
 

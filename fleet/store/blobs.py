@@ -1,14 +1,18 @@
-"""A content-addressed blob store on disk: a file per sha256, under `<root>/<aa>/<bb>/<hash>`.
+"""A content-addressed blob store on disk: a file per sha256, under `<root>/<aa>/<hash>`.
 
 Writes are durable before they return (data fsynced, then the rename, then the folder), so a
 database row that names a blob is only committed once the blob itself would survive power loss.
-Writing the same content twice is a no-op.
+`put_many` writes a batch on a small thread pool: concurrent fsyncs share the file system's
+journal commits, which is several times faster than one fsync after another. Writing the same
+content twice is a no-op.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 
@@ -17,27 +21,37 @@ class BlobStoreError(OSError):
 
 
 class BlobStore:
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, io_threads: int = 16) -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        self._pool = ThreadPoolExecutor(io_threads, thread_name_prefix="fleet-blobs")
 
     @staticmethod
     def hash_of(data: bytes) -> str:
         return hashlib.sha256(data).hexdigest()
 
     def path(self, sha256: str) -> Path:
-        return self.root / sha256[:2] / sha256[2:4] / sha256
+        return self.root / sha256[:2] / sha256
 
     def has(self, sha256: str) -> bool:
         return self.path(sha256).exists()
 
     def put(self, data: bytes) -> str:
         """Store `data` durably and return its sha256."""
-        digest = self.hash_of(data)
+        return self.put_many([data])[0]
+
+    def put_many(self, blobs: Sequence[bytes]) -> list[str]:
+        """Store every blob durably (in parallel) and return their sha256s, in order."""
+        digests = list(self._pool.map(self.hash_of, blobs)) if len(blobs) > 1 else [self.hash_of(b) for b in blobs]
+        todo = {d: b for d, b in zip(digests, blobs) if not self.path(d).exists()}
+        if todo:
+            written = list(self._pool.map(self._write_file, todo.keys(), todo.values()))
+            list(self._pool.map(_fsync_dir, {p.parent for p in written}))
+        return digests
+
+    def _write_file(self, digest: str, data: bytes) -> Path:
         target = self.path(digest)
-        if target.exists():
-            return digest
-        target.parent.mkdir(parents=True, exist_ok=True)
+        target.parent.mkdir(exist_ok=True)
         tmp = target.with_name(f".{digest}.{os.getpid()}.tmp")
         try:
             with open(tmp, "wb") as f:
@@ -45,11 +59,10 @@ class BlobStore:
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, target)
-            _fsync_dir(target.parent)
         except OSError as exc:
             tmp.unlink(missing_ok=True)
             raise BlobStoreError(exc.errno, f"cannot store blob {digest[:12]}: {exc.strerror}") from exc
-        return digest
+        return target
 
     def get(self, sha256: str) -> bytes:
         return self.path(sha256).read_bytes()
@@ -60,6 +73,9 @@ class BlobStore:
             return True
         except FileNotFoundError:
             return False
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
 
 
 def _fsync_dir(path: Path) -> None:

@@ -10,94 +10,104 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
-from sqlalchemy import select
+from sqlalchemy import Connection, Engine, select
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.protocol import AckStatus
 from fleet.protocol import Episode as EpisodeMessage
 from fleet.store.blobs import BlobStore
 from fleet.store.schema import Episode, Home, Robot
 
+EPISODES = Episode.__table__
+
 
 class EpisodeStore:
-    def __init__(self, sessions: sessionmaker[Session], blobs: BlobStore) -> None:
-        self.sessions = sessions
+    def __init__(self, engine: Engine, blobs: BlobStore) -> None:
+        self.engine = engine
         self.blobs = blobs
+        insert = postgresql.insert if engine.dialect.name == "postgresql" else sqlite.insert
+        # INSERT ... ON CONFLICT DO NOTHING, so a concurrent writer's copy is harmless; one
+        # statement for every batch, so SQLAlchemy compiles it once.
+        self._insert_episodes = insert(EPISODES).on_conflict_do_nothing(index_elements=["episode_id"])
+        self._insert_home = insert(Home.__table__).on_conflict_do_nothing(index_elements=["home_id"])
+        self._insert_robot = insert(Robot.__table__).on_conflict_do_nothing(index_elements=["robot_id"])
+        self._known_homes: set[str] = set()
+        self._known_robots: set[str] = set()
 
     def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[AckStatus]:
         """Store what is new in `episodes`; return STORED or DUPLICATE for each, in order.
 
-        Returns only after the transaction has committed; raises (storing nothing of this batch
-        that the database would name) if the blob store or the database fails.
+        Returns only after the transaction has committed; raises (with nothing of this batch
+        committed) if the blob store or the database fails.
         """
         if not episodes:
             return []
-        ids = [e.episode_id for e in episodes]
-        with self.sessions() as db:
-            known = set(db.scalars(select(Episode.episode_id).where(Episode.episode_id.in_(ids))))
-        statuses: list[AckStatus] = []
-        rows: list[dict] = []
-        seen: set[str] = set()
-        now = time.time()
-        for message in episodes:
-            if message.episode_id in known or message.episode_id in seen:
-                statuses.append(AckStatus.DUPLICATE)
-                continue
-            seen.add(message.episode_id)
-            statuses.append(AckStatus.STORED)
-            rows.append(self._row(message, now))
-        if rows:
-            with self.sessions.begin() as db:
-                self._ensure_homes_and_robots(db, rows, now)
-                db.execute(_insert_ignoring_duplicates(db, rows))
+        with self.engine.begin() as db:
+            ids = [e.episode_id for e in episodes]
+            known = set(db.scalars(select(EPISODES.c.episode_id).where(EPISODES.c.episode_id.in_(ids))))
+            statuses: list[AckStatus] = []
+            new: dict[str, EpisodeMessage] = {}
+            for message in episodes:
+                if message.episode_id in known or message.episode_id in new:
+                    statuses.append(AckStatus.DUPLICATE)
+                else:
+                    statuses.append(AckStatus.STORED)
+                    new[message.episode_id] = message
+            if new:
+                # Blobs first: a row is committed only once the images it names are on disk.
+                messages = list(new.values())
+                digests = self.blobs.put_many([m.image_png for m in messages] + [m.depth_png for m in messages if m.depth_png is not None])
+                images, depth_of = digests[: len(messages)], iter(digests[len(messages) :])
+                now = time.time()
+                rows = [_row(m, now, image, next(depth_of) if m.depth_png is not None else None) for m, image in zip(messages, images)]
+                self._ensure_homes_and_robots(db, messages, now)
+                db.execute(self._insert_episodes, rows)
         return statuses
 
-    def _row(self, m: EpisodeMessage, now: float) -> dict:
-        image_sha = self.blobs.put(m.image_png)
-        depth_sha = self.blobs.put(m.depth_png) if m.depth_png is not None else None
-        return {
-            "episode_id": m.episode_id,
-            "robot_id": m.robot_id,
-            "home_id": m.home_id,
-            "session_id": m.session_id,
-            "model_version": m.model_version,
-            "time": m.time,
-            "received_at": now,
-            "image_sha256": image_sha,
-            "depth_sha256": depth_sha,
-            "image_width": m.image_width,
-            "image_height": m.image_height,
-            "u": m.grasp.u,
-            "v": m.grasp.v,
-            "theta_deg": m.grasp.theta_deg,
-            "angle_bin": m.grasp.angle_bin,
-            "world_xyz": list(m.grasp.world_xyz) if m.grasp.world_xyz else None,
-            "success": m.success,
-            "battery_base": m.battery.base,
-            "battery_computer": m.battery.computer,
-            "base_pose": list(m.base_pose),
-            "ground_truth": m.ground_truth.model_dump() if m.ground_truth else None,
-        }
+    def forget_cached_ids(self) -> None:
+        """Call after homes or robots are deleted, so they are created again when seen."""
+        self._known_homes.clear()
+        self._known_robots.clear()
 
-    @staticmethod
-    def _ensure_homes_and_robots(db: Session, rows: list[dict], now: float) -> None:
-        homes = {r["home_id"] for r in rows}
-        robots = {r["robot_id"]: r["home_id"] for r in rows}
-        known_homes = set(db.scalars(select(Home.home_id).where(Home.home_id.in_(homes))))
-        for home_id in homes - known_homes:
-            db.add(Home(home_id=home_id, name=home_id, created_at=now))
-        known_robots = {r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(robots)))}
-        for robot_id, home_id in robots.items():
-            if robot_id not in known_robots:
-                db.add(Robot(robot_id=robot_id, home_id=home_id, first_seen=now))
-            elif known_robots[robot_id].home_id is None:
-                known_robots[robot_id].home_id = home_id
-        db.flush()
+    def _ensure_homes_and_robots(self, db: Connection, messages: list[EpisodeMessage], now: float) -> None:
+        homes = {m.home_id for m in messages} - self._known_homes
+        if homes:
+            db.execute(self._insert_home, [{"home_id": h, "name": h, "created_at": now, "notes": ""} for h in homes])
+        robots = {m.robot_id: m.home_id for m in messages if m.robot_id not in self._known_robots}
+        if robots:
+            db.execute(self._insert_robot, [_robot_row(r, h, now) for r, h in robots.items()])
+            # A robot first seen through its liveliness token has no home yet.
+            for robot_id, home_id in robots.items():
+                db.execute(Robot.__table__.update().where(Robot.robot_id == robot_id, Robot.home_id.is_(None)).values(home_id=home_id))
+        self._known_homes |= homes
+        self._known_robots |= robots.keys()
 
 
-def _insert_ignoring_duplicates(db: Session, rows: list[dict]):  # noqa: ANN202 (dialect insert)
-    """INSERT ... ON CONFLICT DO NOTHING, so a concurrent writer's copy is harmless."""
-    dialect = db.get_bind().dialect.name
-    insert = postgresql.insert if dialect == "postgresql" else sqlite.insert
-    return insert(Episode).values(rows).on_conflict_do_nothing(index_elements=["episode_id"])
+def _robot_row(robot_id: str, home_id: str, now: float) -> dict:
+    return {"robot_id": robot_id, "home_id": home_id, "first_seen": now, "online": False, "state": "offline", "docked": False, "pending_episodes": 0}
+
+
+def _row(m: EpisodeMessage, now: float, image_sha: str, depth_sha: str | None) -> dict:
+    return {
+        "episode_id": m.episode_id,
+        "robot_id": m.robot_id,
+        "home_id": m.home_id,
+        "session_id": m.session_id,
+        "model_version": m.model_version,
+        "time": m.time,
+        "received_at": now,
+        "image_sha256": image_sha,
+        "depth_sha256": depth_sha,
+        "image_width": m.image_width,
+        "image_height": m.image_height,
+        "u": m.grasp.u,
+        "v": m.grasp.v,
+        "theta_deg": m.grasp.theta_deg,
+        "angle_bin": m.grasp.angle_bin,
+        "world_xyz": list(m.grasp.world_xyz) if m.grasp.world_xyz else None,
+        "success": m.success,
+        "battery_base": m.battery.base,
+        "battery_computer": m.battery.computer,
+        "base_pose": list(m.base_pose),
+        "ground_truth": m.ground_truth.model_dump() if m.ground_truth else None,
+    }

@@ -1,0 +1,207 @@
+"""Ingest throughput: ~100 KB episodes from N agents into a real coordinator, stored and acked.
+
+    .venv/bin/python bench/ingest.py                  # default: 16 agents, 2 x 1500 episodes
+    .venv/bin/python bench/ingest.py --agents 32 --episodes 5000
+
+It measures, in the same run:
+  ingest   episodes from N sender threads (one Zenoh client session each, one query in flight
+           each, like an agent's delivery loop) into `fleet coordinator up` in its own process;
+  network  the same payloads, same concurrency, to a queryable that replies at once (no storage);
+  storage  the same blobs and rows written durably through the coordinator's EpisodeStore, in
+           batches of N, with no network;
+and prints each, the ratio of ingest to the slower floor, and the coordinator's peak resident
+memory after the first half and after the whole run (the store doubles in between).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import psutil
+import zenoh
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from fleet.protocol import Ack, AckStatus, Battery, Episode, Grasp, Keys, decode, encode  # noqa: E402
+from fleet.protocol.messages import encode_png  # noqa: E402
+from fleet.protocol.session import zenoh_config  # noqa: E402
+from fleet.store.blobs import BlobStore  # noqa: E402
+from fleet.store.database import open_engine, sqlite_url  # noqa: E402
+from fleet.store.episodes import EpisodeStore  # noqa: E402
+
+KEYS = Keys()
+
+
+def make_payloads(n: int, side: int, robots: int) -> list[tuple[str, bytes]]:
+    """n distinct episodes (distinct images too, so every blob is really written)."""
+    rng = np.random.default_rng(0)
+    out = []
+    for i in range(n):
+        rgb = rng.integers(0, 256, (side, side, 3), dtype=np.uint8)
+        robot = f"r{i % robots}"
+        episode = Episode(
+            episode_id=str(uuid.uuid4()), robot_id=robot, home_id=f"home-{i % 3}", time=float(i), image_png=encode_png(rgb),
+            image_width=side, image_height=side, grasp=Grasp(u=side / 2, v=side / 2, theta_deg=0.0, angle_bin=9),
+            success=bool(i % 4 == 0), battery=Battery(base=0.8, computer=0.7), base_pose=(0.0, 0.0, 0.0),
+        )
+        out.append((robot, encode(episode)))
+    return out
+
+
+def send_all(sessions: list[zenoh.Session], payloads: list[tuple[str, bytes]], expect_ack: bool) -> float:
+    """Send every payload as a query, one thread per session; return the seconds it took."""
+    senders = len(sessions)
+    errors: list[str] = []
+
+    def work(session: zenoh.Session, chunk: list[tuple[str, bytes]]) -> None:
+        for robot, payload in chunk:
+            while True:
+                reply = next(iter(session.get(KEYS.episodes(robot), payload=payload, timeout=30.0)), None)
+                if reply is not None and reply.ok is not None:
+                    if expect_ack and decode(Ack, reply.ok.payload.to_bytes()).status is not AckStatus.STORED:
+                        errors.append("not stored")
+                    break
+                time.sleep(0.01)  # busy or no answer yet: retry, as an agent's outbox would
+
+    threads = [threading.Thread(target=work, args=(s, payloads[i::senders])) for i, s in enumerate(sessions)]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    elapsed = time.perf_counter() - t0
+    if errors:
+        raise SystemExit(f"{len(errors)} episodes were not stored")
+    return elapsed
+
+
+@contextlib.contextmanager
+def agent_sessions(endpoint: str, n: int) -> Iterator[list[zenoh.Session]]:
+    """One client session per simulated agent, kept open for the whole run as an agent keeps it.
+
+    (Zenoh keeps the buffers of a closed connection: reopening sessions per phase would show
+    per-connection memory, not the memory of the store.)
+    """
+    sessions = [zenoh.open(zenoh_config("client", connect=[endpoint])) for _ in range(n)]
+    try:
+        yield sessions
+    finally:
+        for s in sessions:
+            s.close()
+
+
+def wait_ready(endpoint: str, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with zenoh.open(zenoh_config("client", connect=[endpoint], connect_timeout_ms=500)) as s:
+                if next(iter(s.get(KEYS.episodes("probe"), payload=b"probe", timeout=2.0)), None) is not None:
+                    return
+        except zenoh.ZError:
+            pass
+        time.sleep(0.2)
+    raise SystemExit("server did not come up")
+
+
+def peak_rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def echo_server(endpoint: str) -> None:
+    """The network floor's server: replies to every episode query at once, stores nothing."""
+    ack = encode(Ack(episode_id="", status=AckStatus.STORED))
+    with zenoh.open(zenoh_config("router", listen=[endpoint])) as s:
+        q = s.declare_queryable(KEYS.all_robots("episodes"), lambda query: query.reply(query.key_expr, ack))
+        sys.stdin.read()  # until the parent closes our stdin
+        q.undeclare()
+
+
+def free_endpoint() -> str:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--agents", type=int, default=16, help="concurrent senders (agents)")
+    ap.add_argument("--episodes", type=int, default=1500, help="episodes per half of the run")
+    ap.add_argument("--side", type=int, default=184, help="image side in pixels (184: ~100 KB PNG of noise)")
+    ap.add_argument("--echo-server", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.echo_server:
+        return echo_server(args.echo_server)
+
+    payloads = make_payloads(2 * args.episodes, args.side, robots=max(args.agents, 4))
+    mb = sum(len(p) for _, p in payloads) / 1e6
+    size_kb = 1000 * mb / len(payloads)
+    print(f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents")
+
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
+        # 1. ingest through the real coordinator process, in two halves
+        endpoint = free_endpoint()
+        coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--data-dir", f"{tmp}/coord", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp)
+        try:
+            wait_ready(endpoint)
+            half = len(payloads) // 2
+            with agent_sessions(endpoint, args.agents) as sessions:
+                t1 = send_all(sessions, payloads[:half], expect_ack=True)
+                rss1 = peak_rss_mb(coord.pid)
+                t2 = send_all(sessions, payloads[half:], expect_ack=True)
+                rss2 = peak_rss_mb(coord.pid)
+            cpu = psutil.Process(coord.pid).cpu_times()
+            coord_cpu_ms = 1000 * (cpu.user + cpu.system) / len(payloads)
+        finally:
+            coord.terminate()
+            coord.wait(timeout=30)
+        ingest = len(payloads) / (t1 + t2)
+
+        # 2. network floor: same payloads, same concurrency, nothing stored
+        endpoint = free_endpoint()
+        echo = subprocess.Popen([sys.executable, __file__, "--echo-server", endpoint], stdin=subprocess.PIPE)
+        try:
+            wait_ready(endpoint)
+            with agent_sessions(endpoint, args.agents) as sessions:
+                network = len(payloads) / send_all(sessions, payloads, expect_ack=False)
+        finally:
+            echo.stdin.close()
+            echo.wait(timeout=30)
+
+        # 3. storage floor: the same blobs and rows, durably, batches of N, no network
+        engine = open_engine(sqlite_url(Path(tmp) / "floor" / "fleet.db"))
+        store = EpisodeStore(engine, BlobStore(Path(tmp) / "floor" / "blobs"))
+        episodes = [decode(Episode, p) for _, p in payloads]
+        t0 = time.perf_counter()
+        for i in range(0, len(episodes), args.agents):
+            store.store_batch(episodes[i : i + args.agents])
+        storage = len(episodes) / (time.perf_counter() - t0)
+        store.blobs.close()
+        engine.dispose()
+
+    floor = min(network, storage)
+    print(f"ingest   {ingest:8.0f} episodes/s  {ingest * size_kb / 1000:6.1f} MB/s  (stored durably and acknowledged)")
+    print(f"network  {network:8.0f} episodes/s  {network * size_kb / 1000:6.1f} MB/s  (query/reply floor, no storage)")
+    print(f"storage  {storage:8.0f} episodes/s  {storage * size_kb / 1000:6.1f} MB/s  (blob fsync + row commit floor, no network)")
+    print(f"ratio ingest / slower floor ({'network' if network < storage else 'storage'}): {ingest / floor:.2f}")
+    print(f"coordinator CPU: {coord_cpu_ms:.2f} ms per episode (user + system, start-up included)")
+    print(f"coordinator peak RSS: {rss1:.0f} MB after {half} episodes, {rss2:.0f} MB after {len(payloads)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,82 @@
+"""Killing processes: nothing acknowledged is lost, everything ends up stored exactly once.
+
+Real `fleet coordinator up` and `fleet agent` processes on a loopback port, SIGKILLed mid-stream.
+"""
+
+from __future__ import annotations
+
+import signal
+import sqlite3
+from pathlib import Path
+
+from conftest import Processes, wait_for
+
+DRIVER = "scripted_robot:make_robot"
+
+
+def _count(db: Path, sql: str = "SELECT COUNT(*) FROM episodes") -> int:
+    if not db.exists():
+        return 0
+    with sqlite3.connect(db, timeout=30) as con:
+        try:
+            return con.execute(sql).fetchone()[0]
+        except sqlite3.OperationalError:  # table not created yet
+            return 0
+
+
+def _outbox(path: Path) -> int:
+    return _count(path, "SELECT COUNT(*) FROM pending")
+
+
+def _coordinator(procs: Processes, tmp_path: Path, endpoint: str, name: str):  # noqa: ANN202
+    return procs.fleet(name, "coordinator", "up", "--data-dir", str(tmp_path / "coord"), "--listen", endpoint)
+
+
+def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, interval: float, name: str | None = None):  # noqa: ANN202
+    return procs.fleet(
+        name or robot, "agent", "--robot-id", robot, "--connect", endpoint, "--driver", DRIVER, "--outbox", str(tmp_path / robot / "outbox.db"),
+        "--collect", "--max-episodes", str(n), "--exit-when-done", "--grasp-interval", str(interval),
+    )
+
+
+def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(procs: Processes, tmp_path: Path, endpoint: str) -> None:
+    db = tmp_path / "coord" / "fleet.db"
+    coordinator = _coordinator(procs, tmp_path, endpoint, "coordinator-1")
+    agents = [_agent(procs, tmp_path, endpoint, f"r{i}", n=60, interval=0.05) for i in range(3)]
+    wait_for(lambda: _count(db) >= 30, 60, "30 episodes stored before the kill")
+    coordinator.send_signal(signal.SIGKILL)
+    coordinator.wait()
+    stored_before_restart = _count(db)
+    assert stored_before_restart < 180, "the kill came too late to test anything"
+    _coordinator(procs, tmp_path, endpoint, "coordinator-2")
+    for agent in agents:
+        assert agent.wait(timeout=90) == 0, procs.log_of("r0")
+    assert _count(db) == 180
+    assert _count(db, "SELECT COUNT(DISTINCT episode_id) FROM episodes") == 180
+    assert all(_outbox(tmp_path / f"r{i}" / "outbox.db") == 0 for i in range(3))
+
+
+def test_agent_killed_with_unacknowledged_episodes_redelivers_on_restart(procs: Processes, tmp_path: Path, endpoint: str) -> None:
+    db = tmp_path / "coord" / "fleet.db"
+    outbox = tmp_path / "r1" / "outbox.db"
+    agent = _agent(procs, tmp_path, endpoint, "r1", n=1000, interval=0.01, name="r1-first")  # no coordinator yet
+    wait_for(lambda: _outbox(outbox) >= 20, 60, "20 episodes waiting in the outbox")
+    agent.send_signal(signal.SIGKILL)
+    agent.wait()
+    waiting = _outbox(outbox)
+    _coordinator(procs, tmp_path, endpoint, "coordinator")
+    # Restarted with nothing more to collect: it only delivers what the first run left behind.
+    restarted = _agent(procs, tmp_path, endpoint, "r1", n=0, interval=0.0, name="r1-second")
+    assert restarted.wait(timeout=60) == 0, procs.log_of("r1-second")
+    assert _count(db) == waiting
+    assert _outbox(outbox) == 0
+
+
+def test_agent_stops_cleanly_on_sigterm_keeping_its_outbox(procs: Processes, tmp_path: Path, endpoint: str) -> None:
+    outbox = tmp_path / "r1" / "outbox.db"
+    agent = _agent(procs, tmp_path, endpoint, "r1", n=1000, interval=0.01)
+    wait_for(lambda: _outbox(outbox) >= 5, 60, "episodes in the outbox")
+    agent.send_signal(signal.SIGTERM)
+    assert agent.wait(timeout=20) == 0
+    assert "left in the outbox" in procs.log_of("r1")
+    assert _outbox(outbox) >= 5
