@@ -1,0 +1,86 @@
+"""`fleet sim up`: a simulated fleet (pybullet robots with per-robot bias) on the real system.
+
+    fleet sim up --robots 3 --homes 2 --episodes 50
+    fleet sim up --config fleet.toml --connect tcp/10.0.0.5:7447
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.protocol.session import DEFAULT_ENDPOINT
+
+app = typer.Typer(help="Run a simulated fleet.", no_args_is_help=True)
+
+
+@app.command("up")
+def up(
+    robots: Annotated[int, typer.Option(help="Number of simulated robots (one agent process each).")] = 3,
+    homes: Annotated[int, typer.Option(help="Number of homes the robots are spread over.")] = 2,
+    seed: Annotated[int, typer.Option(help="Seed of the fleet: homes, biases and grasps.")] = 0,
+    config: Annotated[Path | None, typer.Option(help="Fleet TOML file (homes, robots, bias, battery) instead of --robots/--homes.")] = None,
+    episodes: Annotated[int | None, typer.Option(help="Grasps per robot, then stop (default: run until Ctrl-C).")] = None,
+    connect: Annotated[str | None, typer.Option(help="Use the coordinator (router) at this endpoint instead of starting one.")] = None,
+    listen: Annotated[str, typer.Option(help="Endpoint of the coordinator this command starts.")] = DEFAULT_ENDPOINT,
+    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (when it starts one).")] = Path("fleet-data"),
+    run_dir: Annotated[Path, typer.Option(help="Folder for the processes' logs and the agents' outboxes.")] = Path("fleet-data/run"),
+    clock_speed: Annotated[float, typer.Option(help="Simulated seconds per wall second.")] = 60.0,
+    image_size: Annotated[int, typer.Option(help="Camera image side in pixels.")] = 128,
+) -> None:
+    """Start a coordinator (unless --connect) and one agent process per simulated robot."""
+    from fleet.supervisor import LocalFleet
+    from sim_fleet.config import load_fleet, make_fleet
+
+    setup_logging(False)
+    fleet = load_fleet(config) if config else make_fleet(robots, homes, seed, clock_speed=clock_speed)
+    stop = stop_on_signals()
+    console = Console()
+    with LocalFleet(run_dir, connect or listen) as local:
+        if connect is None:
+            local.start_coordinator(data_dir)
+        start = time.time()
+        extra = ["--collect"] + (["--max-episodes", str(episodes), "--exit-when-done"] if episodes is not None else [])
+        for robot in fleet.robots:
+            local.start_agent(robot.id, "sim", fleet.to_options(robot.id) | {"clock_start": start, "image_size": image_size}, extra)
+        console.print(f"{len(fleet.robots)} robots in {len(fleet.homes)} homes; logs in {run_dir}")
+        db = data_dir / "fleet.db" if connect is None else None
+        with Live(_table(fleet, db, local), console=console, refresh_per_second=1) as live:
+            while not stop.wait(1.0):
+                live.update(_table(fleet, db, local))
+                agents_done = [r.id for r in fleet.robots if r.id in local.exited()]
+                if len(agents_done) == len(fleet.robots):
+                    break
+        failed = {n: rc for n, rc in local.exited().items() if rc != 0}
+    if failed:
+        console.print(f"[red]processes failed: {failed}; see the logs in {run_dir}")
+        raise typer.Exit(1)
+
+
+def _table(fleet, db: Path | None, local) -> Table:  # noqa: ANN001
+    counts: dict[str, tuple[int, int]] = {}
+    if db is not None and db.exists():
+        import sqlite3
+
+        with sqlite3.connect(db, timeout=5) as con:
+            try:
+                counts = {r: (n, s) for r, n, s in con.execute("SELECT robot_id, COUNT(*), SUM(success) FROM episodes GROUP BY robot_id")}
+            except sqlite3.OperationalError:
+                counts = {}
+    table = Table(title="Simulated fleet")
+    for col in ("robot", "home", "bias (cm)", "process", "episodes stored", "success"):
+        table.add_column(col)
+    exited = local.exited()
+    for r in fleet.robots:
+        n, s = counts.get(r.id, (0, 0))
+        bias = "accurate" if r.bias.accurate else f"{100 * r.bias.offset_m[0]:+.1f}, {100 * r.bias.offset_m[1]:+.1f}"
+        state = "running" if r.id not in exited else f"exited {exited[r.id]}"
+        table.add_row(r.id, r.home, bias, state, str(n), f"{s / n:.0%}" if n else "-")
+    return table

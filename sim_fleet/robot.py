@@ -1,0 +1,101 @@
+"""A simulated low-cost robot: implements `agent.robot.Robot` on a pybullet World.
+
+The robot maps a commanded pixel to the floor through its *believed* calibration (the camera
+model), and its arm really goes somewhere else: `RobotBias`. The ground truth of where it went
+(and which of the 9 candidate patches that is) comes back in the GraspResult, which the agent
+keeps apart from the training inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.robot import BatteryLevels, GraspResult, Observation, Robot
+from sim_fleet.battery import Battery, BatterySpec
+from sim_fleet.bias import RobotBias, patch_index
+from sim_fleet.clock import SimClock
+from sim_fleet.homes import HomeSpec
+from sim_fleet.world import World
+
+# Simulated seconds each action takes (the paper's robot: about a grasp every 30 s).
+GRASP_SECONDS = 25.0
+OBSERVE_SECONDS = 5.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimRobotConfig:
+    image_size: int = 128
+    # Spacing of the 9 candidate patches in pixels; the ground-truth patch index uses it.
+    patch_spacing_px: float = 8.0
+    # A new scene (base moved, objects re-scattered) every this many grasps.
+    scene_every: int = 2
+    seed: int = 0
+
+
+class SimRobot(Robot):
+    def __init__(self, robot_id: str, home: HomeSpec, bias: RobotBias, *, battery: BatterySpec | None = None, clock: SimClock | None = None, config: SimRobotConfig | None = None) -> None:
+        self.robot_id = robot_id
+        self.home_id = home.home_id
+        self.bias = bias
+        self.config = config or SimRobotConfig()
+        self.clock = clock or SimClock()
+        self.battery_state = Battery(battery or BatterySpec(), self.clock.now())
+        seed = [self.config.seed, sum(map(ord, robot_id))]  # stable across processes, unlike hash()
+        self.world = World(home, seed=int(np.random.default_rng(seed).integers(2**31)), image_size=self.config.image_size)
+        self.rng = np.random.default_rng(seed + [1])
+        self._grasps_in_scene = self.config.scene_every  # force a new scene first
+        self.last_observation: Observation | None = None
+
+    def observe(self) -> Observation:
+        if self._grasps_in_scene >= self.config.scene_every:
+            self.world.new_scene()
+            self._grasps_in_scene = 0
+        rgb, depth, boxes = self.world.render()
+        self.clock.advance(OBSERVE_SECONDS)
+        self.last_observation = Observation(rgb=rgb, depth=depth, objects=boxes, base_pose=self.world.base_pose)
+        return self.last_observation
+
+    def grasp(self, u: float, v: float, theta_deg: float) -> GraspResult:
+        camera = self.world.camera
+        assert camera is not None, "observe() before grasp()"
+        believed = camera.pixel_to_floor(u, v)
+        centre = camera.pixel_to_floor(camera.width / 2, camera.height / 2)
+        executed = self.bias.execute(believed, centre, self.world.base_pose[2], self.rng)
+        yaw = camera.image_angle_to_yaw(u, v, theta_deg)
+        success = self.world.grasp_at(float(executed[0]), float(executed[1]), yaw)
+        executed_uv = camera.floor_to_pixel(executed)
+        self._grasps_in_scene += 1
+        self.clock.advance(GRASP_SECONDS)
+        self.battery_state.update(self.clock.now())
+        self.battery_state.grasped()
+        return GraspResult(
+            success=success,
+            world_xyz=(float(believed[0]), float(believed[1]), 0.0),
+            executed_uv=executed_uv,
+            patch_index=patch_index((u, v), executed_uv, self.config.patch_spacing_px),
+            executed_world_xyz=(float(executed[0]), float(executed[1]), 0.0),
+        )
+
+    def battery(self) -> BatteryLevels:
+        self.battery_state.update(self.clock.now())
+        return BatteryLevels(self.battery_state.base, self.battery_state.computer)
+
+    def dock(self) -> None:
+        self.battery_state.update(self.clock.now())
+        self.battery_state.docked = True
+
+    def undock(self) -> None:
+        self.battery_state.update(self.clock.now())
+        self.battery_state.docked = False
+
+    @property
+    def docked(self) -> bool:
+        return self.battery_state.docked
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def close(self) -> None:
+        self.world.close()
