@@ -84,3 +84,28 @@ def _table(fleet, db: Path | None, local) -> Table:  # noqa: ANN001
         state = "running" if r.id not in exited else f"exited {exited[r.id]}"
         table.add_row(r.id, r.home, bias, state, str(n), f"{s / n:.0%}" if n else "-")
     return table
+
+
+@app.command("snapshot")
+def snapshot(
+    out: Annotated[Path, typer.Option(help="Folder for the PNG files.")] = Path("docs"),
+    homes: Annotated[int, typer.Option(help="Homes to picture besides the lab.")] = 3,
+    seed: Annotated[int, typer.Option(help="Seed of the homes.")] = 0,
+    image_size: Annotated[int, typer.Option(help="Image side in pixels.")] = 224,
+) -> None:
+    """Save one camera image of the lab home and of each of the first homes, as PNG files."""
+    import cv2
+
+    from sim_fleet.bias import RobotBias
+    from sim_fleet.homes import make_home
+    from sim_fleet.robot import SimRobot, SimRobotConfig
+
+    out.mkdir(parents=True, exist_ok=True)
+    specs = [make_home("lab", seed, kind="lab")] + [make_home(f"home-{i + 1}", seed) for i in range(homes)]
+    for spec in specs:
+        robot = SimRobot("snapshot", spec, RobotBias(), config=SimRobotConfig(image_size=image_size, seed=seed))
+        rgb = robot.observe().rgb
+        robot.close()
+        path = out / f"sim-{spec.home_id}.png"
+        cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        typer.echo(f"wrote {path}")

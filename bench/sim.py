@@ -1,0 +1,84 @@
+"""Simulator speed and the random policy's success rate.
+
+    .venv/bin/python bench/sim.py                    # 3 homes + the lab, 2 robots each, 40 grasps each
+    .venv/bin/python bench/sim.py --grasps 200 --homes 6
+
+Prints grasp attempts per second in this one process (one core), the share of the time spent in
+physics, in rendering and in the rest, and the random policy's success per home and per robot
+(accurate and biased), beside the paper's 18.6% for its home data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from agent.policy import RandomGraspPolicy  # noqa: E402
+from sim_fleet import camera, world  # noqa: E402
+from sim_fleet.bias import RobotBias  # noqa: E402
+from sim_fleet.config import random_bias  # noqa: E402
+from sim_fleet.homes import make_home  # noqa: E402
+from sim_fleet.robot import SimRobot, SimRobotConfig  # noqa: E402
+
+TIMES: dict[str, float] = defaultdict(float)
+
+
+def timed(cls: type, name: str, bucket: str) -> None:
+    original = getattr(cls, name)
+
+    def wrapper(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        t0 = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            TIMES[bucket] += time.perf_counter() - t0
+
+    setattr(cls, name, wrapper)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--homes", type=int, default=3, help="homes besides the lab")
+    ap.add_argument("--grasps", type=int, default=40, help="grasp attempts per robot")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    timed(world.World, "step", "physics")
+    timed(camera.Camera, "render", "rendering")
+    import numpy as np
+
+    rng = np.random.default_rng(args.seed)
+    policy = RandomGraspPolicy(args.seed)
+    homes = [make_home("lab", args.seed, kind="lab")] + [make_home(f"home-{i + 1}", args.seed) for i in range(args.homes)]
+    results: dict[tuple[str, str], list[bool]] = {}
+    total, t0 = 0, time.perf_counter()
+    for home in homes:
+        for kind, bias in (("accurate", RobotBias()), ("biased", random_bias(rng))):
+            robot = SimRobot(f"{home.home_id}-{kind}", home, bias, config=SimRobotConfig(seed=args.seed))
+            outcomes = []
+            for _ in range(args.grasps):
+                obs = robot.observe()
+                choice = policy.choose(obs, robot.robot_id)
+                outcomes.append(robot.grasp(choice.u, choice.v, choice.theta_deg).success)
+            results[(home.home_id, kind)] = outcomes
+            total += len(outcomes)
+            robot.close()
+    elapsed = time.perf_counter() - t0
+    rest = elapsed - TIMES["physics"] - TIMES["rendering"]
+    print(f"{total} grasp attempts in {elapsed:.1f} s: {total / elapsed:.1f} attempts/s per process (one core)")
+    print(f"time: physics {TIMES['physics'] / elapsed:.0%}, rendering {TIMES['rendering'] / elapsed:.0%}, rest {rest / elapsed:.0%}")
+    print("random-policy success (paper's home data: 18.6%):")
+    for kind in ("accurate", "biased"):
+        row = [f"{h.home_id} {np.mean(results[(h.home_id, kind)]):.0%}" for h in homes]
+        print(f"  {kind:9s} " + "  ".join(row))
+    homes_only = [o for (h, _), v in results.items() if h != "lab" for o in v]
+    print(f"  all homes, all robots: {np.mean(homes_only):.1%} of {len(homes_only)}")
+
+
+if __name__ == "__main__":
+    main()
