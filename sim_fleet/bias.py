@@ -3,9 +3,11 @@
 executed = commanded + offset + (scale and rotation error) x (distance from the image centre)
            + small random jitter,
 all on the ground plane, in metres. The 9 candidate patches are the commanded one (index 0) and
-8 neighbours on a circle of radius `spacing` around it, at 0, 45, ..., 315 degrees in the image
-(index 1 + k for angle 45k, u to the right, v down). The executed position's patch is the nearest
-candidate centre: the simulator's ground truth for the noise model.
+its 8 neighbours on a 3x3 grid `spacing` pixels apart (equidistant in the max-norm), in ring
+order from +u counter-clockwise on screen: (+1,0) (+1,+1) (0,+1) (-1,+1) (-1,0) (-1,-1) (0,-1)
+(+1,-1) in units of spacing, u to the right, v down. A grid rather than a circle, so that a
+convolutional network scores all 9 from one pass (learner/patches.py uses the same layout). The
+executed position's patch is the nearest candidate centre: the simulator's ground truth.
 """
 
 from __future__ import annotations
@@ -50,9 +52,10 @@ class RobotBias:
 
 def candidate_offsets(spacing: float) -> np.ndarray:
     """(9, 2) pixel offsets (du, dv) of the candidate patch centres from the commanded one."""
-    angles = np.deg2rad(45.0 * np.arange(8))
-    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1) * spacing
-    return np.concatenate([np.zeros((1, 2)), ring])
+    return np.array(GRID, float) * spacing
+
+
+GRID = ((0, 0), (1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
 
 
 def patch_index(commanded_uv: tuple[float, float], executed_uv: tuple[float, float], spacing: float) -> int:

@@ -1,0 +1,51 @@
+"""The model's configuration, saved in every weight manifest so a file fully describes its model."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from learner.errors import LearnerError
+
+BACKBONES = ("small", "resnet18")
+
+
+@dataclass(kw_only=True)
+class ModelConfig:
+    # "small": a fast fully convolutional CNN for CPU-scale fleets; "resnet18": the paper's.
+    backbone: str = "small"
+    # Side of the grasp patch in pixels (the paper: 224 with ResNet-18).
+    patch_size: int = 32
+    # Pixels between the centres of neighbouring candidate patches; a multiple of the backbone's stride.
+    spacing: int = 8
+    # Side the whole scene is resized to for the noise network.
+    scene_size: int = 64
+    # Robots the noise network knows, in one-hot order; others get the shared prior.
+    robot_ids: list[str] = field(default_factory=list)
+    # Hidden widths of the noise network's fully connected layers (three layers in all).
+    nmn_hidden: tuple[int, int] = (256, 128)
+    # Share of training samples whose robot id is hidden, so the zero one-hot learns the shared prior.
+    robot_dropout: float = 0.1
+    # A local file of ImageNet weights for ResNet-18 (nothing is downloaded).
+    pretrained_path: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.backbone not in BACKBONES:
+            raise LearnerError(f"backbone must be one of {BACKBONES}, not {self.backbone!r}")
+        stride = 8 if self.backbone == "small" else 32
+        if self.spacing % stride or self.patch_size % stride:
+            raise LearnerError(f"patch_size and spacing must be multiples of {stride} for the {self.backbone} backbone")
+        self.nmn_hidden = tuple(self.nmn_hidden)
+
+    @property
+    def region_size(self) -> int:
+        return self.patch_size + 2 * self.spacing
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["nmn_hidden"] = list(self.nmn_hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+        return cls(**d)

@@ -1,0 +1,121 @@
+"""GPN, NMN and Robust-Grasp (GPN marginalized over the 9 patches with NMN's weights).
+
+    P(g | I_P, theta, R) = sum_k P(g | patch_k, theta) * P(z = k | R)
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from learner.angles import N_BINS
+from learner.backbones import make_backbone
+from learner.config import ModelConfig
+from learner.patches import GRID, N_CANDIDATES
+
+
+class GraspPredictionNetwork(nn.Module):
+    """A backbone on a patch centred at the grasp; one logit per angle bin (sigmoid: success)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.backbone = make_backbone(config.backbone, config.patch_size, config.pretrained_path)
+        d = self.backbone.out_dim
+        self.head = nn.Sequential(nn.Conv2d(d, 256, 1), nn.ReLU(inplace=True), nn.Conv2d(256, N_BINS, 1))
+
+    def forward(self, patches: torch.Tensor) -> torch.Tensor:
+        """(B, 3, P, P) -> (B, 18) logits."""
+        feat = self.backbone(patches)[:, :, None, None]
+        return self.head(feat).flatten(1)
+
+    def dense(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) -> (B, 18, h, w): logits of every patch window, `spacing` pixels apart."""
+        step = self.config.spacing // self.backbone.stride
+        return self.head(self.backbone.dense(images, self.config.patch_size, step))
+
+    def candidates(self, regions: torch.Tensor) -> torch.Tensor:
+        """(B, 3, R, R) regions -> (B, 9, 18) logits of the 9 candidate patches, in one pass."""
+        grid = self.dense(regions)  # (B, 18, 3, 3)
+        rows = torch.tensor([1 + dv for _, dv in GRID], device=regions.device)
+        cols = torch.tensor([1 + du for du, _ in GRID], device=regions.device)
+        return grid[:, :, rows, cols].permute(0, 2, 1)
+
+
+class NoiseModelNetwork(nn.Module):
+    """Whole-scene feature + one-hot robot id + raw grasp pixel -> 3 FC layers -> softmax over 9."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.n_robots = len(config.robot_ids)
+        self.scene = _scene_encoder(config)
+        d = 128 if config.backbone == "small" else 512
+        h1, h2 = config.nmn_hidden
+        self.fc = nn.Sequential(
+            nn.Linear(d + self.n_robots + 2, h1), nn.ReLU(inplace=True),
+            nn.Linear(h1, h2), nn.ReLU(inplace=True),
+            nn.Linear(h2, N_CANDIDATES),
+        )
+        # The one-hot also reaches the logits directly: a robot's own error is learnt as fast as
+        # what all robots share, so the softmax does not saturate on the shared compromise first.
+        self.robot_skip = nn.Linear(max(self.n_robots, 1), N_CANDIDATES, bias=False)
+        self.scene_norm = nn.LayerNorm(d)
+        # Start from a prior that favours the commanded patch (a robot is roughly calibrated,
+        # P(z = 0) = 0.5) and spreads the rest evenly; the robot's own logits start at zero.
+        for layer in (self.fc[-1], self.robot_skip):
+            nn.init.zeros_(layer.weight)
+        with torch.no_grad():
+            self.fc[-1].bias.zero_()
+            self.fc[-1].bias[0] = math.log(8.0)
+
+    def forward(self, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor) -> torch.Tensor:
+        """Log-probabilities (B, 9) of the patch the grasp was really executed in."""
+        x = torch.cat([self.scene_norm(self.scene(scenes)), robot_onehot, pixel_uv], dim=1)
+        skip = self.robot_skip(robot_onehot) if self.n_robots else 0.0
+        return torch.log_softmax(self.fc(x) + skip, dim=1)
+
+
+def _scene_encoder(config: ModelConfig) -> nn.Module:
+    if config.backbone == "resnet18":
+        from learner.backbones import ResNet18
+
+        return ResNet18(config.pretrained_path)
+    return nn.Sequential(
+        nn.Conv2d(3, 32, 3, stride=2, padding=1), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
+        nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.BatchNorm2d(64), nn.ReLU(inplace=True),
+        nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.BatchNorm2d(128), nn.ReLU(inplace=True),
+        nn.AdaptiveAvgPool2d(1), nn.Flatten(),
+    )
+
+
+def marginalize(patch_probs: torch.Tensor, noise_probs: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+    """sum_k P(g | patch_k, theta) P(z = k | R): (B, 9, 18), (B, 9), (B,) -> (B,)."""
+    per_patch = patch_probs.gather(2, bins.view(-1, 1, 1).expand(-1, patch_probs.shape[1], 1)).squeeze(2)
+    return (per_patch * noise_probs).sum(dim=1)
+
+
+class RobustGrasp(nn.Module):
+    """GPN (x) NMN. Patch-Grasp is the same GPN used alone on the noisy patch (candidate 0)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.gpn = GraspPredictionNetwork(config)
+        self.nmn = NoiseModelNetwork(config)
+
+    def robot_onehot(self, robot_ids: list[str], device: torch.device | None = None) -> torch.Tensor:
+        """One-hot rows; a robot unseen in training gets zeros: the shared noise prior."""
+        index = {r: i for i, r in enumerate(self.config.robot_ids)}
+        out = torch.zeros(len(robot_ids), len(index), device=device)
+        for row, rid in enumerate(robot_ids):
+            if rid in index:
+                out[row, index[rid]] = 1.0
+        return out
+
+    def success_probability(self, regions: torch.Tensor, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+        patch_probs = torch.sigmoid(self.gpn.candidates(regions))
+        noise = self.nmn(scenes, robot_onehot, pixel_uv).exp()
+        return marginalize(patch_probs, noise, bins)

@@ -1,0 +1,134 @@
+"""Two-stage training (the paper's section 3.4), and the Patch-Grasp baseline.
+
+Stage 1: GPN alone on the noisy patch (binary cross-entropy on the bin that was tried).
+Stage 2: GPN and NMN jointly through the marginalization. Without stage 1, NMN collapses onto
+one patch whatever its input. Patch-Grasp is stage 1 alone, run for as many epochs in all.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+
+from learner.config import ModelConfig
+from learner.data import EpisodeRecord, GraspDataset
+from learner.networks import RobustGrasp, marginalize
+
+# progress(stage, epoch, epochs, loss, samples_per_second)
+Progress = Callable[[str, int, int, float, float], None]
+
+
+@dataclass(kw_only=True)
+class TrainConfig:
+    # The paper: 5 epochs of GPN alone, then 25 of GPN and NMN together.
+    stage1_epochs: int = 5
+    stage2_epochs: int = 25
+    batch_size: int = 64
+    lr: float = 1e-3
+    # Stage 2 learning rate of the GPN, relative to `lr`. Lower, so that the GPN stays close to
+    # what stage 1 learnt while the NMN finds each robot's error; at the full rate the two drift
+    # together to an equally good fit in which the GPN itself is shifted.
+    stage2_gpn_lr_scale: float = 0.1
+    # Share of stage 2, at its start, in which the GPN is held fixed and only the NMN learns, so
+    # that the NMN is anchored to stage 1's GPN before the two adapt together.
+    stage2_nmn_warmup: float = 0.5
+    # Stage 2 learning rates of the NMN's shared layers and of its per-robot logits, relative to
+    # `lr`. Pooled over robots, stage 1's noisy patch is already the best patch, so shared layers
+    # that learn fast saturate the softmax on it before each robot's own error is found.
+    stage2_nmn_shared_lr_scale: float = 0.1
+    stage2_nmn_robot_lr_scale: float = 50.0
+    # Rotation augmentation of the patch in stage 1 (shifts the angle bin to match).
+    rotate: bool = True
+    # Data-loading worker processes (0: decode in the training process).
+    workers: int = 2
+    seed: int = 0
+    device: str = "cpu"
+    # Patch-Grasp: train the GPN alone for stage1 + stage2 epochs, no NMN.
+    patch_only: bool = False
+
+
+def robot_onehot(robot: torch.Tensor, n_robots: int, dropout: float = 0.0) -> torch.Tensor:
+    """One-hot of robot indices; index -1 (unknown) and dropped-out rows are all zeros."""
+    known = robot >= 0
+    if dropout > 0:
+        known = known & (torch.rand(robot.shape, device=robot.device) >= dropout)
+    out = torch.zeros(robot.shape[0], n_robots, device=robot.device)
+    rows = torch.nonzero(known).flatten()
+    out[rows, robot[rows]] = 1.0
+    return out
+
+
+def _loader(dataset: GraspDataset, config: TrainConfig, shuffle: bool = True) -> DataLoader:
+    g = torch.Generator().manual_seed(config.seed)
+    return DataLoader(dataset, batch_size=config.batch_size, shuffle=shuffle, num_workers=config.workers, generator=g, drop_last=False, persistent_workers=config.workers > 0)
+
+
+def train(records: Sequence[EpisodeRecord], blob_root: Path, model_config: ModelConfig, config: TrainConfig, progress: Progress | None = None) -> tuple[RobustGrasp, dict[str, list[float]]]:
+    """Train Robust-Grasp (or Patch-Grasp) on `records`; returns the model and its loss curves."""
+    torch.manual_seed(config.seed)
+    if not model_config.robot_ids:
+        model_config.robot_ids = sorted({r.robot_id for r in records})
+    model = RobustGrasp(model_config).to(config.device)
+    curves: dict[str, list[float]] = {"stage1": [], "stage2": []}
+    stage1 = config.stage1_epochs + (config.stage2_epochs if config.patch_only else 0)
+    data1 = GraspDataset(records, blob_root, model_config, rotate=config.rotate, seed=config.seed)
+    opt = torch.optim.Adam(model.gpn.parameters(), lr=config.lr)
+    bce = nn.BCEWithLogitsLoss()
+    loader = _loader(data1, config)
+    for epoch in range(stage1):
+        model.train()
+        total, n, t0 = 0.0, 0, time.perf_counter()
+        for batch in loader:
+            region = batch["region"].to(config.device)
+            p = model_config.spacing
+            patch = region[:, :, p : p + model_config.patch_size, p : p + model_config.patch_size]
+            logits = model.gpn(patch).gather(1, batch["bin"].to(config.device)[:, None]).squeeze(1)
+            loss = bce(logits, batch["label"].to(config.device))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(region)
+            n += len(region)
+        curves["stage1"].append(total / max(n, 1))
+        if progress:
+            progress("stage 1 (GPN)" if not config.patch_only else "Patch-Grasp", epoch + 1, stage1, total / max(n, 1), n / (time.perf_counter() - t0))
+    if config.patch_only:
+        return model, curves
+    data2 = GraspDataset(records, blob_root, model_config, rotate=False, seed=config.seed + 1)
+    loader = _loader(data2, config)
+    opt = torch.optim.Adam([
+        {"params": model.gpn.parameters(), "lr": config.lr * config.stage2_gpn_lr_scale},
+        {"params": [p for n, p in model.nmn.named_parameters() if not n.startswith("robot_skip")], "lr": config.lr * config.stage2_nmn_shared_lr_scale},
+        {"params": model.nmn.robot_skip.parameters(), "lr": config.lr * config.stage2_nmn_robot_lr_scale},
+    ])
+    for epoch in range(config.stage2_epochs):
+        warming_up = epoch < round(config.stage2_nmn_warmup * config.stage2_epochs)
+        opt.param_groups[0]["lr"] = 0.0 if warming_up else config.lr * config.stage2_gpn_lr_scale
+        model.train()
+        total, n, t0 = 0.0, 0, time.perf_counter()
+        for batch in loader:
+            loss = stage2_loss(model, batch, config.device, dropout=model_config.robot_dropout)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(batch["label"])
+            n += len(batch["label"])
+        curves["stage2"].append(total / max(n, 1))
+        if progress:
+            progress("stage 2 (GPN+NMN)", epoch + 1, config.stage2_epochs, total / max(n, 1), n / (time.perf_counter() - t0))
+    return model, curves
+
+
+def stage2_loss(model: RobustGrasp, batch: dict[str, torch.Tensor], device: str, dropout: float = 0.0) -> torch.Tensor:
+    """Binary cross-entropy of the marginalized success probability against the label."""
+    onehot = robot_onehot(batch["robot"].to(device), len(model.config.robot_ids), dropout)
+    patch_probs = torch.sigmoid(model.gpn.candidates(batch["region"].to(device)))
+    noise = model.nmn(batch["scene"].to(device), onehot, batch["uv"].to(device)).exp()
+    p = marginalize(patch_probs, noise, batch["bin"].to(device)).clamp(1e-6, 1 - 1e-6)
+    return nn.functional.binary_cross_entropy(p, batch["label"].to(device))

@@ -1,0 +1,85 @@
+"""Weight files: safetensors (never a pickle) plus a JSON manifest that describes them.
+
+The manifest holds the model config, backbone, version, dataset summary, metrics and the sha256
+of the weight file; loading refuses a file whose hash does not match.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from learner.config import ModelConfig
+from learner.errors import WeightsError
+from learner.networks import RobustGrasp
+
+FORMAT = "robust-grasp/1"
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def save(model: RobustGrasp, folder: Path, version: str, *, kind: str = "robust-grasp", metrics: dict[str, float] | None = None, dataset: dict[str, Any] | None = None) -> Path:
+    """Write `<version>.safetensors` and `<version>.json` into `folder`; return the manifest path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    weights = folder / f"{version}.safetensors"
+    state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    save_file(state, str(weights))
+    manifest = {
+        "format": FORMAT,
+        "version": version,
+        "kind": kind,
+        "weights": weights.name,
+        "sha256": sha256_of(weights),
+        "size_bytes": weights.stat().st_size,
+        "created_at": time.time(),
+        "backbone": model.config.backbone,
+        "config": model.config.to_dict(),
+        "metrics": metrics or {},
+        "dataset": dataset or {},
+    }
+    path = folder / f"{version}.json"
+    path.write_text(json.dumps(manifest, indent=2))
+    return path
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    manifest = json.loads(Path(path).read_text())
+    if manifest.get("format") != FORMAT:
+        raise WeightsError(f"{path}: not a {FORMAT} manifest")
+    return manifest
+
+
+def load(manifest_path: Path, *, expected_sha256: str | None = None) -> tuple[RobustGrasp, dict[str, Any]]:
+    """The model a manifest describes, after checking the weight file's sha256."""
+    manifest_path = Path(manifest_path)
+    manifest = read_manifest(manifest_path)
+    weights = manifest_path.parent / manifest["weights"]
+    actual = sha256_of(weights)
+    for expected in filter(None, (manifest["sha256"], expected_sha256)):
+        if actual != expected:
+            raise WeightsError(f"{weights}: sha256 {actual[:12]}... does not match {expected[:12]}...; refusing to load")
+    model = RobustGrasp(ModelConfig.from_dict(manifest["config"]))
+    state = load_file(str(weights))
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise WeightsError(f"{weights}: does not fit the manifest's model (missing {missing[:3]}, unexpected {unexpected[:3]})")
+    model.eval()
+    return model, manifest
+
+
+def state_equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)

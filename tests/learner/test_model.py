@@ -1,0 +1,133 @@
+"""Robust-Grasp: the marginalization, its reduction to Patch-Grasp, gradients, weights, learning."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from learner.angles import angle_of_bin, bin_of_angle, rotated_bin
+from learner.config import ModelConfig
+from learner.data import GraspDataset, read_records, split
+from learner.errors import WeightsError
+from learner.evaluate import evaluate
+from learner.inference import GraspPolicy
+from learner.networks import RobustGrasp, marginalize
+from learner.patches import windows
+from learner.train import TrainConfig, stage2_loss, train
+from learner.weights import load, save, state_equal
+from synthetic import SHIFTS, make_dataset
+
+
+def test_angle_bins() -> None:
+    assert [angle_of_bin(i) for i in (0, 9, 17)] == [-90.0, 0.0, 80.0]
+    assert bin_of_angle(80.0) == 17 and bin_of_angle(90.0) == 0 and bin_of_angle(-94.0) == 0
+    assert rotated_bin(17, 1) == 0
+
+
+def test_marginalization_equals_the_sum_on_hand_built_tensors() -> None:
+    probs = torch.rand(3, 9, 18)
+    noise = torch.softmax(torch.randn(3, 9), 1)
+    bins = torch.tensor([0, 7, 17])
+    expected = torch.tensor([sum(float(probs[b, k, bins[b]] * noise[b, k]) for k in range(9)) for b in range(3)])
+    assert torch.allclose(marginalize(probs, noise, bins), expected, atol=1e-6)
+
+
+def test_one_hot_noise_on_the_centre_patch_reduces_to_patch_grasp() -> None:
+    model = RobustGrasp(ModelConfig(robot_ids=["r1"])).eval()
+    regions = torch.randn(5, 3, 48, 48)
+    bins = torch.randint(0, 18, (5,))
+    probs = torch.sigmoid(model.gpn.candidates(regions))
+    centre = torch.zeros(5, 9)
+    centre[:, 0] = 1.0
+    patch_grasp = torch.sigmoid(model.gpn(regions[:, :, 8:40, 8:40])).gather(1, bins[:, None]).squeeze(1)
+    assert torch.allclose(marginalize(probs, centre, bins), patch_grasp, atol=1e-6)
+
+
+def test_dense_candidates_equal_cropping_each_patch() -> None:
+    model = RobustGrasp(ModelConfig()).eval()
+    regions = torch.randn(4, 3, 48, 48)
+    naive = torch.stack([model.gpn(w) for w in windows(regions, 32, 8)], 1)
+    assert torch.allclose(model.gpn.candidates(regions), naive, atol=1e-5)
+
+
+def test_gradients_reach_both_networks_in_stage_2(tmp_path: Path) -> None:
+    records = make_dataset(tmp_path, 16)
+    config = ModelConfig(robot_ids=sorted(SHIFTS))
+    model = RobustGrasp(config).train()
+    batch = next(iter(torch.utils.data.DataLoader(GraspDataset(records, tmp_path / "blobs", config), batch_size=16)))
+    stage2_loss(model, batch, "cpu").backward()
+    # The NMN's last layers start at zero (a fixed prior), so the first step's gradient reaches them.
+    assert model.nmn.fc[-1].weight.grad.abs().sum() > 0 and model.nmn.robot_skip.weight.grad.abs().sum() > 0
+    assert model.gpn.backbone.body[0].weight.grad.abs().sum() > 0
+
+
+def test_save_load_round_trips_bit_exactly_and_a_wrong_hash_is_refused(tmp_path: Path) -> None:
+    model = RobustGrasp(ModelConfig(robot_ids=["a", "b"]))
+    with torch.no_grad():
+        model.gpn.head[0].bias.add_(1.0)
+    manifest = save(model, tmp_path, "v1", metrics={"accuracy": 0.5})
+    loaded, meta = load(manifest)
+    assert state_equal(model, loaded) and meta["metrics"] == {"accuracy": 0.5}
+    assert loaded.config.robot_ids == ["a", "b"]
+    data = json.loads(manifest.read_text())
+    data["sha256"] = "0" * 64
+    manifest.write_text(json.dumps(data))
+    with pytest.raises(WeightsError, match="does not match"):
+        load(manifest)
+
+
+def test_tampered_weight_file_is_refused(tmp_path: Path) -> None:
+    manifest = save(RobustGrasp(ModelConfig()), tmp_path, "v1")
+    weights = tmp_path / "v1.safetensors"
+    raw = bytearray(weights.read_bytes())
+    raw[-1] ^= 0xFF
+    weights.write_bytes(bytes(raw))
+    with pytest.raises(WeightsError):
+        load(manifest)
+
+
+def test_rotation_augmentation_shifts_the_angle_bin(tmp_path: Path) -> None:
+    records = make_dataset(tmp_path, 4)
+    ds = GraspDataset(records, tmp_path / "blobs", ModelConfig(), rotate=True, seed=1)
+    seen = {int(ds[0]["bin"]) for _ in range(20)}
+    assert len(seen) > 3  # the bin moves with the rotation
+
+
+def test_split_keeps_held_out_homes_unseen() -> None:
+    from learner.data import EpisodeRecord
+
+    recs = [EpisodeRecord(f"e{i}", f"r{i % 2}", f"h{i % 3}", "0" * 64, 8, 8, 1, 1, 0, False) for i in range(12)]
+    train_set, test_set = split(recs, held_out_homes=["h2"])
+    assert {r.home_id for r in test_set} == {"h2"} and "h2" not in {r.home_id for r in train_set}
+
+
+@pytest.mark.slow
+def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
+    records = make_dataset(tmp_path / "train", 2400, seed=0)
+    test_records = make_dataset(tmp_path / "test", 400, seed=1)
+    model, curves = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, rotate=False, seed=0))
+    assert curves["stage2"][-1] < curves["stage2"][0]
+    result = evaluate(model, test_records, tmp_path / "test" / "blobs")
+    for robot in SHIFTS:
+        assert result.nmn_top1[robot] > 0.8, (robot, result.nmn_top1)
+    patch_only, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, rotate=False, seed=0, patch_only=True))
+    baseline = evaluate(patch_only, test_records, tmp_path / "test" / "blobs", patch_only=True)
+    assert result.accuracy > baseline.accuracy
+
+
+def test_unseen_robot_gets_the_shared_prior_and_inference_works(tmp_path: Path) -> None:
+    records = make_dataset(tmp_path, 8)
+    model = RobustGrasp(ModelConfig(robot_ids=["r0"])).eval()
+    assert model.robot_onehot(["never-seen"]).sum() == 0
+    result = evaluate(model, records, tmp_path / "blobs")
+    assert result.n == 8
+    policy = GraspPolicy(model, epsilon=0.0)
+    rgb = np.zeros((64, 64, 3), np.uint8)
+    grasp = policy.choose(rgb, objects=[(10, 10, 30, 30)], robot_id="never-seen", correct_for_robot=True)
+    assert 0 <= grasp.u < 64 and 0 <= grasp.v < 64 and 0 <= grasp.angle_bin < 18
+    centres, scores = policy.score(np.zeros((128, 128, 3), np.uint8))
+    assert scores.shape == (len(centres), 18) and len(centres) >= 500
