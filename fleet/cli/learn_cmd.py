@@ -1,0 +1,129 @@
+"""`fleet train`, `fleet eval` and `fleet export`: Robust-Grasp on the fleet's episodes.
+
+    fleet train --data-dir fleet-data                  # from the coordinator's store
+    fleet train --folder exported/ --held-out-home home-3
+    fleet eval models/m20261212-101500-123.json --folder exported/
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+console = Console()
+
+
+def _source(data_dir: Path, folder: Path | None, db: str | None):  # noqa: ANN202
+    """(records, blob root) from a folder export or the coordinator's store."""
+    from learner.data import read_records
+
+    if folder is not None:
+        return read_records(folder), folder / "blobs"
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.export import records
+
+    if db is None and not (data_dir / "fleet.db").exists():
+        raise typer.BadParameter(f"no store at {data_dir / 'fleet.db'}; give --data-dir or --folder")
+    engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
+    try:
+        return list(records(session_factory(engine))), data_dir / "blobs"
+    finally:
+        engine.dispose()
+
+
+def train(
+    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder (its store is the dataset).")] = Path("fleet-data"),
+    folder: Annotated[Path | None, typer.Option(help="A folder export to train on instead of the store.")] = None,
+    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
+    out: Annotated[Path, typer.Option(help="Folder for the weight file and its manifest.")] = Path("fleet-data/models"),
+    held_out_home: Annotated[list[str] | None, typer.Option(help="Home to hold out for evaluation (repeatable); default: 10% of episodes.")] = None,
+    backbone: Annotated[str, typer.Option(help="small (fast, CPU) or resnet18 (the paper's).")] = "small",
+    patch_size: Annotated[int, typer.Option(help="Patch side in pixels.")] = 32,
+    spacing: Annotated[int, typer.Option(help="Pixels between candidate patch centres.")] = 8,
+    pretrained: Annotated[Path | None, typer.Option(help="ImageNet ResNet-18 weights (.safetensors) from a local file.")] = None,
+    stage1_epochs: Annotated[int, typer.Option(help="Epochs of GPN alone (the paper: 5).")] = 5,
+    stage2_epochs: Annotated[int, typer.Option(help="Epochs of GPN and NMN jointly (the paper: 25).")] = 25,
+    batch_size: Annotated[int, typer.Option()] = 64,
+    workers: Annotated[int, typer.Option(help="Data-loading processes.")] = 2,
+    patch_only: Annotated[bool, typer.Option(help="Train the Patch-Grasp baseline instead.")] = False,
+    version: Annotated[str | None, typer.Option(help="Model version (default: from the time).")] = None,
+    seed: Annotated[int, typer.Option()] = 0,
+) -> None:
+    """Train Robust-Grasp (or Patch-Grasp) and write a versioned model with its held-out metrics."""
+    from fleet.training import split_for_training, train_model
+    from learner.config import ModelConfig
+    from learner.train import TrainConfig
+
+    records, blob_root = _source(data_dir, folder, db)
+    train_set, eval_set = split_for_training(records, held_out_home or [])
+    console.print(f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes")
+    model_config = ModelConfig(backbone=backbone, patch_size=patch_size, spacing=spacing, pretrained_path=str(pretrained) if pretrained else None)
+    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} epochs"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console) as bars:
+        tasks: dict[str, int] = {}
+
+        def progress(stage: str, epoch: int, epochs: int, loss: float, rate: float) -> None:
+            if stage not in tasks:
+                tasks[stage] = bars.add_task(stage, total=epochs, info="")
+            bars.update(tasks[stage], completed=epoch, info=f"loss {loss:.4f}  {rate:,.0f} samples/s")
+
+        trained = train_model(train_set, eval_set, blob_root, out, model_config, train_config, version=version, progress=progress)
+    e = trained.evaluation
+    console.print(f"model {trained.version}: {trained.manifest_path}")
+    if e is not None:
+        console.print(f"held-out accuracy {e.accuracy:.1%} on {e.n} episodes (GPN alone {e.gpn_accuracy:.1%})")
+
+
+def eval_cmd(
+    model: Annotated[Path, typer.Argument(help="A model manifest (.json).")],
+    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
+    folder: Annotated[Path | None, typer.Option(help="A folder export to evaluate on instead of the store.")] = None,
+    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
+    home: Annotated[list[str] | None, typer.Option(help="Evaluate only on these homes (repeatable).")] = None,
+) -> None:
+    """Held-out accuracy of a model, and where ground truth exists, NMN's recovery per robot."""
+    from learner.evaluate import evaluate
+    from learner.weights import load
+
+    net, manifest = load(model)
+    records, blob_root = _source(data_dir, folder, db)
+    if home:
+        records = [r for r in records if r.home_id in set(home)]
+    result = evaluate(net, records, blob_root, patch_only=manifest.get("kind") == "patch-grasp")
+    table = Table(title=f"{manifest['version']} ({manifest.get('kind')}) on {result.n} episodes")
+    table.add_column("metric")
+    table.add_column("value")
+    table.add_row("accuracy", f"{result.accuracy:.1%}")
+    table.add_row("GPN alone on the noisy patch", f"{result.gpn_accuracy:.1%}")
+    table.add_row("success rate of the labels", f"{result.positive_rate:.1%}")
+    for robot in sorted(result.nmn_top1):
+        pu, pv = result.predicted_shift_px[robot]
+        tu, tv = result.true_shift_px.get(robot, (float("nan"), float("nan")))
+        table.add_row(f"NMN top-1 {robot}", f"{result.nmn_top1[robot]:.1%} (predicted shift {pu:+.1f},{pv:+.1f} px; true {tu:+.1f},{tv:+.1f})")
+    console.print(table)
+
+
+def export(
+    out: Annotated[Path, typer.Argument(help="Folder to write episodes.jsonl and blobs/ into.")],
+    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
+    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
+    home: Annotated[list[str] | None, typer.Option(help="Only these homes (repeatable).")] = None,
+) -> None:
+    """Write a self-contained folder export of the store's episodes (what `--folder` reads)."""
+    from fleet.store.blobs import BlobStore
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.export import export_folder
+
+    engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
+    blobs = BlobStore(data_dir / "blobs")
+    try:
+        n = export_folder(session_factory(engine), blobs, out, **({"homes": home} if home else {}))
+    finally:
+        blobs.close()
+        engine.dispose()
+    console.print(f"exported {n} episodes to {out}")

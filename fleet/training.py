@@ -1,0 +1,75 @@
+"""Training and evaluating Robust-Grasp on the fleet's data: the glue between store and learner.
+
+`train_model` is what `fleet train` and the coordinator's retraining run: it takes the episodes,
+holds out a fixed evaluation set (whole homes when named, else a stable 10% by episode id), trains,
+evaluates and writes a versioned weight file with its manifest.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from learner.config import ModelConfig
+from learner.data import EpisodeRecord, split
+from learner.evaluate import Evaluation, evaluate
+from learner.train import Progress, TrainConfig, train
+from learner.weights import save
+
+
+@dataclass(frozen=True)
+class TrainedModel:
+    version: str
+    manifest_path: Path
+    evaluation: Evaluation
+    episodes_used: int
+
+
+def held_out_by_id(record: EpisodeRecord, share: float = 0.1) -> bool:
+    """A stable pseudo-random share of episodes, by id: the same episode is always held out."""
+    return int(hashlib.sha256(record.episode_id.encode()).hexdigest()[:8], 16) < share * 2**32
+
+
+def split_for_training(records: Sequence[EpisodeRecord], held_out_homes: Sequence[str] = ()) -> tuple[list[EpisodeRecord], list[EpisodeRecord]]:
+    if held_out_homes:
+        return split(records, held_out_homes=held_out_homes)
+    return [r for r in records if not held_out_by_id(r)], [r for r in records if held_out_by_id(r)]
+
+
+def new_version() -> str:
+    return time.strftime("m%Y%m%d-%H%M%S") + f"-{int(time.time() * 1000) % 1000:03d}"
+
+
+def train_model(
+    train_records: Sequence[EpisodeRecord],
+    eval_records: Sequence[EpisodeRecord],
+    blob_root: Path,
+    out_dir: Path,
+    model_config: ModelConfig,
+    train_config: TrainConfig,
+    *,
+    version: str | None = None,
+    progress: Progress | None = None,
+) -> TrainedModel:
+    if not train_records:
+        raise ValueError("no episodes to train on")
+    version = version or new_version()
+    model, curves = train(train_records, blob_root, model_config, train_config, progress)
+    result = evaluate(model, eval_records, blob_root, patch_only=train_config.patch_only) if eval_records else None
+    metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
+    if result is not None:
+        metrics |= {"heldout_accuracy": result.accuracy, "heldout_n": float(result.n), "heldout_gpn_accuracy": result.gpn_accuracy}
+        metrics |= {f"nmn_top1/{robot}": v for robot, v in result.nmn_top1.items()}
+    dataset = {
+        "episodes": len(train_records),
+        "homes": sorted({r.home_id for r in train_records}),
+        "robots": sorted({r.robot_id for r in train_records}),
+        "success_rate": sum(r.success for r in train_records) / len(train_records),
+        "curves": curves,
+    }
+    kind = "patch-grasp" if train_config.patch_only else "robust-grasp"
+    manifest = save(model, out_dir, version, kind=kind, metrics=metrics, dataset=dataset)
+    return TrainedModel(version, manifest, result, len(train_records))
