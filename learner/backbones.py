@@ -31,8 +31,8 @@ class SmallCNN(nn.Module):
         if patch_size != 32:
             raise ValueError("the small backbone is built for 32-pixel patches")
         self.body = nn.Sequential(
-            *_block(3, 32), *_block(32, 32), nn.MaxPool2d(2),  # 32 -> 28 -> 14
-            *_block(32, 64), nn.MaxPool2d(2),  # -> 12 -> 6
+            *_block(3, 32), nn.MaxPool2d(2),  # 32 -> 30 -> 15
+            *_block(32, 64), nn.MaxPool2d(2),  # -> 13 -> 6
             *_block(64, 128), nn.MaxPool2d(2),  # -> 4 -> 2
             nn.Conv2d(128, self.out_dim, 2), nn.ReLU(inplace=True),  # -> 1
         )

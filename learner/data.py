@@ -1,8 +1,8 @@
 """Episodes for training: a plain folder export, split by home and robot, streamed from disk.
 
 A folder export is `episodes.jsonl` (one record per line) beside `blobs/<aa>/<sha256>` PNG images
-(the coordinator's blob store has the same layout, so it can be read in place). Images are decoded
-when a sample is drawn, never all held in memory.
+(the coordinator's blob store has the same layout, so it can be read in place). Each image is
+decoded once per training run into a memory-mapped crop cache; nothing holds them all in memory.
 """
 
 from __future__ import annotations
@@ -15,12 +15,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import Dataset
 
 from learner.angles import N_BINS, rotated_bin
 from learner.config import ModelConfig
 from learner.errors import DatasetError
-from learner.patches import crop, region
+from learner.patches import crop
 
 
 @dataclass(frozen=True)
@@ -85,48 +84,77 @@ def to_tensor(image: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0).sub_(0.5)
 
 
-class GraspDataset(Dataset):
-    """Samples for both stages: the 9-patch region, the scene, robot, pixel, angle bin, label.
+class CropCache:
+    """Every episode decoded once, into what training reads: the crop around the grasp (with room
+    to rotate it) and the downsized scene, in memory-mapped files under `folder`.
 
-    With `rotate`, the region is turned about the grasp by a random multiple of 10 degrees and
-    the angle bin shifted to match (the paper's augmentation); use it for the GPN stage only,
-    since turning the image also turns the robot's noise.
+    Epochs then slice small arrays instead of decoding PNG files again; memory stays bounded by the
+    page cache, not the dataset. `batch` turns rows into tensors. With `rotate`, each crop is turned
+    about the grasp by a random multiple of 10 degrees and its angle bin shifted to match (the
+    paper's augmentation); use it for the GPN stage only, since turning the image also turns the
+    robot's noise.
     """
 
-    def __init__(self, records: Sequence[EpisodeRecord], blob_root: Path, config: ModelConfig, *, rotate: bool = False, seed: int = 0) -> None:
+    def __init__(self, records: Sequence[EpisodeRecord], blob_root: Path, config: ModelConfig, folder: Path, *, threads: int = 4) -> None:
         self.records = list(records)
-        self.blob_root = Path(blob_root)
         self.config = config
-        self.rotate = rotate
-        self.rng = np.random.default_rng(seed)
-        self.robot_index = {r: i for i, r in enumerate(config.robot_ids)}
+        n = len(self.records)
+        self.side = int(np.ceil(config.region_size * 1.5))
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.crops = np.lib.format.open_memmap(folder / "crops.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), self.side, self.side, 3))
+        self.scenes = np.lib.format.open_memmap(folder / "scenes.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), config.scene_size, config.scene_size, 3))
+        index = {r: i for i, r in enumerate(config.robot_ids)}
+        self.robot = np.array([index.get(r.robot_id, -1) for r in self.records], np.int64)
+        self.uv = np.array([(r.u / r.image_width, r.v / r.image_height) for r in self.records], np.float32).reshape(-1, 2)
+        self.bins = np.array([r.angle_bin for r in self.records], np.int64)
+        self.labels = np.array([float(r.success) for r in self.records], np.float32)
+        self.true_patch = np.array([-1 if r.true_patch is None else r.true_patch for r in self.records], np.int64)
+
+        def fill(i: int) -> None:
+            r = self.records[i]
+            rgb = load_rgb(blob_root, r.image_sha256)
+            self.crops[i] = crop(rgb, r.u, r.v, self.side)
+            self.scenes[i] = cv2.resize(rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA)
+
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads) as pool:  # cv2 decodes outside the GIL
+            list(pool.map(fill, range(n)))
 
     def __len__(self) -> int:
         return len(self.records)
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        rec = self.records[i]
-        rgb = load_rgb(self.blob_root, rec.image_sha256)
-        c = self.config
-        angle_bin = rec.angle_bin
-        if self.rotate:
-            steps = int(self.rng.integers(N_BINS))
-            big = crop(rgb, rec.u, rec.v, int(np.ceil(c.region_size * 1.5)))
-            centre = (big.shape[1] / 2, big.shape[0] / 2)
+    def batch(self, rows: np.ndarray, *, rotate: bool = False, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+        rows = np.sort(rows)  # memmap reads in file order
+        crops = self.crops[rows]
+        bins = self.bins[rows].copy()
+        r = self.config.region_size
+        lo = (self.side - r) // 2
+        if rotate:
+            rng = rng or np.random.default_rng()
+            steps = rng.integers(N_BINS, size=len(rows))
+            centre = ((self.side - 1) / 2, (self.side - 1) / 2)  # the middle between pixel centres
             # cv2 turns counter-clockwise on screen for a positive angle; our angles run from +u
             # towards +v (clockwise on screen), so turning the image by -10*steps adds `steps` bins.
-            turned = cv2.warpAffine(big, cv2.getRotationMatrix2D(centre, -10.0 * steps, 1.0), (big.shape[1], big.shape[0]), borderMode=cv2.BORDER_REPLICATE)
-            reg = crop(turned, centre[0], centre[1], c.region_size)
-            angle_bin = rotated_bin(angle_bin, steps)
-        else:
-            reg = region(rgb, rec.u, rec.v, c.patch_size, c.spacing)
-        scene = cv2.resize(rgb, (c.scene_size, c.scene_size), interpolation=cv2.INTER_AREA)
+            crops = np.stack([
+                cv2.warpAffine(c, cv2.getRotationMatrix2D(centre, -10.0 * k, 1.0), (self.side, self.side), borderMode=cv2.BORDER_REPLICATE)
+                for c, k in zip(crops, steps)
+            ])
+            bins = np.array([rotated_bin(b, k) for b, k in zip(bins, steps)])
+        regions = crops[:, lo : lo + r, lo : lo + r]
         return {
-            "region": to_tensor(reg),
-            "scene": to_tensor(scene),
-            "robot": torch.tensor(self.robot_index.get(rec.robot_id, -1)),
-            "uv": torch.tensor([rec.u / rec.image_width, rec.v / rec.image_height], dtype=torch.float32),
-            "bin": torch.tensor(angle_bin),
-            "label": torch.tensor(float(rec.success)),
-            "true_patch": torch.tensor(-1 if rec.true_patch is None else rec.true_patch),
+            "region": _to_batch(regions),
+            "scene": _to_batch(self.scenes[rows]),
+            "robot": torch.from_numpy(self.robot[rows]),
+            "uv": torch.from_numpy(self.uv[rows]),
+            "bin": torch.from_numpy(bins),
+            "label": torch.from_numpy(self.labels[rows]),
+            "true_patch": torch.from_numpy(self.true_patch[rows]),
+            "rows": torch.from_numpy(rows),
         }
+
+
+def _to_batch(images: np.ndarray) -> torch.Tensor:
+    """(B, H, W, 3) uint8 -> (B, 3, H, W) float in [-0.5, 0.5]."""
+    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5)

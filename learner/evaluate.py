@@ -4,6 +4,7 @@ NMN recovered each robot's noise (top-1 agreement with the true patch, predicted
 
 from __future__ import annotations
 
+import tempfile
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -11,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
 
-from learner.data import EpisodeRecord, GraspDataset
+from learner.data import CropCache, EpisodeRecord
 from learner.networks import RobustGrasp, marginalize
 from learner.patches import candidate_offsets
 from learner.train import robot_onehot
@@ -31,16 +31,22 @@ class Evaluation:
     true_shift_px: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
+def evaluate(model: RobustGrasp, records: Sequence[EpisodeRecord], blob_root: Path, *, patch_only: bool = False, batch_size: int = 256) -> Evaluation:
+    with tempfile.TemporaryDirectory(prefix="fleet-eval-") as tmp:
+        return evaluate_cache(model, CropCache(records, blob_root, model.config, Path(tmp)), patch_only=patch_only, batch_size=batch_size)
+
+
 @torch.no_grad()
-def evaluate(model: RobustGrasp, records: Sequence[EpisodeRecord], blob_root: Path, *, patch_only: bool = False, batch_size: int = 256, workers: int = 0) -> Evaluation:
+def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = False, batch_size: int = 256) -> Evaluation:
     model.eval()
     c = model.config
-    data = GraspDataset(records, blob_root, c, rotate=False)
+    records = data.records
     correct = gpn_correct = positives = n = 0
     top1: dict[str, list[bool]] = defaultdict(list)
     pred_shift: dict[str, list[np.ndarray]] = defaultdict(list)
     offsets = torch.tensor(candidate_offsets(c.spacing), dtype=torch.float32)
-    for batch in DataLoader(data, batch_size=batch_size, num_workers=workers):
+    for start in range(0, len(data), batch_size):
+        batch = data.batch(np.arange(start, min(start + batch_size, len(data))))
         patch_probs = torch.sigmoid(model.gpn.candidates(batch["region"]))
         bins, labels = batch["bin"], batch["label"]
         gpn_p = patch_probs[:, 0, :].gather(1, bins[:, None]).squeeze(1)
@@ -52,7 +58,7 @@ def evaluate(model: RobustGrasp, records: Sequence[EpisodeRecord], blob_root: Pa
         n += len(labels)
         shifts = noise @ offsets
         for row in range(len(labels)):
-            rec = data.records[n - len(labels) + row]
+            rec = records[int(batch["rows"][row])]
             if rec.true_patch is not None:
                 top1[rec.robot_id].append(int(noise[row].argmax()) == rec.true_patch)
                 pred_shift[rec.robot_id].append(shifts[row].numpy())

@@ -15,6 +15,8 @@ from learner.backbones import make_backbone
 from learner.config import ModelConfig
 from learner.patches import GRID, N_CANDIDATES
 
+SCENE_DIM = 64
+
 
 class GraspPredictionNetwork(nn.Module):
     """A backbone on a patch centred at the grasp; one logit per angle bin (sigmoid: success)."""
@@ -52,7 +54,7 @@ class NoiseModelNetwork(nn.Module):
         self.config = config
         self.n_robots = len(config.robot_ids)
         self.scene = _scene_encoder(config)
-        d = 128 if config.backbone == "small" else 512
+        d = SCENE_DIM if config.backbone == "small" else 512
         h1, h2 = config.nmn_hidden
         self.fc = nn.Sequential(
             nn.Linear(d + self.n_robots + 2, h1), nn.ReLU(inplace=True),
@@ -83,10 +85,11 @@ def _scene_encoder(config: ModelConfig) -> nn.Module:
         from learner.backbones import ResNet18
 
         return ResNet18(config.pretrained_path)
+    # Light on purpose: the scene tells the NMN about camera pose and setting, not fine detail.
     return nn.Sequential(
-        nn.Conv2d(3, 32, 3, stride=2, padding=1), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
-        nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.BatchNorm2d(64), nn.ReLU(inplace=True),
-        nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.BatchNorm2d(128), nn.ReLU(inplace=True),
+        nn.Conv2d(3, 16, 3, stride=2, padding=1), nn.BatchNorm2d(16), nn.ReLU(inplace=True),
+        nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
+        nn.Conv2d(32, SCENE_DIM, 3, stride=2, padding=1), nn.BatchNorm2d(SCENE_DIM), nn.ReLU(inplace=True),
         nn.AdaptiveAvgPool2d(1), nn.Flatten(),
     )
 

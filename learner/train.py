@@ -7,17 +7,18 @@ one patch whatever its input. Patch-Grasp is stage 1 alone, run for as many epoc
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader
 
 from learner.config import ModelConfig
-from learner.data import EpisodeRecord, GraspDataset
+from learner.data import CropCache, EpisodeRecord
 from learner.networks import RobustGrasp, marginalize
 
 # progress(stage, epoch, epochs, loss, samples_per_second)
@@ -45,7 +46,7 @@ class TrainConfig:
     stage2_nmn_robot_lr_scale: float = 50.0
     # Rotation augmentation of the patch in stage 1 (shifts the angle bin to match).
     rotate: bool = True
-    # Data-loading worker processes (0: decode in the training process).
+    # Threads that decode images into the crop cache (each image is decoded once per run).
     workers: int = 2
     seed: int = 0
     device: str = "cpu"
@@ -64,44 +65,51 @@ def robot_onehot(robot: torch.Tensor, n_robots: int, dropout: float = 0.0) -> to
     return out
 
 
-def _loader(dataset: GraspDataset, config: TrainConfig, shuffle: bool = True) -> DataLoader:
-    g = torch.Generator().manual_seed(config.seed)
-    return DataLoader(dataset, batch_size=config.batch_size, shuffle=shuffle, num_workers=config.workers, generator=g, drop_last=False, persistent_workers=config.workers > 0)
+def _batches(n: int, batch_size: int, rng: np.random.Generator) -> list[np.ndarray]:
+    order = rng.permutation(n)
+    return [order[i : i + batch_size] for i in range(0, n, batch_size)]
 
 
-def train(records: Sequence[EpisodeRecord], blob_root: Path, model_config: ModelConfig, config: TrainConfig, progress: Progress | None = None) -> tuple[RobustGrasp, dict[str, list[float]]]:
-    """Train Robust-Grasp (or Patch-Grasp) on `records`; returns the model and its loss curves."""
+def train(records: Sequence[EpisodeRecord], blob_root: Path, model_config: ModelConfig, config: TrainConfig, progress: Progress | None = None, *, cache_dir: Path | None = None) -> tuple[RobustGrasp, dict[str, list[float]]]:
+    """Train Robust-Grasp (or Patch-Grasp) on `records`; returns the model and its loss curves.
+
+    Images are decoded once into a crop cache under `cache_dir` (a temporary folder by default).
+    """
+    with tempfile.TemporaryDirectory(prefix="fleet-crops-", dir=cache_dir) as tmp:
+        if not model_config.robot_ids:
+            model_config.robot_ids = sorted({r.robot_id for r in records})
+        cache = CropCache(records, blob_root, model_config, Path(tmp), threads=max(1, config.workers * 2))
+        return train_on_cache(cache, config, progress)
+
+
+def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | None = None) -> tuple[RobustGrasp, dict[str, list[float]]]:
     torch.manual_seed(config.seed)
-    if not model_config.robot_ids:
-        model_config.robot_ids = sorted({r.robot_id for r in records})
+    rng = np.random.default_rng(config.seed)
+    model_config = cache.config
     model = RobustGrasp(model_config).to(config.device)
     curves: dict[str, list[float]] = {"stage1": [], "stage2": []}
     stage1 = config.stage1_epochs + (config.stage2_epochs if config.patch_only else 0)
-    data1 = GraspDataset(records, blob_root, model_config, rotate=config.rotate, seed=config.seed)
     opt = torch.optim.Adam(model.gpn.parameters(), lr=config.lr)
     bce = nn.BCEWithLogitsLoss()
-    loader = _loader(data1, config)
+    p, size = model_config.spacing, model_config.patch_size
     for epoch in range(stage1):
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
-        for batch in loader:
-            region = batch["region"].to(config.device)
-            p = model_config.spacing
-            patch = region[:, :, p : p + model_config.patch_size, p : p + model_config.patch_size]
+        for rows in _batches(len(cache), config.batch_size, rng):
+            batch = cache.batch(rows, rotate=config.rotate, rng=rng)
+            patch = batch["region"][:, :, p : p + size, p : p + size].to(config.device)
             logits = model.gpn(patch).gather(1, batch["bin"].to(config.device)[:, None]).squeeze(1)
             loss = bce(logits, batch["label"].to(config.device))
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += loss.item() * len(region)
-            n += len(region)
+            total += loss.item() * len(rows)
+            n += len(rows)
         curves["stage1"].append(total / max(n, 1))
         if progress:
             progress("stage 1 (GPN)" if not config.patch_only else "Patch-Grasp", epoch + 1, stage1, total / max(n, 1), n / (time.perf_counter() - t0))
     if config.patch_only:
         return model, curves
-    data2 = GraspDataset(records, blob_root, model_config, rotate=False, seed=config.seed + 1)
-    loader = _loader(data2, config)
     opt = torch.optim.Adam([
         {"params": model.gpn.parameters(), "lr": config.lr * config.stage2_gpn_lr_scale},
         {"params": [p for n, p in model.nmn.named_parameters() if not n.startswith("robot_skip")], "lr": config.lr * config.stage2_nmn_shared_lr_scale},
@@ -112,7 +120,8 @@ def train(records: Sequence[EpisodeRecord], blob_root: Path, model_config: Model
         opt.param_groups[0]["lr"] = 0.0 if warming_up else config.lr * config.stage2_gpn_lr_scale
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
-        for batch in loader:
+        for rows in _batches(len(cache), config.batch_size, rng):
+            batch = cache.batch(rows)
             loss = stage2_loss(model, batch, config.device, dropout=model_config.robot_dropout)
             opt.zero_grad()
             loss.backward()

@@ -11,7 +11,7 @@ import torch
 
 from learner.angles import angle_of_bin, bin_of_angle, rotated_bin
 from learner.config import ModelConfig
-from learner.data import GraspDataset, read_records, split
+from learner.data import CropCache, split
 from learner.errors import WeightsError
 from learner.evaluate import evaluate
 from learner.inference import GraspPolicy
@@ -58,7 +58,7 @@ def test_gradients_reach_both_networks_in_stage_2(tmp_path: Path) -> None:
     records = make_dataset(tmp_path, 16)
     config = ModelConfig(robot_ids=sorted(SHIFTS))
     model = RobustGrasp(config).train()
-    batch = next(iter(torch.utils.data.DataLoader(GraspDataset(records, tmp_path / "blobs", config), batch_size=16)))
+    batch = CropCache(records, tmp_path / "blobs", config, tmp_path / "cache").batch(np.arange(16))
     stage2_loss(model, batch, "cpu").backward()
     # The NMN's last layers start at zero (a fixed prior), so the first step's gradient reaches them.
     assert model.nmn.fc[-1].weight.grad.abs().sum() > 0 and model.nmn.robot_skip.weight.grad.abs().sum() > 0
@@ -92,9 +92,15 @@ def test_tampered_weight_file_is_refused(tmp_path: Path) -> None:
 
 def test_rotation_augmentation_shifts_the_angle_bin(tmp_path: Path) -> None:
     records = make_dataset(tmp_path, 4)
-    ds = GraspDataset(records, tmp_path / "blobs", ModelConfig(), rotate=True, seed=1)
-    seen = {int(ds[0]["bin"]) for _ in range(20)}
-    assert len(seen) > 3  # the bin moves with the rotation
+    cache = CropCache(records, tmp_path / "blobs", ModelConfig(), tmp_path / "cache")
+    rng = np.random.default_rng(1)
+    plain = cache.batch(np.array([0]))
+    turned = [cache.batch(np.array([0]), rotate=True, rng=rng) for _ in range(20)]
+    shifts = {(int(b["bin"][0]) - int(plain["bin"][0])) % 18 for b in turned}
+    assert len(shifts) > 3  # the bin moves with the rotation
+    # 9 bins up is the image turned a quarter clockwise on screen (angles run from +u towards +v).
+    quarter = next(b for b in turned if (int(b["bin"][0]) - int(plain["bin"][0])) % 18 == 9)
+    assert torch.allclose(quarter["region"][0], torch.rot90(plain["region"][0], k=-1, dims=(1, 2)), atol=0.02)
 
 
 def test_split_keeps_held_out_homes_unseen() -> None:
