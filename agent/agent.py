@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.link import AgentLink
+from agent.model_updates import ModelUpdater
 from agent.outbox import Outbox
 from agent.policy import GraspPolicy, RandomGraspPolicy
 from agent.robot import Observation, Robot
@@ -51,10 +52,18 @@ class AgentConfig:
     min_battery: float = 0.1
     # Pause between grasps (wall-clock seconds).
     grasp_interval_s: float = 0.0
+    # Share of grasps a learned policy picks among its top few instead of the best (exploration).
+    epsilon: float = 0.2
+    # In --collect mode, a robot that docked on low battery starts again at this charge.
+    resume_battery: float = 0.9
 
     @property
     def outbox_file(self) -> Path:
         return self.outbox_path or Path("agent-data") / self.robot_id / "outbox.db"
+
+    @property
+    def model_dir(self) -> Path:
+        return self.outbox_file.parent / "models"
 
 
 @dataclass
@@ -73,6 +82,9 @@ class Agent:
         self.keys = Keys(config.fleet_id)
         self.outbox = Outbox(config.outbox_file)
         self.link = AgentLink(config.robot_id, self.keys, config.connect, self._commands_put)
+        self.models = ModelUpdater(self.link, config.model_dir, self._policy_ready, epsilon=config.epsilon)
+        self._next_policy: GraspPolicy | None = None
+        self._policy_lock = threading.Lock()
         self.collected = 0
         self.acknowledged = 0
         self._commands: queue.Queue[Command] = queue.Queue(maxsize=100)
@@ -87,6 +99,7 @@ class Agent:
         self._threads = [
             threading.Thread(target=self._delivery_loop, name="fleet-agent-delivery", daemon=True),
             threading.Thread(target=self._heartbeat_loop, name="fleet-agent-heartbeat", daemon=True),
+            threading.Thread(target=self._catch_up_on_model, name="fleet-agent-catch-up", daemon=True),
         ]
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -98,7 +111,9 @@ class Agent:
         try:
             while not stop.is_set() and not self._done():
                 self._battery, self._docked, self._clock = self.robot.battery(), self.robot.docked, self.robot.now()
+                self._swap_policy()
                 self._handle_commands()
+                self._resume_after_charge()
                 if self._session is not None and self._may_collect():
                     self._collect_one()
                     if self.config.grasp_interval_s:
@@ -125,6 +140,28 @@ class Agent:
         self.link.close()
         log.info("agent %s stopped: %d collected, %d acknowledged, %d left in the outbox", self.config.robot_id, self.collected, self.acknowledged, len(self.outbox))
         self.outbox.close()
+
+    # -- models ------------------------------------------------------------------------------
+    def _policy_ready(self, policy: GraspPolicy) -> None:
+        with self._policy_lock:
+            self._next_policy = policy
+
+    def _swap_policy(self) -> None:
+        """Between grasps: take the newly loaded model, if there is one. No restart needed."""
+        with self._policy_lock:
+            policy, self._next_policy = self._next_policy, None
+        if policy is not None:
+            log.info("policy swapped: %s -> %s", self.policy.version or "random", policy.version)
+            self.policy = policy
+
+    def _catch_up_on_model(self) -> None:
+        """Once connected, ask which model is current and fetch it if ours differs."""
+        while not self.link.connected:
+            if self._stop.wait(0.1):
+                return
+        version = self.models.current_version()
+        if version is not None and version != self.policy.version:
+            self.models.request(version)
 
     # -- commands ----------------------------------------------------------------------------
     def _commands_put(self, command: Command) -> None:
@@ -155,12 +192,28 @@ class Agent:
             self._end_session("sent to charge")
             self.robot.dock()
             self._state = RobotState.CHARGING
+        elif command.kind is CommandKind.MODEL_AVAILABLE and command.model_version and command.model_version != self.policy.version:
+            self.models.request(command.model_version)
 
     def _end_session(self, why: str) -> None:
         if self._session is not None:
             log.info("session %s ends: %s", self._session.session_id, why)
         self._session = None
         self._state = RobotState.CHARGING if self.robot.docked else RobotState.IDLE
+
+    def _resume_after_charge(self) -> None:
+        """In --collect mode the agent is its own scheduler: back to work once charged."""
+        if self.config.collect and self._session is None and self._state is RobotState.CHARGING and not self._done_collecting():
+            if min(self._battery.base, self._battery.computer) >= self.config.resume_battery:
+                self.robot.undock()
+                self._session = _Session(None, self._remaining(), None)
+                self._state = RobotState.COLLECTING
+
+    def _done_collecting(self) -> bool:
+        return self.config.max_episodes is not None and self.collected >= self.config.max_episodes
+
+    def _remaining(self) -> int | None:
+        return None if self.config.max_episodes is None else self.config.max_episodes - self.collected
 
     # -- collection --------------------------------------------------------------------------
     def _may_collect(self) -> bool:

@@ -17,7 +17,7 @@ from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
 from learner.evaluate import Evaluation, evaluate
 from learner.train import Progress, TrainConfig, train
-from learner.weights import save
+from learner.weights import load, save
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,10 @@ def train_model(
     *,
     version: str | None = None,
     progress: Progress | None = None,
+    baseline: Path | None = None,
+    store_episodes: int | None = None,
 ) -> TrainedModel:
+    """Train, evaluate on `eval_records` (and the `baseline` model on the same ones), and save."""
     if not train_records:
         raise ValueError("no episodes to train on")
     version = version or new_version()
@@ -63,11 +66,16 @@ def train_model(
     if result is not None:
         metrics |= {"heldout_accuracy": result.accuracy, "heldout_n": float(result.n), "heldout_gpn_accuracy": result.gpn_accuracy}
         metrics |= {f"nmn_top1/{robot}": v for robot, v in result.nmn_top1.items()}
+        if baseline is not None:
+            base_model, base_manifest = load(baseline)
+            base = evaluate(base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp")
+            metrics |= {"baseline_heldout_accuracy": base.accuracy}
     dataset = {
         "episodes": len(train_records),
         "homes": sorted({r.home_id for r in train_records}),
         "robots": sorted({r.robot_id for r in train_records}),
         "success_rate": sum(r.success for r in train_records) / len(train_records),
+        "store_episodes": store_episodes if store_episodes is not None else len(train_records) + len(eval_records),
         "curves": curves,
     }
     kind = "patch-grasp" if train_config.patch_only else "robust-grasp"

@@ -52,6 +52,7 @@ def train(
     workers: Annotated[int, typer.Option(help="Data-loading processes.")] = 2,
     patch_only: Annotated[bool, typer.Option(help="Train the Patch-Grasp baseline instead.")] = False,
     version: Annotated[str | None, typer.Option(help="Model version (default: from the time).")] = None,
+    baseline: Annotated[Path | None, typer.Option(help="A model manifest to evaluate on the same held-out episodes, for the promotion gate.")] = None,
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """Train Robust-Grasp (or Patch-Grasp) and write a versioned model with its held-out metrics."""
@@ -72,11 +73,16 @@ def train(
                 tasks[stage] = bars.add_task(stage, total=epochs, info="")
             bars.update(tasks[stage], completed=epoch, info=f"loss {loss:.4f}  {rate:,.0f} samples/s")
 
-        trained = train_model(train_set, eval_set, blob_root, out, model_config, train_config, version=version, progress=progress)
+        trained = train_model(train_set, eval_set, blob_root, out, model_config, train_config, version=version, progress=progress, baseline=baseline, store_episodes=len(records))
     e = trained.evaluation
     console.print(f"model {trained.version}: {trained.manifest_path}")
     if e is not None:
         console.print(f"held-out accuracy {e.accuracy:.1%} on {e.n} episodes (GPN alone {e.gpn_accuracy:.1%})")
+    if baseline is not None:
+        import json
+
+        base = json.loads(trained.manifest_path.read_text())["metrics"].get("baseline_heldout_accuracy")
+        console.print(f"baseline {baseline.name} on the same held-out episodes: {base:.1%}")
 
 
 def eval_cmd(

@@ -9,14 +9,19 @@ from __future__ import annotations
 import enum
 import logging
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 
 from fleet.coordinator.ingest import IngestPipeline
+from fleet.coordinator.model_push import ModelServer
 from fleet.coordinator.presence import PresenceTracker
-from fleet.protocol import DEFAULT_FLEET_ID, Decoder, Keys
+from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.retraining import RetrainConfig, Retrainer
+from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
+from fleet.protocol import DEFAULT_FLEET_ID, Command, CommandKind, Decoder, Event, Keys, encode
 from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
@@ -40,6 +45,12 @@ class CoordinatorConfig:
     ingest_queue_max: int = 2048
     # Episodes committed per transaction at most (one WAL fsync each).
     ingest_batch_max: int = 128
+    # Plan collection sessions (None: agents collect on their own, with `fleet agent --collect`).
+    scheduler: SchedulerConfig | None = None
+    # Retrain and promote models (None: only by hand, with `fleet train` and `fleet models`).
+    retrain: RetrainConfig | None = None
+    # Seconds between rounds of scheduling, retraining checks and model pushes.
+    tick_s: float = 1.0
 
     @property
     def database_url(self) -> str:
@@ -75,6 +86,10 @@ class Coordinator:
         self.blobs = BlobStore(c.blob_dir)
         self.ingest = IngestPipeline(EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max)
         self.presence = PresenceTracker(self.sessions, self.keys, self.decoder)
+        self.registry = ModelRegistry(self.sessions)
+        self.models = ModelServer(self.sessions, self.keys, self.registry)
+        self.scheduler = Scheduler(self.sessions, c.scheduler) if c.scheduler else None
+        self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, on_event=self.publish_event) if c.retrain else None
         if c.connect:
             conf = zenoh_config("peer", connect=c.connect, listen=c.listen if c.listen != [DEFAULT_ENDPOINT] else [])
         else:
@@ -87,7 +102,11 @@ class Coordinator:
             s.declare_queryable(self.keys.all_robots("episodes"), self.ingest.offer),
             s.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
             s.liveliness().declare_subscriber(self.keys.all_robots("alive"), self.presence.on_liveliness, history=True),
+            s.declare_queryable(self.keys.all_models, self.models.on_query),
         ]
+        self._stop = threading.Event()
+        self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
+        self._control.start()
         self.state = State.OPEN
         log.info("coordinator up: fleet %s, %s, db %s", c.fleet_id, "joining " + ",".join(c.connect) if c.connect else "router on " + ",".join(c.listen), c.database_url)
         return self
@@ -96,6 +115,10 @@ class Coordinator:
         if self.state is not State.OPEN:
             self.state = State.CLOSED
             return
+        self._stop.set()
+        self._control.join(timeout=10)
+        if self.retrainer is not None:
+            self.retrainer.stop()
         for entity in self._declared:
             entity.undeclare()
         self.ingest.stop()
@@ -111,6 +134,30 @@ class Coordinator:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _control_loop(self) -> None:
+        """Scheduling, retraining and model pushes, one round every tick; never on the ingest path."""
+        while not self._stop.wait(self.config.tick_s):
+            try:
+                self.control_round()
+            except Exception:  # a failing round is logged and the next one tries again
+                log.exception("control round failed")
+
+    def control_round(self) -> None:
+        if self.scheduler is not None:
+            for action in self.scheduler.tick():
+                self.send(action.command)
+        if self.retrainer is not None:
+            self.retrainer.tick()
+        self.models.tick(self.session)
+
+    def send(self, command: Command) -> None:
+        self.session.put(self.keys.commands(command.robot_id), encode(command))
+        if command.kind in (CommandKind.START_SESSION, CommandKind.STOP_SESSION, CommandKind.CHARGE):
+            self.publish_event("session", {"robot": command.robot_id, "command": command.kind.value, "session": command.session_id, "home": command.home_id})
+
+    def publish_event(self, kind: str, data: dict) -> None:
+        self.session.put(self.keys.event(kind), encode(Event(kind=kind, time=time.time(), data=_plain(data))))
+
     def stats(self) -> dict[str, object]:
         s = self.ingest.stats
         return {
@@ -121,7 +168,14 @@ class Coordinator:
             "heartbeats": self.presence.heartbeats,
             "heartbeats_dropped": self.presence.dropped,
             "rejected": self.decoder.rejected.snapshot(),
+            "model_pushes": self.models.pushes,
+            "training": self.retrainer.running if self.retrainer else False,
         }
+
+
+def _plain(data: dict) -> dict:
+    """Event data as plain msgpack-able values."""
+    return {k: (v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v)) for k, v in data.items()}
 
 
 def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_every_s: float = 10.0) -> None:

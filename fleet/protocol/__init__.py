@@ -18,6 +18,7 @@ from fleet.protocol.messages import (
     Grasp,
     GroundTruth,
     Heartbeat,
+    ModelFile,
     ModelManifest,
     RobotState,
 )
@@ -36,6 +37,7 @@ __all__ = [
     "GroundTruth",
     "Heartbeat",
     "Keys",
+    "ModelFile",
     "ModelManifest",
     "ProtocolError",
     "RejectCounter",

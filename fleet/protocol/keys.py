@@ -6,6 +6,7 @@
 | robots/<id>/episodes     | agent -> coordinator   | a query carrying one episode; the reply is the ack |
 | robots/<id>/commands     | coordinator -> agent   | start/stop session, charge, new model  |
 | models/<version>         | coordinator queryable  | weight file and manifest               |
+| models/current           | coordinator queryable  | manifest of the promoted model         |
 | events/<kind>            | coordinator            | training, promotion, session changes   |
 """
 
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 from fleet.protocol.errors import ProtocolError
 
 DEFAULT_FLEET_ID = "default"
+CURRENT = "current"
 
 # Ids become key-expression chunks, so they may not hold '/', '*', '$', '?', '#' or spaces.
 _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -58,7 +60,14 @@ class Keys:
         return self.robot(robot_id, "commands")
 
     def model(self, version: str) -> str:
+        if version == CURRENT:
+            raise ProtocolError("bad_id", f"{CURRENT!r} is reserved for the current model")
         return f"{self.prefix}/models/{check_id(version, 'model version')}"
+
+    @property
+    def current_model(self) -> str:
+        """Queryable: the manifest of the promoted model (what an agent that was away asks first)."""
+        return f"{self.prefix}/models/{CURRENT}"
 
     def event(self, kind: str) -> str:
         return f"{self.prefix}/events/{check_id(kind, 'event kind')}"

@@ -215,6 +215,17 @@ class ModelManifest(Message):
     signature: str | None = None
 
 
+class ModelFile(Message):
+    """The reply to a `models/<version>` query: the manifest and the weight file's bytes."""
+
+    SCHEMA: ClassVar[str] = "fleet.model-file/1"
+    schema_: Literal["fleet.model-file/1"] = Field("fleet.model-file/1", alias="schema")
+    manifest: ModelManifest
+    # The learner's own manifest (JSON text) that sits beside the weight file.
+    learner_manifest: str
+    weights: bytes
+
+
 class Event(Message):
     """A fleet-level event for viewers: training started/finished, promotion, session change."""
 

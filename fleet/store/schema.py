@@ -20,6 +20,10 @@ class Home(Base):
     name: Mapped[str] = mapped_column(String(200), default="")
     created_at: Mapped[float] = mapped_column(Float)
     notes: Mapped[str] = mapped_column(String(2000), default="")
+    # When the owner allows collection: [[weekday 0-6 or null for every day, start hour, end hour], ...]
+    # in the home's time zone; null: always open.
+    hours: Mapped[list | None] = mapped_column(JSON, nullable=True)
+    timezone: Mapped[str] = mapped_column(String(64), default="UTC")
 
 
 class Robot(Base):
@@ -105,8 +109,10 @@ class Model(Base):
     manifest: Mapped[dict] = mapped_column(JSON)
     metrics: Mapped[dict] = mapped_column(JSON, default=dict)
     episodes_used: Mapped[int] = mapped_column(Integer, default=0)
-    status: Mapped[str] = mapped_column(String(32), default="candidate")  # candidate|promoted|rejected|retired
+    # candidate (trained, not yet judged) | promoted (the current one) | rejected | retired (was promoted)
+    status: Mapped[str] = mapped_column(String(32), default="candidate")
     promoted_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    note: Mapped[str] = mapped_column(String(500), default="")
 
 
 class Rejection(Base):

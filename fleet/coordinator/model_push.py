@@ -1,0 +1,88 @@
+"""Serving model weights to agents and telling them when a new one is promoted.
+
+`models/current` answers with the promoted model's manifest; `models/<version>` with the manifest
+and the weight file. Pushing is level-triggered: every few seconds, any online robot whose
+heartbeat reports another version is told (again) that the current model is available, so an
+agent that was offline or missed the message catches up when it returns.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import uuid
+from pathlib import Path
+
+import zenoh
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from fleet.coordinator.registry import ModelRegistry
+from fleet.protocol import Command, CommandKind, Keys, ModelFile, ModelManifest, encode
+from fleet.protocol.keys import CURRENT
+from fleet.store.schema import Model, Robot
+
+log = logging.getLogger("fleet.models")
+
+
+def wire_manifest(row: Model) -> ModelManifest:
+    m = row.manifest
+    dataset = {k: v for k, v in m.get("dataset", {}).items() if k != "curves"}
+    return ModelManifest(
+        version=row.version, sha256=row.sha256, size_bytes=int(m["size_bytes"]), created_at=float(m["created_at"]),
+        backbone=m["backbone"], config=m["config"], metrics={k: float(v) for k, v in row.metrics.items()}, dataset=dataset,
+    )
+
+
+class ModelServer:
+    def __init__(self, sessions: sessionmaker[Session], keys: Keys, registry: ModelRegistry, *, repush_s: float = 5.0) -> None:
+        self.sessions = sessions
+        self.keys = keys
+        self.registry = registry
+        self.repush_s = repush_s
+        self._last_push: dict[tuple[str, str], float] = {}
+        self.pushes = 0
+
+    def on_query(self, query: zenoh.Query) -> None:
+        version = str(query.key_expr).rsplit("/", 1)[-1]
+        try:
+            if version == CURRENT:
+                current = self.registry.current()
+                if current is None:
+                    query.reply_err(b"no model promoted yet")
+                else:
+                    query.reply(query.key_expr, encode(wire_manifest(current)))
+                return
+            with self.sessions() as db:
+                row = db.get(Model, version)
+            if row is None:
+                query.reply_err(f"no model {version}".encode())
+                return
+            path = Path(row.path)
+            weights = (path.parent / row.manifest["weights"]).read_bytes()
+            query.reply(query.key_expr, encode(ModelFile(manifest=wire_manifest(row), learner_manifest=path.read_text(), weights=weights)))
+        except Exception as exc:  # a broken file must not kill the queryable
+            log.exception("serving model %s failed", version)
+            query.reply_err(f"cannot serve model {version}: {exc}".encode())
+        finally:
+            query.drop()
+
+    def tick(self, session: zenoh.Session, now: float | None = None) -> None:
+        """Tell every online robot on another version that the current model is available."""
+        current = self.registry.current()
+        if current is None:
+            return
+        now = now or time.monotonic()
+        with self.sessions() as db:
+            robots = [(r.robot_id, r.model_version) for r in db.scalars(select(Robot).where(Robot.online.is_(True)))]
+        for robot_id, version in robots:
+            if version == current.version:
+                continue
+            key = (robot_id, current.version)
+            if now - self._last_push.get(key, -1e9) < self.repush_s:
+                continue
+            self._last_push[key] = now
+            command = Command(command_id=uuid.uuid4().hex, robot_id=robot_id, kind=CommandKind.MODEL_AVAILABLE, time=time.time(), model_version=current.version)
+            session.put(self.keys.commands(robot_id), encode(command))
+            self.pushes += 1
+            log.info("told %s that model %s is available (it runs %s)", robot_id, current.version, version or "no model")

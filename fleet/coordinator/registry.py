@@ -1,0 +1,108 @@
+"""The model registry: every trained model with its metrics; one of them promoted at a time.
+
+A candidate is promoted only if its held-out accuracy beats the current model's, measured on the
+same held-out episodes, by `margin`. `promote` and `rollback` are also what an operator runs
+(`fleet models promote|rollback`); the coordinator notices the change and pushes the weights.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from fleet.store.schema import Model
+
+GATE_METRIC = "heldout_accuracy"
+
+
+class RegistryError(LookupError):
+    pass
+
+
+@dataclass(frozen=True)
+class Verdict:
+    promoted: bool
+    reason: str
+
+
+class ModelRegistry:
+    def __init__(self, sessions: sessionmaker[Session]) -> None:
+        self.sessions = sessions
+
+    def register(self, manifest_path: Path) -> Model:
+        """Record a trained model (from the learner's manifest) as a candidate."""
+        manifest = json.loads(Path(manifest_path).read_text())
+        with self.sessions.begin() as db:
+            row = Model(
+                version=manifest["version"], created_at=manifest["created_at"], sha256=manifest["sha256"], path=str(Path(manifest_path).resolve()),
+                manifest=manifest, metrics=manifest.get("metrics", {}), episodes_used=int(manifest.get("dataset", {}).get("episodes", 0)), status="candidate",
+            )
+            db.merge(row)
+        return row
+
+    def current(self) -> Model | None:
+        with self.sessions() as db:
+            return db.scalars(select(Model).where(Model.status == "promoted")).first()
+
+    def get(self, version: str) -> Model:
+        with self.sessions() as db:
+            row = db.get(Model, version)
+        if row is None:
+            raise RegistryError(f"no model {version!r}")
+        return row
+
+    def list(self) -> list[Model]:
+        with self.sessions() as db:
+            return list(db.scalars(select(Model).order_by(Model.created_at)))
+
+    def judge(self, version: str, margin: float) -> Verdict:
+        """Promote the candidate if it beats the current model by `margin`; reject it otherwise."""
+        candidate = self.get(version)
+        mine = candidate.metrics.get(GATE_METRIC)
+        theirs = candidate.metrics.get(f"baseline_{GATE_METRIC}")
+        current = self.current()
+        if current is None:
+            self.promote(version, note="first model")
+            return Verdict(True, "first model")
+        if mine is None or theirs is None:
+            self._set_status(version, "rejected", "no held-out comparison with the current model")
+            return Verdict(False, "no held-out comparison")
+        if mine >= theirs + margin:
+            note = f"{GATE_METRIC} {mine:.3f} vs {theirs:.3f} of {current.version}"
+            self.promote(version, note=note)
+            return Verdict(True, note)
+        note = f"{GATE_METRIC} {mine:.3f} does not beat {theirs:.3f} of {current.version} by {margin}"
+        self._set_status(version, "rejected", note)
+        return Verdict(False, note)
+
+    def promote(self, version: str, note: str = "by command") -> None:
+        with self.sessions.begin() as db:
+            row = db.get(Model, version)
+            if row is None:
+                raise RegistryError(f"no model {version!r}")
+            for old in db.scalars(select(Model).where(Model.status == "promoted")):
+                old.status = "retired"
+            row.status = "promoted"
+            row.promoted_at = time.time()
+            row.note = note
+
+    def rollback(self, version: str | None = None) -> str:
+        """Promote `version`, or the model promoted before the current one; returns the version."""
+        if version is None:
+            earlier = [m for m in self.list() if m.status == "retired" and m.promoted_at is not None]
+            if not earlier:
+                raise RegistryError("no earlier promoted model to roll back to")
+            version = max(earlier, key=lambda m: m.promoted_at).version
+        self.promote(version, note="rollback")
+        return version
+
+    def _set_status(self, version: str, status: str, note: str) -> None:
+        with self.sessions.begin() as db:
+            row = db.get(Model, version)
+            row.status = status
+            row.note = note[:500]

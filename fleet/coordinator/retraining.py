@@ -1,0 +1,129 @@
+"""Retraining on a schedule and on data, one training at a time, outside the ingest path.
+
+A training is a separate process (`fleet train ... --baseline <current model>`), so ingest keeps
+acknowledging episodes while a model trains. When it finishes, the new model is registered with
+its held-out metrics and the current model's on the same held-out episodes, and judged by the
+registry's gate.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from fleet.coordinator.registry import ModelRegistry, Verdict
+from fleet.store.schema import Episode
+from fleet.training import new_version
+
+log = logging.getLogger("fleet.retraining")
+
+
+@dataclass(kw_only=True)
+class RetrainConfig:
+    # Retrain every this many seconds (wall clock), if there is new data; None: not on a schedule.
+    every_s: float | None = None
+    # Retrain once this many episodes arrived since the last training started; None: not on data.
+    after_episodes: int | None = 500
+    # No training before the store holds this many episodes.
+    min_episodes: int = 200
+    # A new model must beat the current one's held-out accuracy by this much to be promoted.
+    margin: float = 0.0
+    # Extra arguments for `fleet train` (epochs, backbone, held-out homes...).
+    train_args: list[str] = field(default_factory=lambda: ["--stage1-epochs", "5", "--stage2-epochs", "25"])
+
+
+class Retrainer:
+    def __init__(self, sessions: sessionmaker[Session], registry: ModelRegistry, data_dir: Path, db_url: str, config: RetrainConfig, *, on_event: Callable[[str, dict], None] = lambda kind, data: None) -> None:
+        self.sessions = sessions
+        self.registry = registry
+        self.data_dir = Path(data_dir)
+        self.db_url = db_url
+        self.config = config
+        self.on_event = on_event
+        self._proc: subprocess.Popen | None = None
+        self._version: str | None = None
+        self._started_at = 0.0
+        self._last_start_count = self._episodes_at_last_training()
+        self._last_start_time = time.time()
+        self.verdicts: list[tuple[str, Verdict]] = []
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None
+
+    def tick(self) -> None:
+        if self._proc is not None:
+            if self._proc.poll() is not None:
+                self._finish()
+            return
+        total = self._episode_count()
+        if total < self.config.min_episodes:
+            return
+        new = total - self._last_start_count
+        c = self.config
+        due_on_data = c.after_episodes is not None and new >= c.after_episodes
+        due_on_time = c.every_s is not None and new > 0 and time.time() - self._last_start_time >= c.every_s
+        if due_on_data or due_on_time:
+            self.start(reason="data" if due_on_data else "schedule", total=total)
+
+    def start(self, reason: str = "command", total: int | None = None) -> str:
+        """Start a training now (if none runs); returns its model version."""
+        if self._proc is not None:
+            return self._version
+        self._version = new_version()
+        self._last_start_count = total if total is not None else self._episode_count()
+        self._last_start_time = self._started_at = time.time()
+        models = self.data_dir / "models"
+        models.mkdir(parents=True, exist_ok=True)
+        args = [sys.executable, "-m", "fleet", "train", "--db", self.db_url, "--data-dir", str(self.data_dir), "--out", str(models), "--version", self._version, *self.config.train_args]
+        current = self.registry.current()
+        if current is not None:
+            args += ["--baseline", current.path]
+        log_file = open(models / f"{self._version}.log", "wb")
+        self._proc = subprocess.Popen(args, stdout=log_file, stderr=subprocess.STDOUT)
+        log_file.close()
+        log.info("training %s started (%s; %d episodes in the store)", self._version, reason, self._last_start_count)
+        self.on_event("training_started", {"version": self._version, "reason": reason, "episodes": self._last_start_count})
+        return self._version
+
+    def _finish(self) -> None:
+        proc, version = self._proc, self._version
+        self._proc = None
+        manifest = self.data_dir / "models" / f"{version}.json"
+        took = time.time() - self._started_at
+        if proc.returncode != 0 or not manifest.exists():
+            log.error("training %s failed (exit %s); see %s", version, proc.returncode, manifest.with_suffix(".log"))
+            self.on_event("training_failed", {"version": version, "exit": proc.returncode})
+            return
+        self.registry.register(manifest)
+        verdict = self.registry.judge(version, self.config.margin)
+        self.verdicts.append((version, verdict))
+        metrics = json.loads(manifest.read_text()).get("metrics", {})
+        log.info("training %s finished in %.0fs: %s; %s", version, took, {k: round(v, 3) for k, v in metrics.items() if "/" not in k}, "promoted" if verdict.promoted else "not promoted: " + verdict.reason)
+        self.on_event("training_finished", {"version": version, "seconds": took, "metrics": metrics})
+        self.on_event("model_promoted" if verdict.promoted else "model_rejected", {"version": version, "reason": verdict.reason})
+
+    def stop(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.terminate()
+            self._proc.wait(timeout=30)
+        self._proc = None
+
+    def _episode_count(self) -> int:
+        with self.sessions() as db:
+            return db.scalar(select(func.count()).select_from(Episode))
+
+    def _episodes_at_last_training(self) -> int:
+        models = self.registry.list()
+        if not models:
+            return 0
+        return max(int(m.manifest.get("dataset", {}).get("store_episodes", 0)) for m in models)
