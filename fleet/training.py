@@ -64,12 +64,12 @@ def train_model(
     result = evaluate(model, eval_records, blob_root, patch_only=train_config.patch_only) if eval_records else None
     metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
     if result is not None:
-        metrics |= {"heldout_accuracy": result.accuracy, "heldout_n": float(result.n), "heldout_gpn_accuracy": result.gpn_accuracy}
+        metrics |= {"heldout_accuracy": result.accuracy, "heldout_logloss": result.logloss, "heldout_n": float(result.n), "heldout_gpn_accuracy": result.gpn_accuracy}
         metrics |= {f"nmn_top1/{robot}": v for robot, v in result.nmn_top1.items()}
         if baseline is not None:
             base_model, base_manifest = load(baseline)
             base = evaluate(base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp")
-            metrics |= {"baseline_heldout_accuracy": base.accuracy}
+            metrics |= {"baseline_heldout_accuracy": base.accuracy, "baseline_heldout_logloss": base.logloss}
     dataset = {
         "episodes": len(train_records),
         "homes": sorted({r.home_id for r in train_records}),

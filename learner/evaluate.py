@@ -25,6 +25,7 @@ class Evaluation:
     accuracy: float  # of the model's own prediction: marginal for Robust-Grasp, GPN for Patch-Grasp
     gpn_accuracy: float  # the GPN alone on the noisy patch
     positive_rate: float
+    logloss: float = float("nan")  # mean binary cross-entropy of the model's prediction: lower is better
     nmn_top1: dict[str, float] = field(default_factory=dict)  # per robot, where ground truth exists
     nmn_top1_n: dict[str, int] = field(default_factory=dict)
     predicted_shift_px: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -42,6 +43,7 @@ def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = Fa
     c = model.config
     records = data.records
     correct = gpn_correct = positives = n = 0
+    nll = 0.0
     top1: dict[str, list[bool]] = defaultdict(list)
     pred_shift: dict[str, list[np.ndarray]] = defaultdict(list)
     offsets = torch.tensor(candidate_offsets(c.spacing), dtype=torch.float32)
@@ -53,6 +55,7 @@ def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = Fa
         noise = model.nmn(batch["scene"], robot_onehot(batch["robot"], len(c.robot_ids)), batch["uv"]).exp()
         p = gpn_p if patch_only else marginalize(patch_probs, noise, bins)
         correct += int(((p >= 0.5).float() == labels).sum())
+        nll += float(torch.nn.functional.binary_cross_entropy(p.clamp(1e-6, 1 - 1e-6), labels, reduction="sum"))
         gpn_correct += int(((gpn_p >= 0.5).float() == labels).sum())
         positives += int(labels.sum())
         n += len(labels)
@@ -62,7 +65,7 @@ def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = Fa
             if rec.true_patch is not None:
                 top1[rec.robot_id].append(int(noise[row].argmax()) == rec.true_patch)
                 pred_shift[rec.robot_id].append(shifts[row].numpy())
-    result = Evaluation(n=n, accuracy=correct / max(n, 1), gpn_accuracy=gpn_correct / max(n, 1), positive_rate=positives / max(n, 1))
+    result = Evaluation(n=n, accuracy=correct / max(n, 1), gpn_accuracy=gpn_correct / max(n, 1), positive_rate=positives / max(n, 1), logloss=nll / max(n, 1))
     for robot, hits in top1.items():
         result.nmn_top1[robot] = float(np.mean(hits))
         result.nmn_top1_n[robot] = len(hits)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import Annotated
 
@@ -15,16 +16,35 @@ app = typer.Typer(help="Run the coordinator.", no_args_is_help=True)
 
 @app.command("up")
 def up(
-    data_dir: Annotated[Path, typer.Option(help="Folder for the SQLite file and the blob store.")] = Path("fleet-data"),
+    data_dir: Annotated[Path, typer.Option(help="Folder for the SQLite file, the blob store and the models.")] = Path("fleet-data"),
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")] = None,
     listen: Annotated[list[str] | None, typer.Option(help="Endpoint for the embedded router to listen on (repeatable).")] = None,
     connect: Annotated[list[str] | None, typer.Option(help="Join existing Zenoh routers instead of embedding one (repeatable).")] = None,
     fleet_id: Annotated[str, typer.Option(help="Fleet id: all keys live under fleet/<fleet-id>/.")] = "default",
+    schedule: Annotated[bool, typer.Option(help="Plan collection sessions (otherwise agents collect only with --collect).")] = False,
+    session_s: Annotated[float, typer.Option(help="Length of a session, in fleet-clock seconds.")] = 1800.0,
+    target_grasps: Annotated[int, typer.Option(help="Grasps per session (more in homes with less data).")] = 60,
+    max_active: Annotated[int, typer.Option(help="Sessions running at once at most.")] = 100,
+    min_battery: Annotated[float, typer.Option(help="No battery may be planned to fall below this share.")] = 0.2,
+    retrain_after: Annotated[int | None, typer.Option(help="Retrain when this many new episodes arrived (0: never on data).")] = 500,
+    retrain_every: Annotated[float | None, typer.Option(help="Also retrain every this many seconds when there is new data.")] = None,
+    retrain_min: Annotated[int, typer.Option(help="No training before the store holds this many episodes.")] = 200,
+    margin: Annotated[float, typer.Option(help="Held-out accuracy a new model must gain over the current one to be promoted.")] = 0.0,
+    train_args: Annotated[str, typer.Option(help="Extra arguments for each `fleet train` run.")] = "--stage1-epochs 5 --stage2-epochs 25",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
-    """Start the coordinator: router, ingest, presence; runs until SIGINT or SIGTERM."""
+    """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT or SIGTERM."""
+    from fleet.coordinator.retraining import RetrainConfig
+    from fleet.coordinator.scheduler import SchedulerConfig
     from fleet.coordinator.service import CoordinatorConfig, run_coordinator
 
     setup_logging(verbose)
-    config = CoordinatorConfig(data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [])
+    retrain = None
+    if retrain_after or retrain_every:
+        retrain = RetrainConfig(every_s=retrain_every, after_episodes=retrain_after or None, min_episodes=retrain_min, margin=margin, train_args=shlex.split(train_args))
+    config = CoordinatorConfig(
+        data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
+        scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
+        retrain=retrain,
+    )
     run_coordinator(config, stop_on_signals())

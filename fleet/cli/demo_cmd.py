@@ -6,21 +6,27 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Console
 
 
 def demo(
-    robots: Annotated[int, typer.Option(help="Simulated robots.")] = 4,
-    homes: Annotated[int, typer.Option(help="Homes they collect in.")] = 3,
-    episodes: Annotated[int, typer.Option(help="Grasps per robot.")] = 40,
+    robots: Annotated[int, typer.Option(help="Simulated robots in the training homes.")] = 4,
+    homes: Annotated[int, typer.Option(help="Training homes they collect in.")] = 3,
+    trainings: Annotated[int, typer.Option(help="Models to train before the demo ends.")] = 3,
+    retrain_after: Annotated[int, typer.Option(help="Retrain after this many new episodes.")] = 500,
+    episodes_per_model: Annotated[int, typer.Option(help="Grasps per robot with the last promoted model.")] = 60,
+    train_args: Annotated[str, typer.Option(help="Arguments for each `fleet train` run.")] = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-home home-eval",
+    max_minutes: Annotated[float, typer.Option(help="Stop after this many minutes whatever happened.")] = 14.0,
     seed: Annotated[int, typer.Option(help="Seed of the fleet.")] = 0,
     data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = Path("fleet-data/demo"),
 ) -> None:
-    """Start the coordinator and a simulated fleet, collect, and show the fleet's status."""
-    import shutil
+    """Run the closed loop: collect, retrain, promote, push, and show live success per model."""
+    from fleet.cli.common import setup_logging
+    from fleet.demo import DemoConfig, render, run_demo
 
-    from fleet.cli.sim_cmd import up
-    from fleet.cli.status_cmd import status
-
-    shutil.rmtree(data_dir, ignore_errors=True)
-    up(robots=robots, homes=homes, seed=seed, config=None, episodes=episodes, connect=None, listen="tcp/127.0.0.1:7447", data_dir=data_dir, run_dir=data_dir / "run", clock_speed=60.0, image_size=128)
-    status(data_dir=data_dir, db=None)
+    setup_logging(False)
+    console = Console()
+    config = DemoConfig(robots=robots, homes=homes, trainings=trainings, retrain_after=retrain_after, episodes_per_model=episodes_per_model, train_args=train_args, max_minutes=max_minutes, seed=seed, data_dir=data_dir)
+    snap = run_demo(config, console)
+    console.print(render(snap, [f"r{i + 1}" for i in range(robots)] + ["r-eval"], 0))
+    console.print(f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and `fleet models list --data-dir {data_dir}` show more")

@@ -1,7 +1,9 @@
 """The model registry: every trained model with its metrics; one of them promoted at a time.
 
-A candidate is promoted only if its held-out accuracy beats the current model's, measured on the
-same held-out episodes, by `margin`. `promote` and `rollback` are also what an operator runs
+A candidate is promoted only if it beats the current model on the same held-out episodes by
+`margin`: its held-out log-loss must be lower by at least that much. (Log-loss rather than
+accuracy: with success rates of 20-40%, models that differ in how well they rank grasps often tie
+on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback` are also what an operator runs
 (`fleet models promote|rollback`); the coordinator notices the change and pushes the weights.
 """
 
@@ -17,7 +19,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store.schema import Model
 
-GATE_METRIC = "heldout_accuracy"
+GATE_METRIC = "heldout_logloss"  # lower is better
 
 
 class RegistryError(LookupError):
@@ -72,11 +74,11 @@ class ModelRegistry:
         if mine is None or theirs is None:
             self._set_status(version, "rejected", "no held-out comparison with the current model")
             return Verdict(False, "no held-out comparison")
-        if mine >= theirs + margin:
+        if mine < theirs - margin:
             note = f"{GATE_METRIC} {mine:.3f} vs {theirs:.3f} of {current.version}"
             self.promote(version, note=note)
             return Verdict(True, note)
-        note = f"{GATE_METRIC} {mine:.3f} does not beat {theirs:.3f} of {current.version} by {margin}"
+        note = f"{GATE_METRIC} {mine:.3f} is not below {theirs:.3f} of {current.version} by {margin}"
         self._set_status(version, "rejected", note)
         return Verdict(False, note)
 

@@ -98,8 +98,10 @@ class Scheduler:
                 kind = CommandKind.CHARGE if reason == "battery low" else CommandKind.STOP_SESSION
                 actions.append(self._command(s.robot_id, kind, s, robot))
                 log.info("session %s of %s in %s ended: %s", s.session_id, s.robot_id, s.home_id, reason)
-            busy = {s.robot_id for s in active if s.status == "active"}
-            slots = c.max_active - len(busy)
+            running = {s.robot_id for s in active if s.status == "active"}
+            slots = c.max_active - len(running)
+            # A robot whose session just ended waits for the next round (it has a command to act on).
+            busy = {s.robot_id for s in active}
             candidates = [r for r in robots.values() if r.robot_id not in busy and r.online and r.home_id in homes and r.last_heartbeat is not None]
             # The homes with the least data first: diversity is what reduces the dataset's bias.
             candidates.sort(key=lambda r: (per_home.get(r.home_id, 0), r.robot_id))

@@ -1,0 +1,65 @@
+"""`fleet models list|promote|rollback`: the model registry in the coordinator's store.
+
+A running coordinator notices a promotion or rollback within a few seconds and pushes the
+weights to the agents.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(help="List, promote and roll back models.", no_args_is_help=True)
+DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
+Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")]
+
+
+def _registry(data_dir: Path, db: str | None):  # noqa: ANN202
+    from fleet.coordinator.registry import ModelRegistry
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+
+    return ModelRegistry(session_factory(open_engine(db or sqlite_url(data_dir / "fleet.db"))))
+
+
+@app.command("list")
+def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+    """Every model: version, status, episodes used, held-out accuracy, note."""
+    table = Table(title="Models")
+    for col in ("version", "status", "created", "episodes used", "held-out accuracy", "held-out log-loss", "current's log-loss then", "note"):
+        table.add_column(col)
+    for m in _registry(data_dir, db).list():
+        acc, loss, base = (m.metrics.get(k) for k in ("heldout_accuracy", "heldout_logloss", "baseline_heldout_logloss"))
+        table.add_row(
+            m.version, m.status, dt.datetime.fromtimestamp(m.created_at).strftime("%Y-%m-%d %H:%M:%S"), str(m.episodes_used),
+            "-" if acc is None else f"{acc:.1%}", "-" if loss is None else f"{loss:.4f}", "-" if base is None else f"{base:.4f}", m.note,
+        )
+    Console().print(table)
+
+
+@app.command("promote")
+def promote(version: Annotated[str, typer.Argument(help="The model to make current.")], data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+    """Make VERSION the current model, whatever its metrics."""
+    from fleet.coordinator.registry import RegistryError
+
+    try:
+        _registry(data_dir, db).promote(version, note="promoted by command")
+    except RegistryError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    typer.echo(f"{version} is now the current model")
+
+
+@app.command("rollback")
+def rollback(version: Annotated[str | None, typer.Argument(help="The model to go back to (default: the one before the current).")] = None, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+    """Go back to an earlier model."""
+    from fleet.coordinator.registry import RegistryError
+
+    try:
+        back = _registry(data_dir, db).rollback(version)
+    except RegistryError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    typer.echo(f"rolled back to {back}")

@@ -1,0 +1,137 @@
+"""The demo: a simulated fleet that collects, retrains, promotes, pushes, and gets better.
+
+What `fleet demo` (and `make demo`) runs on the embedded defaults: a coordinator with scheduling
+and retraining on, four robots with different biases in three homes, and one more robot in a
+home that is held out of training (its episodes are only ever evaluation data). It runs until
+`trainings` models have been trained and the last promoted one has been used for
+`episodes_per_model` grasps per robot, then prints what happened.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sqlite3
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+
+from fleet.supervisor import LocalFleet
+
+
+@dataclass(kw_only=True)
+class DemoConfig:
+    robots: int = 4
+    homes: int = 3
+    seed: int = 0
+    data_dir: Path = Path("fleet-data/demo")
+    endpoint: str = "tcp/127.0.0.1:7447"
+    # Trainings to run (each on all data so far).
+    trainings: int = 3
+    # Retrain after this many new episodes.
+    retrain_after: int = 500
+    # Grasps per robot with the last promoted model before the demo ends.
+    episodes_per_model: int = 60
+    train_args: str = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-home home-eval"
+    clock_speed: float = 60.0
+    # Wall-clock limit of the whole demo.
+    max_minutes: float = 14.0
+
+
+@dataclass
+class Snapshot:
+    per_robot_model: dict[tuple[str, str], tuple[int, int]]  # (robot, model or "random") -> (episodes, successes)
+    models: list[tuple[str, str, int, float | None, float | None, str]]  # version, status, episodes used, accuracy, log-loss, note
+    total: int
+
+
+def snapshot(db: Path) -> Snapshot:
+    if not db.exists():
+        return Snapshot({}, [], 0)
+    with sqlite3.connect(db, timeout=10) as con:
+        try:
+            rows = con.execute("SELECT robot_id, COALESCE(model_version, 'random'), COUNT(*), SUM(success) FROM episodes GROUP BY 1, 2").fetchall()
+            models = con.execute("SELECT version, status, episodes_used, json_extract(metrics, '$.heldout_accuracy'), json_extract(metrics, '$.heldout_logloss'), note FROM models ORDER BY created_at").fetchall()
+        except sqlite3.OperationalError:
+            return Snapshot({}, [], 0)
+    per = {(r, m): (n, s or 0) for r, m, n, s in rows}
+    return Snapshot(per, models, sum(n for n, _ in per.values()))
+
+
+def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
+    versions = ["random"] + [m[0] for m in snap.models if any(k[1] == m[0] for k in snap.per_robot_model)]
+    live = Table(title=f"Live grasp success per robot and model ({snap.total} episodes, {elapsed / 60:.1f} min)")
+    live.add_column("robot")
+    for v in versions:
+        live.add_column(v)
+    for r in robots:
+        cells = []
+        for v in versions:
+            n, s = snap.per_robot_model.get((r, v), (0, 0))
+            cells.append(f"{s / n:.0%} of {n}" if n else "-")
+        live.add_row(r, *cells)
+    totals = []
+    for v in versions:
+        n = sum(snap.per_robot_model.get((r, v), (0, 0))[0] for r in robots if r != "r-eval")
+        s = sum(snap.per_robot_model.get((r, v), (0, 0))[1] for r in robots if r != "r-eval")
+        totals.append(f"{s / n:.0%} of {n}" if n else "-")
+    live.add_row("training robots", *totals)
+    models = Table(title="Models")
+    for col in ("version", "status", "episodes used", "held-out accuracy (home-eval)", "held-out log-loss", "note"):
+        models.add_column(col)
+    for version, status, used, acc, loss, note in snap.models:
+        models.add_row(version, status, str(used), "-" if acc is None else f"{acc:.1%}", "-" if loss is None else f"{loss:.4f}", note)
+    return Group(models, live)
+
+
+def run_demo(config: DemoConfig, console: Console | None = None) -> Snapshot:
+    from sim_fleet.config import HomeConfig, RobotConfig, make_fleet
+
+    console = console or Console()
+    shutil.rmtree(config.data_dir, ignore_errors=True)
+    fleet = make_fleet(config.robots, config.homes, config.seed, clock_speed=config.clock_speed)
+    fleet_robots = list(fleet.robots) + [RobotConfig("r-eval", "home-eval")]
+    homes = {h.id: h for h in fleet.homes} | {"home-eval": HomeConfig("home-eval", novel_objects=True)}
+    db = config.data_dir / "fleet.db"
+    start = time.time()
+    with LocalFleet(config.data_dir / "run", config.endpoint) as local:
+        local.start_coordinator(config.data_dir, [
+            "--schedule", "--target-grasps", "40", "--retrain-after", str(config.retrain_after), "--retrain-min", str(config.retrain_after),
+            "--train-args", config.train_args,
+        ])
+        for robot in fleet_robots:
+            home = homes[robot.home]
+            options = {
+                "home": {"id": home.id, "kind": home.kind, "novel_objects": home.novel_objects},
+                "bias": {"offset_m": list(robot.bias.offset_m), "scale": robot.bias.scale, "rotation_deg": robot.bias.rotation_deg, "jitter_m": robot.bias.jitter_m},
+                "seed": config.seed, "clock_speed": config.clock_speed, "clock_start": start,
+            }
+            local.start_agent(robot.id, "sim", options)
+        names = [r.id for r in fleet_robots]
+        with Live(render(snapshot(db), names, 0), console=console, refresh_per_second=0.5) as live:
+            while True:
+                time.sleep(2.0)
+                snap = snapshot(db)
+                live.update(render(snap, names, time.time() - start))
+                if local.exited():
+                    raise RuntimeError(f"fleet processes exited early: {local.exited()}; logs in {config.data_dir / 'run'}")
+                if _done(snap, config, names) or time.time() - start > 60 * config.max_minutes:
+                    break
+    return snapshot(db)
+
+
+def _done(snap: Snapshot, config: DemoConfig, robots: list[str]) -> bool:
+    if len(snap.models) < config.trainings:
+        return False
+    promoted = [m[0] for m in snap.models if m[1] == "promoted"]
+    if not promoted:
+        return False
+    counts = defaultdict(int)
+    for (robot, version), (n, _) in snap.per_robot_model.items():
+        if version == promoted[-1]:
+            counts[robot] += n
+    return all(counts[r] >= config.episodes_per_model for r in robots if r != "r-eval")

@@ -1,0 +1,91 @@
+"""The registry's gate, and weight push: every online agent swaps in the promoted model; one that
+was offline catches up when it returns. Real Zenoh on loopback, real SQLite, real safetensors."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select
+
+from agent.agent import Agent, AgentConfig
+from conftest import wait_for
+from fleet.coordinator.registry import ModelRegistry, RegistryError
+from fleet.coordinator.service import Coordinator, CoordinatorConfig
+from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.schema import Robot
+from learner.config import ModelConfig
+from learner.networks import RobustGrasp
+from learner.weights import save
+from scripted_robot import ScriptedRobot
+
+
+def _model(folder: Path, version: str, logloss: float, baseline: float | None = None) -> Path:
+    metrics = {"heldout_accuracy": 0.7, "heldout_logloss": logloss}
+    if baseline is not None:
+        metrics["baseline_heldout_logloss"] = baseline
+    return save(RobustGrasp(ModelConfig(robot_ids=["r1"])), folder, version, metrics=metrics)
+
+
+def test_a_worse_model_is_not_promoted_and_rollback_restores(tmp_path: Path) -> None:
+    registry = ModelRegistry(session_factory(open_engine(sqlite_url(tmp_path / "fleet.db"))))
+    registry.register(_model(tmp_path, "v1", 0.50))
+    assert registry.judge("v1", margin=0.01).promoted
+    registry.register(_model(tmp_path, "v2", 0.52, baseline=0.50))
+    verdict = registry.judge("v2", margin=0.01)
+    assert not verdict.promoted and registry.current().version == "v1"
+    assert registry.get("v2").status == "rejected"
+    registry.register(_model(tmp_path, "v3", 0.45, baseline=0.50))
+    assert registry.judge("v3", margin=0.01).promoted and registry.current().version == "v3"
+    # Better, but not by the margin.
+    registry.register(_model(tmp_path, "v4", 0.445, baseline=0.45))
+    assert not registry.judge("v4", margin=0.01).promoted
+    assert registry.rollback() == "v1" and registry.current().version == "v1"
+    with pytest.raises(RegistryError):
+        registry.promote("nope")
+
+
+def _agent(tmp_path: Path, endpoint: str, robot_id: str) -> Agent:
+    config = AgentConfig(robot_id=robot_id, connect=[endpoint], outbox_path=tmp_path / robot_id / "outbox.db", heartbeat_s=0.2)
+    return Agent(config, ScriptedRobot(robot_id))
+
+
+def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(tmp_path: Path, endpoint: str) -> None:
+    stop = threading.Event()
+    threads: list[threading.Thread] = []
+
+    def start(agent: Agent) -> None:
+        t = threading.Thread(target=agent.run, args=(stop,))
+        t.start()
+        threads.append(t)
+
+    try:
+        with Coordinator(CoordinatorConfig(data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)) as c:
+            online = [_agent(tmp_path, endpoint, f"r{i}") for i in range(2)]
+            for a in online:
+                start(a)
+
+            def versions() -> dict[str, str | None]:
+                with c.sessions() as db:
+                    return {r.robot_id: r.model_version for r in db.scalars(select(Robot))}
+
+            wait_for(lambda: len(versions()) == 2, 20, "both agents' heartbeats")
+            c.registry.register(_model(tmp_path / "models", "v1", 0.5))
+            c.registry.promote("v1")
+            wait_for(lambda: versions() == {"r0": "v1", "r1": "v1"}, 60, "both agents on v1")
+            assert all(a.policy.version == "v1" for a in online)
+            # Promoted while r2 was away: it asks for the current model when it connects.
+            late = _agent(tmp_path, endpoint, "r2")
+            start(late)
+            wait_for(lambda: versions().get("r2") == "v1", 60, "the late agent on v1")
+            # A rollback by command reaches them too.
+            c.registry.register(_model(tmp_path / "models", "v2", 0.4))
+            c.registry.promote("v2")
+            wait_for(lambda: set(versions().values()) == {"v2"}, 60, "all agents on v2")
+            c.registry.rollback()
+            wait_for(lambda: set(versions().values()) == {"v1"}, 60, "all agents back on v1")
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=30)
