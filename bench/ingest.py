@@ -102,12 +102,15 @@ def agent_sessions(endpoint: str, n: int) -> Iterator[list[zenoh.Session]]:
 
 
 def wait_ready(endpoint: str, timeout: float = 30.0) -> None:
+    """Until the server answers (the coordinator's status queryable, or the echo server)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
             with zenoh.open(zenoh_config("client", connect=[endpoint], connect_timeout_ms=500)) as s:
-                if next(iter(s.get(KEYS.episodes("probe"), payload=b"probe", timeout=2.0)), None) is not None:
-                    return
+                for key in (KEYS.coordinator_status, KEYS.episodes("probe")):
+                    reply = next(iter(s.get(key, payload=b"probe", timeout=2.0)), None)
+                    if reply is not None and reply.ok is not None:
+                        return
         except zenoh.ZError:
             pass
         time.sleep(0.2)

@@ -53,7 +53,8 @@ class LocalFleet:
                 raise RuntimeError(f"the coordinator exited with {proc.returncode}; see {self.run_dir / 'coordinator.log'}")
             try:
                 with zenoh.open(zenoh_config("client", connect=[self.endpoint], connect_timeout_ms=500)) as s:
-                    if next(iter(s.get(keys.episodes("probe"), payload=b"", timeout=2.0)), None) is not None:
+                    reply = next(iter(s.get(keys.coordinator_status, timeout=2.0)), None)
+                    if reply is not None and reply.ok is not None:
                         return
             except zenoh.ZError:
                 pass

@@ -58,6 +58,8 @@ def status(
     for s in overview.sessions:
         sessions.add_row(s.session_id, s.robot_id, s.home_id, s.status, str(s.target_grasps), s.end_reason or "-")
     console.print(sessions)
+    if overview.rejections:
+        console.print("Refused messages: " + ", ".join(f"{reason} {n}" for reason, n in sorted(overview.rejections.items())))
 
 
 def _pct(x: float | None) -> str:

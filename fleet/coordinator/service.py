@@ -7,6 +7,7 @@ queryable, tracks presence and heartbeats, and keeps state in the database and b
 from __future__ import annotations
 
 import enum
+import json
 import logging
 import threading
 import time
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
+from sqlalchemy import select
 
 from fleet.coordinator.ingest import IngestPipeline
 from fleet.coordinator.model_push import ModelServer
@@ -26,6 +28,7 @@ from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
+from fleet.store.schema import Rejection
 
 log = logging.getLogger("fleet.coordinator")
 
@@ -83,6 +86,8 @@ class Coordinator:
         c = self.config
         self.engine = open_engine(c.database_url)
         self.sessions = session_factory(self.engine)
+        with self.sessions() as db:
+            self._rejections_at_open = {r.reason: r.count for r in db.scalars(select(Rejection))}
         self.blobs = BlobStore(c.blob_dir)
         self.ingest = IngestPipeline(EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max)
         self.presence = PresenceTracker(self.sessions, self.keys, self.decoder)
@@ -103,6 +108,7 @@ class Coordinator:
             s.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
             s.liveliness().declare_subscriber(self.keys.all_robots("alive"), self.presence.on_liveliness, history=True),
             s.declare_queryable(self.keys.all_models, self.models.on_query),
+            s.declare_queryable(self.keys.coordinator_status, self._status_query),
         ]
         self._stop = threading.Event()
         self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
@@ -117,6 +123,7 @@ class Coordinator:
             return
         self._stop.set()
         self._control.join(timeout=10)
+        self.save_rejections()
         if self.retrainer is not None:
             self.retrainer.stop()
         for entity in self._declared:
@@ -133,6 +140,21 @@ class Coordinator:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _status_query(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, json.dumps(self.stats()).encode())
+        query.drop()
+
+    def save_rejections(self) -> None:
+        """Persist the counts of refused messages, so `fleet status` shows them (and after a restart)."""
+        counts = self.decoder.rejected.snapshot()
+        if not counts:
+            return
+        with self.sessions.begin() as db:
+            for reason, n in counts.items():
+                row = db.get(Rejection, reason) or Rejection(reason=reason, count=0)
+                row.count = self._rejections_at_open.get(reason, 0) + n
+                db.merge(row)
 
     def _control_loop(self) -> None:
         """Scheduling, retraining and model pushes, one round every tick; never on the ingest path."""
@@ -182,4 +204,5 @@ def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_eve
     """Run until `stop` is set, logging a line of figures every `report_every_s` seconds."""
     with Coordinator(config) as coordinator:
         while not stop.wait(report_every_s):
+            coordinator.save_rejections()
             log.info("%s", coordinator.stats())

@@ -8,6 +8,7 @@
 | models/<version>         | coordinator queryable  | weight file and manifest               |
 | models/current           | coordinator queryable  | manifest of the promoted model         |
 | events/<kind>            | coordinator            | training, promotion, session changes   |
+| coordinator/status       | coordinator queryable  | its figures, as JSON (readiness probe) |
 """
 
 from __future__ import annotations
@@ -75,6 +76,11 @@ class Keys:
     # Wildcards the coordinator and viewers subscribe to.
     def all_robots(self, leaf: str) -> str:
         return f"{self.prefix}/robots/*/{leaf}"
+
+    @property
+    def coordinator_status(self) -> str:
+        """Queryable: the coordinator's figures (stored, rejected by reason, ...), as JSON."""
+        return f"{self.prefix}/coordinator/status"
 
     @property
     def all_models(self) -> str:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.store.schema import CollectionSession, Episode, Home, Robot
+from fleet.store.schema import CollectionSession, Episode, Home, Rejection, Robot
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,7 @@ class Overview:
     robots: list[RobotRow]
     homes: list[HomeRow]
     sessions: list[CollectionSession]
+    rejections: dict[str, int]
 
 
 def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -> Overview:
@@ -57,4 +58,5 @@ def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -
             n, succ, nrob = per_home.get(h.home_id, (0, 0, 0))
             homes.append(HomeRow(h.home_id, n, succ / n if n else 0.0, nrob))
         recent = list(db.scalars(select(CollectionSession).order_by(CollectionSession.created_at.desc()).limit(recent_sessions)))
-    return Overview(robots, homes, recent)
+        rejections = {r.reason: r.count for r in db.scalars(select(Rejection))}
+    return Overview(robots, homes, recent, rejections)

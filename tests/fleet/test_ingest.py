@@ -15,6 +15,8 @@ from episodes import make_episode
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Keys, decode, encode
 from fleet.protocol.session import zenoh_config
+from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.queries import fleet_overview
 from fleet.store.schema import BatteryReading, Episode, Robot
 from scripted_robot import ScriptedRobot
 
@@ -119,3 +121,16 @@ def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path
         wait_for(lambda: c.decoder.rejected.snapshot().get("not_msgpack", 0) == 2, 5, "the bad heartbeat counted")
         rejected = c.decoder.rejected.snapshot()
         assert {k: rejected[k] for k in bad} == {"not_msgpack": 2, "not_finite": 1, "robot_mismatch": 1, "oversized": 1}
+    # The counts outlive the process, for `fleet status`.
+    overview = fleet_overview(session_factory(open_engine(sqlite_url(tmp_path / "coord" / "fleet.db"))))
+    assert overview.rejections["not_finite"] == 1 and overview.rejections["not_msgpack"] == 2
+
+
+def test_fleet_status_shows_robots_homes_and_refusals(tmp_path: Path, endpoint: str) -> None:
+    import subprocess
+    import sys
+
+    with _coordinator(tmp_path, endpoint):
+        _run_agents(tmp_path, endpoint, n_agents=2, per_agent=3)
+    out = subprocess.run([sys.executable, "-m", "fleet", "status", "--data-dir", str(tmp_path / "coord")], capture_output=True, text=True, env={"COLUMNS": "200", "PATH": ""}, check=True).stdout
+    assert "r0" in out and "r1" in out and "home-0" in out and "home-1" in out
