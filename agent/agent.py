@@ -54,6 +54,8 @@ class AgentConfig:
     grasp_interval_s: float = 0.0
     # Share of grasps a learned policy picks among its top few instead of the best (exploration).
     epsilon: float = 0.2
+    # Move each commanded grasp against this robot's error as the model's NMN predicts it.
+    correct_execution: bool = True
     # In --collect mode, a robot that docked on low battery starts again at this charge.
     resume_battery: float = 0.9
 
@@ -82,7 +84,7 @@ class Agent:
         self.keys = Keys(config.fleet_id)
         self.outbox = Outbox(config.outbox_file)
         self.link = AgentLink(config.robot_id, self.keys, config.connect, self._commands_put)
-        self.models = ModelUpdater(self.link, config.model_dir, self._policy_ready, epsilon=config.epsilon)
+        self.models = ModelUpdater(self.link, config.model_dir, self._policy_ready, epsilon=config.epsilon, correct_execution=config.correct_execution)
         self._next_policy: GraspPolicy | None = None
         self._policy_lock = threading.Lock()
         self.collected = 0

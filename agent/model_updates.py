@@ -24,11 +24,12 @@ MAX_MODEL_BYTES = 512 * 1024 * 1024
 
 
 class ModelUpdater:
-    def __init__(self, link: AgentLink, folder: Path, on_ready: Callable[[LearnedPolicy], None], *, epsilon: float = 0.2) -> None:
+    def __init__(self, link: AgentLink, folder: Path, on_ready: Callable[[LearnedPolicy], None], *, epsilon: float = 0.2, correct_execution: bool = True) -> None:
         self.link = link
         self.folder = Path(folder)
         self.on_ready = on_ready
         self.epsilon = epsilon
+        self.correct_execution = correct_execution
         self._busy = threading.Lock()
         self.failures = 0
 
@@ -76,6 +77,6 @@ class ModelUpdater:
         weights_name = json.loads(model.learner_manifest)["weights"]
         (self.folder / weights_name).write_bytes(model.weights)
         learner_manifest.write_text(model.learner_manifest)
-        policy = LearnedPolicy(learner_manifest, expected_sha256=model.manifest.sha256, epsilon=self.epsilon)
+        policy = LearnedPolicy(learner_manifest, expected_sha256=model.manifest.sha256, epsilon=self.epsilon, correct_execution=self.correct_execution)
         log.info("model %s loaded", version)
         return policy

@@ -8,7 +8,6 @@ evaluates and writes a versioned weight file with its manifest.
 from __future__ import annotations
 
 import hashlib
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +16,7 @@ from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
 from learner.evaluate import Evaluation, evaluate
 from learner.train import Progress, TrainConfig, train
+from fleet.versions import new_version
 from learner.weights import load, save
 
 
@@ -37,10 +37,6 @@ def split_for_training(records: Sequence[EpisodeRecord], held_out_homes: Sequenc
     if held_out_homes:
         return split(records, held_out_homes=held_out_homes)
     return [r for r in records if not held_out_by_id(r)], [r for r in records if held_out_by_id(r)]
-
-
-def new_version() -> str:
-    return time.strftime("m%Y%m%d-%H%M%S") + f"-{int(time.time() * 1000) % 1000:03d}"
 
 
 def train_model(

@@ -23,6 +23,8 @@ def agent(
     max_episodes: Annotated[int | None, typer.Option(help="Stop collecting after this many grasps.")] = None,
     exit_when_done: Annotated[bool, typer.Option(help="Exit once --max-episodes are collected and acknowledged.")] = False,
     grasp_interval: Annotated[float, typer.Option(help="Seconds to wait between grasps.")] = 0.0,
+    epsilon: Annotated[float, typer.Option(help="Share of grasps a learned policy explores among its top few.")] = 0.2,
+    correct: Annotated[bool, typer.Option(help="Move commanded grasps against this robot's error as the model predicts it.")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Drive one robot: collect grasps in sessions, keep them in a durable outbox, deliver them."""
@@ -40,6 +42,8 @@ def agent(
         max_episodes=max_episodes,
         exit_when_done=exit_when_done,
         grasp_interval_s=grasp_interval,
+        epsilon=epsilon,
+        correct_execution=correct,
     )
     robot = load_driver(driver)(robot_id, json.loads(driver_options))
     try:

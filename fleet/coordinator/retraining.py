@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.registry import ModelRegistry, Verdict
 from fleet.store.schema import Episode
-from fleet.training import new_version
+from fleet.versions import new_version
 
 log = logging.getLogger("fleet.retraining")
 
