@@ -4,7 +4,8 @@ What `fleet demo` (and `make demo`) runs on the embedded defaults: a coordinator
 and retraining on, four robots with different biases in three homes, and one more robot in a
 home that is held out of training (its episodes are only ever evaluation data). It runs until
 `trainings` models have been trained and the last promoted one has been used for
-`episodes_per_model` grasps per robot, then prints what happened.
+`episodes_per_model` grasps per robot, then prints what happened. The simulated robots are given
+by the CLI command (the one place of `fleet` that knows the simulator).
 """
 
 from __future__ import annotations
@@ -25,9 +26,6 @@ from fleet.supervisor import LocalFleet
 
 @dataclass(kw_only=True)
 class DemoConfig:
-    robots: int = 4
-    homes: int = 3
-    seed: int = 0
     data_dir: Path = Path("fleet-data/demo")
     endpoint: str = "tcp/127.0.0.1:7447"
     # Trainings to run (each on all data so far).
@@ -88,14 +86,10 @@ def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
     return Group(models, live)
 
 
-def run_demo(config: DemoConfig, console: Console | None = None) -> Snapshot:
-    from sim_fleet.config import HomeConfig, RobotConfig, make_fleet
-
+def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | None = None) -> Snapshot:
+    """Run the demo with `robots`: robot id -> options of the `sim` driver (home, bias, battery)."""
     console = console or Console()
     shutil.rmtree(config.data_dir, ignore_errors=True)
-    fleet = make_fleet(config.robots, config.homes, config.seed, clock_speed=config.clock_speed)
-    fleet_robots = list(fleet.robots) + [RobotConfig("r-eval", "home-eval")]
-    homes = {h.id: h for h in fleet.homes} | {"home-eval": HomeConfig("home-eval", novel_objects=True)}
     db = config.data_dir / "fleet.db"
     start = time.time()
     with LocalFleet(config.data_dir / "run", config.endpoint) as local:
@@ -103,15 +97,9 @@ def run_demo(config: DemoConfig, console: Console | None = None) -> Snapshot:
             "--schedule", "--target-grasps", "40", "--retrain-after", str(config.retrain_after), "--retrain-min", str(config.retrain_after),
             "--train-args", config.train_args,
         ])
-        for robot in fleet_robots:
-            home = homes[robot.home]
-            options = {
-                "home": {"id": home.id, "kind": home.kind, "novel_objects": home.novel_objects},
-                "bias": {"offset_m": list(robot.bias.offset_m), "scale": robot.bias.scale, "rotation_deg": robot.bias.rotation_deg, "jitter_m": robot.bias.jitter_m},
-                "seed": config.seed, "clock_speed": config.clock_speed, "clock_start": start,
-            }
-            local.start_agent(robot.id, "sim", options)
-        names = [r.id for r in fleet_robots]
+        for robot_id, options in robots.items():
+            local.start_agent(robot_id, "sim", options | {"clock_start": start})
+        names = list(robots)
         with Live(render(snapshot(db), names, 0), console=console, refresh_per_second=0.5) as live:
             while True:
                 time.sleep(2.0)

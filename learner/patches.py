@@ -29,11 +29,6 @@ def crop(image: np.ndarray, u: float, v: float, size: int) -> np.ndarray:
     return image[vs[:, None], us[None, :]]
 
 
-def region(image: np.ndarray, u: float, v: float, patch: int, spacing: int) -> np.ndarray:
-    """The window that holds all 9 candidate patches around (u, v)."""
-    return crop(image, u, v, patch + 2 * spacing)
-
-
 def windows(region_chw: "np.ndarray", patch: int, spacing: int) -> list:
     """The 9 candidate patches cut out of a region, in candidate order (for the naive path)."""
     out = []

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from fleet.cli import agent_cmd, coordinator_cmd, demo_cmd, learn_cmd, models_cmd, sim_cmd, status_cmd
+from fleet.cli import agent_cmd, coordinator_cmd, demo_cmd, learn_cmd, models_cmd, sim_cmd, status_cmd, viewer_cmd
 
 app = typer.Typer(help="Fleet: low-cost home robots that collect grasps and learn from them.", no_args_is_help=True, add_completion=False)
 app.add_typer(coordinator_cmd.app, name="coordinator")
@@ -16,6 +16,7 @@ app.command("demo")(demo_cmd.demo)
 app.command("train")(learn_cmd.train)
 app.command("eval")(learn_cmd.eval_cmd)
 app.command("export")(learn_cmd.export)
+app.command("viewer")(viewer_cmd.viewer)
 
 
 def main() -> None:

@@ -23,10 +23,15 @@ def demo(
     """Run the closed loop: collect, retrain, promote, push, and show live success per model."""
     from fleet.cli.common import setup_logging
     from fleet.demo import DemoConfig, render, run_demo
+    from sim_fleet.config import HomeConfig, RobotConfig, make_fleet
 
     setup_logging(False)
     console = Console()
-    config = DemoConfig(robots=robots, homes=homes, trainings=trainings, retrain_after=retrain_after, episodes_per_model=episodes_per_model, train_args=train_args, max_minutes=max_minutes, seed=seed, data_dir=data_dir)
-    snap = run_demo(config, console)
-    console.print(render(snap, [f"r{i + 1}" for i in range(robots)] + ["r-eval"], 0))
+    config = DemoConfig(trainings=trainings, retrain_after=retrain_after, episodes_per_model=episodes_per_model, train_args=train_args, max_minutes=max_minutes, data_dir=data_dir)
+    fleet = make_fleet(robots, homes, seed, clock_speed=config.clock_speed)
+    # One more robot, accurate, in a home of novel objects that training never sees: its episodes
+    # are the held-out set that every model is judged on (`--held-out-home home-eval`).
+    fleet = type(fleet)(fleet.homes + (HomeConfig("home-eval", novel_objects=True),), fleet.robots + (RobotConfig("r-eval", "home-eval"),), seed=fleet.seed, clock_speed=fleet.clock_speed)
+    snap = run_demo(config, {r.id: fleet.to_options(r.id) for r in fleet.robots}, console)
+    console.print(render(snap, [r.id for r in fleet.robots], 0))
     console.print(f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and `fleet models list --data-dir {data_dir}` show more")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import zenoh
@@ -39,11 +40,13 @@ class IngestStats:
 
 
 class IngestPipeline:
-    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128) -> None:
+    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, on_stored: Callable[[str, bytes], None] | None = None) -> None:
         self.store = store
         self.keys = keys
         self.decoder = decoder
         self.batch_max = batch_max
+        # Called with (robot id, payload) for each newly stored episode, after its ack: viewers.
+        self.on_stored = on_stored
         self.stats = IngestStats()
         self._queue: queue.Queue[zenoh.Query] = queue.Queue(maxsize=queue_max)
         self._valid: queue.Queue[list[tuple[zenoh.Query, Episode]] | None] = queue.Queue(maxsize=64)
@@ -133,8 +136,13 @@ class IngestPipeline:
             stored=sum(s is AckStatus.STORED for s in statuses),
             duplicates=sum(s is AckStatus.DUPLICATE for s in statuses),
         )
+        stored = []
         for (q, episode), status in zip(valid, statuses):
+            if status is AckStatus.STORED and self.on_stored is not None:
+                stored.append((episode.robot_id, q.payload.to_bytes()))
             self._reply(q, Ack(episode_id=episode.episode_id, status=status))
+        for robot_id, payload in stored:
+            self.on_stored(robot_id, payload)
 
     def _decode(self, q: zenoh.Query) -> Episode:
         try:

@@ -89,7 +89,7 @@ class Coordinator:
         with self.sessions() as db:
             self._rejections_at_open = {r.reason: r.count for r in db.scalars(select(Rejection))}
         self.blobs = BlobStore(c.blob_dir)
-        self.ingest = IngestPipeline(EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max)
+        self.ingest = IngestPipeline(EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max, on_stored=self._publish_stored)
         self.presence = PresenceTracker(self.sessions, self.keys, self.decoder)
         self.registry = ModelRegistry(self.sessions)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
@@ -140,6 +140,11 @@ class Coordinator:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _publish_stored(self, robot_id: str, payload: bytes) -> None:
+        """Each stored episode, for viewers: a put that costs next to nothing when none listens."""
+        if self.state is State.OPEN:
+            self.session.put(self.keys.stored(robot_id), payload)
 
     def _status_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(self.stats()).encode())

@@ -4,6 +4,7 @@
 | robots/<id>/alive        | agent                  | liveliness token                       |
 | robots/<id>/heartbeat    | agent -> coordinator   | battery, state, home, model (~1 Hz)    |
 | robots/<id>/episodes     | agent -> coordinator   | a query carrying one episode; the reply is the ack |
+| robots/<id>/stored       | coordinator -> viewers | each episode once stored (for viewers) |
 | robots/<id>/commands     | coordinator -> agent   | start/stop session, charge, new model  |
 | models/<version>         | coordinator queryable  | weight file and manifest               |
 | models/current           | coordinator queryable  | manifest of the promoted model         |
@@ -56,6 +57,9 @@ class Keys:
 
     def episodes(self, robot_id: str) -> str:
         return self.robot(robot_id, "episodes")
+
+    def stored(self, robot_id: str) -> str:
+        return self.robot(robot_id, "stored")
 
     def commands(self, robot_id: str) -> str:
         return self.robot(robot_id, "commands")

@@ -1,0 +1,1 @@
+"""The live fleet viewer: Zenoh in, Rerun out (`fleet viewer`)."""
