@@ -38,6 +38,8 @@ class DemoConfig:
     clock_speed: float = 60.0
     # Wall-clock limit of the whole demo.
     max_minutes: float = 14.0
+    # Also serve the live viewer (`fleet viewer --serve`) on this machine.
+    viewer: bool = False
 
 
 @dataclass
@@ -97,6 +99,9 @@ def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | Non
             "--schedule", "--target-grasps", "40", "--retrain-after", str(config.retrain_after), "--retrain-min", str(config.retrain_after),
             "--train-args", config.train_args,
         ])
+        if config.viewer:
+            local.start_viewer(["--serve"])
+            console.print("live viewer: http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy")
         for robot_id, options in robots.items():
             local.start_agent(robot_id, "sim", options | {"clock_start": start})
         names = list(robots)

@@ -68,13 +68,17 @@ class LocalFleet:
              "--driver-options", json.dumps(options), "--outbox", str(self.run_dir / "agents" / robot_id / "outbox.db"), *extra],
         )
 
+    def start_viewer(self, extra: list[str] = ()) -> None:
+        self._start("viewer", ["viewer", "--connect", self.endpoint, "--fleet-id", self.fleet_id, *extra])
+
     def exited(self) -> dict[str, int]:
         return {name: p.returncode for name, p in self.children.items() if p.poll() is not None}
 
     def stop(self, grace_s: float = 20.0) -> None:
         """SIGTERM the agents, then the coordinator (so the agents' last episodes get acked)."""
-        agents = [p for n, p in self.children.items() if n != "coordinator"]
-        for group in (agents, [self.children["coordinator"]] if "coordinator" in self.children else []):
+        agents = [p for n, p in self.children.items() if n not in ("coordinator", "viewer")]
+        last = [self.children[n] for n in ("viewer", "coordinator") if n in self.children]
+        for group in (agents, last):
             for proc in group:
                 if proc.poll() is None:
                     proc.send_signal(signal.SIGTERM)

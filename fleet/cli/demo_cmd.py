@@ -19,6 +19,7 @@ def demo(
     max_minutes: Annotated[float, typer.Option(help="Stop after this many minutes whatever happened.")] = 14.0,
     seed: Annotated[int, typer.Option(help="Seed of the fleet.")] = 0,
     data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = Path("fleet-data/demo"),
+    viewer: Annotated[bool, typer.Option(help="Also serve the live Rerun viewer at http://127.0.0.1:9090.")] = False,
 ) -> None:
     """Run the closed loop: collect, retrain, promote, push, and show live success per model."""
     from fleet.cli.common import setup_logging
@@ -27,7 +28,7 @@ def demo(
 
     setup_logging(False)
     console = Console()
-    config = DemoConfig(trainings=trainings, retrain_after=retrain_after, episodes_per_model=episodes_per_model, train_args=train_args, max_minutes=max_minutes, data_dir=data_dir)
+    config = DemoConfig(trainings=trainings, retrain_after=retrain_after, episodes_per_model=episodes_per_model, train_args=train_args, max_minutes=max_minutes, data_dir=data_dir, viewer=viewer)
     fleet = make_fleet(robots, homes, seed, clock_speed=config.clock_speed)
     # One more robot, accurate, in a home of novel objects that training never sees: its episodes
     # are the held-out set that every model is judged on (`--held-out-home home-eval`).
