@@ -40,7 +40,7 @@ class IngestStats:
 
 
 class IngestPipeline:
-    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, on_stored: Callable[[str, bytes], None] | None = None) -> None:
+    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
         self.store = store
         self.keys = keys
         self.decoder = decoder
@@ -136,13 +136,12 @@ class IngestPipeline:
             stored=sum(s is AckStatus.STORED for s in statuses),
             duplicates=sum(s is AckStatus.DUPLICATE for s in statuses),
         )
-        stored = []
+        stored = [(e.robot_id, q.payload) for (q, e), status in zip(valid, statuses) if status is AckStatus.STORED]
         for (q, episode), status in zip(valid, statuses):
-            if status is AckStatus.STORED and self.on_stored is not None:
-                stored.append((episode.robot_id, q.payload.to_bytes()))
             self._reply(q, Ack(episode_id=episode.episode_id, status=status))
-        for robot_id, payload in stored:
-            self.on_stored(robot_id, payload)
+        if self.on_stored is not None:
+            for robot_id, payload in stored:
+                self.on_stored(robot_id, payload)
 
     def _decode(self, q: zenoh.Query) -> Episode:
         try:

@@ -110,6 +110,7 @@ class Coordinator:
             s.declare_queryable(self.keys.all_models, self.models.on_query),
             s.declare_queryable(self.keys.coordinator_status, self._status_query),
         ]
+        self._stored_publishers: dict[str, zenoh.Publisher] = {}
         self._stop = threading.Event()
         self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
         self._control.start()
@@ -126,7 +127,7 @@ class Coordinator:
         self.save_rejections()
         if self.retrainer is not None:
             self.retrainer.stop()
-        for entity in self._declared:
+        for entity in [*self._declared, *self._stored_publishers.values()]:
             entity.undeclare()
         self.ingest.stop()
         self.presence.stop()
@@ -141,10 +142,15 @@ class Coordinator:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _publish_stored(self, robot_id: str, payload: bytes) -> None:
-        """Each stored episode, for viewers: a put that costs next to nothing when none listens."""
-        if self.state is State.OPEN:
-            self.session.put(self.keys.stored(robot_id), payload)
+    def _publish_stored(self, robot_id: str, payload: zenoh.ZBytes) -> None:
+        """Each stored episode, for viewers; skipped while no viewer subscribes (ingest pays nothing)."""
+        if self.state is not State.OPEN:
+            return
+        publisher = self._stored_publishers.get(robot_id)
+        if publisher is None:
+            publisher = self._stored_publishers[robot_id] = self.session.declare_publisher(self.keys.stored(robot_id))
+        if publisher.matching_status.matching:
+            publisher.put(payload)
 
     def _status_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(self.stats()).encode())

@@ -45,8 +45,7 @@ class BlobStore:
         digests = list(self._pool.map(self.hash_of, blobs)) if len(blobs) > 1 else [self.hash_of(b) for b in blobs]
         todo = {d: b for d, b in zip(digests, blobs) if not self.path(d).exists()}
         if todo:
-            written = list(self._pool.map(self._write_file, todo.keys(), todo.values()))
-            list(self._pool.map(_fsync_dir, {p.parent for p in written}))
+            list(self._pool.map(self._write_file, todo.keys(), todo.values()))
         return digests
 
     def _write_file(self, digest: str, data: bytes) -> Path:
@@ -59,6 +58,8 @@ class BlobStore:
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, target)
+            # The folder too, in the same task: concurrent fsyncs share the journal's commits.
+            _fsync_dir(target.parent)
         except OSError as exc:
             tmp.unlink(missing_ok=True)
             raise BlobStoreError(exc.errno, f"cannot store blob {digest[:12]}: {exc.strerror}") from exc
