@@ -1,0 +1,33 @@
+"""`fleet experiment paper`: reproduce the paper's tables in the simulated fleet."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(help="Experiments on the simulated fleet.", no_args_is_help=True)
+
+
+@app.command("paper")
+def paper(
+    episodes: Annotated[int, typer.Option(help="Training episodes per dataset (Lab and Home).")] = 1200,
+    trials: Annotated[int, typer.Option(help="Live grasp trials per policy and robot.")] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of fleets, homes, training and trials.")] = 0,
+    stage1_epochs: Annotated[int, typer.Option()] = 5,
+    stage2_epochs: Annotated[int, typer.Option()] = 15,
+    out: Annotated[Path, typer.Option(help="Folder for results.md and its figures.")] = Path("docs"),
+    work_dir: Annotated[Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")] = Path("fleet-data/experiment"),
+    endpoint: Annotated[str, typer.Option(help="Router endpoint of the experiment's coordinator.")] = "tcp/127.0.0.1:7457",
+) -> None:
+    """Collect Lab and Home data through the fleet, train Patch-Grasp and Robust-Grasp, and write the tables."""
+    from fleet.cli.common import setup_logging
+    from fleet.experiments.paper import PaperConfig, run_paper
+
+    setup_logging(False)
+    command = "fleet " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    config = PaperConfig(episodes=episodes, trials=trials, seed=seed, stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, out=out, work_dir=work_dir, endpoint=endpoint, command=command)
+    run_paper(config, progress=typer.echo)

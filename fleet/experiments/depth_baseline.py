@@ -1,0 +1,30 @@
+"""A non-learned grasp from depth (the paper's DexNet stand-in): the object's centroid and
+principal axis in a depth image made noisy the way a cheap sensor in a sunny home is."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def noisy_depth(depth: np.ndarray, rng: np.random.Generator, sigma_m: float = 0.006, dropout: float = 0.08) -> np.ndarray:
+    """Gaussian noise plus missing pixels (read as far away), as sunlight does to an RGB-D camera."""
+    noisy = depth + rng.normal(0, sigma_m, depth.shape)
+    noisy[rng.random(depth.shape) < dropout] = depth.max()
+    return noisy
+
+
+def depth_grasp(depth: np.ndarray, box: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """(u, v, theta_deg): centroid of the raised pixels in `box`, closing across the principal axis."""
+    floor = np.median(depth)
+    u0, v0, u1, v1 = (int(round(x)) for x in box)
+    window = depth[max(v0, 0) : v1, max(u0, 0) : u1]
+    vs, us = np.nonzero(window < floor - 0.01)
+    if len(us) < 3:
+        return (u0 + u1) / 2, (v0 + v1) / 2, 0.0
+    pts = np.stack([us + max(u0, 0), vs + max(v0, 0)], 1).astype(float)
+    centre = pts.mean(0)
+    _, vecs = np.linalg.eigh(np.cov((pts - centre).T))
+    minor = vecs[:, 0]
+    theta = float(np.degrees(np.arctan2(minor[1], minor[0])))
+    theta = (theta + 90.0) % 180.0 - 90.0
+    return float(centre[0]), float(centre[1]), float(np.clip(round(theta / 10) * 10, -90, 80))
