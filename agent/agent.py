@@ -54,6 +54,8 @@ class AgentConfig:
     grasp_interval_s: float = 0.0
     # Share of grasps a learned policy picks among its top few instead of the best (exploration).
     epsilon: float = 0.2
+    # Seed of the random collection policy (with the robot id), for reproducible datasets.
+    policy_seed: int | None = None
     # Move each commanded grasp against this robot's error as the model's NMN predicts it.
     correct_execution: bool = True
     # In --collect mode, a robot that docked on low battery starts again at this charge.
@@ -80,7 +82,8 @@ class Agent:
     def __init__(self, config: AgentConfig, robot: Robot, policy: GraspPolicy | None = None) -> None:
         self.config = config
         self.robot = robot
-        self.policy: GraspPolicy = policy or RandomGraspPolicy()
+        seed = None if config.policy_seed is None else [config.policy_seed, *config.robot_id.encode()]
+        self.policy: GraspPolicy = policy or RandomGraspPolicy(seed)
         self.keys = Keys(config.fleet_id)
         self.outbox = Outbox(config.outbox_file)
         self.link = AgentLink(config.robot_id, self.keys, config.connect, self._commands_put)

@@ -42,7 +42,7 @@ class GraspPolicy(Protocol):
 class RandomGraspPolicy:
     version: str | None = None
 
-    def __init__(self, seed: int | None = None) -> None:
+    def __init__(self, seed: int | list[int] | None = None) -> None:
         self.rng = np.random.default_rng(seed)
 
     def choose(self, observation: Observation, robot_id: str) -> GraspChoice:

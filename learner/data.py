@@ -34,6 +34,7 @@ class EpisodeRecord:
     v: float
     angle_bin: int
     success: bool
+    time: float = 0.0  # the fleet clock when the grasp was made
     # Simulator ground truth (never a training input): the patch the grasp really went to.
     true_patch: int | None = None
     executed_u: float | None = None

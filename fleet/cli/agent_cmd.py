@@ -24,6 +24,7 @@ def agent(
     exit_when_done: Annotated[bool, typer.Option(help="Exit once --max-episodes are collected and acknowledged.")] = False,
     grasp_interval: Annotated[float, typer.Option(help="Seconds to wait between grasps.")] = 0.0,
     epsilon: Annotated[float, typer.Option(help="Share of grasps a learned policy explores among its top few.")] = 0.2,
+    policy_seed: Annotated[int | None, typer.Option(help="Seed of the random collection policy (reproducible datasets).")] = None,
     correct: Annotated[bool, typer.Option(help="Move commanded grasps against this robot's error as the model predicts it.")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
@@ -43,6 +44,7 @@ def agent(
         exit_when_done=exit_when_done,
         grasp_interval_s=grasp_interval,
         epsilon=epsilon,
+        policy_seed=policy_seed,
         correct_execution=correct,
     )
     robot = load_driver(driver)(robot_id, json.loads(driver_options))

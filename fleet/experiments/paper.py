@@ -57,7 +57,28 @@ class PaperConfig:
 
 
 def _held_out(r: EpisodeRecord, share: float) -> bool:
-    return int(hashlib.sha256(r.episode_id.encode()).hexdigest()[:8], 16) < share * 2**32
+    """A stable share of episodes by what they are (robot, image, grasp), not by their random ids,
+    so that the same seed holds out the same episodes."""
+    key = f"{r.robot_id}/{r.image_sha256}/{r.u:.3f}/{r.v:.3f}/{r.angle_bin}"
+    return int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) < share * 2**32
+
+
+def _first(rs: list[EpisodeRecord], n: int) -> list[EpisodeRecord]:
+    """The first n episodes taken robot by robot in turn, each robot's in its own order: the same
+    selection whatever order the robots' episodes reached the store in."""
+    per_robot: dict[str, list[EpisodeRecord]] = {}
+    for r in sorted(rs, key=lambda r: (r.robot_id, r.time)):
+        per_robot.setdefault(r.robot_id, []).append(r)
+    out: list[EpisodeRecord] = []
+    queues = [iter(v) for _, v in sorted(per_robot.items())]
+    while len(out) < n and queues:
+        for q in list(queues):
+            r = next(q, None)
+            if r is None:
+                queues.remove(q)
+            elif len(out) < n:
+                out.append(r)
+    return out
 
 
 def collect(config: PaperConfig) -> tuple[list[EpisodeRecord], Path]:
@@ -77,7 +98,7 @@ def collect(config: PaperConfig) -> tuple[list[EpisodeRecord], Path]:
     with LocalFleet(config.work_dir / "run", config.endpoint) as local:
         local.start_coordinator(data, ["--retrain-after", "0"])
         for rid, options, n in jobs:
-            local.start_agent(rid, "sim", options | {"seed": config.seed, "clock_speed": 60.0}, ["--collect", "--max-episodes", str(n), "--exit-when-done"])
+            local.start_agent(rid, "sim", options | {"seed": config.seed, "clock_speed": 60.0}, ["--collect", "--max-episodes", str(n), "--exit-when-done", "--policy-seed", str(config.seed)])
         while len(local.exited()) < len(jobs):
             time.sleep(1.0)
         failed = {k: v for k, v in local.exited().items() if v != 0}
@@ -101,7 +122,7 @@ def run_paper(config: PaperConfig, progress=print) -> Path:  # noqa: ANN001
     lab_train, lab_test = split(lab)
     home_train, home_test = split(home)
     n = min(len(lab_train), len(home_train), config.episodes)
-    lab_train, home_train = lab_train[:n], home_train[:n]
+    lab_train, home_train = _first(lab_train, n), _first(home_train, n)
     robot_ids = sorted({r.robot_id for r in home_train})
     tc = lambda patch_only: TrainConfig(stage1_epochs=config.stage1_epochs, stage2_epochs=config.stage2_epochs, workers=1, seed=config.seed, patch_only=patch_only)  # noqa: E731
     models: dict[str, RobustGrasp] = {}

@@ -32,7 +32,7 @@ def records(sessions: sessionmaker[Session], *, homes: Iterable[str] | None = No
             yield EpisodeRecord(
                 episode_id=row.episode_id, robot_id=row.robot_id, home_id=row.home_id, image_sha256=row.image_sha256,
                 image_width=row.image_width, image_height=row.image_height, u=row.u, v=row.v, angle_bin=row.angle_bin,
-                success=row.success, true_patch=truth.get("patch_index"), executed_u=truth.get("executed_u"), executed_v=truth.get("executed_v"),
+                success=row.success, time=row.time, true_patch=truth.get("patch_index"), executed_u=truth.get("executed_u"), executed_v=truth.get("executed_v"),
             )
 
 

@@ -50,6 +50,6 @@ def make_dataset(folder: Path, n: int, size: int = 64, seed: int = 0, radius: fl
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
         true_patch = int(np.argmin(np.linalg.norm(offsets - [su, sv], axis=1)))
-        records.append(EpisodeRecord(f"e{i:06d}", robot, "home-s", sha, size, size, u, v, int(rng.integers(18)), success, true_patch, eu, ev))
+        records.append(EpisodeRecord(f"e{i:06d}", robot, "home-s", sha, size, size, u, v, int(rng.integers(18)), success, time=float(i), true_patch=true_patch, executed_u=eu, executed_v=ev))
     write_records(folder / "episodes.jsonl", records)
     return records
