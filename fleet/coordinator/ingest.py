@@ -71,8 +71,7 @@ class IngestPipeline:
             self._queue.put_nowait(query)
         except queue.Full:
             self.stats.add(busy=1)
-            query.reply_err(b"busy: ingest queue full, retry later")
-            query.drop()
+            _answer(query, lambda: query.reply_err(b"busy: ingest queue full, retry later"))
 
     def _validate_loop(self) -> None:
         while not self._stop.is_set():
@@ -128,9 +127,9 @@ class IngestPipeline:
         except Exception as exc:  # the disk or database failed: no ack, the agents keep them
             self.stats.add(store_errors=len(valid))
             log.error("storing %d episodes failed, not acknowledged: %s", len(valid), exc)
+            message = f"store_failed: {exc}".encode()
             for q, _ in valid:
-                q.reply_err(f"store_failed: {exc}".encode())
-                q.drop()
+                _answer(q, lambda q=q: q.reply_err(message))
             return
         self.stats.add(
             stored=sum(s is AckStatus.STORED for s in statuses),
@@ -156,8 +155,7 @@ class IngestPipeline:
 
     @staticmethod
     def _reply(q: zenoh.Query, ack: Ack) -> None:
-        q.reply(q.key_expr, encode(ack))
-        q.drop()
+        _answer(q, lambda: q.reply(q.key_expr, encode(ack)))
 
     def _drain_as_busy(self) -> None:
         while True:
@@ -165,5 +163,14 @@ class IngestPipeline:
                 q = self._queue.get_nowait()
             except queue.Empty:
                 return
-            q.reply_err(b"busy: coordinator stopping")
-            q.drop()
+            _answer(q, lambda: q.reply_err(b"busy: coordinator stopping"))
+
+
+def _answer(query: zenoh.Query, reply: Callable[[], None]) -> None:
+    """Send one reply and finish the query; a query whose asker or session is gone is let go."""
+    try:
+        reply()
+    except zenoh.ZError as exc:
+        log.debug("could not answer a query: %s", exc)
+    finally:
+        query.drop()

@@ -127,14 +127,17 @@ class Coordinator:
         self.save_rejections()
         if self.retrainer is not None:
             self.retrainer.stop()
-        for entity in [*self._declared, *self._stored_publishers.values()]:
+        # Inputs first, then the workers (which answer what they hold), then the outputs they use.
+        for entity in self._declared:
             entity.undeclare()
         self.ingest.stop()
         self.presence.stop()
+        self.state = State.CLOSED
+        for publisher in self._stored_publishers.values():
+            publisher.undeclare()
         self.session.close()
         self.blobs.close()
         self.engine.dispose()
-        self.state = State.CLOSED
 
     def __enter__(self) -> "Coordinator":
         return self.open()
