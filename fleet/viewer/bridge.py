@@ -45,6 +45,7 @@ class FleetBridge:
         self.decoder = Decoder()
         self.correction_field = correction_field
         self.robots: list[str] = []
+        self.online: set[str] = set()
         self._outcomes: dict[str, collections.deque] = collections.defaultdict(lambda: collections.deque(maxlen=SUCCESS_WINDOW))
         self._episodes: collections.Counter[str] = collections.Counter()
         self._per_home: collections.Counter[str] = collections.Counter()
@@ -81,6 +82,7 @@ class FleetBridge:
 
     def presence(self, robot_id: str, online: bool, at: float | None = None) -> None:
         self._join(robot_id)
+        (self.online.add if online else self.online.discard)(robot_id)
         if at is not None:
             self.rec.set_time("fleet_time", timestamp=at)
         if not online:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import collections
 import threading
-import time
 from pathlib import Path
 
 import rerun as rr
@@ -50,14 +49,14 @@ def test_viewer_records_every_robot_and_survives_joins_leaves_and_garbage(tmp_pa
             with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
                 keys = Keys()
                 threads[0].start()
-                time.sleep(0.5)  # r2 joins later than r1
+                wait_for(lambda: "r1" in viewer.bridge.online, 30, "r1 in the viewer")  # r2 joins later
                 threads[1].start()
                 for key in (keys.heartbeat("r1"), keys.stored("r1"), "fleet/default/events/x", keys.stored("r9")):
                     s.put(key, b"\x00garbage")
             for t in threads:
                 t.join(timeout=120)
             wait_for(lambda: set(viewer.bridge.robots) == {"r1", "r2"}, 10, "both robots in the viewer")
-            time.sleep(1.0)  # the last heartbeats and the robots leaving
+            wait_for(lambda: not viewer.bridge.online, 20, "both robots seen leaving")
             assert viewer.bridge.decoder.rejected.total >= 3
     rec.flush()
     rec.disconnect()
