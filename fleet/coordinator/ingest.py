@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -40,11 +41,12 @@ class IngestStats:
 
 
 class IngestPipeline:
-    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
+    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, linger_s: float = 0.004, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
         self.store = store
         self.keys = keys
         self.decoder = decoder
         self.batch_max = batch_max
+        self.linger_s = linger_s
         # Called with (robot id, payload) for each newly stored episode, after its ack: viewers.
         self.on_stored = on_stored
         self.stats = IngestStats()
@@ -110,9 +112,11 @@ class IngestPipeline:
             if first is None:
                 return
             batch = list(first)
+            # Linger a moment for the rest of a burst: one more fsync round costs more than this.
+            deadline = time.monotonic() + self.linger_s
             while len(batch) < self.batch_max:
                 try:
-                    more = self._valid.get_nowait()
+                    more = self._valid.get(timeout=max(0.0, deadline - time.monotonic()))
                 except queue.Empty:
                     break
                 if more is None:
