@@ -42,6 +42,8 @@ class AgentConfig:
     heartbeat_s: float = 1.0
     # How long to wait for an ack before trying again later.
     ack_timeout_s: float = 5.0
+    # Episodes in flight at once while the outbox has a backlog (1: one at a time).
+    delivery_window: int = 8
     # Collect from the start, without waiting for the coordinator's start_session command.
     collect: bool = False
     # Stop collecting after this many grasps (None: no limit).
@@ -279,27 +281,28 @@ class Agent:
     def _delivery_loop(self) -> None:
         backoff = 0.1
         while not self._stop.is_set():
-            pending = self.outbox.oldest(32)
+            pending = self.outbox.oldest(self.config.delivery_window)
             if not pending:
                 self._wake_delivery.wait(1.0)
                 self._wake_delivery.clear()
                 continue
-            for episode_id, payload in pending:
-                if self._stop.is_set():
-                    return
-                answer = self.link.deliver(payload, self.config.ack_timeout_s)
+            answers = self.link.deliver([payload for _, payload in pending], self.config.ack_timeout_s)
+            failed = None
+            for (episode_id, _), answer in zip(pending, answers):
                 if isinstance(answer, str):
+                    failed = failed or answer
                     log.debug("episode %s not acknowledged: %s", episode_id, answer)
-                    self._stop.wait(backoff)
-                    backoff = min(backoff * 2, 2.0)
-                    break
-                backoff = 0.1
-                if answer.status is AckStatus.REJECTED:
+                elif answer.status is AckStatus.REJECTED:
                     log.error("episode %s refused by the coordinator: %s", episode_id, answer.reason)
                     self.outbox.refused(episode_id, answer.reason)
                 else:
                     self.outbox.acknowledged(episode_id)
                     self.acknowledged += 1
+            if failed is None:
+                backoff = 0.1
+            else:
+                self._stop.wait(backoff)
+                backoff = min(backoff * 2, 2.0)
 
     def _heartbeat_loop(self) -> None:
         while not self.link.connected and not self._stop.wait(0.05):

@@ -75,23 +75,22 @@ class AgentLink:
         if session is not None:
             session.put(self.keys.heartbeat(self.robot_id), encode(hb))
 
-    def deliver(self, payload: bytes, timeout_s: float) -> Ack | str:
-        """Send one episode and wait for its ack; a string says why there is none (retry later)."""
+    def deliver(self, payloads: list[bytes], timeout_s: float) -> list[Ack | str]:
+        """Send episodes with all their queries in flight at once, and wait for each ack.
+
+        One answer per payload, in order: an Ack, or a string that says why there is none (retry
+        later). Keeping several queries in flight hides the coordinator's commit latency: its
+        writer stores whatever has arrived in one transaction, so a backlog drains in big batches.
+        """
         session = self._session
         if session is None:
-            return "not connected"
+            return ["not connected"] * len(payloads)
+        key = self.keys.episodes(self.robot_id)
         try:
-            replies = session.get(self.keys.episodes(self.robot_id), payload=payload, timeout=timeout_s)
-            for reply in replies:
-                if reply.ok is not None:
-                    try:
-                        return decode(Ack, reply.ok.payload.to_bytes())
-                    except ProtocolError as exc:
-                        return f"bad ack: {exc}"
-                return reply.err.payload.to_string()
+            pending = [session.get(key, payload=p, timeout=timeout_s) for p in payloads]
         except zenoh.ZError as exc:
-            return f"zenoh: {exc}"
-        return "no coordinator answered"
+            return [f"zenoh: {exc}"] * len(payloads)
+        return [_first_answer(replies) for replies in pending]
 
     def get(self, key: str, timeout_s: float) -> list[zenoh.Reply]:
         session = self._session
@@ -106,3 +105,18 @@ class AgentLink:
             if self._session is not None:
                 self._session.close()
                 self._session = None
+
+
+def _first_answer(replies: zenoh.Handler) -> Ack | str:
+    """The ack in a query's first reply, or why there is none."""
+    try:
+        for reply in replies:
+            if reply.ok is None:
+                return reply.err.payload.to_string()
+            try:
+                return decode(Ack, reply.ok.payload.to_bytes())
+            except ProtocolError as exc:
+                return f"bad ack: {exc}"
+    except zenoh.ZError as exc:
+        return f"zenoh: {exc}"
+    return "no coordinator answered"

@@ -4,11 +4,13 @@
     .venv/bin/python bench/ingest.py --agents 32 --episodes 5000
 
 It measures, in the same run:
-  ingest   episodes from N sender threads (one Zenoh client session each, one query in flight
-           each, like an agent's delivery loop) into `fleet coordinator up` in its own process;
-  network  the same payloads, same concurrency, to a queryable that replies at once (no storage);
+  ingest   episodes from N agent links (agent/link.py: one Zenoh client session each, a window
+           of queries in flight each, like an agent's delivery loop) into `fleet coordinator up`
+           in its own process;
+  network  the same payloads, same links and window, to a queryable that replies at once (no storage);
   storage  the same blobs and rows written durably through the coordinator's EpisodeStore, in
-           batches of N, with no network;
+           batches as big as the ingest could gather (agents x window, at most its batch cap),
+           with no network;
 and prints each, the ratio of ingest to the slower floor, and the coordinator's peak resident
 memory after the first half and after the whole run (the store doubles in between).
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import subprocess
 import sys
 import tempfile
@@ -33,14 +36,18 @@ import zenoh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from agent.agent import AgentConfig  # noqa: E402
+from agent.link import AgentLink  # noqa: E402
 from fleet.protocol import Ack, AckStatus, Battery, Episode, Grasp, Keys, decode, encode  # noqa: E402
 from fleet.protocol.messages import encode_png  # noqa: E402
 from fleet.protocol.session import zenoh_config  # noqa: E402
+from fleet.coordinator.ingest import IngestPipeline  # noqa: E402
 from fleet.store.blobs import BlobStore  # noqa: E402
 from fleet.store.database import open_engine, sqlite_url  # noqa: E402
 from fleet.store.episodes import EpisodeStore  # noqa: E402
 
 KEYS = Keys()
+INGEST_BATCH_MAX = inspect.signature(IngestPipeline).parameters["batch_max"].default
 
 
 def make_payloads(n: int, side: int, robots: int) -> list[tuple[str, bytes]]:
@@ -59,22 +66,26 @@ def make_payloads(n: int, side: int, robots: int) -> list[tuple[str, bytes]]:
     return out
 
 
-def send_all(sessions: list[zenoh.Session], payloads: list[tuple[str, bytes]], expect_ack: bool) -> float:
-    """Send every payload as a query, one thread per session; return the seconds it took."""
-    senders = len(sessions)
+def send_all(links: list[AgentLink], payloads: list[tuple[str, bytes]], window: int, expect_ack: bool) -> float:
+    """Send every payload through its robot's agent link, `window` in flight; return the seconds."""
     errors: list[str] = []
 
-    def work(session: zenoh.Session, chunk: list[tuple[str, bytes]]) -> None:
-        for robot, payload in chunk:
-            while True:
-                reply = next(iter(session.get(KEYS.episodes(robot), payload=payload, timeout=30.0)), None)
-                if reply is not None and reply.ok is not None:
-                    if expect_ack and decode(Ack, reply.ok.payload.to_bytes()).status is not AckStatus.STORED:
-                        errors.append("not stored")
-                    break
-                time.sleep(0.01)  # busy or no answer yet: retry, as an agent's outbox would
+    def work(link: AgentLink, chunk: list[bytes]) -> None:
+        while chunk:
+            answers = link.deliver(chunk[:window], timeout_s=30.0)
+            done = 0
+            for answer in answers:
+                if isinstance(answer, str):
+                    break  # busy or no answer yet: retry from here, as an agent's outbox would
+                if expect_ack and answer.status is not AckStatus.STORED:
+                    errors.append("not stored")
+                done += 1
+            chunk = chunk[done:]
+            if done < len(answers):
+                time.sleep(0.01)
 
-    threads = [threading.Thread(target=work, args=(s, payloads[i::senders])) for i, s in enumerate(sessions)]
+    by_robot = {link.robot_id: [p for robot, p in payloads if robot == link.robot_id] for link in links}
+    threads = [threading.Thread(target=work, args=(link, by_robot[link.robot_id])) for link in links]
     t0 = time.perf_counter()
     for t in threads:
         t.start()
@@ -87,18 +98,23 @@ def send_all(sessions: list[zenoh.Session], payloads: list[tuple[str, bytes]], e
 
 
 @contextlib.contextmanager
-def agent_sessions(endpoint: str, n: int) -> Iterator[list[zenoh.Session]]:
-    """One client session per simulated agent, kept open for the whole run as an agent keeps it.
+def agent_links(endpoint: str, n: int) -> Iterator[list[AgentLink]]:
+    """One agent link (client session, presence token) per simulated agent, open for the whole run.
 
     (Zenoh keeps the buffers of a closed connection: reopening sessions per phase would show
     per-connection memory, not the memory of the store.)
     """
-    sessions = [zenoh.open(zenoh_config("client", connect=[endpoint])) for _ in range(n)]
+    links = [AgentLink(f"r{i}", KEYS, [endpoint], on_command=lambda command: None) for i in range(n)]
     try:
-        yield sessions
+        for link in links:
+            link.start()
+        for link in links:
+            if not link.wait_connected(timeout=30):
+                raise SystemExit(f"{link.robot_id} could not connect to {endpoint}")
+        yield links
     finally:
-        for s in sessions:
-            s.close()
+        for link in links:
+            link.close()
 
 
 def wait_ready(endpoint: str, timeout: float = 30.0) -> None:
@@ -145,16 +161,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agents", type=int, default=16, help="concurrent senders (agents)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes per half of the run")
+    ap.add_argument("--window", type=int, default=AgentConfig.delivery_window, help="episodes in flight per agent (the agent's default)")
     ap.add_argument("--side", type=int, default=184, help="image side in pixels (184: ~100 KB PNG of noise)")
     ap.add_argument("--echo-server", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo_server:
         return echo_server(args.echo_server)
 
-    payloads = make_payloads(2 * args.episodes, args.side, robots=max(args.agents, 4))
+    payloads = make_payloads(2 * args.episodes, args.side, robots=args.agents)
     mb = sum(len(p) for _, p in payloads) / 1e6
     size_kb = 1000 * mb / len(payloads)
-    print(f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents")
+    print(f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents, {args.window} in flight each")
 
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         # 1. ingest through the real coordinator process, in two halves
@@ -163,10 +180,10 @@ def main() -> None:
         try:
             wait_ready(endpoint)
             half = len(payloads) // 2
-            with agent_sessions(endpoint, args.agents) as sessions:
-                t1 = send_all(sessions, payloads[:half], expect_ack=True)
+            with agent_links(endpoint, args.agents) as links:
+                t1 = send_all(links, payloads[:half], args.window, expect_ack=True)
                 rss1 = peak_rss_mb(coord.pid)
-                t2 = send_all(sessions, payloads[half:], expect_ack=True)
+                t2 = send_all(links, payloads[half:], args.window, expect_ack=True)
                 rss2 = peak_rss_mb(coord.pid)
             cpu = psutil.Process(coord.pid).cpu_times()
             coord_cpu_ms = 1000 * (cpu.user + cpu.system) / len(payloads)
@@ -180,19 +197,20 @@ def main() -> None:
         echo = subprocess.Popen([sys.executable, __file__, "--echo-server", endpoint], stdin=subprocess.PIPE)
         try:
             wait_ready(endpoint)
-            with agent_sessions(endpoint, args.agents) as sessions:
-                network = len(payloads) / send_all(sessions, payloads, expect_ack=False)
+            with agent_links(endpoint, args.agents) as links:
+                network = len(payloads) / send_all(links, payloads, args.window, expect_ack=False)
         finally:
             echo.stdin.close()
             echo.wait(timeout=30)
 
-        # 3. storage floor: the same blobs and rows, durably, batches of N, no network
+        # 3. storage floor: the same blobs and rows, durably, in the ingest's biggest batches, no network
         engine = open_engine(sqlite_url(Path(tmp) / "floor" / "fleet.db"))
         store = EpisodeStore(engine, BlobStore(Path(tmp) / "floor" / "blobs"))
         episodes = [decode(Episode, p) for _, p in payloads]
         t0 = time.perf_counter()
-        for i in range(0, len(episodes), args.agents):
-            store.store_batch(episodes[i : i + args.agents])
+        batch = min(INGEST_BATCH_MAX, args.agents * args.window)  # what the ingest could batch at most
+        for i in range(0, len(episodes), batch):
+            store.store_batch(episodes[i : i + batch])
         storage = len(episodes) / (time.perf_counter() - t0)
         store.blobs.close()
         engine.dispose()
