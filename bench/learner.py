@@ -107,7 +107,7 @@ def write_episodes(folder: Path, n: int, size: int = 128) -> list[EpisodeRecord]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=8, help="training steps timed per configuration")
+    ap.add_argument("--steps", type=int, default=20, help="training steps timed per configuration")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--resnet-patch", type=int, default=64, help="ResNet-18 patch side (the paper: 224)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes on disk for the end-to-end run")

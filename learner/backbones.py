@@ -17,7 +17,9 @@ from learner.errors import WeightsError
 
 
 def _block(cin: int, cout: int) -> list[nn.Module]:
-    return [nn.Conv2d(cin, cout, 3), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+    """Conv, batch norm, 2x2 max pool, then ReLU: the same function as ReLU before the pool (both
+    are monotone, so they commute), with the ReLU and its backward on a quarter of the values."""
+    return [nn.Conv2d(cin, cout, 3), nn.BatchNorm2d(cout), nn.MaxPool2d(2), nn.ReLU(inplace=True)]
 
 
 class SmallCNN(nn.Module):
@@ -31,9 +33,9 @@ class SmallCNN(nn.Module):
         if patch_size != 32:
             raise ValueError("the small backbone is built for 32-pixel patches")
         self.body = nn.Sequential(
-            *_block(3, 32), nn.MaxPool2d(2),  # 32 -> 30 -> 15
-            *_block(32, 64), nn.MaxPool2d(2),  # -> 13 -> 6
-            *_block(64, 128), nn.MaxPool2d(2),  # -> 4 -> 2
+            *_block(3, 32),  # 32 -> 30 -> 15
+            *_block(32, 64),  # -> 13 -> 6
+            *_block(64, 128),  # -> 4 -> 2
             nn.Conv2d(128, self.out_dim, 2), nn.ReLU(inplace=True),  # -> 1
         )
 
