@@ -27,7 +27,8 @@ from agent.robot import Observation, Robot
 from fleet.protocol import AckStatus, Battery, Command, CommandKind, Episode, Grasp, GroundTruth, Heartbeat, Keys, RobotState, encode
 from fleet.protocol.keys import DEFAULT_FLEET_ID
 from fleet.protocol.messages import encode_png
-from fleet.protocol.session import DEFAULT_ENDPOINT
+from fleet.protocol.session import DEFAULT_ENDPOINT, TlsFiles
+from fleet.protocol.signing import ModelVerifier
 
 log = logging.getLogger("fleet.agent")
 
@@ -50,6 +51,9 @@ class AgentConfig:
     max_episodes: int | None = None
     # Exit once max_episodes are collected and every one is acknowledged.
     exit_when_done: bool = False
+    # A credentials bundle (`fleet credentials robot ID`): TLS with this robot's certificate, and
+    # the fleet's public key, without which no model is loaded. None: plain links, unsigned models.
+    credentials: Path | None = None
     # Below this charge (base or computer) the agent stops and docks: no robot is driven flat.
     min_battery: float = 0.1
     # Pause between grasps (wall-clock seconds).
@@ -88,8 +92,9 @@ class Agent:
         self.policy: GraspPolicy = policy or RandomGraspPolicy(seed)
         self.keys = Keys(config.fleet_id)
         self.outbox = Outbox(config.outbox_file)
-        self.link = AgentLink(config.robot_id, self.keys, config.connect, self._commands_put)
-        self.models = ModelUpdater(self.link, config.model_dir, self._policy_ready, epsilon=config.epsilon, correct_execution=config.correct_execution)
+        tls, verifier = _credentials(config.credentials)
+        self.link = AgentLink(config.robot_id, self.keys, config.connect, self._commands_put, tls=tls)
+        self.models = ModelUpdater(self.link, config.model_dir, self._policy_ready, epsilon=config.epsilon, correct_execution=config.correct_execution, verifier=verifier)
         self._next_policy: GraspPolicy | None = None
         self._policy_lock = threading.Lock()
         self.collected = 0
@@ -326,6 +331,12 @@ class Agent:
                 pending_episodes=len(self.outbox),
             )
         )
+
+
+def _credentials(folder: Path | None) -> tuple[TlsFiles | None, ModelVerifier | None]:
+    if folder is None:
+        return None, None
+    return TlsFiles.from_bundle(folder), ModelVerifier(Path(folder) / "model-signing.pub")
 
 
 def _fraction(x: float) -> float:

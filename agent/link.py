@@ -13,14 +13,15 @@ from collections.abc import Callable
 import zenoh
 
 from fleet.protocol import Ack, Command, Decoder, Heartbeat, Keys, ProtocolError, decode, encode
-from fleet.protocol.session import zenoh_config
+from fleet.protocol.session import TlsFiles, zenoh_config
 
 log = logging.getLogger("fleet.agent.link")
 
 
 class AgentLink:
-    def __init__(self, robot_id: str, keys: Keys, connect: list[str], on_command: Callable[[Command], None]) -> None:
+    def __init__(self, robot_id: str, keys: Keys, connect: list[str], on_command: Callable[[Command], None], *, tls: TlsFiles | None = None) -> None:
         self.robot_id = robot_id
+        self.tls = tls
         self.keys = keys
         self.connect = connect
         self.on_command = on_command
@@ -43,7 +44,7 @@ class AgentLink:
         return self.connected
 
     def _open_until_connected(self) -> None:
-        conf_args = {"connect": self.connect, "connect_timeout_ms": 1000}
+        conf_args = {"connect": self.connect, "connect_timeout_ms": 1000, "tls": self.tls}
         while not self._stop.is_set():
             try:
                 session = zenoh.open(zenoh_config("client", **conf_args))

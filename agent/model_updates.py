@@ -1,7 +1,8 @@
 """Fetching a promoted model from the coordinator, verifying it, and loading it off the grasp loop.
 
-The weights arrive as a reply to `models/<version>`; their sha256 must match the manifest before
-they are written, and the learner checks it again when it loads the safetensors file (which
+The weights arrive as a reply to `models/<version>`; their sha256 must match the manifest, and
+where the agent holds the fleet's public signing key the manifest's signature must verify, before
+anything is written; the learner checks the hash again when it loads the safetensors file (which
 never unpickles). Whatever fails, the agent keeps the policy it has.
 """
 
@@ -17,6 +18,7 @@ from pathlib import Path
 from agent.learned_policy import LearnedPolicy
 from agent.link import AgentLink
 from fleet.protocol import ModelFile, ModelManifest, ProtocolError, decode
+from fleet.protocol.signing import ModelVerifier, SignatureError
 
 log = logging.getLogger("fleet.agent.models")
 
@@ -24,8 +26,10 @@ MAX_MODEL_BYTES = 512 * 1024 * 1024
 
 
 class ModelUpdater:
-    def __init__(self, link: AgentLink, folder: Path, on_ready: Callable[[LearnedPolicy], None], *, epsilon: float = 0.2, correct_execution: bool = True) -> None:
+    def __init__(self, link: AgentLink, folder: Path, on_ready: Callable[[LearnedPolicy], None], *, epsilon: float = 0.2, correct_execution: bool = True, verifier: ModelVerifier | None = None) -> None:
         self.link = link
+        # None: models are accepted unsigned (a fleet without credentials, on loopback).
+        self.verifier = verifier
         self.folder = Path(folder)
         self.on_ready = on_ready
         self.epsilon = epsilon
@@ -72,6 +76,13 @@ class ModelUpdater:
             log.error("model %s refused: weights hash %s... does not match the manifest's %s...", version, actual[:12], model.manifest.sha256[:12])
             self.failures += 1
             return None
+        if self.verifier is not None:
+            try:
+                self.verifier.verify(model.manifest.signature, version, model.manifest.sha256, model.learner_manifest)
+            except SignatureError as exc:
+                log.error("model %s refused: %s", version, exc)
+                self.failures += 1
+                return None
         self.folder.mkdir(parents=True, exist_ok=True)
         learner_manifest = self.folder / f"{version}.json"
         weights_name = json.loads(model.learner_manifest)["weights"]

@@ -26,6 +26,7 @@ def agent(
     epsilon: Annotated[float, typer.Option(help="Share of grasps a learned policy explores among its top few.")] = 0.2,
     policy_seed: Annotated[int | None, typer.Option(help="Seed of the random collection policy (reproducible datasets).")] = None,
     correct: Annotated[bool, typer.Option(help="Move commanded grasps against this robot's error as the model predicts it.")] = True,
+    credentials: Annotated[Path | None, typer.Option(help="This robot's credentials bundle (`fleet credentials robot ID`): mutual TLS, and only signed models are loaded.")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Drive one robot: collect grasps in sessions, keep them in a durable outbox, deliver them."""
@@ -46,6 +47,7 @@ def agent(
         epsilon=epsilon,
         policy_seed=policy_seed,
         correct_execution=correct,
+        credentials=credentials,
     )
     robot = load_driver(driver)(robot_id, json.loads(driver_options))
     try:

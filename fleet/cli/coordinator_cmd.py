@@ -29,7 +29,9 @@ def up(
     retrain_after: Annotated[int | None, typer.Option(help="Retrain when this many new episodes arrived (0: never on data).")] = 500,
     retrain_every: Annotated[float | None, typer.Option(help="Also retrain every this many seconds when there is new data.")] = None,
     retrain_min: Annotated[int, typer.Option(help="No training before the store holds this many episodes.")] = 200,
-    margin: Annotated[float, typer.Option(help="Held-out accuracy a new model must gain over the current one to be promoted.")] = 0.0,
+    margin: Annotated[float, typer.Option(help="How much lower a new model's held-out log-loss must be than the current one's to be promoted.")] = 0.0,
+    credentials: Annotated[Path | None, typer.Option(help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models.")] = None,
+    episode_rate: Annotated[float, typer.Option(help="Episodes per second one robot may deliver (sustained).")] = 20.0,
     train_args: Annotated[str, typer.Option(help="Extra arguments for each `fleet train` run.")] = "--stage1-epochs 5 --stage2-epochs 25",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
@@ -45,6 +47,6 @@ def up(
     config = CoordinatorConfig(
         data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
         scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
-        retrain=retrain,
+        retrain=retrain, credentials=credentials, episode_rate=episode_rate,
     )
     run_coordinator(config, stop_on_signals())

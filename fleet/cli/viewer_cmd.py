@@ -20,7 +20,7 @@ from typing import Annotated
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
-from fleet.protocol.session import DEFAULT_ENDPOINT
+from fleet.protocol.session import DEFAULT_ENDPOINT, TlsFiles
 
 
 def viewer(
@@ -34,6 +34,7 @@ def viewer(
     connect_viewer: Annotated[str | None, typer.Option(help="Send to a running viewer at this gRPC URL.")] = None,
     save: Annotated[Path | None, typer.Option(help="Write an .rrd file instead.")] = None,
     duration: Annotated[float | None, typer.Option(help="Stop after this many seconds (default: until Ctrl-C).")] = None,
+    credentials: Annotated[Path | None, typer.Option(help="A viewer's credentials bundle (`fleet credentials viewer NAME`), for a fleet behind TLS.")] = None,
 ) -> None:
     """Show the fleet live: cameras with grasps, batteries, success, state, models, NMN fields."""
     import rerun as rr
@@ -63,7 +64,7 @@ def viewer(
     started = time.monotonic()
     endpoints = connect or [DEFAULT_ENDPOINT]
     try:
-        with ViewerService(rec, endpoints, fleet_id):
+        with ViewerService(rec, endpoints, fleet_id, tls=TlsFiles.from_bundle(credentials) if credentials else None):
             while not stop.wait(0.5):
                 if duration is not None and time.monotonic() - started >= duration:
                     break

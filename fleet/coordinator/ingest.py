@@ -6,7 +6,8 @@ batches and decodes each (refusals are answered at once); the writer stores each
 one transaction and replies only after it commits. While the writer waits on fsync, the
 validator is already decoding the next batch. When the queue is
 full the query is answered "busy" at once, so a flood is refused, never buffered without bound,
-and the agent simply retries later from its outbox.
+and the agent simply retries later from its outbox. A robot over its rate limit is answered
+"rate_limited" the same way, before its query takes a place in the queue.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from fleet.coordinator.limits import RateLimiter
 from fleet.protocol import Ack, AckStatus, Decoder, Episode, Keys, ProtocolError, encode
 from fleet.store.episodes import EpisodeStore
 
@@ -31,6 +33,7 @@ class IngestStats:
     stored: int = 0
     duplicates: int = 0
     busy: int = 0
+    rate_limited: int = 0
     store_errors: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -41,12 +44,13 @@ class IngestStats:
 
 
 class IngestPipeline:
-    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, linger_s: float = 0.004, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
+    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, linger_s: float = 0.004, rate_limit: RateLimiter | None = None, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
         self.store = store
         self.keys = keys
         self.decoder = decoder
         self.batch_max = batch_max
         self.linger_s = linger_s
+        self.rate_limit = rate_limit
         # Called with (robot id, payload) for each newly stored episode, after its ack: viewers.
         self.on_stored = on_stored
         self.stats = IngestStats()
@@ -68,7 +72,11 @@ class IngestPipeline:
             t.join(timeout=10)
 
     def offer(self, query: zenoh.Query) -> None:
-        """Zenoh callback: enqueue, or answer busy at once when the queue is full."""
+        """Zenoh callback: enqueue, or answer at once when the robot is over its rate or the queue is full."""
+        if self.rate_limit is not None and not self.rate_limit.allow(str(query.key_expr)):
+            self.stats.add(rate_limited=1)
+            _answer(query, lambda: query.reply_err(b"rate_limited: too many episodes from this robot, retry later"))
+            return
         try:
             self._queue.put_nowait(query)
         except queue.Full:

@@ -31,6 +31,7 @@ def wire_manifest(row: Model) -> ModelManifest:
     return ModelManifest(
         version=row.version, sha256=row.sha256, size_bytes=int(m["size_bytes"]), created_at=float(m["created_at"]),
         backbone=m["backbone"], config=m["config"], metrics={k: float(v) for k, v in row.metrics.items()}, dataset=dataset,
+        signature=row.signature,
     )
 
 

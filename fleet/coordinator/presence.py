@@ -2,7 +2,8 @@
 
 Heartbeats arrive at ~1 Hz per robot; they are written in batches by one thread into the robots'
 latest state and the battery time series. The queue is bounded: when it is full, heartbeats are
-dropped and counted (the next one carries the same information).
+dropped and counted (the next one carries the same information); so are heartbeats beyond a
+robot's rate limit.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import zenoh
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.coordinator.limits import RateLimiter
 from fleet.protocol import Decoder, Heartbeat, Keys, ProtocolError
 from fleet.store.schema import BatteryReading, Home, Robot
 
@@ -30,12 +32,13 @@ class _Liveliness:
 
 
 class PresenceTracker:
-    def __init__(self, sessions: sessionmaker[Session], keys: Keys, decoder: Decoder, *, queue_max: int = 10_000) -> None:
+    def __init__(self, sessions: sessionmaker[Session], keys: Keys, decoder: Decoder, *, queue_max: int = 10_000, rate_limit: RateLimiter | None = None) -> None:
         self.sessions = sessions
         self.keys = keys
         self.decoder = decoder
         self.heartbeats = 0
         self.dropped = 0
+        self.rate_limit = rate_limit
         self._queue: queue.Queue[Heartbeat | _Liveliness] = queue.Queue(maxsize=queue_max)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fleet-presence", daemon=True)
@@ -53,6 +56,9 @@ class PresenceTracker:
             robot_id = self.keys.robot_id_of(str(sample.key_expr))
             hb = self.decoder.decode(Heartbeat, sample.payload.to_bytes(), key_robot_id=robot_id)
         except ProtocolError:
+            return
+        if self.rate_limit is not None and not self.rate_limit.allow(robot_id):
+            self.dropped += 1
             return
         self._offer(hb)
 

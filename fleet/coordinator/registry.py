@@ -17,6 +17,7 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.protocol.signing import ModelSigner
 from fleet.store.schema import Model
 
 GATE_METRIC = "heldout_logloss"  # lower is better
@@ -33,16 +34,21 @@ class Verdict:
 
 
 class ModelRegistry:
-    def __init__(self, sessions: sessionmaker[Session]) -> None:
+    def __init__(self, sessions: sessionmaker[Session], signer: ModelSigner | None = None) -> None:
         self.sessions = sessions
+        # Signs each model as it is registered, so what agents load is what the trainer wrote.
+        self.signer = signer
 
     def register(self, manifest_path: Path) -> Model:
-        """Record a trained model (from the learner's manifest) as a candidate."""
-        manifest = json.loads(Path(manifest_path).read_text())
+        """Record a trained model (from the learner's manifest) as a candidate, signed if we can."""
+        text = Path(manifest_path).read_text()
+        manifest = json.loads(text)
+        signature = self.signer.sign(manifest["version"], manifest["sha256"], text) if self.signer else None
         with self.sessions.begin() as db:
             row = Model(
                 version=manifest["version"], created_at=manifest["created_at"], sha256=manifest["sha256"], path=str(Path(manifest_path).resolve()),
                 manifest=manifest, metrics=manifest.get("metrics", {}), episodes_used=int(manifest.get("dataset", {}).get("episodes", 0)), status="candidate",
+                signature=signature,
             )
             db.merge(row)
         return row

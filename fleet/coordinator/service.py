@@ -18,6 +18,7 @@ import zenoh
 from sqlalchemy import select
 
 from fleet.coordinator.ingest import IngestPipeline
+from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.model_push import ModelServer
 from fleet.coordinator.presence import PresenceTracker
 from fleet.coordinator.registry import ModelRegistry
@@ -25,10 +26,12 @@ from fleet.coordinator.retraining import RetrainConfig, Retrainer
 from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
 from fleet.protocol import DEFAULT_FLEET_ID, Command, CommandKind, Decoder, Event, Keys, encode
 from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
+from fleet.security.acl import access_control
+from fleet.security.credentials import Security
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
-from fleet.store.schema import Rejection
+from fleet.store.schema import Rejection, Robot
 
 log = logging.getLogger("fleet.coordinator")
 
@@ -54,6 +57,15 @@ class CoordinatorConfig:
     retrain: RetrainConfig | None = None
     # Seconds between rounds of scheduling, retraining checks and model pushes.
     tick_s: float = 1.0
+    # The fleet's credentials folder (`fleet credentials init`): the router then accepts only
+    # mutually authenticated TLS links, applies access control generated from the robot
+    # registry, and every registered model is signed. None: plain links (loopback use).
+    credentials: Path | None = None
+    # Episodes per second per robot, sustained and in a burst (an outbox draining after a cut).
+    episode_rate: float = 20.0
+    episode_burst: float = 200.0
+    # Heartbeats per second per robot (they are sent at ~1 Hz).
+    heartbeat_rate: float = 5.0
 
     @property
     def database_url(self) -> str:
@@ -89,17 +101,17 @@ class Coordinator:
         with self.sessions() as db:
             self._rejections_at_open = {r.reason: r.count for r in db.scalars(select(Rejection))}
         self.blobs = BlobStore(c.blob_dir)
-        self.ingest = IngestPipeline(EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max, on_stored=self._publish_stored)
-        self.presence = PresenceTracker(self.sessions, self.keys, self.decoder)
-        self.registry = ModelRegistry(self.sessions)
+        self.ingest = IngestPipeline(
+            EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max,
+            rate_limit=RateLimiter(c.episode_rate, c.episode_burst), on_stored=self._publish_stored,
+        )
+        self.presence = PresenceTracker(self.sessions, self.keys, self.decoder, rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate))
+        security = Security.load(c.credentials) if c.credentials else None
+        self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
         self.scheduler = Scheduler(self.sessions, c.scheduler) if c.scheduler else None
         self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, on_event=self.publish_event) if c.retrain else None
-        if c.connect:
-            conf = zenoh_config("peer", connect=c.connect, listen=c.listen if c.listen != [DEFAULT_ENDPOINT] else [])
-        else:
-            conf = zenoh_config("router", listen=c.listen)
-        self.session = zenoh.open(conf)
+        self.session = zenoh.open(self._zenoh_config(security))
         self.ingest.start()
         self.presence.start()
         s = self.session
@@ -117,6 +129,20 @@ class Coordinator:
         self.state = State.OPEN
         log.info("coordinator up: fleet %s, %s, db %s", c.fleet_id, "joining " + ",".join(c.connect) if c.connect else "router on " + ",".join(c.listen), c.database_url)
         return self
+
+    def _zenoh_config(self, security: Security | None) -> zenoh.Config:
+        c = self.config
+        listen = c.listen if not (c.connect and c.listen == [DEFAULT_ENDPOINT]) else []
+        if security is None:
+            return zenoh_config("peer" if c.connect else "router", connect=c.connect, listen=listen)
+        security.check_endpoints(listen + c.connect)
+        if c.connect:  # the routers we join hold the access control; we are "coordinator" to them
+            return zenoh_config("peer", connect=c.connect, listen=listen, tls=security.tls)
+        with self.sessions() as db:
+            robot_ids = list(db.scalars(select(Robot.robot_id).order_by(Robot.robot_id)))
+        acl = access_control(self.keys, robot_ids, security.viewers())
+        log.info("access control: %d robots and %d viewers may connect", len(robot_ids), len(security.viewers()))
+        return zenoh_config("router", listen=listen, tls=security.tls, access_control=acl)
 
     def close(self) -> None:
         if self.state is not State.OPEN:
@@ -200,6 +226,7 @@ class Coordinator:
             "stored": s.stored,
             "duplicates": s.duplicates,
             "busy": s.busy,
+            "rate_limited": s.rate_limited,
             "store_errors": s.store_errors,
             "heartbeats": self.presence.heartbeats,
             "heartbeats_dropped": self.presence.dropped,

@@ -113,6 +113,8 @@ class Model(Base):
     status: Mapped[str] = mapped_column(String(32), default="candidate")
     promoted_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     note: Mapped[str] = mapped_column(String(500), default="")
+    # ed25519 signature (base64) of version, weights hash and learner manifest; null if unsigned.
+    signature: Mapped[str | None] = mapped_column(String(200), nullable=True)
 
 
 class Rejection(Base):

@@ -15,7 +15,7 @@ import rerun as rr
 import zenoh
 
 from fleet.protocol import Event, Keys, ModelFile, ModelManifest, ProtocolError, decode
-from fleet.protocol.session import zenoh_config
+from fleet.protocol.session import TlsFiles, zenoh_config
 from fleet.viewer.bridge import FleetBridge
 
 log = logging.getLogger("fleet.viewer")
@@ -23,9 +23,10 @@ GRID = 6  # NMN arrows on a GRID x GRID lattice of pixel locations
 
 
 class ViewerService:
-    def __init__(self, recording: rr.RecordingStream, connect: list[str], fleet_id: str = "default") -> None:
+    def __init__(self, recording: rr.RecordingStream, connect: list[str], fleet_id: str = "default", tls: TlsFiles | None = None) -> None:
         self.keys = Keys(fleet_id)
         self.connect = connect
+        self.tls = tls
         self.bridge = FleetBridge(recording, self.keys, correction_field=self._correction_field)
         self._lock = threading.Lock()
         self._policy = None
@@ -33,7 +34,7 @@ class ViewerService:
         self._entities: list = []
 
     def __enter__(self) -> "ViewerService":
-        self.session = zenoh.open(zenoh_config("client", connect=self.connect))
+        self.session = zenoh.open(zenoh_config("client", connect=self.connect, tls=self.tls))
         s, k = self.session, self.keys
         self._entities = [
             s.declare_subscriber(k.all_robots("heartbeat"), lambda x: self._locked(self.bridge.heartbeat_payload, str(x.key_expr), x.payload.to_bytes())),

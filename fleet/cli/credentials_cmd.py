@@ -1,0 +1,93 @@
+"""`fleet credentials init|robot|viewer`: the fleet CA, and a credentials bundle per robot or viewer.
+
+    fleet credentials init --host coordinator.example.org --host 10.0.0.5
+    fleet credentials robot r7          # bundle in fleet-data/credentials/issued/robot-r7/
+    fleet credentials viewer ops        # bundle in fleet-data/credentials/issued/viewer-ops/
+
+A robot's bundle goes to the robot (`fleet agent --robot-id r7 --credentials BUNDLE`); issuing it
+also registers r7, so the coordinator lets it in after its next start.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(help="Create the fleet CA and issue credentials to robots and viewers.", no_args_is_help=True)
+DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
+CredDir = Annotated[Path | None, typer.Option("--dir", help="Credentials folder (default: <data-dir>/credentials).")]
+
+
+def _ca(data_dir: Path, folder: Path | None):  # noqa: ANN202
+    from fleet.security.credentials import FleetCA
+
+    return FleetCA(folder or data_dir / "credentials")
+
+
+def _fail(exc: Exception) -> None:
+    typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(1)
+
+
+@app.command("init")
+def init(
+    host: Annotated[list[str] | None, typer.Option(help="A name or address robots reach the coordinator at (repeatable; default localhost, 127.0.0.1).")] = None,
+    data_dir: DataDir = Path("fleet-data"),
+    folder: CredDir = None,
+) -> None:
+    """Create the fleet CA, the coordinator's certificate and the model-signing key."""
+    from fleet.protocol.session import CredentialsError
+
+    ca = _ca(data_dir, folder)
+    try:
+        ca.init(host or [])
+    except CredentialsError as exc:
+        _fail(exc)
+    typer.echo(f"fleet CA, coordinator certificate and model-signing key in {ca.root}")
+    typer.echo(f"next: fleet coordinator up --credentials {ca.root} --listen tls/<address>:7447")
+
+
+@app.command("robot")
+def robot(
+    robot_id: Annotated[str, typer.Argument(help="The robot's id (its certificate's Common Name).")],
+    data_dir: DataDir = Path("fleet-data"),
+    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
+    folder: CredDir = None,
+) -> None:
+    """Issue a robot's bundle and register the robot, so the router's access control admits it."""
+    from fleet.protocol import ProtocolError
+    from fleet.protocol.session import CredentialsError
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.schema import Robot
+
+    try:
+        bundle = _ca(data_dir, folder).issue("robot", robot_id)
+    except (CredentialsError, ProtocolError) as exc:
+        _fail(exc)
+    engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
+    with session_factory(engine).begin() as s:
+        if s.get(Robot, robot_id) is None:
+            s.add(Robot(robot_id=robot_id, first_seen=time.time()))
+    engine.dispose()
+    typer.echo(f"credentials for robot {robot_id} in {bundle}; registered (restart the coordinator to admit it)")
+    typer.echo(f"on the robot: fleet agent --robot-id {robot_id} --credentials {bundle} --connect tls/<coordinator>:7447")
+
+
+@app.command("viewer")
+def viewer(
+    name: Annotated[str, typer.Argument(help="A name for this viewer (its certificate's Common Name is viewer-NAME).")],
+    data_dir: DataDir = Path("fleet-data"),
+    folder: CredDir = None,
+) -> None:
+    """Issue a read-only viewer's bundle (it may subscribe and read models, never publish)."""
+    from fleet.protocol import ProtocolError
+    from fleet.protocol.session import CredentialsError
+
+    try:
+        bundle = _ca(data_dir, folder).issue("viewer", name)
+    except (CredentialsError, ProtocolError) as exc:
+        _fail(exc)
+    typer.echo(f"credentials for viewer {name} in {bundle} (restart the coordinator to admit it)")

@@ -1,0 +1,60 @@
+"""Model signatures: the coordinator signs each model it registers; agents verify before loading.
+
+The signature (ed25519) covers the model's version, the sha256 of its weight file and the sha256
+of the learner's manifest (its configuration), so neither the weights, nor the file that says
+how to build the network, nor the hash a database row records can be changed unnoticed by anyone
+who lacks the fleet's signing key.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+from pathlib import Path
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric import ed25519
+
+_DOMAIN = b"fleet.model-signature/1"
+
+
+class SignatureError(ValueError):
+    pass
+
+
+def signed_bytes(version: str, weights_sha256: str, learner_manifest: str) -> bytes:
+    manifest_sha = hashlib.sha256(learner_manifest.encode()).hexdigest()
+    return b"\n".join([_DOMAIN, version.encode(), weights_sha256.encode(), manifest_sha.encode()])
+
+
+class ModelSigner:
+    """Holds the fleet's private signing key (coordinator side)."""
+
+    def __init__(self, key_file: Path) -> None:
+        key = serialization.load_pem_private_key(Path(key_file).read_bytes(), password=None)
+        if not isinstance(key, ed25519.Ed25519PrivateKey):
+            raise SignatureError(f"{key_file} is not an ed25519 private key")
+        self._key = key
+
+    def sign(self, version: str, weights_sha256: str, learner_manifest: str) -> str:
+        return base64.b64encode(self._key.sign(signed_bytes(version, weights_sha256, learner_manifest))).decode()
+
+
+class ModelVerifier:
+    """Holds the fleet's public signing key (agent side)."""
+
+    def __init__(self, public_file: Path) -> None:
+        key = serialization.load_pem_public_key(Path(public_file).read_bytes())
+        if not isinstance(key, ed25519.Ed25519PublicKey):
+            raise SignatureError(f"{public_file} is not an ed25519 public key")
+        self._key = key
+
+    def verify(self, signature: str | None, version: str, weights_sha256: str, learner_manifest: str) -> None:
+        """Return if the signature is valid; raise SignatureError otherwise (also when it is missing)."""
+        if not signature:
+            raise SignatureError(f"model {version} is not signed")
+        try:
+            self._key.verify(base64.b64decode(signature, validate=True), signed_bytes(version, weights_sha256, learner_manifest))
+        except (InvalidSignature, ValueError) as exc:
+            raise SignatureError(f"model {version}: the signature does not match its weights and manifest") from exc

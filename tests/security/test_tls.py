@@ -1,0 +1,199 @@
+"""Mutual TLS, access control and signed models, with real TLS sessions on loopback.
+
+A coordinator runs with a fleet CA (robots r1 and r2 registered, viewer "ops" issued); each
+client presents its own certificate, so the router knows who it is and what it may touch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+from sqlalchemy import func, select
+
+from agent.agent import Agent, AgentConfig
+from agent.link import AgentLink
+from conftest import free_port, wait_for
+from episodes import make_episode, make_heartbeat
+from fleet.coordinator.service import Coordinator, CoordinatorConfig
+from fleet.protocol import Ack, AckStatus, Command, CommandKind, Keys, decode, encode
+from fleet.protocol.session import CredentialsError, TlsFiles, zenoh_config
+from fleet.security.credentials import FleetCA
+from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.schema import Episode, Model, Robot
+from learner.config import ModelConfig
+from learner.networks import RobustGrasp
+from learner.weights import save
+from scripted_robot import ScriptedRobot
+
+KEYS = Keys()
+
+
+@pytest.fixture
+def fleet(tmp_path: Path) -> Iterator[tuple[Coordinator, FleetCA, str]]:
+    ca = FleetCA(tmp_path / "coord" / "credentials")
+    ca.init(["127.0.0.1", "localhost"])
+    engine = open_engine(sqlite_url(tmp_path / "coord" / "fleet.db"))
+    with session_factory(engine).begin() as db:
+        db.add_all([Robot(robot_id=r, first_seen=0.0) for r in ("r1", "r2")])
+    engine.dispose()
+    for robot in ("r1", "r2", "r3"):  # r3 holds a valid certificate but is not registered
+        ca.issue("robot", robot)
+    ca.issue("viewer", "ops")
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    config = CoordinatorConfig(data_dir=tmp_path / "coord", listen=[endpoint], credentials=ca.root, tick_s=0.2)
+    with Coordinator(config) as coordinator:
+        yield coordinator, ca, endpoint
+
+
+def _session(ca: FleetCA, kind: str, name: str, endpoint: str) -> zenoh.Session:
+    return zenoh.open(zenoh_config("client", connect=[endpoint], tls=TlsFiles.from_bundle(ca.bundle(kind, name)), connect_timeout_ms=3000))
+
+
+def _link(ca: FleetCA, robot: str, endpoint: str, commands: list | None = None) -> AgentLink:
+    link = AgentLink(robot, KEYS, [endpoint], on_command=(commands.append if commands is not None else lambda c: None), tls=TlsFiles.from_bundle(ca.bundle("robot", robot)))
+    link.start()
+    return link
+
+
+def _stored(c: Coordinator, robot: str | None = None) -> int:
+    with c.sessions() as db:
+        q = select(func.count()).select_from(Episode)
+        return db.scalar(q if robot is None else q.where(Episode.robot_id == robot))
+
+
+def test_only_a_robot_with_valid_registered_credentials_gets_in(fleet, tmp_path: Path) -> None:
+    c, ca, endpoint = fleet
+    good = _link(ca, "r1", endpoint)
+    try:
+        assert good.wait_connected(10)
+        [ack] = good.deliver([encode(make_episode("r1", seed=1))], timeout_s=5)
+        assert ack.status is AckStatus.STORED
+    finally:
+        good.close()
+    # A certificate from another CA: the TLS handshake fails, no session opens.
+    stranger = FleetCA(tmp_path / "stranger")
+    stranger.init(["127.0.0.1"])
+    stranger.issue("robot", "r1")
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh_config("client", connect=[endpoint], tls=TlsFiles.from_bundle(stranger.bundle("robot", "r1")), connect_timeout_ms=2000))
+    # No certificate at all, on plain TCP to the TLS port.
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh_config("client", connect=[endpoint.replace("tls/", "tcp/")], connect_timeout_ms=2000))
+    # Our CA, but not in the registry: connected, yet the router lets nothing of it through.
+    unregistered = _link(ca, "r3", endpoint)
+    try:
+        assert unregistered.wait_connected(10)
+        [answer] = unregistered.deliver([encode(make_episode("r3", seed=2))], timeout_s=2)
+        assert isinstance(answer, str)
+    finally:
+        unregistered.close()
+    assert _stored(c) == 1 and _stored(c, "r3") == 0
+
+
+def test_a_robot_cannot_act_as_another_nor_read_its_commands(fleet) -> None:
+    c, ca, endpoint = fleet
+    r2_commands: list[Command] = []
+    r2 = _link(ca, "r2", endpoint, r2_commands)
+    spied: list[zenoh.Sample] = []
+    with _session(ca, "robot", "r1", endpoint) as r1:
+        spy = r1.declare_subscriber(KEYS.commands("r2"), spied.append)
+        assert r2.wait_connected(10)
+        # r1 delivers an episode that claims to be r2's, on r2's key: no one answers, nothing stored.
+        replies = list(r1.get(KEYS.episodes("r2"), payload=encode(make_episode("r2", seed=3)), timeout=2.0))
+        assert replies == []
+        # ...and on its own key, with r2 inside: refused for the mismatch.
+        [reply] = list(r1.get(KEYS.episodes("r1"), payload=encode(make_episode("r2", seed=4)), timeout=5.0))
+        ack = decode(Ack, reply.ok.payload.to_bytes())
+        assert ack.status is AckStatus.REJECTED and ack.reason.startswith("robot_mismatch")
+        # A heartbeat in r2's name does not reach the coordinator.
+        r1.put(KEYS.heartbeat("r2"), encode(make_heartbeat("r2", home_id="spoofed")))
+        # The coordinator's command to r2 reaches r2 and not r1.
+        command = Command(command_id="c1", robot_id="r2", kind=CommandKind.CHARGE, time=time.time())
+        wait_for(lambda: (c.send(command), r2_commands)[1], 10, "r2 to receive its command", interval=0.3)
+        time.sleep(0.5)
+        assert spied == []
+        spy.undeclare()
+    r2.close()
+    assert _stored(c, "r2") == 0
+    with c.sessions() as db:
+        assert db.get(Robot, "r2").home_id != "spoofed"
+
+
+def test_a_viewer_reads_and_cannot_publish(fleet) -> None:
+    c, ca, endpoint = fleet
+    seen: list[str] = []
+    with _session(ca, "viewer", "ops", endpoint) as viewer:
+        sub = viewer.declare_subscriber(KEYS.all_robots("stored"), lambda s: seen.append(str(s.key_expr)))
+        r1 = _link(ca, "r1", endpoint)
+        try:
+            assert r1.wait_connected(10)
+            wait_for(lambda: (r1.deliver([encode(make_episode("r1", seed=int(time.monotonic() * 1000) % 10_000))], 5), seen)[1], 20, "the viewer to see a stored episode", interval=0.5)
+        finally:
+            r1.close()
+        before = _stored(c)
+        assert list(viewer.get(KEYS.episodes("r1"), payload=encode(make_episode("r1", seed=99)), timeout=2.0)) == []
+        viewer.put(KEYS.heartbeat("r1"), encode(make_heartbeat("r1", home_id="from-viewer")))
+        viewer.put(KEYS.commands("r2"), encode(Command(command_id="x", robot_id="r2", kind=CommandKind.CHARGE, time=0.0)))
+        # What it may ask: the coordinator's status.
+        [status] = list(viewer.get(KEYS.coordinator_status, timeout=5.0))
+        assert status.ok is not None
+        sub.undeclare()
+    time.sleep(0.5)
+    assert _stored(c) == before
+    with c.sessions() as db:
+        assert db.get(Robot, "r1").home_id != "from-viewer"
+
+
+def test_credentials_refuse_plain_endpoints_and_impostor_names(tmp_path: Path) -> None:
+    ca = FleetCA(tmp_path / "cred")
+    ca.init([])
+    for bad in ("coordinator", "viewer-ops"):
+        with pytest.raises(CredentialsError):
+            ca.issue("robot", bad)
+    with pytest.raises(CredentialsError):
+        ca.init([])  # never overwrites a CA
+    config = CoordinatorConfig(data_dir=tmp_path / "coord", listen=[f"tcp/127.0.0.1:{free_port()}"], credentials=ca.root)
+    with pytest.raises(CredentialsError):
+        Coordinator(config).open()
+
+
+def _register(c: Coordinator, folder: Path, version: str) -> Path:
+    manifest = save(RobustGrasp(ModelConfig(robot_ids=["r1"])), folder, version, metrics={"heldout_logloss": 0.5})
+    c.registry.register(manifest)
+    c.registry.promote(version)
+    return manifest
+
+
+def test_a_tampered_model_is_refused_and_the_agent_keeps_its_model(fleet, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    c, ca, endpoint = fleet
+    stop = threading.Event()
+    config = AgentConfig(robot_id="r1", connect=[endpoint], outbox_path=tmp_path / "r1" / "outbox.db", heartbeat_s=0.2, credentials=ca.bundle("robot", "r1"))
+    agent = Agent(config, ScriptedRobot("r1"))
+    thread = threading.Thread(target=agent.run, args=(stop,))
+    thread.start()
+    try:
+        _register(c, tmp_path / "models", "v1")
+        wait_for(lambda: agent.policy.version == "v1", 60, "the agent on the signed v1")
+        # v2 on disk is changed after signing, and its row's hash rewritten to match: the
+        # hash check passes, the signature does not.
+        manifest = _register(c, tmp_path / "models", "v2")
+        weights = next(manifest.parent.glob("v2*.safetensors"))
+        data = bytearray(weights.read_bytes())
+        data[-1] ^= 0xFF
+        weights.write_bytes(bytes(data))
+        with c.sessions.begin() as db:
+            db.get(Model, "v2").sha256 = hashlib.sha256(bytes(data)).hexdigest()
+        failures = agent.models.failures
+        wait_for(lambda: agent.models.failures > failures, 30, "the agent to refuse v2")
+        time.sleep(1.0)
+        assert agent.policy.version == "v1"
+        assert any("v2 refused" in r.getMessage() and "signature" in r.getMessage() for r in caplog.records)
+    finally:
+        stop.set()
+        thread.join(timeout=30)
