@@ -9,12 +9,13 @@ Three loops share one robot and one outbox:
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +84,13 @@ class _Session:
     ends_at: float | None
     done: int = 0
 
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> "_Session":
+        return cls(**json.loads(text))
+
 
 class Agent:
     def __init__(self, config: AgentConfig, robot: Robot, policy: GraspPolicy | None = None) -> None:
@@ -100,8 +108,8 @@ class Agent:
         self.collected = 0
         self.acknowledged = 0
         self._commands: queue.Queue[Command] = queue.Queue(maxsize=100)
-        self._session: _Session | None = _Session(None, config.max_episodes, None) if config.collect else None
-        self._state = RobotState.COLLECTING if config.collect else RobotState.IDLE
+        self._session: _Session | None = _Session(None, config.max_episodes, None) if config.collect else self._resumed_session()
+        self._state = RobotState.COLLECTING if self._session is not None else RobotState.IDLE
         # What heartbeats report, refreshed by the collection thread: only it may touch the robot.
         self._battery = robot.battery()
         self._docked = robot.docked
@@ -153,6 +161,19 @@ class Agent:
         log.info("agent %s stopped: %d collected, %d acknowledged, %d left in the outbox", self.config.robot_id, self.collected, self.acknowledged, len(self.outbox))
         self.outbox.close()
 
+    def _resumed_session(self) -> _Session | None:
+        """The coordinator's session this robot was in when its agent last stopped, if any."""
+        saved = self.outbox.load_session()
+        if saved is None:
+            return None
+        session = _Session.from_json(saved)
+        log.info("resuming session %s: %d of %s grasps done", session.session_id, session.done, session.target)
+        return session
+
+    def _save_session(self) -> None:
+        s = self._session
+        self.outbox.save_session(s.to_json() if s is not None and s.session_id is not None else None)
+
     # -- models ------------------------------------------------------------------------------
     def _policy_ready(self, policy: GraspPolicy) -> None:
         with self._policy_lock:
@@ -197,6 +218,7 @@ class Agent:
             if self.robot.docked:
                 self.robot.undock()
             self._session = _Session(command.session_id, command.target_grasps, command.ends_at)
+            self._save_session()
             self._state = RobotState.COLLECTING
         elif command.kind is CommandKind.STOP_SESSION:
             self._end_session("stopped by coordinator")
@@ -211,6 +233,7 @@ class Agent:
         if self._session is not None:
             log.info("session %s ends: %s", self._session.session_id, why)
         self._session = None
+        self._save_session()
         self._state = RobotState.CHARGING if self.robot.docked else RobotState.IDLE
 
     def _resume_after_charge(self) -> None:
@@ -249,10 +272,11 @@ class Agent:
         choice = self.policy.choose(obs, self.config.robot_id)
         result = self.robot.grasp(choice.u, choice.v, choice.theta_deg)
         episode = self._episode(obs, choice.u, choice.v, choice.angle_bin, choice.theta_deg, result)
-        self.outbox.put(episode.episode_id, encode(episode))
+        s = self._session
+        assert s is not None
+        s.done += 1
+        self.outbox.put(episode.episode_id, encode(episode), session=s.to_json() if s.session_id is not None else None)
         self.collected += 1
-        assert self._session is not None
-        self._session.done += 1
         self._wake_delivery.set()
 
     def _episode(self, obs: Observation, u: float, v: float, angle_bin: int, theta: float, result) -> Episode:  # noqa: ANN001

@@ -3,6 +3,8 @@
 SQLite with synchronous=FULL: an episode is in the outbox before the agent moves on to the next
 grasp, so killing the agent, the coordinator or the network loses nothing. Acknowledged episodes
 are deleted; refused ones move to `refused` with the coordinator's reason, for a human to read.
+The collection session the robot is in is kept beside its episodes (in the same transaction as
+each one), so an agent killed mid-session carries on with it when it restarts.
 """
 
 from __future__ import annotations
@@ -18,6 +20,10 @@ CREATE TABLE IF NOT EXISTS pending (
     created REAL NOT NULL,
     attempts INTEGER NOT NULL DEFAULT 0,
     payload BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS session (
+    one INTEGER PRIMARY KEY CHECK (one = 1),
+    state TEXT NOT NULL
 );
 CREATE TABLE IF NOT EXISTS refused (
     episode_id TEXT PRIMARY KEY,
@@ -38,9 +44,27 @@ class Outbox:
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(_SCHEMA)
 
-    def put(self, episode_id: str, payload: bytes) -> None:
+    def put(self, episode_id: str, payload: bytes, session: str | None = None) -> None:
+        """Keep an episode; with `session`, also record the session's state after it, atomically."""
         with self._lock:
+            self._db.execute("BEGIN")
             self._db.execute("INSERT OR IGNORE INTO pending(episode_id, created, payload) VALUES (?, ?, ?)", (episode_id, time.time(), payload))
+            if session is not None:
+                self._db.execute("INSERT OR REPLACE INTO session(one, state) VALUES (1, ?)", (session,))
+            self._db.execute("COMMIT")
+
+    def save_session(self, state: str | None) -> None:
+        """Record the current session (JSON), or that there is none."""
+        with self._lock:
+            if state is None:
+                self._db.execute("DELETE FROM session")
+            else:
+                self._db.execute("INSERT OR REPLACE INTO session(one, state) VALUES (1, ?)", (state,))
+
+    def load_session(self) -> str | None:
+        with self._lock:
+            row = self._db.execute("SELECT state FROM session").fetchone()
+        return row[0] if row else None
 
     def oldest(self, limit: int) -> list[tuple[str, bytes]]:
         with self._lock:

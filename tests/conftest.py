@@ -46,10 +46,15 @@ class Processes:
         self.logs = logs
         self.running: list[subprocess.Popen] = []
 
+    @staticmethod
+    def command(*args: str) -> list[str]:
+        """The command line of `fleet ARGS` (for a short command the test waits for)."""
+        return [sys.executable, "-m", "fleet", *args]
+
     def fleet(self, name: str, *args: str) -> subprocess.Popen:
         env = dict(os.environ, PYTHONPATH=str(REPO / "tests"), PYTHONUNBUFFERED="1")
         log = open(self.logs / f"{name}.log", "ab")
-        proc = subprocess.Popen([sys.executable, "-m", "fleet", *args], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=self.logs)
+        proc = subprocess.Popen(self.command(*args), stdout=log, stderr=subprocess.STDOUT, env=env, cwd=self.logs)
         log.close()
         self.running.append(proc)
         return proc

@@ -12,6 +12,7 @@ and the agent simply retries later from its outbox. A robot over its rate limit 
 
 from __future__ import annotations
 
+import errno
 import logging
 import queue
 import threading
@@ -138,7 +139,10 @@ class IngestPipeline:
             statuses = self.store.store_batch([e for _, e in valid])
         except Exception as exc:  # the disk or database failed: no ack, the agents keep them
             self.stats.add(store_errors=len(valid))
-            log.error("storing %d episodes failed, not acknowledged: %s", len(valid), exc)
+            if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+                log.error("the blob disk is full (%s): %d episodes not acknowledged; they wait in the agents' outboxes until there is room", exc, len(valid))
+            else:
+                log.error("storing %d episodes failed, not acknowledged: %s", len(valid), exc)
             message = f"store_failed: {exc}".encode()
             for q, _ in valid:
                 _answer(q, lambda q=q: q.reply_err(message))

@@ -26,12 +26,12 @@ from fleet.coordinator.retraining import RetrainConfig, Retrainer
 from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
 from fleet.protocol import DEFAULT_FLEET_ID, Command, CommandKind, Decoder, Event, Keys, encode
 from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
-from fleet.security.acl import access_control
+from fleet.router import registered_robots, router_config
 from fleet.security.credentials import Security
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
-from fleet.store.schema import Rejection, Robot
+from fleet.store.schema import Rejection
 
 log = logging.getLogger("fleet.coordinator")
 
@@ -133,16 +133,12 @@ class Coordinator:
     def _zenoh_config(self, security: Security | None) -> zenoh.Config:
         c = self.config
         listen = c.listen if not (c.connect and c.listen == [DEFAULT_ENDPOINT]) else []
-        if security is None:
-            return zenoh_config("peer" if c.connect else "router", connect=c.connect, listen=listen)
-        security.check_endpoints(listen + c.connect)
-        if c.connect:  # the routers we join hold the access control; we are "coordinator" to them
-            return zenoh_config("peer", connect=c.connect, listen=listen, tls=security.tls)
-        with self.sessions() as db:
-            robot_ids = list(db.scalars(select(Robot.robot_id).order_by(Robot.robot_id)))
-        acl = access_control(self.keys, robot_ids, security.viewers())
-        log.info("access control: %d robots and %d viewers may connect", len(robot_ids), len(security.viewers()))
-        return zenoh_config("router", listen=listen, tls=security.tls, access_control=acl)
+        if c.connect:  # join routers; with credentials they hold the access control, we are "coordinator"
+            if security is not None:
+                security.check_endpoints(listen + c.connect)
+            return zenoh_config("peer", connect=c.connect, listen=listen, tls=security.tls if security else None)
+        robot_ids = registered_robots(c.database_url) if security is not None else []
+        return router_config(self.keys, listen, [], security, robot_ids)
 
     def close(self) -> None:
         if self.state is not State.OPEN:
