@@ -48,6 +48,7 @@ def zenoh_config(mode: str, *, listen: list[str] = (), connect: list[str] = (), 
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("transport/shared_memory/enabled", "false")
     if listen:
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:

@@ -1,16 +1,24 @@
-"""Property-based fuzzing of the decoders: whatever arrives, the answer is a valid message or a
-ProtocolError with a reason, never another exception."""
+"""Property-based fuzzing of the decoders and of the live ingest path: whatever arrives, the
+answer is a valid message or a refusal with a reason, never another exception, never a stall."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from pathlib import Path
+
 import msgpack
+import pytest
+import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import free_port
 from episodes import make_episode, make_heartbeat
-from fleet.protocol import Ack, Command, Decoder, Episode, Event, Heartbeat, ModelManifest, ProtocolError, encode
+from fleet.coordinator.service import Coordinator, CoordinatorConfig
+from fleet.protocol import Ack, AckStatus, Command, Decoder, Episode, Event, Heartbeat, Keys, ModelFile, ModelManifest, ProtocolError, decode, encode
+from fleet.protocol.session import zenoh_config
 
-KINDS = [Episode, Heartbeat, Command, Ack, ModelManifest, Event]
+KINDS = [Episode, Heartbeat, Command, Ack, ModelManifest, ModelFile, Event]
 VALID_EPISODE = msgpack.unpackb(encode(make_episode()))
 VALID_HEARTBEAT = msgpack.unpackb(encode(make_heartbeat()))
 
@@ -77,3 +85,36 @@ def test_mutated_episodes(path: list[str], value: object, delete: bool) -> None:
 @given(st.sampled_from(_paths(VALID_HEARTBEAT)), values, st.booleans())
 def test_mutated_heartbeats(path: list[str], value: object, delete: bool) -> None:
     _refused_or_valid(Heartbeat, msgpack.packb(_mutate(VALID_HEARTBEAT, path, value, delete), use_bin_type=True))
+
+
+@pytest.fixture(scope="module")
+def live_ingest(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Coordinator, zenoh.Session]]:
+    """One coordinator for the whole module (hypothesis calls the test thousands of times)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = CoordinatorConfig(data_dir=tmp_path_factory.mktemp("fuzz"), listen=[endpoint], episode_rate=1e6, episode_burst=1e6)
+    with Coordinator(config) as coordinator, zenoh.open(zenoh_config("client", connect=[endpoint])) as client:
+        yield coordinator, client
+
+
+malformed_episodes = st.one_of(
+    st.binary(max_size=400),
+    values.map(lambda v: msgpack.packb(v, use_bin_type=True)),
+    st.tuples(st.sampled_from(_paths(VALID_EPISODE)), values, st.booleans()).map(lambda t: msgpack.packb(_mutate(VALID_EPISODE, *t), use_bin_type=True)),
+)
+
+
+@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(malformed_episodes)
+def test_ingest_answers_every_malformed_delivery_with_a_reason(live_ingest: tuple[Coordinator, zenoh.Session], payload: bytes) -> None:
+    coordinator, client = live_ingest
+    [reply] = list(client.get(Keys().episodes("r1"), payload=payload, timeout=10.0))
+    assert reply.ok is not None
+    ack = decode(Ack, reply.ok.payload.to_bytes())
+    assert ack.status is not AckStatus.REJECTED or ack.reason
+
+
+def test_ingest_still_stores_after_the_fuzzing(live_ingest: tuple[Coordinator, zenoh.Session]) -> None:
+    coordinator, client = live_ingest
+    [reply] = list(client.get(Keys().episodes("r1"), payload=encode(make_episode("r1", seed=12345)), timeout=10.0))
+    assert decode(Ack, reply.ok.payload.to_bytes()).status in (AckStatus.STORED, AckStatus.DUPLICATE)
+    assert coordinator.decoder.rejected.total > 0
