@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from pg_server import PostgresServer, binaries
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -20,6 +22,24 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresServer]:
+    """One PostgreSQL server for the whole run (skipped where PostgreSQL is not installed)."""
+    if binaries() is None:
+        pytest.skip("PostgreSQL is not installed (make test installs it where it can: apt-get install postgresql)")
+    server = PostgresServer(free_port())
+    yield server
+    server.stop()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def store_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """The coordinator's store, once on SQLite and once on PostgreSQL (a fresh database each)."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'coord' / 'fleet.db'}"
+    return request.getfixturevalue("postgres").new_database()
 
 
 @pytest.fixture

@@ -9,27 +9,37 @@ import signal
 import sqlite3
 from pathlib import Path
 
+import sqlalchemy as sa
+
 from conftest import Processes, wait_for
 
 DRIVER = "scripted_robot:make_robot"
 
 
-def _count(db: Path, sql: str = "SELECT COUNT(*) FROM episodes") -> int:
-    if not db.exists():
+def _count(url: str, sql: str = "SELECT COUNT(*) FROM episodes") -> int:
+    """A count in the coordinator's store (SQLite or PostgreSQL); 0 before its tables exist."""
+    engine = sa.create_engine(url)
+    try:
+        with engine.connect() as con:
+            return con.execute(sa.text(sql)).scalar()
+    except sa.exc.DBAPIError:  # not created yet
         return 0
-    with sqlite3.connect(db, timeout=30) as con:
-        try:
-            return con.execute(sql).fetchone()[0]
-        except sqlite3.OperationalError:  # table not created yet
-            return 0
+    finally:
+        engine.dispose()
 
 
 def _outbox(path: Path) -> int:
-    return _count(path, "SELECT COUNT(*) FROM pending")
+    if not path.exists():
+        return 0
+    with sqlite3.connect(path, timeout=30) as con:
+        try:
+            return con.execute("SELECT COUNT(*) FROM pending").fetchone()[0]
+        except sqlite3.OperationalError:
+            return 0
 
 
-def _coordinator(procs: Processes, tmp_path: Path, endpoint: str, name: str):  # noqa: ANN202
-    return procs.fleet(name, "coordinator", "up", "--data-dir", str(tmp_path / "coord"), "--listen", endpoint)
+def _coordinator(procs: Processes, tmp_path: Path, endpoint: str, name: str, store_url: str):  # noqa: ANN202
+    return procs.fleet(name, "coordinator", "up", "--data-dir", str(tmp_path / "coord"), "--db", store_url, "--listen", endpoint)
 
 
 def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, interval: float, name: str | None = None):  # noqa: ANN202
@@ -39,16 +49,16 @@ def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, 
     )
 
 
-def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(procs: Processes, tmp_path: Path, endpoint: str) -> None:
-    db = tmp_path / "coord" / "fleet.db"
-    coordinator = _coordinator(procs, tmp_path, endpoint, "coordinator-1")
+def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(procs: Processes, tmp_path: Path, endpoint: str, store_url: str) -> None:
+    db = store_url
+    coordinator = _coordinator(procs, tmp_path, endpoint, "coordinator-1", store_url)
     agents = [_agent(procs, tmp_path, endpoint, f"r{i}", n=60, interval=0.05) for i in range(3)]
     wait_for(lambda: _count(db) >= 30, 60, "30 episodes stored before the kill")
     coordinator.send_signal(signal.SIGKILL)
     coordinator.wait()
     stored_before_restart = _count(db)
     assert stored_before_restart < 180, "the kill came too late to test anything"
-    _coordinator(procs, tmp_path, endpoint, "coordinator-2")
+    _coordinator(procs, tmp_path, endpoint, "coordinator-2", store_url)
     for agent in agents:
         assert agent.wait(timeout=90) == 0, procs.log_of("r0")
     assert _count(db) == 180
@@ -56,15 +66,15 @@ def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(procs: Proces
     assert all(_outbox(tmp_path / f"r{i}" / "outbox.db") == 0 for i in range(3))
 
 
-def test_agent_killed_with_unacknowledged_episodes_redelivers_on_restart(procs: Processes, tmp_path: Path, endpoint: str) -> None:
-    db = tmp_path / "coord" / "fleet.db"
+def test_agent_killed_with_unacknowledged_episodes_redelivers_on_restart(procs: Processes, tmp_path: Path, endpoint: str, store_url: str) -> None:
+    db = store_url
     outbox = tmp_path / "r1" / "outbox.db"
     agent = _agent(procs, tmp_path, endpoint, "r1", n=1000, interval=0.01, name="r1-first")  # no coordinator yet
     wait_for(lambda: _outbox(outbox) >= 20, 60, "20 episodes waiting in the outbox")
     agent.send_signal(signal.SIGKILL)
     agent.wait()
     waiting = _outbox(outbox)
-    _coordinator(procs, tmp_path, endpoint, "coordinator")
+    _coordinator(procs, tmp_path, endpoint, "coordinator", store_url)
     # Restarted with nothing more to collect: it only delivers what the first run left behind.
     restarted = _agent(procs, tmp_path, endpoint, "r1", n=0, interval=0.0, name="r1-second")
     assert restarted.wait(timeout=60) == 0, procs.log_of("r1-second")

@@ -13,7 +13,7 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.store.schema import Base
+from fleet.store import schema_version
 
 
 def sqlite_url(path: Path) -> str:
@@ -21,7 +21,11 @@ def sqlite_url(path: Path) -> str:
 
 
 def open_engine(url: str, *, create: bool = True) -> Engine:
-    """An engine for `url`; for SQLite the parent folder is made and the pragmas set."""
+    """An engine for `url`; for SQLite the parent folder is made and the pragmas set.
+
+    With `create`, an empty database gets the schema; one at an older revision is refused
+    (SchemaOutdated: run `fleet db upgrade`).
+    """
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         if parsed.database and parsed.database != ":memory:":
@@ -31,7 +35,11 @@ def open_engine(url: str, *, create: bool = True) -> Engine:
     else:
         engine = create_engine(url, pool_pre_ping=True)
     if create:
-        Base.metadata.create_all(engine)
+        try:
+            schema_version.ensure(engine)
+        except BaseException:
+            engine.dispose()
+            raise
     return engine
 
 

@@ -124,3 +124,17 @@ class Rejection(Base):
     reason: Mapped[str] = mapped_column(String(64), primary_key=True)
     count: Mapped[int] = mapped_column(Integer, default=0)
 
+
+
+class Lease(Base):
+    """A role only one coordinator process may hold at a time (the scheduler, the trainer).
+
+    The holder renews it every few seconds; when it dies the lease expires and another
+    process takes it over (fleet/store/leases.py).
+    """
+
+    __tablename__ = "leases"
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    holder: Mapped[str] = mapped_column(String(200))
+    expires_at: Mapped[float] = mapped_column(Float)  # wall clock
+    acquired_at: Mapped[float] = mapped_column(Float)

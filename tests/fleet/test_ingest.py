@@ -1,4 +1,4 @@
-"""Ingest over real Zenoh on loopback into a real SQLite file, with in-process agents."""
+"""Ingest over real Zenoh on loopback into a real store (SQLite, and PostgreSQL), with in-process agents."""
 
 from __future__ import annotations
 
@@ -15,14 +15,14 @@ from episodes import make_episode
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Keys, decode, encode
 from fleet.protocol.session import zenoh_config
-from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.database import open_engine, session_factory
 from fleet.store.queries import fleet_overview
 from fleet.store.schema import BatteryReading, Episode, Robot
 from scripted_robot import ScriptedRobot
 
 
-def _coordinator(tmp_path: Path, endpoint: str) -> Coordinator:
-    return Coordinator(CoordinatorConfig(data_dir=tmp_path / "coord", listen=[endpoint]))
+def _coordinator(tmp_path: Path, endpoint: str, store_url: str) -> Coordinator:
+    return Coordinator(CoordinatorConfig(data_dir=tmp_path / "coord", db_url=store_url, listen=[endpoint]))
 
 
 def _episode_count(c: Coordinator) -> int:
@@ -49,8 +49,8 @@ def _run_agents(tmp_path: Path, endpoint: str, n_agents: int, per_agent: int, in
     return agents
 
 
-def test_several_agents_all_episodes_arrive_once(tmp_path: Path, endpoint: str) -> None:
-    with _coordinator(tmp_path, endpoint) as c:
+def test_several_agents_all_episodes_arrive_once(tmp_path: Path, endpoint: str, store_url: str) -> None:
+    with _coordinator(tmp_path, endpoint, store_url) as c:
         agents = _run_agents(tmp_path, endpoint, n_agents=4, per_agent=25)
         assert [a.acknowledged for a in agents] == [25] * 4
         assert _episode_count(c) == 100
@@ -62,8 +62,8 @@ def test_several_agents_all_episodes_arrive_once(tmp_path: Path, endpoint: str) 
         assert all(c.blobs.has(sha) for sha in blobs)
 
 
-def test_heartbeats_and_presence_are_stored(tmp_path: Path, endpoint: str) -> None:
-    with _coordinator(tmp_path, endpoint) as c:
+def test_heartbeats_and_presence_are_stored(tmp_path: Path, endpoint: str, store_url: str) -> None:
+    with _coordinator(tmp_path, endpoint, store_url) as c:
         _run_agents(tmp_path, endpoint, n_agents=2, per_agent=5, interval_s=0.1)
 
         def robots_offline() -> bool:
@@ -86,17 +86,17 @@ def _query(session: zenoh.Session, key: str, payload: bytes) -> Ack | str:
     return "no reply"
 
 
-def test_duplicates_are_acknowledged_and_stored_once(tmp_path: Path, endpoint: str) -> None:
+def test_duplicates_are_acknowledged_and_stored_once(tmp_path: Path, endpoint: str, store_url: str) -> None:
     keys = Keys()
     episode = make_episode("r1")
-    with _coordinator(tmp_path, endpoint) as c, zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
+    with _coordinator(tmp_path, endpoint, store_url) as c, zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
         first = _query(s, keys.episodes("r1"), encode(episode))
         second = _query(s, keys.episodes("r1"), encode(episode))
         assert (first.status, second.status) == (AckStatus.STORED, AckStatus.DUPLICATE)
         assert _episode_count(c) == 1
 
 
-def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path: Path, endpoint: str) -> None:
+def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path: Path, endpoint: str, store_url: str) -> None:
     keys = Keys()
     good = encode(make_episode("r9"))
     data = msgpack.unpackb(good)
@@ -108,7 +108,7 @@ def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path
         "robot_mismatch": (keys.episodes("r8"), good),
         "oversized": (keys.episodes("r9"), b"\x00" * (9 * 1024 * 1024)),
     }
-    with _coordinator(tmp_path, endpoint) as c, zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
+    with _coordinator(tmp_path, endpoint, store_url) as c, zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
         collector = threading.Thread(target=_run_agents, args=(tmp_path, endpoint, 2, 30))
         collector.start()
         for reason, (key, payload) in bad.items():
@@ -122,15 +122,17 @@ def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path
         rejected = c.decoder.rejected.snapshot()
         assert {k: rejected[k] for k in bad} == {"not_msgpack": 2, "not_finite": 1, "robot_mismatch": 1, "oversized": 1}
     # The counts outlive the process, for `fleet status`.
-    overview = fleet_overview(session_factory(open_engine(sqlite_url(tmp_path / "coord" / "fleet.db"))))
+    engine = open_engine(store_url)
+    overview = fleet_overview(session_factory(engine))
+    engine.dispose()
     assert overview.rejections["not_finite"] == 1 and overview.rejections["not_msgpack"] == 2
 
 
-def test_fleet_status_shows_robots_homes_and_refusals(tmp_path: Path, endpoint: str) -> None:
+def test_fleet_status_shows_robots_homes_and_refusals(tmp_path: Path, endpoint: str, store_url: str) -> None:
     import subprocess
     import sys
 
-    with _coordinator(tmp_path, endpoint):
+    with _coordinator(tmp_path, endpoint, store_url):
         _run_agents(tmp_path, endpoint, n_agents=2, per_agent=3)
-    out = subprocess.run([sys.executable, "-m", "fleet", "status", "--data-dir", str(tmp_path / "coord")], capture_output=True, text=True, env={"COLUMNS": "200", "PATH": ""}, check=True).stdout
+    out = subprocess.run([sys.executable, "-m", "fleet", "status", "--data-dir", str(tmp_path / "coord"), "--db", store_url], capture_output=True, text=True, env={"COLUMNS": "200", "PATH": ""}, check=True).stdout
     assert "r0" in out and "r1" in out and "home-0" in out and "home-1" in out
