@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from learner import distributed
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
 from learner.evaluate import Evaluation, evaluate
@@ -51,12 +52,17 @@ def train_model(
     progress: Progress | None = None,
     baseline: Path | None = None,
     store_episodes: int | None = None,
-) -> TrainedModel:
-    """Train, evaluate on `eval_records` (and the `baseline` model on the same ones), and save."""
+) -> TrainedModel | None:
+    """Train, evaluate on `eval_records` (and the `baseline` model on the same ones), and save.
+
+    Under torchrun every rank trains; rank 0 alone evaluates and saves (the others get None).
+    """
     if not train_records:
         raise ValueError("no episodes to train on")
     version = version or new_version()
     model, curves = train(train_records, blob_root, model_config, train_config, progress)
+    if not distributed.is_main():  # under torchrun, rank 0 evaluates and writes the model
+        return None
     result = evaluate(model, eval_records, blob_root, patch_only=train_config.patch_only) if eval_records else None
     metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
     if result is not None:

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from learner import distributed
 from learner.config import ModelConfig
 from learner.data import CropCache, EpisodeRecord
 from learner.networks import RobustGrasp, marginalize
@@ -82,34 +83,65 @@ def train(records: Sequence[EpisodeRecord], blob_root: Path, model_config: Model
         return train_on_cache(cache, config, progress)
 
 
+class _Stage1Loss(nn.Module):
+    """Stage 1 as a module (so DistributedDataParallel can wrap it): GPN on the noisy patch."""
+
+    def __init__(self, model: RobustGrasp) -> None:
+        super().__init__()
+        self.gpn = model.gpn
+        self.bce = nn.BCEWithLogitsLoss()
+
+    def forward(self, patch: torch.Tensor, bins: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        return self.bce(self.gpn(patch).gather(1, bins[:, None]).squeeze(1), labels)
+
+
+class _Stage2Loss(nn.Module):
+    """Stage 2 as a module: the marginalized success probability against the label."""
+
+    def __init__(self, model: RobustGrasp, device: str) -> None:
+        super().__init__()
+        self.model = model
+        self.device = device
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return stage2_loss(self.model, batch, self.device, dropout=self.model.config.robot_dropout)
+
+
 def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | None = None) -> tuple[RobustGrasp, dict[str, list[float]]]:
+    """Both stages on the crop cache. Under torchrun each rank takes its share of every batch."""
     torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
+    rank, world = distributed.rank_and_size()
+    # Under torchrun: the same order of samples on every rank, augmentation from each rank's own
+    # stream. Alone: one stream for both, as it always was (seeded runs reproduce exactly).
+    rng = np.random.default_rng(config.seed) if world == 1 else np.random.default_rng([config.seed, rank])
+    order_rng = rng if world == 1 else np.random.default_rng(config.seed)
     model_config = cache.config
     model = RobustGrasp(model_config).to(config.device)
     curves: dict[str, list[float]] = {"stage1": [], "stage2": []}
     stage1 = config.stage1_epochs + (config.stage2_epochs if config.patch_only else 0)
+    step1 = distributed.wrap(_Stage1Loss(model))
     opt = torch.optim.Adam(model.gpn.parameters(), lr=config.lr)
-    bce = nn.BCEWithLogitsLoss()
     p, size = model_config.spacing, model_config.patch_size
     for epoch in range(stage1):
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
-        for rows in _batches(len(cache), config.batch_size, rng):
+        for rows in _batches(len(cache), config.batch_size, order_rng):
+            rows = rows[rank::world]
             batch = cache.batch(rows, rotate=config.rotate, rng=rng)
             patch = batch["region"][:, :, p : p + size, p : p + size].to(config.device)
-            logits = model.gpn(patch).gather(1, batch["bin"].to(config.device)[:, None]).squeeze(1)
-            loss = bce(logits, batch["label"].to(config.device))
+            loss = step1(patch, batch["bin"].to(config.device), batch["label"].to(config.device))
             opt.zero_grad()
             loss.backward()
             opt.step()
             total += loss.item() * len(rows)
             n += len(rows)
+        total, n = distributed.total(total, n)
         curves["stage1"].append(total / max(n, 1))
         if progress:
             progress("stage 1 (GPN)" if not config.patch_only else "Patch-Grasp", epoch + 1, stage1, total / max(n, 1), n / (time.perf_counter() - t0))
     if config.patch_only:
         return model, curves
+    step2 = distributed.wrap(_Stage2Loss(model, config.device))
     opt = torch.optim.Adam([
         {"params": model.gpn.parameters(), "lr": config.lr * config.stage2_gpn_lr_scale},
         {"params": [p for n, p in model.nmn.named_parameters() if not n.startswith("robot_skip")], "lr": config.lr * config.stage2_nmn_shared_lr_scale},
@@ -120,14 +152,15 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
         opt.param_groups[0]["lr"] = 0.0 if warming_up else config.lr * config.stage2_gpn_lr_scale
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
-        for rows in _batches(len(cache), config.batch_size, rng):
-            batch = cache.batch(rows)
-            loss = stage2_loss(model, batch, config.device, dropout=model_config.robot_dropout)
+        for rows in _batches(len(cache), config.batch_size, order_rng):
+            batch = cache.batch(rows[rank::world])
+            loss = step2(batch)
             opt.zero_grad()
             loss.backward()
             opt.step()
             total += loss.item() * len(batch["label"])
             n += len(batch["label"])
+        total, n = distributed.total(total, n)
         curves["stage2"].append(total / max(n, 1))
         if progress:
             progress("stage 2 (GPN+NMN)", epoch + 1, config.stage2_epochs, total / max(n, 1), n / (time.perf_counter() - t0))

@@ -32,6 +32,7 @@ def up(
     margin: Annotated[float, typer.Option(help="How much lower a new model's held-out log-loss must be than the current one's to be promoted.")] = 0.0,
     credentials: Annotated[Path | None, typer.Option(help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models.")] = None,
     episode_rate: Annotated[float, typer.Option(help="Episodes per second one robot may deliver (sustained).")] = 20.0,
+    ingest_only: Annotated[bool, typer.Option(help="Serve ingest only, never take the control lease (scheduling, training, pushes): an extra ingest worker on a shared database.")] = False,
     train_args: Annotated[str, typer.Option(help="Extra arguments for each `fleet train` run.")] = "--stage1-epochs 5 --stage2-epochs 25",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
@@ -47,6 +48,6 @@ def up(
     config = CoordinatorConfig(
         data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
         scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
-        retrain=retrain, credentials=credentials, episode_rate=episode_rate,
+        retrain=retrain, credentials=credentials, episode_rate=episode_rate, control=not ingest_only,
     )
     run_coordinator(config, stop_on_signals())

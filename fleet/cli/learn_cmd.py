@@ -54,17 +54,28 @@ def train(
     version: Annotated[str | None, typer.Option(help="Model version (default: from the time).")] = None,
     baseline: Annotated[Path | None, typer.Option(help="A model manifest to evaluate on the same held-out episodes, for the promotion gate.")] = None,
     seed: Annotated[int, typer.Option()] = 0,
+    rotate: Annotated[bool, typer.Option(help="Rotation augmentation of the patch in stage 1.")] = True,
+    device: Annotated[str, typer.Option(help="cpu, or cuda (one GPU per process under torchrun).")] = "cpu",
 ) -> None:
-    """Train Robust-Grasp (or Patch-Grasp) and write a versioned model with its held-out metrics."""
+    """Train Robust-Grasp (or Patch-Grasp) and write a versioned model with its held-out metrics.
+
+    Under `torchrun --nproc_per_node=N -m fleet train ...` it trains data-parallel
+    (DistributedDataParallel; gloo on CPU, nccl on GPU) on the same global batches; rank 0 writes
+    the model.
+    """
     from fleet.training import split_for_training, train_model
+    from learner import distributed
     from learner.config import ModelConfig
     from learner.train import TrainConfig
+
+    if distributed.init_from_env(device) and not distributed.is_main():
+        console.quiet = True
 
     records, blob_root = _source(data_dir, folder, db)
     train_set, eval_set = split_for_training(records, held_out_home or [])
     console.print(f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes")
     model_config = ModelConfig(backbone=backbone, patch_size=patch_size, spacing=spacing, pretrained_path=str(pretrained) if pretrained else None)
-    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed)
+    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed, rotate=rotate, device=device)
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} epochs"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console) as bars:
         tasks: dict[str, int] = {}
 
@@ -74,6 +85,9 @@ def train(
             bars.update(tasks[stage], completed=epoch, info=f"loss {loss:.4f}  {rate:,.0f} samples/s")
 
         trained = train_model(train_set, eval_set, blob_root, out, model_config, train_config, version=version, progress=progress, baseline=baseline, store_episodes=len(records))
+    distributed.shutdown()
+    if trained is None:  # another rank than 0 under torchrun
+        return
     e = trained.evaluation
     console.print(f"model {trained.version}: {trained.manifest_path}")
     if e is not None:

@@ -39,19 +39,29 @@ class PresenceTracker:
         self.heartbeats = 0
         self.dropped = 0
         self.rate_limit = rate_limit
+        # Only the coordinator process that holds the control lease records presence; the
+        # others (ingest workers) would write every heartbeat once more.
+        self.active = False
         self._queue: queue.Queue[Heartbeat | _Liveliness] = queue.Queue(maxsize=queue_max)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fleet-presence", daemon=True)
 
     def start(self) -> None:
-        self._mark_all_offline()
         self._thread.start()
+
+    def set_active(self, active: bool) -> None:
+        """Start or stop recording; on starting, nothing is online until its token or heartbeat says so."""
+        if active and not self.active:
+            self._mark_all_offline()
+        self.active = active
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=10)
 
     def on_heartbeat(self, sample: zenoh.Sample) -> None:
+        if not self.active:
+            return
         try:
             robot_id = self.keys.robot_id_of(str(sample.key_expr))
             hb = self.decoder.decode(Heartbeat, sample.payload.to_bytes(), key_robot_id=robot_id)
@@ -63,6 +73,8 @@ class PresenceTracker:
         self._offer(hb)
 
     def on_liveliness(self, sample: zenoh.Sample) -> None:
+        if not self.active:
+            return
         try:
             robot_id = self.keys.robot_id_of(str(sample.key_expr))
         except ProtocolError as exc:

@@ -9,8 +9,11 @@ from __future__ import annotations
 import enum
 import json
 import logging
+import os
+import socket
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +34,7 @@ from fleet.security.credentials import Security
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
+from fleet.store.leases import LeaseKeeper
 from fleet.store.schema import Rejection
 
 log = logging.getLogger("fleet.coordinator")
@@ -66,6 +70,11 @@ class CoordinatorConfig:
     episode_burst: float = 200.0
     # Heartbeats per second per robot (they are sent at ~1 Hz).
     heartbeat_rate: float = 5.0
+    # Compete for the control lease (scheduling, retraining, model pushes, presence). False: an
+    # ingest worker only. Any number of coordinators may share one database; one leads at a time.
+    control: bool = True
+    # A leader that has not renewed its lease for this long is replaced.
+    lease_s: float = 5.0
 
     @property
     def database_url(self) -> str:
@@ -111,6 +120,9 @@ class Coordinator:
         self.models = ModelServer(self.sessions, self.keys, self.registry)
         self.scheduler = Scheduler(self.sessions, c.scheduler) if c.scheduler else None
         self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, on_event=self.publish_event) if c.retrain else None
+        self.lease = LeaseKeeper(self.sessions, "control", f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}", c.lease_s)
+        self.leading = False
+        self._lead_or_follow()
         self.session = zenoh.open(self._zenoh_config(security))
         self.ingest.start()
         self.presence.start()
@@ -147,6 +159,8 @@ class Coordinator:
         self._stop.set()
         self._control.join(timeout=10)
         self.save_rejections()
+        if self.leading:
+            self.lease.release()
         if self.retrainer is not None:
             self.retrainer.stop()
         # Inputs first, then the workers (which answer what they hold), then the outputs they use.
@@ -192,11 +206,21 @@ class Coordinator:
                 row.count = self._rejections_at_open.get(reason, 0) + n
                 db.merge(row)
 
+    def _lead_or_follow(self) -> None:
+        """Take or renew the control lease; switch presence recording with it."""
+        leading = self.config.control and self.lease.acquire()
+        if leading != self.leading:
+            log.info("%s the control lease (%s)", "took" if leading else "lost", self.lease.holder)
+        self.leading = leading
+        self.presence.set_active(leading)
+
     def _control_loop(self) -> None:
-        """Scheduling, retraining and model pushes, one round every tick; never on the ingest path."""
+        """Scheduling, retraining and model pushes, one round every tick, by the lease holder alone."""
         while not self._stop.wait(self.config.tick_s):
             try:
-                self.control_round()
+                self._lead_or_follow()
+                if self.leading:
+                    self.control_round()
             except Exception:  # a failing round is logged and the next one tries again
                 log.exception("control round failed")
 
@@ -229,6 +253,7 @@ class Coordinator:
             "rejected": self.decoder.rejected.snapshot(),
             "model_pushes": self.models.pushes,
             "training": self.retrainer.running if self.retrainer else False,
+            "leading": self.leading,
         }
 
 
