@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/ingest.py                  # default: 16 agents, 2 x 1500 episodes
     .venv/bin/python bench/ingest.py --agents 32 --episodes 5000
+    .venv/bin/python bench/ingest.py --postgresql --ingest-workers 1,2,4   # scale-out on PostgreSQL
 
 It measures, in the same run:
   ingest   episodes from N agent links (agent/link.py: one Zenoh client session each, a window
@@ -13,6 +14,11 @@ It measures, in the same run:
            with no network;
 and prints each, the ratio of ingest to the slower floor, and the coordinator's peak resident
 memory after the first half and after the whole run (the store doubles in between).
+
+With --ingest-workers it measures scale-out instead: a router process, then 1, 2, 4... coordinator
+processes sharing one store (the first leads, the rest run --ingest-only) and one blob folder,
+the agents on the router; episodes/s for each count. --postgresql runs a private PostgreSQL
+server for it (Debian's postgresql package), or give --db URL of your own.
 """
 
 from __future__ import annotations
@@ -157,12 +163,52 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
+def scale_out(args: argparse.Namespace, payloads: list[tuple[str, bytes]], size_kb: float) -> None:
+    """Episodes/s through 1, 2, 4... ingest workers on one database, behind one router."""
+    counts = [int(x) for x in args.ingest_workers.split(",")]
+    server = None
+    if args.postgresql and args.db is None:
+        sys.path.insert(0, str(REPO / "tests"))
+        from pg_server import PostgresServer
+
+        server = PostgresServer(int(free_endpoint().rsplit(":", 1)[1]))
+    print(f"{'workers':>8} {'episodes/s':>11} {'MB/s':>7} {'vs 1 worker':>12}   store: {'PostgreSQL' if args.postgresql or args.db else 'SQLite'}")
+    first = None
+    try:
+        for n in counts:
+            with tempfile.TemporaryDirectory(prefix="fleet-bench-scale-") as tmp:
+                url = args.db or (server.new_database() if server else sqlite_url(Path(tmp) / "shared" / "fleet.db"))
+                router = free_endpoint()
+                procs = [subprocess.Popen([sys.executable, "-m", "fleet", "router", "up", "--listen", router], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+                try:
+                    for w in range(n):
+                        extra = ["--ingest-only"] if w else []
+                        procs.append(subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--data-dir", f"{tmp}/shared", "--db", url, "--connect", router, "--retrain-after", "0", "--shard", f"{w}/{n}", *extra], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                    wait_ready(router)
+                    time.sleep(1.0 + 0.5 * n)  # every worker's queryable declared
+                    with agent_links(router, args.agents) as links:
+                        rate = len(payloads) / send_all(links, payloads, args.window, expect_ack=True)
+                finally:
+                    for p in reversed(procs):
+                        p.terminate()
+                    for p in procs:
+                        p.wait(timeout=30)
+            first = first or rate
+            print(f"{n:>8} {rate:>11.0f} {rate * size_kb / 1000:>7.1f} {rate / first:>11.2f}x")
+    finally:
+        if server is not None:
+            server.stop()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agents", type=int, default=16, help="concurrent senders (agents)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes per half of the run")
     ap.add_argument("--window", type=int, default=AgentConfig.delivery_window, help="episodes in flight per agent (the agent's default)")
     ap.add_argument("--side", type=int, default=184, help="image side in pixels (184: ~100 KB PNG of noise)")
+    ap.add_argument("--ingest-workers", help="measure scale-out instead: comma-separated worker counts, e.g. 1,2,4")
+    ap.add_argument("--postgresql", action="store_true", help="with --ingest-workers: a private PostgreSQL server as the store")
+    ap.add_argument("--db", help="with --ingest-workers: the store's SQLAlchemy URL (an empty database)")
     ap.add_argument("--echo-server", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo_server:
@@ -172,6 +218,8 @@ def main() -> None:
     mb = sum(len(p) for _, p in payloads) / 1e6
     size_kb = 1000 * mb / len(payloads)
     print(f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents, {args.window} in flight each")
+    if args.ingest_workers:
+        return scale_out(args, payloads, size_kb)
 
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         # 1. ingest through the real coordinator process, in two halves

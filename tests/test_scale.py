@@ -5,13 +5,17 @@ Real `fleet router up`, `fleet coordinator up` and `fleet agent` processes on lo
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 from pathlib import Path
 
 import sqlalchemy as sa
+import zenoh
 
 from conftest import Processes, free_port, wait_for
+from fleet.protocol import Keys
+from fleet.protocol.session import zenoh_config
 
 DRIVER = "scripted_robot:make_robot"
 
@@ -29,6 +33,13 @@ def _scalar(url: str, sql: str) -> object:
 
 def _count(url: str) -> int:
     return _scalar(url, "SELECT COUNT(*) FROM episodes") or 0
+
+
+def _stored_by_worker(router: str) -> list[bool]:
+    """Whether each coordinator process stored something, from their status replies."""
+    with zenoh.open(zenoh_config("client", connect=[router])) as s:
+        replies = s.get(Keys().coordinator_status, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=5.0)
+        return [json.loads(r.ok.payload.to_bytes())["stored"] > 0 for r in replies if r.ok is not None]
 
 
 def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, interval: float) -> subprocess.Popen:
@@ -58,14 +69,16 @@ def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(procs: Processes
     router = f"tcp/127.0.0.1:{free_port()}"
     procs.fleet("router", "router", "up", "--listen", router)
     common = ["coordinator", "up", "--db", url, "--connect", router, "--retrain-after", "0", "--schedule", "--target-grasps", "1000"]
-    first = procs.fleet("worker-a", *common, "--data-dir", str(tmp_path / "shared"))
+    first = procs.fleet("worker-a", *common, "--data-dir", str(tmp_path / "shared"), "--shard", "0/2")
     wait_for(lambda: _scalar(url, "SELECT holder FROM leases WHERE name = 'control'"), 30, "worker A to take the control lease")
     leader = _scalar(url, "SELECT holder FROM leases WHERE name = 'control'")
-    second = procs.fleet("worker-b", *common, "--data-dir", str(tmp_path / "shared"))
+    second = procs.fleet("worker-b", *common, "--data-dir", str(tmp_path / "shared"), "--shard", "1/2")
     wait_for(lambda: "coordinator up" in procs.log_of("worker-b"), 30, "worker B up")
     n = 200
     agents = [_agent(procs, tmp_path, router, f"r{i}", n=n, interval=0.03) for i in range(3)]
     wait_for(lambda: _count(url) >= 100, 60, "100 episodes stored")
+    # Both workers take deliveries: r0 and r2 are worker A's shard, r1 worker B's.
+    assert sorted(_stored_by_worker(router)) == [True, True]
     first.send_signal(signal.SIGKILL)
     first.wait()
     assert _count(url) < 3 * n, "the kill came too late to test anything"

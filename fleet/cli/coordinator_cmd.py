@@ -14,6 +14,15 @@ from fleet.protocol.session import DEFAULT_ENDPOINT
 app = typer.Typer(help="Run the coordinator.", no_args_is_help=True)
 
 
+def _shard(text: str):  # noqa: ANN202
+    from fleet.coordinator.shards import Shard
+
+    try:
+        return Shard.parse(text)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+
+
 @app.command("up")
 def up(
     data_dir: Annotated[Path, typer.Option(help="Folder for the SQLite file, the blob store and the models.")] = Path("fleet-data"),
@@ -32,6 +41,7 @@ def up(
     margin: Annotated[float, typer.Option(help="How much lower a new model's held-out log-loss must be than the current one's to be promoted.")] = 0.0,
     credentials: Annotated[Path | None, typer.Option(help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models.")] = None,
     episode_rate: Annotated[float, typer.Option(help="Episodes per second one robot may deliver (sustained).")] = 20.0,
+    shard: Annotated[str, typer.Option(help="i/N: this is ingest worker i of N; it serves the robots whose id ends in its share of characters first, and any robot whose worker is down.")] = "0/1",
     ingest_only: Annotated[bool, typer.Option(help="Serve ingest only, never take the control lease (scheduling, training, pushes): an extra ingest worker on a shared database.")] = False,
     train_args: Annotated[str, typer.Option(help="Extra arguments for each `fleet train` run.")] = "--stage1-epochs 5 --stage2-epochs 25",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
@@ -48,6 +58,6 @@ def up(
     config = CoordinatorConfig(
         data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
         scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
-        retrain=retrain, credentials=credentials, episode_rate=episode_rate, control=not ingest_only,
+        retrain=retrain, credentials=credentials, episode_rate=episode_rate, control=not ingest_only, shard=_shard(shard),
     )
     run_coordinator(config, stop_on_signals())

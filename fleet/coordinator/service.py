@@ -27,7 +27,8 @@ from fleet.coordinator.presence import PresenceTracker
 from fleet.coordinator.registry import ModelRegistry
 from fleet.coordinator.retraining import RetrainConfig, Retrainer
 from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
-from fleet.protocol import DEFAULT_FLEET_ID, Command, CommandKind, Decoder, Event, Keys, encode
+from fleet.coordinator.shards import Shard
+from fleet.protocol import DEFAULT_FLEET_ID, Command, CommandKind, Decoder, Event, Keys, ProtocolError, encode
 from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
 from fleet.router import registered_robots, router_config
 from fleet.security.credentials import Security
@@ -75,6 +76,8 @@ class CoordinatorConfig:
     control: bool = True
     # A leader that has not renewed its lease for this long is replaced.
     lease_s: float = 5.0
+    # Which robots' deliveries this ingest worker serves first (shards.py): i of N workers.
+    shard: Shard = field(default_factory=Shard)
 
     @property
     def database_url(self) -> str:
@@ -128,7 +131,9 @@ class Coordinator:
         self.presence.start()
         s = self.session
         self._declared = [
-            s.declare_queryable(self.keys.all_robots("episodes"), self.ingest.offer),
+            # complete: each delivery goes to one ingest worker, not to all of them (shards.py).
+            *(s.declare_queryable(key, self.ingest.offer, complete=True) for key in c.shard.complete_keys(self.keys)),
+            *([s.declare_queryable(self.keys.all_robots("episodes"), self._orphaned_delivery)] if c.shard.count > 1 else []),
             s.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
             s.liveliness().declare_subscriber(self.keys.all_robots("alive"), self.presence.on_liveliness, history=True),
             s.declare_queryable(self.keys.all_models, self.models.on_query),
@@ -190,6 +195,17 @@ class Coordinator:
             publisher = self._stored_publishers[robot_id] = self.session.declare_publisher(self.keys.stored(robot_id))
         if publisher.matching_status.matching:
             publisher.put(payload)
+
+    def _orphaned_delivery(self, query: zenoh.Query) -> None:
+        """The catch-all: deliveries of another shard reach it only while that shard's worker is down."""
+        try:
+            robot_id = self.keys.robot_id_of(str(query.key_expr))
+        except ProtocolError:
+            robot_id = ""
+        if robot_id and self.config.shard.owns(robot_id):
+            query.drop()  # ours: the complete queryable answers it
+        else:
+            self.ingest.offer(query)
 
     def _status_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(self.stats()).encode())
