@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean postgres
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,7 +17,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/fleet demo
 
-test: $(STAMP)
+# The store's tests also run against a private PostgreSQL server (Debian's postgresql package):
+# installed here when missing and possible (root with apt-get); skipped otherwise.
+postgres:
+	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || \
+	  { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null); } || \
+	  echo "PostgreSQL is not installed: its tests will be skipped (apt-get install postgresql)"
+
+test: $(STAMP) postgres
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

@@ -16,7 +16,7 @@ and prints each, the ratio of ingest to the slower floor, and the coordinator's 
 memory after the first half and after the whole run (the store doubles in between).
 
 With --ingest-workers it measures scale-out instead: a router process, then 1, 2, 4... coordinator
-processes sharing one store (the first leads, the rest run --ingest-only) and one blob folder,
+processes sharing one store (the first leads, the rest run --roles ingest) and one blob folder,
 the agents on the router; episodes/s for each count. --postgresql runs a private PostgreSQL
 server for it (Debian's postgresql package), or give --db URL of your own.
 """
@@ -182,7 +182,7 @@ def scale_out(args: argparse.Namespace, payloads: list[tuple[str, bytes]], size_
                 procs = [subprocess.Popen([sys.executable, "-m", "fleet", "router", "up", "--listen", router], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
                 try:
                     for w in range(n):
-                        extra = ["--ingest-only"] if w else []
+                        extra = ["--roles", "ingest"] if w else []
                         procs.append(subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--data-dir", f"{tmp}/shared", "--db", url, "--connect", router, "--retrain-after", "0", "--shard", f"{w}/{n}", *extra], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
                     wait_ready(router)
                     time.sleep(1.0 + 0.5 * n)  # every worker's queryable declared

@@ -96,3 +96,19 @@ def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(procs: Processes
     wait_for(lambda: _scalar(url, "SELECT holder FROM leases WHERE name = 'control'") not in (None, leader), 30, "the lease to move to worker B")
     assert str(second.pid) in _scalar(url, "SELECT holder FROM leases WHERE name = 'control'")
     assert "took the control lease" in procs.log_of("worker-b")
+
+
+def test_the_deploy_router_configs_open_a_router() -> None:
+    """deploy/zenoh/*.json5 are what zenohd reads; they must be valid Zenoh router configs."""
+    deploy = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
+    configs = sorted(deploy.glob("*.json5"))
+    assert [p.name for p in configs] == ["central-router.json5", "home-router.json5"]
+    for path in configs:
+        config = zenoh.Config.from_json5(path.read_text())
+        assert json.loads(config.get_json("mode")) == "router"
+        assert json.loads(config.get_json("transport/shared_memory/enabled")) is False
+        port = free_port()
+        config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        config.insert_json5("connect/endpoints", "[]")
+        with zenoh.open(config) as router:
+            assert router.zid()

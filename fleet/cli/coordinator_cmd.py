@@ -42,14 +42,14 @@ def up(
     credentials: Annotated[Path | None, typer.Option(help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models.")] = None,
     episode_rate: Annotated[float, typer.Option(help="Episodes per second one robot may deliver (sustained).")] = 20.0,
     shard: Annotated[str, typer.Option(help="i/N: this is ingest worker i of N; it serves the robots whose id ends in its share of characters first, and any robot whose worker is down.")] = "0/1",
-    ingest_only: Annotated[bool, typer.Option(help="Serve ingest only, never take the control lease (scheduling, training, pushes): an extra ingest worker on a shared database.")] = False,
+    roles: Annotated[str, typer.Option(help="Comma-separated: ingest (serve deliveries), control (scheduling, pushes, presence), trainer (retraining). An extra ingest worker: --roles ingest.")] = "ingest,control,trainer",
     train_args: Annotated[str, typer.Option(help="Extra arguments for each `fleet train` run.")] = "--stage1-epochs 5 --stage2-epochs 25",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT or SIGTERM."""
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
-    from fleet.coordinator.service import CoordinatorConfig, run_coordinator
+    from fleet.coordinator.service import ROLES, CoordinatorConfig, run_coordinator
 
     setup_logging(verbose)
     retrain = None
@@ -58,6 +58,8 @@ def up(
     config = CoordinatorConfig(
         data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
         scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
-        retrain=retrain, credentials=credentials, episode_rate=episode_rate, control=not ingest_only, shard=_shard(shard),
+        retrain=retrain, credentials=credentials, episode_rate=episode_rate, roles=frozenset(r.strip() for r in roles.split(",") if r.strip()), shard=_shard(shard),
     )
+    if not config.roles or not config.roles <= ROLES:
+        raise typer.BadParameter(f"--roles must be some of {', '.join(sorted(ROLES))}")
     run_coordinator(config, stop_on_signals())

@@ -40,6 +40,9 @@ from fleet.store.schema import Rejection
 
 log = logging.getLogger("fleet.coordinator")
 
+ROLES = frozenset({"ingest", "control", "trainer"})
+LEASED = ("control", "trainer")
+
 
 @dataclass(kw_only=True)
 class CoordinatorConfig:
@@ -71,9 +74,10 @@ class CoordinatorConfig:
     episode_burst: float = 200.0
     # Heartbeats per second per robot (they are sent at ~1 Hz).
     heartbeat_rate: float = 5.0
-    # Compete for the control lease (scheduling, retraining, model pushes, presence). False: an
-    # ingest worker only. Any number of coordinators may share one database; one leads at a time.
-    control: bool = True
+    # What this process does: "ingest" (serve deliveries), "control" (scheduling, model pushes,
+    # presence) and "trainer" (retraining and promotion). Any number of coordinator processes may
+    # share one database; control and trainer are leases, held by one process each at a time.
+    roles: frozenset[str] = ROLES
     # A leader that has not renewed its lease for this long is replaced.
     lease_s: float = 5.0
     # Which robots' deliveries this ingest worker serves first (shards.py): i of N workers.
@@ -123,17 +127,22 @@ class Coordinator:
         self.models = ModelServer(self.sessions, self.keys, self.registry)
         self.scheduler = Scheduler(self.sessions, c.scheduler) if c.scheduler else None
         self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, on_event=self.publish_event) if c.retrain else None
-        self.lease = LeaseKeeper(self.sessions, "control", f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}", c.lease_s)
-        self.leading = False
-        self._lead_or_follow()
+        if not c.roles or not c.roles <= ROLES:
+            raise ValueError(f"roles must be some of {sorted(ROLES)}, not {sorted(c.roles)}")
+        holder = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        # Only a process that can train competes for the trainer lease.
+        wanted = [role for role in LEASED if role in c.roles and (role != "trainer" or self.retrainer is not None)]
+        self.leases = {role: LeaseKeeper(self.sessions, role, holder, c.lease_s) for role in wanted}
+        self.holds: set[str] = set()
+        self._renew_leases()
         self.session = zenoh.open(self._zenoh_config(security))
         self.ingest.start()
         self.presence.start()
         s = self.session
         self._declared = [
             # complete: each delivery goes to one ingest worker, not to all of them (shards.py).
-            *(s.declare_queryable(key, self.ingest.offer, complete=True) for key in c.shard.complete_keys(self.keys)),
-            *([s.declare_queryable(self.keys.all_robots("episodes"), self._orphaned_delivery)] if c.shard.count > 1 else []),
+            *(s.declare_queryable(key, self.ingest.offer, complete=True) for key in (c.shard.complete_keys(self.keys) if "ingest" in c.roles else [])),
+            *([s.declare_queryable(self.keys.all_robots("episodes"), self._orphaned_delivery)] if "ingest" in c.roles and c.shard.count > 1 else []),
             s.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
             s.liveliness().declare_subscriber(self.keys.all_robots("alive"), self.presence.on_liveliness, history=True),
             s.declare_queryable(self.keys.all_models, self.models.on_query),
@@ -164,8 +173,8 @@ class Coordinator:
         self._stop.set()
         self._control.join(timeout=10)
         self.save_rejections()
-        if self.leading:
-            self.lease.release()
+        for role in self.holds:
+            self.leases[role].release()
         if self.retrainer is not None:
             self.retrainer.stop()
         # Inputs first, then the workers (which answer what they hold), then the outputs they use.
@@ -222,31 +231,32 @@ class Coordinator:
                 row.count = self._rejections_at_open.get(reason, 0) + n
                 db.merge(row)
 
-    def _lead_or_follow(self) -> None:
-        """Take or renew the control lease; switch presence recording with it."""
-        leading = self.config.control and self.lease.acquire()
-        if leading != self.leading:
-            log.info("%s the control lease (%s)", "took" if leading else "lost", self.lease.holder)
-        self.leading = leading
-        self.presence.set_active(leading)
+    def _renew_leases(self) -> None:
+        """Take or renew this process's leases; presence is recorded by the control lease's holder."""
+        for role, keeper in self.leases.items():
+            held = keeper.acquire()
+            if held != (role in self.holds):
+                log.info("%s the %s lease (%s)", "took" if held else "lost", role, keeper.holder)
+            (self.holds.add if held else self.holds.discard)(role)
+        self.presence.set_active("control" in self.holds)
 
     def _control_loop(self) -> None:
-        """Scheduling, retraining and model pushes, one round every tick, by the lease holder alone."""
+        """Scheduling, model pushes and retraining, one round every tick, by their lease holders alone."""
         while not self._stop.wait(self.config.tick_s):
             try:
-                self._lead_or_follow()
-                if self.leading:
-                    self.control_round()
+                self._renew_leases()
+                self.control_round()
             except Exception:  # a failing round is logged and the next one tries again
                 log.exception("control round failed")
 
     def control_round(self) -> None:
-        if self.scheduler is not None:
-            for action in self.scheduler.tick():
-                self.send(action.command)
-        if self.retrainer is not None:
+        if "control" in self.holds:
+            if self.scheduler is not None:
+                for action in self.scheduler.tick():
+                    self.send(action.command)
+            self.models.tick(self.session)
+        if "trainer" in self.holds and self.retrainer is not None:
             self.retrainer.tick()
-        self.models.tick(self.session)
 
     def send(self, command: Command) -> None:
         self.session.put(self.keys.commands(command.robot_id), encode(command))
@@ -269,7 +279,7 @@ class Coordinator:
             "rejected": self.decoder.rejected.snapshot(),
             "model_pushes": self.models.pushes,
             "training": self.retrainer.running if self.retrainer else False,
-            "leading": self.leading,
+            "leases": sorted(self.holds),
         }
 
 
