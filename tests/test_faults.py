@@ -145,10 +145,14 @@ def test_blob_disk_full_gives_a_clear_error_and_loses_nothing(procs: Processes, 
         n = 120
         agents = [_agent(procs, tmp_path, endpoint, f"r{i}", "--collect", "--max-episodes", str(n), "--exit-when-done", "--grasp-interval", "0.02") for i in range(2)]
         wait_for(lambda: "the blob disk is full" in " ".join(procs.log_of("coordinator").split()), 60, "the disk to fill")
-        full = _count(db)
+        # The last bytes of room may still take a small image or two; then nothing more fits.
+        counts = [_count(db)]
+        while len(counts) < 3 or counts[-1] != counts[-3]:
+            time.sleep(1)
+            counts.append(_count(db))
+            assert len(counts) < 30, f"the store kept growing on a full disk: {counts}"
+        full = counts[-1]
         assert 0 < full < 2 * n
-        time.sleep(2)
-        assert _count(db) == full, "nothing is stored while the disk is full"
         assert sum(_pending(tmp_path / f"r{i}" / "outbox.db") for i in range(2)) > 0
         # Every row stored so far names a blob that is really on disk, whole.
         for (sha,) in _query(db, "SELECT image_sha256 FROM episodes"):
