@@ -323,7 +323,7 @@ class Agent:
                     log.debug("episode %s not acknowledged: %s", episode_id, answer)
                 elif answer.status is AckStatus.REJECTED:
                     log.error("episode %s refused by the coordinator: %s", episode_id, answer.reason)
-                    self.outbox.refused(episode_id, answer.reason)
+                    self.outbox.refused(episode_id, answer.reason, keep_payload=not answer.reason.startswith("no_consent"))
                 else:
                     self.outbox.acknowledged(episode_id)
                     self.acknowledged += 1

@@ -78,11 +78,14 @@ class Outbox:
         with self._lock:
             self._db.execute("DELETE FROM pending WHERE episode_id = ?", (episode_id,))
 
-    def refused(self, episode_id: str, reason: str) -> None:
+    def refused(self, episode_id: str, reason: str, *, keep_payload: bool = True) -> None:
+        """Move an episode the coordinator will never store to `refused`; without `keep_payload`
+        only the record stays (an image from a home that gave no consent is not kept anywhere)."""
+        payload = "payload" if keep_payload else "x''"
         with self._lock:
             self._db.execute("BEGIN")
             self._db.execute(
-                "INSERT OR REPLACE INTO refused SELECT episode_id, ?, ?, payload FROM pending WHERE episode_id = ?",
+                f"INSERT OR REPLACE INTO refused SELECT episode_id, ?, ?, {payload} FROM pending WHERE episode_id = ?",
                 (time.time(), reason, episode_id),
             )
             self._db.execute("DELETE FROM pending WHERE episode_id = ?", (episode_id,))

@@ -183,7 +183,7 @@ def scale_out(args: argparse.Namespace, payloads: list[tuple[str, bytes]], size_
                 try:
                     for w in range(n):
                         extra = ["--roles", "ingest"] if w else []
-                        procs.append(subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--data-dir", f"{tmp}/shared", "--db", url, "--connect", router, "--retrain-after", "0", "--shard", f"{w}/{n}", *extra], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                        procs.append(subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", f"{tmp}/shared", "--db", url, "--connect", router, "--retrain-after", "0", "--shard", f"{w}/{n}", *extra], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
                     wait_ready(router)
                     time.sleep(1.0 + 0.5 * n)  # every worker's queryable declared
                     with agent_links(router, args.agents) as links:
@@ -224,7 +224,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         # 1. ingest through the real coordinator process, in two halves
         endpoint = free_endpoint()
-        coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--data-dir", f"{tmp}/coord", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp)
+        coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", f"{tmp}/coord", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp)
         try:
             wait_ready(endpoint)
             half = len(payloads) // 2

@@ -105,7 +105,7 @@ def run_agents(endpoint: str, robots: list[str], seconds: float, period: float, 
 def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Path) -> dict[str, float]:
     endpoint = free_endpoint()
     data = tmp / f"coord-{n_agents}"
-    coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         wait_ready(endpoint)
         robots = [f"load{i}" for i in range(n_agents)]

@@ -95,6 +95,7 @@ def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | Non
     db = config.data_dir / "fleet.db"
     start = time.time()
     with LocalFleet(config.data_dir / "run", config.endpoint) as local:
+        local.register(config.data_dir, {robot_id: options["home"]["id"] for robot_id, options in robots.items()})
         local.start_coordinator(config.data_dir, [
             "--schedule", "--target-grasps", "40", "--retrain-after", str(config.retrain_after), "--retrain-min", str(config.retrain_after),
             "--train-args", config.train_args,

@@ -25,10 +25,11 @@ log = logging.getLogger("fleet.router")
 
 
 def registered_robots(database_url: str) -> list[str]:
+    """The active robots of the registry (retired ones are not admitted)."""
     engine = open_engine(database_url)
     try:
         with session_factory(engine)() as db:
-            return list(db.scalars(select(Robot.robot_id).order_by(Robot.robot_id)))
+            return list(db.scalars(select(Robot.robot_id).where(Robot.status == "active").order_by(Robot.robot_id)))
     finally:
         engine.dispose()
 

@@ -39,6 +39,17 @@ class LocalFleet:
         self.children[name] = proc
         return proc
 
+    def register(self, data_dir: Path, robots: dict[str, str]) -> None:
+        """Register simulated robots (id -> home) and their homes, with the simulated owners' consent."""
+        from fleet.admin.registry import apply, simulated_fleet
+        from fleet.store.database import open_engine, session_factory, sqlite_url
+
+        engine = open_engine(sqlite_url(Path(data_dir) / "fleet.db"))
+        try:
+            apply(session_factory(engine), simulated_fleet(robots))
+        finally:
+            engine.dispose()
+
     def start_coordinator(self, data_dir: Path, extra: list[str] = ()) -> None:
         self._start("coordinator", ["coordinator", "up", "--data-dir", str(data_dir), "--listen", self.endpoint, "--fleet-id", self.fleet_id, *extra])
         self.wait_for_coordinator()

@@ -39,7 +39,7 @@ def _outbox(path: Path) -> int:
 
 
 def _coordinator(procs: Processes, tmp_path: Path, endpoint: str, name: str, store_url: str):  # noqa: ANN202
-    return procs.fleet(name, "coordinator", "up", "--data-dir", str(tmp_path / "coord"), "--db", store_url, "--listen", endpoint)
+    return procs.fleet(name, "coordinator", "up", "--no-require-consent", "--data-dir", str(tmp_path / "coord"), "--db", store_url, "--listen", endpoint)
 
 
 def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, interval: float, name: str | None = None):  # noqa: ANN202

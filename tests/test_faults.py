@@ -54,7 +54,7 @@ def test_router_down_for_a_while_agents_keep_collecting_then_drain(procs: Proces
     db = tmp_path / "coord" / "fleet.db"
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     router = procs.fleet("router-1", "router", "up", "--listen", router_ep)
-    procs.fleet("coordinator", "coordinator", "up", "--data-dir", str(tmp_path / "coord"), "--connect", router_ep)
+    procs.fleet("coordinator", "coordinator", "up", "--no-require-consent", "--data-dir", str(tmp_path / "coord"), "--connect", router_ep)
     n = 400
     agents = [_agent(procs, tmp_path, router_ep, f"r{i}", "--collect", "--max-episodes", str(n), "--exit-when-done", "--grasp-interval", "0.05") for i in range(2)]
     wait_for(lambda: _count(db) >= 20, 60, "episodes flowing through the router")
@@ -77,7 +77,7 @@ def test_agent_killed_mid_session_resumes_it_and_nothing_is_lost(procs: Processe
     db = tmp_path / "coord" / "fleet.db"
     outbox = tmp_path / "r1" / "outbox.db"
     target = 40
-    procs.fleet("coordinator", "coordinator", "up", "--data-dir", str(tmp_path / "coord"), "--listen", endpoint, "--schedule", "--target-grasps", str(target), "--retrain-after", "0")
+    procs.fleet("coordinator", "coordinator", "up", "--no-require-consent", "--data-dir", str(tmp_path / "coord"), "--listen", endpoint, "--schedule", "--target-grasps", str(target), "--retrain-after", "0")
     first = _agent(procs, tmp_path, endpoint, "r1", "--grasp-interval", "0.05", name="r1-first")
     wait_for(lambda: _count(db, "SELECT COUNT(*) FROM episodes WHERE session_id IS NOT NULL") >= 10, 60, "10 episodes of a session stored")
     first.send_signal(signal.SIGKILL)
@@ -103,7 +103,7 @@ def test_coordinator_killed_during_a_model_promotion(procs: Processes, tmp_path:
 
     data = tmp_path / "coord"
     db = data / "fleet.db"
-    coordinator = procs.fleet("coordinator-1", "coordinator", "up", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0")
+    coordinator = procs.fleet("coordinator-1", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0")
     n = 300
     agents = [_agent(procs, tmp_path, endpoint, f"r{i}", "--collect", "--max-episodes", str(n), "--exit-when-done", "--grasp-interval", "0.05") for i in range(2)]
     wait_for(lambda: _count(db) >= 20, 60, "episodes flowing")
@@ -118,7 +118,7 @@ def test_coordinator_killed_during_a_model_promotion(procs: Processes, tmp_path:
     time.sleep(0.3)
     coordinator.send_signal(signal.SIGKILL)
     coordinator.wait()
-    procs.fleet("coordinator-2", "coordinator", "up", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0")
+    procs.fleet("coordinator-2", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0")
     for i, agent in enumerate(agents):
         assert agent.wait(timeout=120) == 0, procs.log_of(f"r{i}")
     # One model promoted, the one the operator chose; both robots run it; nothing lost or doubled.
@@ -141,7 +141,7 @@ def test_blob_disk_full_gives_a_clear_error_and_loses_nothing(procs: Processes, 
     blobs = data / "blobs"
     _mount_tmpfs(blobs, "600k")
     try:
-        procs.fleet("coordinator", "coordinator", "up", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0")
+        procs.fleet("coordinator", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0")
         n = 120
         agents = [_agent(procs, tmp_path, endpoint, f"r{i}", "--collect", "--max-episodes", str(n), "--exit-when-done", "--grasp-interval", "0.02") for i in range(2)]
         wait_for(lambda: "the blob disk is full" in " ".join(procs.log_of("coordinator").split()), 60, "the disk to fill")

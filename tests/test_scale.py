@@ -54,7 +54,7 @@ def test_agents_on_a_home_router_reach_a_coordinator_on_the_central_one(procs: P
     url = f"sqlite:///{tmp_path / 'coord' / 'fleet.db'}"
     procs.fleet("central", "router", "up", "--listen", central)
     procs.fleet("home", "router", "up", "--listen", home, "--connect", central)
-    procs.fleet("coordinator", "coordinator", "up", "--data-dir", str(tmp_path / "coord"), "--connect", central, "--retrain-after", "0")
+    procs.fleet("coordinator", "coordinator", "up", "--no-require-consent", "--data-dir", str(tmp_path / "coord"), "--connect", central, "--retrain-after", "0")
     agents = [_agent(procs, tmp_path, home, f"r{i}", n=50, interval=0.02) for i in range(3)]
     for i, agent in enumerate(agents):
         assert agent.wait(timeout=120) == 0, procs.log_of(f"r{i}")
@@ -68,7 +68,7 @@ def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(procs: Processes
     url = postgres.new_database()
     router = f"tcp/127.0.0.1:{free_port()}"
     procs.fleet("router", "router", "up", "--listen", router)
-    common = ["coordinator", "up", "--db", url, "--connect", router, "--retrain-after", "0", "--schedule", "--target-grasps", "1000"]
+    common = ["coordinator", "up", "--no-require-consent", "--db", url, "--connect", router, "--retrain-after", "0", "--schedule", "--target-grasps", "1000"]
     first = procs.fleet("worker-a", *common, "--data-dir", str(tmp_path / "shared"), "--shard", "0/2")
     wait_for(lambda: _scalar(url, "SELECT holder FROM leases WHERE name = 'control'"), 30, "worker A to take the control lease")
     leader = _scalar(url, "SELECT holder FROM leases WHERE name = 'control'")

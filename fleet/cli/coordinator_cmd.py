@@ -41,6 +41,7 @@ def up(
     margin: Annotated[float, typer.Option(help="How much lower a new model's held-out log-loss must be than the current one's to be promoted.")] = 0.0,
     credentials: Annotated[Path | None, typer.Option(help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models.")] = None,
     episode_rate: Annotated[float, typer.Option(help="Episodes per second one robot may deliver (sustained).")] = 20.0,
+    require_consent: Annotated[bool, typer.Option(help="Store episodes only from registered homes whose owner consents now (fleet homes, fleet apply); --no-require-consent for a lab.")] = True,
     shard: Annotated[str, typer.Option(help="i/N: this is ingest worker i of N; it serves the robots whose id ends in its share of characters first, and any robot whose worker is down.")] = "0/1",
     roles: Annotated[str, typer.Option(help="Comma-separated: ingest (serve deliveries), control (scheduling, pushes, presence), trainer (retraining). An extra ingest worker: --roles ingest.")] = "ingest,control,trainer",
     train_args: Annotated[str, typer.Option(help="Extra arguments for each `fleet train` run.")] = "--stage1-epochs 5 --stage2-epochs 25",
@@ -58,7 +59,7 @@ def up(
     config = CoordinatorConfig(
         data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
         scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
-        retrain=retrain, credentials=credentials, episode_rate=episode_rate, roles=frozenset(r.strip() for r in roles.split(",") if r.strip()), shard=_shard(shard),
+        retrain=retrain, credentials=credentials, episode_rate=episode_rate, roles=frozenset(r.strip() for r in roles.split(",") if r.strip()), shard=_shard(shard), require_consent=require_consent,
     )
     if not config.roles or not config.roles <= ROLES:
         raise typer.BadParameter(f"--roles must be some of {', '.join(sorted(ROLES))}")

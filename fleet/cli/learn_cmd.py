@@ -18,7 +18,7 @@ from rich.table import Table
 console = Console()
 
 
-def _source(data_dir: Path, folder: Path | None, db: str | None):  # noqa: ANN202
+def _source(data_dir: Path, folder: Path | None, db: str | None, require_consent: bool = True):  # noqa: ANN202
     """(records, blob root) from a folder export or the coordinator's store."""
     from learner.data import read_records
 
@@ -31,7 +31,7 @@ def _source(data_dir: Path, folder: Path | None, db: str | None):  # noqa: ANN20
         raise typer.BadParameter(f"no store at {data_dir / 'fleet.db'}; give --data-dir or --folder")
     engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
     try:
-        return list(records(session_factory(engine))), data_dir / "blobs"
+        return list(records(session_factory(engine), require_consent=require_consent)), data_dir / "blobs"
     finally:
         engine.dispose()
 
@@ -56,6 +56,7 @@ def train(
     seed: Annotated[int, typer.Option()] = 0,
     rotate: Annotated[bool, typer.Option(help="Rotation augmentation of the patch in stage 1.")] = True,
     device: Annotated[str, typer.Option(help="cpu, or cuda (one GPU per process under torchrun).")] = "cpu",
+    require_consent: Annotated[bool, typer.Option(help="Train only on homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home).")] = True,
 ) -> None:
     """Train Robust-Grasp (or Patch-Grasp) and write a versioned model with its held-out metrics.
 
@@ -71,7 +72,7 @@ def train(
     if distributed.init_from_env(device) and not distributed.is_main():
         console.quiet = True
 
-    records, blob_root = _source(data_dir, folder, db)
+    records, blob_root = _source(data_dir, folder, db, require_consent)
     train_set, eval_set = split_for_training(records, held_out_home or [])
     console.print(f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes")
     model_config = ModelConfig(backbone=backbone, patch_size=patch_size, spacing=spacing, pretrained_path=str(pretrained) if pretrained else None)
@@ -133,8 +134,9 @@ def export(
     data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
     home: Annotated[list[str] | None, typer.Option(help="Only these homes (repeatable).")] = None,
+    require_consent: Annotated[bool, typer.Option(help="Export only homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home).")] = True,
 ) -> None:
-    """Write a self-contained folder export of the store's episodes (what `--folder` reads)."""
+    """Write a self-contained folder export of the store's episodes (what `--folder` reads), by the same consent rules as training."""
     from fleet.store.blobs import BlobStore
     from fleet.store.database import open_engine, session_factory, sqlite_url
     from fleet.store.export import export_folder
@@ -142,7 +144,7 @@ def export(
     engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
     blobs = BlobStore(data_dir / "blobs")
     try:
-        n = export_folder(session_factory(engine), blobs, out, **({"homes": home} if home else {}))
+        n = export_folder(session_factory(engine), blobs, out, require_consent=require_consent, **({"homes": home} if home else {}))
     finally:
         blobs.close()
         engine.dispose()

@@ -35,8 +35,8 @@ def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
     for m in _registry(data_dir, db).list():
         acc, loss, base = (m.metrics.get(k) for k in ("heldout_accuracy", "heldout_logloss", "baseline_heldout_logloss"))
         table.add_row(
-            m.version, m.status, dt.datetime.fromtimestamp(m.created_at).strftime("%Y-%m-%d %H:%M:%S"), str(m.episodes_used),
-            "-" if acc is None else f"{acc:.1%}", "-" if loss is None else f"{loss:.4f}", "-" if base is None else f"{base:.4f}", m.note,
+            m.version, m.status + (" [red](tainted)[/]" if m.tainted else ""), dt.datetime.fromtimestamp(m.created_at).strftime("%Y-%m-%d %H:%M:%S"), str(m.episodes_used),
+            "-" if acc is None else f"{acc:.1%}", "-" if loss is None else f"{loss:.4f}", "-" if base is None else f"{base:.4f}", m.taint_note if m.tainted else m.note,
         )
     Console().print(table)
 

@@ -2,6 +2,11 @@
 
     fleet sim up --robots 3 --homes 2 --episodes 50
     fleet sim up --config fleet.toml --connect tcp/10.0.0.5:7447
+
+The fleet file is the one `fleet apply` reads, with the simulator's own keys (bias, battery,
+kind). Started without --connect, the coordinator's store gets the file's homes and robots (or,
+for a fleet made from flags, homes whose simulated owners consent); with --connect, apply the
+file on the coordinator's side (`fleet apply fleet.toml`).
 """
 
 from __future__ import annotations
@@ -45,6 +50,10 @@ def up(
     console = Console()
     with LocalFleet(run_dir, connect or listen) as local:
         if connect is None:
+            if config is None:  # a fleet made from flags: its simulated owners consent
+                local.register(data_dir, {r.id: r.home for r in fleet.robots})
+            else:  # the file says who consented (the coordinator refuses homes it does not cover)
+                _apply_file(config, data_dir)
             local.start_coordinator(data_dir)
         start = time.time()
         extra = ["--collect"] + (["--max-episodes", str(episodes), "--exit-when-done"] if episodes is not None else [])
@@ -62,6 +71,17 @@ def up(
     if failed:
         console.print(f"[red]processes failed: {failed}; see the logs in {run_dir}")
         raise typer.Exit(1)
+
+
+def _apply_file(path: Path, data_dir: Path) -> None:
+    from fleet.admin import fleet_file, registry
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+
+    engine = open_engine(sqlite_url(data_dir / "fleet.db"))
+    try:
+        registry.apply(session_factory(engine), fleet_file.load(path))
+    finally:
+        engine.dispose()
 
 
 def _table(fleet, db: Path | None, local) -> Table:  # noqa: ANN001

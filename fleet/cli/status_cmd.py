@@ -17,6 +17,7 @@ def status(
 ) -> None:
     """Show robots (online, battery, home, state, episodes, model), homes and sessions."""
     from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.admin.forget import tainted_current
     from fleet.store.queries import fleet_overview
 
     url = db or sqlite_url(data_dir / "fleet.db")
@@ -25,6 +26,7 @@ def status(
     engine = open_engine(url)
     try:
         overview = fleet_overview(session_factory(engine))
+        tainted = tainted_current(session_factory(engine))
     finally:
         engine.dispose()
     console = Console()
@@ -60,6 +62,8 @@ def status(
     console.print(sessions)
     if overview.rejections:
         console.print("Refused messages: " + ", ".join(f"{reason} {n}" for reason, n in sorted(overview.rejections.items())))
+    if tainted is not None:
+        console.print(f"[bold red]warning:[/] the current model {tainted.version} is tainted ({tainted.taint_note}); train and promote one without that home")
 
 
 def _pct(x: float | None) -> str:

@@ -148,12 +148,15 @@ class IngestPipeline:
                 _answer(q, lambda q=q: q.reply_err(message))
             return
         self.stats.add(
-            stored=sum(s is AckStatus.STORED for s in statuses),
-            duplicates=sum(s is AckStatus.DUPLICATE for s in statuses),
+            stored=sum(s is AckStatus.STORED for s, _ in statuses),
+            duplicates=sum(s is AckStatus.DUPLICATE for s, _ in statuses),
         )
-        stored = [(e.robot_id, q.payload) for (q, e), status in zip(valid, statuses) if status is AckStatus.STORED]
-        for (q, episode), status in zip(valid, statuses):
-            self._reply(q, Ack(episode_id=episode.episode_id, status=status))
+        stored = [(e.robot_id, q.payload) for (q, e), (status, _) in zip(valid, statuses) if status is AckStatus.STORED]
+        for (q, episode), (status, reason) in zip(valid, statuses):
+            if status is AckStatus.REJECTED:
+                self.decoder.rejected.add(reason.split(":", 1)[0])
+                log.warning("episode %s refused: %s", episode.episode_id, reason)
+            self._reply(q, Ack(episode_id=episode.episode_id, status=status, reason=reason))
         if self.on_stored is not None:
             for robot_id, payload in stored:
                 self.on_stored(robot_id, payload)

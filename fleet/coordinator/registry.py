@@ -5,6 +5,8 @@ A candidate is promoted only if it beats the current model on the same held-out 
 accuracy: with success rates of 20-40%, models that differ in how well they rank grasps often tie
 on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback` are also what an operator runs
 (`fleet models promote|rollback`); the coordinator notices the change and pushes the weights.
+A model trained on a home that was since forgotten is tainted: it is never promoted again, and
+while it is the current one, any model trained without that home replaces it.
 """
 
 from __future__ import annotations
@@ -74,9 +76,16 @@ class ModelRegistry:
         mine = candidate.metrics.get(GATE_METRIC)
         theirs = candidate.metrics.get(f"baseline_{GATE_METRIC}")
         current = self.current()
+        if candidate.tainted:
+            self._set_status(version, "rejected", candidate.taint_note)
+            return Verdict(False, candidate.taint_note)
         if current is None:
             self.promote(version, note="first model")
             return Verdict(True, "first model")
+        if current.tainted:  # a forgotten home's data must leave service, whatever it scored
+            note = f"replaces {current.version} ({current.taint_note})"
+            self.promote(version, note=note)
+            return Verdict(True, note)
         if mine is None or theirs is None:
             self._set_status(version, "rejected", "no held-out comparison with the current model")
             return Verdict(False, "no held-out comparison")
@@ -93,6 +102,8 @@ class ModelRegistry:
             row = db.get(Model, version)
             if row is None:
                 raise RegistryError(f"no model {version!r}")
+            if row.tainted:
+                raise RegistryError(f"model {version} is tainted ({row.taint_note}): it is never promoted again")
             for old in db.scalars(select(Model).where(Model.status == "promoted")):
                 old.status = "retired"
             row.status = "promoted"
@@ -102,7 +113,7 @@ class ModelRegistry:
     def rollback(self, version: str | None = None) -> str:
         """Promote `version`, or the model promoted before the current one; returns the version."""
         if version is None:
-            earlier = [m for m in self.list() if m.status == "retired" and m.promoted_at is not None]
+            earlier = [m for m in self.list() if m.status == "retired" and m.promoted_at is not None and not m.tainted]
             if not earlier:
                 raise RegistryError("no earlier promoted model to roll back to")
             version = max(earlier, key=lambda m: m.promoted_at).version

@@ -42,8 +42,11 @@ class RetrainConfig:
 
 
 class Retrainer:
-    def __init__(self, sessions: sessionmaker[Session], registry: ModelRegistry, data_dir: Path, db_url: str, config: RetrainConfig, *, on_event: Callable[[str, dict], None] = lambda kind, data: None) -> None:
+    def __init__(self, sessions: sessionmaker[Session], registry: ModelRegistry, data_dir: Path, db_url: str, config: RetrainConfig, *, require_consent: bool = True, on_event: Callable[[str, dict], None] = lambda kind, data: None) -> None:
         self.sessions = sessions
+        self.require_consent = require_consent
+        # Tainted models a replacement was started for (once each).
+        self._replacing: set[str] = set()
         self.registry = registry
         self.data_dir = Path(data_dir)
         self.db_url = db_url
@@ -66,6 +69,12 @@ class Retrainer:
                 self._finish()
             return
         total = self._episode_count()
+        current = self.registry.current()
+        if current is not None and current.tainted and current.version not in self._replacing and total > 0:
+            # Trained on a forgotten home: replace it now, from what the store still holds.
+            self._replacing.add(current.version)
+            self.start(reason=f"replace {current.version}, trained on a forgotten home", total=total)
+            return
         if total < self.config.min_episodes:
             return
         new = total - self._last_start_count
@@ -85,6 +94,8 @@ class Retrainer:
         models = self.data_dir / "models"
         models.mkdir(parents=True, exist_ok=True)
         args = [sys.executable, "-m", "fleet", "train", "--db", self.db_url, "--data-dir", str(self.data_dir), "--out", str(models), "--version", self._version, *self.config.train_args]
+        if not self.require_consent:
+            args.append("--no-require-consent")
         current = self.registry.current()
         if current is not None:
             args += ["--baseline", current.path]

@@ -2,9 +2,11 @@
 
 Each tick, from what the store knows (robots online and their batteries, homes' opening hours,
 episodes per home), the scheduler:
-- ends active sessions that reached their target, hit the home's closing time, or whose robot
-  will run low on battery before the session would end (that robot is sent to charge);
-- starts sessions for idle robots whose home is open and whose batteries will last the session,
+- ends active sessions that reached their target, hit the home's closing time, whose home's
+  consent was withdrawn or expired, or whose robot will run low on battery before the session
+  would end (that robot is sent to charge);
+- starts sessions for idle, active robots whose home is open, whose owner consents to collection
+  now, and whose batteries will last the session,
   the robots in the homes with the least data first, up to `max_active` sessions at once.
 Sessions live in the database, so a restarted coordinator carries on with the same ones. Times
 are the fleet's clock: each robot's own, from its heartbeats (the simulator's runs fast).
@@ -22,6 +24,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.protocol import Command, CommandKind
+from fleet.store.consent import COLLECT, allows
 from fleet.store.schema import CollectionSession, Episode, Home, Robot
 
 log = logging.getLogger("fleet.scheduler")
@@ -76,9 +79,11 @@ class Action:
 
 
 class Scheduler:
-    def __init__(self, sessions: sessionmaker[Session], config: SchedulerConfig | None = None) -> None:
+    def __init__(self, sessions: sessionmaker[Session], config: SchedulerConfig | None = None, *, require_consent: bool = True) -> None:
         self.sessions = sessions
         self.config = config or SchedulerConfig()
+        # Plan sessions only in homes whose owner consents to collection now (and end them when not).
+        self.require_consent = require_consent
 
     def tick(self) -> list[Action]:
         """One planning round; returns the commands to send. All state changes are committed."""
@@ -102,7 +107,11 @@ class Scheduler:
             slots = c.max_active - len(running)
             # A robot whose session just ended waits for the next round (it has a command to act on).
             busy = {s.robot_id for s in active}
-            candidates = [r for r in robots.values() if r.robot_id not in busy and r.online and r.home_id in homes and r.last_heartbeat is not None]
+            candidates = [
+                r for r in robots.values()
+                if r.robot_id not in busy and r.online and r.status == "active" and r.home_id in homes and r.last_heartbeat is not None
+                and (not self.require_consent or allows(homes[r.home_id], COLLECT))
+            ]
             # The homes with the least data first: diversity is what reduces the dataset's bias.
             candidates.sort(key=lambda r: (per_home.get(r.home_id, 0), r.robot_id))
             counts = sorted(per_home.get(h, 0) for h in homes)
@@ -141,6 +150,10 @@ class Scheduler:
             return self._command(s.robot_id, CommandKind.STOP_SESSION, s, db.get(Robot, s.robot_id))
 
     def _end_reason(self, db: Session, s: CollectionSession, robot: Robot | None, home: Home | None) -> str | None:
+        if self.require_consent and not allows(home, COLLECT):
+            return "consent withdrawn"
+        if robot is not None and robot.status != "active":
+            return "robot retired"
         done = db.scalar(select(func.count()).select_from(Episode).where(Episode.session_id == s.session_id))
         if done >= s.target_grasps:
             return "target reached"

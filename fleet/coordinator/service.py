@@ -20,6 +20,7 @@ from pathlib import Path
 import zenoh
 from sqlalchemy import select
 
+from fleet.admin.forget import apply_retention, tainted_current
 from fleet.coordinator.ingest import IngestPipeline
 from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.model_push import ModelServer
@@ -69,6 +70,9 @@ class CoordinatorConfig:
     # mutually authenticated TLS links, applies access control generated from the robot
     # registry, and every registered model is signed. None: plain links (loopback use).
     credentials: Path | None = None
+    # Store episodes only from registered homes whose owner consents to collection now
+    # (`fleet homes`, `fleet apply`). False: a lab whose homes need no consent record.
+    require_consent: bool = True
     # Episodes per second per robot, sustained and in a burst (an outbox draining after a cut).
     episode_rate: float = 20.0
     episode_burst: float = 200.0
@@ -118,15 +122,15 @@ class Coordinator:
             self._rejections_at_open = {r.reason: r.count for r in db.scalars(select(Rejection))}
         self.blobs = BlobStore(c.blob_dir)
         self.ingest = IngestPipeline(
-            EpisodeStore(self.engine, self.blobs), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max,
+            EpisodeStore(self.engine, self.blobs, require_consent=c.require_consent), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max,
             rate_limit=RateLimiter(c.episode_rate, c.episode_burst), on_stored=self._publish_stored,
         )
         self.presence = PresenceTracker(self.sessions, self.keys, self.decoder, rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate))
         security = Security.load(c.credentials) if c.credentials else None
         self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
-        self.scheduler = Scheduler(self.sessions, c.scheduler) if c.scheduler else None
-        self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, on_event=self.publish_event) if c.retrain else None
+        self.scheduler = Scheduler(self.sessions, c.scheduler, require_consent=c.require_consent) if c.scheduler else None
+        self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, require_consent=c.require_consent, on_event=self.publish_event) if c.retrain else None
         if not c.roles or not c.roles <= ROLES:
             raise ValueError(f"roles must be some of {sorted(ROLES)}, not {sorted(c.roles)}")
         holder = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
@@ -150,6 +154,7 @@ class Coordinator:
         ]
         self._stored_publishers: dict[str, zenoh.Publisher] = {}
         self._stop = threading.Event()
+        self._last_housekeeping = -float("inf")
         self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
         self._control.start()
         self.state = State.OPEN
@@ -255,8 +260,21 @@ class Coordinator:
                 for action in self.scheduler.tick():
                     self.send(action.command)
             self.models.tick(self.session)
+            self._housekeeping()
         if "trainer" in self.holds and self.retrainer is not None:
             self.retrainer.tick()
+
+    def _housekeeping(self, every_s: float = 3600.0) -> None:
+        """Hourly: delete what retention says is too old; warn while the current model is tainted."""
+        now = time.monotonic()
+        if now - self._last_housekeeping < every_s:
+            return
+        self._last_housekeeping = now
+        for home_id, done in apply_retention(self.sessions, self.blobs).items():
+            log.info("retention: %d episodes of home %s deleted (%d images)", done.episodes, home_id, done.blobs)
+        tainted = tainted_current(self.sessions)
+        if tainted is not None:
+            log.warning("the current model %s is tainted (%s): a replacement trained without that home is needed", tainted.version, tainted.taint_note)
 
     def send(self, command: Command) -> None:
         self.session.put(self.keys.commands(command.robot_id), encode(command))

@@ -96,6 +96,7 @@ def collect(config: PaperConfig) -> tuple[list[EpisodeRecord], Path]:
         options = {"home": {"id": f"unseen-{i + 1}", "kind": "home", "novel_objects": True}, "bias": {"offset_m": list(bias.offset_m), "scale": bias.scale, "rotation_deg": bias.rotation_deg, "jitter_m": bias.jitter_m}}
         jobs.append((rid, options, unseen // 2 + 1))
     with LocalFleet(config.work_dir / "run", config.endpoint) as local:
+        local.register(data, {rid: options["home"]["id"] for rid, options, _ in jobs})
         local.start_coordinator(data, ["--retrain-after", "0"])
         for rid, options, n in jobs:
             local.start_agent(rid, "sim", options | {"seed": config.seed, "clock_speed": 60.0}, ["--collect", "--max-episodes", str(n), "--exit-when-done", "--policy-seed", str(config.seed)])

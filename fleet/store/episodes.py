@@ -16,15 +16,18 @@ from sqlalchemy.dialects import postgresql, sqlite
 from fleet.protocol import AckStatus
 from fleet.protocol import Episode as EpisodeMessage
 from fleet.store.blobs import BlobStore
+from fleet.store.consent import COLLECT, consent_problem
 from fleet.store.schema import Episode, Home, Robot
 
 EPISODES = Episode.__table__
 
 
 class EpisodeStore:
-    def __init__(self, engine: Engine, blobs: BlobStore) -> None:
+    def __init__(self, engine: Engine, blobs: BlobStore, *, require_consent: bool = False) -> None:
         self.engine = engine
         self.blobs = blobs
+        # Refuse episodes of homes whose owner does not (now) consent to collection.
+        self.require_consent = require_consent
         insert = postgresql.insert if engine.dialect.name == "postgresql" else sqlite.insert
         # INSERT ... ON CONFLICT DO NOTHING, so a concurrent writer's copy is harmless; one
         # statement for every batch, so SQLAlchemy compiles it once.
@@ -34,24 +37,29 @@ class EpisodeStore:
         self._known_homes: set[str] = set()
         self._known_robots: set[str] = set()
 
-    def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[AckStatus]:
-        """Store what is new in `episodes`; return STORED or DUPLICATE for each, in order.
+    def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[tuple[AckStatus, str]]:
+        """Store what is new in `episodes`; return (STORED, DUPLICATE or REJECTED, reason) for each.
 
         Returns only after the transaction has committed; raises (with nothing of this batch
-        committed) if the blob store or the database fails.
+        committed) if the blob store or the database fails. With `require_consent`, the homes'
+        consent is read inside the same transaction, under a shared lock of their rows, so a home
+        being forgotten at this moment (which locks its row) cannot slip an episode in.
         """
         if not episodes:
             return []
         with self.engine.begin() as db:
             ids = [e.episode_id for e in episodes]
             known = set(db.scalars(select(EPISODES.c.episode_id).where(EPISODES.c.episode_id.in_(ids))))
-            statuses: list[AckStatus] = []
+            refused = self._without_consent(db, {e.home_id for e in episodes}) if self.require_consent else {}
+            statuses: list[tuple[AckStatus, str]] = []
             new: dict[str, EpisodeMessage] = {}
             for message in episodes:
                 if message.episode_id in known or message.episode_id in new:
-                    statuses.append(AckStatus.DUPLICATE)
+                    statuses.append((AckStatus.DUPLICATE, ""))
+                elif message.home_id in refused:
+                    statuses.append((AckStatus.REJECTED, f"no_consent: {refused[message.home_id]}"))
                 else:
-                    statuses.append(AckStatus.STORED)
+                    statuses.append((AckStatus.STORED, ""))
                     new[message.episode_id] = message
             if new:
                 # Blobs first: a row is committed only once the images it names are on disk.
@@ -63,6 +71,13 @@ class EpisodeStore:
                 self._ensure_homes_and_robots(db, messages, now)
                 db.execute(self._insert_episodes, rows)
         return statuses
+
+    @staticmethod
+    def _without_consent(db: Connection, home_ids: set[str]) -> dict[str, str]:
+        """The homes of `home_ids` that do not allow collection now, with why."""
+        rows = {h.home_id: h for h in db.execute(select(Home).where(Home.home_id.in_(home_ids)).with_for_update(read=True))}
+        problems = {home_id: consent_problem(rows.get(home_id), COLLECT) for home_id in home_ids}
+        return {home_id: (p if home_id in rows else f"home {home_id} is not registered (fleet homes add, or fleet apply)") for home_id, p in problems.items() if p}
 
     def forget_cached_ids(self) -> None:
         """Call after homes or robots are deleted, so they are created again when seen."""

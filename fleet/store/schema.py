@@ -24,6 +24,14 @@ class Home(Base):
     # in the home's time zone; null: always open.
     hours: Mapped[list | None] = mapped_column(JSON, nullable=True)
     timezone: Mapped[str] = mapped_column(String(64), default="UTC")
+    # The owner's consent (fleet/store/consent.py): who, when, what for ["collect", "train"], until when.
+    consent_by: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    consent_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    consent_scope: Mapped[list | None] = mapped_column(JSON, nullable=True)
+    consent_expires: Mapped[float | None] = mapped_column(Float, nullable=True)
+    consent_withdrawn_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # Episodes older than this are deleted (None: kept).
+    retention_days: Mapped[float | None] = mapped_column(Float, nullable=True)
 
 
 class Robot(Base):
@@ -41,6 +49,9 @@ class Robot(Base):
     last_heartbeat: Mapped[float | None] = mapped_column(Float, nullable=True)  # fleet clock
     last_seen: Mapped[float | None] = mapped_column(Float, nullable=True)  # coordinator wall clock
     first_seen: Mapped[float] = mapped_column(Float)
+    hardware: Mapped[str] = mapped_column(String(500), default="")
+    # active | retired (no sessions; not admitted by the router's access control)
+    status: Mapped[str] = mapped_column(String(32), default="active")
 
 
 class CollectionSession(Base):
@@ -115,6 +126,9 @@ class Model(Base):
     note: Mapped[str] = mapped_column(String(500), default="")
     # ed25519 signature (base64) of version, weights hash and learner manifest; null if unsigned.
     signature: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    # Trained on a home that was since forgotten: never promoted again.
+    tainted: Mapped[bool] = mapped_column(Boolean, default=False)
+    taint_note: Mapped[str] = mapped_column(String(500), default="")
 
 
 class Rejection(Base):
@@ -138,3 +152,19 @@ class Lease(Base):
     holder: Mapped[str] = mapped_column(String(200))
     expires_at: Mapped[float] = mapped_column(Float)  # wall clock
     acquired_at: Mapped[float] = mapped_column(Float)
+
+
+class ForgetRecord(Base):
+    """That a home's data was deleted (forgotten on request, or past its retention): who, when, how much."""
+
+    __tablename__ = "forget_records"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    home_id: Mapped[str] = mapped_column(String(64), index=True)
+    reason: Mapped[str] = mapped_column(String(32))  # forget | retention
+    requested_by: Mapped[str] = mapped_column(String(200))
+    at: Mapped[float] = mapped_column(Float)
+    episodes_deleted: Mapped[int] = mapped_column(Integer)
+    blobs_deleted: Mapped[int] = mapped_column(Integer)
+    bytes_deleted: Mapped[int] = mapped_column(Integer)
+    models_tainted: Mapped[list] = mapped_column(JSON, default=list)
+    note: Mapped[str] = mapped_column(String(500), default="")

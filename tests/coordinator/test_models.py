@@ -61,7 +61,7 @@ def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(tmp_
         threads.append(t)
 
     try:
-        with Coordinator(CoordinatorConfig(data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)) as c:
+        with Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)) as c:
             online = [_agent(tmp_path, endpoint, f"r{i}") for i in range(2)]
             for a in online:
                 start(a)

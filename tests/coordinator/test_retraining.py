@@ -15,7 +15,7 @@ from scripted_robot import ScriptedRobot
 
 def test_ingest_keeps_acknowledging_while_a_training_runs(tmp_path: Path, endpoint: str) -> None:
     retrain = RetrainConfig(after_episodes=60, min_episodes=60, train_args=["--stage1-epochs", "2", "--stage2-epochs", "2", "--workers", "1"])
-    config = CoordinatorConfig(data_dir=tmp_path / "coord", listen=[endpoint], retrain=retrain, tick_s=0.2)
+    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], retrain=retrain, tick_s=0.2)
     stop = threading.Event()
     agents = [
         Agent(AgentConfig(robot_id=f"r{i}", connect=[endpoint], outbox_path=tmp_path / f"r{i}" / "outbox.db", collect=True, grasp_interval_s=0.02), ScriptedRobot(f"r{i}", seed=i))

@@ -23,7 +23,7 @@ def _store(tmp_path: Path):  # noqa: ANN202
 def _add(sessions, *, homes: dict[str, list | None], robots: dict[str, tuple[str, float]], now: float = TEN_AM) -> None:  # noqa: ANN001
     with sessions.begin() as db:
         for home_id, hours in homes.items():
-            db.add(Home(home_id=home_id, name=home_id, created_at=now, hours=hours))
+            db.add(Home(home_id=home_id, name=home_id, created_at=now, hours=hours, consent_by="owner", consent_at=0.0, consent_scope=["collect", "train"]))
         for robot_id, (home_id, battery) in robots.items():
             db.add(Robot(robot_id=robot_id, home_id=home_id, online=True, state="idle", battery_base=battery, battery_computer=battery, last_heartbeat=now, first_seen=now))
 
@@ -115,3 +115,23 @@ def test_a_restart_keeps_sessions_and_the_schedule(tmp_path: Path) -> None:
     with restarted() as db:
         active = list(db.scalars(select(CollectionSession).where(CollectionSession.status == "active")))
     assert [s.session_id for s in active] == [start.command.session_id]
+
+
+def test_no_session_without_valid_consent_and_a_withdrawal_ends_the_running_one(tmp_path: Path) -> None:
+    sessions = _store(tmp_path)
+    _add(sessions, homes={"given": None, "none": None, "expired": None, "later": None}, robots={"r1": ("given", 0.9), "r2": ("none", 0.9), "r3": ("expired", 0.9), "r4": ("later", 0.9)})
+    with sessions.begin() as db:
+        db.get(Home, "none").consent_at = None
+        db.get(Home, "expired").consent_expires = 1.0  # long ago
+        db.get(Home, "later").consent_at = 4e9  # in 2096
+    actions = Scheduler(sessions).tick()
+    assert _kinds(actions) == [("r1", CommandKind.START_SESSION)]
+    with sessions.begin() as db:
+        db.get(Home, "given").consent_withdrawn_at = 2.0
+    (stop,) = Scheduler(sessions).tick()
+    assert (stop.command.robot_id, stop.command.kind) == ("r1", CommandKind.STOP_SESSION)
+    with sessions() as db:
+        assert [(s.status, s.end_reason) for s in db.scalars(select(CollectionSession))] == [("ended", "consent withdrawn")]
+    assert Scheduler(sessions).tick() == []
+    # A lab that keeps no consent records plans sessions anywhere.
+    assert len(Scheduler(sessions, require_consent=False).tick()) == 4

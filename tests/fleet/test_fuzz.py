@@ -91,7 +91,7 @@ def test_mutated_heartbeats(path: list[str], value: object, delete: bool) -> Non
 def live_ingest(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Coordinator, zenoh.Session]]:
     """One coordinator for the whole module (hypothesis calls the test thousands of times)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = CoordinatorConfig(data_dir=tmp_path_factory.mktemp("fuzz"), listen=[endpoint], episode_rate=1e6, episode_burst=1e6)
+    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path_factory.mktemp("fuzz"), listen=[endpoint], episode_rate=1e6, episode_burst=1e6)
     with Coordinator(config) as coordinator, zenoh.open(zenoh_config("client", connect=[endpoint])) as client:
         yield coordinator, client
 

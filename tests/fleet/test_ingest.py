@@ -22,7 +22,7 @@ from scripted_robot import ScriptedRobot
 
 
 def _coordinator(tmp_path: Path, endpoint: str, store_url: str) -> Coordinator:
-    return Coordinator(CoordinatorConfig(data_dir=tmp_path / "coord", db_url=store_url, listen=[endpoint]))
+    return Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", db_url=store_url, listen=[endpoint]))
 
 
 def _episode_count(c: Coordinator) -> int:

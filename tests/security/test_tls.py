@@ -46,7 +46,7 @@ def fleet(tmp_path: Path) -> Iterator[tuple[Coordinator, FleetCA, str]]:
         ca.issue("robot", robot)
     ca.issue("viewer", "ops")
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    config = CoordinatorConfig(data_dir=tmp_path / "coord", listen=[endpoint], credentials=ca.root, tick_s=0.2)
+    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], credentials=ca.root, tick_s=0.2)
     with Coordinator(config) as coordinator:
         yield coordinator, ca, endpoint
 
@@ -158,7 +158,7 @@ def test_credentials_refuse_plain_endpoints_and_impostor_names(tmp_path: Path) -
             ca.issue("robot", bad)
     with pytest.raises(CredentialsError):
         ca.init([])  # never overwrites a CA
-    config = CoordinatorConfig(data_dir=tmp_path / "coord", listen=[f"tcp/127.0.0.1:{free_port()}"], credentials=ca.root)
+    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[f"tcp/127.0.0.1:{free_port()}"], credentials=ca.root)
     with pytest.raises(CredentialsError):
         Coordinator(config).open()
 

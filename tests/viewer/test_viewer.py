@@ -36,7 +36,7 @@ def test_viewer_records_every_robot_and_survives_joins_leaves_and_garbage(tmp_pa
     rec = rr.RecordingStream("fleet-test")
     rec.save(rrd)
     stop = threading.Event()
-    with Coordinator(CoordinatorConfig(data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)) as c:
+    with Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)) as c:
         c.registry.register(save(RobustGrasp(ModelConfig(robot_ids=["r1", "r2"])), tmp_path / "models", "v1"))
         c.registry.promote("v1")
         with ViewerService(rec, [endpoint]) as viewer:

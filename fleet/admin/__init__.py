@@ -1,0 +1,1 @@
+"""Fleet administration: the registry of homes and robots, consent, forgetting and retention."""

@@ -1,0 +1,92 @@
+"""`fleet robots add|list|show|retire`: the robots of the fleet and where they are."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from fleet.cli.admin_common import DataDir, Db, fail, store
+
+app = typer.Typer(help="Register robots, assign them to homes, retire them.", no_args_is_help=True)
+console = Console()
+RobotId = Annotated[str, typer.Argument(help="The robot's id.")]
+
+
+@app.command("add")
+def add(
+    robot_id: RobotId,
+    home: Annotated[str | None, typer.Option(help="The home it works in (registered first with `fleet homes add`).")] = None,
+    hardware: Annotated[str, typer.Option(help="What it is made of, e.g. 'LoCoBot base, Dobot arm, NUC'.")] = "",
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+) -> None:
+    """Register a robot (or move it to another home and describe it, if it is known)."""
+    from fleet.admin import fleet_file, registry
+    from fleet.store.schema import Home
+
+    try:
+        spec = fleet_file.RobotSpec(id=fleet_file.valid_id(robot_id, "robot id"), home=home, hardware=hardware)
+    except fleet_file.FleetFileError as exc:
+        fail(str(exc))
+    with store(data_dir, db) as sessions, sessions.begin() as s:
+        if home is not None and s.get(Home, home) is None:
+            fail(f"no home {home!r}: `fleet homes add {home}` first")
+        change = registry.upsert_robot(s, spec, time.time())
+    typer.echo(str(change) if change else f"robot {robot_id}: unchanged")
+
+
+@app.command("retire")
+def retire(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+    """Take a robot out of service: no more sessions, and the router's access control drops it at the next start."""
+    from fleet.store.schema import Robot
+
+    with store(data_dir, db) as sessions, sessions.begin() as s:
+        robot = s.get(Robot, robot_id)
+        if robot is None:
+            fail(f"no robot {robot_id!r}")
+        robot.status = "retired"
+    typer.echo(f"robot {robot_id} retired")
+
+
+@app.command("list")
+def list_robots(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+    """Every robot: status, home, hardware, online, episodes."""
+    from sqlalchemy import func, select
+
+    from fleet.store.schema import Episode, Robot
+
+    table = Table(title="Robots")
+    for col in ("robot", "status", "home", "hardware", "online", "episodes", "model"):
+        table.add_column(col)
+    with store(data_dir, db) as sessions, sessions() as s:
+        counts = dict(s.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all())
+        for r in s.scalars(select(Robot).order_by(Robot.robot_id)):
+            table.add_row(r.robot_id, r.status, r.home_id or "-", r.hardware or "-", "yes" if r.online else "no", str(counts.get(r.robot_id, 0)), r.model_version or "-")
+    console.print(table)
+
+
+@app.command("show")
+def show(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+    """One robot in full."""
+    from sqlalchemy import func, select
+
+    from fleet.store.schema import Episode, Robot
+
+    with store(data_dir, db) as sessions, sessions() as s:
+        r = s.get(Robot, robot_id)
+        if r is None:
+            fail(f"no robot {robot_id!r}")
+        n = s.scalar(select(func.count()).select_from(Episode).where(Episode.robot_id == robot_id))
+    table = Table(show_header=False, title=f"robot {robot_id}")
+    for k, v in (
+        ("status", r.status), ("home", r.home_id or "-"), ("hardware", r.hardware or "-"), ("online", "yes" if r.online else "no"), ("state", r.state),
+        ("battery (base, computer)", "-" if r.battery_base is None else f"{r.battery_base:.0%}, {r.battery_computer:.0%}"),
+        ("model", r.model_version or "-"), ("episodes", str(n)), ("waiting in its outbox", str(r.pending_episodes)),
+    ):
+        table.add_row(k, v)
+    console.print(table)
