@@ -1,5 +1,7 @@
-# One machine: PostgreSQL, a router, the coordinator and one extra ingest worker.
+# One machine: PostgreSQL, a router and the coordinator.
 #   docker compose -f deploy/docker-compose.yml up --build
+# With two more ingest workers (the override in compose/):
+#   docker compose -f deploy/docker-compose.yml -f deploy/compose/ingest-workers.compose.yml up --build
 # Robots connect to tcp/<this host>:7447 (use TLS credentials for anything beyond a lab network).
 services:
   db:
@@ -27,15 +29,7 @@ services:
   coordinator:
     build: { context: .., dockerfile: deploy/Dockerfile }
     command: ["coordinator", "up", "--db", "postgresql+psycopg://fleet:fleet@db/fleet", "--data-dir", "/srv/fleet",
-              "--connect", "tcp/router:7447", "--shard", "0/2", "--schedule"]
-    volumes: [fleetdata:/srv/fleet]
-    depends_on: { migrate: { condition: service_completed_successfully }, router: { condition: service_started } }
-    stop_signal: SIGTERM
-
-  ingest:
-    build: { context: .., dockerfile: deploy/Dockerfile }
-    command: ["coordinator", "up", "--roles", "ingest", "--db", "postgresql+psycopg://fleet:fleet@db/fleet", "--data-dir", "/srv/fleet",
-              "--connect", "tcp/router:7447", "--shard", "1/2"]
+              "--connect", "tcp/router:7447", "--schedule"]
     volumes: [fleetdata:/srv/fleet]
     depends_on: { migrate: { condition: service_completed_successfully }, router: { condition: service_started } }
     stop_signal: SIGTERM
