@@ -75,7 +75,6 @@ def test_router_down_for_a_while_agents_keep_collecting_then_drain(procs: Proces
 
 def test_agent_killed_mid_session_resumes_it_and_nothing_is_lost(procs: Processes, tmp_path: Path, endpoint: str) -> None:
     db = tmp_path / "coord" / "fleet.db"
-    outbox = tmp_path / "r1" / "outbox.db"
     target = 40
     procs.fleet("coordinator", "coordinator", "up", "--no-require-consent", "--data-dir", str(tmp_path / "coord"), "--listen", endpoint, "--schedule", "--target-grasps", str(target), "--retrain-after", "0")
     first = _agent(procs, tmp_path, endpoint, "r1", "--grasp-interval", "0.05", name="r1-first")

@@ -4,7 +4,6 @@ answer is a valid message or a refusal with a reason, never another exception, n
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 import msgpack
 import pytest
