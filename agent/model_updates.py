@@ -37,6 +37,11 @@ class ModelUpdater:
         self._busy = threading.Lock()
         self.failures = 0
 
+    @property
+    def busy(self) -> bool:
+        """A fetch is running (a loaded model is handed to on_ready before it ends)."""
+        return self._busy.locked()
+
     def request(self, version: str) -> None:
         """Fetch and load `version` in the background, unless a fetch is already running."""
         if self._busy.acquire(blocking=False):

@@ -61,11 +61,15 @@ def test_router_down_for_a_while_agents_keep_collecting_then_drain(procs: Proces
     router.send_signal(signal.SIGTERM)
     assert router.wait(timeout=20) == 0
     during = _count(db)
-    time.sleep(OUTAGE_S)
-    # Nothing got through, and the robots kept collecting into their outboxes meanwhile.
-    assert _count(db) == during
-    waiting = [_pending(tmp_path / f"r{i}" / "outbox.db") for i in range(2)]
-    assert min(waiting) > 0, waiting
+    down_at = time.monotonic()
+
+    def outage_over_with_outboxes_filled() -> bool:
+        assert _count(db) == during, "nothing gets through while the router is down"
+        waiting = [_pending(tmp_path / f"r{i}" / "outbox.db") for i in range(2)]
+        return time.monotonic() - down_at >= OUTAGE_S and min(waiting) > 0
+
+    # The robots keep collecting into their outboxes for the whole outage.
+    wait_for(outage_over_with_outboxes_filled, OUTAGE_S + 30, f"a {OUTAGE_S:g} s outage with episodes waiting in both outboxes", interval=0.5)
     procs.fleet("router-2", "router", "up", "--listen", router_ep)
     for i, agent in enumerate(agents):
         assert agent.wait(timeout=180) == 0, procs.log_of(f"r{i}")
@@ -114,7 +118,7 @@ def test_coordinator_killed_during_a_model_promotion(procs: Processes, tmp_path:
     wait_for(lambda: _query(db, "SELECT DISTINCT model_version FROM robots") == [("v1",)], 60, "both robots on v1")
     # Promote v2 and kill the coordinator while it is telling the robots.
     subprocess.run(procs.command("models", "promote", "v2", "--data-dir", str(data)), check=True, capture_output=True)
-    time.sleep(0.3)
+    wait_for(lambda: "that model v2 is available" in " ".join(procs.log_of("coordinator-1").split()), 30, "the coordinator to start telling the robots about v2")
     coordinator.send_signal(signal.SIGKILL)
     coordinator.wait()
     procs.fleet("coordinator-2", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0")
@@ -146,10 +150,12 @@ def test_blob_disk_full_gives_a_clear_error_and_loses_nothing(procs: Processes, 
         wait_for(lambda: "the blob disk is full" in " ".join(procs.log_of("coordinator").split()), 60, "the disk to fill")
         # The last bytes of room may still take a small image or two; then nothing more fits.
         counts = [_count(db)]
-        while len(counts) < 3 or counts[-1] != counts[-3]:
-            time.sleep(1)
+
+        def stopped_growing() -> bool:
             counts.append(_count(db))
-            assert len(counts) < 30, f"the store kept growing on a full disk: {counts}"
+            return len(counts) >= 3 and counts[-1] == counts[-3]
+
+        wait_for(stopped_growing, 30, "the store to stop growing on the full disk", interval=1.0)
         full = counts[-1]
         assert 0 < full < 2 * n
         assert sum(_pending(tmp_path / f"r{i}" / "outbox.db") for i in range(2)) > 0

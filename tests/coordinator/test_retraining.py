@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 from agent.agent import Agent, AgentConfig
@@ -28,11 +27,13 @@ def test_ingest_keeps_acknowledging_while_a_training_runs(tmp_path: Path, endpoi
                 t.start()
             wait_for(lambda: c.retrainer.running, 60, "a training to start")
             acked_at_start = sum(a.acknowledged for a in agents)
-            acked_during: list[int] = []
-            while c.retrainer.running:
-                acked_during.append(sum(a.acknowledged for a in agents))
-                time.sleep(0.2)
-            assert acked_during and acked_during[-1] > acked_at_start + 20, (acked_at_start, acked_during[-1:])
+
+            def acked_while_training() -> bool:
+                acked = sum(a.acknowledged for a in agents)
+                assert c.retrainer.running, f"the training ended after only {acked - acked_at_start} more acks"
+                return acked > acked_at_start + 20
+
+            wait_for(acked_while_training, 120, "20 more episodes acknowledged while the training runs")
             wait_for(lambda: c.registry.current() is not None, 30, "the trained model registered and promoted")
             assert c.registry.current().episodes_used >= 50
     finally:

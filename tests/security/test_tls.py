@@ -6,6 +6,7 @@ client presents its own certificate, so the router knows who it is and what it m
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import threading
 import time
@@ -61,6 +62,18 @@ def _link(ca: FleetCA, robot: str, endpoint: str, commands: list | None = None) 
     return link
 
 
+@contextlib.contextmanager
+def _heard_by_the_coordinator(c: Coordinator) -> Iterator[set[str]]:
+    """The keys of heartbeats and commands that reach the coordinator's own session (the router's)."""
+    heard: set[str] = set()
+    subs = [c.session.declare_subscriber(KEYS.all_robots(leaf), lambda s: heard.add(str(s.key_expr))) for leaf in ("heartbeat", "commands")]
+    try:
+        yield heard
+    finally:
+        for sub in subs:
+            sub.undeclare()
+
+
 def _stored(c: Coordinator, robot: str | None = None) -> int:
     with c.sessions() as db:
         q = select(func.count()).select_from(Episode)
@@ -101,8 +114,10 @@ def test_a_robot_cannot_act_as_another_nor_read_its_commands(fleet) -> None:
     r2_commands: list[Command] = []
     r2 = _link(ca, "r2", endpoint, r2_commands)
     spied: list[zenoh.Sample] = []
-    with _session(ca, "robot", "r1", endpoint) as r1:
+    r1_commands: list[zenoh.Sample] = []
+    with _session(ca, "robot", "r1", endpoint) as r1, _heard_by_the_coordinator(c) as heard:
         spy = r1.declare_subscriber(KEYS.commands("r2"), spied.append)
+        own = r1.declare_subscriber(KEYS.commands("r1"), r1_commands.append)
         assert r2.wait_connected(10)
         # r1 delivers an episode that claims to be r2's, on r2's key: no one answers, nothing stored.
         replies = list(r1.get(KEYS.episodes("r2"), payload=encode(make_episode("r2", seed=3)), timeout=2.0))
@@ -111,24 +126,28 @@ def test_a_robot_cannot_act_as_another_nor_read_its_commands(fleet) -> None:
         [reply] = list(r1.get(KEYS.episodes("r1"), payload=encode(make_episode("r2", seed=4)), timeout=5.0))
         ack = decode(Ack, reply.ok.payload.to_bytes())
         assert ack.status is AckStatus.REJECTED and ack.reason.startswith("robot_mismatch")
-        # A heartbeat in r2's name does not reach the coordinator.
+        # A heartbeat in r2's name does not reach the coordinator; r1's own one, sent after it on
+        # the same link, does (so the spoof would have arrived first).
         r1.put(KEYS.heartbeat("r2"), encode(make_heartbeat("r2", home_id="spoofed")))
-        # The coordinator's command to r2 reaches r2 and not r1.
+        r1.put(KEYS.heartbeat("r1"), encode(make_heartbeat("r1", home_id="marker")))
+        wait_for(lambda: KEYS.heartbeat("r1") in heard, 10, "r1's own heartbeat at the coordinator")
+        assert KEYS.heartbeat("r2") not in heard
+        # The coordinator's command to r2 reaches r2 and not r1; one to r1, sent after it, reaches r1.
         command = Command(command_id="c1", robot_id="r2", kind=CommandKind.CHARGE, time=time.time())
         wait_for(lambda: (c.send(command), r2_commands)[1], 10, "r2 to receive its command", interval=0.3)
-        time.sleep(0.5)
+        c.send(Command(command_id="c2", robot_id="r1", kind=CommandKind.CHARGE, time=time.time()))
+        wait_for(lambda: r1_commands, 10, "r1 to receive its own command")
         assert spied == []
         spy.undeclare()
+        own.undeclare()
     r2.close()
     assert _stored(c, "r2") == 0
-    with c.sessions() as db:
-        assert db.get(Robot, "r2").home_id != "spoofed"
 
 
 def test_a_viewer_reads_and_cannot_publish(fleet) -> None:
     c, ca, endpoint = fleet
     seen: list[str] = []
-    with _session(ca, "viewer", "ops", endpoint) as viewer:
+    with _session(ca, "viewer", "ops", endpoint) as viewer, _heard_by_the_coordinator(c) as heard:
         sub = viewer.declare_subscriber(KEYS.all_robots("stored"), lambda s: seen.append(str(s.key_expr)))
         r1 = _link(ca, "r1", endpoint)
         try:
@@ -140,14 +159,13 @@ def test_a_viewer_reads_and_cannot_publish(fleet) -> None:
         assert list(viewer.get(KEYS.episodes("r1"), payload=encode(make_episode("r1", seed=99)), timeout=2.0)) == []
         viewer.put(KEYS.heartbeat("r1"), encode(make_heartbeat("r1", home_id="from-viewer")))
         viewer.put(KEYS.commands("r2"), encode(Command(command_id="x", robot_id="r2", kind=CommandKind.CHARGE, time=0.0)))
-        # What it may ask: the coordinator's status.
+        # What it may ask: the coordinator's status. Asked after the puts on the same link, its
+        # answer comes once the router has dealt with them.
         [status] = list(viewer.get(KEYS.coordinator_status, timeout=5.0))
         assert status.ok is not None
+        assert KEYS.heartbeat("r1") not in heard and KEYS.commands("r2") not in heard
         sub.undeclare()
-    time.sleep(0.5)
     assert _stored(c) == before
-    with c.sessions() as db:
-        assert db.get(Robot, "r1").home_id != "from-viewer"
 
 
 def test_credentials_refuse_plain_endpoints_and_impostor_names(tmp_path: Path) -> None:
@@ -190,8 +208,8 @@ def test_a_tampered_model_is_refused_and_the_agent_keeps_its_model(fleet, tmp_pa
         with c.sessions.begin() as db:
             db.get(Model, "v2").sha256 = hashlib.sha256(bytes(data)).hexdigest()
         failures = agent.models.failures
-        wait_for(lambda: agent.models.failures > failures, 30, "the agent to refuse v2")
-        time.sleep(1.0)
+        # Refused and done (a model that loaded would be handed over before the fetch ends).
+        wait_for(lambda: agent.models.failures > failures and not agent.models.busy, 30, "the agent to refuse v2")
         assert agent.policy.version == "v1"
         assert any("v2 refused" in r.getMessage() and "signature" in r.getMessage() for r in caplog.records)
     finally:
