@@ -58,12 +58,10 @@ def upsert_home(db: Session, spec: HomeSpec, now: float) -> Change | None:
     if row is None:
         db.add(Home(home_id=spec.id, created_at=now, **values))
         return Change("home", spec.id, "added")
-    if spec.consent is not None and row.consent_withdrawn_at is not None and row.consent_at == spec.consent.at:
-        # The same consent record the owner withdrew: a withdrawal is not undone by re-applying.
-        values["consent_at"] = row.consent_at
     changed = _update(row, values)
     if "consent_at" in changed and spec.consent is not None:
-        row.consent_withdrawn_at = None  # a new consent record replaces a withdrawn one
+        # A new consent record replaces a withdrawn one; re-applying the withdrawn one does not.
+        row.consent_withdrawn_at = None
     return Change("home", spec.id, "changed", changed) if changed else None
 
 

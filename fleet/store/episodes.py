@@ -79,11 +79,6 @@ class EpisodeStore:
         problems = {home_id: consent_problem(rows.get(home_id), COLLECT) for home_id in home_ids}
         return {home_id: (p if home_id in rows else f"home {home_id} is not registered (fleet homes add, or fleet apply)") for home_id, p in problems.items() if p}
 
-    def forget_cached_ids(self) -> None:
-        """Call after homes or robots are deleted, so they are created again when seen."""
-        self._known_homes.clear()
-        self._known_robots.clear()
-
     def _ensure_homes_and_robots(self, db: Connection, messages: list[EpisodeMessage], now: float) -> None:
         homes = {m.home_id for m in messages} - self._known_homes
         if homes:

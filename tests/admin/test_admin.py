@@ -90,6 +90,11 @@ def test_applying_a_fleet_file_is_idempotent_and_a_change_is_applied_as_the_diff
         assert db.get(Robot, "r1").hardware == "LoCoBot v2" and db.get(Robot, "r2").home_id == "home-b"
         assert db.get(Home, "home-c").consent_at is None
     assert "0 changes" in _run("apply", str(_fleet(tmp_path, changed)), "--data-dir", str(data))
+    # A withdrawal stands when the file that recorded the consent is applied again.
+    _run("homes", "edit", "home-a", "--withdraw-consent", "--data-dir", str(data))
+    assert "0 changes" in _run("apply", str(_fleet(tmp_path, changed)), "--data-dir", str(data))
+    with sessions() as db:
+        assert db.get(Home, "home-a").consent_withdrawn_at is not None
     # The simulator reads the same file, with its own keys.
     sim = load_fleet(_fleet(tmp_path, changed))
     assert sim.seed == 3 and sim.robot("r1").bias.offset_m == (0.03, 0.0) and sim.robot("r2").home == "home-b"
