@@ -13,25 +13,21 @@ import threading
 
 import zenoh
 from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.protocol import Keys
 from fleet.protocol.session import zenoh_config
 from fleet.security.acl import access_control
 from fleet.security.credentials import Security
-from fleet.store.database import open_engine, session_factory
 from fleet.store.schema import Robot
 
 log = logging.getLogger("fleet.router")
 
 
-def registered_robots(database_url: str) -> list[str]:
+def registered_robots(sessions: sessionmaker[Session]) -> list[str]:
     """The active robots of the registry (retired ones are not admitted)."""
-    engine = open_engine(database_url)
-    try:
-        with session_factory(engine)() as db:
-            return list(db.scalars(select(Robot.robot_id).where(Robot.status == "active").order_by(Robot.robot_id)))
-    finally:
-        engine.dispose()
+    with sessions() as db:
+        return list(db.scalars(select(Robot.robot_id).where(Robot.status == "active").order_by(Robot.robot_id)))
 
 
 def router_config(keys: Keys, listen: list[str], connect: list[str], security: Security | None, robot_ids: list[str]) -> zenoh.Config:

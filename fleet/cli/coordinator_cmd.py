@@ -50,17 +50,18 @@ def up(
     """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT or SIGTERM."""
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
-    from fleet.coordinator.service import ROLES, CoordinatorConfig, run_coordinator
+    from fleet.coordinator.service import CoordinatorConfig, run_coordinator
 
     setup_logging(verbose)
     retrain = None
     if retrain_after or retrain_every:
         retrain = RetrainConfig(every_s=retrain_every, after_episodes=retrain_after or None, min_episodes=retrain_min, margin=margin, train_args=shlex.split(train_args))
-    config = CoordinatorConfig(
-        data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
-        scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
-        retrain=retrain, credentials=credentials, episode_rate=episode_rate, roles=frozenset(r.strip() for r in roles.split(",") if r.strip()), shard=_shard(shard), require_consent=require_consent,
-    )
-    if not config.roles or not config.roles <= ROLES:
-        raise typer.BadParameter(f"--roles must be some of {', '.join(sorted(ROLES))}")
+    try:
+        config = CoordinatorConfig(
+            data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
+            scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
+            retrain=retrain, credentials=credentials, episode_rate=episode_rate, roles=frozenset(r.strip() for r in roles.split(",") if r.strip()), shard=_shard(shard), require_consent=require_consent,
+        )
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
     run_coordinator(config, stop_on_signals())

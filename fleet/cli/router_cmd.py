@@ -25,10 +25,16 @@ def _config(listen: list[str] | None, connect: list[str] | None, fleet_id: str, 
     from fleet.protocol import Keys
     from fleet.router import registered_robots, router_config
     from fleet.security.credentials import Security
-    from fleet.store.database import sqlite_url
+    from fleet.store.database import open_engine, session_factory, sqlite_url
 
     security = Security.load(credentials) if credentials else None
-    robots = registered_robots(db or sqlite_url(data_dir / "fleet.db")) if security else []
+    robots: list[str] = []
+    if security is not None:
+        engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
+        try:
+            robots = registered_robots(session_factory(engine))
+        finally:
+            engine.dispose()
     return router_config(Keys(fleet_id), listen or [DEFAULT_ENDPOINT], connect or [], security, robots)
 
 

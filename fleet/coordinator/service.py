@@ -87,6 +87,15 @@ class CoordinatorConfig:
     # Which robots' deliveries this ingest worker serves first (shards.py): i of N workers.
     shard: Shard = field(default_factory=Shard)
 
+    def __post_init__(self) -> None:
+        if not self.roles or not self.roles <= ROLES:
+            raise ValueError(f"roles must be some of {', '.join(sorted(ROLES))}, not {', '.join(sorted(self.roles)) or 'none'}")
+
+    @property
+    def listen_endpoints(self) -> list[str]:
+        """Where this process listens: the default endpoint only when it embeds the router."""
+        return self.listen if not (self.connect and self.listen == [DEFAULT_ENDPOINT]) else []
+
     @property
     def database_url(self) -> str:
         return self.db_url or sqlite_url(self.data_dir / "fleet.db")
@@ -116,6 +125,10 @@ class Coordinator:
         if self.state is not State.UNOPENED:
             raise RuntimeError(f"coordinator is {self.state.value}")
         c = self.config
+        # Credentials first: a wrong folder or a plain endpoint fails before anything is opened.
+        security = Security.load(c.credentials) if c.credentials else None
+        if security is not None:
+            security.check_endpoints(c.listen_endpoints + c.connect)
         self.engine = open_engine(c.database_url)
         self.sessions = session_factory(self.engine)
         with self.sessions() as db:
@@ -126,13 +139,10 @@ class Coordinator:
             rate_limit=RateLimiter(c.episode_rate, c.episode_burst), on_stored=self._publish_stored,
         )
         self.presence = PresenceTracker(self.sessions, self.keys, self.decoder, rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate))
-        security = Security.load(c.credentials) if c.credentials else None
         self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
         self.scheduler = Scheduler(self.sessions, c.scheduler, require_consent=c.require_consent) if c.scheduler else None
         self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, require_consent=c.require_consent, on_event=self.publish_event) if c.retrain else None
-        if not c.roles or not c.roles <= ROLES:
-            raise ValueError(f"roles must be some of {sorted(ROLES)}, not {sorted(c.roles)}")
         holder = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         # Only a process that can train competes for the trainer lease.
         wanted = [role for role in LEASED if role in c.roles and (role != "trainer" or self.retrainer is not None)]
@@ -163,13 +173,10 @@ class Coordinator:
 
     def _zenoh_config(self, security: Security | None) -> zenoh.Config:
         c = self.config
-        listen = c.listen if not (c.connect and c.listen == [DEFAULT_ENDPOINT]) else []
         if c.connect:  # join routers; with credentials they hold the access control, we are "coordinator"
-            if security is not None:
-                security.check_endpoints(listen + c.connect)
-            return zenoh_config("peer", connect=c.connect, listen=listen, tls=security.tls if security else None)
-        robot_ids = registered_robots(c.database_url) if security is not None else []
-        return router_config(self.keys, listen, [], security, robot_ids)
+            return zenoh_config("peer", connect=c.connect, listen=c.listen_endpoints, tls=security.tls if security else None)
+        robot_ids = registered_robots(self.sessions) if security is not None else []
+        return router_config(self.keys, c.listen_endpoints, [], security, robot_ids)
 
     def close(self) -> None:
         if self.state is not State.OPEN:
