@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import resource
+import statistics
 import sys
 import tempfile
 import time
@@ -52,7 +53,7 @@ def stage2_step(model: RobustGrasp, batch: dict, naive: bool, opt: torch.optim.O
     opt.step()
 
 
-def training_rate(config: ModelConfig, batch_size: int, steps: int, naive: bool) -> float:
+def stage2_setup(config: ModelConfig, batch_size: int) -> tuple[RobustGrasp, torch.optim.Optimizer, dict]:
     torch.manual_seed(0)
     model = RobustGrasp(config).train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
@@ -62,11 +63,27 @@ def training_rate(config: ModelConfig, batch_size: int, steps: int, naive: bool)
         "onehot": model.robot_onehot(["r1"] * batch_size), "uv": torch.rand(batch_size, 2),
         "bin": torch.randint(0, 18, (batch_size,)), "label": torch.randint(0, 2, (batch_size,)).float(),
     }
-    stage2_step(model, batch, naive, opt)  # warm up
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        stage2_step(model, batch, naive, opt)
-    return steps * batch_size / (time.perf_counter() - t0)
+    return model, opt, batch
+
+
+def training_rates(config: ModelConfig, batch_size: int, steps: int, rounds: int) -> tuple[float, float, list[float]]:
+    """Stage-2 samples/s dense and naive, timed in alternating rounds so that both ways see the
+    same machine (a shared 2-core machine drifts by tens of percent within a minute): the medians
+    of the rounds, and each round's ratio."""
+    ways = {naive: stage2_setup(config, batch_size) for naive in (False, True)}
+    for naive, (model, opt, batch) in ways.items():
+        for _ in range(2):  # warm up: first steps allocate and pick kernels
+            stage2_step(model, batch, naive, opt)
+    per_round = max(1, steps // rounds)
+    seconds: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(rounds):
+        for naive, (model, opt, batch) in ways.items():
+            t0 = time.perf_counter()
+            for _ in range(per_round):
+                stage2_step(model, batch, naive, opt)
+            seconds[naive].append((time.perf_counter() - t0) / per_round)
+    dense, naive = (batch_size / statistics.median(seconds[k]) for k in (False, True))
+    return dense, naive, [n / d for d, n in zip(seconds[False], seconds[True])]
 
 
 @torch.no_grad()
@@ -107,7 +124,8 @@ def write_episodes(folder: Path, n: int, size: int = 128) -> list[EpisodeRecord]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=20, help="training steps timed per configuration")
+    ap.add_argument("--steps", type=int, default=20, help="training steps timed per way and backbone (ResNet-18: a quarter)")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating rounds the timed steps are split into")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--resnet-patch", type=int, default=64, help="ResNet-18 patch side (the paper: 224)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes on disk for the end-to-end run")
@@ -121,9 +139,8 @@ def main() -> None:
     for name, config in configs.items():
         bs = args.batch_size if config.backbone == "small" else max(4, args.batch_size // 8)
         steps = args.steps if config.backbone == "small" else max(2, args.steps // 4)
-        fast = training_rate(config, bs, steps, naive=False)
-        naive = training_rate(config, bs, steps, naive=True)
-        print(f"{name:14s} stage-2 training: {fast:8.0f} samples/s dense, {naive:8.0f} naive (9 crops), ratio {fast / naive:.2f}")
+        fast, naive, ratios = training_rates(config, bs, steps, rounds=min(args.rounds, steps))
+        print(f"{name:14s} stage-2 training: {fast:8.0f} samples/s dense, {naive:8.0f} naive (9 crops), ratio {fast / naive:.2f} (rounds {min(ratios):.2f}-{max(ratios):.2f})")
         dense_s, naive_s, n = inference_times(config, repeats=3 if config.backbone == "small" else 1)
         print(f"{name:14s} scene inference ({n} patches x 18 angles): {1000 * dense_s:7.1f} ms dense, {1000 * naive_s:7.1f} ms naive (crops), ratio {naive_s / dense_s:.2f}")
 

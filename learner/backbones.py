@@ -17,27 +17,37 @@ from learner.errors import WeightsError
 
 
 def _block(cin: int, cout: int) -> list[nn.Module]:
-    """Conv, batch norm, 2x2 max pool, then ReLU: the same function as ReLU before the pool (both
-    are monotone, so they commute), with the ReLU and its backward on a quarter of the values."""
-    return [nn.Conv2d(cin, cout, 3), nn.BatchNorm2d(cout), nn.MaxPool2d(2), nn.ReLU(inplace=True)]
+    """Conv, 2x2 max pool, then batch norm and ReLU on the pooled map: the normalization and its
+    backward run on a quarter of the values, which is most of what makes the dense pass cheap."""
+    return [nn.Conv2d(cin, cout, 3), nn.MaxPool2d(2), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
 
 
 class SmallCNN(nn.Module):
-    """32x32 patch -> 128-d feature; stride 8; no padding anywhere."""
+    """Patch -> 128-d feature; stride 8; no padding anywhere.
+
+    Three blocks of 3x3 convolution and pooling, then one convolution as large as what is left
+    (3x3 for a 40-pixel patch). The widths stay small after the second block: the deeper a layer,
+    the less the 9 candidate windows overlap in it, so the work there is what the dense pass
+    cannot share.
+    """
 
     stride = 8
     out_dim = 128
+    widths = (32, 64, 64)
 
-    def __init__(self, patch_size: int = 32) -> None:
+    def __init__(self, patch_size: int = 40) -> None:
         super().__init__()
-        if patch_size != 32:
-            raise ValueError("the small backbone is built for 32-pixel patches")
-        self.body = nn.Sequential(
-            *_block(3, 32),  # 32 -> 30 -> 15
-            *_block(32, 64),  # -> 13 -> 6
-            *_block(64, 128),  # -> 4 -> 2
-            nn.Conv2d(128, self.out_dim, 2), nn.ReLU(inplace=True),  # -> 1
-        )
+        side = patch_size
+        for _ in self.widths:
+            side = (side - 2) // 2
+        if patch_size % self.stride or side < 1:
+            raise ValueError(f"the small backbone needs a patch side that is a multiple of 8 and at least 24, not {patch_size}")
+        layers: list[nn.Module] = []
+        cin = 3
+        for cout in self.widths:
+            layers += _block(cin, cout)
+            cin = cout
+        self.body = nn.Sequential(*layers, nn.Conv2d(cin, self.out_dim, side), nn.ReLU(inplace=True))
 
     def dense(self, x: torch.Tensor, patch_size: int, step: int) -> torch.Tensor:
         """(B, 3, H, W) -> (B, C, h, w): features of every patch window, `step` cells apart."""

@@ -14,12 +14,15 @@ BACKBONES = ("small", "resnet18")
 class ModelConfig:
     # "small": a fast fully convolutional CNN for CPU-scale fleets; "resnet18": the paper's.
     backbone: str = "small"
-    # Side of the grasp patch in pixels (the paper: 224 with ResNet-18).
-    patch_size: int = 32
+    # Side of the grasp patch in pixels; None: the backbone's own (small: 40; ResNet-18: 224, the
+    # paper's). The wider the patch is than `spacing`, the more the 9 candidates overlap and the
+    # more the dense pass saves.
+    patch_size: int | None = None
     # Pixels between the centres of neighbouring candidate patches; a multiple of the backbone's stride.
     spacing: int = 8
-    # Side the whole scene is resized to for the noise network.
-    scene_size: int = 64
+    # Side the whole scene is resized to for the noise network: it tells the NMN about the
+    # setting and camera pose, not fine detail, and its encoder is work that stage 2 cannot share.
+    scene_size: int = 32
     # Robots the noise network knows, in one-hot order; others get the shared prior.
     robot_ids: list[str] = field(default_factory=list)
     # Hidden widths of the noise network's fully connected layers (three layers in all).
@@ -33,8 +36,12 @@ class ModelConfig:
         if self.backbone not in BACKBONES:
             raise LearnerError(f"backbone must be one of {BACKBONES}, not {self.backbone!r}")
         stride = 8 if self.backbone == "small" else 32
+        if self.patch_size is None:
+            self.patch_size = 40 if self.backbone == "small" else 224
         if self.spacing % stride or self.patch_size % stride:
             raise LearnerError(f"patch_size and spacing must be multiples of {stride} for the {self.backbone} backbone")
+        if self.backbone == "small" and self.patch_size < 24:
+            raise LearnerError("the small backbone needs patches of at least 24 pixels")
         self.nmn_hidden = tuple(self.nmn_hidden)
 
     @property

@@ -19,7 +19,9 @@ from learner.config import ModelConfig
 from learner.errors import WeightsError
 from learner.networks import RobustGrasp
 
-FORMAT = "robust-grasp/1"
+# /2: the small backbone normalizes after pooling and takes any patch side (files of /1 are refused:
+# their layers do not fit the new layout, so they are retrained rather than misread).
+FORMAT = "robust-grasp/2"
 
 
 def sha256_of(path: Path) -> str:
@@ -58,7 +60,9 @@ def save(model: RobustGrasp, folder: Path, version: str, *, kind: str = "robust-
 def read_manifest(path: Path) -> dict[str, Any]:
     manifest = json.loads(Path(path).read_text())
     if manifest.get("format") != FORMAT:
-        raise WeightsError(f"{path}: not a {FORMAT} manifest")
+        found = manifest.get("format")
+        hint = "; it was written by an older Fleet: retrain with `fleet train`" if str(found).startswith("robust-grasp/") else ""
+        raise WeightsError(f"{path}: not a {FORMAT} manifest (format {found!r}){hint}")
     return manifest
 
 

@@ -12,7 +12,7 @@ import torch
 from learner.angles import angle_of_bin, bin_of_angle, rotated_bin
 from learner.config import ModelConfig
 from learner.data import CropCache, split
-from learner.errors import WeightsError
+from learner.errors import LearnerError, WeightsError
 from learner.evaluate import evaluate
 from learner.inference import GraspPolicy
 from learner.networks import RobustGrasp, marginalize
@@ -37,21 +37,40 @@ def test_marginalization_equals_the_sum_on_hand_built_tensors() -> None:
 
 
 def test_one_hot_noise_on_the_centre_patch_reduces_to_patch_grasp() -> None:
-    model = RobustGrasp(ModelConfig(robot_ids=["r1"])).eval()
-    regions = torch.randn(5, 3, 48, 48)
+    config = ModelConfig(robot_ids=["r1"])
+    model = RobustGrasp(config).eval()
+    regions = torch.randn(5, 3, config.region_size, config.region_size)
     bins = torch.randint(0, 18, (5,))
     probs = torch.sigmoid(model.gpn.candidates(regions))
     centre = torch.zeros(5, 9)
     centre[:, 0] = 1.0
-    patch_grasp = torch.sigmoid(model.gpn(regions[:, :, 8:40, 8:40])).gather(1, bins[:, None]).squeeze(1)
+    inner = slice(config.spacing, config.spacing + config.patch_size)
+    patch_grasp = torch.sigmoid(model.gpn(regions[:, :, inner, inner])).gather(1, bins[:, None]).squeeze(1)
     assert torch.allclose(marginalize(probs, centre, bins), patch_grasp, atol=1e-6)
 
 
-def test_dense_candidates_equal_cropping_each_patch() -> None:
-    model = RobustGrasp(ModelConfig()).eval()
-    regions = torch.randn(4, 3, 48, 48)
-    naive = torch.stack([model.gpn(w) for w in windows(regions, 32, 8)], 1)
+@pytest.mark.parametrize("patch_size", [24, 32, 40, 48])
+def test_dense_candidates_equal_cropping_each_patch(patch_size: int) -> None:
+    config = ModelConfig(patch_size=patch_size)
+    model = RobustGrasp(config).eval()
+    regions = torch.randn(4, 3, config.region_size, config.region_size)
+    naive = torch.stack([model.gpn(w) for w in windows(regions, patch_size, config.spacing)], 1)
     assert torch.allclose(model.gpn.candidates(regions), naive, atol=1e-5)
+
+
+@pytest.mark.parametrize("patch_size", [16, 36])
+def test_a_patch_the_small_backbone_cannot_take_is_refused(patch_size: int) -> None:
+    with pytest.raises(LearnerError, match="patch"):
+        ModelConfig(patch_size=patch_size)
+
+
+def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Path) -> None:
+    manifest = save(RobustGrasp(ModelConfig()), tmp_path, "v1")
+    data = json.loads(manifest.read_text())
+    data["format"] = "robust-grasp/1"
+    manifest.write_text(json.dumps(data))
+    with pytest.raises(WeightsError, match="retrain with `fleet train`"):
+        load(manifest)
 
 
 def test_gradients_reach_both_networks_in_stage_2(tmp_path: Path) -> None:
