@@ -36,7 +36,7 @@ from learner.data import EpisodeRecord  # noqa: E402
 from learner.inference import GraspPolicy  # noqa: E402
 from learner.networks import RobustGrasp, marginalize  # noqa: E402
 from learner.patches import windows  # noqa: E402
-from learner.train import TrainConfig, train  # noqa: E402
+from learner.train import TrainConfig, adam, train  # noqa: E402
 
 
 def stage2_step(model: RobustGrasp, batch: dict, naive: bool, opt: torch.optim.Optimizer) -> None:
@@ -56,7 +56,7 @@ def stage2_step(model: RobustGrasp, batch: dict, naive: bool, opt: torch.optim.O
 def stage2_setup(config: ModelConfig, batch_size: int) -> tuple[RobustGrasp, torch.optim.Optimizer, dict]:
     torch.manual_seed(0)
     model = RobustGrasp(config).train()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    opt = adam(model.parameters(), lr=1e-3)
     r = config.region_size
     batch = {
         "region": torch.randn(batch_size, 3, r, r), "scene": torch.randn(batch_size, 3, config.scene_size, config.scene_size),
@@ -127,13 +127,14 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20, help="training steps timed per way and backbone (ResNet-18: a quarter)")
     ap.add_argument("--rounds", type=int, default=5, help="alternating rounds the timed steps are split into")
     ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--small-patch", type=int, default=32, help="small backbone patch side (a multiple of 8, at least 24)")
     ap.add_argument("--resnet-patch", type=int, default=64, help="ResNet-18 patch side (the paper: 224)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes on disk for the end-to-end run")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu")
     configs = {
-        "small": ModelConfig(backbone="small", robot_ids=["r1", "r2"]),
+        f"small@{args.small_patch}": ModelConfig(backbone="small", patch_size=args.small_patch, robot_ids=["r1", "r2"]),
         f"resnet18@{args.resnet_patch}": ModelConfig(backbone="resnet18", patch_size=args.resnet_patch, spacing=32, scene_size=64, robot_ids=["r1", "r2"]),
     }
     for name, config in configs.items():
@@ -151,7 +152,7 @@ def main() -> None:
         def progress(stage: str, epoch: int, epochs: int, loss: float, rate: float) -> None:
             rates[stage.split(" ")[0] + " " + stage.split(" ")[1]] = rate
 
-        train(records, Path(tmp), ModelConfig(), TrainConfig(stage1_epochs=1, stage2_epochs=1, workers=args.workers, batch_size=args.batch_size), progress)
+        train(records, Path(tmp), ModelConfig(patch_size=args.small_patch), TrainConfig(stage1_epochs=1, stage2_epochs=1, workers=args.workers, batch_size=args.batch_size), progress)
     s1, s2 = rates["stage 1"], rates["stage 2"]
     full = 28_000 * (5 / s1 + 25 / s2)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024

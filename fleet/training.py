@@ -15,6 +15,7 @@ from pathlib import Path
 from learner import distributed
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
+from learner.errors import OutdatedWeightsError
 from learner.evaluate import Evaluation, evaluate
 from learner.train import Progress, TrainConfig, train
 from fleet.versions import new_version
@@ -69,9 +70,15 @@ def train_model(
         metrics |= {"heldout_accuracy": result.accuracy, "heldout_logloss": result.logloss, "heldout_n": float(result.n), "heldout_gpn_accuracy": result.gpn_accuracy}
         metrics |= {f"nmn_top1/{robot}": v for robot, v in result.nmn_top1.items()}
         if baseline is not None:
-            base_model, base_manifest = load(baseline)
-            base = evaluate(base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp")
-            metrics |= {"baseline_heldout_accuracy": base.accuracy, "baseline_heldout_logloss": base.logloss}
+            try:
+                base_model, base_manifest = load(baseline)
+            except OutdatedWeightsError:
+                # A model from before an upgrade: no agent of this version can run it, so there is
+                # nothing to compare against; the registry lets this model replace it.
+                metrics["baseline_outdated"] = 1.0
+            else:
+                base = evaluate(base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp")
+                metrics |= {"baseline_heldout_accuracy": base.accuracy, "baseline_heldout_logloss": base.logloss}
     dataset = {
         "episodes": len(train_records),
         "homes": sorted({r.home_id for r in train_records}),

@@ -27,7 +27,7 @@ class SmallCNN(nn.Module):
     """Patch -> 128-d feature; stride 8; no padding anywhere.
 
     Three blocks of 3x3 convolution and pooling, then one convolution as large as what is left
-    (3x3 for a 40-pixel patch). The blocks are narrow (24, 48, 64 channels), the deepest least
+    (2x2 for a 32-pixel patch). The blocks are narrow (24, 48, 64 channels), the deepest least
     widened: the deeper a layer, the less the 9 candidate windows overlap in it, so work there is
     work the dense pass cannot share.
     """
@@ -36,7 +36,7 @@ class SmallCNN(nn.Module):
     out_dim = 128
     widths = (24, 48, 64)
 
-    def __init__(self, patch_size: int = 40) -> None:
+    def __init__(self, patch_size: int = 32) -> None:
         super().__init__()
         side = patch_size
         for _ in self.widths:

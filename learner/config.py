@@ -14,9 +14,10 @@ BACKBONES = ("small", "resnet18")
 class ModelConfig:
     # "small": a fast fully convolutional CNN for CPU-scale fleets; "resnet18": the paper's.
     backbone: str = "small"
-    # Side of the grasp patch in pixels; None: the backbone's own (small: 40; ResNet-18: 224, the
+    # Side of the grasp patch in pixels; None: the backbone's own (small: 32; ResNet-18: 224, the
     # paper's). The wider the patch is than `spacing`, the more the 9 candidates overlap and the
-    # more the dense pass saves.
+    # more the dense pass saves (`bench/learner.py --small-patch 40`); but at 40 pixels the
+    # simulated fleet's live grasps landed less precisely than at 32, hence the default.
     patch_size: int | None = None
     # Pixels between the centres of neighbouring candidate patches; a multiple of the backbone's stride.
     spacing: int = 8
@@ -37,7 +38,7 @@ class ModelConfig:
             raise LearnerError(f"backbone must be one of {BACKBONES}, not {self.backbone!r}")
         stride = 8 if self.backbone == "small" else 32
         if self.patch_size is None:
-            self.patch_size = 40 if self.backbone == "small" else 224
+            self.patch_size = 32 if self.backbone == "small" else 224
         if self.spacing % stride or self.patch_size % stride:
             raise LearnerError(f"patch_size and spacing must be multiples of {stride} for the {self.backbone} backbone")
         if self.backbone == "small" and self.patch_size < 24:

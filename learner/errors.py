@@ -2,6 +2,7 @@
 
     LearnerError
     ├── WeightsError        a weight file or manifest that must not be loaded (hash, format)
+    │   └── OutdatedWeightsError   written in an older weight format of this project: retrain
     └── DatasetError        episodes that cannot be read or split as asked
 """
 
@@ -11,6 +12,10 @@ class LearnerError(Exception):
 
 
 class WeightsError(LearnerError):
+    pass
+
+
+class OutdatedWeightsError(WeightsError):
     pass
 
 

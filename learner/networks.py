@@ -86,9 +86,10 @@ def _scene_encoder(config: ModelConfig) -> nn.Module:
 
         return ResNet18(config.pretrained_path)
     # Light on purpose: the scene tells the NMN about camera pose and setting, not fine detail.
+    # A 4x4 patchifying stem first: stage 2 cannot share this encoder's work across the 9
+    # candidates, and small full-resolution layers cost far more time than their arithmetic.
     return nn.Sequential(
-        nn.Conv2d(3, 16, 3, stride=2, padding=1), nn.BatchNorm2d(16), nn.ReLU(inplace=True),
-        nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
+        nn.Conv2d(3, 32, 4, stride=4), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
         nn.Conv2d(32, SCENE_DIM, 3, stride=2, padding=1), nn.BatchNorm2d(SCENE_DIM), nn.ReLU(inplace=True),
         nn.AdaptiveAvgPool2d(1), nn.Flatten(),
     )

@@ -16,7 +16,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from learner.config import ModelConfig
-from learner.errors import WeightsError
+from learner.errors import OutdatedWeightsError, WeightsError
 from learner.networks import RobustGrasp
 
 # /2: the small backbone normalizes after pooling and takes any patch side (files of /1 are refused:
@@ -59,10 +59,11 @@ def save(model: RobustGrasp, folder: Path, version: str, *, kind: str = "robust-
 
 def read_manifest(path: Path) -> dict[str, Any]:
     manifest = json.loads(Path(path).read_text())
-    if manifest.get("format") != FORMAT:
-        found = manifest.get("format")
-        hint = "; it was written by an older Fleet: retrain with `fleet train`" if str(found).startswith("robust-grasp/") else ""
-        raise WeightsError(f"{path}: not a {FORMAT} manifest (format {found!r}){hint}")
+    found = manifest.get("format")
+    if found != FORMAT:
+        if str(found).startswith("robust-grasp/"):
+            raise OutdatedWeightsError(f"{path}: format {found!r}, written by an older Fleet; this one reads {FORMAT}: retrain with `fleet train`")
+        raise WeightsError(f"{path}: not a {FORMAT} manifest (format {found!r})")
     return manifest
 
 

@@ -43,7 +43,7 @@ def train(
     out: Annotated[Path, typer.Option(help="Folder for the weight file and its manifest.")] = Path("fleet-data/models"),
     held_out_home: Annotated[list[str] | None, typer.Option(help="Home to hold out for evaluation (repeatable); default: 10% of episodes.")] = None,
     backbone: Annotated[str, typer.Option(help="small (fast, CPU) or resnet18 (the paper's).")] = "small",
-    patch_size: Annotated[int | None, typer.Option(help="Patch side in pixels; default: the backbone's (small: 40, resnet18: 224).")] = None,
+    patch_size: Annotated[int | None, typer.Option(help="Patch side in pixels; default: the backbone's (small: 32, resnet18: 224).")] = None,
     spacing: Annotated[int, typer.Option(help="Pixels between candidate patch centres.")] = 8,
     pretrained: Annotated[Path | None, typer.Option(help="ImageNet ResNet-18 weights (.safetensors) from a local file.")] = None,
     stage1_epochs: Annotated[int, typer.Option(help="Epochs of GPN alone (the paper: 5).")] = 5,

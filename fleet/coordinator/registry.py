@@ -6,7 +6,8 @@ accuracy: with success rates of 20-40%, models that differ in how well they rank
 on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback` are also what an operator runs
 (`fleet models promote|rollback`); the coordinator notices the change and pushes the weights.
 A model trained on a home that was since forgotten is tainted: it is never promoted again, and
-while it is the current one, any model trained without that home replaces it.
+while it is the current one, any model trained without that home replaces it; so does any model
+while the current one is in a weight format older than this Fleet loads (after an upgrade).
 """
 
 from __future__ import annotations
@@ -84,6 +85,10 @@ class ModelRegistry:
             return Verdict(True, "first model")
         if current.tainted:  # a forgotten home's data must leave service, whatever it scored
             note = f"replaces {current.version} ({current.taint_note})"
+            self.promote(version, note=note)
+            return Verdict(True, note)
+        if candidate.metrics.get("baseline_outdated"):
+            note = f"replaces {current.version} (its weights are in a format this Fleet no longer loads)"
             self.promote(version, note=note)
             return Verdict(True, note)
         if mine is None or theirs is None:
