@@ -19,9 +19,10 @@ from learner.config import ModelConfig
 from learner.errors import OutdatedWeightsError, WeightsError
 from learner.networks import RobustGrasp
 
-# /2: the small backbone normalizes after pooling and takes any patch side (files of /1 are refused:
-# their layers do not fit the new layout, so they are retrained rather than misread).
+# /2: the small backbone normalizes after pooling and takes any patch side, and the NMN's scene
+# encoder starts with a 4x4 stem. Files of /1 do not fit these layers: they are refused (retrain).
 FORMAT = "robust-grasp/2"
+_FAMILY, _VERSION = FORMAT.split("/")
 
 
 def sha256_of(path: Path) -> str:
@@ -59,9 +60,10 @@ def save(model: RobustGrasp, folder: Path, version: str, *, kind: str = "robust-
 
 def read_manifest(path: Path) -> dict[str, Any]:
     manifest = json.loads(Path(path).read_text())
-    found = manifest.get("format")
+    found = str(manifest.get("format"))
     if found != FORMAT:
-        if str(found).startswith("robust-grasp/"):
+        family, _, version = found.partition("/")
+        if family == _FAMILY and version.isdigit() and int(version) < int(_VERSION):
             raise OutdatedWeightsError(f"{path}: format {found!r}, written by an older Fleet; this one reads {FORMAT}: retrain with `fleet train`")
         raise WeightsError(f"{path}: not a {FORMAT} manifest (format {found!r})")
     return manifest

@@ -12,7 +12,7 @@ import torch
 from learner.angles import angle_of_bin, bin_of_angle, rotated_bin
 from learner.config import ModelConfig
 from learner.data import CropCache, split
-from learner.errors import LearnerError, WeightsError
+from learner.errors import LearnerError, OutdatedWeightsError, WeightsError
 from learner.evaluate import evaluate
 from learner.inference import GraspPolicy
 from learner.networks import RobustGrasp, marginalize
@@ -71,6 +71,11 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
     manifest.write_text(json.dumps(data))
     with pytest.raises(WeightsError, match="retrain with `fleet train`"):
         load(manifest)
+    # A newer Fleet's file is not "outdated": retraining would not help this one read it.
+    manifest.write_text(json.dumps(data | {"format": "robust-grasp/9"}))
+    with pytest.raises(WeightsError, match="not a robust-grasp/2 manifest") as refused:
+        load(manifest)
+    assert not isinstance(refused.value, OutdatedWeightsError)
 
 
 def test_gradients_reach_both_networks_in_stage_2(tmp_path: Path) -> None:
