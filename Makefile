@@ -10,7 +10,9 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch and torchvision first, pinned to the releases on this machine's disk (CPU use only).
-	$(PY) -m pip install --quiet torch==2.14.1 torchvision==0.29.1
+	# These wheels take about 7 GB in the venv: when the install fails, say where space is short.
+	$(PY) -m pip install --quiet torch==2.14.1 torchvision==0.29.1 || \
+	  { echo "Installing torch failed; it needs about 7 GB free beside $(VENV). Free space here:"; df -h .; exit 1; }
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
