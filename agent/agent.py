@@ -48,7 +48,7 @@ class AgentConfig:
     delivery_window: int = 8
     # Collect from the start, without waiting for the coordinator's start_session command.
     collect: bool = False
-    # Stop collecting after this many grasps (None: no limit).
+    # Stop collecting after this many grasps, whoever started the session (None: no limit).
     max_episodes: int | None = None
     # Exit once max_episodes are collected and every one is acknowledged.
     exit_when_done: bool = False
@@ -261,6 +261,11 @@ class Agent:
             return False
         if s.target is not None and s.done >= s.target:
             self._end_session("target reached")
+            return False
+        if self._done_collecting():
+            # The agent's own cap, whoever started the session: a coordinator's session may ask
+            # for more grasps than this agent was told to collect.
+            self._end_session(f"--max-episodes ({self.config.max_episodes}) reached")
             return False
         if s.ends_at is not None and self.robot.now() >= s.ends_at:
             self._end_session("time window over")

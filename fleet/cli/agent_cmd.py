@@ -20,7 +20,7 @@ def agent(
     outbox: Annotated[Path | None, typer.Option(help="Outbox file (default agent-data/<robot-id>/outbox.db).")] = None,
     fleet_id: Annotated[str, typer.Option(help="Fleet id.")] = "default",
     collect: Annotated[bool, typer.Option(help="Collect at once, without waiting for a session from the coordinator.")] = False,
-    max_episodes: Annotated[int | None, typer.Option(help="Stop collecting after this many grasps.")] = None,
+    max_episodes: Annotated[int | None, typer.Option(help="Stop collecting after this many grasps, also within sessions the coordinator starts.")] = None,
     exit_when_done: Annotated[bool, typer.Option(help="Exit once --max-episodes are collected and acknowledged.")] = False,
     grasp_interval: Annotated[float, typer.Option(help="Seconds to wait between grasps.")] = 0.0,
     epsilon: Annotated[float, typer.Option(help="Share of grasps a learned policy explores among its top few.")] = 0.2,
