@@ -23,6 +23,10 @@ from sim_fleet.homes import HomeSpec, floor_texture
 TIME_STEP = 1.0 / 120.0
 SCATTER_HALF_M = 0.13  # objects land within this distance of the camera's target point
 SUCCESS_RISE_M = 0.1  # an object this much higher after the lift was grasped
+# An object moving slower than this (m/s, rad/s) is at rest: what the camera sees is what the grasp meets.
+REST_SPEED = 0.01
+REST_SPIN = 0.1
+MAX_SETTLE_STEPS = 480  # 4 simulated seconds: a body still rolling then is left as it is
 
 
 class World:
@@ -99,7 +103,23 @@ class World:
             orn = p.getQuaternionFromEuler([0, 0, float(self.rng.uniform(-math.pi, math.pi))])
             p.resetBasePositionAndOrientation(body, [xy[0], xy[1], 0.06 + 0.1 * k], orn, **c)
             p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], **c)
-        self.step(60)
+        self.settle()
+
+    def settle(self) -> int:
+        """Step until every object in the scene is at rest; returns the steps taken.
+
+        A picture taken while something still falls or rolls shows a scene the grasp never
+        meets: its outcome would depend on what the camera cannot see.
+        """
+        c = dict(physicsClientId=self.client)
+        taken = 0
+        while taken < MAX_SETTLE_STEPS:
+            self.step(8)
+            taken += 8
+            speeds = [p.getBaseVelocity(b, **c) for b in self.in_scene]
+            if all(np.linalg.norm(lin) < REST_SPEED and np.linalg.norm(ang) < REST_SPIN for lin, ang in speeds):
+                break
+        return taken
 
     def render(self) -> tuple[np.ndarray, np.ndarray, list[tuple[float, float, float, float]]]:
         """RGB, depth and the boxes of the objects in view (the sim's own simple detector)."""
@@ -120,7 +140,7 @@ class World:
         lifted = [b for b in self.in_scene if p.getBasePositionAndOrientation(b, **c)[0][2] - before[b] > SUCCESS_RISE_M]
         success = bool(lifted) and all(p.getBasePositionAndOrientation(b, **c)[0][2] < LIFT_Z + 0.1 for b in lifted)
         self.gripper.park()
-        self.step(15)  # let what fell settle before the next picture
+        self.settle()  # what the grasp moved or dropped comes to rest before the next picture
         return success
 
     def close(self) -> None:
