@@ -17,6 +17,7 @@ from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
 from learner.errors import OutdatedWeightsError
 from learner.evaluate import Evaluation, evaluate
+from learner.metrics import paired_logloss_difference
 from learner.train import Progress, TrainConfig, train
 from fleet.versions import new_version
 from learner.weights import load, save
@@ -39,6 +40,22 @@ def split_for_training(records: Sequence[EpisodeRecord], held_out_homes: Sequenc
     if held_out_homes:
         return split(records, held_out_homes=held_out_homes)
     return [r for r in records if not held_out_by_id(r)], [r for r in records if held_out_by_id(r)]
+
+
+def _baseline_metrics(baseline: Path, eval_records: Sequence[EpisodeRecord], blob_root: Path, mine: Evaluation) -> dict[str, float]:
+    """The current model on the same held-out episodes, and the paired difference of log-losses."""
+    try:
+        base_model, base_manifest = load(baseline)
+    except OutdatedWeightsError:
+        # A model from before an upgrade: no agent of this version can run it, so there is
+        # nothing to compare against; the registry lets this model replace it (if it beats a constant).
+        return {"baseline_outdated": 1.0}
+    base = evaluate(base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp")
+    diff = paired_logloss_difference(mine.probabilities, base.probabilities, mine.labels)
+    return {
+        "baseline_heldout_accuracy": base.accuracy, "baseline_heldout_logloss": base.logloss, "baseline_heldout_auc": base.scores.auc.value,
+        "logloss_vs_baseline": diff.value, "logloss_vs_baseline_lo": diff.lo, "logloss_vs_baseline_hi": diff.hi,
+    }
 
 
 def train_model(
@@ -67,18 +84,11 @@ def train_model(
     result = evaluate(model, eval_records, blob_root, patch_only=train_config.patch_only) if eval_records else None
     metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
     if result is not None:
-        metrics |= {"heldout_accuracy": result.accuracy, "heldout_logloss": result.logloss, "heldout_n": float(result.n), "heldout_gpn_accuracy": result.gpn_accuracy}
-        metrics |= {f"nmn_top1/{robot}": v for robot, v in result.nmn_top1.items()}
+        metrics |= result.scores.to_metrics() | {"heldout_gpn_accuracy": result.gpn_accuracy}
+        metrics |= {f"nmn_top1/{robot}": rec.top1 for robot, rec in result.recovery.items()}
+        metrics |= {f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()}
         if baseline is not None:
-            try:
-                base_model, base_manifest = load(baseline)
-            except OutdatedWeightsError:
-                # A model from before an upgrade: no agent of this version can run it, so there is
-                # nothing to compare against; the registry lets this model replace it.
-                metrics["baseline_outdated"] = 1.0
-            else:
-                base = evaluate(base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp")
-                metrics |= {"baseline_heldout_accuracy": base.accuracy, "baseline_heldout_logloss": base.logloss}
+            metrics |= _baseline_metrics(baseline, eval_records, blob_root, result)
     dataset = {
         "episodes": len(train_records),
         "homes": sorted({r.home_id for r in train_records}),

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import torch
 
-from learner.angles import N_BINS, rotated_bin
+from learner import augment
 from learner.config import ModelConfig
 from learner.errors import DatasetError
 from learner.patches import crop
@@ -90,10 +90,7 @@ class CropCache:
     to rotate it) and the downsized scene, in memory-mapped files under `folder`.
 
     Epochs then slice small arrays instead of decoding PNG files again; memory stays bounded by the
-    page cache, not the dataset. `batch` turns rows into tensors. With `rotate`, each crop is turned
-    about the grasp by a random multiple of 10 degrees and its angle bin shifted to match (the
-    paper's augmentation); use it for the GPN stage only, since turning the image also turns the
-    robot's noise.
+    page cache, not the dataset. `batch` turns rows into tensors, augmented on request.
     """
 
     def __init__(self, records: Sequence[EpisodeRecord], blob_root: Path, config: ModelConfig, folder: Path, *, threads: int = 4) -> None:
@@ -126,26 +123,23 @@ class CropCache:
     def __len__(self) -> int:
         return len(self.records)
 
-    def batch(self, rows: np.ndarray, *, rotate: bool = False, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+    def batch(self, rows: np.ndarray, *, rotate: bool = False, mirror: bool = False, colour: bool = False, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+        """Rows as tensors; optionally augmented (learner/augment.py: each with its label transform)."""
         rows = np.sort(rows)  # memmap reads in file order
         crops = self.crops[rows]
         bins = self.bins[rows].copy()
+        rng = rng or np.random.default_rng()
+        if rotate:
+            crops, bins = augment.rotate(crops, bins, rng)
+        if mirror:
+            crops, bins = augment.mirror(crops, bins, rng)
         r = self.config.region_size
         lo = (self.side - r) // 2
-        if rotate:
-            rng = rng or np.random.default_rng()
-            steps = rng.integers(N_BINS, size=len(rows))
-            centre = ((self.side - 1) / 2, (self.side - 1) / 2)  # the middle between pixel centres
-            # cv2 turns counter-clockwise on screen for a positive angle; our angles run from +u
-            # towards +v (clockwise on screen), so turning the image by -10*steps adds `steps` bins.
-            crops = np.stack([
-                cv2.warpAffine(c, cv2.getRotationMatrix2D(centre, -10.0 * k, 1.0), (self.side, self.side), borderMode=cv2.BORDER_REPLICATE)
-                for c, k in zip(crops, steps)
-            ])
-            bins = np.array([rotated_bin(b, k) for b, k in zip(bins, steps)])
-        regions = crops[:, lo : lo + r, lo : lo + r]
+        regions = _to_batch(crops[:, lo : lo + r, lo : lo + r])
+        if colour:
+            regions = augment.jitter_colour(regions, rng)
         return {
-            "region": _to_batch(regions),
+            "region": regions,
             "scene": _to_batch(self.scenes[rows]),
             "robot": torch.from_numpy(self.robot[rows]),
             "uv": torch.from_numpy(self.uv[rows]),

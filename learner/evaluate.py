@@ -1,5 +1,10 @@
-"""Evaluation: held-out accuracy (the paper's table 1), and with simulator ground truth, how well
-NMN recovered each robot's noise (top-1 agreement with the true patch, predicted vs true shift).
+"""Evaluation on held-out episodes: figures a constant cannot pass, and NMN recovery.
+
+Every prediction is kept (`probabilities`), so that two models, or a model and the base-rate
+predictor, can be compared on the very same episodes (learner/metrics.py). With simulator
+ground truth, the NMN is judged per robot by top-1 agreement with the true patch, by the same
+restricted to grasps whose true offset lies near a candidate centre (where "the true patch" is
+well defined), and by the distance between its predicted and the true mean shift in pixels.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from learner import metrics
 from learner.data import CropCache, EpisodeRecord
 from learner.networks import RobustGrasp, marginalize
 from learner.patches import candidate_offsets
@@ -20,16 +26,48 @@ from learner.train import robot_onehot
 
 
 @dataclass
+class NoiseRecovery:
+    """How well the NMN found one robot's execution error (simulator ground truth)."""
+
+    n: int
+    top1: float
+    well_defined_n: int  # grasps whose true offset is within a third of the spacing of a candidate centre
+    well_defined_top1: float
+    predicted_shift_px: tuple[float, float]
+    true_shift_px: tuple[float, float]
+    # Mean over the robot's grasps of NMN's probability on each candidate: a bias between two
+    # candidates should show as weight split between them.
+    mean_distribution: tuple[float, ...]
+
+    @property
+    def shift_error_px(self) -> float:
+        return float(np.hypot(self.predicted_shift_px[0] - self.true_shift_px[0], self.predicted_shift_px[1] - self.true_shift_px[1]))
+
+
+@dataclass
 class Evaluation:
     n: int
-    accuracy: float  # of the model's own prediction: marginal for Robust-Grasp, GPN for Patch-Grasp
-    gpn_accuracy: float  # the GPN alone on the noisy patch
-    positive_rate: float
-    logloss: float = float("nan")  # mean binary cross-entropy of the model's prediction: lower is better
-    nmn_top1: dict[str, float] = field(default_factory=dict)  # per robot, where ground truth exists
-    nmn_top1_n: dict[str, int] = field(default_factory=dict)
-    predicted_shift_px: dict[str, tuple[float, float]] = field(default_factory=dict)
-    true_shift_px: dict[str, tuple[float, float]] = field(default_factory=dict)
+    probabilities: np.ndarray  # the model's prediction per episode: marginal for Robust-Grasp, GPN for Patch-Grasp
+    gpn_probabilities: np.ndarray  # the GPN alone on the noisy patch
+    labels: np.ndarray
+    scores: metrics.Scores
+    recovery: dict[str, NoiseRecovery] = field(default_factory=dict)
+
+    @property
+    def accuracy(self) -> float:
+        return self.scores.accuracy
+
+    @property
+    def logloss(self) -> float:
+        return self.scores.logloss
+
+    @property
+    def positive_rate(self) -> float:
+        return self.scores.positive_rate
+
+    @property
+    def gpn_accuracy(self) -> float:
+        return float(((self.gpn_probabilities >= 0.5) == (self.labels >= 0.5)).mean()) if self.n else float("nan")
 
 
 def evaluate(model: RobustGrasp, records: Sequence[EpisodeRecord], blob_root: Path, *, patch_only: bool = False, batch_size: int = 256) -> Evaluation:
@@ -41,36 +79,43 @@ def evaluate(model: RobustGrasp, records: Sequence[EpisodeRecord], blob_root: Pa
 def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = False, batch_size: int = 256) -> Evaluation:
     model.eval()
     c = model.config
-    records = data.records
-    correct = gpn_correct = positives = n = 0
-    nll = 0.0
-    top1: dict[str, list[bool]] = defaultdict(list)
-    pred_shift: dict[str, list[np.ndarray]] = defaultdict(list)
-    offsets = torch.tensor(candidate_offsets(c.spacing), dtype=torch.float32)
-    for start in range(0, len(data), batch_size):
-        batch = data.batch(np.arange(start, min(start + batch_size, len(data))))
+    n = len(data)
+    probs, gpn_probs = np.zeros(n), np.zeros(n)
+    noise_all = np.zeros((n, 9))
+    for start in range(0, n, batch_size):
+        rows = np.arange(start, min(start + batch_size, n))
+        batch = data.batch(rows)
         patch_probs = torch.sigmoid(model.gpn.candidates(batch["region"]))
-        bins, labels = batch["bin"], batch["label"]
+        bins = batch["bin"]
         gpn_p = patch_probs[:, 0, :].gather(1, bins[:, None]).squeeze(1)
         noise = model.nmn(batch["scene"], robot_onehot(batch["robot"], len(c.robot_ids)), batch["uv"]).exp()
         p = gpn_p if patch_only else marginalize(patch_probs, noise, bins)
-        correct += int(((p >= 0.5).float() == labels).sum())
-        nll += float(torch.nn.functional.binary_cross_entropy(p.clamp(1e-6, 1 - 1e-6), labels, reduction="sum"))
-        gpn_correct += int(((gpn_p >= 0.5).float() == labels).sum())
-        positives += int(labels.sum())
-        n += len(labels)
-        shifts = noise @ offsets
-        for row in range(len(labels)):
-            rec = records[int(batch["rows"][row])]
-            if rec.true_patch is not None:
-                top1[rec.robot_id].append(int(noise[row].argmax()) == rec.true_patch)
-                pred_shift[rec.robot_id].append(shifts[row].numpy())
-    result = Evaluation(n=n, accuracy=correct / max(n, 1), gpn_accuracy=gpn_correct / max(n, 1), positive_rate=positives / max(n, 1), logloss=nll / max(n, 1))
-    for robot, hits in top1.items():
-        result.nmn_top1[robot] = float(np.mean(hits))
-        result.nmn_top1_n[robot] = len(hits)
-        result.predicted_shift_px[robot] = tuple(float(x) for x in np.mean(pred_shift[robot], axis=0))
-        truth = [(r.executed_u - r.u, r.executed_v - r.v) for r in records if r.robot_id == robot and r.executed_u is not None]
-        if truth:
-            result.true_shift_px[robot] = tuple(float(x) for x in np.mean(truth, axis=0))
+        probs[rows], gpn_probs[rows], noise_all[rows] = p.numpy(), gpn_p.numpy(), noise.numpy()
+    labels = data.labels[:n].astype(float)
+    result = Evaluation(n=n, probabilities=probs, gpn_probabilities=gpn_probs, labels=labels, scores=metrics.score(probs, labels))
+    result.recovery = noise_recovery(data.records, noise_all, c.spacing)
     return result
+
+
+def noise_recovery(records: Sequence[EpisodeRecord], noise: np.ndarray, spacing: float) -> dict[str, NoiseRecovery]:
+    """Per robot with ground truth: NMN's distributions `noise` (N, 9) against where grasps really went."""
+    offsets = candidate_offsets(spacing)
+    rows: dict[str, list[int]] = defaultdict(list)
+    for i, r in enumerate(records):
+        if r.true_patch is not None and r.executed_u is not None:
+            rows[r.robot_id].append(i)
+    out = {}
+    for robot, idx in rows.items():
+        idx = np.array(idx)
+        truth = np.array([(records[i].executed_u - records[i].u, records[i].executed_v - records[i].v) for i in idx])
+        true_patch = np.array([records[i].true_patch for i in idx])
+        hits = noise[idx].argmax(1) == true_patch
+        near = np.linalg.norm(truth - offsets[true_patch], axis=1) <= spacing / 3
+        out[robot] = NoiseRecovery(
+            n=len(idx), top1=float(hits.mean()),
+            well_defined_n=int(near.sum()), well_defined_top1=float(hits[near].mean()) if near.any() else float("nan"),
+            predicted_shift_px=tuple(float(x) for x in (noise[idx] @ offsets).mean(0)),
+            true_shift_px=tuple(float(x) for x in truth.mean(0)),
+            mean_distribution=tuple(float(x) for x in noise[idx].mean(0)),
+        )
+    return out

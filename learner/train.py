@@ -46,8 +46,11 @@ class TrainConfig:
     # that learn fast saturate the softmax on it before each robot's own error is found.
     stage2_nmn_shared_lr_scale: float = 0.1
     stage2_nmn_robot_lr_scale: float = 50.0
-    # Rotation augmentation of the patch in stage 1 (shifts the angle bin to match).
+    # Augmentations of the patch (learner/augment.py). Rotation and mirror move the angle bin with
+    # the image, so they serve the GPN stage only; colour jitter serves both stages.
     rotate: bool = True
+    mirror: bool = True
+    colour: bool = True
     # Threads that decode images into the crop cache (each image is decoded once per run).
     workers: int = 2
     seed: int = 0
@@ -134,7 +137,7 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
         total, n, t0 = 0.0, 0, time.perf_counter()
         for rows in _batches(len(cache), config.batch_size, order_rng):
             rows = rows[rank::world]
-            batch = cache.batch(rows, rotate=config.rotate, rng=rng)
+            batch = cache.batch(rows, rotate=config.rotate, mirror=config.mirror, colour=config.colour, rng=rng)
             patch = batch["region"][:, :, p : p + size, p : p + size].to(config.device)
             loss = step1(patch, batch["bin"].to(config.device), batch["label"].to(config.device))
             opt.zero_grad()
@@ -160,7 +163,7 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
         for rows in _batches(len(cache), config.batch_size, order_rng):
-            batch = cache.batch(rows[rank::world])
+            batch = cache.batch(rows[rank::world], colour=config.colour, rng=rng)
             loss = step2(batch)
             opt.zero_grad()
             loss.backward()

@@ -12,8 +12,12 @@ import pybullet as p
 
 PALM_HALF = (0.015, 0.08, 0.01)
 FINGER_HALF = (0.012, 0.006, 0.045)
-FINGER_Y = 0.046  # fingers start this far from the palm centre: an 8 cm opening
-FINGER_TRAVEL = 0.042
+# Fingers start this far from the palm centre: 5.6 cm between their inner faces. Narrower than
+# most objects are long, so a grasp must close across an object's short side: its outcome depends
+# on the angle against what the camera sees, and a random grasp succeeds about as rarely as the
+# paper's random grasps in homes (bench/sim.py).
+FINGER_Y = 0.034
+FINGER_TRAVEL = FINGER_Y - 0.004
 PARK = (5.0, 5.0, 1.0)
 # Palm height at the bottom of the descent: finger tips about 1 cm above the floor.
 GRASP_PALM_Z = 0.01 + 2 * FINGER_HALF[2] + PALM_HALF[2]

@@ -46,7 +46,7 @@ def _stable_int(text: str) -> int:
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little")
 
 
-def make_home(home_id: str, seed: int = 0, *, kind: str = "home", novel_objects: bool = False, n_objects: int = 8) -> HomeSpec:
+def make_home(home_id: str, seed: int = 0, *, kind: str = "home", novel_objects: bool = False, n_objects: int = 16) -> HomeSpec:
     """The home `home_id`: the same (id, seed, kind, novel_objects) always gives the same home."""
     rng = np.random.default_rng([_stable_int(home_id), seed, int(novel_objects)])
     pool = [i for i in range(N_RANDOM_URDFS) if is_novel_object(i) == novel_objects]

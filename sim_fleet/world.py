@@ -49,8 +49,10 @@ class World:
             p.loadURDF(os.path.join("random_urdfs", f"{i:03d}", f"{i:03d}.urdf"), _parking(k), globalScaling=home.object_scale, **c)
             for k, i in enumerate(home.object_ids)
         ]
+        self.masses = {body: p.getDynamicsInfo(body, -1, **c)[0] for body in self.objects}
         for body in self.objects:
             p.changeDynamics(body, -1, lateralFriction=1.0, rollingFriction=0.001, spinningFriction=0.001, **c)
+        self._park_all()
         self.gripper = Gripper(self.client)
         self.camera: Camera | None = None
         self.in_scene: list[int] = []
@@ -93,17 +95,24 @@ class World:
             pos = centre + rot @ np.array([x, y])
             self.clutter_ids.append(p.createMultiBody(0, -1, shape, [pos[0], pos[1], 0.001], p.getQuaternionFromEuler([0, 0, yaw]), **c))
         self.gripper.park()
-        for k, body in enumerate(self.objects):
-            p.resetBasePositionAndOrientation(body, _parking(k), [0, 0, 0, 1], **c)
+        self._park_all()
         lo, hi = self.objects_per_scene
         chosen = self.rng.choice(len(self.objects), size=int(self.rng.integers(lo, hi + 1)), replace=False)
         self.in_scene = [self.objects[i] for i in chosen]
         for k, body in enumerate(self.in_scene):
+            p.changeDynamics(body, -1, mass=self.masses[body], **c)
             xy = centre + self.rng.uniform(-SCATTER_HALF_M, SCATTER_HALF_M, 2)
             orn = p.getQuaternionFromEuler([0, 0, float(self.rng.uniform(-math.pi, math.pi))])
             p.resetBasePositionAndOrientation(body, [xy[0], xy[1], 0.06 + 0.1 * k], orn, **c)
             p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], **c)
         self.settle()
+
+    def _park_all(self) -> None:
+        """Every object out of the scene, static (mass 0): parked objects cost the physics nothing."""
+        c = dict(physicsClientId=self.client)
+        for k, body in enumerate(self.objects):
+            p.changeDynamics(body, -1, mass=0.0, **c)
+            p.resetBasePositionAndOrientation(body, _parking(k), [0, 0, 0, 1], **c)
 
     def settle(self) -> int:
         """Step until every object in the scene is at rest; returns the steps taken.

@@ -55,6 +55,8 @@ def train(
     baseline: Annotated[Path | None, typer.Option(help="A model manifest to evaluate on the same held-out episodes, for the promotion gate.")] = None,
     seed: Annotated[int, typer.Option()] = 0,
     rotate: Annotated[bool, typer.Option(help="Rotation augmentation of the patch in stage 1.")] = True,
+    mirror: Annotated[bool, typer.Option(help="Mirror augmentation of the patch in stage 1.")] = True,
+    colour: Annotated[bool, typer.Option(help="Colour jitter of the patch (both stages).")] = True,
     device: Annotated[str, typer.Option(help="cpu, or cuda (one GPU per process under torchrun).")] = "cpu",
     require_consent: Annotated[bool, typer.Option(help="Train only on homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home).")] = True,
 ) -> None:
@@ -76,7 +78,7 @@ def train(
     train_set, eval_set = split_for_training(records, held_out_home or [])
     console.print(f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes")
     model_config = ModelConfig(backbone=backbone, patch_size=patch_size, spacing=spacing, pretrained_path=str(pretrained) if pretrained else None)
-    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed, rotate=rotate, device=device)
+    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed, rotate=rotate, mirror=mirror, colour=colour, device=device)
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} epochs"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console) as bars:
         tasks: dict[str, int] = {}
 
@@ -89,15 +91,41 @@ def train(
     distributed.shutdown()
     if trained is None:  # another rank than 0 under torchrun
         return
-    e = trained.evaluation
     console.print(f"model {trained.version}: {trained.manifest_path}")
-    if e is not None:
-        console.print(f"held-out accuracy {e.accuracy:.1%} on {e.n} episodes (GPN alone {e.gpn_accuracy:.1%})")
+    if trained.evaluation is not None:
+        console.print(scores_table(f"held out ({trained.version})", trained.evaluation))
     if baseline is not None:
         import json
 
-        base = json.loads(trained.manifest_path.read_text())["metrics"].get("baseline_heldout_accuracy")
-        console.print(f"baseline {baseline.name} on the same held-out episodes: {base:.1%}")
+        m = json.loads(trained.manifest_path.read_text())["metrics"]
+        if "logloss_vs_baseline" in m:
+            console.print(
+                f"baseline {baseline.name} on the same held-out episodes: log-loss {m['baseline_heldout_logloss']:.4f}, AUC {m['baseline_heldout_auc']:.3f}; "
+                f"new minus baseline log-loss {m['logloss_vs_baseline']:+.4f} [{m['logloss_vs_baseline_lo']:+.4f}, {m['logloss_vs_baseline_hi']:+.4f}]"
+            )
+
+
+def scores_table(title: str, e: "Evaluation") -> Table:  # noqa: F821 (learner.evaluate, imported lazily)
+    """The figures a constant cannot pass, each beside what a constant scores."""
+    s = e.scores
+    table = Table(title=f"{title}: {s.n} episodes, success rate {s.positive_rate:.1%}")
+    table.add_column("metric")
+    table.add_column("model")
+    table.add_column("a constant")
+    table.add_row("ROC-AUC [95%]", f"{s.auc.value:.3f} [{s.auc.lo:.3f}, {s.auc.hi:.3f}]", "0.500")
+    table.add_row("log-loss", f"{s.logloss:.4f}", f"{s.base_logloss:.4f} (the base rate)")
+    table.add_row("log-loss minus the base rate's [95%]", f"{s.logloss_gain.value:+.4f} [{s.logloss_gain.lo:+.4f}, {s.logloss_gain.hi:+.4f}]", "0")
+    table.add_row("expected calibration error", f"{s.ece:.3f}", "0.000 (but ranks nothing)")
+    table.add_row("accuracy", f"{s.accuracy:.1%}", f"{s.majority_rate:.1%} (the majority class)")
+    table.add_row("GPN alone on the noisy patch: accuracy", f"{e.gpn_accuracy:.1%}", "")
+    for robot, rec in sorted(e.recovery.items()):
+        (pu, pv), (tu, tv) = rec.predicted_shift_px, rec.true_shift_px
+        table.add_row(
+            f"NMN {robot}",
+            f"top-1 {rec.top1:.1%} (well-defined {rec.well_defined_top1:.1%} of {rec.well_defined_n}); mean shift {pu:+.1f},{pv:+.1f} px vs true {tu:+.1f},{tv:+.1f} (error {rec.shift_error_px:.1f} px)",
+            "top-1 11.1% (chance)",
+        )
+    return table
 
 
 def eval_cmd(
@@ -107,7 +135,7 @@ def eval_cmd(
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
     home: Annotated[list[str] | None, typer.Option(help="Evaluate only on these homes (repeatable).")] = None,
 ) -> None:
-    """Held-out accuracy of a model, and where ground truth exists, NMN's recovery per robot."""
+    """A model's AUC, log-loss and calibration beside a constant's, and where ground truth exists, NMN's recovery per robot."""
     from learner.evaluate import evaluate
     from learner.weights import load
 
@@ -116,17 +144,7 @@ def eval_cmd(
     if home:
         records = [r for r in records if r.home_id in set(home)]
     result = evaluate(net, records, blob_root, patch_only=manifest.get("kind") == "patch-grasp")
-    table = Table(title=f"{manifest['version']} ({manifest.get('kind')}) on {result.n} episodes")
-    table.add_column("metric")
-    table.add_column("value")
-    table.add_row("accuracy", f"{result.accuracy:.1%}")
-    table.add_row("GPN alone on the noisy patch", f"{result.gpn_accuracy:.1%}")
-    table.add_row("success rate of the labels", f"{result.positive_rate:.1%}")
-    for robot in sorted(result.nmn_top1):
-        pu, pv = result.predicted_shift_px[robot]
-        tu, tv = result.true_shift_px.get(robot, (float("nan"), float("nan")))
-        table.add_row(f"NMN top-1 {robot}", f"{result.nmn_top1[robot]:.1%} (predicted shift {pu:+.1f},{pv:+.1f} px; true {tu:+.1f},{tv:+.1f})")
-    console.print(table)
+    console.print(scores_table(f"{manifest['version']} ({manifest.get('kind')})", result))
 
 
 def export(

@@ -28,17 +28,21 @@ def _registry(data_dir: Path, db: str | None):  # noqa: ANN202
 
 @app.command("list")
 def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
-    """Every model: version, status, episodes used, held-out accuracy, note."""
+    """Every model: version, status, episodes used, held-out AUC and log-loss beside the base rate's and the then-current model's, and why it was promoted or not."""
     table = Table(title="Models")
-    for col in ("version", "status", "created", "episodes used", "held-out accuracy", "held-out log-loss", "current's log-loss then", "note"):
+    for col in ("version", "status", "created", "episodes used", "held-out AUC [95%]", "held-out log-loss", "base rate's", "current's then", "note"):
         table.add_column(col)
     for m in _registry(data_dir, db).list():
-        acc, loss, base = (m.metrics.get(k) for k in ("heldout_accuracy", "heldout_logloss", "baseline_heldout_logloss"))
+        auc, lo, hi, loss, base, then = (m.metrics.get(k) for k in ("heldout_auc", "heldout_auc_lo", "heldout_auc_hi", "heldout_logloss", "heldout_base_logloss", "baseline_heldout_logloss"))
         table.add_row(
             m.version, m.status + (" [red](tainted)[/]" if m.tainted else ""), dt.datetime.fromtimestamp(m.created_at).strftime("%Y-%m-%d %H:%M:%S"), str(m.episodes_used),
-            "-" if acc is None else f"{acc:.1%}", "-" if loss is None else f"{loss:.4f}", "-" if base is None else f"{base:.4f}", m.taint_note if m.tainted else m.note,
+            "-" if auc is None else f"{auc:.3f} [{lo:.3f}, {hi:.3f}]", _f(loss), _f(base), _f(then), m.taint_note if m.tainted else m.note,
         )
     Console().print(table)
+
+
+def _f(x: float | None) -> str:
+    return "-" if x is None else f"{x:.4f}"
 
 
 @app.command("promote")

@@ -1,7 +1,8 @@
 """The model registry: every trained model with its metrics; one of them promoted at a time.
 
-A candidate is promoted only if it beats the current model on the same held-out episodes by
-`margin`: its held-out log-loss must be lower by at least that much. (Log-loss rather than
+A candidate is promoted only if it does better than a constant on its held-out episodes (AUC
+clear of 0.5, log-loss below the base-rate predictor's) and beats the current model on the same
+episodes by `margin`: its held-out log-loss must be lower by at least that much. (Log-loss rather than
 accuracy: with success rates of 20-40%, models that differ in how well they rank grasps often tie
 on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback` are also what an operator runs
 (`fleet models promote|rollback`); the coordinator notices the change and pushes the weights.
@@ -24,6 +25,32 @@ from fleet.protocol.signing import ModelSigner
 from fleet.store.schema import Model
 
 GATE_METRIC = "heldout_logloss"  # lower is better
+
+
+def constant_gate(metrics: dict[str, float]) -> str | None:
+    """Why a model with these held-out metrics does no better than a constant; None if it does.
+
+    It must rank held-out grasps better than chance (AUC above 0.5, its 95% interval clear of
+    it) and predict them better than the base-rate predictor (log-loss below the constant's at
+    the held-out success rate).
+    """
+    auc, auc_lo, ll, base = (metrics.get(k) for k in ("heldout_auc", "heldout_auc_lo", "heldout_logloss", "heldout_base_logloss"))
+    if auc is None or auc_lo is None or ll is None or base is None:
+        return "no held-out AUC and base-rate log-loss to judge it by"
+    if not ll < base:
+        return f"held-out log-loss {ll:.3f} is not below the base-rate predictor's {base:.3f}"
+    if not auc_lo > 0.5:
+        return f"held-out AUC {auc:.3f} (95% interval from {auc_lo:.3f}) is not clear of chance (0.5)"
+    return None
+
+
+def describe(metrics: dict[str, float]) -> str:
+    """The held-out figures a note gives: log-loss beside the base rate's, AUC with its interval."""
+    return (
+        f"held-out log-loss {metrics['heldout_logloss']:.3f} vs base rate {metrics['heldout_base_logloss']:.3f}, "
+        f"AUC {metrics['heldout_auc']:.3f} [{metrics['heldout_auc_lo']:.3f}, {metrics.get('heldout_auc_hi', float('nan')):.3f}] "
+        f"on {int(metrics.get('heldout_n', 0))}"
+    )
 
 
 class RegistryError(LookupError):
@@ -72,33 +99,40 @@ class ModelRegistry:
             return list(db.scalars(select(Model).order_by(Model.created_at)))
 
     def judge(self, version: str, margin: float) -> Verdict:
-        """Promote the candidate if it beats the current model by `margin`; reject it otherwise."""
+        """Promote the candidate if it beats a constant and the current model; reject it otherwise.
+
+        Every candidate, the first one and any replacement included, must first beat the
+        base-rate predictor on its held-out episodes (`constant_gate`). Then it replaces a
+        tainted or outdated current model outright; otherwise its log-loss must be below the
+        current model's on the same episodes by `margin`.
+        """
         candidate = self.get(version)
-        mine = candidate.metrics.get(GATE_METRIC)
-        theirs = candidate.metrics.get(f"baseline_{GATE_METRIC}")
+        m = candidate.metrics
         current = self.current()
         if candidate.tainted:
-            self._set_status(version, "rejected", candidate.taint_note)
-            return Verdict(False, candidate.taint_note)
+            return self._reject(version, candidate.taint_note)
+        refusal = constant_gate(m)
+        if refusal is not None:
+            return self._reject(version, refusal)
+        figures = describe(m)
         if current is None:
-            self.promote(version, note="first model")
-            return Verdict(True, "first model")
+            return self._promote(version, f"first model; {figures}")
         if current.tainted:  # a forgotten home's data must leave service, whatever it scored
-            note = f"replaces {current.version} ({current.taint_note})"
-            self.promote(version, note=note)
-            return Verdict(True, note)
-        if candidate.metrics.get("baseline_outdated"):
-            note = f"replaces {current.version} (its weights are in a format this Fleet no longer loads)"
-            self.promote(version, note=note)
-            return Verdict(True, note)
+            return self._promote(version, f"replaces {current.version} ({current.taint_note}); {figures}")
+        if m.get("baseline_outdated"):
+            return self._promote(version, f"replaces {current.version} (its weights are in a format this Fleet no longer loads); {figures}")
+        mine, theirs = m.get(GATE_METRIC), m.get(f"baseline_{GATE_METRIC}")
         if mine is None or theirs is None:
-            self._set_status(version, "rejected", "no held-out comparison with the current model")
-            return Verdict(False, "no held-out comparison")
+            return self._reject(version, "no held-out comparison with the current model")
         if mine < theirs - margin:
-            note = f"{GATE_METRIC} {mine:.3f} vs {theirs:.3f} of {current.version}"
-            self.promote(version, note=note)
-            return Verdict(True, note)
-        note = f"{GATE_METRIC} {mine:.3f} is not below {theirs:.3f} of {current.version} by {margin}"
+            return self._promote(version, f"{figures}; {current.version}: {theirs:.3f}")
+        return self._reject(version, f"{GATE_METRIC} {mine:.3f} is not below {theirs:.3f} of {current.version} by {margin}; {figures}")
+
+    def _promote(self, version: str, note: str) -> Verdict:
+        self.promote(version, note=note)
+        return Verdict(True, note)
+
+    def _reject(self, version: str, note: str) -> Verdict:
         self._set_status(version, "rejected", note)
         return Verdict(False, note)
 

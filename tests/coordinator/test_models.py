@@ -3,12 +3,10 @@ was offline catches up when it returns. Real Zenoh on loopback, real SQLite, rea
 
 from __future__ import annotations
 
-import hashlib
 import json
 import threading
 from pathlib import Path
 
-import numpy as np
 import pytest
 from sqlalchemy import select
 
@@ -17,19 +15,19 @@ from conftest import wait_for
 from fleet.coordinator.registry import ModelRegistry, RegistryError
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.protocol.messages import encode_png
 from fleet.store.schema import Robot
 from fleet.training import train_model
 from learner.config import ModelConfig
-from learner.data import EpisodeRecord, image_path
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig
 from learner.weights import save
 from scripted_robot import ScriptedRobot
+from synthetic import make_dataset
 
 
 def _model(folder: Path, version: str, logloss: float, baseline: float | None = None) -> Path:
-    metrics = {"heldout_accuracy": 0.7, "heldout_logloss": logloss}
+    # Held-out figures that beat a constant (the base rate's log-loss is 0.69 at a 50% success rate).
+    metrics = {"heldout_accuracy": 0.7, "heldout_logloss": logloss, "heldout_base_logloss": 0.69, "heldout_auc": 0.8, "heldout_auc_lo": 0.75, "heldout_auc_hi": 0.85, "heldout_n": 500.0}
     if baseline is not None:
         metrics["baseline_heldout_logloss"] = baseline
     return save(RobustGrasp(ModelConfig(robot_ids=["r1"])), folder, version, metrics=metrics)
@@ -53,18 +51,6 @@ def test_a_worse_model_is_not_promoted_and_rollback_restores(tmp_path: Path) -> 
         registry.promote("nope")
 
 
-def _records(blobs: Path, n: int) -> list[EpisodeRecord]:
-    rng = np.random.default_rng(0)
-    out = []
-    for i in range(n):
-        data = encode_png(rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
-        sha = hashlib.sha256(data).hexdigest()
-        image_path(blobs, sha).parent.mkdir(parents=True, exist_ok=True)
-        image_path(blobs, sha).write_bytes(data)
-        out.append(EpisodeRecord(f"e{i}", "r1", "h1", sha, 64, 64, 32.0, 32.0, i % 18, i % 3 == 0))
-    return out
-
-
 def test_after_an_upgrade_a_current_model_of_an_older_weight_format_is_replaced(tmp_path: Path) -> None:
     registry = ModelRegistry(session_factory(open_engine(sqlite_url(tmp_path / "fleet.db"))))
     old = _model(tmp_path, "v1", 0.30)
@@ -72,9 +58,10 @@ def test_after_an_upgrade_a_current_model_of_an_older_weight_format_is_replaced(
     assert registry.judge("v1", margin=0.01).promoted
     manifest = json.loads(old.read_text())
     old.write_text(json.dumps(manifest | {"format": "robust-grasp/1"}))
-    records = _records(tmp_path / "blobs", 24)
-    config = TrainConfig(stage1_epochs=1, stage2_epochs=1, batch_size=8, workers=0)
-    trained = train_model(records[:16], records[16:], tmp_path / "blobs", tmp_path / "models", ModelConfig(robot_ids=["r1"]), config, version="v2", baseline=old)
+    # A world the GPN can learn (a disc under the grasp), so that the new model beats a constant.
+    records = make_dataset(tmp_path, 1000, robots={"r1": (0, 0)})
+    config = TrainConfig(stage1_epochs=4, stage2_epochs=1, batch_size=64, workers=0, rotate=False, mirror=False)
+    trained = train_model(records[:800], records[800:], tmp_path / "blobs", tmp_path / "models", ModelConfig(robot_ids=["r1"]), config, version="v2", baseline=old)
     assert trained.evaluation is not None
     registry.register(trained.manifest_path)
     verdict = registry.judge("v2", margin=0.01)

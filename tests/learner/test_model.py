@@ -143,7 +143,7 @@ def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
     assert curves["stage2"][-1] < curves["stage2"][0]
     result = evaluate(model, test_records, tmp_path / "test" / "blobs")
     for robot in SHIFTS:
-        assert result.nmn_top1[robot] > 0.8, (robot, result.nmn_top1)
+        assert result.recovery[robot].top1 > 0.8, (robot, result.recovery[robot])
     patch_only, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, rotate=False, seed=0, patch_only=True))
     baseline = evaluate(patch_only, test_records, tmp_path / "test" / "blobs", patch_only=True)
     assert result.accuracy > baseline.accuracy
