@@ -15,8 +15,3 @@ def angle_of_bin(index: int) -> float:
 
 def bin_of_angle(theta_deg: float) -> int:
     return int(round((theta_deg + 90.0) / BIN_DEG)) % N_BINS
-
-
-def rotated_bin(index: int, steps: int) -> int:
-    """The bin of a grasp after the image is rotated by `steps` x 10 degrees."""
-    return (index + steps) % N_BINS

@@ -1,9 +1,8 @@
-"""Image encoders: a small fully convolutional CNN, and torchvision's ResNet-18.
+"""Patch encoders: a small CNN for CPU-scale fleets, and torchvision's ResNet-18 (the paper's).
 
-Both map a patch to a feature vector and a larger region to a map of features, one per window of
-patch size at the backbone's stride, so the 9 candidate patches cost one pass (`dense`). For the
-small CNN (valid convolutions, pools aligned to its stride of 8) the dense map equals cropping
-each window exactly; for ResNet-18 (padded convolutions) it is a close approximation.
+Both map a grasp's canonical patch to a feature vector. The candidates of a grasp are each turned
+by the grasp's angle about their own centre, so they are not windows of one region: every
+candidate is its own patch in the batch.
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ def _block(cin: int, cout: int) -> list[nn.Module]:
 
 
 class SmallCNN(nn.Module):
-    """Patch -> 128-d feature; stride 8; no padding anywhere.
+    """Patch -> 128-d feature; no padding anywhere.
 
     Three blocks of 3x3 convolution and pooling, then one convolution as large as what is left
     (2x2 for a 32-pixel patch). The blocks are narrow (24, 48, 64 channels), the deepest least
@@ -32,7 +31,6 @@ class SmallCNN(nn.Module):
     work the dense pass cannot share.
     """
 
-    stride = 8
     out_dim = 128
     widths = (24, 48, 64)
 
@@ -41,18 +39,14 @@ class SmallCNN(nn.Module):
         side = patch_size
         for _ in self.widths:
             side = (side - 2) // 2
-        if patch_size % self.stride or side < 1:
-            raise ValueError(f"the small backbone needs a patch side that is a multiple of 8 and at least 24, not {patch_size}")
+        if side < 1:
+            raise ValueError(f"the small backbone needs a patch side of at least 22, not {patch_size}")
         layers: list[nn.Module] = []
         cin = 3
         for cout in self.widths:
             layers += _block(cin, cout)
             cin = cout
         self.body = nn.Sequential(*layers, nn.Conv2d(cin, self.out_dim, side), nn.ReLU(inplace=True))
-
-    def dense(self, x: torch.Tensor, patch_size: int, step: int) -> torch.Tensor:
-        """(B, 3, H, W) -> (B, C, h, w): features of every patch window, `step` cells apart."""
-        return self.body(x)[:, :, ::step, ::step] if step > 1 else self.body(x)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.body(x).flatten(1)
@@ -61,7 +55,6 @@ class SmallCNN(nn.Module):
 class ResNet18(nn.Module):
     """torchvision's ResNet-18 trunk (512-d), ImageNet weights from a local file if given."""
 
-    stride = 32
     out_dim = 512
 
     def __init__(self, pretrained_path: str | None = None) -> None:
@@ -72,11 +65,6 @@ class ResNet18(nn.Module):
         if pretrained_path:
             _load_local_weights(net, Path(pretrained_path))
         self.trunk = nn.Sequential(*list(net.children())[:-2])
-
-    def dense(self, x: torch.Tensor, patch_size: int, step: int) -> torch.Tensor:
-        fmap = self.trunk(x)
-        k = patch_size // self.stride
-        return nn.functional.avg_pool2d(fmap, kernel_size=k, stride=step)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.trunk(x).mean(dim=(2, 3))

@@ -14,12 +14,9 @@ BACKBONES = ("small", "resnet18")
 class ModelConfig:
     # "small": a fast fully convolutional CNN for CPU-scale fleets; "resnet18": the paper's.
     backbone: str = "small"
-    # Side of the grasp patch in pixels; None: the backbone's own (small: 32; ResNet-18: 224, the
-    # paper's). The wider the patch is than `spacing`, the more the 9 candidates overlap and the
-    # more the dense pass saves (`bench/learner.py --small-patch 40`); but at 40 pixels the
-    # simulated fleet's live grasps landed less precisely than at 32, hence the default.
+    # Side of the grasp patch in pixels; None: the backbone's own (small: 32; ResNet-18: 224, the paper's).
     patch_size: int | None = None
-    # Pixels between the centres of neighbouring candidate patches; a multiple of the backbone's stride.
+    # Pixels between the centres of neighbouring candidate patches.
     spacing: int = 8
     # Side the whole scene is resized to for the noise network: it tells the NMN about the
     # setting and camera pose, not fine detail, and its encoder is work that stage 2 cannot share.
@@ -36,18 +33,13 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
             raise LearnerError(f"backbone must be one of {BACKBONES}, not {self.backbone!r}")
-        stride = 8 if self.backbone == "small" else 32
         if self.patch_size is None:
             self.patch_size = 32 if self.backbone == "small" else 224
-        if self.spacing % stride or self.patch_size % stride:
-            raise LearnerError(f"patch_size and spacing must be multiples of {stride} for the {self.backbone} backbone")
+        if self.spacing < 1:
+            raise LearnerError(f"spacing must be a positive number of pixels, not {self.spacing}")
         if self.backbone == "small" and self.patch_size < 24:
             raise LearnerError("the small backbone needs patches of at least 24 pixels")
         self.nmn_hidden = tuple(self.nmn_hidden)
-
-    @property
-    def region_size(self) -> int:
-        return self.patch_size + 2 * self.spacing
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

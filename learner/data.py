@@ -17,9 +17,10 @@ import numpy as np
 import torch
 
 from learner import augment
+from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.errors import DatasetError
-from learner.patches import crop
+from learner.patches import N_CANDIDATES, candidate_patches
 
 
 @dataclass(frozen=True)
@@ -86,8 +87,8 @@ def to_tensor(image: np.ndarray) -> torch.Tensor:
 
 
 class CropCache:
-    """Every episode decoded once, into what training reads: the crop around the grasp (with room
-    to rotate it) and the downsized scene, in memory-mapped files under `folder`.
+    """Every episode decoded once, into what training reads: the canonical patches of its 9
+    candidates (learner/patches.py) and the downsized scene, in memory-mapped files under `folder`.
 
     Epochs then slice small arrays instead of decoding PNG files again; memory stays bounded by the
     page cache, not the dataset. `batch` turns rows into tensors, augmented on request.
@@ -97,10 +98,10 @@ class CropCache:
         self.records = list(records)
         self.config = config
         n = len(self.records)
-        self.side = int(np.ceil(config.region_size * 1.5))
+        size = config.patch_size
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        self.crops = np.lib.format.open_memmap(folder / "crops.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), self.side, self.side, 3))
+        self.patches = np.lib.format.open_memmap(folder / "patches.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), N_CANDIDATES, size, size, 3))
         self.scenes = np.lib.format.open_memmap(folder / "scenes.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), config.scene_size, config.scene_size, 3))
         index = {r: i for i, r in enumerate(config.robot_ids)}
         self.robot = np.array([index.get(r.robot_id, -1) for r in self.records], np.int64)
@@ -112,7 +113,7 @@ class CropCache:
         def fill(i: int) -> None:
             r = self.records[i]
             rgb = load_rgb(blob_root, r.image_sha256)
-            self.crops[i] = crop(rgb, r.u, r.v, self.side)
+            self.patches[i] = candidate_patches(rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing)
             self.scenes[i] = cv2.resize(rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA)
 
         from concurrent.futures import ThreadPoolExecutor
@@ -123,37 +124,35 @@ class CropCache:
     def __len__(self) -> int:
         return len(self.records)
 
-    def batch(self, rows: np.ndarray, *, rotate: bool = False, mirror: bool = False, colour: bool = False, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
-        """Rows as tensors; optionally augmented (learner/augment.py: each with its label transform)."""
+    def batch(self, rows: np.ndarray, *, patches: str | None = "all", turn: bool = False, colour: bool = False, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+        """Rows as tensors, with "patches" (B, 9, 3, P, P) of all candidates, or (B, 3, P, P) of
+        the commanded one (`patches="commanded"`), or none; optionally augmented (learner/augment.py)."""
         rows = np.sort(rows)  # memmap reads in file order
-        crops = self.crops[rows]
-        bins = self.bins[rows].copy()
-        rng = rng or np.random.default_rng()
-        if rotate:
-            crops, bins = augment.rotate(crops, bins, rng)
-        if mirror:
-            crops, bins = augment.mirror(crops, bins, rng)
-        r = self.config.region_size
-        lo = (self.side - r) // 2
-        regions = _to_batch(crops[:, lo : lo + r, lo : lo + r])
-        if colour:
-            regions = augment.jitter_colour(regions, rng)
-        return {
-            "region": regions,
-            "scene": _to_batch(self.scenes[rows]),
+        out: dict[str, torch.Tensor] = {}
+        if patches is not None:
+            chosen = self.patches[rows] if patches == "all" else self.patches[rows, 0]
+            rng = rng or np.random.default_rng()
+            if turn:
+                chosen = augment.turn_half(chosen, rng)
+            out["patches"] = to_batch(chosen)
+            if colour:
+                out["patches"] = augment.jitter_colour(out["patches"], rng)
+        return out | {
+            "scene": to_batch(self.scenes[rows]),
             "robot": torch.from_numpy(self.robot[rows]),
             "uv": torch.from_numpy(self.uv[rows]),
-            "bin": torch.from_numpy(bins),
+            "bin": torch.from_numpy(self.bins[rows]),
             "label": torch.from_numpy(self.labels[rows]),
             "true_patch": torch.from_numpy(self.true_patch[rows]),
             "rows": torch.from_numpy(rows),
         }
 
 
-def _to_batch(images: np.ndarray) -> torch.Tensor:
-    """(B, H, W, 3) uint8 -> (B, 3, H, W) float in [-0.5, 0.5], channels-last in memory.
+def to_batch(images: np.ndarray) -> torch.Tensor:
+    """(..., H, W, 3) uint8 -> (..., 3, H, W) float in [-0.5, 0.5], channels-last in memory.
 
     Channels-last is the layout the CPU convolutions run fastest on (1.6x here), and it is what
     the HWC images already are, so the permute copies nothing.
     """
-    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5)
+    t = torch.from_numpy(np.ascontiguousarray(images))
+    return t.movedim(-1, -3).float().div_(255.0).sub_(0.5)

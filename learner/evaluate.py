@@ -85,11 +85,10 @@ def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = Fa
     for start in range(0, n, batch_size):
         rows = np.arange(start, min(start + batch_size, n))
         batch = data.batch(rows)
-        patch_probs = torch.sigmoid(model.gpn.candidates(batch["region"]))
-        bins = batch["bin"]
-        gpn_p = patch_probs[:, 0, :].gather(1, bins[:, None]).squeeze(1)
+        patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"]))
+        gpn_p = patch_probs[:, 0]
         noise = model.nmn(batch["scene"], robot_onehot(batch["robot"], len(c.robot_ids)), batch["uv"]).exp()
-        p = gpn_p if patch_only else marginalize(patch_probs, noise, bins)
+        p = gpn_p if patch_only else marginalize(patch_probs, noise)
         probs[rows], gpn_probs[rows], noise_all[rows] = p.numpy(), gpn_p.numpy(), noise.numpy()
     labels = data.labels[:n].astype(float)
     result = Evaluation(n=n, probabilities=probs, gpn_probabilities=gpn_probs, labels=labels, scores=metrics.score(probs, labels))

@@ -1,8 +1,9 @@
 """Choosing grasps with a trained model: what the agents run.
 
-Every patch window on a grid over the image is scored at all 18 angles in one dense pass of the
-GPN (shifted copies of the image give a finer grid); candidates outside the detected objects are
-dropped; the best one wins, or, while collecting, sometimes one of the top few (exploration).
+Candidate points on a grid over the detected objects (the whole image when there are none), each
+at all 18 angle bins: the canonical patch of every (point, angle) is cut exactly as in training
+(learner/patches.py) and scored by the GPN in batches; the best one wins, or, while collecting,
+sometimes one of the top few (exploration).
 """
 
 from __future__ import annotations
@@ -14,10 +15,13 @@ import cv2
 import numpy as np
 import torch
 
-from learner.angles import angle_of_bin
-from learner.data import to_tensor
+from learner.angles import N_BINS, angle_of_bin
+from learner.data import to_batch, to_tensor
 from learner.networks import RobustGrasp
-from learner.patches import candidate_offsets
+from learner.patches import canonical_patch, candidate_offsets
+
+Box = tuple[float, float, float, float]
+BATCH = 2048
 
 
 @dataclass(frozen=True)
@@ -32,8 +36,22 @@ class Grasp:
         return angle_of_bin(self.angle_bin)
 
 
+def grid_points(width: int, height: int, step: float, boxes: Sequence[Box] = ()) -> np.ndarray:
+    """(N, 2) pixel centres `step` apart inside the boxes (the whole image when there are none)."""
+    areas = boxes or [(0.0, 0.0, float(width), float(height))]
+    points = set()
+    for u0, v0, u1, v1 in areas:
+        us = [u for u in np.arange(np.floor(u0 / step) * step + step / 2, min(u1, width), step) if u >= u0]
+        vs = [v for v in np.arange(np.floor(v0 / step) * step + step / 2, min(v1, height), step) if v >= v0]
+        if us and vs:
+            points.update((float(u), float(v)) for u in us for v in vs)
+        else:  # a box smaller than the grid still gets its centre
+            points.add(((u0 + u1) / 2, (v0 + v1) / 2))
+    return np.array(sorted(points), float).reshape(-1, 2)
+
+
 class GraspPolicy:
-    def __init__(self, model: RobustGrasp, *, version: str | None = None, grid_step: int = 4, epsilon: float = 0.0, top_k: int = 5, seed: int | None = None) -> None:
+    def __init__(self, model: RobustGrasp, *, version: str | None = None, grid_step: float = 4, epsilon: float = 0.0, top_k: int = 5, seed: int | None = None) -> None:
         self.model = model.eval()
         self.version = version
         self.grid_step = grid_step
@@ -42,32 +60,18 @@ class GraspPolicy:
         self.rng = np.random.default_rng(seed)
 
     @torch.no_grad()
-    def score(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Success probabilities (N, 18) of patches centred at `centres` (N, 2) on a grid over the image."""
-        c = self.model.config
-        half = c.patch_size // 2
-        padded = cv2.copyMakeBorder(rgb, half, half, half, half, cv2.BORDER_REPLICATE)
-        step = c.spacing
-        shifts = [(du, dv) for dv in range(0, step, self.grid_step) for du in range(0, step, self.grid_step)]
-        hp, wp = padded.shape[0] - step, padded.shape[1] - step
-        batch = torch.stack([to_tensor(padded[dv : dv + hp, du : du + wp]) for du, dv in shifts])
-        probs = torch.sigmoid(self.model.gpn.dense(batch))  # (S, 18, h, w)
-        centres, scores = [], []
-        h, w = probs.shape[2:]
-        vs, us = np.mgrid[0:h, 0:w]
-        for s, (du, dv) in enumerate(shifts):
-            centres.append(np.stack([us.ravel() * step + du, vs.ravel() * step + dv], 1))
-            scores.append(probs[s].reshape(18, -1).T.numpy())
-        return np.concatenate(centres).astype(float), np.concatenate(scores)
+    def score(self, rgb: np.ndarray, boxes: Sequence[Box] = ()) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each angle bin."""
+        h, w = rgb.shape[:2]
+        step = self.grid_step if boxes else 2 * self.grid_step  # no detector: a coarser grid over everything
+        centres = grid_points(w, h, step, boxes)
+        size = self.model.config.patch_size
+        patches = np.stack([canonical_patch(rgb, u, v, angle_of_bin(b), size) for u, v in centres for b in range(N_BINS)])
+        logits = torch.cat([self.model.gpn(to_batch(patches[i : i + BATCH])) for i in range(0, len(patches), BATCH)])
+        return centres, torch.sigmoid(logits).view(len(centres), N_BINS).numpy()
 
-    def choose(self, rgb: np.ndarray, objects: Sequence[tuple[float, float, float, float]] = (), robot_id: str | None = None, correct_for_robot: bool = False) -> Grasp:
-        centres, scores = self.score(rgb)
-        if objects:
-            inside = np.zeros(len(centres), bool)
-            for u0, v0, u1, v1 in objects:
-                inside |= (centres[:, 0] >= u0) & (centres[:, 0] < u1) & (centres[:, 1] >= v0) & (centres[:, 1] < v1)
-            if inside.any():
-                centres, scores = centres[inside], scores[inside]
+    def choose(self, rgb: np.ndarray, objects: Sequence[Box] = (), robot_id: str | None = None, correct_for_robot: bool = False) -> Grasp:
+        centres, scores = self.score(rgb, objects)
         if correct_for_robot and robot_id is not None:
             centres = centres - self.expected_shift(rgb, centres, robot_id)
         flat = np.argsort(scores.ravel())[::-1]

@@ -10,40 +10,31 @@ import math
 import torch
 from torch import nn
 
-from learner.angles import N_BINS
 from learner.backbones import make_backbone
 from learner.config import ModelConfig
-from learner.patches import GRID, N_CANDIDATES
+from learner.patches import N_CANDIDATES
 
 SCENE_DIM = 64
 
 
 class GraspPredictionNetwork(nn.Module):
-    """A backbone on a patch centred at the grasp; one logit per angle bin (sigmoid: success)."""
+    """A backbone on the canonical patch of a grasp (learner/patches.py); one logit of success."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
         self.backbone = make_backbone(config.backbone, config.patch_size, config.pretrained_path)
         d = self.backbone.out_dim
-        self.head = nn.Sequential(nn.Conv2d(d, 256, 1), nn.ReLU(inplace=True), nn.Conv2d(256, N_BINS, 1))
+        self.head = nn.Sequential(nn.Linear(d, 256), nn.ReLU(inplace=True), nn.Linear(256, 1))
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        """(B, 3, P, P) -> (B, 18) logits."""
-        feat = self.backbone(patches)[:, :, None, None]
-        return self.head(feat).flatten(1)
+        """(B, 3, P, P) -> (B,) logits."""
+        return self.head(self.backbone(patches.contiguous(memory_format=torch.channels_last))).squeeze(1)
 
-    def dense(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) -> (B, 18, h, w): logits of every patch window, `spacing` pixels apart."""
-        step = self.config.spacing // self.backbone.stride
-        return self.head(self.backbone.dense(images, self.config.patch_size, step))
-
-    def candidates(self, regions: torch.Tensor) -> torch.Tensor:
-        """(B, 3, R, R) regions -> (B, 9, 18) logits of the 9 candidate patches, in one pass."""
-        grid = self.dense(regions)  # (B, 18, 3, 3)
-        rows = torch.tensor([1 + dv for _, dv in GRID], device=regions.device)
-        cols = torch.tensor([1 + du for du, _ in GRID], device=regions.device)
-        return grid[:, :, rows, cols].permute(0, 2, 1)
+    def candidates(self, patches: torch.Tensor) -> torch.Tensor:
+        """(B, 9, 3, P, P) canonical patches of the 9 candidates -> (B, 9) logits, in one batch."""
+        b, k = patches.shape[:2]
+        return self.forward(patches.reshape(b * k, *patches.shape[2:])).view(b, k)
 
 
 class NoiseModelNetwork(nn.Module):
@@ -95,10 +86,9 @@ def _scene_encoder(config: ModelConfig) -> nn.Module:
     )
 
 
-def marginalize(patch_probs: torch.Tensor, noise_probs: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
-    """sum_k P(g | patch_k, theta) P(z = k | R): (B, 9, 18), (B, 9), (B,) -> (B,)."""
-    per_patch = patch_probs.gather(2, bins.view(-1, 1, 1).expand(-1, patch_probs.shape[1], 1)).squeeze(2)
-    return (per_patch * noise_probs).sum(dim=1)
+def marginalize(patch_probs: torch.Tensor, noise_probs: torch.Tensor) -> torch.Tensor:
+    """sum_k P(g | patch_k, theta) P(z = k | R): (B, 9), (B, 9) -> (B,)."""
+    return (patch_probs * noise_probs).sum(dim=1)
 
 
 class RobustGrasp(nn.Module):
@@ -121,7 +111,7 @@ class RobustGrasp(nn.Module):
                 out[row, index[rid]] = 1.0
         return out
 
-    def success_probability(self, regions: torch.Tensor, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
-        patch_probs = torch.sigmoid(self.gpn.candidates(regions))
+    def success_probability(self, candidates: torch.Tensor, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor) -> torch.Tensor:
+        patch_probs = torch.sigmoid(self.gpn.candidates(candidates))
         noise = self.nmn(scenes, robot_onehot, pixel_uv).exp()
-        return marginalize(patch_probs, noise, bins)
+        return marginalize(patch_probs, noise)

@@ -46,10 +46,9 @@ class TrainConfig:
     # that learn fast saturate the softmax on it before each robot's own error is found.
     stage2_nmn_shared_lr_scale: float = 0.1
     stage2_nmn_robot_lr_scale: float = 50.0
-    # Augmentations of the patch (learner/augment.py). Rotation and mirror move the angle bin with
-    # the image, so they serve the GPN stage only; colour jitter serves both stages.
-    rotate: bool = True
-    mirror: bool = True
+    # Augmentations of the patches (learner/augment.py), both stages: the grasp turned by 180
+    # degrees (the same grasp) and colour jitter.
+    turn: bool = True
     colour: bool = True
     # Threads that decode images into the crop cache (each image is decoded once per run).
     workers: int = 2
@@ -95,8 +94,8 @@ class _Stage1Loss(nn.Module):
         self.gpn = model.gpn
         self.bce = nn.BCEWithLogitsLoss()
 
-    def forward(self, patch: torch.Tensor, bins: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-        return self.bce(self.gpn(patch).gather(1, bins[:, None]).squeeze(1), labels)
+    def forward(self, patch: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        return self.bce(self.gpn(patch), labels)
 
 
 class _Stage2Loss(nn.Module):
@@ -131,15 +130,13 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
     stage1 = config.stage1_epochs + (config.stage2_epochs if config.patch_only else 0)
     step1 = distributed.wrap(_Stage1Loss(model))
     opt = adam(model.gpn.parameters(), lr=config.lr)
-    p, size = model_config.spacing, model_config.patch_size
     for epoch in range(stage1):
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
         for rows in _batches(len(cache), config.batch_size, order_rng):
             rows = rows[rank::world]
-            batch = cache.batch(rows, rotate=config.rotate, mirror=config.mirror, colour=config.colour, rng=rng)
-            patch = batch["region"][:, :, p : p + size, p : p + size].to(config.device)
-            loss = step1(patch, batch["bin"].to(config.device), batch["label"].to(config.device))
+            batch = cache.batch(rows, patches="commanded", turn=config.turn, colour=config.colour, rng=rng)
+            loss = step1(batch["patches"].to(config.device), batch["label"].to(config.device))
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -157,14 +154,23 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
         {"params": [p for n, p in model.nmn.named_parameters() if not n.startswith("robot_skip")], "lr": config.lr * config.stage2_nmn_shared_lr_scale},
         {"params": model.nmn.robot_skip.parameters(), "lr": config.lr * config.stage2_nmn_robot_lr_scale},
     ])
+    warmup = round(config.stage2_nmn_warmup * config.stage2_epochs)
+    if warmup:
+        # The GPN is held fixed while the NMN warms up: score every candidate once, as stage 1
+        # left the GPN, rather than in every epoch (the 9 patches are most of stage 2's work).
+        frozen = distributed.wrap(_NoiseLoss(model, gpn_probabilities(model, cache, config.device), config.device))
     for epoch in range(config.stage2_epochs):
-        warming_up = epoch < round(config.stage2_nmn_warmup * config.stage2_epochs)
+        warming_up = epoch < warmup
         opt.param_groups[0]["lr"] = 0.0 if warming_up else config.lr * config.stage2_gpn_lr_scale
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
         for rows in _batches(len(cache), config.batch_size, order_rng):
-            batch = cache.batch(rows[rank::world], colour=config.colour, rng=rng)
-            loss = step2(batch)
+            if warming_up:
+                batch = cache.batch(rows[rank::world], patches=None)
+                loss = frozen(batch)
+            else:
+                batch = cache.batch(rows[rank::world], turn=config.turn, colour=config.colour, rng=rng)
+                loss = step2(batch)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -173,14 +179,45 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
         total, n = distributed.total(total, n)
         curves["stage2"].append(total / max(n, 1))
         if progress:
-            progress("stage 2 (GPN+NMN)", epoch + 1, config.stage2_epochs, total / max(n, 1), n / (time.perf_counter() - t0))
+            progress("stage 2 (NMN, GPN fixed)" if warming_up else "stage 2 (GPN+NMN)", epoch + 1, config.stage2_epochs, total / max(n, 1), n / (time.perf_counter() - t0))
     return model, curves
+
+
+@torch.no_grad()
+def gpn_probabilities(model: RobustGrasp, cache: CropCache, device: str, batch_size: int = 256) -> torch.Tensor:
+    """(N, 9): the GPN's success probability of every episode's candidates, in eval mode."""
+    was_training = model.gpn.training
+    model.gpn.eval()
+    out = torch.zeros(len(cache), 9)
+    for start in range(0, len(cache), batch_size):
+        rows = np.arange(start, min(start + batch_size, len(cache)))
+        out[rows] = torch.sigmoid(model.gpn.candidates(cache.batch(rows)["patches"].to(device))).cpu()
+    model.gpn.train(was_training)
+    return out
+
+
+class _NoiseLoss(nn.Module):
+    """Stage 2 while the GPN is held fixed: the marginalization over precomputed GPN probabilities."""
+
+    def __init__(self, model: RobustGrasp, probabilities: torch.Tensor, device: str) -> None:
+        super().__init__()
+        self.nmn = model.nmn
+        self.n_robots = len(model.config.robot_ids)
+        self.dropout = model.config.robot_dropout
+        self.probabilities = probabilities
+        self.device = device
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        onehot = robot_onehot(batch["robot"].to(self.device), self.n_robots, self.dropout)
+        noise = self.nmn(batch["scene"].to(self.device), onehot, batch["uv"].to(self.device)).exp()
+        p = marginalize(self.probabilities[batch["rows"]].to(self.device), noise).clamp(1e-6, 1 - 1e-6)
+        return nn.functional.binary_cross_entropy(p, batch["label"].to(self.device))
 
 
 def stage2_loss(model: RobustGrasp, batch: dict[str, torch.Tensor], device: str, dropout: float = 0.0) -> torch.Tensor:
     """Binary cross-entropy of the marginalized success probability against the label."""
     onehot = robot_onehot(batch["robot"].to(device), len(model.config.robot_ids), dropout)
-    patch_probs = torch.sigmoid(model.gpn.candidates(batch["region"].to(device)))
+    patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"].to(device)))
     noise = model.nmn(batch["scene"].to(device), onehot, batch["uv"].to(device)).exp()
-    p = marginalize(patch_probs, noise, batch["bin"].to(device)).clamp(1e-6, 1 - 1e-6)
+    p = marginalize(patch_probs, noise).clamp(1e-6, 1 - 1e-6)
     return nn.functional.binary_cross_entropy(p, batch["label"].to(device))

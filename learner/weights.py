@@ -21,7 +21,7 @@ from learner.networks import RobustGrasp
 
 # /2: the small backbone normalizes after pooling and takes any patch side, and the NMN's scene
 # encoder starts with a 4x4 stem. Files of /1 do not fit these layers: they are refused (retrain).
-FORMAT = "robust-grasp/2"
+FORMAT = "robust-grasp/3"
 _FAMILY, _VERSION = FORMAT.split("/")
 
 

@@ -57,15 +57,19 @@ class SimRobot(Robot):
         self.last_observation = Observation(rgb=rgb, depth=depth, objects=boxes, base_pose=self.world.base_pose)
         return self.last_observation
 
-    def grasp(self, u: float, v: float, theta_deg: float) -> GraspResult:
+    def _execute(self, u: float, v: float, theta_deg: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The believed and the really executed floor point of a commanded grasp, and its outcome."""
         camera = self.world.camera
-        assert camera is not None, "observe() before grasp()"
+        assert camera is not None, "observe() before grasping"
         believed = camera.pixel_to_floor(u, v)
         centre = camera.pixel_to_floor(camera.width / 2, camera.height / 2)
         executed = self.bias.execute(believed, centre, self.world.base_pose[2], self.rng)
         yaw = camera.image_angle_to_yaw(u, v, theta_deg)
-        success = self.world.grasp_at(float(executed[0]), float(executed[1]), yaw)
-        executed_uv = camera.floor_to_pixel(executed)
+        return believed, executed, self.world.grasp_at(float(executed[0]), float(executed[1]), yaw)
+
+    def grasp(self, u: float, v: float, theta_deg: float) -> GraspResult:
+        believed, executed, success = self._execute(u, v, theta_deg)
+        executed_uv = self.world.camera.floor_to_pixel(executed)
         self._grasps_in_scene += 1
         self.clock.advance(GRASP_SECONDS)
         self.battery_state.update(self.clock.now())
@@ -77,6 +81,17 @@ class SimRobot(Robot):
             patch_index=patch_index((u, v), executed_uv, self.config.patch_spacing_px),
             executed_world_xyz=(float(executed[0]), float(executed[1]), 0.0),
         )
+
+    def trial(self, u: float, v: float, theta_deg: float) -> bool:
+        """Would this grasp succeed here and now? Tried in a saved physics state, then undone.
+
+        What only a simulator can do: the oracle tries many grasps on one scene and executes the
+        best, which gives the ceiling a learned policy is measured against. The robot's bias and
+        jitter apply as in `grasp`; the clock, the battery and the scene's grasp count do not
+        count a trial.
+        """
+        with self.world.saved():
+            return self._execute(u, v, theta_deg)[2]
 
     def battery(self) -> BatteryLevels:
         self.battery_state.update(self.clock.now())

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
@@ -151,6 +153,16 @@ class World:
         self.gripper.park()
         self.settle()  # what the grasp moved or dropped comes to rest before the next picture
         return success
+
+    @contextmanager
+    def saved(self) -> Iterator[None]:
+        """Whatever the physics does inside is undone on leaving (pybullet saveState/restoreState)."""
+        state = p.saveState(physicsClientId=self.client)
+        try:
+            yield
+        finally:
+            p.restoreState(state, physicsClientId=self.client)
+            p.removeState(state, physicsClientId=self.client)
 
     def close(self) -> None:
         if self.client >= 0:

@@ -54,9 +54,8 @@ def train(
     version: Annotated[str | None, typer.Option(help="Model version (default: from the time).")] = None,
     baseline: Annotated[Path | None, typer.Option(help="A model manifest to evaluate on the same held-out episodes, for the promotion gate.")] = None,
     seed: Annotated[int, typer.Option()] = 0,
-    rotate: Annotated[bool, typer.Option(help="Rotation augmentation of the patch in stage 1.")] = True,
-    mirror: Annotated[bool, typer.Option(help="Mirror augmentation of the patch in stage 1.")] = True,
-    colour: Annotated[bool, typer.Option(help="Colour jitter of the patch (both stages).")] = True,
+    turn: Annotated[bool, typer.Option(help="Augmentation: patches turned by 180 degrees (the same grasp).")] = True,
+    colour: Annotated[bool, typer.Option(help="Colour jitter of the patches.")] = True,
     device: Annotated[str, typer.Option(help="cpu, or cuda (one GPU per process under torchrun).")] = "cpu",
     require_consent: Annotated[bool, typer.Option(help="Train only on homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home).")] = True,
 ) -> None:
@@ -78,7 +77,7 @@ def train(
     train_set, eval_set = split_for_training(records, held_out_home or [])
     console.print(f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes")
     model_config = ModelConfig(backbone=backbone, patch_size=patch_size, spacing=spacing, pretrained_path=str(pretrained) if pretrained else None)
-    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed, rotate=rotate, mirror=mirror, colour=colour, device=device)
+    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed, turn=turn, colour=colour, device=device)
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} epochs"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console) as bars:
         tasks: dict[str, int] = {}
 

@@ -1,26 +1,53 @@
-"""Live grasp success of a policy on a simulated robot: one fresh scene per trial."""
+"""Live grasp success of a policy on a simulated robot: one fresh scene per trial.
+
+Every learned policy is reported beside what a policy without learning reaches on the same
+scenes: the random policy (the data-collection policy), the same inference pipeline with an
+untrained network (what the pipeline alone adds: object boxes, the grid, the arg-max), a depth
+heuristic, and the simulator's oracle (the best of K random grasps, each tried in a saved physics
+state before one is executed): the ceiling.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
 import numpy as np
+import torch
 
+from agent.policy import RandomGraspPolicy
 from agent.robot import Observation
 from fleet.experiments.depth_baseline import depth_grasp, noisy_depth
+from learner.config import ModelConfig
 from learner.inference import GraspPolicy
+from learner.networks import RobustGrasp
 from sim_fleet.bias import RobotBias
 from sim_fleet.homes import HomeSpec
 from sim_fleet.robot import SimRobot, SimRobotConfig
 
-# (observation, robot id) -> (u, v, theta_deg)
-Chooser = Callable[[Observation, str], tuple[float, float, float]]
+# (observation, the robot) -> (u, v, theta_deg)
+Chooser = Callable[[Observation, SimRobot], tuple[float, float, float]]
 
 
 def model_chooser(policy: GraspPolicy, correct: bool = False) -> Chooser:
-    def choose(obs: Observation, robot_id: str) -> tuple[float, float, float]:
-        g = policy.choose(obs.rgb, obs.objects, robot_id=robot_id, correct_for_robot=correct)
+    def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
+        g = policy.choose(obs.rgb, obs.objects, robot_id=robot.robot_id, correct_for_robot=correct)
         return g.u, g.v, g.theta_deg
+
+    return choose
+
+
+def untrained_policy(seed: int, robot_ids: list[str] | None = None) -> GraspPolicy:
+    """The inference pipeline with a randomly initialised network: the learning ablated."""
+    torch.manual_seed(seed)
+    return GraspPolicy(RobustGrasp(ModelConfig(robot_ids=list(robot_ids or []))), seed=seed)
+
+
+def random_chooser(seed: int) -> Chooser:
+    policy = RandomGraspPolicy([seed, 11])
+
+    def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
+        c = policy.choose(obs, robot.robot_id)
+        return c.u, c.v, c.theta_deg
 
     return choose
 
@@ -28,10 +55,26 @@ def model_chooser(policy: GraspPolicy, correct: bool = False) -> Chooser:
 def depth_chooser(seed: int) -> Chooser:
     rng = np.random.default_rng(seed)
 
-    def choose(obs: Observation, robot_id: str) -> tuple[float, float, float]:
+    def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
         h, w = obs.rgb.shape[:2]
         box = obs.objects[rng.integers(len(obs.objects))] if obs.objects else (0, 0, w, h)
         return depth_grasp(noisy_depth(obs.depth, rng), box)
+
+    return choose
+
+
+def oracle_chooser(seed: int, k: int = 10) -> Chooser:
+    """The best of `k` random grasps, each tried first in a saved physics state (the ceiling)."""
+    policy = RandomGraspPolicy([seed, 13])
+
+    def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
+        tried = []
+        for _ in range(k):
+            c = policy.choose(obs, robot.robot_id)
+            tried.append((c.u, c.v, c.theta_deg))
+            if robot.trial(*tried[-1]):
+                return tried[-1]
+        return tried[0]
 
     return choose
 
@@ -45,7 +88,7 @@ def live_success(choose: Chooser, robot_id: str, homes: list[HomeSpec], bias: Ro
         try:
             for _ in range(k):
                 obs = robot.observe()
-                u, v, theta = choose(obs, robot_id)
+                u, v, theta = choose(obs, robot)
                 successes += robot.grasp(u, v, theta).success
                 n += 1
         finally:

@@ -60,7 +60,7 @@ def test_after_an_upgrade_a_current_model_of_an_older_weight_format_is_replaced(
     old.write_text(json.dumps(manifest | {"format": "robust-grasp/1"}))
     # A world the GPN can learn (a disc under the grasp), so that the new model beats a constant.
     records = make_dataset(tmp_path, 1000, robots={"r1": (0, 0)})
-    config = TrainConfig(stage1_epochs=4, stage2_epochs=1, batch_size=64, workers=0, rotate=False, mirror=False)
+    config = TrainConfig(stage1_epochs=4, stage2_epochs=1, batch_size=64, workers=0, turn=False)
     trained = train_model(records[:800], records[800:], tmp_path / "blobs", tmp_path / "models", ModelConfig(robot_ids=["r1"]), config, version="v2", baseline=old)
     assert trained.evaluation is not None
     registry.register(trained.manifest_path)

@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def _train(tmp_path: Path, data: Path, name: str, launcher: list[str]) -> list[float]:
     out = tmp_path / name
-    args = ["train", "--folder", str(data), "--out", str(out), "--version", name, "--stage1-epochs", "2", "--stage2-epochs", "2", "--batch-size", "32", "--no-rotate", "--workers", "1", "--seed", "3"]
+    args = ["train", "--folder", str(data), "--out", str(out), "--version", name, "--stage1-epochs", "2", "--stage2-epochs", "2", "--batch-size", "32", "--no-turn", "--workers", "1", "--seed", "3"]
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO / "tests"))
     result = subprocess.run([*launcher, *args], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]

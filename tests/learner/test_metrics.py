@@ -65,7 +65,7 @@ def _registry(tmp_path: Path) -> ModelRegistry:
 def test_a_constant_and_a_shuffled_label_model_fail_the_gate_and_a_learnt_one_passes(tmp_path: Path) -> None:
     train_records = make_dataset(tmp_path / "train", 900, seed=0, robots=ACCURATE)
     test_records = make_dataset(tmp_path / "test", 400, seed=1, robots=ACCURATE)
-    config = TrainConfig(stage1_epochs=4, stage2_epochs=0, patch_only=True, batch_size=64, workers=0, rotate=False, mirror=False, seed=0)
+    config = TrainConfig(stage1_epochs=4, stage2_epochs=0, patch_only=True, batch_size=64, workers=0, turn=False, seed=0)
     registry = _registry(tmp_path)
     blobs_train, blobs_test = tmp_path / "train" / "blobs", tmp_path / "test" / "blobs"
     # Copy the test images beside the training ones so one blob root serves both.

@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from learner.angles import angle_of_bin, bin_of_angle, rotated_bin
+from learner.angles import angle_of_bin, bin_of_angle
 from learner.config import ModelConfig
 from learner.data import CropCache, split
 from learner.errors import LearnerError, OutdatedWeightsError, WeightsError
 from learner.evaluate import evaluate
 from learner.inference import GraspPolicy
 from learner.networks import RobustGrasp, marginalize
-from learner.patches import windows
+from learner.augment import turn_half
+from learner.patches import candidate_offsets, candidate_patches, canonical_patch
 from learner.train import TrainConfig, stage2_loss, train
 from learner.weights import load, save, state_equal
 from synthetic import SHIFTS, make_dataset
@@ -25,40 +26,43 @@ from synthetic import SHIFTS, make_dataset
 def test_angle_bins() -> None:
     assert [angle_of_bin(i) for i in (0, 9, 17)] == [-90.0, 0.0, 80.0]
     assert bin_of_angle(80.0) == 17 and bin_of_angle(90.0) == 0 and bin_of_angle(-94.0) == 0
-    assert rotated_bin(17, 1) == 0
 
 
 def test_marginalization_equals_the_sum_on_hand_built_tensors() -> None:
-    probs = torch.rand(3, 9, 18)
+    probs = torch.rand(3, 9)
     noise = torch.softmax(torch.randn(3, 9), 1)
-    bins = torch.tensor([0, 7, 17])
-    expected = torch.tensor([sum(float(probs[b, k, bins[b]] * noise[b, k]) for k in range(9)) for b in range(3)])
-    assert torch.allclose(marginalize(probs, noise, bins), expected, atol=1e-6)
+    expected = torch.tensor([sum(float(probs[b, k] * noise[b, k]) for k in range(9)) for b in range(3)])
+    assert torch.allclose(marginalize(probs, noise), expected, atol=1e-6)
 
 
 def test_one_hot_noise_on_the_centre_patch_reduces_to_patch_grasp() -> None:
     config = ModelConfig(robot_ids=["r1"])
     model = RobustGrasp(config).eval()
-    regions = torch.randn(5, 3, config.region_size, config.region_size)
-    bins = torch.randint(0, 18, (5,))
-    probs = torch.sigmoid(model.gpn.candidates(regions))
+    patches = torch.randn(5, 9, 3, config.patch_size, config.patch_size)
+    probs = torch.sigmoid(model.gpn.candidates(patches))
     centre = torch.zeros(5, 9)
     centre[:, 0] = 1.0
-    inner = slice(config.spacing, config.spacing + config.patch_size)
-    patch_grasp = torch.sigmoid(model.gpn(regions[:, :, inner, inner])).gather(1, bins[:, None]).squeeze(1)
-    assert torch.allclose(marginalize(probs, centre, bins), patch_grasp, atol=1e-6)
+    patch_grasp = torch.sigmoid(model.gpn(patches[:, 0]))
+    assert torch.allclose(marginalize(probs, centre), patch_grasp, atol=1e-6)
 
 
-@pytest.mark.parametrize("patch_size", [24, 32, 40, 48])
-def test_dense_candidates_equal_cropping_each_patch(patch_size: int) -> None:
-    config = ModelConfig(patch_size=patch_size)
-    model = RobustGrasp(config).eval()
-    regions = torch.randn(4, 3, config.region_size, config.region_size)
-    naive = torch.stack([model.gpn(w) for w in windows(regions, patch_size, config.spacing)], 1)
-    assert torch.allclose(model.gpn.candidates(regions), naive, atol=1e-5)
+def test_candidate_patches_are_each_centre_turned_by_the_angle() -> None:
+    """A bright dot right of the grasp point (+u): at 0 degrees it lies right of the patch
+    centre; at +90 degrees (the grasp closes along +v, down on screen) the patch is turned so
+    that +v comes onto +u, and a dot below the point lies right of the centre."""
+    image = np.zeros((64, 64, 3), np.uint8)
+    image[31:33, 41:43] = 255  # 10 pixels right of (32, 32)
+    image[41:43, 31:33] = 128  # 10 pixels below
+    flat = canonical_patch(image, 32.0, 32.0, 0.0, 32)
+    turned = canonical_patch(image, 32.0, 32.0, 90.0, 32)
+    assert flat[15:17, 25:27].min() == 255 and turned[15:17, 25:27].mean() > 100 and turned[15:17, 25:27].max() < 200
+    # Candidate k is the commanded patch of the point moved by offset k in the image.
+    cands = candidate_patches(image, 32.0, 32.0, 30.0, 32, 8)
+    for k, (du, dv) in enumerate(candidate_offsets(8)):
+        assert np.array_equal(cands[k], canonical_patch(image, 32.0 + du, 32.0 + dv, 30.0, 32))
 
 
-@pytest.mark.parametrize("patch_size", [16, 36])
+@pytest.mark.parametrize("patch_size", [8, 16])
 def test_a_patch_the_small_backbone_cannot_take_is_refused(patch_size: int) -> None:
     with pytest.raises(LearnerError, match="patch"):
         ModelConfig(patch_size=patch_size)
@@ -73,7 +77,7 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
         load(manifest)
     # A newer Fleet's file is not "outdated": retraining would not help this one read it.
     manifest.write_text(json.dumps(data | {"format": "robust-grasp/9"}))
-    with pytest.raises(WeightsError, match="not a robust-grasp/2 manifest") as refused:
+    with pytest.raises(WeightsError, match="not a robust-grasp/3 manifest") as refused:
         load(manifest)
     assert not isinstance(refused.value, OutdatedWeightsError)
 
@@ -114,17 +118,19 @@ def test_tampered_weight_file_is_refused(tmp_path: Path) -> None:
         load(manifest)
 
 
-def test_rotation_augmentation_shifts_the_angle_bin(tmp_path: Path) -> None:
-    records = make_dataset(tmp_path, 4)
-    cache = CropCache(records, tmp_path / "blobs", ModelConfig(), tmp_path / "cache")
-    rng = np.random.default_rng(1)
-    plain = cache.batch(np.array([0]))
-    turned = [cache.batch(np.array([0]), rotate=True, rng=rng) for _ in range(20)]
-    shifts = {(int(b["bin"][0]) - int(plain["bin"][0])) % 18 for b in turned}
-    assert len(shifts) > 3  # the bin moves with the rotation
-    # 9 bins up is the image turned a quarter clockwise on screen (angles run from +u towards +v).
-    quarter = next(b for b in turned if (int(b["bin"][0]) - int(plain["bin"][0])) % 18 == 9)
-    assert torch.allclose(quarter["region"][0], torch.rot90(plain["region"][0], k=-1, dims=(1, 2)), atol=0.02)
+def test_the_half_turn_augmentation_is_the_grasp_at_the_opposite_angle() -> None:
+    """Turning a canonical patch by 180 degrees gives the canonical patch of theta + 180: the
+    same grasp, so its label stays."""
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    for theta in (-90.0, -40.0, 0.0, 30.0, 80.0):
+        patch = canonical_patch(image, 30.5, 33.5, theta, 32)
+        opposite = canonical_patch(image, 30.5, 33.5, theta + 180.0, 32)
+        assert np.abs(patch[::-1, ::-1].astype(int) - opposite).max() <= 1
+    batch = np.stack([patch] * 64)[:, None]
+    out = turn_half(batch, rng)
+    turned = [not np.array_equal(o, b) for o, b in zip(out, batch)]
+    assert 10 < sum(turned) < 54 and all(np.array_equal(o[0], patch[::-1, ::-1]) for o, t in zip(out, turned) if t)
 
 
 def test_split_keeps_held_out_homes_unseen() -> None:
@@ -139,12 +145,12 @@ def test_split_keeps_held_out_homes_unseen() -> None:
 def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
     records = make_dataset(tmp_path / "train", 2400, seed=0)
     test_records = make_dataset(tmp_path / "test", 400, seed=1)
-    model, curves = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, rotate=False, seed=0))
+    model, curves = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, turn=False, seed=0))
     assert curves["stage2"][-1] < curves["stage2"][0]
     result = evaluate(model, test_records, tmp_path / "test" / "blobs")
     for robot in SHIFTS:
         assert result.recovery[robot].top1 > 0.8, (robot, result.recovery[robot])
-    patch_only, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, rotate=False, seed=0, patch_only=True))
+    patch_only, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, turn=False, seed=0, patch_only=True))
     baseline = evaluate(patch_only, test_records, tmp_path / "test" / "blobs", patch_only=True)
     assert result.accuracy > baseline.accuracy
 
@@ -160,4 +166,4 @@ def test_unseen_robot_gets_the_shared_prior_and_inference_works(tmp_path: Path) 
     grasp = policy.choose(rgb, objects=[(10, 10, 30, 30)], robot_id="never-seen", correct_for_robot=True)
     assert 0 <= grasp.u < 64 and 0 <= grasp.v < 64 and 0 <= grasp.angle_bin < 18
     centres, scores = policy.score(np.zeros((128, 128, 3), np.uint8))
-    assert scores.shape == (len(centres), 18) and len(centres) >= 500
+    assert scores.shape == (len(centres), 18) and len(centres) == 16 * 16  # no detector: every 8 pixels
