@@ -45,7 +45,7 @@ class DemoConfig:
 @dataclass
 class Snapshot:
     per_robot_model: dict[tuple[str, str], tuple[int, int]]  # (robot, model or "random") -> (episodes, successes)
-    models: list[tuple[str, str, int, float | None, float | None, str]]  # version, status, episodes used, accuracy, log-loss, note
+    models: list[tuple]  # version, status, episodes used, AUC, its interval (lo, hi), log-loss, the base rate's, note
     total: int
 
 
@@ -55,7 +55,8 @@ def snapshot(db: Path) -> Snapshot:
     with sqlite3.connect(db, timeout=10) as con:
         try:
             rows = con.execute("SELECT robot_id, COALESCE(model_version, 'random'), COUNT(*), SUM(success) FROM episodes GROUP BY 1, 2").fetchall()
-            models = con.execute("SELECT version, status, episodes_used, json_extract(metrics, '$.heldout_accuracy'), json_extract(metrics, '$.heldout_logloss'), note FROM models ORDER BY created_at").fetchall()
+            fields = ", ".join(f"json_extract(metrics, '$.{k}')" for k in ("heldout_auc", "heldout_auc_lo", "heldout_auc_hi", "heldout_logloss", "heldout_base_logloss"))
+            models = con.execute(f"SELECT version, status, episodes_used, {fields}, note FROM models ORDER BY created_at").fetchall()
         except sqlite3.OperationalError:
             return Snapshot({}, [], 0)
     per = {(r, m): (n, s or 0) for r, m, n, s in rows}
@@ -81,10 +82,13 @@ def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
         totals.append(f"{s / n:.0%} of {n}" if n else "-")
     live.add_row("training robots", *totals)
     models = Table(title="Models")
-    for col in ("version", "status", "episodes used", "held-out accuracy (home-eval)", "held-out log-loss", "note"):
+    for col in ("version", "status", "episodes used", "held-out AUC (home-eval) [95%]", "held-out log-loss", "base rate's", "note"):
         models.add_column(col)
-    for version, status, used, acc, loss, note in snap.models:
-        models.add_row(version, status, str(used), "-" if acc is None else f"{acc:.1%}", "-" if loss is None else f"{loss:.4f}", note)
+    for version, status, used, auc, lo, hi, loss, base, note in snap.models:
+        models.add_row(
+            version, status, str(used), "-" if auc is None else f"{auc:.3f} [{lo:.3f}, {hi:.3f}]",
+            "-" if loss is None else f"{loss:.4f}", "-" if base is None else f"{base:.4f}", note,
+        )
     return Group(models, live)
 
 

@@ -1,6 +1,10 @@
 """The robot's camera: where it looks, rendering with the TinyRenderer, and pixel <-> floor.
 
-Pixel coordinates are continuous: u to the right in [0, W), v down in [0, H).
+Pixel coordinates are continuous: u to the right in [0, W), v down in [0, H); pixel (i, j)
+covers [i, i + 1) x [j, j + 1), its centre at (i + 0.5, j + 0.5). The TinyRenderer samples each
+pixel at a corner of that convention's cell (+u and -v by half a pixel from the projection's),
+which `RENDER_OFFSET` accounts for: a floor point maps to the pixel that really shows it
+(tests/sim_fleet/test_conventions.py turns an object and finds its patch again to the pixel).
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import numpy as np
 import pybullet as p
 
 FOV_DEG = 30.0
+RENDER_OFFSET = (0.5, -0.5)  # where the renderer draws a point, minus where the projection puts it (pixels)
 NEAR, FAR = 0.05, 3.0
 
 
@@ -55,6 +60,7 @@ class Camera:
 
     def pixel_to_floor(self, u: float, v: float, z: float = 0.0) -> np.ndarray:
         """The point at height z that pixel (u, v) sees: (x, y)."""
+        u, v = u - RENDER_OFFSET[0], v - RENDER_OFFSET[1]
         ndc = np.array([2.0 * u / self.width - 1.0, 1.0 - 2.0 * v / self.height])
         near = self._clip_to_world @ np.array([ndc[0], ndc[1], -1.0, 1.0])
         far = self._clip_to_world @ np.array([ndc[0], ndc[1], 1.0, 1.0])
@@ -65,7 +71,7 @@ class Camera:
     def floor_to_pixel(self, xy: np.ndarray, z: float = 0.0) -> tuple[float, float]:
         clip = self._world_to_clip @ np.array([xy[0], xy[1], z, 1.0])
         ndc = clip[:3] / clip[3]
-        return float((ndc[0] + 1.0) * self.width / 2.0), float((1.0 - ndc[1]) * self.height / 2.0)
+        return float((ndc[0] + 1.0) * self.width / 2.0 + RENDER_OFFSET[0]), float((1.0 - ndc[1]) * self.height / 2.0 + RENDER_OFFSET[1])
 
     def image_angle_to_yaw(self, u: float, v: float, theta_deg: float) -> float:
         """World yaw of a direction at angle theta in the image (from +u towards +v) at (u, v)."""

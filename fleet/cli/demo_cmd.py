@@ -20,6 +20,7 @@ def demo(
     seed: Annotated[int, typer.Option(help="Seed of the fleet.")] = 0,
     data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = Path("fleet-data/demo"),
     viewer: Annotated[bool, typer.Option(help="Also serve the live Rerun viewer at http://127.0.0.1:9090.")] = False,
+    live_trials: Annotated[int, typer.Option(help="Grasps per policy and robot in the closing comparison (the pipeline with an untrained network against the promoted model).")] = 40,
 ) -> None:
     """Run the closed loop: collect, retrain, promote, push, and show live success per model."""
     from fleet.cli.common import setup_logging
@@ -35,4 +36,40 @@ def demo(
     fleet = type(fleet)(fleet.homes + (HomeConfig("home-eval", novel_objects=True),), fleet.robots + (RobotConfig("r-eval", "home-eval"),), seed=fleet.seed, clock_speed=fleet.clock_speed)
     snap = run_demo(config, {r.id: fleet.to_options(r.id) for r in fleet.robots}, console)
     console.print(render(snap, [r.id for r in fleet.robots], 0))
+    console.print(_learning_table(data_dir, fleet, trials=live_trials, seed=seed))
     console.print(f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and `fleet models list --data-dir {data_dir}` show more")
+
+
+def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> "Table":  # noqa: ANN001, F821 (FleetConfig; rich Table)
+    """What the learning adds, apart from what the pipeline adds: on the same fresh scenes of the
+    held-out home, the random policy, the inference pipeline with an untrained network, and the
+    promoted model (as is, and with its NMN's execution correction), for an accurate and a biased robot."""
+    from rich.table import Table
+
+    from fleet.coordinator.registry import ModelRegistry
+    from fleet.experiments.live import live_success, model_chooser, random_chooser, untrained_policy
+    from fleet.experiments.stats import fmt
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from learner.inference import GraspPolicy
+    from learner.weights import load
+    from sim_fleet.homes import make_home
+
+    engine = open_engine(sqlite_url(data_dir / "fleet.db"))
+    try:
+        current = ModelRegistry(session_factory(engine)).current()
+    finally:
+        engine.dispose()
+    table = Table(title=f"What the learning adds: live success on fresh scenes of home-eval (novel objects, never trained on), {trials} grasps per cell")
+    table.add_column("policy")
+    picked = [r for r in fleet.robots if r.bias.accurate][:1] + [r for r in fleet.robots if not r.bias.accurate][:1]
+    for r in picked:
+        table.add_column(f"{r.id} ({'accurate' if r.bias.accurate else 'biased'})")
+    policies = {"random policy": lambda: random_chooser(seed), "untrained network, same pipeline": lambda: model_chooser(untrained_policy(seed, [r.id for r in fleet.robots]))}
+    if current is not None:
+        model, _ = load(Path(current.path))
+        policies[f"promoted model {current.version}"] = lambda: model_chooser(GraspPolicy(model, seed=seed))
+        policies[f"promoted model {current.version}, NMN-corrected"] = lambda: model_chooser(GraspPolicy(model, seed=seed), correct=True)
+    home = make_home("home-eval", fleet.seed, novel_objects=True)
+    for name, make in policies.items():
+        table.add_row(name, *(fmt(*live_success(make(), r.id, [home], r.bias, trials, seed)) for r in picked))
+    return table

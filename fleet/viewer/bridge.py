@@ -135,7 +135,8 @@ class FleetBridge:
         self.rec.log("fleet/events", rr.TextLog(f"{ev.kind}: {data}", level="INFO"))
         if ev.kind == "training_finished":
             metrics = data.get("metrics", {})
-            for name in ("heldout_accuracy", "train_loss", "heldout_logloss"):
+            # Each figure beside what a constant scores: AUC beside 0.5, log-loss beside the base rate's.
+            for name in ("heldout_auc", "heldout_logloss", "heldout_base_logloss", "heldout_ece", "heldout_accuracy", "heldout_majority_rate", "train_loss"):
                 if name in metrics:
                     self.rec.log(f"fleet/models/{name}", rr.Scalars(float(metrics[name])))
         if ev.kind == "model_promoted":
