@@ -1,16 +1,17 @@
-"""Learner speed: stage-2 training and scene inference, each beside the naive way, both backbones.
+"""Learner speed: training and scene inference for both backbones, each beside the slower way.
 
     .venv/bin/python bench/learner.py                       # about a minute
     .venv/bin/python bench/learner.py --resnet-patch 224 --steps 20 --episodes 4000
 
 For each backbone it prints, in the same run:
-  stage-2 training samples/s: the 9 candidate patches scored in one dense pass over their region,
-      against cropping each of the 9 patches and running the backbone on each; and the ratio;
-  scene inference: every patch window on a grid over a 128x128 scene at 18 angles, dense, against
-      cropping each candidate and running the backbone on the batch of crops; and the ratio;
-and, for the small backbone, end-to-end stage-1 and stage-2 training throughput with images
-streamed from PNG files on disk, the time a full retraining on 28,000 episodes (5 + 25 epochs,
-the paper's schedule) would take at that rate, and the peak memory.
+  stage-2 samples/s while the NMN warms up on precomputed GPN scores, against the joint step that
+      scores all 9 candidate patches through the GPN (what the warm-up would cost without the
+      precompute), and the ratio;
+  scene inference: every (point, angle) on a 4-pixel grid over a detected object, 18 angles, in
+      batches of canonical patches, against one patch at a time;
+and, for the small backbone, end-to-end stage-1 and stage-2 throughput with images streamed from
+PNG files on disk, the time a retraining on 28,000 episodes would take at those rates (5 + 25
+epochs, the paper's schedule, half of stage 2 as the NMN's warm-up), and the peak memory.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import argparse
 import hashlib
 import resource
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,25 +28,21 @@ import cv2
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from learner.config import ModelConfig  # noqa: E402
-from learner.data import EpisodeRecord  # noqa: E402
-from learner.inference import GraspPolicy  # noqa: E402
-from learner.networks import RobustGrasp, marginalize  # noqa: E402
-from learner.patches import windows  # noqa: E402
-from learner.train import TrainConfig, adam, train  # noqa: E402
+from learner.config import ModelConfig
+from learner.data import EpisodeRecord, to_batch
+from learner.inference import GraspPolicy
+from learner.networks import RobustGrasp, marginalize
+from learner.patches import canonical_patch
+from learner.train import TrainConfig, adam, train
 
 
-def stage2_step(model: RobustGrasp, batch: dict, naive: bool, opt: torch.optim.Optimizer) -> None:
-    c = model.config
-    if naive:
-        logits = torch.stack([model.gpn(w) for w in windows(batch["region"], c.patch_size, c.spacing)], 1)
+def stage2_step(model: RobustGrasp, batch: dict, warm_up: bool, opt: torch.optim.Optimizer) -> None:
+    if warm_up:
+        probs = batch["probabilities"]
     else:
-        logits = model.gpn.candidates(batch["region"])
+        probs = torch.sigmoid(model.gpn.candidates(batch["patches"]))
     noise = model.nmn(batch["scene"], batch["onehot"], batch["uv"]).exp()
-    p = marginalize(torch.sigmoid(logits), noise, batch["bin"]).clamp(1e-6, 1 - 1e-6)
+    p = marginalize(probs, noise).clamp(1e-6, 1 - 1e-6)
     loss = torch.nn.functional.binary_cross_entropy(p, batch["label"])
     opt.zero_grad()
     loss.backward()
@@ -57,54 +53,53 @@ def stage2_setup(config: ModelConfig, batch_size: int) -> tuple[RobustGrasp, tor
     torch.manual_seed(0)
     model = RobustGrasp(config).train()
     opt = adam(model.parameters(), lr=1e-3)
-    r = config.region_size
+    p = config.patch_size
     batch = {
-        "region": torch.randn(batch_size, 3, r, r), "scene": torch.randn(batch_size, 3, config.scene_size, config.scene_size),
-        "onehot": model.robot_onehot(["r1"] * batch_size), "uv": torch.rand(batch_size, 2),
-        "bin": torch.randint(0, 18, (batch_size,)), "label": torch.randint(0, 2, (batch_size,)).float(),
+        "patches": torch.randn(batch_size, 9, 3, p, p), "probabilities": torch.rand(batch_size, 9),
+        "scene": torch.randn(batch_size, 3, config.scene_size, config.scene_size),
+        "onehot": model.robot_onehot(["r1"] * batch_size), "uv": torch.rand(batch_size, 2), "label": torch.randint(0, 2, (batch_size,)).float(),
     }
     return model, opt, batch
 
 
 def training_rates(config: ModelConfig, batch_size: int, steps: int, rounds: int) -> tuple[float, float, list[float]]:
-    """Stage-2 samples/s dense and naive, timed in alternating rounds so that both ways see the
+    """Stage-2 samples/s warming up and joint, timed in alternating rounds so that both see the
     same machine (a shared 2-core machine drifts by tens of percent within a minute): the medians
     of the rounds, and each round's ratio."""
-    ways = {naive: stage2_setup(config, batch_size) for naive in (False, True)}
-    for naive, (model, opt, batch) in ways.items():
-        for _ in range(2):  # warm up: first steps allocate and pick kernels
-            stage2_step(model, batch, naive, opt)
+    ways = {warm: stage2_setup(config, batch_size) for warm in (True, False)}
+    for warm, (model, opt, batch) in ways.items():
+        for _ in range(2):  # warm up the kernels: first steps allocate and pick them
+            stage2_step(model, batch, warm, opt)
     per_round = max(1, steps // rounds)
-    seconds: dict[bool, list[float]] = {False: [], True: []}
+    seconds: dict[bool, list[float]] = {True: [], False: []}
     for _ in range(rounds):
-        for naive, (model, opt, batch) in ways.items():
+        for warm, (model, opt, batch) in ways.items():
             t0 = time.perf_counter()
             for _ in range(per_round):
-                stage2_step(model, batch, naive, opt)
-            seconds[naive].append((time.perf_counter() - t0) / per_round)
-    dense, naive = (batch_size / statistics.median(seconds[k]) for k in (False, True))
-    return dense, naive, [n / d for d, n in zip(seconds[False], seconds[True])]
+                stage2_step(model, batch, warm, opt)
+            seconds[warm].append((time.perf_counter() - t0) / per_round)
+    warm, joint = (batch_size / statistics.median(seconds[k]) for k in (True, False))
+    return warm, joint, [j / w for w, j in zip(seconds[True], seconds[False])]
 
 
 @torch.no_grad()
 def inference_times(config: ModelConfig, repeats: int) -> tuple[float, float, int]:
+    """Seconds per scene batched and one patch at a time, and the patches scored."""
     model = RobustGrasp(config).eval()
-    policy = GraspPolicy(model, grid_step=max(4, config.spacing // 2))
+    policy = GraspPolicy(model, grid_step=4)
     rgb = np.random.default_rng(0).integers(0, 256, (128, 128, 3), dtype=np.uint8)
-    policy.score(rgb)
+    boxes = [(40.0, 40.0, 80.0, 80.0)]  # a 40-pixel object: about 100 points x 18 angles
+    policy.score(rgb, boxes)
     t0 = time.perf_counter()
     for _ in range(repeats):
-        centres, scores = policy.score(rgb)
-    dense = (time.perf_counter() - t0) / repeats
-    from learner.data import to_tensor
-    from learner.patches import crop
-
+        centres, _ = policy.score(rgb, boxes)
+    batched = (time.perf_counter() - t0) / repeats
     t0 = time.perf_counter()
-    for _ in range(repeats):
-        crops = torch.stack([to_tensor(crop(rgb, u, v, config.patch_size)) for u, v in centres])
-        torch.sigmoid(model.gpn(crops))
-    naive = (time.perf_counter() - t0) / repeats
-    return dense, naive, len(centres)
+    for u, v in centres:
+        for b in range(18):
+            model.gpn(to_batch(canonical_patch(rgb, u, v, -90.0 + 10 * b, config.patch_size)[None]))
+    one_by_one = time.perf_counter() - t0
+    return batched, one_by_one, len(centres) * 18
 
 
 def write_episodes(folder: Path, n: int, size: int = 128) -> list[EpisodeRecord]:
@@ -127,7 +122,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20, help="training steps timed per way and backbone (ResNet-18: a quarter)")
     ap.add_argument("--rounds", type=int, default=5, help="alternating rounds the timed steps are split into")
     ap.add_argument("--batch-size", type=int, default=64)
-    ap.add_argument("--small-patch", type=int, default=32, help="small backbone patch side (a multiple of 8, at least 24)")
+    ap.add_argument("--small-patch", type=int, default=32, help="small backbone patch side (at least 24)")
     ap.add_argument("--resnet-patch", type=int, default=64, help="ResNet-18 patch side (the paper: 224)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes on disk for the end-to-end run")
     ap.add_argument("--workers", type=int, default=2)
@@ -140,24 +135,25 @@ def main() -> None:
     for name, config in configs.items():
         bs = args.batch_size if config.backbone == "small" else max(4, args.batch_size // 8)
         steps = args.steps if config.backbone == "small" else max(2, args.steps // 4)
-        fast, naive, ratios = training_rates(config, bs, steps, rounds=min(args.rounds, steps))
-        print(f"{name:14s} stage-2 training: {fast:8.0f} samples/s dense, {naive:8.0f} naive (9 crops), ratio {fast / naive:.2f} (rounds {min(ratios):.2f}-{max(ratios):.2f})")
-        dense_s, naive_s, n = inference_times(config, repeats=3 if config.backbone == "small" else 1)
-        print(f"{name:14s} scene inference ({n} patches x 18 angles): {1000 * dense_s:7.1f} ms dense, {1000 * naive_s:7.1f} ms naive (crops), ratio {naive_s / dense_s:.2f}")
+        warm, joint, ratios = training_rates(config, bs, steps, rounds=min(args.rounds, steps))
+        print(f"{name:14s} stage 2: {warm:8.0f} samples/s in the NMN warm-up (GPN scores precomputed), {joint:6.0f} joint (9 patches through the GPN), ratio {warm / joint:.1f} (rounds {min(ratios):.1f}-{max(ratios):.1f})")
+        if config.backbone == "small":
+            batched, single, n = inference_times(config, repeats=3)
+            print(f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, {1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}")
 
     with tempfile.TemporaryDirectory(prefix="fleet-bench-learner-") as tmp:
         records = write_episodes(Path(tmp), args.episodes)
         rates: dict[str, float] = {}
 
         def progress(stage: str, epoch: int, epochs: int, loss: float, rate: float) -> None:
-            rates[stage.split(" ")[0] + " " + stage.split(" ")[1]] = rate
+            rates[stage] = rate
 
-        train(records, Path(tmp), ModelConfig(patch_size=args.small_patch), TrainConfig(stage1_epochs=1, stage2_epochs=1, workers=args.workers, batch_size=args.batch_size), progress)
-    s1, s2 = rates["stage 1"], rates["stage 2"]
-    full = 28_000 * (5 / s1 + 25 / s2)
+        train(records, Path(tmp), ModelConfig(patch_size=args.small_patch), TrainConfig(stage1_epochs=1, stage2_epochs=2, workers=args.workers, batch_size=args.batch_size), progress)
+    s1, s2w, s2 = rates["stage 1 (GPN)"], rates["stage 2 (NMN, GPN fixed)"], rates["stage 2 (GPN+NMN)"]
+    full = 28_000 * (5 / s1 + 12.5 / s2w + 12.5 / s2)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(f"end to end from PNG files ({args.workers} loader workers): stage 1 {s1:.0f} samples/s, stage 2 {s2:.0f} samples/s")
-    print(f"projected full retraining on 28,000 episodes (5 + 25 epochs): {full / 60:.1f} min; peak RSS {peak:.0f} MB (trainer + loaders)")
+    print(f"end to end from PNG files ({args.workers} loader workers): stage 1 {s1:.0f} samples/s, stage 2 {s2w:.0f} warming up, {s2:.0f} joint")
+    print(f"projected retraining on 28,000 episodes (5 + 25 epochs, half of stage 2 warm-up): {full / 60:.1f} min; peak RSS {peak:.0f} MB")
 
 
 if __name__ == "__main__":

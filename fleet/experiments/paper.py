@@ -48,6 +48,12 @@ SCALES: dict[str, dict] = {
 }
 
 
+# Batteries that charge in a minute of fleet time: robots that start together drain together, and
+# with the paper's hour on the dock all of them sat charging at once for a third of the run
+# (measured: 22 episodes/s stored against 40 with quick charging). The datasets do not depend on it.
+COLLECTION_BATTERY = {"base_hours": 1.5, "computer_hours": 3.0, "base_per_grasp": 0.0005, "charge_hours": 0.02}
+
+
 @dataclass(kw_only=True)
 class PaperConfig:
     scale: str = "small"
@@ -133,7 +139,7 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
         local.register(data, {rid: options["home"]["id"] for rid, options, _ in jobs})
         local.start_coordinator(data, ["--retrain-after", "0"])
         for rid, options, n in jobs:
-            local.start_agent(rid, "sim", options | {"seed": config.seed, "clock_speed": 60.0}, ["--collect", "--max-episodes", str(n), "--exit-when-done", "--policy-seed", str(config.seed)])
+            local.start_agent(rid, "sim", options | {"seed": config.seed, "clock_speed": 60.0, "battery": COLLECTION_BATTERY}, ["--collect", "--max-episodes", str(n), "--exit-when-done", "--policy-seed", str(config.seed)])
         t0, last = time.time(), 0.0
         while len(local.exited()) < len(jobs):
             time.sleep(1.0)
