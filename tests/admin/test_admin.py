@@ -156,9 +156,12 @@ def test_forgetting_a_home_removes_its_blobs_and_rows_and_the_next_training_excl
     # A model trained on both homes, promoted; one trained on home-b only.
     models = ModelRegistry(sessions)
     both = save(RobustGrasp(ModelConfig(robot_ids=["r1", "r2"])), data / "models", "v1", dataset={"homes": ["home-a", "home-b"]})
-    only_b = save(RobustGrasp(ModelConfig(robot_ids=["r2"])), data / "models", "v2", dataset={"homes": ["home-b"]})
+    beats_a_constant = {"heldout_logloss": 0.55, "heldout_base_logloss": 0.62, "heldout_auc": 0.74, "heldout_auc_lo": 0.70, "heldout_auc_hi": 0.78, "heldout_n": 400.0}
+    only_b = save(RobustGrasp(ModelConfig(robot_ids=["r2"])), data / "models", "v2", dataset={"homes": ["home-b"]}, metrics=beats_a_constant)
+    no_better = save(RobustGrasp(ModelConfig(robot_ids=["r2"])), data / "models", "v3", dataset={"homes": ["home-b"]}, metrics=beats_a_constant | {"heldout_logloss": 0.63})
     models.register(both)
     models.register(only_b)
+    models.register(no_better)
     models.promote("v1")
 
     out = _run("homes", "forget", "home-a", "--yes", "--by", "the operator", "--note", "owner asked", "--data-dir", str(data))
@@ -176,6 +179,10 @@ def test_forgetting_a_home_removes_its_blobs_and_rows_and_the_next_training_excl
     assert {r.home_id for r in records(sessions)} == {"home-b"}
     with pytest.raises(RegistryError, match="tainted"):
         models.promote("v1")
+    # A replacement must still beat a constant: one whose log-loss is above the base rate's is
+    # refused, and the tainted model stays current until one that does replaces it.
+    verdict = models.judge("v3", margin=0.0)
+    assert not verdict.promoted and "base-rate" in verdict.reason and models.current().version == "v1"
     assert models.judge("v2", margin=0.0).promoted and models.current().version == "v2"
     assert "tainted" in _run("models", "list", "--data-dir", str(data))
     # An export follows the same rules, and the home's episodes still in an outbox are refused.

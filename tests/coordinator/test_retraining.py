@@ -1,4 +1,5 @@
-"""Retraining runs in another process: ingest keeps acknowledging while a model trains."""
+"""Retraining runs in another process: ingest keeps acknowledging while a model trains; a model of
+coin-flip outcomes is refused by the gate."""
 
 from __future__ import annotations
 
@@ -34,8 +35,13 @@ def test_ingest_keeps_acknowledging_while_a_training_runs(tmp_path: Path, endpoi
                 return acked > acked_at_start + 20
 
             wait_for(acked_while_training, 120, "20 more episodes acknowledged while the training runs")
-            wait_for(lambda: c.registry.current() is not None, 30, "the trained model registered and promoted")
-            assert c.registry.current().episodes_used >= 50
+            wait_for(lambda: any(m.status != "candidate" for m in c.registry.list()), 30, "the trained model registered and judged")
+            [model] = c.registry.list()
+            assert model.episodes_used >= 50
+            # The scripted robot's outcomes are coin flips: nothing to learn, so the gate refuses
+            # the model as no better than a constant.
+            assert model.status == "rejected" and ("base-rate" in model.note or "AUC" in model.note), model.note
+            assert c.registry.current() is None
     finally:
         stop.set()
         for t in threads:
