@@ -8,6 +8,7 @@ evaluates and writes a versioned weight file with its manifest.
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,6 +90,9 @@ def train_model(
         metrics |= {f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()}
         if baseline is not None:
             metrics |= _baseline_metrics(baseline, eval_records, blob_root, result)
+    # A figure that does not exist (AUC of a one-class held-out set) is left out, not written as
+    # NaN, which is not JSON: the gate then refuses the model for want of it.
+    metrics = {k: v for k, v in metrics.items() if math.isfinite(v)}
     dataset = {
         "episodes": len(train_records),
         "homes": sorted({r.home_id for r in train_records}),

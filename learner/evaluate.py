@@ -79,17 +79,18 @@ def evaluate(model: RobustGrasp, records: Sequence[EpisodeRecord], blob_root: Pa
 def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = False, batch_size: int = 256) -> Evaluation:
     model.eval()
     c = model.config
+    device = next(model.parameters()).device
     n = len(data)
     probs, gpn_probs = np.zeros(n), np.zeros(n)
     noise_all = np.zeros((n, 9))
     for start in range(0, n, batch_size):
         rows = np.arange(start, min(start + batch_size, n))
-        batch = data.batch(rows)
+        batch = {k: v.to(device) for k, v in data.batch(rows).items()}
         patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"]))
         gpn_p = patch_probs[:, 0]
         noise = model.nmn(batch["scene"], robot_onehot(batch["robot"], len(c.robot_ids)), batch["uv"]).exp()
         p = gpn_p if patch_only else marginalize(patch_probs, noise)
-        probs[rows], gpn_probs[rows], noise_all[rows] = p.numpy(), gpn_p.numpy(), noise.numpy()
+        probs[rows], gpn_probs[rows], noise_all[rows] = p.cpu().numpy(), gpn_p.cpu().numpy(), noise.cpu().numpy()
     labels = data.labels[:n].astype(float)
     result = Evaluation(n=n, probabilities=probs, gpn_probabilities=gpn_probs, labels=labels, scores=metrics.score(probs, labels))
     result.recovery = noise_recovery(data.records, noise_all, c.spacing)

@@ -87,11 +87,14 @@ class SimRobot(Robot):
 
         What only a simulator can do: the oracle tries many grasps on one scene and executes the
         best, which gives the ceiling a learned policy is measured against. The robot's bias and
-        jitter apply as in `grasp`; the clock, the battery and the scene's grasp count do not
-        count a trial.
+        jitter apply as in `grasp` (the very jitter the next real grasp will have); the clock, the
+        battery and the scene's grasp count do not count a trial.
         """
+        jitter = self.rng.bit_generator.state  # the real grasp after the trials draws the same jitter
         with self.world.saved():
-            return self._execute(u, v, theta_deg)[2]
+            success = self._execute(u, v, theta_deg)[2]
+        self.rng.bit_generator.state = jitter
+        return success
 
     def battery(self) -> BatteryLevels:
         self.battery_state.update(self.clock.now())

@@ -51,7 +51,9 @@ class World:
             p.loadURDF(os.path.join("random_urdfs", f"{i:03d}", f"{i:03d}.urdf"), _parking(k), globalScaling=home.object_scale, **c)
             for k, i in enumerate(home.object_ids)
         ]
-        self.masses = {body: p.getDynamicsInfo(body, -1, **c)[0] for body in self.objects}
+        # Mass and inertia as the URDF gives them: setting the mass again would make pybullet
+        # recompute the inertia from the collision shape (about a third of the URDF's).
+        self.dynamics = {body: p.getDynamicsInfo(body, -1, **c)[:3:2] for body in self.objects}
         for body in self.objects:
             p.changeDynamics(body, -1, lateralFriction=1.0, rollingFriction=0.001, spinningFriction=0.001, **c)
         self._park_all()
@@ -102,7 +104,8 @@ class World:
         chosen = self.rng.choice(len(self.objects), size=int(self.rng.integers(lo, hi + 1)), replace=False)
         self.in_scene = [self.objects[i] for i in chosen]
         for k, body in enumerate(self.in_scene):
-            p.changeDynamics(body, -1, mass=self.masses[body], **c)
+            mass, inertia = self.dynamics[body]
+            p.changeDynamics(body, -1, mass=mass, localInertiaDiagonal=inertia, **c)
             xy = centre + self.rng.uniform(-SCATTER_HALF_M, SCATTER_HALF_M, 2)
             orn = p.getQuaternionFromEuler([0, 0, float(self.rng.uniform(-math.pi, math.pi))])
             p.resetBasePositionAndOrientation(body, [xy[0], xy[1], 0.06 + 0.1 * k], orn, **c)

@@ -7,8 +7,10 @@ accuracy: with success rates of 20-40%, models that differ in how well they rank
 on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback` are also what an operator runs
 (`fleet models promote|rollback`); the coordinator notices the change and pushes the weights.
 A model trained on a home that was since forgotten is tainted: it is never promoted again, and
-while it is the current one, any model trained without that home replaces it; so does any model
-while the current one is in a weight format older than this Fleet loads (after an upgrade).
+while it is the current one, any model trained without that home that beats a constant replaces
+it (until one does, it stays current and `fleet status` warns of it; `fleet models rollback`
+takes an earlier one at once); so does any such model while the current one is in a weight format
+older than this Fleet loads (after an upgrade).
 """
 
 from __future__ import annotations

@@ -204,14 +204,15 @@ def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> P
 
     say("learnability: a GPN trained on the true executed patch...")
     exec_train, exec_unseen, exec_home = executed(home_train), executed(unseen), executed(home_test)
-    for k in config.curve_sizes:
+    # The held-out share is by hash, so a dataset can fall a little short of `episodes`: its
+    # largest curve point is then all there is.
+    sizes = sorted({min(k, n) for k in config.curve_sizes})
+    for k in sizes:
         if k <= len(exec_train):
             model = fit(exec_train[:k], True, f"GPN on executed patches ({k})")
             res.learnability[k] = (evaluate(model, exec_home, blobs, patch_only=True), evaluate(model, exec_unseen, blobs, patch_only=True))
     say("learning curves over dataset size and over homes...")
-    for k in config.curve_sizes:
-        if k > n:
-            continue
+    for k in sizes:
         row = {}
         for kind in ("Patch-Grasp", "Robust-Grasp"):
             model = models[f"{kind} / Home"] if k == n else fit(home_train[:k], kind == "Patch-Grasp", f"{kind} / Home ({k})")

@@ -94,7 +94,7 @@ def write_report(path: Path, r: Results) -> None:
         "| majority class | " + " | ".join(f"{100 * r.table1[(models[0], t)].scores.majority_rate:.1f}%" for t in tests) + " |",
     ]
     for m in models:
-        L.append(f"| {m} | " + " | ".join(f"ECE {e.scores.ece:.3f}; {fmt(round(e.accuracy * e.n), e.n)}" for e in (r.table1[(m, t)] for t in tests)) + " |")
+        L.append(f"| {m} | " + " | ".join(f"ECE {e.scores.ece:.3f}; {fmt(round(e.accuracy * e.n), e.n) if e.n else '-'}" for e in (r.table1[(m, t)] for t in tests)) + " |")
     if r.reliability_png:
         L += ["", f"![Reliability diagram]({r.reliability_png.name})", "", "Reliability on the unseen homes: observed success rate against predicted probability per decile bin (the diagonal is perfect calibration)."]
     L += _learnability(r) + _curves(r) + _live(r) + _nmn(r) + _robust_vs_patch(r) + _verdicts(r)
@@ -177,7 +177,7 @@ def _nmn(r: Results) -> list[str]:
 
 
 def _biased_rows(r: Results) -> np.ndarray:
-    return np.array([not r.biases.get(rec.robot_id, RobotBias()).accurate for rec in r.tests["Home"]])
+    return np.array([not r.biases.get(rec.robot_id, RobotBias()).accurate for rec in r.tests["Home"]], dtype=bool)
 
 
 def robust_minus_patch(r: Results) -> Interval:
@@ -204,7 +204,7 @@ def _verdicts(r: Results) -> list[str]:
     e = r.table1[("Robust-Grasp / Home", UNSEEN)].scores
     gain = 1 - e.logloss / e.base_logloss
     L = ["", "## Targets, as measured (seed " + str(r.config.seed) + ")", ""]
-    L.append(f"- GPN held-out AUC on unseen homes with novel objects >= 0.80: {'met' if e.auc.lo >= 0.80 else 'met in the point estimate only' if e.auc.value >= 0.80 else 'not met'} ({iv(e.auc)}).")
+    L.append(f"- Robust-Grasp (Home) held-out AUC on unseen homes with novel objects >= 0.80: {'met' if e.auc.lo >= 0.80 else 'met in the point estimate only' if e.auc.value >= 0.80 else 'not met'} ({iv(e.auc)}).")
     L.append(f"- Log-loss at least 15% below the base-rate predictor's there: {'met' if gain >= 0.15 else 'not met'} ({100 * gain:.1f}% below: {e.logloss:.4f} vs {e.base_logloss:.4f}).")
     for table, name in ((r.table2, "biased robot"), (r.table3, "accurate robot")):
         learned = table["Robust-Grasp trained on Home"]
