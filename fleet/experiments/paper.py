@@ -44,7 +44,8 @@ SCALES: dict[str, dict] = {
     # Minutes on two cores: what CI and a first look can afford.
     "small": dict(episodes=1200, trials=100, curve_sizes=(300, 600, 1200), home_counts=(1, 3), home_robots=4, homes=3, accurate_robots=1, lab_robots=1),
     # The paper's dataset size (about 28,000 grasps each side), about an hour and a half here.
-    "paper": dict(episodes=28000, trials=150, stage2_epochs=12, curve_sizes=(1000, 4000, 16000, 28000), home_counts=(1, 2, 4, 6), home_robots=6, homes=6, accurate_robots=2, lab_robots=3),
+    # Robust-Grasp's own curve over data is left out at this scale for time (the GPN's is there).
+    "paper": dict(episodes=28000, trials=100, stage2_epochs=8, curve_sizes=(1000, 4000, 16000, 28000), home_counts=(1, 2, 4, 6), home_robots=6, homes=6, accurate_robots=2, lab_robots=3, model_curve=False),
 }
 
 
@@ -68,6 +69,10 @@ class PaperConfig:
     curve_sizes: tuple[int, ...] = (300, 600, 1200)
     # Numbers of training homes of the generalisation curve (same episode count for each).
     home_counts: tuple[int, ...] = (1, 3)
+    # Also train Patch-Grasp and Robust-Grasp at each curve size on the noisy patches.
+    model_curve: bool = True
+    # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of collecting.
+    reuse_store: bool = False
     # The Home fleet: robots (the first `accurate_robots` calibrated, the rest biased) in homes.
     home_robots: int = 4
     homes: int = 3
@@ -123,8 +128,13 @@ def executed(rs: list[EpisodeRecord]) -> list[EpisodeRecord]:
 
 def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[EpisodeRecord], Path]:
     """Run the fleets for the datasets through agents and a coordinator; return the store's records."""
-    shutil.rmtree(config.work_dir, ignore_errors=True)
     data = config.work_dir / "store"
+    if config.reuse_store:
+        if not (data / "fleet.db").exists():
+            raise RuntimeError(f"--reuse-store: no store at {data}; run once without it")
+        progress(f"  reusing the {_stored(data):,} episodes stored in {data}")
+        return _records(data)
+    shutil.rmtree(config.work_dir, ignore_errors=True)
     home_fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots, clock_speed=60.0)
     total = int(config.episodes / (1 - config.held_out_share)) + 1
     unseen = config.unseen_episodes or max(config.episodes // 4, 8)
@@ -149,6 +159,10 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
         failed = {k: v for k, v in local.exited().items() if v != 0}
         if failed:
             raise RuntimeError(f"collection failed: {failed}; see {config.work_dir / 'run'}")
+    return _records(data)
+
+
+def _records(data: Path) -> tuple[list[EpisodeRecord], Path]:
     engine = open_engine(sqlite_url(data / "fleet.db"))
     try:
         return list(records(session_factory(engine))), data / "blobs"
@@ -178,9 +192,12 @@ def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> P
     unseen = [r for r in recs if r.home_id.startswith("unseen-")]
     lab_train, lab_test = [r for r in lab if not _held_out(r, config.held_out_share)], [r for r in lab if _held_out(r, config.held_out_share)]
     home_train, home_test = [r for r in home if not _held_out(r, config.held_out_share)], [r for r in home if _held_out(r, config.held_out_share)]
-    n = min(len(lab_train), len(home_train), config.episodes)
-    lab_train, home_train = _first(lab_train, n), _first(home_train, n)
-    res.n, res.tests = n, {"Lab": lab_test, "Home": home_test, "Unseen homes, novel objects": unseen}
+    # Equal sizes, as in the paper, unless one side's collection fell short (a stopped run reused
+    # with --reuse-store): then each side takes what it has, and the report says so.
+    n = min(len(home_train), config.episodes)
+    lab_train, home_train = _first(lab_train, min(len(lab_train), n)), _first(home_train, n)
+    res.n, res.n_lab = n, len(lab_train)
+    res.tests = n, {"Lab": lab_test, "Home": home_test, "Unseen homes, novel objects": unseen}
     res.success_rates = {"Lab": _rate(lab_train), "Home": _rate(home_train), "Unseen homes, novel objects": _rate(unseen)}
     fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots)
     res.biases = {r.id: r.bias for r in fleet.robots}
@@ -212,7 +229,7 @@ def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> P
             model = fit(exec_train[:k], True, f"GPN on executed patches ({k})")
             res.learnability[k] = (evaluate(model, exec_home, blobs, patch_only=True), evaluate(model, exec_unseen, blobs, patch_only=True))
     say("learning curves over dataset size and over homes...")
-    for k in sizes:
+    for k in sizes if config.model_curve else []:
         row = {}
         for kind in ("Patch-Grasp", "Robust-Grasp"):
             model = models[f"{kind} / Home"] if k == n else fit(home_train[:k], kind == "Patch-Grasp", f"{kind} / Home ({k})")
