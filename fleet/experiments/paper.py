@@ -197,7 +197,7 @@ def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> P
     n = min(len(home_train), config.episodes)
     lab_train, home_train = _first(lab_train, min(len(lab_train), n)), _first(home_train, n)
     res.n, res.n_lab = n, len(lab_train)
-    res.tests = n, {"Lab": lab_test, "Home": home_test, "Unseen homes, novel objects": unseen}
+    res.tests = {"Lab": lab_test, "Home": home_test, "Unseen homes, novel objects": unseen}
     res.success_rates = {"Lab": _rate(lab_train), "Home": _rate(home_train), "Unseen homes, novel objects": _rate(unseen)}
     fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots)
     res.biases = {r.id: r.bias for r in fleet.robots}

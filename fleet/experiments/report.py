@@ -67,7 +67,7 @@ def write_report(path: Path, r: Results) -> None:
         "bootstrap over episodes for AUC and log-loss differences, Wilson for proportions. The untrained network is",
         "the same model, randomly initialised, through the same pipeline: what learning adds is the distance to it.",
         "",
-        f"Held-out sets: Lab {len(r.tests['Lab']):,}, Home {len(r.tests['Home']):,}, unseen homes with novel objects {len(r.tests[UNSEEN]):,} episodes.",
+        f"The scale asks for {c.episodes:,} training episodes per dataset. Held-out sets: Lab {len(r.tests['Lab']):,}, Home {len(r.tests['Home']):,}, unseen homes with novel objects {len(r.tests[UNSEEN]):,} episodes.",
         "Success rates of the random grasps: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in r.success_rates.items()) + ".",
         "Home robots: " + ", ".join(f"{rid} ({_bias(b)})" for rid, b in r.biases.items()) + ".",
         "",
