@@ -63,7 +63,8 @@ class GraspPolicy:
     def score(self, rgb: np.ndarray, boxes: Sequence[Box] = ()) -> tuple[np.ndarray, np.ndarray]:
         """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each angle bin."""
         h, w = rgb.shape[:2]
-        step = self.grid_step if boxes else 2 * self.grid_step  # no detector: a coarser grid over everything
+        # No detector: a coarse grid over everything (every point costs 18 patches through the GPN).
+        step = self.grid_step if boxes else 4 * self.grid_step
         centres = grid_points(w, h, step, boxes)
         size = self.model.config.patch_size
         patches = np.stack([canonical_patch(rgb, u, v, angle_of_bin(b), size) for u, v in centres for b in range(N_BINS)])

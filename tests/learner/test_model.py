@@ -166,4 +166,4 @@ def test_unseen_robot_gets_the_shared_prior_and_inference_works(tmp_path: Path) 
     grasp = policy.choose(rgb, objects=[(10, 10, 30, 30)], robot_id="never-seen", correct_for_robot=True)
     assert 0 <= grasp.u < 64 and 0 <= grasp.v < 64 and 0 <= grasp.angle_bin < 18
     centres, scores = policy.score(np.zeros((128, 128, 3), np.uint8))
-    assert scores.shape == (len(centres), 18) and len(centres) == 16 * 16  # no detector: every 8 pixels
+    assert scores.shape == (len(centres), 18) and len(centres) == 8 * 8  # no detector: every 16 pixels
