@@ -70,28 +70,14 @@ def write_report(path: Path, r: Results) -> None:
         f"The scale asks for {c.episodes:,} training episodes per dataset. Held-out sets: Lab {len(r.tests['Lab']):,}, Home {len(r.tests['Home']):,}, unseen homes with novel objects {len(r.tests[UNSEEN]):,} episodes.",
         "Success rates of the random grasps: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in r.success_rates.items()) + ".",
         "Home robots: " + ", ".join(f"{rid} ({_bias(b)})" for rid, b in r.biases.items()) + ".",
-        "",
-        "## Table 1a: held-out ROC-AUC [95% bootstrap interval] (a constant predictor: 0.500)",
-        "",
-        "| model / trained on | " + " | ".join(tests) + " |",
-        "| --- | " + " | ".join("---" for _ in tests) + " |",
     ]
+    L += _head("Table 1a: held-out ROC-AUC [95% bootstrap interval] (a constant predictor: 0.500)", tests)
     L += [f"| {m} | " + " | ".join(iv(r.table1[(m, t)].scores.auc) for t in tests) + " |" for m in models]
-    L += [
-        "",
-        "## Table 1b: held-out log-loss, and its difference from the base-rate predictor's [95%] (below zero: better than a constant)",
-        "",
-        "| model / trained on | " + " | ".join(tests) + " |",
-        "| --- | " + " | ".join("---" for _ in tests) + " |",
+    L += _head("Table 1b: held-out log-loss, and its difference from the base-rate predictor's [95%] (below zero: better than a constant)", tests) + [
         "| base-rate predictor | " + " | ".join(f"{r.table1[(models[0], t)].scores.base_logloss:.4f}" for t in tests) + " |",
     ]
     L += [f"| {m} | " + " | ".join(f"{r.table1[(m, t)].scores.logloss:.4f}; {signed(r.table1[(m, t)].scores.logloss_gain)}" for t in tests) + " |" for m in models]
-    L += [
-        "",
-        "## Table 1c: calibration (ECE) and accuracy beside the majority-class rate",
-        "",
-        "| model / trained on | " + " | ".join(tests) + " |",
-        "| --- | " + " | ".join("---" for _ in tests) + " |",
+    L += _head("Table 1c: calibration (ECE) and accuracy beside the majority-class rate", tests) + [
         "| majority class | " + " | ".join(f"{100 * r.table1[(models[0], t)].scores.majority_rate:.1f}%" for t in tests) + " |",
     ]
     for m in models:
@@ -101,6 +87,11 @@ def write_report(path: Path, r: Results) -> None:
     L += _learnability(r) + _curves(r) + _live(r) + _nmn(r) + _robust_vs_patch(r) + _verdicts(r)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
+
+
+def _head(title: str, tests: list[str]) -> list[str]:
+    """A table 1 section: its heading and a column per held-out set."""
+    return ["", f"## {title}", "", "| model / trained on | " + " | ".join(tests) + " |", "| --- | " + " | ".join("---" for _ in tests) + " |"]
 
 
 def _sizes(r: Results) -> str:
