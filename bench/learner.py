@@ -20,6 +20,7 @@ import argparse
 import hashlib
 import resource
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,12 +29,15 @@ import cv2
 import numpy as np
 import torch
 
-from learner.config import ModelConfig
-from learner.data import EpisodeRecord, to_batch
-from learner.inference import GraspPolicy
-from learner.networks import RobustGrasp, marginalize
-from learner.patches import canonical_patch
-from learner.train import TrainConfig, adam, train
+# This script's own name would shadow the learner package: the repository goes first on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from learner.config import ModelConfig  # noqa: E402
+from learner.data import EpisodeRecord, to_batch  # noqa: E402
+from learner.inference import GraspPolicy  # noqa: E402
+from learner.networks import RobustGrasp, marginalize  # noqa: E402
+from learner.patches import canonical_patch  # noqa: E402
+from learner.train import TrainConfig, adam, train  # noqa: E402
 
 
 def stage2_step(model: RobustGrasp, batch: dict, warm_up: bool, opt: torch.optim.Optimizer) -> None:
