@@ -17,15 +17,21 @@ import argparse
 import time
 from collections import defaultdict
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pybullet as p
 
-from agent.policy import RandomGraspPolicy
-from sim_fleet import camera, world
-from sim_fleet.bias import RobotBias
-from sim_fleet.config import random_bias
-from sim_fleet.homes import make_home
-from sim_fleet.robot import SimRobot, SimRobotConfig
+# bench/learner.py would shadow the learner package: the repository goes first on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agent.policy import RandomGraspPolicy  # noqa: E402
+from sim_fleet import camera, world  # noqa: E402
+from sim_fleet.bias import RobotBias  # noqa: E402
+from sim_fleet.config import random_bias  # noqa: E402
+from sim_fleet.homes import make_home  # noqa: E402
+from sim_fleet.robot import SimRobot, SimRobotConfig  # noqa: E402
 
 TIMES: dict[str, float] = defaultdict(float)
 
