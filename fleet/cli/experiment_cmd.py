@@ -24,14 +24,23 @@ def paper(
     work_dir: Annotated[Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")] = Path("fleet-data/experiment"),
     endpoint: Annotated[str, typer.Option(help="Router endpoint of the experiment's coordinator.")] = "tcp/127.0.0.1:7457",
     reuse_store: Annotated[bool, typer.Option(help="Train and evaluate on the store an earlier run of the same scale and seed collected in --work-dir, instead of collecting again.")] = False,
+    seeds: Annotated[str | None, typer.Option(help="Comma-separated seeds (e.g. 0,1,2): run the experiment for each, in OUT/seed-N and WORK_DIR/seed-N, and write OUT/seeds.md, which says what holds in every seed. Overrides --seed.")] = None,
 ) -> None:
     """Collect Lab and Home data through the fleet, train Patch-Grasp and Robust-Grasp, run the diagnosis, and write the tables."""
     from fleet.cli.common import setup_logging
     from fleet.experiments.paper import SCALES, PaperConfig, run_paper
+    from fleet.experiments.seeds import run_seeds
 
     if scale not in SCALES:
         raise typer.BadParameter(f"one of {', '.join(sorted(SCALES))}", param_hint="--scale")
+    try:
+        seed_list = [int(s) for s in seeds.split(",")] if seeds else None
+    except ValueError:
+        raise typer.BadParameter(f"comma-separated integers, not {seeds!r}", param_hint="--seeds") from None
     setup_logging(False)
     command = "fleet " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     config = PaperConfig.at_scale(scale, episodes=episodes, trials=trials, seed=seed, stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, out=out, work_dir=work_dir, endpoint=endpoint, command=command, reuse_store=reuse_store)
-    run_paper(config, progress=lambda msg: typer.echo(msg))
+    if seed_list:
+        run_seeds(config, seed_list, progress=lambda msg: typer.echo(msg))
+    else:
+        run_paper(config, progress=lambda msg: typer.echo(msg))

@@ -37,7 +37,7 @@ from learner.inference import GraspPolicy
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
-from sim_fleet.config import make_fleet
+from sim_fleet.config import FleetConfig, make_fleet
 from sim_fleet.homes import make_home
 
 SCALES: dict[str, dict] = {
@@ -121,6 +121,12 @@ def _first(rs: list[EpisodeRecord], n: int) -> list[EpisodeRecord]:
     return out
 
 
+def unseen_robots(home_fleet: FleetConfig) -> dict[str, RobotBias]:
+    """The robots of the two unseen homes, one per home: one accurate, one with the last Home
+    robot's bias. Neither is known to a model trained on Lab or Home."""
+    return {"u1": RobotBias(), "u2": home_fleet.robots[-1].bias}
+
+
 def executed(rs: list[EpisodeRecord]) -> list[EpisodeRecord]:
     """The episodes as if commanded where they were really executed (simulator ground truth)."""
     return [dataclasses.replace(r, u=r.executed_u, v=r.executed_v) for r in rs if r.executed_u is not None]
@@ -142,7 +148,7 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
     per_robot = total // len(home_fleet.robots) + 1
     for r in home_fleet.robots:
         jobs.append((r.id, home_fleet.to_options(r.id), per_robot))
-    for i, (rid, bias) in enumerate((("u1", RobotBias()), ("u2", home_fleet.robots[-1].bias))):
+    for i, (rid, bias) in enumerate(unseen_robots(home_fleet).items()):
         options = {"home": {"id": f"unseen-{i + 1}", "kind": "home", "novel_objects": True}, "bias": {"offset_m": list(bias.offset_m), "scale": bias.scale, "rotation_deg": bias.rotation_deg, "jitter_m": bias.jitter_m}}
         jobs.append((rid, options, unseen // 2 + 1))
     with LocalFleet(config.work_dir / "run", config.endpoint) as local:
@@ -181,6 +187,16 @@ def _stored(data: Path) -> int:
 
 
 def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> Path:
+    """Run the experiment and write docs/results.md (in `config.out`) with its figures."""
+    res = paper_results(config, progress)
+    path = config.out / "results.md"
+    write_report(path, res)
+    progress(f"wrote {path}, {res.fields_png.name} and {res.reliability_png.name}")
+    return path
+
+
+def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) -> Results:
+    """Collect, train, evaluate and run the live trials of one seed; the figures, not yet written."""
     t0 = time.time()
     say = lambda msg: progress(f"[{(time.time() - t0) / 60:5.1f} min] {msg}")  # noqa: E731
     say(f"collecting the Lab, Home and unseen-home datasets through the fleet ({config.scale} scale)...")
@@ -218,9 +234,15 @@ def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> P
     for name, model in models.items():
         for test_name, test in res.tests.items():
             res.table1[(name, test_name)] = evaluate(model, test, blobs, patch_only=name.startswith("Patch"))
+    exec_train, exec_unseen, exec_home = executed(home_train), executed(unseen), executed(home_test)
+    # The unseen homes' robots are unknown to every NMN, and one of them is biased: its commanded
+    # patch is not where it grasped. Each GPN alone on the executed patches says what it learnt
+    # from the camera, apart from what no model can know about a robot it never saw.
+    res.unseen_robots = unseen_robots(fleet)
+    for name, model in models.items():
+        res.gpn_executed[name] = evaluate(model, exec_unseen, blobs, patch_only=True)
 
     say("learnability: a GPN trained on the true executed patch...")
-    exec_train, exec_unseen, exec_home = executed(home_train), executed(unseen), executed(home_test)
     # The held-out share is by hash, so a dataset can fall a little short of `episodes`: its
     # largest curve point is then all there is.
     sizes = sorted({min(k, n) for k in config.curve_sizes})
@@ -290,10 +312,7 @@ def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> P
         res.reliability_png, "Reliability, unseen homes with novel objects (held out)",
     )
     res.timings["total"] = time.time() - t0
-    path = config.out / "results.md"
-    write_report(path, res)
-    say(f"wrote {path}, {res.fields_png.name} and {res.reliability_png.name}")
-    return path
+    return res
 
 
 def _rate(rs: list[EpisodeRecord]) -> float:

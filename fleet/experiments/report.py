@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 
 from fleet.experiments.stats import fmt, wilson
+from learner import metrics
 from learner.evaluate import Evaluation
-from learner.metrics import Interval, paired_logloss_difference
+from learner.metrics import Interval, Scores, paired_logloss_difference
 from sim_fleet.bias import RobotBias
 
 UNSEEN = "Unseen homes, novel objects"
@@ -27,6 +28,8 @@ class Results:
     success_rates: dict[str, float] = field(default_factory=dict)
     biases: dict[str, RobotBias] = field(default_factory=dict)
     table1: dict[tuple[str, str], Evaluation] = field(default_factory=dict)
+    unseen_robots: dict[str, RobotBias] = field(default_factory=dict)  # the unseen homes' robots
+    gpn_executed: dict[str, Evaluation] = field(default_factory=dict)  # each model's GPN alone, unseen, executed patches
     learnability: dict[int, tuple[Evaluation, Evaluation]] = field(default_factory=dict)  # size -> (Home held out, unseen)
     size_curve: dict[int, dict[str, Evaluation]] = field(default_factory=dict)
     home_curve: dict[int, tuple[int, int, Evaluation]] = field(default_factory=dict)  # homes -> (robots, episodes, unseen)
@@ -84,7 +87,7 @@ def write_report(path: Path, r: Results) -> None:
         L.append(f"| {m} | " + " | ".join(f"ECE {e.scores.ece:.3f}; {fmt(round(e.accuracy * e.n), e.n) if e.n else '-'}" for e in (r.table1[(m, t)] for t in tests)) + " |")
     if r.reliability_png:
         L += ["", f"![Reliability diagram]({r.reliability_png.name})", "", "Reliability on the unseen homes: observed success rate against predicted probability per decile bin (the diagonal is perfect calibration)."]
-    L += _learnability(r) + _curves(r) + _live(r) + _nmn(r) + _robust_vs_patch(r) + _verdicts(r)
+    L += _unseen(r) + _learnability(r) + _curves(r) + _live(r) + _nmn(r) + _robust_vs_patch(r) + _verdicts(r)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
 
@@ -102,6 +105,35 @@ def _sizes(r: Results) -> str:
 
 def _bias(b: RobotBias) -> str:
     return "accurate" if b.accurate else f"offset {100 * b.offset_m[0]:+.1f}, {100 * b.offset_m[1]:+.1f} cm"
+
+
+def unseen_by_robot(r: Results, model: str, robot: str) -> Scores:
+    """A model's table 1 predictions on the unseen homes, restricted to one robot's episodes."""
+    e = r.table1[(model, UNSEEN)]
+    rows = np.array([rec.robot_id == robot for rec in r.tests[UNSEEN]], dtype=bool)
+    return metrics.score(e.probabilities[rows], e.labels[rows])
+
+
+def _unseen(r: Results) -> list[str]:
+    if not r.unseen_robots:
+        return []
+    robots = list(r.unseen_robots)
+    L = [
+        "",
+        "## Table 1d: the unseen homes, robot by robot, and each GPN alone where the grasps were executed",
+        "",
+        "Both robots of the unseen homes are unknown to every NMN, so Robust-Grasp marginalizes over the prior it learnt for",
+        "an unknown robot; one of them is biased, so its commanded patch is not where it grasped. The last column scores",
+        "each model's GPN on the patches where the grasps were really executed (simulator ground truth): what it learnt",
+        "from the camera, apart from what no model can know of a robot it never saw. AUC [95%]; log-loss minus the base rate's.",
+        "",
+        "| model / trained on | " + " | ".join(f"{rid} ({_bias(b)})" for rid, b in r.unseen_robots.items()) + " | GPN alone, executed patches |",
+        "| --- | " + " | ".join("---" for _ in robots) + " | --- |",
+    ]
+    for m in r.gpn_executed:
+        cells = [unseen_by_robot(r, m, rid) for rid in robots] + [r.gpn_executed[m].scores]
+        L.append(f"| {m} | " + " | ".join(f"{iv(s.auc)}; {signed(s.logloss_gain)} (n={s.n:,})" for s in cells) + " |")
+    return L
 
 
 def _learnability(r: Results) -> list[str]:
@@ -208,6 +240,10 @@ def _verdicts(r: Results) -> list[str]:
     L = ["", "## Targets, as measured (seed " + str(r.config.seed) + ")", ""]
     L.append(f"- Robust-Grasp (Home) held-out AUC on unseen homes with novel objects >= 0.80: {'met' if e.auc.lo >= 0.80 else 'met in the point estimate only' if e.auc.value >= 0.80 else 'not met'} ({iv(e.auc)}).")
     L.append(f"- Log-loss at least 15% below the base-rate predictor's there: {'met' if gain >= 0.15 else 'not met'} ({100 * gain:.1f}% below: {e.logloss:.4f} vs {e.base_logloss:.4f}).")
+    if "Robust-Grasp / Home" in r.gpn_executed:
+        g = r.gpn_executed["Robust-Grasp / Home"].scores
+        ggain = 1 - g.logloss / g.base_logloss
+        L.append(f"- Its GPN alone on the executed patches of the unseen homes (table 1d): AUC {iv(g.auc)} ({'met' if g.auc.lo >= 0.80 else 'not met'}); log-loss {100 * ggain:.1f}% below the base rate's ({'met' if ggain >= 0.15 else 'not met'}).")
     for table, name in ((r.table2, "biased robot"), (r.table3, "accurate robot")):
         learned = table["Robust-Grasp trained on Home"]
         rnd = table["Random policy (the data-collection policy)"]
@@ -230,5 +266,5 @@ def _verdicts(r: Results) -> list[str]:
     t2 = r.table2
     L.append(f"- ... and in live success on a biased robot: {'yes' if _apart(t2['Robust-Grasp trained on Home'], t2['Patch-Grasp trained on Home']) else 'not shown'} ({fmt(*t2['Robust-Grasp trained on Home'])} vs {fmt(*t2['Patch-Grasp trained on Home'])}).")
     L.append(f"- Home-trained beats Lab-trained on the unseen homes: AUC {iv(e.auc)} vs {iv(r.table1[('Robust-Grasp / Lab', UNSEEN)].scores.auc)}; live on the biased robot {fmt(*t2['Robust-Grasp trained on Home'])} vs {fmt(*t2['Robust-Grasp trained on Lab'])}.")
-    L.append("- One seed only at this scale: a direction counts as reproduced only across seeds (`--seed 1`, `--seed 2`); see docs/learning.md for what was run.")
+    L.append("- One seed on this page: a direction counts as reproduced only if it holds in every seed (`--seeds 0,1,2` runs each and writes seeds.md).")
     return L

@@ -1,0 +1,131 @@
+"""`fleet experiment paper --seeds 0,1,2`: the experiment once per seed, and which of its
+directions hold in every seed.
+
+One seed's comparison can flip in the next (collection, split, training and live trials all
+change with the seed), so a direction counts as reproduced only if it holds, with intervals
+apart, in every seed. Each seed writes its own full report (`OUT/seed-N/results.md`); the summary
+(`OUT/seeds.md`) is rewritten after every seed, so a run stopped part way keeps what it found.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from fleet.experiments.paper import PaperConfig, paper_results
+from fleet.experiments.report import UNSEEN, Results, iv, robust_minus_patch, signed, write_report
+from fleet.experiments.stats import fmt, wilson
+from sim_fleet.bias import RobotBias
+
+ROBUST_HOME = "Robust-Grasp / Home"
+
+
+@dataclass(frozen=True)
+class Direction:
+    """A claim the experiment makes, and how one seed's results show it: (figure, holds)."""
+
+    claim: str
+    measure: Callable[[Results], tuple[str, bool]]
+
+
+def _above(a: tuple[int, int], b: tuple[int, int]) -> tuple[str, bool]:
+    """Live success a against b: both figures, and whether a's interval lies above b's."""
+    return f"{fmt(*a)} vs {fmt(*b)}", wilson(*a)[0] > wilson(*b)[1]
+
+
+def _live(table: str, policy: str, against: str) -> Callable[[Results], tuple[str, bool]]:
+    return lambda r: _above(getattr(r, table)[policy], getattr(r, table)[against])
+
+
+def _auc_clear(r: Results) -> tuple[str, bool]:
+    auc = r.table1[(ROBUST_HOME, UNSEEN)].scores.auc
+    return iv(auc), auc.lo > 0.5
+
+
+def _logloss_below_base(r: Results) -> tuple[str, bool]:
+    gain = r.table1[(ROBUST_HOME, UNSEEN)].scores.logloss_gain
+    return signed(gain), gain.hi < 0
+
+
+def _gpn_executed(r: Results) -> tuple[str, bool]:
+    auc = r.gpn_executed[ROBUST_HOME].scores.auc
+    return iv(auc), auc.lo > 0.5
+
+
+def _robust_beats_patch(r: Results) -> tuple[str, bool]:
+    d = robust_minus_patch(r)
+    return signed(d), d.hi < 0
+
+
+def _home_beats_lab(r: Results) -> tuple[str, bool]:
+    home, lab = r.table1[(ROBUST_HOME, UNSEEN)].scores.auc, r.table1[("Robust-Grasp / Lab", UNSEEN)].scores.auc
+    return f"{iv(home)} vs {iv(lab)}", home.lo > lab.hi
+
+
+def _nmn_top1(r: Results) -> tuple[str, bool]:
+    recovery = r.table1[(ROBUST_HOME, "Home")].recovery
+    biased = {k: v for k, v in recovery.items() if not r.biases.get(k, RobotBias()).accurate and v.well_defined_n}
+    if not biased:
+        return "no biased robot", False
+    worst = min(biased, key=lambda k: biased[k].well_defined_top1)
+    return f"lowest {100 * biased[worst].well_defined_top1:.0f}% ({worst})", biased[worst].well_defined_top1 >= 0.8
+
+
+RANDOM = "Random policy (the data-collection policy)"
+UNTRAINED = "Untrained network, same inference pipeline"
+DEPTH = "Depth heuristic (centroid and axis, noisy depth)"
+LEARNED = "Robust-Grasp trained on Home"
+
+DIRECTIONS = [
+    Direction("Robust-Grasp (Home) ranks unseen-home grasps better than a constant (AUC interval above 0.5)", _auc_clear),
+    Direction("... and its log-loss there is below the base rate's (interval below zero)", _logloss_below_base),
+    Direction("Its GPN alone ranks the executed unseen-home patches better than a constant", _gpn_executed),
+    Direction("Robust-Grasp beats Patch-Grasp on the biased robots' Home held-out log-loss (paired interval below zero)", _robust_beats_patch),
+    Direction("Home-trained Robust-Grasp ranks unseen homes better than Lab-trained (AUC intervals apart)", _home_beats_lab),
+    Direction("NMN well-defined top-1 >= 80% for every biased Home robot", _nmn_top1),
+    Direction("Live, accurate robot: Robust-Grasp (Home) above the random policy", _live("table3", LEARNED, RANDOM)),
+    Direction("Live, accurate robot: above the untrained network through the same pipeline", _live("table3", LEARNED, UNTRAINED)),
+    Direction("Live, accurate robot: above the depth heuristic", _live("table3", LEARNED, DEPTH)),
+    Direction("Live, biased robot: Robust-Grasp (Home) above the random policy", _live("table2", LEARNED, RANDOM)),
+    Direction("Live, biased robot: above Patch-Grasp (Home)", _live("table2", LEARNED, "Patch-Grasp trained on Home")),
+    Direction("Live, biased robot: the NMN's correction above no correction", _live("table2", "Robust-Grasp trained on Home, execution corrected by its NMN", LEARNED)),
+]
+
+
+def run_seeds(config: PaperConfig, seeds: Sequence[int], progress: Callable[[str], None] = print) -> Path:
+    """Run the experiment for each seed in its own folders; return the summary's path."""
+    summary = config.out / "seeds.md"
+    done: list[Results] = []
+    for seed in seeds:
+        progress(f"seed {seed} ({len(done) + 1} of {len(seeds)})")
+        one = dataclasses.replace(config, seed=seed, out=config.out / f"seed-{seed}", work_dir=config.work_dir / f"seed-{seed}")
+        res = paper_results(one, progress)
+        write_report(one.out / "results.md", res)
+        done.append(res)
+        write_summary(summary, done, config.command)
+        progress(f"wrote {one.out / 'results.md'} and {summary}")
+    return summary
+
+
+def write_summary(path: Path, results: Sequence[Results], command: str) -> None:
+    seeds = [r.config.seed for r in results]
+    c = results[0].config
+    L = [
+        "# The paper's experiment over seeds: which directions reproduce",
+        "",
+        f"Generated by `{command}` ({c.scale} scale, {c.episodes:,} training episodes per dataset, {c.trials} live trials per cell).",
+        "Each seed changes the fleets' homes and objects, the collection, the held-out split, training and the live trials.",
+        "A direction counts as reproduced only if it holds, with intervals apart (95%), in every seed. Each seed's full",
+        "tables are in `seed-N/results.md` beside this page.",
+        "",
+        "| direction | " + " | ".join(f"seed {s}" for s in seeds) + " | reproduced |",
+        "| --- | " + " | ".join("---" for _ in seeds) + " | --- |",
+    ]
+    for d in DIRECTIONS:
+        shown = [d.measure(r) for r in results]
+        cells = [f"{figure}: {'holds' if holds else 'does not hold'}" for figure, holds in shown]
+        L.append(f"| {d.claim} | " + " | ".join(cells) + f" | {'yes' if all(h for _, h in shown) else 'no'} |")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(L) + "\n")
