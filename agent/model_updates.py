@@ -9,7 +9,6 @@ never unpickles). Whatever fails, the agent keeps the policy it has.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import threading
 from collections.abc import Callable
@@ -19,6 +18,7 @@ from agent.learned_policy import LearnedPolicy
 from agent.link import AgentLink
 from fleet.protocol import ModelFile, ModelManifest, ProtocolError, decode
 from fleet.protocol.signing import ModelVerifier, SignatureError
+from learner.weights import save_received
 
 log = logging.getLogger("fleet.agent.models")
 
@@ -88,11 +88,7 @@ class ModelUpdater:
                 log.error("model %s refused: %s", version, exc)
                 self.failures += 1
                 return None
-        self.folder.mkdir(parents=True, exist_ok=True)
-        learner_manifest = self.folder / f"{version}.json"
-        weights_name = json.loads(model.learner_manifest)["weights"]
-        (self.folder / weights_name).write_bytes(model.weights)
-        learner_manifest.write_text(model.learner_manifest)
+        learner_manifest = save_received(self.folder, version, model.learner_manifest, model.weights)
         policy = LearnedPolicy(learner_manifest, expected_sha256=model.manifest.sha256, epsilon=self.epsilon, correct_execution=self.correct_execution)
         log.info("model %s loaded", version)
         return policy

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -69,11 +70,40 @@ def read_manifest(path: Path) -> dict[str, Any]:
     return manifest
 
 
+def save_received(folder: Path, version: str, learner_manifest: str, weights: bytes) -> Path:
+    """Write a model received over the wire into `folder`; return its manifest's path.
+
+    The file names are ours (`<version>.safetensors`, `<version>.json`; the version is an id of
+    the protocol, without separators), never the name the received manifest gives: a manifest
+    naming `../../x` must not choose where bytes are written. Both files are private (0600).
+    """
+    if not version or "/" in version or version.startswith("."):
+        raise WeightsError(f"model version {version!r} cannot name a file")
+    folder = Path(folder)
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    manifest = json.loads(learner_manifest)
+    manifest["weights"] = f"{version}.safetensors"
+    _write_private(folder / manifest["weights"], weights)
+    path = folder / f"{version}.json"
+    _write_private(path, json.dumps(manifest, indent=2).encode())
+    return path
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.chmod(path, 0o600)  # O_CREAT's mode applies only to a new file
+
+
 def load(manifest_path: Path, *, expected_sha256: str | None = None) -> tuple[RobustGrasp, dict[str, Any]]:
     """The model a manifest describes, after checking the weight file's sha256."""
     manifest_path = Path(manifest_path)
     manifest = read_manifest(manifest_path)
-    weights = manifest_path.parent / manifest["weights"]
+    name = str(manifest["weights"])
+    if Path(name).name != name or name in ("", ".", ".."):
+        raise WeightsError(f"{manifest_path}: weight file {name!r} must be a file name beside the manifest")
+    weights = manifest_path.parent / name
     actual = sha256_of(weights)
     for expected in filter(None, (manifest["sha256"], expected_sha256)):
         if actual != expected:

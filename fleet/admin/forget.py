@@ -3,11 +3,11 @@
 `forget_home` withdraws the home's consent and deletes, in one transaction, its episodes and
 collection sessions, records what happened (who, when, how much), and marks every model trained
 on the home's data as tainted, so that it is never promoted again and the next model is trained
-without it. After the commit, the image files no remaining episode names are removed from disk.
-
-The home's row is locked for the transaction (FOR UPDATE on PostgreSQL; SQLite has one writer),
-and the ingest checks consent under a shared lock of the same row inside its own transaction, so
-an episode of the home cannot slip in while it is being forgotten.
+without it. The image files no remaining episode names are removed from disk before the commit,
+while the transaction holds the write lock against ingest (database.lock_for_writing): images are
+shared by content hash, and no other home's episode can take up one of them in between, nor can an
+episode of the home slip in. (Should the commit then fail, only the forgotten home's images are
+gone; running the forget again finishes it.)
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.admin.registry import AdminError
 from fleet.store.blobs import BlobStore
+from fleet.store.database import lock_for_writing
 from fleet.store.schema import CollectionSession, Episode, ForgetRecord, Home, Model
 
 
@@ -35,6 +36,7 @@ class Deleted:
 def forget_home(sessions: sessionmaker[Session], blobs: BlobStore, home_id: str, by: str, note: str = "") -> Deleted:
     now = time.time()
     with sessions.begin() as db:
+        lock_for_writing(db, exclusive=True)
         home = db.get(Home, home_id, with_for_update=True)
         if home is None:
             raise AdminError(f"no home {home_id!r}")
@@ -45,8 +47,8 @@ def forget_home(sessions: sessionmaker[Session], blobs: BlobStore, home_id: str,
         orphans = _unreferenced(db, doomed)
         size = sum(_size(blobs, sha) for sha in orphans)
         db.add(ForgetRecord(home_id=home_id, reason="forget", requested_by=by, at=now, episodes_deleted=doomed.count, blobs_deleted=len(orphans), bytes_deleted=size, models_tainted=list(tainted), note=note))
-    for sha in orphans:
-        blobs.delete(sha)
+        for sha in orphans:
+            blobs.delete(sha)
     return Deleted(doomed.count, len(orphans), size, tuple(tainted))
 
 
@@ -58,6 +60,7 @@ def apply_retention(sessions: sessionmaker[Session], blobs: BlobStore, now: floa
         homes = [(h.home_id, h.retention_days) for h in db.scalars(select(Home).where(Home.retention_days.is_not(None)))]
     for home_id, days in homes:
         with sessions.begin() as db:
+            lock_for_writing(db, exclusive=True)
             db.get(Home, home_id, with_for_update=True)
             cutoff = now - days * 86400
             doomed = _delete_episodes(db, (Episode.home_id == home_id) & (Episode.received_at < cutoff))
@@ -66,8 +69,8 @@ def apply_retention(sessions: sessionmaker[Session], blobs: BlobStore, now: floa
             orphans = _unreferenced(db, doomed)
             size = sum(_size(blobs, sha) for sha in orphans)
             db.add(ForgetRecord(home_id=home_id, reason="retention", requested_by="retention", at=now, episodes_deleted=doomed.count, blobs_deleted=len(orphans), bytes_deleted=size, models_tainted=[], note=f"older than {days:g} days"))
-        for sha in orphans:
-            blobs.delete(sha)
+            for sha in orphans:
+                blobs.delete(sha)
         done[home_id] = Deleted(doomed.count, len(orphans), size, ())
     return done
 

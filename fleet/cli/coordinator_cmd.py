@@ -50,7 +50,7 @@ def up(
     """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT or SIGTERM."""
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
-    from fleet.coordinator.service import CoordinatorConfig, run_coordinator
+    from fleet.coordinator.service import CoordinatorConfig, WorkerDied, run_coordinator
 
     setup_logging(verbose)
     retrain = None
@@ -64,4 +64,8 @@ def up(
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    run_coordinator(config, stop_on_signals())
+    try:
+        run_coordinator(config, stop_on_signals())
+    except WorkerDied as exc:
+        typer.echo(f"error: {exc}; stopping so that the supervisor restarts the coordinator", err=True)
+        raise typer.Exit(70) from None

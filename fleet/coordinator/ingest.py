@@ -8,6 +8,12 @@ validator is already decoding the next batch. When the queue is
 full the query is answered "busy" at once, so a flood is refused, never buffered without bound,
 and the agent simply retries later from its outbox. A robot over its rate limit is answered
 "rate_limited" the same way, before its query takes a place in the queue.
+
+No message can stop the pipeline: anything a decoder raises is a refusal of that one query, and a
+batch the database refuses is stored again episode by episode (EpisodeStore.store_batch), so that
+only the episode at fault is refused (with its reason, counted) and the others are stored. Each thread beats a clock on
+every round; `problems()` says when one has died or stopped beating, and the coordinator reports
+itself unhealthy.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from fleet.coordinator.limits import RateLimiter
+from fleet.coordinator.workers import Worker
 from fleet.protocol import Ack, AckStatus, Decoder, Episode, Keys, ProtocolError, encode
 from fleet.store.episodes import EpisodeStore
 
@@ -58,19 +65,16 @@ class IngestPipeline:
         self._queue: queue.Queue[zenoh.Query] = queue.Queue(maxsize=queue_max)
         self._valid: queue.Queue[list[tuple[zenoh.Query, Episode]] | None] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
-        self._threads = [
-            threading.Thread(target=self._validate_loop, name="fleet-ingest-validate", daemon=True),
-            threading.Thread(target=self._write_loop, name="fleet-ingest-write", daemon=True),
-        ]
+        self.workers = [Worker("ingest-validate", self._validate_loop), Worker("ingest-write", self._write_loop)]
 
     def start(self) -> None:
-        for t in self._threads:
-            t.start()
+        for w in self.workers:
+            w.start()
 
     def stop(self) -> None:
         self._stop.set()
-        for t in self._threads:
-            t.join(timeout=10)
+        for w in self.workers:
+            w.join(timeout=10)
 
     def offer(self, query: zenoh.Query) -> None:
         """Zenoh callback: enqueue, or answer at once when the robot is over its rate or the queue is full."""
@@ -84,8 +88,9 @@ class IngestPipeline:
             self.stats.add(busy=1)
             _answer(query, lambda: query.reply_err(b"busy: ingest queue full, retry later"))
 
-    def _validate_loop(self) -> None:
+    def _validate_loop(self, beat: Callable[[], None]) -> None:
         while not self._stop.is_set():
+            beat()
             try:
                 first = self._queue.get(timeout=0.2)
             except queue.Empty:
@@ -110,14 +115,23 @@ class IngestPipeline:
             except ProtocolError as exc:
                 self._reply(q, Ack(episode_id="", status=AckStatus.REJECTED, reason=str(exc)))
                 continue
+            except Exception as exc:  # a decoder bug must cost one query, never the thread
+                log.exception("decoding a delivery failed")
+                self.decoder.rejected.add("internal_error")
+                self._reply(q, Ack(episode_id="", status=AckStatus.REJECTED, reason=f"internal_error: {type(exc).__name__}"))
+                continue
             valid.append((q, episode))
         return valid
 
-    def _write_loop(self) -> None:
+    def _write_loop(self, beat: Callable[[], None]) -> None:
         """Write everything validated so far as one transaction: the busier, the bigger the batch."""
         stopping = False
         while not stopping:
-            first = self._valid.get()
+            beat()
+            try:
+                first = self._valid.get(timeout=0.2)
+            except queue.Empty:
+                continue
             if first is None:
                 return
             batch = list(first)
@@ -160,6 +174,9 @@ class IngestPipeline:
         if self.on_stored is not None:
             for robot_id, payload in stored:
                 self.on_stored(robot_id, payload)
+
+    def problems(self) -> list[str]:
+        return [p for w in self.workers for p in w.problems()]
 
     def _decode(self, q: zenoh.Query) -> Episode:
         try:

@@ -3,7 +3,13 @@
 Heartbeats arrive at ~1 Hz per robot; they are written in batches by one thread into the robots'
 latest state and the battery time series. The queue is bounded: when it is full, heartbeats are
 dropped and counted (the next one carries the same information); so are heartbeats beyond a
-robot's rate limit.
+robot's rate limit, which is judged on the key before the payload is decoded, so that a flood of
+invalid heartbeats costs a dictionary lookup each, not a decode.
+
+A robot's home comes from the registry (`fleet apply`, `fleet robots`): a heartbeat never moves a
+robot to another home (a mismatch is counted as "wrong_home"), and, where consent is required,
+never creates a home or gives a robot its first one. A batch that the database refuses is
+written again update by update, so one bad heartbeat costs only itself (counted in `errors`).
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
@@ -19,6 +26,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.limits import RateLimiter
+from fleet.coordinator.workers import Worker
 from fleet.protocol import Decoder, Heartbeat, Keys, ProtocolError
 from fleet.store.schema import BatteryReading, Home, Robot
 
@@ -32,22 +40,30 @@ class _Liveliness:
 
 
 class PresenceTracker:
-    def __init__(self, sessions: sessionmaker[Session], keys: Keys, decoder: Decoder, *, queue_max: int = 10_000, rate_limit: RateLimiter | None = None) -> None:
+    def __init__(self, sessions: sessionmaker[Session], keys: Keys, decoder: Decoder, *, queue_max: int = 10_000, rate_limit: RateLimiter | None = None, require_consent: bool = True) -> None:
         self.sessions = sessions
         self.keys = keys
         self.decoder = decoder
+        self.rate_limit = rate_limit
+        self.require_consent = require_consent
+        self._counts_lock = threading.Lock()
         self.heartbeats = 0
         self.dropped = 0
-        self.rate_limit = rate_limit
+        self.errors = 0
+        self._warned: set[str] = set()  # robots whose wrong home was logged once
         # Only the coordinator process that holds the control lease records presence; the
         # others (ingest workers) would write every heartbeat once more.
         self.active = False
         self._queue: queue.Queue[Heartbeat | _Liveliness] = queue.Queue(maxsize=queue_max)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fleet-presence", daemon=True)
+        self.worker = Worker("presence", self._run)
 
     def start(self) -> None:
-        self._thread.start()
+        self.worker.start()
+
+    def _count(self, name: str, n: int = 1) -> None:
+        with self._counts_lock:
+            setattr(self, name, getattr(self, name) + n)
 
     def set_active(self, active: bool) -> None:
         """Start or stop recording; on starting, nothing is online until its token or heartbeat says so."""
@@ -57,18 +73,19 @@ class PresenceTracker:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=10)
+        self.worker.join(timeout=10)
 
     def on_heartbeat(self, sample: zenoh.Sample) -> None:
         if not self.active:
             return
+        key = str(sample.key_expr)
+        if self.rate_limit is not None and not self.rate_limit.allow(key):
+            self._count("dropped")
+            return
         try:
-            robot_id = self.keys.robot_id_of(str(sample.key_expr))
+            robot_id = self.keys.robot_id_of(key)
             hb = self.decoder.decode(Heartbeat, sample.payload.to_bytes(), key_robot_id=robot_id)
         except ProtocolError:
-            return
-        if self.rate_limit is not None and not self.rate_limit.allow(robot_id):
-            self.dropped += 1
             return
         self._offer(hb)
 
@@ -86,10 +103,11 @@ class PresenceTracker:
         try:
             self._queue.put_nowait(item)
         except queue.Full:
-            self.dropped += 1
+            self._count("dropped")
 
-    def _run(self) -> None:
+    def _run(self, beat: Callable[[], None]) -> None:
         while not self._stop.is_set():
+            beat()
             try:
                 batch = [self._queue.get(timeout=0.2)]
             except queue.Empty:
@@ -99,13 +117,28 @@ class PresenceTracker:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
+            self.write(batch)
+
+    def write(self, batch: list[Heartbeat | _Liveliness]) -> None:
+        """Write a batch of updates in one transaction; if the database refuses it, one by one."""
+        try:
+            self._write(batch)
+            return
+        except Exception as exc:  # one bad update must not cost the batch
+            log.warning("writing %d presence updates failed (%s); writing them one by one", len(batch), (str(exc).splitlines() or [""])[0][:200])
+        for item in batch:
             try:
-                self._write(batch)
-            except Exception:  # a failing database must not kill presence tracking
-                log.exception("writing %d presence updates failed", len(batch))
+                self._write([item])
+            except Exception as exc:  # a failing database must not kill presence tracking
+                self._count("errors")
+                log.error("presence update of %s not written: %s", item.robot_id, (str(exc).splitlines() or [""])[0][:200])
+
+    def problems(self) -> list[str]:
+        return self.worker.problems()
 
     def _write(self, batch: list[Heartbeat | _Liveliness]) -> None:
         now = time.time()
+        beats = 0
         with self.sessions.begin() as db:
             for item in batch:
                 robot = db.get(Robot, item.robot_id) or self._new_robot(db, item.robot_id, now)
@@ -115,7 +148,7 @@ class PresenceTracker:
                     if not item.online:
                         robot.state = "offline"
                     continue
-                self.heartbeats += 1
+                beats += 1
                 robot.online = True
                 robot.state = item.state.value
                 robot.battery_base = item.battery.base
@@ -126,11 +159,26 @@ class PresenceTracker:
                 robot.pending_episodes = item.pending_episodes
                 robot.last_heartbeat = item.time
                 if item.home_id:
-                    robot.home_id = item.home_id
-                    if db.get(Home, item.home_id) is None:
-                        db.add(Home(home_id=item.home_id, name=item.home_id, created_at=now))
-                        db.flush()
+                    self._claim_home(db, robot, item.home_id, now)
                 db.add(BatteryReading(robot_id=item.robot_id, time=item.time, base=item.battery.base, computer=item.battery.computer, state=item.state.value))
+        self._count("heartbeats", beats)
+
+    def _claim_home(self, db: Session, robot: Robot, home_id: str, now: float) -> None:
+        """What a heartbeat's home may change: a lab robot's first home, never a recorded one."""
+        if robot.home_id == home_id:
+            return
+        if robot.home_id is not None:
+            self.decoder.rejected.add("wrong_home")
+            if robot.robot_id not in self._warned:
+                self._warned.add(robot.robot_id)
+                log.warning("robot %s says it is in home %s; the registry has it in %s (unchanged)", robot.robot_id, home_id, robot.home_id)
+            return
+        if self.require_consent:
+            return  # homes and their robots come from the registry
+        robot.home_id = home_id
+        if db.get(Home, home_id) is None:
+            db.add(Home(home_id=home_id, name=home_id, created_at=now))
+            db.flush()
 
     @staticmethod
     def _new_robot(db: Session, robot_id: str, now: float) -> Robot:

@@ -24,7 +24,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.protocol.signing import ModelSigner
-from fleet.store.schema import Model
+from fleet.store.schema import ForgetRecord, Model
 
 GATE_METRIC = "heldout_logloss"  # lower is better
 
@@ -77,10 +77,14 @@ class ModelRegistry:
         manifest = json.loads(text)
         signature = self.signer.sign(manifest["version"], manifest["sha256"], text) if self.signer else None
         with self.sessions.begin() as db:
+            # A training that started before a home was forgotten registers after it: the taint
+            # is decided by the homes the model was trained on, here as at the forget.
+            trained_on = manifest.get("dataset", {}).get("homes") or []
+            forgotten = sorted(set(db.scalars(select(ForgetRecord.home_id).where(ForgetRecord.reason == "forget", ForgetRecord.home_id.in_(trained_on))))) if trained_on else []
             row = Model(
                 version=manifest["version"], created_at=manifest["created_at"], sha256=manifest["sha256"], path=str(Path(manifest_path).resolve()),
                 manifest=manifest, metrics=manifest.get("metrics", {}), episodes_used=int(manifest.get("dataset", {}).get("episodes", 0)), status="candidate",
-                signature=signature,
+                signature=signature, tainted=bool(forgotten), taint_note=f"trained on home {', '.join(forgotten)}, forgotten before it was registered" if forgotten else "",
             )
             db.merge(row)
         return row

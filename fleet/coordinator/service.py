@@ -138,7 +138,7 @@ class Coordinator:
             EpisodeStore(self.engine, self.blobs, require_consent=c.require_consent), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max,
             rate_limit=RateLimiter(c.episode_rate, c.episode_burst), on_stored=self._publish_stored,
         )
-        self.presence = PresenceTracker(self.sessions, self.keys, self.decoder, rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate))
+        self.presence = PresenceTracker(self.sessions, self.keys, self.decoder, rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate), require_consent=c.require_consent)
         self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
         self.scheduler = Scheduler(self.sessions, c.scheduler, require_consent=c.require_consent) if c.scheduler else None
@@ -291,9 +291,19 @@ class Coordinator:
     def publish_event(self, kind: str, data: dict) -> None:
         self.session.put(self.keys.event(kind), encode(Event(kind=kind, time=time.time(), data=_plain(data))))
 
+    def problems(self) -> list[str]:
+        """What keeps this coordinator from doing its work: dead or stuck workers. Empty: healthy."""
+        if self.state is not State.OPEN:
+            return [f"coordinator is {self.state.value}"]
+        control = [] if self._control.is_alive() else ["the control loop is not running"]
+        return self.ingest.problems() + self.presence.problems() + control
+
     def stats(self) -> dict[str, object]:
         s = self.ingest.stats
+        problems = self.problems()
         return {
+            "healthy": not problems,
+            "problems": problems,
             "stored": s.stored,
             "duplicates": s.duplicates,
             "busy": s.busy,
@@ -301,6 +311,7 @@ class Coordinator:
             "store_errors": s.store_errors,
             "heartbeats": self.presence.heartbeats,
             "heartbeats_dropped": self.presence.dropped,
+            "heartbeat_errors": self.presence.errors,
             "rejected": self.decoder.rejected.snapshot(),
             "model_pushes": self.models.pushes,
             "training": self.retrainer.running if self.retrainer else False,
@@ -313,9 +324,25 @@ def _plain(data: dict) -> dict:
     return {k: (v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v)) for k, v in data.items()}
 
 
-def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_every_s: float = 10.0) -> None:
-    """Run until `stop` is set, logging a line of figures every `report_every_s` seconds."""
+class WorkerDied(RuntimeError):
+    """A worker thread of the coordinator died: the process stops so that its supervisor restarts it."""
+
+
+def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_every_s: float = 10.0, check_every_s: float = 1.0) -> None:
+    """Run until `stop` is set, logging a line of figures every `report_every_s` seconds.
+
+    A worker that dies stops the process (WorkerDied, a non-zero exit): a coordinator that cannot
+    ingest must not sit there looking alive; systemd or the container runtime restarts it. A stuck
+    worker is reported (unhealthy in `coordinator/status`) and logged, since it may recover.
+    """
     with Coordinator(config) as coordinator:
-        while not stop.wait(report_every_s):
-            coordinator.save_rejections()
-            log.info("%s", coordinator.stats())
+        last_report = time.monotonic()
+        while not stop.wait(check_every_s):
+            dead = [w.name for w in coordinator.ingest.workers + [coordinator.presence.worker] if w.died]
+            if dead:
+                raise WorkerDied(f"worker(s) {', '.join(dead)} died; see the log above")
+            if time.monotonic() - last_report >= report_every_s:
+                last_report = time.monotonic()
+                coordinator.save_rejections()
+                stats = coordinator.stats()
+                (log.info if stats["healthy"] else log.error)("%s", stats)

@@ -2,6 +2,9 @@
 
 A receiver wraps every decode in a `Decoder`, which turns any failure into a ProtocolError with a
 reason code, counts it and logs it, so that no input can crash or stall the receiving loop.
+Decoding bounds what it accepts before any message model is built: the payload's size, each
+string, byte string, list and map (in the msgpack parser itself), the nesting depth and the range
+of integers (one pass over the parsed structure, without recursion), and no extension types (max_ext_len 0).
 """
 
 from __future__ import annotations
@@ -21,6 +24,12 @@ M = TypeVar("M", bound=Message)
 
 # Big enough for a 1024x1024 RGB-D episode in PNG; anything larger is refused before parsing.
 MAX_PAYLOAD_BYTES = 8 * 1024 * 1024
+# No message nests deeper than a model manifest's metrics in its dataset record.
+MAX_DEPTH = 16
+MAX_CONTAINER_ITEMS = 4096
+MAX_STR_BYTES = 1024 * 1024
+# Integers beyond what a float holds exactly are no count, size or time of this protocol.
+MAX_INT = 2**53
 
 log = logging.getLogger("fleet.protocol")
 
@@ -35,11 +44,15 @@ def decode(kind: type[M], payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES)
     if len(payload) > max_bytes:
         raise ProtocolError("oversized", f"{len(payload)} bytes > limit {max_bytes}")
     try:
-        data = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    except Exception as exc:  # msgpack raises several unrelated types for corrupt input
-        raise ProtocolError("not_msgpack", str(exc)) from None
+        data = msgpack.unpackb(
+            payload, raw=False, strict_map_key=True, use_list=True,
+            max_str_len=MAX_STR_BYTES, max_bin_len=max_bytes, max_array_len=MAX_CONTAINER_ITEMS, max_map_len=MAX_CONTAINER_ITEMS, max_ext_len=0,
+        )
+    except Exception as exc:  # msgpack raises several unrelated types for corrupt or oversized input
+        raise ProtocolError("not_msgpack", str(exc)[:200]) from None
     if not isinstance(data, dict):
         raise ProtocolError("not_a_map", f"top level is {type(data).__name__}")
+    _check_structure(data)
     if data.get("schema") != kind.SCHEMA:
         raise ProtocolError("bad_schema", f"expected {kind.SCHEMA!r}, got {data.get('schema')!r}")
     _lists_to_tuples(data)
@@ -49,6 +62,22 @@ def decode(kind: type[M], payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES)
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "message"
         raise ProtocolError(_reason_of(first), f"{where}: {first['msg']}") from None
+
+
+def _check_structure(data: dict) -> None:
+    """Refuse nesting deeper than MAX_DEPTH and integers beyond MAX_INT, walking without recursion."""
+    stack: list[tuple[object, int]] = [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, bool):
+            continue
+        if isinstance(value, int):
+            if not -MAX_INT <= value <= MAX_INT:
+                raise ProtocolError("out_of_range", f"integer {value} beyond +/-2**53")
+        elif isinstance(value, (dict, list)):
+            if depth > MAX_DEPTH:
+                raise ProtocolError("too_deep", f"nested deeper than {MAX_DEPTH}")
+            stack.extend((v, depth + 1) for v in (value.values() if isinstance(value, dict) else value))
 
 
 def _lists_to_tuples(data: dict) -> None:
@@ -71,14 +100,9 @@ def _reason_of(error: dict) -> str:
     if kind in {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}:
         return "out_of_range"
     if kind == "value_error":
-        msg = error["msg"]
-        if "pixel" in msg:
-            return "out_of_range"
-        if "image" in msg or "depth" in msg:
-            return "bad_image"
-        if "bad_id" in msg:
-            return "bad_id"
-        return "invalid_value"
+        # Validators raise ProtocolError with their reason; pydantic keeps the exception itself.
+        cause = error.get("ctx", {}).get("error")
+        return cause.reason if isinstance(cause, ProtocolError) else "invalid_value"
     if kind.endswith("_type") or kind.endswith("_parsing") or kind == "literal_error":
         return "wrong_type"
     return "invalid_value"

@@ -23,12 +23,14 @@ DEFAULT_FLEET_ID = "default"
 CURRENT = "current"
 
 # Ids become key-expression chunks, so they may not hold '/', '*', '$', '?', '#' or spaces.
-_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+# The whole string must match (fullmatch: a `$` would also let a trailing newline through).
+_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 
 def check_id(value: str, what: str = "id") -> str:
-    """Return `value` if it is a valid robot, home or fleet id; raise ProtocolError otherwise."""
-    if not isinstance(value, str) or not _ID.match(value):
+    """Return `value` if it is a valid id (robot, home, fleet, session, model version, command);
+    raise ProtocolError otherwise. One rule for every id-like field of the protocol."""
+    if not isinstance(value, str) or not _ID.fullmatch(value):
         raise ProtocolError("bad_id", f"{what} {value!r} must match {_ID.pattern}")
     return value
 

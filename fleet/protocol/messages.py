@@ -14,16 +14,24 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from fleet.protocol.errors import ProtocolError
+from fleet.protocol.images import check_png_header
 from fleet.protocol.keys import check_id
 
 # Angle bins of the grasp (the paper: 18 bins, 10 degrees apart, -90 to +80).
 N_ANGLE_BINS = 18
 MAX_IMAGE_SIDE = 1024
+# The smallest scene the learner can cut a grasp patch and a scene view from.
+MIN_IMAGE_SIDE = 32
 
 Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
-Id = Annotated[str, Field(min_length=1, max_length=64)]
+# Every id-like field (robot, home, session, model version, command, event kind) follows one
+# rule (keys.check_id): ids become key-expression chunks, file names and database keys.
+Id = Annotated[str, Field(min_length=1, max_length=64), AfterValidator(lambda v: check_id(v))]
+# Counts fit a 32-bit database column, whatever the database.
+Count = Annotated[int, Field(ge=0, le=2**31 - 1)]
 
 
 class Message(BaseModel):
@@ -32,10 +40,6 @@ class Message(BaseModel):
     model_config = ConfigDict(strict=True, frozen=True, extra="forbid", allow_inf_nan=False)
     # Each subclass sets SCHEMA and a `schema_` field (on the wire: "schema") fixed to it.
     SCHEMA: ClassVar[str]
-
-
-def _valid_id(value: str) -> str:
-    return check_id(value)
 
 
 class RobotState(str, enum.Enum):
@@ -68,9 +72,7 @@ class Heartbeat(Message):
     session_id: Id | None = None
     model_version: Id | None = None
     docked: bool = False
-    pending_episodes: Annotated[int, Field(ge=0)] = 0
-
-    _ids = field_validator("robot_id", "home_id")(lambda v: v if v is None else _valid_id(v))
+    pending_episodes: Count = 0
 
 
 class Grasp(BaseModel):
@@ -106,16 +108,14 @@ class Episode(Message):
     model_version: Id | None = None  # None: the grasp was chosen at random
     time: float
     image_png: bytes
-    image_width: Annotated[int, Field(gt=0, le=MAX_IMAGE_SIDE)]
-    image_height: Annotated[int, Field(gt=0, le=MAX_IMAGE_SIDE)]
+    image_width: Annotated[int, Field(ge=MIN_IMAGE_SIDE, le=MAX_IMAGE_SIDE)]
+    image_height: Annotated[int, Field(ge=MIN_IMAGE_SIDE, le=MAX_IMAGE_SIDE)]
     depth_png: bytes | None = None  # 16-bit PNG, millimetres
     grasp: Grasp
     success: bool
     battery: Battery
     base_pose: tuple[float, float, float]  # x, y (m), yaw (rad)
     ground_truth: GroundTruth | None = None
-
-    _ids = field_validator("robot_id", "home_id")(lambda v: _valid_id(v))
 
     @field_validator("episode_id")
     @classmethod
@@ -128,14 +128,19 @@ class Episode(Message):
     def _check_image_and_pixels(self) -> "Episode":
         w, h = self.image_width, self.image_height
         if not (0 <= self.grasp.u < w and 0 <= self.grasp.v < h):
-            raise ValueError(f"grasp pixel ({self.grasp.u}, {self.grasp.v}) outside the {w}x{h} image")
+            raise ProtocolError("out_of_range", f"grasp pixel ({self.grasp.u}, {self.grasp.v}) outside the {w}x{h} image")
+        # The header first: a small file may declare a huge image, and decoding it would cost
+        # seconds and hundreds of megabytes before its size could be refused.
+        check_png_header(self.image_png, w, h, "image")
+        if self.depth_png is not None:
+            check_png_header(self.depth_png, w, h, "depth")
         rgb = decode_png(self.image_png, cv2.IMREAD_UNCHANGED)
         if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
-            raise ValueError(f"image decodes to {rgb.shape} {rgb.dtype}, expected {(h, w, 3)} uint8")
+            raise ProtocolError("bad_image", f"image decodes to {rgb.shape} {rgb.dtype}, expected {(h, w, 3)} uint8")
         if self.depth_png is not None:
             depth = decode_png(self.depth_png, cv2.IMREAD_UNCHANGED)
             if depth.shape != (h, w) or depth.dtype != np.uint16:
-                raise ValueError(f"depth decodes to {depth.shape} {depth.dtype}, expected {(h, w)} uint16")
+                raise ProtocolError("bad_image", f"depth decodes to {depth.shape} {depth.dtype}, expected {(h, w)} uint16")
         return self
 
     def rgb(self) -> np.ndarray:
@@ -146,7 +151,7 @@ class Episode(Message):
 def decode_png(data: bytes, flags: int) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
     if image is None:
-        raise ValueError("image does not decode")
+        raise ProtocolError("bad_image", "image does not decode")
     return image
 
 
@@ -186,17 +191,15 @@ class CommandKind(str, enum.Enum):
 class Command(Message):
     SCHEMA: ClassVar[str] = "fleet.command/1"
     schema_: Literal["fleet.command/1"] = Field("fleet.command/1", alias="schema")
-    command_id: Annotated[str, Field(min_length=1, max_length=64)]
+    command_id: Id
     robot_id: Id
     kind: CommandKind = Field(strict=False)
     time: float
     session_id: Id | None = None
     home_id: Id | None = None
-    target_grasps: Annotated[int, Field(ge=0)] | None = None
+    target_grasps: Count | None = None
     ends_at: float | None = None
     model_version: Id | None = None
-
-    _ids = field_validator("robot_id")(lambda v: _valid_id(v))
 
 
 class ModelManifest(Message):
@@ -206,7 +209,7 @@ class ModelManifest(Message):
     schema_: Literal["fleet.model/1"] = Field("fleet.model/1", alias="schema")
     version: Id
     sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
-    size_bytes: Annotated[int, Field(ge=0)]
+    size_bytes: Annotated[int, Field(ge=0, le=2**40)]
     created_at: float
     backbone: str
     config: dict[str, Any] = Field(default_factory=dict)

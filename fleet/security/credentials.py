@@ -73,7 +73,7 @@ class FleetCA:
         """Create the CA, the coordinator's certificate for `hosts`, and the model-signing key."""
         if self.exists():
             raise CredentialsError(f"{self.root} already holds a fleet CA; refusing to overwrite it")
-        self.root.mkdir(parents=True, exist_ok=True)
+        self.root.mkdir(mode=0o700, parents=True, exist_ok=True)
         key = ec.generate_private_key(ec.SECP256R1())
         name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "fleet-ca")])
         now = dt.datetime.now(dt.timezone.utc)
@@ -140,8 +140,10 @@ def _general_name(host: str) -> x509.GeneralName:
 def _write_key(path: Path, key: object) -> None:
     """A private key, readable by its owner alone."""
     data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    # O_CREAT's mode applies only to a new file: a key file issued again keeps a loose mode unless told.
+    os.fchmod(fd, 0o600)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
 

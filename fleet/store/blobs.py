@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import uuid
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -23,7 +24,8 @@ class BlobStoreError(OSError):
 class BlobStore:
     def __init__(self, root: Path, io_threads: int = 16) -> None:
         self.root = Path(root)
-        self.root.mkdir(parents=True, exist_ok=True)
+        # Home camera images: folders 0700 and files 0600, whatever the umask.
+        self.root.mkdir(mode=0o700, parents=True, exist_ok=True)
         self._pool = ThreadPoolExecutor(io_threads, thread_name_prefix="fleet-blobs")
 
     @staticmethod
@@ -50,10 +52,13 @@ class BlobStore:
 
     def _write_file(self, digest: str, data: bytes) -> Path:
         target = self.path(digest)
-        target.parent.mkdir(exist_ok=True)
-        tmp = target.with_name(f".{digest}.{os.getpid()}.tmp")
+        if not target.parent.exists():
+            target.parent.mkdir(mode=0o700, exist_ok=True)
+            _fsync_dir(self.root)  # the new folder's entry, durable before any blob in it counts
+        # Unique per writer: PIDs repeat across containers (every one's first process is 1).
+        tmp = target.with_name(f".{digest}.{uuid.uuid4().hex}.tmp")
         try:
-            with open(tmp, "wb") as f:
+            with open(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), "wb") as f:
                 f.write(data)
                 f.flush()
                 os.fsync(f.fileno())

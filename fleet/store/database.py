@@ -7,9 +7,10 @@ writer, heartbeat writer and CLI readers share the file.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Connection, Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -29,7 +30,7 @@ def open_engine(url: str, *, create: bool = True) -> Engine:
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         if parsed.database and parsed.database != ":memory:":
-            Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
+            private_file(Path(parsed.database))
         engine = create_engine(url, connect_args={"timeout": 30})
         event.listen(engine, "connect", _sqlite_pragmas)
     else:
@@ -43,6 +44,17 @@ def open_engine(url: str, *, create: bool = True) -> Engine:
     return engine
 
 
+def private_file(path: Path) -> None:
+    """Create `path` (and its folder) readable by its owner alone, before SQLite opens it.
+
+    A fleet's database names homes and their owners; SQLite gives its -wal and -shm files the
+    database file's mode, so making this one 0600 keeps all three private whatever the umask.
+    """
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.close(os.open(path, os.O_WRONLY | os.O_CREAT, 0o600))
+    os.chmod(path, 0o600)
+
+
 def _sqlite_pragmas(dbapi_connection, _record) -> None:  # noqa: ANN001 (DBAPI objects)
     cursor = dbapi_connection.cursor()
     cursor.execute("PRAGMA journal_mode=WAL")
@@ -54,3 +66,25 @@ def _sqlite_pragmas(dbapi_connection, _record) -> None:  # noqa: ANN001 (DBAPI o
 
 def session_factory(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
+
+
+# The advisory lock that orders episode writes against forgetting on PostgreSQL ("Fleet").
+_BLOB_LOCK = 0x466C656574
+
+
+def lock_for_writing(db: Connection | Session, *, exclusive: bool) -> None:
+    """Order this transaction against forgetting and retention; call it first in the transaction.
+
+    Images are shared by content hash, so a forget that deletes an image no remaining episode
+    names must not run between another home's episode finding that image on disk and committing
+    its row; nor may an episode of a home being forgotten commit after the forget. Ingest takes
+    the lock shared, forget and retention exclusive. SQLite has a single writer: BEGIN IMMEDIATE
+    takes it at once (a deferred transaction would read consent before holding it); PostgreSQL
+    takes a transaction-scoped advisory lock.
+    """
+    connection = db.connection() if isinstance(db, Session) else db
+    if connection.dialect.name == "sqlite":
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+    elif connection.dialect.name == "postgresql":
+        fn = "pg_advisory_xact_lock" if exclusive else "pg_advisory_xact_lock_shared"
+        connection.execute(text(f"SELECT {fn}(:key)"), {"key": _BLOB_LOCK})

@@ -2,7 +2,9 @@
 
 Ingest is at-least-once from the agents; idempotence by episode id makes it exactly-once in the
 store. A batch is one transaction, so the cost of a durable commit (the fsync of the WAL) is paid
-once per batch rather than once per episode.
+once per batch rather than once per episode. The transaction holds the write lock against
+forgetting from its start (database.lock_for_writing): consent is read, images put and rows
+inserted with no forget in between. An episode must come from the home its robot is on record in.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from fleet.protocol import AckStatus
 from fleet.protocol import Episode as EpisodeMessage
 from fleet.store.blobs import BlobStore
 from fleet.store.consent import COLLECT, consent_problem
+from fleet.store.database import lock_for_writing
 from fleet.store.schema import Episode, Home, Robot
 
 EPISODES = Episode.__table__
@@ -40,6 +43,36 @@ class EpisodeStore:
     def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[tuple[AckStatus, str]]:
         """Store what is new in `episodes`; return (STORED, DUPLICATE or REJECTED, reason) for each.
 
+        If the database refuses the batch, its episodes are stored one by one: one robot's bad
+        field must not fail everyone's batch. An episode refused on its own while others store is
+        at fault, and is REJECTED with the database's reason ("store_refused: ..."). If every one
+        fails alone, the database itself is failing: that raises, and nothing is acknowledged. A
+        failing blob disk (OSError) raises at once: no episode is at fault.
+        """
+        try:
+            return self._store(episodes)
+        except OSError:
+            raise
+        except Exception:
+            if len(episodes) <= 1:
+                raise
+        statuses: list[tuple[AckStatus, str]] = []
+        errors: list[Exception] = []
+        for episode in episodes:
+            try:
+                statuses.extend(self._store([episode]))
+            except OSError:
+                raise
+            except Exception as exc:
+                errors.append(exc)
+                statuses.append((AckStatus.REJECTED, f"store_refused: {type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"))
+        if len(errors) == len(episodes):
+            raise errors[0]
+        return statuses
+
+    def _store(self, episodes: Sequence[EpisodeMessage]) -> list[tuple[AckStatus, str]]:
+        """One transaction for the batch.
+
         Returns only after the transaction has committed; raises (with nothing of this batch
         committed) if the blob store or the database fails. With `require_consent`, the homes'
         consent is read inside the same transaction, under a shared lock of their rows, so a home
@@ -48,14 +81,19 @@ class EpisodeStore:
         if not episodes:
             return []
         with self.engine.begin() as db:
+            lock_for_writing(db, exclusive=False)
             ids = [e.episode_id for e in episodes]
             known = set(db.scalars(select(EPISODES.c.episode_id).where(EPISODES.c.episode_id.in_(ids))))
             refused = self._without_consent(db, {e.home_id for e in episodes}) if self.require_consent else {}
+            homes_of = dict(db.execute(select(Robot.robot_id, Robot.home_id).where(Robot.robot_id.in_({e.robot_id for e in episodes}), Robot.home_id.is_not(None))).all())
             statuses: list[tuple[AckStatus, str]] = []
             new: dict[str, EpisodeMessage] = {}
             for message in episodes:
+                registered = homes_of.get(message.robot_id)
                 if message.episode_id in known or message.episode_id in new:
                     statuses.append((AckStatus.DUPLICATE, ""))
+                elif registered is not None and registered != message.home_id:
+                    statuses.append((AckStatus.REJECTED, f"wrong_home: robot {message.robot_id} is registered in home {registered}, not {message.home_id}"))
                 elif message.home_id in refused:
                     statuses.append((AckStatus.REJECTED, f"no_consent: {refused[message.home_id]}"))
                 else:

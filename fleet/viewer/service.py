@@ -4,7 +4,6 @@ agent fetches it, and is refreshed whenever a promotion is announced."""
 
 from __future__ import annotations
 
-import json
 import logging
 import tempfile
 import threading
@@ -77,7 +76,7 @@ class ViewerService:
     def _load_current_model(self) -> None:
         """Fetch the promoted model over Zenoh; then draw every robot's NMN field with it."""
         from learner.inference import GraspPolicy
-        from learner.weights import load
+        from learner.weights import load, save_received
 
         try:
             replies = list(self.session.get(self.keys.current_model, timeout=5.0))
@@ -88,10 +87,8 @@ class ViewerService:
             if not replies or replies[0].ok is None:
                 return
             model_file = decode(ModelFile, replies[0].ok.payload.to_bytes(), max_bytes=512 * 1024 * 1024)
-            folder = Path(self._model_dir.name)
-            (folder / json.loads(model_file.learner_manifest)["weights"]).write_bytes(model_file.weights)
-            (folder / f"{version}.json").write_text(model_file.learner_manifest)
-            model, _ = load(folder / f"{version}.json", expected_sha256=model_file.manifest.sha256)
+            path = save_received(Path(self._model_dir.name), version, model_file.learner_manifest, model_file.weights)
+            model, _ = load(path, expected_sha256=model_file.manifest.sha256)
             self._policy = GraspPolicy(model, version=version)
             log.info("viewer drawing NMN fields of model %s", version)
             for robot in list(self.bridge.robots):
