@@ -4,11 +4,17 @@ The weights arrive as a reply to `models/<version>`; their sha256 must match the
 where the agent holds the fleet's public signing key the manifest's signature must verify, before
 anything is written; the learner checks the hash again when it loads the safetensors file (which
 never unpickles). Whatever fails, the agent keeps the policy it has.
+
+Each served model carries its promotion record (number, kind, signature). The agent keeps the
+number of the last record it accepted (`promotion.json` in its model folder, so a restart keeps
+it) and refuses any record numbered below it: a replayed old model is a downgrade. A rollback is a
+new promotion, with a higher number, and is taken.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import threading
 from collections.abc import Callable
@@ -36,6 +42,15 @@ class ModelUpdater:
         self.correct_execution = correct_execution
         self._busy = threading.Lock()
         self.failures = 0
+        self._record = self.folder / "promotion.json"
+
+    @property
+    def accepted_seq(self) -> int:
+        """The promotion number of the model this robot last accepted (0: none yet)."""
+        try:
+            return int(json.loads(self._record.read_text())["seq"])
+        except (FileNotFoundError, ValueError, KeyError, TypeError):
+            return 0
 
     @property
     def busy(self) -> bool:
@@ -81,14 +96,35 @@ class ModelUpdater:
             log.error("model %s refused: weights hash %s... does not match the manifest's %s...", version, actual[:12], model.manifest.sha256[:12])
             self.failures += 1
             return None
-        if self.verifier is not None:
-            try:
-                self.verifier.verify(model.manifest.signature, version, model.manifest.sha256, model.learner_manifest)
-            except SignatureError as exc:
-                log.error("model %s refused: %s", version, exc)
-                self.failures += 1
-                return None
+        refusal = self.refusal(version, model)
+        if refusal is not None:
+            log.error("model %s refused: %s", version, refusal)
+            self.failures += 1
+            return None
         learner_manifest = save_received(self.folder, version, model.learner_manifest, model.weights)
         policy = LearnedPolicy(learner_manifest, expected_sha256=model.manifest.sha256, epsilon=self.epsilon, correct_execution=self.correct_execution)
-        log.info("model %s loaded", version)
+        self.accept(model.manifest)
+        log.info("model %s loaded (promotion %d, %s)", version, model.manifest.promotion_seq, model.manifest.promotion_kind)
         return policy
+
+    def accept(self, manifest: ModelManifest) -> None:
+        """Record the promotion this robot now runs: nothing older is taken from here on."""
+        self.folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        self._record.write_text(json.dumps({"seq": manifest.promotion_seq, "version": manifest.version, "kind": manifest.promotion_kind}))
+
+    def refusal(self, version: str, model: ModelFile) -> str | None:
+        """Why this model must not be loaded (signatures, promotion record), or None."""
+        m = model.manifest
+        if m.version != version:
+            return f"the reply is for model {m.version}"
+        if m.promotion_seq is None or m.promotion_kind is None:
+            return "it carries no promotion record"
+        if self.verifier is not None:
+            try:
+                self.verifier.verify(m.signature, version, m.sha256, model.learner_manifest)
+                self.verifier.verify_promotion(m.promotion_signature, version, m.sha256, m.promotion_seq, m.promotion_kind)
+            except SignatureError as exc:
+                return str(exc)
+        if m.promotion_seq < self.accepted_seq:
+            return f"its promotion record ({m.promotion_seq}) is older than the one this robot runs ({self.accepted_seq}): a downgrade"
+        return None

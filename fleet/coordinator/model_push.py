@@ -1,9 +1,12 @@
 """Serving model weights to agents and telling them when a new one is promoted.
 
 `models/current` answers with the promoted model's manifest; `models/<version>` with the manifest
-and the weight file. Pushing is level-triggered: every few seconds, any online robot whose
-heartbeat reports another version is told (again) that the current model is available, so an
-agent that was offline or missed the message catches up when it returns.
+and the weight file, for the promoted model only: a rejected, retired or tainted model is never
+served, and each served manifest carries its signed promotion record, so an agent can refuse to
+go back to an older one (a replay). Weight files are read on a worker thread, not in Zenoh's
+callback. Pushing is level-triggered: every few seconds, any online robot whose heartbeat reports
+another version is told (again) that the current model is available, so an agent that was offline
+or missed the message catches up when it returns.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import logging
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import zenoh
@@ -31,7 +35,7 @@ def wire_manifest(row: Model) -> ModelManifest:
     return ModelManifest(
         version=row.version, sha256=row.sha256, size_bytes=int(m["size_bytes"]), created_at=float(m["created_at"]),
         backbone=m["backbone"], config=m["config"], metrics={k: float(v) for k, v in row.metrics.items()}, dataset=dataset,
-        signature=row.signature,
+        signature=row.signature, promotion_seq=row.promotion_seq, promotion_kind=row.promotion_kind, promotion_signature=row.promotion_signature,
     )
 
 
@@ -43,22 +47,33 @@ class ModelServer:
         self.repush_s = repush_s
         self._last_push: dict[tuple[str, str], float] = {}
         self.pushes = 0
+        self._pool = ThreadPoolExecutor(2, thread_name_prefix="fleet-models")
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
 
     def on_query(self, query: zenoh.Query) -> None:
+        """Zenoh callback: answer on a worker thread (a weight file can take a while to read)."""
+        try:
+            self._pool.submit(self._answer, query)
+        except RuntimeError:  # shutting down
+            query.drop()
+
+    def _answer(self, query: zenoh.Query) -> None:
         version = str(query.key_expr).rsplit("/", 1)[-1]
         try:
+            current = self.registry.current()
+            if current is None:
+                query.reply_err(b"no model promoted yet")
+                return
+            current = self.registry.sign_promotion(current)
             if version == CURRENT:
-                current = self.registry.current()
-                if current is None:
-                    query.reply_err(b"no model promoted yet")
-                else:
-                    query.reply(query.key_expr, encode(wire_manifest(current)))
+                query.reply(query.key_expr, encode(wire_manifest(current)))
                 return
-            with self.sessions() as db:
-                row = db.get(Model, version)
-            if row is None:
-                query.reply_err(f"no model {version}".encode())
+            if version != current.version:
+                query.reply_err(f"model {version} is not the promoted one ({current.version}); only that is served".encode())
                 return
+            row = current
             path = Path(row.path)
             weights = (path.parent / row.manifest["weights"]).read_bytes()
             query.reply(query.key_expr, encode(ModelFile(manifest=wire_manifest(row), learner_manifest=path.read_text(), weights=weights)))

@@ -20,10 +20,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.protocol.signing import ModelSigner
+from fleet.store.database import lock_for_writing
 from fleet.store.schema import ForgetRecord, Model
 
 GATE_METRIC = "heldout_logloss"  # lower is better
@@ -142,8 +143,11 @@ class ModelRegistry:
         self._set_status(version, "rejected", note)
         return Verdict(False, note)
 
-    def promote(self, version: str, note: str = "by command") -> None:
+    def promote(self, version: str, note: str = "by command", *, kind: str = "promote") -> None:
+        """Make `version` current, under the next promotion number (signed where we hold the key;
+        otherwise the coordinator signs the record when it first serves it)."""
         with self.sessions.begin() as db:
+            lock_for_writing(db, exclusive=True)  # promotion numbers are taken one at a time
             row = db.get(Model, version)
             if row is None:
                 raise RegistryError(f"no model {version!r}")
@@ -154,6 +158,21 @@ class ModelRegistry:
             row.status = "promoted"
             row.promoted_at = time.time()
             row.note = note
+            row.promotion_seq = (db.scalar(select(func.max(Model.promotion_seq))) or 0) + 1
+            row.promotion_kind = kind
+            row.promotion_signature = self.signer.sign_promotion(version, row.sha256, row.promotion_seq, kind) if self.signer else None
+
+    def sign_promotion(self, row: Model) -> Model:
+        """The promoted row with its promotion record signed (by this process's key), stored."""
+        if self.signer is None or row.promotion_signature or row.promotion_seq is None:
+            return row
+        signature = self.signer.sign_promotion(row.version, row.sha256, row.promotion_seq, row.promotion_kind or "promote")
+        with self.sessions.begin() as db:
+            stored = db.get(Model, row.version)
+            if stored is not None and stored.promotion_seq == row.promotion_seq:
+                stored.promotion_signature = signature
+        row.promotion_signature = signature
+        return row
 
     def rollback(self, version: str | None = None) -> str:
         """Promote `version`, or the model promoted before the current one; returns the version."""
@@ -162,7 +181,7 @@ class ModelRegistry:
             if not earlier:
                 raise RegistryError("no earlier promoted model to roll back to")
             version = max(earlier, key=lambda m: m.promoted_at).version
-        self.promote(version, note="rollback")
+        self.promote(version, note="rollback", kind="rollback")
         return version
 
     def _set_status(self, version: str, status: str, note: str) -> None:

@@ -194,6 +194,7 @@ class Coordinator:
             entity.undeclare()
         self.ingest.stop()
         self.presence.stop()
+        self.models.close()
         self.state = State.CLOSED
         for publisher in self._stored_publishers.values():
             publisher.undeclare()

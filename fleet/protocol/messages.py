@@ -216,6 +216,11 @@ class ModelManifest(Message):
     metrics: dict[str, float] = Field(default_factory=dict)
     dataset: dict[str, Any] = Field(default_factory=dict)
     signature: str | None = None
+    # The promotion record (fleet/protocol/signing.py): served models are promoted ones; an agent
+    # refuses a record numbered below the one it runs.
+    promotion_seq: Count | None = None
+    promotion_kind: Literal["promote", "rollback"] | None = None
+    promotion_signature: str | None = None
 
 
 class ModelFile(Message):

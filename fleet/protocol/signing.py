@@ -4,6 +4,11 @@ The signature (ed25519) covers the model's version, the sha256 of its weight fil
 of the learner's manifest (its configuration), so neither the weights, nor the file that says
 how to build the network, nor the hash a database row records can be changed unnoticed by anyone
 who lacks the fleet's signing key.
+
+A promotion is signed too: (version, weights hash, sequence number, kind). The number grows by
+one with every promotion or rollback, so an agent that runs record N refuses any record below it:
+an old signed model replayed to it (a downgrade) is refused, while a rollback, being a new
+record with a higher number, is taken.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric import ed25519
 
 _DOMAIN = b"fleet.model-signature/1"
+_PROMOTION = b"fleet.model-promotion/1"
 
 
 class SignatureError(ValueError):
@@ -26,6 +32,10 @@ class SignatureError(ValueError):
 def signed_bytes(version: str, weights_sha256: str, learner_manifest: str) -> bytes:
     manifest_sha = hashlib.sha256(learner_manifest.encode()).hexdigest()
     return b"\n".join([_DOMAIN, version.encode(), weights_sha256.encode(), manifest_sha.encode()])
+
+
+def promotion_bytes(version: str, weights_sha256: str, seq: int, kind: str) -> bytes:
+    return b"\n".join([_PROMOTION, version.encode(), weights_sha256.encode(), str(int(seq)).encode(), kind.encode()])
 
 
 class ModelSigner:
@@ -39,6 +49,9 @@ class ModelSigner:
 
     def sign(self, version: str, weights_sha256: str, learner_manifest: str) -> str:
         return base64.b64encode(self._key.sign(signed_bytes(version, weights_sha256, learner_manifest))).decode()
+
+    def sign_promotion(self, version: str, weights_sha256: str, seq: int, kind: str) -> str:
+        return base64.b64encode(self._key.sign(promotion_bytes(version, weights_sha256, seq, kind))).decode()
 
 
 class ModelVerifier:
@@ -58,3 +71,12 @@ class ModelVerifier:
             self._key.verify(base64.b64decode(signature, validate=True), signed_bytes(version, weights_sha256, learner_manifest))
         except (InvalidSignature, ValueError) as exc:
             raise SignatureError(f"model {version}: the signature does not match its weights and manifest") from exc
+
+    def verify_promotion(self, signature: str | None, version: str, weights_sha256: str, seq: int, kind: str) -> None:
+        """Return if the promotion record's signature is valid; raise SignatureError otherwise."""
+        if not signature:
+            raise SignatureError(f"the promotion of model {version} is not signed")
+        try:
+            self._key.verify(base64.b64decode(signature, validate=True), promotion_bytes(version, weights_sha256, seq, kind))
+        except (InvalidSignature, ValueError) as exc:
+            raise SignatureError(f"model {version}: the promotion record's signature does not match") from exc

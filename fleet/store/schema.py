@@ -129,6 +129,11 @@ class Model(Base):
     # Trained on a home that was since forgotten: never promoted again.
     tainted: Mapped[bool] = mapped_column(Boolean, default=False)
     taint_note: Mapped[str] = mapped_column(String(500), default="")
+    # The promotion record agents check (fleet/protocol/signing.py): every promotion or rollback
+    # takes the next number; an agent never goes to a record older than the one it runs.
+    promotion_seq: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    promotion_kind: Mapped[str | None] = mapped_column(String(16), nullable=True)  # promote | rollback
+    promotion_signature: Mapped[str | None] = mapped_column(String(200), nullable=True)
 
 
 class Rejection(Base):
@@ -150,8 +155,10 @@ class Lease(Base):
     __tablename__ = "leases"
     name: Mapped[str] = mapped_column(String(64), primary_key=True)
     holder: Mapped[str] = mapped_column(String(200))
-    expires_at: Mapped[float] = mapped_column(Float)  # wall clock
+    expires_at: Mapped[float] = mapped_column(Float)  # the database's clock
     acquired_at: Mapped[float] = mapped_column(Float)
+    # Fencing token: one more at every take-over, so a holder's writes can prove it still holds it.
+    token: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
 
 class ForgetRecord(Base):
