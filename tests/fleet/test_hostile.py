@@ -94,7 +94,7 @@ def test_heartbeat_counts_beyond_a_database_integer_are_refused() -> None:
 
 def test_a_live_coordinator_survives_hostile_deliveries_and_still_stores(tmp_path: Path, endpoint: str) -> None:
     config = CoordinatorConfig(require_consent=False, data_dir=tmp_path, listen=[endpoint], episode_rate=1e6, episode_burst=1e6)
-    with Coordinator(config) as coordinator, zenoh.open(zenoh_config("client", connect=[endpoint])) as client:
+    with Coordinator(config), zenoh.open(zenoh_config("client", connect=[endpoint])) as client:
         for name, (payload, reason) in HOSTILE.items():
             [reply] = list(client.get(Keys().episodes("r1"), payload=payload, timeout=10.0))
             ack = decode(Ack, reply.ok.payload.to_bytes())
