@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +29,8 @@ from fleet.store.database import lock_for_writing
 from fleet.store.schema import ForgetRecord, Model
 
 GATE_METRIC = "heldout_logloss"  # lower is better
+# A lease's check, run inside the transaction of a write made under it (fleet/store/leases.py).
+Fence = Callable[[Session], None]
 
 
 def constant_gate(metrics: dict[str, float]) -> str | None:
@@ -105,45 +108,47 @@ class ModelRegistry:
         with self.sessions() as db:
             return list(db.scalars(select(Model).order_by(Model.created_at)))
 
-    def judge(self, version: str, margin: float) -> Verdict:
+    def judge(self, version: str, margin: float, fence: Fence | None = None) -> Verdict:
         """Promote the candidate if it beats a constant and the current model; reject it otherwise.
 
         Every candidate, the first one and any replacement included, must first beat the
         base-rate predictor on its held-out episodes (`constant_gate`). Then it replaces a
         tainted or outdated current model outright; otherwise its log-loss must be below the
-        current model's on the same episodes by `margin`.
+        current model's on the same episodes by `margin`. `fence` (the trainer lease's) runs in
+        the transaction that records the verdict: a trainer that lost its lease records nothing.
         """
         candidate = self.get(version)
-        m = candidate.metrics
         current = self.current()
+        verdict = self._verdict(candidate, current, margin)
+        if verdict.promoted:
+            self.promote(version, note=verdict.reason, fence=fence)
+        else:
+            self._set_status(version, "rejected", verdict.reason, fence)
+        return verdict
+
+    @staticmethod
+    def _verdict(candidate: Model, current: Model | None, margin: float) -> Verdict:
+        m = candidate.metrics
         if candidate.tainted:
-            return self._reject(version, candidate.taint_note)
+            return Verdict(False, candidate.taint_note)
         refusal = constant_gate(m)
         if refusal is not None:
-            return self._reject(version, refusal)
+            return Verdict(False, refusal)
         figures = describe(m)
         if current is None:
-            return self._promote(version, f"first model; {figures}")
+            return Verdict(True, f"first model; {figures}")
         if current.tainted:  # a forgotten home's data must leave service, whatever it scored
-            return self._promote(version, f"replaces {current.version} ({current.taint_note}); {figures}")
+            return Verdict(True, f"replaces {current.version} ({current.taint_note}); {figures}")
         if m.get("baseline_outdated"):
-            return self._promote(version, f"replaces {current.version} (its weights are in a format this Fleet no longer loads); {figures}")
+            return Verdict(True, f"replaces {current.version} (its weights are in a format this Fleet no longer loads); {figures}")
         mine, theirs = m.get(GATE_METRIC), m.get(f"baseline_{GATE_METRIC}")
         if mine is None or theirs is None:
-            return self._reject(version, "no held-out comparison with the current model")
+            return Verdict(False, "no held-out comparison with the current model")
         if mine < theirs - margin:
-            return self._promote(version, f"{figures}; {current.version}: {theirs:.3f}")
-        return self._reject(version, f"{GATE_METRIC} {mine:.3f} is not below {theirs:.3f} of {current.version} by {margin}; {figures}")
+            return Verdict(True, f"{figures}; {current.version}: {theirs:.3f}")
+        return Verdict(False, f"{GATE_METRIC} {mine:.3f} is not below {theirs:.3f} of {current.version} by {margin}; {figures}")
 
-    def _promote(self, version: str, note: str) -> Verdict:
-        self.promote(version, note=note)
-        return Verdict(True, note)
-
-    def _reject(self, version: str, note: str) -> Verdict:
-        self._set_status(version, "rejected", note)
-        return Verdict(False, note)
-
-    def promote(self, version: str, note: str = "by command", *, kind: str = "promote") -> None:
+    def promote(self, version: str, note: str = "by command", *, kind: str = "promote", fence: Fence | None = None) -> None:
         """Make `version` current, under the next promotion number (signed where we hold the key;
         otherwise the coordinator signs the record when it first serves it)."""
         with self.sessions.begin() as db:
@@ -161,6 +166,8 @@ class ModelRegistry:
             row.promotion_seq = (db.scalar(select(func.max(Model.promotion_seq))) or 0) + 1
             row.promotion_kind = kind
             row.promotion_signature = self.signer.sign_promotion(version, row.sha256, row.promotion_seq, kind) if self.signer else None
+            if fence is not None:
+                fence(db)
 
     def sign_promotion(self, row: Model) -> Model:
         """The promoted row with its promotion record signed (by this process's key), stored."""
@@ -184,8 +191,10 @@ class ModelRegistry:
         self.promote(version, note="rollback", kind="rollback")
         return version
 
-    def _set_status(self, version: str, status: str, note: str) -> None:
+    def _set_status(self, version: str, status: str, note: str, fence: Fence | None = None) -> None:
         with self.sessions.begin() as db:
             row = db.get(Model, version)
             row.status = status
             row.note = note[:500]
+            if fence is not None:
+                fence(db)

@@ -20,7 +20,7 @@ from pathlib import Path
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.coordinator.registry import ModelRegistry, Verdict
+from fleet.coordinator.registry import Fence, ModelRegistry, Verdict
 from fleet.store.schema import Episode
 from fleet.versions import new_version
 
@@ -42,8 +42,10 @@ class RetrainConfig:
 
 
 class Retrainer:
-    def __init__(self, sessions: sessionmaker[Session], registry: ModelRegistry, data_dir: Path, db_url: str, config: RetrainConfig, *, require_consent: bool = True, on_event: Callable[[str, dict], None] = lambda kind, data: None) -> None:
+    def __init__(self, sessions: sessionmaker[Session], registry: ModelRegistry, data_dir: Path, db_url: str, config: RetrainConfig, *, require_consent: bool = True, on_event: Callable[[str, dict], None] = lambda kind, data: None, fence: Fence | None = None) -> None:
         self.sessions = sessions
+        # The trainer lease's check: a verdict is recorded only while this process holds it.
+        self.fence = fence
         self.require_consent = require_consent
         # Tainted models a replacement was started for (once each).
         self._replacing: set[str] = set()
@@ -116,7 +118,7 @@ class Retrainer:
             self.on_event("training_failed", {"version": version, "exit": proc.returncode})
             return
         self.registry.register(manifest)
-        verdict = self.registry.judge(version, self.config.margin)
+        verdict = self.registry.judge(version, self.config.margin, fence=self.fence)
         self.verdicts.append((version, verdict))
         metrics = json.loads(manifest.read_text()).get("metrics", {})
         log.info("training %s finished in %.0fs: %s; %s", version, took, {k: round(v, 3) for k, v in metrics.items() if "/" not in k}, "promoted" if verdict.promoted else "not promoted: " + verdict.reason)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from zoneinfo import ZoneInfo
 
@@ -79,8 +80,11 @@ class Action:
 
 
 class Scheduler:
-    def __init__(self, sessions: sessionmaker[Session], config: SchedulerConfig | None = None, *, require_consent: bool = True) -> None:
+    def __init__(self, sessions: sessionmaker[Session], config: SchedulerConfig | None = None, *, require_consent: bool = True, fence: Callable[[Session], None] | None = None) -> None:
         self.sessions = sessions
+        # The control lease's check, run before each round commits: a scheduler that lost its
+        # lease (or whose round outlasted it) starts and ends no session.
+        self.fence = fence
         self.config = config or SchedulerConfig()
         # Plan sessions only in homes whose owner consents to collection now (and end them when not).
         self.require_consent = require_consent
@@ -139,6 +143,9 @@ class Scheduler:
                 slots -= 1
                 actions.append(self._command(robot.robot_id, CommandKind.START_SESSION, s, robot))
                 log.info("session %s: %s in %s, %d grasps", s.session_id, robot.robot_id, robot.home_id, s.target_grasps)
+            if self.fence is not None and (actions or db.new or db.dirty):
+                db.flush()
+                self.fence(db)
         return actions
 
     def stop(self, session_id: str, reason: str = "stopped by command") -> Action | None:

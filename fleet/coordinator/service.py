@@ -36,7 +36,7 @@ from fleet.security.credentials import Security
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
-from fleet.store.leases import LeaseKeeper
+from fleet.store.leases import LeaseKeeper, LeaseLost
 from fleet.store.schema import Rejection
 
 log = logging.getLogger("fleet.coordinator")
@@ -141,8 +141,8 @@ class Coordinator:
         self.presence = PresenceTracker(self.sessions, self.keys, self.decoder, rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate), require_consent=c.require_consent)
         self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
-        self.scheduler = Scheduler(self.sessions, c.scheduler, require_consent=c.require_consent) if c.scheduler else None
-        self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, require_consent=c.require_consent, on_event=self.publish_event) if c.retrain else None
+        self.scheduler = Scheduler(self.sessions, c.scheduler, require_consent=c.require_consent, fence=lambda db: self.leases["control"].fence(db)) if c.scheduler else None
+        self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, require_consent=c.require_consent, on_event=self.publish_event, fence=lambda db: self.leases["trainer"].fence(db)) if c.retrain else None
         holder = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         # Only a process that can train competes for the trainer lease.
         wanted = [role for role in LEASED if role in c.roles and (role != "trainer" or self.retrainer is not None)]
@@ -259,6 +259,9 @@ class Coordinator:
             try:
                 self._renew_leases()
                 self.control_round()
+            except LeaseLost as exc:  # another process holds it now: its round, not ours
+                log.warning("%s; this round's writes were not made", exc)
+                self._renew_leases()
             except Exception:  # a failing round is logged and the next one tries again
                 log.exception("control round failed")
 
