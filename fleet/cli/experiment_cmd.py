@@ -14,7 +14,7 @@ app = typer.Typer(help="Experiments on the simulated fleet.", no_args_is_help=Tr
 
 @app.command("paper")
 def paper(
-    scale: Annotated[str, typer.Option(help="small (minutes: 1,200 episodes per dataset) or paper (the paper's ~28,000 per dataset, about an hour and a quarter on two cores).")] = "small",
+    scale: Annotated[str, typer.Option(help="small (minutes: 1,200 episodes per dataset), medium (the paper's fleet with 6,000 per dataset, about half an hour) or paper (the paper's ~28,000 per dataset, about an hour and a quarter on two cores).")] = "small",
     episodes: Annotated[int | None, typer.Option(help="Training episodes per dataset (Lab and Home); default: the scale's.")] = None,
     trials: Annotated[int | None, typer.Option(help="Live grasp trials per policy and robot; default: the scale's.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of fleets, homes, training and trials.")] = 0,

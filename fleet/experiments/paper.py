@@ -43,6 +43,9 @@ from sim_fleet.homes import make_home
 SCALES: dict[str, dict] = {
     # Minutes on two cores: what CI and a first look can afford.
     "small": dict(episodes=1200, trials=100, curve_sizes=(300, 600, 1200), home_counts=(1, 3), home_robots=4, homes=3, accurate_robots=1, lab_robots=1),
+    # The paper's fleet (six homes, two accurate robots) at a fifth of its data: about half an
+    # hour here, so that several seeds fit in a session (`--seeds 0,1,2`).
+    "medium": dict(episodes=6000, trials=100, stage2_epochs=10, curve_sizes=(1500, 6000), home_counts=(1, 4), home_robots=6, homes=6, accurate_robots=2, lab_robots=2, model_curve=False),
     # The paper's dataset size (about 28,000 grasps each side), about an hour and a half here.
     # Robust-Grasp's own curve over data is left out at this scale for time (the GPN's is there).
     "paper": dict(episodes=28000, trials=100, stage2_epochs=8, curve_sizes=(1000, 4000, 16000, 28000), home_counts=(1, 2, 4, 6), home_robots=6, homes=6, accurate_robots=2, lab_robots=3, model_curve=False),
