@@ -1,8 +1,9 @@
-"""`fleet credentials init|robot|viewer`: the fleet CA, and a credentials bundle per robot or viewer.
+"""`fleet credentials init|robot|viewer|router`: the fleet CA, and a bundle per robot, viewer or home router.
 
     fleet credentials init --host coordinator.example.org --host 10.0.0.5
     fleet credentials robot r7          # bundle in fleet-data/credentials/issued/robot-r7/
     fleet credentials viewer ops        # bundle in fleet-data/credentials/issued/viewer-ops/
+    fleet credentials router home-3 --host 192.168.1.20   # issued/router-home-3/
 
 A robot's bundle goes to the robot (`fleet agent --robot-id r7 --credentials BUNDLE`); issuing it
 also registers r7, so the coordinator lets it in after its next start.
@@ -16,7 +17,7 @@ from typing import Annotated
 
 import typer
 
-app = typer.Typer(help="Create the fleet CA and issue credentials to robots and viewers.", no_args_is_help=True)
+app = typer.Typer(help="Create the fleet CA and issue credentials to robots, viewers and home routers.", no_args_is_help=True)
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
 CredDir = Annotated[Path | None, typer.Option("--dir", help="Credentials folder (default: <data-dir>/credentials).")]
 
@@ -91,3 +92,22 @@ def viewer(
     except (CredentialsError, ProtocolError) as exc:
         _fail(exc)
     typer.echo(f"credentials for viewer {name} in {bundle} (restart the coordinator to admit it)")
+
+
+@app.command("router")
+def router(
+    home: Annotated[str, typer.Argument(help="The home this router serves (its certificate's Common Name is router-HOME).")],
+    host: Annotated[list[str] | None, typer.Option(help="A name or address the home's robots reach the router at (repeatable).")] = None,
+    data_dir: DataDir = Path("fleet-data"),
+    folder: CredDir = None,
+) -> None:
+    """Issue a home router's bundle: it admits that home's robots, and the central router admits it for their traffic only."""
+    from fleet.protocol import ProtocolError
+    from fleet.protocol.session import CredentialsError
+
+    try:
+        bundle = _ca(data_dir, folder).issue("router", home, hosts=host or [])
+    except (CredentialsError, ProtocolError) as exc:
+        _fail(exc)
+    typer.echo(f"credentials for the router of {home} in {bundle} (restart the coordinator to admit it); the bundle holds no CA or signing key")
+    typer.echo(f"on the home's router: fleet router up --credentials {bundle} --listen tls/0.0.0.0:7447 --connect tls/<coordinator>:7447 --robot <id> ...")

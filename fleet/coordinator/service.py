@@ -31,7 +31,7 @@ from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
 from fleet.coordinator.shards import Shard
 from fleet.protocol import DEFAULT_FLEET_ID, Command, CommandKind, Decoder, Event, Keys, ProtocolError, encode
 from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
-from fleet.router import registered_robots, router_config
+from fleet.router import registered_robots, robots_by_home, router_config
 from fleet.security.credentials import Security
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
@@ -176,7 +176,8 @@ class Coordinator:
         if c.connect:  # join routers; with credentials they hold the access control, we are "coordinator"
             return zenoh_config("peer", connect=c.connect, listen=c.listen_endpoints, tls=security.tls if security else None)
         robot_ids = registered_robots(self.sessions) if security is not None else []
-        return router_config(self.keys, c.listen_endpoints, [], security, robot_ids)
+        homes = robots_by_home(self.sessions) if security is not None else {}
+        return router_config(self.keys, c.listen_endpoints, [], security, robot_ids, homes)
 
     def close(self) -> None:
         if self.state is not State.OPEN:

@@ -8,8 +8,9 @@ what that process needs:
     <dir>/model-signing.key, .pub        ed25519 key that signs every model manifest
     <dir>/issued/<kind>-<name>/          a bundle: ca.pem, cert.pem, key.pem, model-signing.pub
 
-Each certificate's Common Name is the identity Zenoh's access control matches: a robot's id, or
-`viewer-<name>`. A certificate without a Common Name crashes Zenoh's TLS link (upstream issue
+Each certificate's Common Name is the identity Zenoh's access control matches: a robot's id,
+`viewer-<name>`, or `router-<home>` for a home's router. A bundle never holds the CA's key or
+the model-signing key: those stay in this folder, on the machine that issues and signs. A certificate without a Common Name crashes Zenoh's TLS link (upstream issue
 2400), so none is ever issued.
 """
 
@@ -27,11 +28,12 @@ from cryptography.hazmat.primitives.asymmetric import ec, ed25519
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from fleet.protocol.keys import check_id
-from fleet.security.acl import COORDINATOR_CN, VIEWER_PREFIX
+from fleet.security.acl import COORDINATOR_CN, ROUTER_PREFIX, VIEWER_PREFIX
 from fleet.protocol.session import CredentialsError, TlsFiles
 from fleet.protocol.signing import ModelSigner
 
-KINDS = ("robot", "viewer", "coordinator")
+KINDS = ("robot", "viewer", "router", "coordinator")
+_PREFIXES = {"robot": "", "viewer": VIEWER_PREFIX, "router": ROUTER_PREFIX}
 _VALID = dt.timedelta(days=3650)
 
 
@@ -92,19 +94,20 @@ class FleetCA:
         tls = self.coordinator_tls()
         self._issue_to(COORDINATOR_CN, hosts or ["localhost", "127.0.0.1"], tls.cert, tls.key)
 
-    def issue(self, kind: str, name: str) -> Path:
-        """A bundle for robot `name` (CN = the robot id) or viewer `name` (CN = viewer-<name>)."""
-        if kind not in ("robot", "viewer"):
-            raise CredentialsError(f"kind must be robot or viewer, not {kind!r}")
+    def issue(self, kind: str, name: str, hosts: list[str] | None = None) -> Path:
+        """A bundle for robot `name` (CN = the robot id), viewer `name` (CN = viewer-<name>) or the
+        router of home `name` (CN = router-<name>; `hosts`: the names robots reach it at)."""
+        if kind not in _PREFIXES:
+            raise CredentialsError(f"kind must be robot, viewer or router, not {kind!r}")
         if not self.exists():
             raise CredentialsError(f"no fleet CA in {self.root}: run `fleet credentials init` first")
         check_id(name, f"{kind} name")
-        if kind == "robot" and (name == COORDINATOR_CN or name.startswith(VIEWER_PREFIX)):
-            raise CredentialsError(f"robot id {name!r} would pass for the coordinator or a viewer")
+        if kind == "robot" and (name == COORDINATOR_CN or name.startswith((VIEWER_PREFIX, ROUTER_PREFIX))):
+            raise CredentialsError(f"robot id {name!r} would pass for the coordinator, a viewer or a router")
         folder = self.bundle(kind, name)
-        folder.mkdir(parents=True, exist_ok=True)
-        common_name = name if kind == "robot" else VIEWER_PREFIX + name
-        self._issue_to(common_name, [], folder / "cert.pem", folder / "key.pem")
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        common_name = _PREFIXES[kind] + name
+        self._issue_to(common_name, hosts or [], folder / "cert.pem", folder / "key.pem")
         (folder / "ca.pem").write_bytes(self.ca_cert.read_bytes())
         (folder / "model-signing.pub").write_bytes(self.signing_public.read_bytes())
         return folder
@@ -128,6 +131,12 @@ class FleetCA:
         cert = builder.sign(ca_key, hashes.SHA256())
         _write_key(key_path, key)
         cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+
+
+def common_name_of(bundle: Path) -> str:
+    """The Common Name of a bundle's certificate: who that process is to access control."""
+    cert = x509.load_pem_x509_certificate((Path(bundle) / "cert.pem").read_bytes())
+    return str(cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value)
 
 
 def _general_name(host: str) -> x509.GeneralName:
@@ -165,8 +174,15 @@ class Security:
 
     def viewers(self) -> list[str]:
         """Names of the viewers credentials were issued to."""
+        return self._issued("viewer")
+
+    def routers(self) -> list[str]:
+        """Homes whose router credentials were issued."""
+        return self._issued("router")
+
+    def _issued(self, kind: str) -> list[str]:
         issued = self.ca.root / "issued"
-        return sorted(p.name.removeprefix("viewer-") for p in issued.glob("viewer-*")) if issued.exists() else []
+        return sorted(p.name.removeprefix(f"{kind}-") for p in issued.glob(f"{kind}-*")) if issued.exists() else []
 
     @staticmethod
     def check_endpoints(endpoints: list[str]) -> None:

@@ -215,3 +215,22 @@ def test_a_tampered_model_is_refused_and_the_agent_keeps_its_model(fleet, tmp_pa
     finally:
         stop.set()
         thread.join(timeout=30)
+
+
+def test_a_robot_cannot_declare_another_robots_presence(fleet) -> None:
+    """Liveliness tokens are filtered like puts (zenoh 1.x): r1's token under r2's key never
+    reaches the coordinator, while its own, declared after it on the same link, does."""
+    c, ca, endpoint = fleet
+    wait_for(lambda: "control" in c.holds, 10, "the control lease")
+
+    def online(robot: str) -> bool:
+        with c.sessions() as db:
+            return bool(db.get(Robot, robot).online)
+
+    with _session(ca, "robot", "r1", endpoint) as r1:
+        spoof = r1.liveliness().declare_token(KEYS.alive("r2"))
+        own = r1.liveliness().declare_token(KEYS.alive("r1"))
+        wait_for(lambda: online("r1"), 10, "r1's own token at the coordinator")
+        assert not online("r2")
+        spoof.undeclare()
+        own.undeclare()
