@@ -4,12 +4,12 @@
 services:
   coordinator:
     command: ["coordinator", "up", "--db", "postgresql+psycopg://fleet:fleet@db/fleet", "--data-dir", "/srv/fleet",
-              "--connect", "tcp/router:7447", "--schedule", "--shard", "0/3"]
+              "--connect", "tls/router:7447", "--credentials", "/srv/fleet/credentials", "--schedule", "--shard", "0/3"]
 
   ingest-1:
     build: { context: .., dockerfile: deploy/Dockerfile }  # paths resolve from deploy/, the first file
     command: ["coordinator", "up", "--roles", "ingest", "--db", "postgresql+psycopg://fleet:fleet@db/fleet", "--data-dir", "/srv/fleet",
-              "--connect", "tcp/router:7447", "--shard", "1/3"]
+              "--connect", "tls/router:7447", "--credentials", "/srv/fleet/credentials", "--shard", "1/3"]
     volumes: [fleetdata:/srv/fleet]
     depends_on: { migrate: { condition: service_completed_successfully }, router: { condition: service_started } }
     stop_signal: SIGTERM
@@ -17,7 +17,7 @@ services:
   ingest-2:
     build: { context: .., dockerfile: deploy/Dockerfile }  # paths resolve from deploy/, the first file
     command: ["coordinator", "up", "--roles", "ingest", "--db", "postgresql+psycopg://fleet:fleet@db/fleet", "--data-dir", "/srv/fleet",
-              "--connect", "tcp/router:7447", "--shard", "2/3"]
+              "--connect", "tls/router:7447", "--credentials", "/srv/fleet/credentials", "--shard", "2/3"]
     volumes: [fleetdata:/srv/fleet]
     depends_on: { migrate: { condition: service_completed_successfully }, router: { condition: service_started } }
     stop_signal: SIGTERM
