@@ -1,6 +1,6 @@
 """Load: many lightweight scripted agents (no physics) against one coordinator, for a bounded time.
 
-    .venv/bin/python bench/load.py                        # 200 agents, then 400; ~1 minute
+    .venv/bin/python bench/load.py                        # 200 agents, 400, then 200 under a flood; ~1 minute
     .venv/bin/python bench/load.py --agents 500 --seconds 60
 
 Each agent is an AgentLink (its own Zenoh client session and presence token) in a thread of one
@@ -8,7 +8,10 @@ of a few worker processes; it sends one small episode (a 48x48 image) every --pe
 through the agent's windowed delivery, and keeps what is not yet acknowledged, as an outbox would.
 After --seconds it stops collecting and drains. The run reports episodes stored, episodes lost
 (acknowledged but not in the store: must be 0), ack latency p50/p99, and the coordinator's peak
-resident memory; then the same with twice the agents, to show how the cost grows.
+resident memory; then the same with twice the agents, to show how the cost grows; then the first
+run again while a hostile client floods the coordinator with invalid heartbeats (bursts of
+--flood of them, half on a real robot's key, half on made-up robots' keys, one burst a second),
+with the status query's slowest answer during the flood: ingest and status must stay responsive.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -33,6 +37,7 @@ from agent.link import AgentLink  # noqa: E402
 from bench.ingest import free_endpoint, peak_rss_mb, wait_ready  # noqa: E402
 from fleet.protocol import AckStatus, Battery, Episode, Grasp, Keys, encode  # noqa: E402
 from fleet.protocol.messages import encode_png  # noqa: E402
+from fleet.protocol.session import zenoh_config  # noqa: E402
 
 
 def _episode(robot_id: str, rng: np.random.Generator) -> tuple[str, bytes]:
@@ -102,7 +107,24 @@ def run_agents(endpoint: str, robots: list[str], seconds: float, period: float, 
     out.write_text(json.dumps({"acked": acked, "latencies": latencies, "unacked": unacked}))
 
 
-def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Path) -> dict[str, float]:
+def flood(endpoint: str, seconds: float, burst: int, out: Path) -> None:
+    """A worker process: bursts of invalid heartbeats; the slowest status answer between them."""
+    keys, slowest, sent = Keys(), 0.0, 0
+    deadline = time.monotonic() + seconds
+    with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
+        while time.monotonic() < deadline:
+            for i in range(burst):
+                robot = "load0" if i % 2 == 0 else f"flood{i}"
+                s.put(keys.heartbeat(robot), b"\x81\xa6schema\xc0" if i % 3 else b"\xff" * 40)
+            sent += burst
+            t = time.monotonic()
+            replies = list(s.get(keys.coordinator_status, timeout=10.0))
+            slowest = max(slowest, time.monotonic() - t if replies and replies[0].ok is not None else 10.0)
+            time.sleep(1.0)
+    out.write_text(json.dumps({"sent": sent, "status_s": slowest}))
+
+
+def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Path, flood_burst: int = 0) -> dict[str, float]:
     endpoint = free_endpoint()
     data = tmp / f"coord-{n_agents}"
     coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -114,6 +136,9 @@ def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Pat
             subprocess.Popen([sys.executable, __file__, "--worker", endpoint, "--robots", ",".join(robots[w::workers]), "--seconds", str(seconds), "--period", str(period), "--out", str(outs[w])])
             for w in range(workers)
         ]
+        flood_out = tmp / f"flood-{n_agents}.json"
+        if flood_burst:
+            procs.append(subprocess.Popen([sys.executable, __file__, "--flood-worker", endpoint, "--seconds", str(seconds), "--flood", str(flood_burst), "--out", str(flood_out)]))
         for p in procs:
             p.wait()
         rss = peak_rss_mb(coord.pid)
@@ -130,32 +155,40 @@ def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Pat
         "p50_ms": 1000 * float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
         "p99_ms": 1000 * float(np.percentile(latencies, 99)) if len(latencies) else float("nan"),
         "rate": len(stored) / seconds, "rss_mb": rss,
+        **({"flood": json.loads(flood_out.read_text())} if flood_burst else {}),
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agents", type=int, default=200, help="agents in the first run (the second has twice as many)")
-    ap.add_argument("--seconds", type=float, default=12.0, help="how long each run collects")
+    ap.add_argument("--seconds", type=float, default=10.0, help="how long each run collects")
     ap.add_argument("--period", type=float, default=1.0, help="seconds between one agent's episodes")
     ap.add_argument("--workers", type=int, default=4, help="processes the agents are spread over")
+    ap.add_argument("--flood", type=int, default=10_000, help="invalid heartbeats per burst in the flood run (0: no flood run)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--flood-worker", help=argparse.SUPPRESS)
     ap.add_argument("--robots", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
         return run_agents(args.worker, args.robots.split(","), args.seconds, args.period, drain_s=30.0, out=Path(args.out))
+    if args.flood_worker:
+        return flood(args.flood_worker, args.seconds, args.flood, Path(args.out))
     print(f"each agent: one 48x48 episode every {args.period:g} s for {args.seconds:g} s, then drain; {args.workers} worker processes")
     print(f"{'agents':>7} {'stored':>7} {'lost':>5} {'unacked':>8} {'stored/s':>9} {'ack p50':>9} {'ack p99':>9} {'coord peak RSS':>15}")
     rows = []
     with tempfile.TemporaryDirectory(prefix="fleet-load-") as tmp:
-        for n in (args.agents, 2 * args.agents):
-            r = one_run(n, args.workers, args.seconds, args.period, Path(tmp))
+        runs = [(args.agents, 0), (2 * args.agents, 0)] + ([(args.agents, args.flood)] if args.flood else [])
+        for n, burst in runs:
+            r = one_run(n, args.workers, args.seconds, args.period, Path(tmp), flood_burst=burst)
             rows.append(r)
-            print(f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} {r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB")
-    a, b = rows
+            print(f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} {r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB" + (f"   under a flood of {r['flood']['sent']:,} invalid heartbeats: slowest status answer {1000 * r['flood']['status_s']:.0f} ms" if burst else ""))
+    a, b = rows[:2]
     print(f"ratio 2x agents / 1x: stored {b['stored'] / max(a['stored'], 1):.2f}, ack p99 {b['p99_ms'] / a['p99_ms']:.2f}, coordinator RSS {b['rss_mb'] / a['rss_mb']:.2f}")
-    if a["lost"] or b["lost"]:
+    if len(rows) > 2:
+        print(f"ratio flood / no flood ({args.agents} agents): ack p99 {rows[2]['p99_ms'] / a['p99_ms']:.2f}, stored {rows[2]['stored'] / max(a['stored'], 1):.2f}")
+    if any(r["lost"] for r in rows):
         raise SystemExit("episodes were lost")
 
 

@@ -3,8 +3,10 @@
 Heartbeats arrive at ~1 Hz per robot; they are written in batches by one thread into the robots'
 latest state and the battery time series. The queue is bounded: when it is full, heartbeats are
 dropped and counted (the next one carries the same information); so are heartbeats beyond a
-robot's rate limit, which is judged on the key before the payload is decoded, so that a flood of
-invalid heartbeats costs a dictionary lookup each, not a decode.
+robot's rate limit, which is judged on the key before anything else. Zenoh's callback only
+limits and enqueues the raw bytes; decoding happens on the presence thread, so a flood of invalid
+heartbeats fills (and overflows, counted) this queue and never holds up Zenoh's threads, which
+also carry the episode deliveries and the status queries.
 
 A robot's home comes from the registry (`fleet apply`, `fleet robots`): a heartbeat never moves a
 robot to another home (a mismatch is counted as "wrong_home"), and, where consent is required,
@@ -39,6 +41,14 @@ class _Liveliness:
     online: bool
 
 
+@dataclass(frozen=True)
+class _Raw:
+    """A heartbeat as it arrived, decoded on the presence thread."""
+
+    key: str
+    payload: bytes
+
+
 class PresenceTracker:
     def __init__(self, sessions: sessionmaker[Session], keys: Keys, decoder: Decoder, *, queue_max: int = 10_000, rate_limit: RateLimiter | None = None, require_consent: bool = True) -> None:
         self.sessions = sessions
@@ -54,7 +64,7 @@ class PresenceTracker:
         # Only the coordinator process that holds the control lease records presence; the
         # others (ingest workers) would write every heartbeat once more.
         self.active = False
-        self._queue: queue.Queue[Heartbeat | _Liveliness] = queue.Queue(maxsize=queue_max)
+        self._queue: queue.Queue[_Raw | Heartbeat | _Liveliness] = queue.Queue(maxsize=queue_max)
         self._stop = threading.Event()
         self.worker = Worker("presence", self._run)
 
@@ -82,12 +92,13 @@ class PresenceTracker:
         if self.rate_limit is not None and not self.rate_limit.allow(key):
             self._count("dropped")
             return
+        self._offer(_Raw(key, sample.payload.to_bytes()))
+
+    def _decoded(self, raw: _Raw) -> Heartbeat | None:
         try:
-            robot_id = self.keys.robot_id_of(key)
-            hb = self.decoder.decode(Heartbeat, sample.payload.to_bytes(), key_robot_id=robot_id)
+            return self.decoder.decode(Heartbeat, raw.payload, key_robot_id=self.keys.robot_id_of(raw.key))
         except ProtocolError:
-            return
-        self._offer(hb)
+            return None
 
     def on_liveliness(self, sample: zenoh.Sample) -> None:
         if not self.active:
@@ -99,7 +110,7 @@ class PresenceTracker:
             return
         self._offer(_Liveliness(robot_id, sample.kind == zenoh.SampleKind.PUT))
 
-    def _offer(self, item: Heartbeat | _Liveliness) -> None:
+    def _offer(self, item: _Raw | _Liveliness) -> None:
         try:
             self._queue.put_nowait(item)
         except queue.Full:
@@ -117,7 +128,9 @@ class PresenceTracker:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            self.write(batch)
+            updates = [u for u in (self._decoded(i) if isinstance(i, _Raw) else i for i in batch) if u is not None]
+            if updates:
+                self.write(updates)
 
     def write(self, batch: list[Heartbeat | _Liveliness]) -> None:
         """Write a batch of updates in one transaction; if the database refuses it, one by one."""

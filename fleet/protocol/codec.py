@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import logging
 import threading
+import time
 from typing import TypeVar
 
 import msgpack
@@ -130,11 +131,31 @@ class RejectCounter:
 
 
 class Decoder:
-    """Decodes for one receiver, counting and logging what it refuses."""
+    """Decodes for one receiver, counting every refusal and logging a few of each reason.
+
+    Logging is bounded (LOGGED_PER_MINUTE per reason): a flood of bad messages must cost a count
+    each, not a line each, or the log itself becomes the bottleneck that stalls the receiver.
+    """
+
+    LOGGED_PER_MINUTE = 5
 
     def __init__(self, counter: RejectCounter | None = None, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
         self.rejected = counter or RejectCounter()
         self.max_bytes = max_bytes
+        self._log_lock = threading.Lock()
+        self._logged: dict[str, tuple[float, int]] = {}  # reason -> (minute it counts in, lines logged)
+
+    def _log(self, schema: str, exc: ProtocolError) -> None:
+        now = time.monotonic()
+        with self._log_lock:
+            since, n = self._logged.get(exc.reason, (now, 0))
+            if now - since >= 60.0:
+                since, n = now, 0
+            self._logged[exc.reason] = (since, n + 1)
+        if n < self.LOGGED_PER_MINUTE:
+            log.warning("refused %s: %s", schema, exc)
+        elif n == self.LOGGED_PER_MINUTE:
+            log.warning("refused %s: %s; more refusals for %s are counted but not logged for a minute", schema, exc, exc.reason)
 
     def decode(self, kind: type[M], payload: bytes, *, key_robot_id: str | None = None) -> M:
         """Decode, and also check the payload's robot id against the key's (when it has one)."""
@@ -146,5 +167,5 @@ class Decoder:
             return message
         except ProtocolError as exc:
             self.rejected.add(exc.reason)
-            log.warning("refused %s: %s", kind.SCHEMA, exc)
+            self._log(kind.SCHEMA, exc)
             raise
