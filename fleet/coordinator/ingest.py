@@ -52,7 +52,7 @@ class IngestStats:
 
 
 class IngestPipeline:
-    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, batch_max: int = 128, linger_s: float = 0.004, rate_limit: RateLimiter | None = None, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
+    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, queue_max_bytes: int = 256 << 20, batch_max: int = 128, linger_s: float = 0.004, rate_limit: RateLimiter | None = None, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
         self.store = store
         self.keys = keys
         self.decoder = decoder
@@ -62,6 +62,10 @@ class IngestPipeline:
         # Called with (robot id, payload) for each newly stored episode, after its ack: viewers.
         self.on_stored = on_stored
         self.stats = IngestStats()
+        # Bounded by bytes as well as by count: 2,048 queries of 8 MB each would be 16 GB.
+        self.queue_max_bytes = queue_max_bytes
+        self._queued_bytes = 0
+        self._bytes_lock = threading.Lock()
         self._queue: queue.Queue[zenoh.Query] = queue.Queue(maxsize=queue_max)
         self._valid: queue.Queue[list[tuple[zenoh.Query, Episode]] | None] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
@@ -82,11 +86,25 @@ class IngestPipeline:
             self.stats.add(rate_limited=1)
             _answer(query, lambda: query.reply_err(b"rate_limited: too many episodes from this robot, retry later"))
             return
+        size = len(query.payload) if query.payload is not None else 0
+        with self._bytes_lock:
+            full = self._queued_bytes + size > self.queue_max_bytes
+            if not full:
+                self._queued_bytes += size
+        if full:
+            self.stats.add(busy=1)
+            _answer(query, lambda: query.reply_err(b"busy: ingest queue full, retry later"))
+            return
         try:
             self._queue.put_nowait(query)
         except queue.Full:
+            self._dequeued(query)
             self.stats.add(busy=1)
             _answer(query, lambda: query.reply_err(b"busy: ingest queue full, retry later"))
+
+    def _dequeued(self, query: zenoh.Query) -> None:
+        with self._bytes_lock:
+            self._queued_bytes -= len(query.payload) if query.payload is not None else 0
 
     def _validate_loop(self, beat: Callable[[], None]) -> None:
         while not self._stop.is_set():
@@ -101,6 +119,8 @@ class IngestPipeline:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
+            for q in batch:
+                self._dequeued(q)
             valid = self._validate(batch)
             if valid:
                 self._valid.put(valid)

@@ -37,6 +37,7 @@ from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
 from fleet.store.leases import LeaseKeeper, LeaseLost
+from fleet.store.orphans import collect_orphan_blobs
 from fleet.store.schema import Rejection
 
 log = logging.getLogger("fleet.coordinator")
@@ -284,6 +285,9 @@ class Coordinator:
         self._last_housekeeping = now
         for home_id, done in apply_retention(self.sessions, self.blobs).items():
             log.info("retention: %d episodes of home %s deleted (%d images)", done.episodes, home_id, done.blobs)
+        orphans = collect_orphan_blobs(self.sessions, self.blobs)
+        if orphans:
+            log.info("deleted %d image files that no episode names (left by an interrupted ingest)", orphans)
         tainted = tainted_current(self.sessions)
         if tainted is not None:
             log.warning("the current model %s is tainted (%s): a replacement trained without that home is needed", tainted.version, tainted.taint_note)

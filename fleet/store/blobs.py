@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import os
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -72,6 +72,17 @@ class BlobStore:
 
     def get(self, sha256: str) -> bytes:
         return self.path(sha256).read_bytes()
+
+    def files(self) -> Iterator[tuple[str, float]]:
+        """(sha256, modification time) of every blob on disk (temporary files left out)."""
+        for folder in self.root.iterdir():
+            if folder.is_dir() and len(folder.name) == 2:
+                for f in folder.iterdir():
+                    if not f.name.startswith("."):
+                        try:
+                            yield f.name, f.stat().st_mtime
+                        except FileNotFoundError:
+                            continue
 
     def delete(self, sha256: str) -> bool:
         try:

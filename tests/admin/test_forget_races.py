@@ -6,7 +6,9 @@ being forgotten in after the forget. The ingest now holds the write lock from it
 
 from __future__ import annotations
 
+import os
 import threading
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -20,6 +22,7 @@ from fleet.protocol import AckStatus
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
+from fleet.store.orphans import collect_orphan_blobs
 from fleet.store.schema import Episode
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
@@ -95,4 +98,20 @@ def test_a_model_trained_on_a_home_forgotten_before_it_registered_is_tainted(tmp
     verdict = models.judge("v1", margin=0.0)
     assert not verdict.promoted and "home-a" in verdict.reason
     assert models.judge("v2", margin=0.0).promoted
+    engine.dispose()
+
+
+def test_orphan_blobs_left_by_an_interrupted_ingest_are_collected(tmp_path: Path) -> None:
+    """Blobs are written before the transaction that names them: a crash in between leaves files
+    no episode names. Old ones are deleted; named ones and fresh ones (an ingest may be running) stay."""
+    engine, sessions = _fleet(sqlite_url(tmp_path / "fleet.db"))
+    blobs = BlobStore(tmp_path / "blobs")
+    EpisodeStore(engine, blobs, require_consent=True).store_batch([make_episode("ra", home_id="home-a", seed=1)])
+    [named] = [sha for sha, _ in blobs.files()]
+    old_orphan, fresh_orphan = blobs.put(b"an image whose row never committed"), blobs.put(b"one being ingested now")
+    hour_ago = time.time() - 7200
+    for sha in (named, old_orphan):
+        os.utime(blobs.path(sha), (hour_ago, hour_ago))
+    assert collect_orphan_blobs(sessions, blobs) == 1
+    assert blobs.has(named) and blobs.has(fresh_orphan) and not blobs.has(old_orphan)
     engine.dispose()
