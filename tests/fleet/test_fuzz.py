@@ -10,12 +10,14 @@ import pytest
 import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from sqlalchemy import select
 
 from conftest import free_port
 from episodes import make_episode, make_heartbeat
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Command, Decoder, Episode, Event, Heartbeat, Keys, ModelFile, ModelManifest, ProtocolError, decode, encode
 from fleet.protocol.session import zenoh_config
+from fleet.store.schema import Episode as EpisodeRow
 
 KINDS = [Episode, Heartbeat, Command, Ack, ModelManifest, ModelFile, Event]
 VALID_EPISODE = msgpack.unpackb(encode(make_episode()))
@@ -117,3 +119,34 @@ def test_ingest_still_stores_after_the_fuzzing(live_ingest: tuple[Coordinator, z
     [reply] = list(client.get(Keys().episodes("r1"), payload=encode(make_episode("r1", seed=12345)), timeout=10.0))
     assert decode(Ack, reply.ok.payload.to_bytes()).status in (AckStatus.STORED, AckStatus.DUPLICATE)
     assert coordinator.decoder.rejected.total > 0
+
+
+traffic = st.lists(
+    st.tuples(st.sampled_from(["r1", "r2", "r3"]), st.integers(0, 20), st.sampled_from(["episode", "heartbeat"]), st.integers(0, 2**64 - 1)),
+    min_size=1, max_size=15,
+)
+_sent: dict[str, AckStatus] = {}  # over the whole module's store: episode id -> its first ack
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(traffic)
+def test_generated_traffic_keeps_the_store_exact(live_ingest: tuple[Coordinator, zenoh.Session], sends: list[tuple[str, int, str, int]]) -> None:
+    """Heartbeats (some with counts beyond a database integer) and episodes (some sent again)
+    through the live store: each episode is stored once and acknowledged STORED once, then
+    DUPLICATE; every acknowledged one is in the store; no heartbeat write ever fails."""
+    coordinator, client = live_ingest
+    for robot, seed, kind, pending in sends:
+        if kind == "heartbeat":
+            payload = msgpack.packb(VALID_HEARTBEAT | {"robot_id": robot, "pending_episodes": pending}, use_bin_type=True)
+            client.put(Keys().heartbeat(robot), payload)
+            continue
+        episode = make_episode(robot, seed=seed * 3 + ord(robot[-1]))
+        [reply] = list(client.get(Keys().episodes(robot), payload=encode(episode), timeout=10.0))
+        ack = decode(Ack, reply.ok.payload.to_bytes())
+        expected = AckStatus.DUPLICATE if episode.episode_id in _sent else AckStatus.STORED
+        assert ack.status is expected, (ack, episode.episode_id)
+        _sent.setdefault(episode.episode_id, ack.status)
+    with coordinator.sessions() as db:
+        stored = set(db.scalars(select(EpisodeRow.episode_id)))
+    assert set(_sent) <= stored
+    assert coordinator.presence.errors == 0
