@@ -124,9 +124,16 @@ def flood(endpoint: str, seconds: float, burst: int, out: Path) -> None:
     out.write_text(json.dumps({"sent": sent, "status_s": slowest}))
 
 
+def _status(endpoint: str) -> dict:
+    """The coordinator's own figures (coordinator/status)."""
+    with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
+        replies = list(s.get(Keys().coordinator_status, timeout=10.0))
+    return json.loads(replies[0].ok.payload.to_bytes()) if replies and replies[0].ok is not None else {}
+
+
 def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Path, flood_burst: int = 0) -> dict[str, float]:
     endpoint = free_endpoint()
-    data = tmp / f"coord-{n_agents}"
+    data = tmp / f"coord-{n_agents}-{'flood' if flood_burst else 'plain'}"
     coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         wait_ready(endpoint)
@@ -136,12 +143,13 @@ def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Pat
             subprocess.Popen([sys.executable, __file__, "--worker", endpoint, "--robots", ",".join(robots[w::workers]), "--seconds", str(seconds), "--period", str(period), "--out", str(outs[w])])
             for w in range(workers)
         ]
-        flood_out = tmp / f"flood-{n_agents}.json"
+        flood_out = tmp / f"flood-{n_agents}-{flood_burst}.json"
         if flood_burst:
             procs.append(subprocess.Popen([sys.executable, __file__, "--flood-worker", endpoint, "--seconds", str(seconds), "--flood", str(flood_burst), "--out", str(flood_out)]))
         for p in procs:
             p.wait()
         rss = peak_rss_mb(coord.pid)
+        status = _status(endpoint)
     finally:
         coord.terminate()
         coord.wait(timeout=30)
@@ -154,7 +162,7 @@ def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Pat
         "agents": n_agents, "stored": len(stored), "lost": len(acked - stored), "unacked": sum(r["unacked"] for r in results),
         "p50_ms": 1000 * float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
         "p99_ms": 1000 * float(np.percentile(latencies, 99)) if len(latencies) else float("nan"),
-        "rate": len(stored) / seconds, "rss_mb": rss,
+        "rate": len(stored) / seconds, "rss_mb": rss, "coord_p99_ms": status.get("ack_ms_p99") or float("nan"),
         **({"flood": json.loads(flood_out.read_text())} if flood_burst else {}),
     }
 
@@ -176,16 +184,17 @@ def main() -> None:
     if args.flood_worker:
         return flood(args.flood_worker, args.seconds, args.flood, Path(args.out))
     print(f"each agent: one 48x48 episode every {args.period:g} s for {args.seconds:g} s, then drain; {args.workers} worker processes")
-    print(f"{'agents':>7} {'stored':>7} {'lost':>5} {'unacked':>8} {'stored/s':>9} {'ack p50':>9} {'ack p99':>9} {'coord peak RSS':>15}")
+    print(f"{'agents':>7} {'stored':>7} {'lost':>5} {'unacked':>8} {'stored/s':>9} {'ack p50':>9} {'ack p99':>9} {'in coord':>9} {'coord peak RSS':>15}")
     rows = []
     with tempfile.TemporaryDirectory(prefix="fleet-load-") as tmp:
         runs = [(args.agents, 0), (2 * args.agents, 0)] + ([(args.agents, args.flood)] if args.flood else [])
         for n, burst in runs:
             r = one_run(n, args.workers, args.seconds, args.period, Path(tmp), flood_burst=burst)
             rows.append(r)
-            print(f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} {r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB" + (f"   under a flood of {r['flood']['sent']:,} invalid heartbeats: slowest status answer {1000 * r['flood']['status_s']:.0f} ms" if burst else ""))
+            print(f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} {r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms {r['coord_p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB" + (f"   under a flood of {r['flood']['sent']:,} invalid heartbeats: slowest status answer {1000 * r['flood']['status_s']:.0f} ms" if burst else ""))
     a, b = rows[:2]
-    print(f"ratio 2x agents / 1x: stored {b['stored'] / max(a['stored'], 1):.2f}, ack p99 {b['p99_ms'] / a['p99_ms']:.2f}, coordinator RSS {b['rss_mb'] / a['rss_mb']:.2f}")
+    print(f"ratio 2x agents / 1x: stored {b['stored'] / max(a['stored'], 1):.2f}, ack p99 {b['p99_ms'] / a['p99_ms']:.2f} (in the coordinator {b['coord_p99_ms'] / a['coord_p99_ms']:.2f}), coordinator RSS {b['rss_mb'] / a['rss_mb']:.2f}")
+    print("ack p99: as the agents wait for it; in coord: from the delivery's arrival at the coordinator to its ack (its status query)")
     if len(rows) > 2:
         print(f"ratio flood / no flood ({args.agents} agents): ack p99 {rows[2]['p99_ms'] / a['p99_ms']:.2f}, stored {rows[2]['stored'] / max(a['stored'], 1):.2f}")
     if any(r["lost"] for r in rows):

@@ -18,6 +18,7 @@ itself unhealthy.
 
 from __future__ import annotations
 
+import collections
 import errno
 import logging
 import queue
@@ -51,6 +52,24 @@ class IngestStats:
                 setattr(self, name, getattr(self, name) + n)
 
 
+class AckLatency:
+    """Seconds from a delivery's arrival to its ack, over the last `window` acks (the
+    coordinator's own share of what an agent waits: queueing, decoding, storing)."""
+
+    def __init__(self, window: int = 10_000) -> None:
+        self._lock = threading.Lock()
+        self._seconds: collections.deque[float] = collections.deque(maxlen=window)
+
+    def add(self, seconds: float) -> None:
+        with self._lock:
+            self._seconds.append(seconds)
+
+    def percentile_ms(self, q: float) -> float | None:
+        with self._lock:
+            values = sorted(self._seconds)
+        return 1000 * values[min(len(values) - 1, int(q / 100 * len(values)))] if values else None
+
+
 class IngestPipeline:
     def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, queue_max_bytes: int = 256 << 20, batch_max: int = 128, linger_s: float = 0.004, rate_limit: RateLimiter | None = None, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
         self.store = store
@@ -70,6 +89,8 @@ class IngestPipeline:
         self._valid: queue.Queue[list[tuple[zenoh.Query, Episode]] | None] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
         self.workers = [Worker("ingest-validate", self._validate_loop), Worker("ingest-write", self._write_loop)]
+        self.latency = AckLatency()
+        self._arrived: dict[int, float] = {}  # id(query) -> when it was offered, while queued
 
     def start(self) -> None:
         for w in self.workers:
@@ -95,9 +116,11 @@ class IngestPipeline:
             self.stats.add(busy=1)
             _answer(query, lambda: query.reply_err(b"busy: ingest queue full, retry later"))
             return
+        self._arrived[id(query)] = time.monotonic()
         try:
             self._queue.put_nowait(query)
         except queue.Full:
+            self._arrived.pop(id(query), None)
             self._dequeued(query)
             self.stats.add(busy=1)
             _answer(query, lambda: query.reply_err(b"busy: ingest queue full, retry later"))
@@ -179,6 +202,7 @@ class IngestPipeline:
                 log.error("storing %d episodes failed, not acknowledged: %s", len(valid), exc)
             message = f"store_failed: {exc}".encode()
             for q, _ in valid:
+                self._arrived.pop(id(q), None)
                 _answer(q, lambda q=q: q.reply_err(message))
             return
         self.stats.add(
@@ -209,9 +233,11 @@ class IngestPipeline:
             raise ProtocolError("empty", "query carries no payload")
         return self.decoder.decode(Episode, q.payload.to_bytes(), key_robot_id=key_robot)
 
-    @staticmethod
-    def _reply(q: zenoh.Query, ack: Ack) -> None:
+    def _reply(self, q: zenoh.Query, ack: Ack) -> None:
+        arrived = self._arrived.pop(id(q), None)
         _answer(q, lambda: q.reply(q.key_expr, encode(ack)))
+        if arrived is not None:
+            self.latency.add(time.monotonic() - arrived)
 
     def _drain_as_busy(self) -> None:
         while True:
@@ -219,6 +245,7 @@ class IngestPipeline:
                 q = self._queue.get_nowait()
             except queue.Empty:
                 return
+            self._arrived.pop(id(q), None)
             _answer(q, lambda: q.reply_err(b"busy: coordinator stopping"))
 
 

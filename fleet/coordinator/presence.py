@@ -24,12 +24,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
-from sqlalchemy import select
+from sqlalchemy import insert, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.workers import Worker
 from fleet.protocol import Decoder, Heartbeat, Keys, ProtocolError
+from fleet.store.database import insert_ignoring_existing
 from fleet.store.schema import BatteryReading, Home, Robot
 
 log = logging.getLogger("fleet.presence")
@@ -47,6 +48,10 @@ class _Raw:
 
     key: str
     payload: bytes
+
+
+def _new_robot_row(robot_id: str, now: float) -> dict:
+    return {"robot_id": robot_id, "first_seen": now, "online": False, "state": "offline", "docked": False, "pending_episodes": 0}
 
 
 class PresenceTracker:
@@ -123,7 +128,7 @@ class PresenceTracker:
                 batch = [self._queue.get(timeout=0.2)]
             except queue.Empty:
                 continue
-            while len(batch) < 1000:
+            while len(batch) < 500:
                 try:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
@@ -150,18 +155,27 @@ class PresenceTracker:
         return self.worker.problems()
 
     def _write(self, batch: list[Heartbeat | _Liveliness]) -> None:
+        """One short transaction: the robots' rows read at once, each updated to its latest state,
+        every heartbeat's battery reading inserted in one statement. (It shares SQLite's one
+        writer with ingest: a row read per heartbeat held the lock for 125 ms a batch at 400
+        robots, and every ack waited behind it.)"""
         now = time.time()
-        beats = 0
+        beats = [item for item in batch if isinstance(item, Heartbeat)]
         with self.sessions.begin() as db:
+            ids = sorted({item.robot_id for item in batch})
+            robots = {r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(ids)))}
+            missing = [robot_id for robot_id in ids if robot_id not in robots]
+            if missing:  # ingest may create the same robots at this moment: theirs or ours, one row
+                insert_ignoring_existing(db, Robot.__table__, [_new_robot_row(robot_id, now) for robot_id in missing], "robot_id")
+                robots |= {r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(missing)))}
             for item in batch:
-                robot = db.get(Robot, item.robot_id) or self._new_robot(db, item.robot_id, now)
+                robot = robots[item.robot_id]
                 robot.last_seen = now
                 if isinstance(item, _Liveliness):
                     robot.online = item.online
                     if not item.online:
                         robot.state = "offline"
                     continue
-                beats += 1
                 robot.online = True
                 robot.state = item.state.value
                 robot.battery_base = item.battery.base
@@ -173,8 +187,9 @@ class PresenceTracker:
                 robot.last_heartbeat = item.time
                 if item.home_id:
                     self._claim_home(db, robot, item.home_id, now)
-                db.add(BatteryReading(robot_id=item.robot_id, time=item.time, base=item.battery.base, computer=item.battery.computer, state=item.state.value))
-        self._count("heartbeats", beats)
+            if beats:
+                db.execute(insert(BatteryReading), [{"robot_id": b.robot_id, "time": b.time, "base": b.battery.base, "computer": b.battery.computer, "state": b.state.value} for b in beats])
+        self._count("heartbeats", len(beats))
 
     def _claim_home(self, db: Session, robot: Robot, home_id: str, now: float) -> None:
         """What a heartbeat's home may change: a lab robot's first home, never a recorded one."""
@@ -193,12 +208,6 @@ class PresenceTracker:
             db.add(Home(home_id=home_id, name=home_id, created_at=now))
             db.flush()
 
-    @staticmethod
-    def _new_robot(db: Session, robot_id: str, now: float) -> Robot:
-        robot = Robot(robot_id=robot_id, first_seen=now)
-        db.add(robot)
-        db.flush()
-        return robot
 
     def _mark_all_offline(self) -> None:
         """After a restart nothing is known to be online until its token is seen again."""

@@ -318,6 +318,8 @@ class Coordinator:
             "busy": s.busy,
             "rate_limited": s.rate_limited,
             "store_errors": s.store_errors,
+            "ack_ms_p50": self.ingest.latency.percentile_ms(50),
+            "ack_ms_p99": self.ingest.latency.percentile_ms(99),
             "heartbeats": self.presence.heartbeats,
             "heartbeats_dropped": self.presence.dropped,
             "heartbeat_errors": self.presence.errors,

@@ -10,7 +10,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from sqlalchemy import Connection, Engine, create_engine, event, text
+from sqlalchemy import Connection, Engine, Table, create_engine, event, text
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -88,3 +89,10 @@ def lock_for_writing(db: Connection | Session, *, exclusive: bool) -> None:
     elif connection.dialect.name == "postgresql":
         fn = "pg_advisory_xact_lock" if exclusive else "pg_advisory_xact_lock_shared"
         connection.execute(text(f"SELECT {fn}(:key)"), {"key": _BLOB_LOCK})
+
+
+def insert_ignoring_existing(db: Connection | Session, table: Table, rows: list[dict], key: str) -> None:
+    """INSERT ... ON CONFLICT (key) DO NOTHING: rows another writer created meanwhile are kept."""
+    dialect = (db.get_bind() if isinstance(db, Session) else db).dialect.name
+    insert = postgresql.insert if dialect == "postgresql" else sqlite.insert
+    db.execute(insert(table).on_conflict_do_nothing(index_elements=[key]), rows)
