@@ -14,8 +14,10 @@ from rich.table import Table
 def status(
     data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")] = None,
+    connect: Annotated[str | None, typer.Option(help="Also ask the running coordinator (through this router endpoint) whether it is healthy; exit 3 if it is not, or does not answer (a readiness probe).")] = None,
+    credentials: Annotated[Path | None, typer.Option(help="A viewer's credentials bundle, for a TLS endpoint.")] = None,
 ) -> None:
-    """Show robots (online, battery, home, state, episodes, model), homes and sessions."""
+    """Show robots (online, battery, home, state, episodes, model), homes and sessions; with --connect, the coordinator's health."""
     from fleet.store.database import open_engine, session_factory, sqlite_url
     from fleet.admin.forget import tainted_current
     from fleet.store.queries import fleet_overview
@@ -64,6 +66,32 @@ def status(
         console.print("Refused messages: " + ", ".join(f"{reason} {n}" for reason, n in sorted(overview.rejections.items())))
     if tainted is not None:
         console.print(f"[bold red]warning:[/] the current model {tainted.version} is tainted ({tainted.taint_note}); train and promote one without that home")
+    if connect is not None:
+        verdict = _health(connect, credentials)
+        console.print(f"coordinator: {verdict or 'healthy'}")
+        if verdict:
+            raise typer.Exit(3)
+
+
+def _health(endpoint: str, credentials: Path | None) -> str | None:
+    """None if the coordinator answers healthy; otherwise what is wrong."""
+    import json
+
+    import zenoh
+
+    from fleet.protocol import Keys
+    from fleet.protocol.session import TlsFiles, zenoh_config
+
+    tls = TlsFiles.from_bundle(credentials) if credentials else None
+    try:
+        with zenoh.open(zenoh_config("client", connect=[endpoint], tls=tls, connect_timeout_ms=3000)) as session:
+            replies = list(session.get(Keys().coordinator_status, timeout=5.0))
+    except zenoh.ZError as exc:
+        return f"unreachable ({exc})"
+    if not replies or replies[0].ok is None:
+        return "no answer"
+    figures = json.loads(replies[0].ok.payload.to_bytes())
+    return None if figures.get("healthy") else "UNHEALTHY: " + "; ".join(figures.get("problems", []))
 
 
 def _pct(x: float | None) -> str:

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import struct
+import subprocess
+import sys
 import zlib
 from pathlib import Path
 
@@ -105,6 +107,8 @@ def test_a_live_coordinator_survives_hostile_deliveries_and_still_stores(tmp_pat
         [status] = list(client.get(Keys().coordinator_status, timeout=5.0))
         figures = json.loads(status.ok.payload.to_bytes())
         assert figures["healthy"] is True and figures["problems"] == [] and figures["stored"] == 1
+        probe = subprocess.run([sys.executable, "-m", "fleet", "status", "--data-dir", str(tmp_path), "--connect", endpoint], capture_output=True, text=True, timeout=60)
+        assert probe.returncode == 0 and "coordinator: healthy" in probe.stdout, probe.stdout + probe.stderr
 
 
 def test_a_dead_ingest_worker_makes_the_coordinator_unhealthy(tmp_path: Path, endpoint: str) -> None:
@@ -121,6 +125,9 @@ def test_a_dead_ingest_worker_makes_the_coordinator_unhealthy(tmp_path: Path, en
         [status] = list(client.get(Keys().coordinator_status, timeout=5.0))
         figures = json.loads(status.ok.payload.to_bytes())
         assert figures["healthy"] is False and any("ingest-validate died" in p for p in figures["problems"]), figures
+        # `fleet status --connect` says the same, and fails as a readiness probe does.
+        probe = subprocess.run([sys.executable, "-m", "fleet", "status", "--data-dir", str(tmp_path), "--connect", endpoint], capture_output=True, text=True, timeout=60)
+        assert probe.returncode == 3 and "UNHEALTHY" in probe.stdout and "ingest-validate died" in probe.stdout, probe.stdout + probe.stderr
 
 
 def _store(tmp_path: Path) -> tuple[EpisodeStore, object]:
