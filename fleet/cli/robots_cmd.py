@@ -1,4 +1,4 @@
-"""`fleet robots add|list|show|retire`: the robots of the fleet and where they are."""
+"""`fleet robots add|list|show|retire|calibrate`: the robots of the fleet, where they are, and their noise model."""
 
 from __future__ import annotations
 
@@ -90,3 +90,36 @@ def show(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = Non
     ):
         table.add_row(k, v)
     console.print(table)
+
+
+@app.command("calibrate")
+def calibrate(
+    robot_id: RobotId,
+    episodes: Annotated[int, typer.Option(help="Fit on the robot's most recent N episodes.")] = 200,
+    promote: Annotated[bool, typer.Option(help="Promote the calibrated model (the coordinator then pushes it to the robots).")] = True,
+    credentials: Annotated[Path | None, typer.Option(help="The fleet's credentials folder, to sign the new model (needed where agents verify signatures).")] = None,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+) -> None:
+    """Fit one robot's noise parameters into the current model (the rest frozen), in seconds: a new robot, or one whose error drifted."""
+    from fleet.calibration import calibrate_robot
+    from fleet.coordinator.registry import ModelRegistry, RegistryError
+    from fleet.protocol.session import CredentialsError
+    from fleet.security.credentials import Security
+
+    try:
+        signer = Security.load(credentials).signer if credentials else None
+    except CredentialsError as exc:
+        fail(str(exc))
+    t0 = time.time()
+    with store(data_dir, db) as sessions:
+        try:
+            done = calibrate_robot(sessions, ModelRegistry(sessions, signer=signer), data_dir / "blobs", data_dir / "models", robot_id, episodes=episodes, promote=promote)
+        except RegistryError as exc:
+            fail(str(exc))
+    r = done.report
+    typer.echo(
+        f"{done.version}: {done.base_version} with {robot_id} {'added' if r.new_robot else 'recalibrated'} on {r.episodes} episodes in {time.time() - t0:.1f} s; "
+        f"mean predicted shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px; loss {r.loss_before:.3f} -> {r.loss_after:.3f}; "
+        + ("promoted (a running coordinator pushes it)" if promote else "registered, not promoted")
+    )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 import torch
 
 from learner.angles import angle_of_bin, bin_of_angle
+from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import CropCache, split
 from learner.errors import LearnerError, OutdatedWeightsError, WeightsError
@@ -18,7 +20,7 @@ from learner.inference import GraspPolicy
 from learner.networks import RobustGrasp, marginalize
 from learner.augment import turn_half
 from learner.patches import candidate_offsets, candidate_patches, canonical_patch
-from learner.train import TrainConfig, stage2_loss, train
+from learner.train import TrainConfig, robot_onehot, stage2_loss, train
 from learner.weights import load, save, state_equal
 from synthetic import SHIFTS, make_dataset
 
@@ -153,6 +155,25 @@ def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
     patch_only, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, turn=False, seed=0, patch_only=True))
     baseline = evaluate(patch_only, test_records, tmp_path / "test" / "blobs", patch_only=True)
     assert result.accuracy > baseline.accuracy
+
+    # A robot that joins later, shifted like r1: 200 of its grasps calibrate it alone, in seconds.
+    newcomer = make_dataset(tmp_path / "new", 200, seed=2, robots={"r9": SHIFTS["r1"]})
+    before = model.nmn(*_nmn_inputs(model, test_records, tmp_path / "test" / "blobs"))
+    calibrated, report = calibrate(model, "r9", newcomer, tmp_path / "new" / "blobs")
+    assert report.new_robot and report.loss_after < report.loss_before
+    assert np.hypot(report.shift_px[0] - SHIFTS["r1"][0], report.shift_px[1] - SHIFTS["r1"][1]) < 1.5, report
+    after = calibrated.nmn(*_nmn_inputs(calibrated, test_records, tmp_path / "test" / "blobs"))
+    assert torch.allclose(before, after, atol=1e-6), "every other robot's noise model is unchanged"
+    assert evaluate(calibrated, make_dataset(tmp_path / "new-test", 100, seed=3, robots={"r9": SHIFTS["r1"]}), tmp_path / "new-test" / "blobs").recovery["r9"].top1 > 0.8
+
+
+@torch.no_grad()
+def _nmn_inputs(model: RobustGrasp, records: list, blobs: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The NMN's inputs for `records` under `model`'s robot ids (one-hot, scene, pixel)."""
+    model.eval()
+    with tempfile.TemporaryDirectory() as tmp:
+        batch = CropCache(records, blobs, model.config, Path(tmp)).batch(np.arange(len(records)), patches=None)
+    return batch["scene"], robot_onehot(batch["robot"], len(model.config.robot_ids)), batch["uv"]
 
 
 def test_unseen_robot_gets_the_shared_prior_and_inference_works(tmp_path: Path) -> None:

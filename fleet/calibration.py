@@ -1,0 +1,58 @@
+"""Calibrating one robot into the current model (`fleet robots calibrate`; learner/calibrate.py).
+
+The current model plus one robot: its noise parameters fitted on its most recent episodes, every
+other weight as it was. The result is registered as a new version (its dataset names the homes
+of those episodes too, so forgetting one taints it) and promoted, and the coordinator pushes it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from fleet.coordinator.registry import ModelRegistry, RegistryError
+from fleet.store.export import records
+from fleet.versions import new_version
+from learner.calibrate import Calibration, calibrate
+from learner.weights import load, save
+
+# Fewer grasps than this say too little about a robot's error to fit it.
+MIN_EPISODES = 20
+
+
+@dataclass(frozen=True)
+class Calibrated:
+    version: str
+    base_version: str
+    report: Calibration
+
+
+def calibrate_robot(sessions: sessionmaker[Session], registry: ModelRegistry, blob_root: Path, models_dir: Path, robot_id: str, *, episodes: int = 200, require_consent: bool = True, promote: bool = True) -> Calibrated:
+    """Fit `robot_id` into the promoted model on its last `episodes` episodes; register (and promote) it."""
+    current = registry.current()
+    if current is None:
+        raise RegistryError("no promoted model to calibrate a robot into")
+    recent = list(records(sessions, robots=[robot_id], require_consent=require_consent))[-episodes:]
+    if len(recent) < MIN_EPISODES:
+        raise RegistryError(f"robot {robot_id} has {len(recent)} usable episodes; calibration needs at least {MIN_EPISODES}")
+    model, manifest = load(Path(current.path), expected_sha256=current.sha256)
+    calibrated, report = calibrate(model, robot_id, recent, blob_root)
+    version = new_version()
+    base = manifest.get("dataset", {})
+    dataset = base | {
+        "homes": sorted(set(base.get("homes", [])) | {r.home_id for r in recent}),
+        "robots": sorted(set(base.get("robots", [])) | {robot_id}),
+        "calibrated_robot": robot_id, "calibration_episodes": len(recent), "calibrated_from": current.version,
+    }
+    metrics = dict(current.metrics) | {
+        "calibration_episodes": float(len(recent)), "calibration_loss_before": report.loss_before, "calibration_loss_after": report.loss_after,
+        "calibration_shift_u_px": report.shift_px[0], "calibration_shift_v_px": report.shift_px[1],
+    }
+    path = save(calibrated, models_dir, version, kind=manifest.get("kind", "robust-grasp"), metrics=metrics, dataset=dataset)
+    registry.register(path)
+    if promote:
+        note = f"{current.version} with {robot_id} calibrated on {len(recent)} episodes (mean shift {report.shift_px[0]:+.1f}, {report.shift_px[1]:+.1f} px; loss {report.loss_before:.3f} -> {report.loss_after:.3f})"
+        registry.promote(version, note=note[:500])
+    return Calibrated(version, current.version, report)

@@ -1,0 +1,52 @@
+"""`fleet robots calibrate`: a robot that joined after the last training gets its own noise
+parameters in the current model, as a new promoted version (learner/calibrate.py fits them;
+tests/learner/test_model.py shows the fit recovers a robot's shift)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from episodes import make_episode
+from fleet.admin import registry
+from fleet.coordinator.registry import ModelRegistry
+from fleet.store.blobs import BlobStore
+from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.episodes import EpisodeStore
+from learner.config import ModelConfig
+from learner.networks import RobustGrasp
+from learner.weights import load, save
+
+
+def _fleet(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fleet", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_a_new_robot_is_calibrated_into_the_current_model(tmp_path: Path) -> None:
+    engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
+    sessions = session_factory(engine)
+    registry.apply(sessions, registry.simulated_fleet({"r1": "home-a", "r9": "home-b"}))
+    store = EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True)
+    store.store_batch([make_episode("r9", home_id="home-b", seed=i, success=i % 3 == 0) for i in range(40)])
+    models = ModelRegistry(sessions)
+    base = save(RobustGrasp(ModelConfig(robot_ids=["r1"])), tmp_path / "models", "v1", dataset={"homes": ["home-a"], "robots": ["r1"]})
+    models.register(base)
+    models.promote("v1")
+
+    too_few = _fleet("robots", "calibrate", "r9", "--episodes", "10", "--data-dir", str(tmp_path))
+    assert too_few.returncode == 1 and "at least 20" in too_few.stderr
+    done = _fleet("robots", "calibrate", "r9", "--episodes", "30", "--data-dir", str(tmp_path))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "with r9 added on 30 episodes" in done.stdout and "promoted" in done.stdout
+    current = models.current()
+    assert current.version != "v1" and "r9 calibrated on 30 episodes" in current.note
+    model, manifest = load(Path(current.path))
+    assert model.config.robot_ids == ["r1", "r9"]
+    assert manifest["dataset"]["homes"] == ["home-a", "home-b"] and manifest["dataset"]["calibrated_from"] == "v1"
+    # The GPN is the base model's, weight for weight.
+    old, _ = load(base)
+    assert all(torch.equal(a, b) for a, b in zip(old.gpn.state_dict().values(), model.gpn.state_dict().values()))
+    engine.dispose()
