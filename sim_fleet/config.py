@@ -75,7 +75,7 @@ class FleetConfig:
         h = self.home(r.home)
         return {
             "home": h.__dict__ | {},
-            "bias": {"offset_m": list(r.bias.offset_m), "scale": r.bias.scale, "rotation_deg": r.bias.rotation_deg, "jitter_m": r.bias.jitter_m},
+            "bias": r.bias.to_table(),
             "battery": r.battery.__dict__ | {},
             "seed": self.seed,
             "clock_speed": self.clock_speed,
@@ -113,7 +113,7 @@ def load_fleet(path: Path) -> FleetConfig:
         RobotConfig(
             r["id"],
             r["home"],
-            RobotBias(**{k: tuple(v) if isinstance(v, list) else v for k, v in r.get("bias", {}).items()}),
+            RobotBias.from_table(r.get("bias", {}), f"{path}: robot {r['id']}: bias"),
             BatterySpec(**r.get("battery", {})),
         )
         for r in data.get("robots", [])

@@ -1,7 +1,7 @@
 """The `sim` robot driver: `fleet agent --robot-id r1 --driver sim --driver-options '{...}'`.
 
 Options (all optional): home {id, kind, novel_objects}, bias {offset_m, scale, rotation_deg,
-jitter_m}, battery {base_hours, computer_hours, base_per_grasp, charge_hours}, seed,
+jitter_m, drift_m_per_hour, step_after_grasps, step_offset_m}, battery {base_hours, computer_hours, base_per_grasp, charge_hours}, seed,
 clock_speed, image_size, patch_spacing_px; or fleet_file + nothing else, to take the robot's
 entry from a fleet TOML file.
 """
@@ -29,7 +29,7 @@ def make_robot(robot_id: str, options: dict[str, Any]) -> SimRobot:
     return SimRobot(
         robot_id,
         spec,
-        RobotBias(**{k: tuple(v) if isinstance(v, list) else v for k, v in bias.items()}),
+        RobotBias.from_table(bias, f"robot {robot_id}: bias"),
         battery=BatterySpec(**options.get("battery", {})),
         clock=SimClock(speed=float(options.get("clock_speed", 60.0)), start=float(options.get("clock_start", 0.0))),
         config=SimRobotConfig(image_size=int(options.get("image_size", 128)), patch_spacing_px=float(options.get("patch_spacing_px", 8.0)), seed=seed),

@@ -46,6 +46,9 @@ class SimRobot(Robot):
         self.world = World(home, seed=int(np.random.default_rng(seed).integers(2**31)), image_size=self.config.image_size)
         self.rng = np.random.default_rng(seed + [1])
         self._grasps_in_scene = self.config.scene_every  # force a new scene first
+        # What a drifting bias depends on: operating hours (fleet clock) and grasps made.
+        self._started_at = self.clock.now()
+        self.grasps_made = 0
         self.last_observation: Observation | None = None
 
     def observe(self) -> Observation:
@@ -63,7 +66,8 @@ class SimRobot(Robot):
         assert camera is not None, "observe() before grasping"
         believed = camera.pixel_to_floor(u, v)
         centre = camera.pixel_to_floor(camera.width / 2, camera.height / 2)
-        executed = self.bias.execute(believed, centre, self.world.base_pose[2], self.rng)
+        hours = (self.clock.now() - self._started_at) / 3600.0
+        executed = self.bias.execute(believed, centre, self.world.base_pose[2], self.rng, hours=hours, grasps=self.grasps_made)
         yaw = camera.image_angle_to_yaw(u, v, theta_deg)
         return believed, executed, self.world.grasp_at(float(executed[0]), float(executed[1]), yaw)
 
@@ -71,6 +75,7 @@ class SimRobot(Robot):
         believed, executed, success = self._execute(u, v, theta_deg)
         executed_uv = self.world.camera.floor_to_pixel(executed)
         self._grasps_in_scene += 1
+        self.grasps_made += 1
         self.clock.advance(GRASP_SECONDS)
         self.battery_state.update(self.clock.now())
         self.battery_state.grasped()

@@ -36,6 +36,10 @@ from fleet.protocol.keys import check_id
 from fleet.protocol.errors import ProtocolError
 
 SCOPES = ("collect", "train")
+# The keys of a robot's `bias` table, which only the simulator reads (sim_fleet/bias.py RobotBias;
+# a test keeps the two the same). Checked here too, so that `fleet apply` refuses the file that
+# `fleet sim up` would refuse, naming the key.
+SIMULATOR_BIAS_KEYS = frozenset({"offset_m", "scale", "rotation_deg", "jitter_m", "drift_m_per_hour", "step_after_grasps", "step_offset_m"})
 ROBOT_STATUSES = ("active", "retired")
 _DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 _HOURS = re.compile(r"^(?P<days>daily|[a-z]{3}(?:-[a-z]{3})?)\s+(?P<start>\d{1,2}:\d{2})-(?P<end>\d{1,2}:\d{2})$")
@@ -186,6 +190,9 @@ def parse(text: str) -> FleetSpec:
         status = str(r.get("status", "active"))
         if status not in ROBOT_STATUSES:
             raise FleetFileError(f"robot {robot_id}: status must be one of {', '.join(ROBOT_STATUSES)}")
+        unknown = sorted(set(r.get("bias") or {}) - SIMULATOR_BIAS_KEYS)
+        if unknown:
+            raise FleetFileError(f"robot {robot_id}: unknown bias key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (known: {', '.join(sorted(SIMULATOR_BIAS_KEYS))})")
         robots.append(RobotSpec(id=robot_id, home=home, hardware=str(r.get("hardware", "")), status=status))
     for kind, items in (("home", homes), ("robot", robots)):
         ids = [x.id for x in items]

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -22,6 +22,9 @@ from rich.table import Table
 
 from fleet.cli.common import setup_logging, stop_on_signals
 from fleet.protocol.session import DEFAULT_ENDPOINT
+
+if TYPE_CHECKING:
+    from sim_fleet.bias import RobotBias
 
 app = typer.Typer(help="Run a simulated fleet.", no_args_is_help=True)
 
@@ -45,7 +48,10 @@ def up(
     from sim_fleet.config import load_fleet, make_fleet
 
     setup_logging(False)
-    fleet = load_fleet(config) if config else make_fleet(robots, homes, seed, clock_speed=clock_speed)
+    try:
+        fleet = load_fleet(config) if config else make_fleet(robots, homes, seed, clock_speed=clock_speed)
+    except (ValueError, KeyError, TypeError) as exc:  # a fleet file the simulator cannot read: say where
+        raise typer.BadParameter(str(exc), param_hint="--config") from None
     stop = stop_on_signals()
     console = Console()
     with LocalFleet(run_dir, connect or listen) as local:
@@ -100,10 +106,22 @@ def _table(fleet, db: Path | None, local) -> Table:  # noqa: ANN001
     exited = local.exited()
     for r in fleet.robots:
         n, s = counts.get(r.id, (0, 0))
-        bias = "accurate" if r.bias.accurate else f"{100 * r.bias.offset_m[0]:+.1f}, {100 * r.bias.offset_m[1]:+.1f}"
+        bias = describe_bias(r.bias)
         state = "running" if r.id not in exited else f"exited {exited[r.id]}"
         table.add_row(r.id, r.home, bias, state, str(n), f"{s / n:.0%}" if n else "-")
     return table
+
+
+def describe_bias(b: "RobotBias") -> str:
+    """A bias in a few words: offset (cm), and scale, rotation or drift where it has them."""
+    if b.accurate:
+        return "accurate"
+    parts = [f"{100 * b.offset_m[0]:+.1f}, {100 * b.offset_m[1]:+.1f}"] if b.offset_m != (0.0, 0.0) else []
+    parts += [f"scale {b.scale:+.0%}"] if b.scale else []
+    parts += [f"rot {b.rotation_deg:+.1f} deg"] if b.rotation_deg else []
+    parts += [f"drift {100 * b.drift_m_per_hour[0]:+.2f}, {100 * b.drift_m_per_hour[1]:+.2f}/h"] if b.drift_m_per_hour != (0.0, 0.0) else []
+    parts += [f"step {100 * b.step_offset_m[0]:+.1f}, {100 * b.step_offset_m[1]:+.1f} after {b.step_after_grasps}"] if b.step_after_grasps else []
+    return "; ".join(parts)
 
 
 @app.command("snapshot")

@@ -152,7 +152,7 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
     for r in home_fleet.robots:
         jobs.append((r.id, home_fleet.to_options(r.id), per_robot))
     for i, (rid, bias) in enumerate(unseen_robots(home_fleet).items()):
-        options = {"home": {"id": f"unseen-{i + 1}", "kind": "home", "novel_objects": True}, "bias": {"offset_m": list(bias.offset_m), "scale": bias.scale, "rotation_deg": bias.rotation_deg, "jitter_m": bias.jitter_m}}
+        options = {"home": {"id": f"unseen-{i + 1}", "kind": "home", "novel_objects": True}, "bias": bias.to_table()}
         jobs.append((rid, options, unseen // 2 + 1))
     with LocalFleet(config.work_dir / "run", config.endpoint) as local:
         local.register(data, {rid: options["home"]["id"] for rid, options, _ in jobs})
