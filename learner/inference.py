@@ -22,6 +22,8 @@ from learner.patches import canonical_patch, candidate_offsets
 
 Box = tuple[float, float, float, float]
 BATCH = 2048
+# Correct a robot's execution only while the NMN gives its commanded patch less than this weight.
+STAY_THRESHOLD = 0.5
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ class GraspPolicy:
     def choose(self, rgb: np.ndarray, objects: Sequence[Box] = (), robot_id: str | None = None, correct_for_robot: bool = False) -> Grasp:
         centres, scores = self.score(rgb, objects)
         if correct_for_robot and robot_id is not None:
-            centres = centres - self.expected_shift(rgb, centres, robot_id)
+            centres = centres - self.correction(rgb, centres, robot_id)
         flat = np.argsort(scores.ravel())[::-1]
         pick = flat[0]
         if self.epsilon > 0 and self.rng.random() < self.epsilon:
@@ -83,13 +85,31 @@ class GraspPolicy:
         h, w = rgb.shape[:2]
         return Grasp(float(np.clip(centres[i, 0], 0, w - 1)), float(np.clip(centres[i, 1], 0, h - 1)), b, float(scores[i, b]))
 
-    @torch.no_grad()
+    def correction(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> np.ndarray:
+        """The shift (pixels) to command against, per centre: the NMN's expected offset where it is
+        confident the robot does not grasp where it is told, and none otherwise.
+
+        Do no harm: a robot unknown to the NMN gets the prior shared by all robots (mostly the
+        biased ones'), not an error of its own, so it is never corrected; nor is a robot whose
+        commanded patch keeps most of the NMN's weight (an accurate robot, or an error smaller than
+        the candidates' spacing, which "correcting" by a neighbour's offset made worse).
+        """
+        if robot_id not in self.model.config.robot_ids:
+            return np.zeros_like(centres)
+        shift, stay = self._shift_and_stay(rgb, centres, robot_id)
+        return shift if float(stay.mean()) < STAY_THRESHOLD else np.zeros_like(centres)
+
     def expected_shift(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> np.ndarray:
         """NMN's expected executed offset (pixels) for each commanded centre of this robot."""
+        return self._shift_and_stay(rgb, centres, robot_id)[0]
+
+    @torch.no_grad()
+    def _shift_and_stay(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """NMN's expected offset (N, 2) per centre, and its probability (N,) of the commanded patch."""
         c = self.model.config
         h, w = rgb.shape[:2]
         scene = to_tensor(cv2.resize(rgb, (c.scene_size, c.scene_size), interpolation=cv2.INTER_AREA))[None].expand(len(centres), -1, -1, -1)
         onehot = self.model.robot_onehot([robot_id] * len(centres))
         uv = torch.tensor(centres / [w, h], dtype=torch.float32)
         noise = self.model.nmn(scene, onehot, uv).exp().numpy()
-        return noise @ candidate_offsets(c.spacing)
+        return noise @ candidate_offsets(c.spacing), noise[:, 0]

@@ -156,6 +156,12 @@ def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
     baseline = evaluate(patch_only, test_records, tmp_path / "test" / "blobs", patch_only=True)
     assert result.accuracy > baseline.accuracy
 
+    # Run-time correction, doing no harm: a shifted robot is moved against its shift; an accurate
+    # one, and one the NMN does not know (the shared prior), are left where they are told.
+    policy, centres, scene = GraspPolicy(model), np.array([[32.0, 32.0], [20.0, 40.0]]), np.full((64, 64, 3), 40, np.uint8)
+    assert np.allclose(policy.correction(scene, centres, "r1"), SHIFTS["r1"], atol=2.0)
+    assert not policy.correction(scene, centres, "r0").any() and not policy.correction(scene, centres, "never-seen").any()
+
     # A robot that joins later, shifted like r1: 200 of its grasps calibrate it alone, in seconds.
     newcomer = make_dataset(tmp_path / "new", 200, seed=2, robots={"r9": SHIFTS["r1"]})
     before = model.nmn(*_nmn_inputs(model, test_records, tmp_path / "test" / "blobs"))
