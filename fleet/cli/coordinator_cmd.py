@@ -39,6 +39,7 @@ def up(
     retrain_every: Annotated[float | None, typer.Option(help="Also retrain every this many seconds when there is new data.")] = None,
     retrain_min: Annotated[int, typer.Option(help="No training before the store holds this many episodes.")] = 200,
     margin: Annotated[float, typer.Option(help="How much lower a new model's held-out log-loss must be than the current one's to be promoted.")] = 0.0,
+    calibrate_after: Annotated[int, typer.Option(help="Calibrate a robot the current model does not know into it once it has made this many grasps (seconds; the rest of the model frozen); 0: never. Needs retraining on.")] = 200,
     credentials: Annotated[Path | None, typer.Option(help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models.")] = None,
     episode_rate: Annotated[float, typer.Option(help="Episodes per second one robot may deliver (sustained).")] = 20.0,
     require_consent: Annotated[bool, typer.Option(help="Store episodes only from registered homes whose owner consents now (fleet homes, fleet apply); --no-require-consent for a lab.")] = True,
@@ -55,7 +56,7 @@ def up(
     setup_logging(verbose)
     retrain = None
     if retrain_after or retrain_every:
-        retrain = RetrainConfig(every_s=retrain_every, after_episodes=retrain_after or None, min_episodes=retrain_min, margin=margin, train_args=shlex.split(train_args))
+        retrain = RetrainConfig(every_s=retrain_every, after_episodes=retrain_after or None, min_episodes=retrain_min, margin=margin, train_args=shlex.split(train_args), calibrate_after=calibrate_after or None)
     try:
         config = CoordinatorConfig(
             data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],

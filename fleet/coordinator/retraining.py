@@ -37,6 +37,9 @@ class RetrainConfig:
     min_episodes: int = 200
     # A new model must beat the current one's held-out accuracy by this much to be promoted.
     margin: float = 0.0
+    # Calibrate a robot the current model does not know into it once it has made this many
+    # grasps (fleet/coordinator/calibrating.py); None: only by hand (`fleet robots calibrate`).
+    calibrate_after: int | None = 200
     # Extra arguments for `fleet train` (epochs, backbone, held-out homes...).
     train_args: list[str] = field(default_factory=lambda: ["--stage1-epochs", "5", "--stage2-epochs", "25"])
 

@@ -21,6 +21,7 @@ import zenoh
 from sqlalchemy import select
 
 from fleet.admin.forget import apply_retention, tainted_current
+from fleet.coordinator.calibrating import Calibrator
 from fleet.coordinator.ingest import IngestPipeline
 from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.model_push import ModelServer
@@ -143,6 +144,7 @@ class Coordinator:
         self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
         self.scheduler = Scheduler(self.sessions, c.scheduler, require_consent=c.require_consent, fence=lambda db: self.leases["control"].fence(db)) if c.scheduler else None
+        self.calibrator = Calibrator(self.sessions, self.registry, c.data_dir, after=c.retrain.calibrate_after, require_consent=c.require_consent, on_event=self.publish_event, fence=lambda db: self.leases["trainer"].fence(db)) if c.retrain and c.retrain.calibrate_after else None
         self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, require_consent=c.require_consent, on_event=self.publish_event, fence=lambda db: self.leases["trainer"].fence(db)) if c.retrain else None
         holder = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         # Only a process that can train competes for the trainer lease.
@@ -276,6 +278,8 @@ class Coordinator:
             self._housekeeping()
         if "trainer" in self.holds and self.retrainer is not None:
             self.retrainer.tick()
+            if self.calibrator is not None and not self.retrainer.running:
+                self.calibrator.tick()
 
     def _housekeeping(self, every_s: float = 3600.0) -> None:
         """Hourly: delete what retention says is too old; warn while the current model is tainted."""

@@ -10,9 +10,12 @@ from pathlib import Path
 
 import torch
 
+from conftest import wait_for
 from episodes import make_episode
 from fleet.admin import registry
 from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.retraining import RetrainConfig
+from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
@@ -50,3 +53,19 @@ def test_a_new_robot_is_calibrated_into_the_current_model(tmp_path: Path) -> Non
     old, _ = load(base)
     assert all(torch.equal(a, b) for a, b in zip(old.gpn.state_dict().values(), model.gpn.state_dict().values()))
     engine.dispose()
+
+
+def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped_enough(tmp_path: Path, endpoint: str) -> None:
+    engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
+    sessions = session_factory(engine)
+    registry.apply(sessions, registry.simulated_fleet({"r1": "home-a", "r9": "home-b"}))
+    EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch([make_episode("r9", home_id="home-b", seed=i) for i in range(30)])
+    models = ModelRegistry(sessions)
+    models.register(save(RobustGrasp(ModelConfig(robot_ids=["r1"])), tmp_path / "models", "v1", dataset={"homes": ["home-a"]}))
+    models.promote("v1")
+    engine.dispose()
+    # Retraining on, but not due (it needs 10,000 new episodes); calibration after 25 grasps.
+    config = CoordinatorConfig(data_dir=tmp_path, listen=[endpoint], tick_s=0.2, retrain=RetrainConfig(after_episodes=10_000, min_episodes=10_000, calibrate_after=25))
+    with Coordinator(config) as coordinator:
+        current = wait_for(lambda: (m := coordinator.registry.current()) is not None and m.version != "v1" and m, 60, "the calibrated model")
+    assert "r9 calibrated on 25 episodes" in current.note and load(Path(current.path))[0].config.robot_ids == ["r1", "r9"]
