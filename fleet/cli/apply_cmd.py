@@ -11,7 +11,7 @@ from fleet.cli.admin_common import DataDir, Db, fail, store
 
 
 def apply(
-    file: Annotated[Path, typer.Argument(help="The fleet file (TOML): [[homes]] and [[robots]]; see `fleet homes --help`.")],
+    file: Annotated[Path, typer.Argument(help="The fleet file (TOML), with its tables of homes and of robots; see the README's 'Operating a fleet'.")],
     data_dir: DataDir = Path("fleet-data"),
     db: Db = None,
     dry_run: Annotated[bool, typer.Option(help="Show what would change, change nothing.")] = False,
@@ -23,7 +23,10 @@ def apply(
         spec = fleet_file.load(file)
     except (OSError, fleet_file.FleetFileError) as exc:
         fail(f"{file}: {exc}")
-    with store(data_dir, db) as sessions:
+    # A dry run against a store that does not exist yet compares with an empty one, in memory,
+    # rather than create the database it was asked not to touch.
+    fresh = dry_run and db is None and not (data_dir / "fleet.db").exists()
+    with store(data_dir, "sqlite://" if fresh else db) as sessions:
         changes = registry.apply(sessions, spec, dry_run=dry_run)
     for change in changes:
         typer.echo(("would be " if dry_run else "") + str(change))

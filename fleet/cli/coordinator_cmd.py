@@ -52,6 +52,7 @@ def up(
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
     from fleet.coordinator.service import CoordinatorConfig, WorkerDied, run_coordinator
+    from fleet.protocol.session import DEFAULT_TLS_ENDPOINT, CredentialsError
 
     setup_logging(verbose)
     retrain = None
@@ -59,7 +60,8 @@ def up(
         retrain = RetrainConfig(every_s=retrain_every, after_episodes=retrain_after or None, min_episodes=retrain_min, margin=margin, train_args=shlex.split(train_args), calibrate_after=calibrate_after or None)
     try:
         config = CoordinatorConfig(
-            data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_ENDPOINT], connect=connect or [],
+            # With credentials every link is TLS, so the default endpoint is too.
+            data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_TLS_ENDPOINT if credentials and not connect else DEFAULT_ENDPOINT], connect=connect or [],
             scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
             retrain=retrain, credentials=credentials, episode_rate=episode_rate, roles=frozenset(r.strip() for r in roles.split(",") if r.strip()), shard=_shard(shard), require_consent=require_consent,
         )
@@ -67,6 +69,9 @@ def up(
         raise typer.BadParameter(str(exc)) from exc
     try:
         run_coordinator(config, stop_on_signals())
+    except CredentialsError as exc:  # a user's error: one line, not a traceback
+        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
     except WorkerDied as exc:
         typer.echo(f"error: {exc}; stopping so that the supervisor restarts the coordinator", err=True)
         raise typer.Exit(70) from None

@@ -351,7 +351,7 @@ def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_eve
     worker is reported (unhealthy in `coordinator/status`) and logged, since it may recover.
     """
     with Coordinator(config) as coordinator:
-        last_report = time.monotonic()
+        last_report, last_figures = time.monotonic(), None
         while not stop.wait(check_every_s):
             dead = [w.name for w in coordinator.ingest.workers + [coordinator.presence.worker] if w.died]
             if dead:
@@ -360,4 +360,8 @@ def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_eve
                 last_report = time.monotonic()
                 coordinator.save_rejections()
                 stats = coordinator.stats()
-                (log.info if stats["healthy"] else log.error)("%s", stats)
+                # An idle coordinator stays quiet: a line only when a figure changed.
+                figures = {k: v for k, v in stats.items() if not k.startswith("ack_ms")}
+                if figures != last_figures or not stats["healthy"]:
+                    (log.info if stats["healthy"] else log.error)("%s", stats)
+                last_figures = figures

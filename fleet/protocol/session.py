@@ -14,6 +14,8 @@ from typing import Any
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# The default where credentials make every link TLS.
+DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
 
 
 class CredentialsError(ValueError):

@@ -234,3 +234,13 @@ def test_a_robot_cannot_declare_another_robots_presence(fleet) -> None:
         assert not online("r2")
         spoof.undeclare()
         own.undeclare()
+
+
+def test_a_plain_endpoint_with_credentials_is_one_line_of_error(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    ca = FleetCA(tmp_path / "cred")
+    ca.init([])
+    result = subprocess.run([sys.executable, "-m", "fleet", "coordinator", "up", "--credentials", str(ca.root), "--data-dir", str(tmp_path / "d"), "--listen", f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1 and "every endpoint must be tls/" in result.stderr and "Traceback" not in result.stderr, result.stderr
