@@ -64,7 +64,7 @@ def make_payloads(n: int, side: int, robots: int) -> list[tuple[str, bytes]]:
         rgb = rng.integers(0, 256, (side, side, 3), dtype=np.uint8)
         robot = f"r{i % robots}"
         episode = Episode(
-            episode_id=str(uuid.uuid4()), robot_id=robot, home_id=f"home-{i % 3}", time=float(i), image_png=encode_png(rgb),
+            episode_id=str(uuid.uuid4()), robot_id=robot, home_id=f"home-{i % robots % 3}", time=float(i), image_png=encode_png(rgb),
             image_width=side, image_height=side, grasp=Grasp(u=side / 2, v=side / 2, theta_deg=0.0, angle_bin=9),
             success=bool(i % 4 == 0), battery=Battery(base=0.8, computer=0.7), base_pose=(0.0, 0.0, 0.0),
         )
