@@ -15,12 +15,16 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.calibration import Calibrated, calibrate_robot
 from fleet.coordinator.registry import Fence, ModelRegistry
 from fleet.store.schema import Episode
+
+if TYPE_CHECKING:  # the learner (and torch, 400 MB) is imported only when a robot is calibrated
+    from fleet.calibration import Calibrated
 
 log = logging.getLogger("fleet.calibrating")
 
@@ -36,7 +40,7 @@ class Calibrator:
         self.on_event = on_event
         self.fence = fence
         self._thread: threading.Thread | None = None
-        self._done: Calibrated | None = None
+        self._done: "Calibrated | None" = None
         self._tried: set[tuple[str, str]] = set()  # (base version, robot) fitted or failed
         self._last_check = -float("inf")
 
@@ -65,12 +69,14 @@ class Calibrator:
             self._thread.start()
 
     def _fit(self, robot_id: str) -> None:
+        from fleet.calibration import calibrate_robot
+
         try:
             self._done = calibrate_robot(self.sessions, self.registry, self.data_dir / "blobs", self.data_dir / "models", robot_id, episodes=self.after, require_consent=self.require_consent, promote=False)
         except Exception:  # a failed fit leaves the current model as it is
             log.exception("calibrating %s failed", robot_id)
 
-    def _promote(self, done: Calibrated) -> None:
+    def _promote(self, done: "Calibrated") -> None:
         current = self.registry.current()
         if current is None or current.version != done.base_version:
             log.info("calibration %s of %s dropped: the current model changed meanwhile", done.version, done.report.robot_id)
