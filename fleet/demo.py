@@ -1,8 +1,9 @@
 """The demo: a simulated fleet that collects, retrains, promotes, pushes, and gets better.
 
 What `fleet demo` (and `make demo`) runs on the embedded defaults: a coordinator with scheduling
-and retraining on, four robots with different biases in three homes, and one more robot in a
-home that is held out of training (its episodes are only ever evaluation data). It runs until
+and retraining on, four robots with different biases in three homes; each model is judged on
+held-out grasps of those homes, and the closing table (the CLI's) measures the last one live in a
+home of novel objects that training never saw. It runs until
 `trainings` models have been trained and the last promoted one has been used for
 `episodes_per_model` grasps per robot, then prints what happened. The simulated robots are given
 by the CLI command (the one place of `fleet` that knows the simulator).
@@ -34,7 +35,9 @@ class DemoConfig:
     retrain_after: int = 500
     # Grasps per robot with the last promoted model before the demo ends.
     episodes_per_model: int = 60
-    train_args: str = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-home home-eval"
+    # The gate judges each model on a fifth of the episodes (stable by id) of the homes it serves;
+    # how it does in a home it never saw is the closing table's question (home-eval, live).
+    train_args: str = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-share 0.2"
     clock_speed: float = 60.0
     # Wall-clock limit of the whole demo.
     max_minutes: float = 14.0
@@ -77,12 +80,12 @@ def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
         live.add_row(r, *cells)
     totals = []
     for v in versions:
-        n = sum(snap.per_robot_model.get((r, v), (0, 0))[0] for r in robots if r != "r-eval")
-        s = sum(snap.per_robot_model.get((r, v), (0, 0))[1] for r in robots if r != "r-eval")
+        n = sum(snap.per_robot_model.get((r, v), (0, 0))[0] for r in robots)
+        s = sum(snap.per_robot_model.get((r, v), (0, 0))[1] for r in robots)
         totals.append(f"{s / n:.0%} of {n}" if n else "-")
     live.add_row("training robots", *totals)
     models = Table(title="Models")
-    for col in ("version", "status", "episodes used", "held-out AUC (home-eval) [95%]", "held-out log-loss", "base rate's", "note"):
+    for col in ("version", "status", "episodes used", "held-out AUC [95%]", "held-out log-loss", "base rate's", "note"):
         models.add_column(col)
     for version, status, used, auc, lo, hi, loss, base, note in snap.models:
         models.add_row(
@@ -132,4 +135,4 @@ def _done(snap: Snapshot, config: DemoConfig, robots: list[str]) -> bool:
     for (robot, version), (n, _) in snap.per_robot_model.items():
         if version == promoted[-1]:
             counts[robot] += n
-    return all(counts[r] >= config.episodes_per_model for r in robots if r != "r-eval")
+    return all(counts[r] >= config.episodes_per_model for r in robots)

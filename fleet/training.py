@@ -1,7 +1,7 @@
 """Training and evaluating Robust-Grasp on the fleet's data: the glue between store and learner.
 
 `train_model` is what `fleet train` and the coordinator's retraining run: it takes the episodes,
-holds out a fixed evaluation set (whole homes when named, else a stable 10% by episode id), trains,
+holds out a fixed evaluation set (whole homes when named, else a stable share by episode id), trains,
 evaluates and writes a versioned weight file with its manifest.
 """
 
@@ -37,10 +37,14 @@ def held_out_by_id(record: EpisodeRecord, share: float = 0.1) -> bool:
     return int(hashlib.sha256(record.episode_id.encode()).hexdigest()[:8], 16) < share * 2**32
 
 
-def split_for_training(records: Sequence[EpisodeRecord], held_out_homes: Sequence[str] = ()) -> tuple[list[EpisodeRecord], list[EpisodeRecord]]:
+def split_for_training(
+    records: Sequence[EpisodeRecord], held_out_homes: Sequence[str] = (), share: float = 0.1
+) -> tuple[list[EpisodeRecord], list[EpisodeRecord]]:
+    """Whole homes held out when named (generalisation to unseen homes), else `share` of the
+    episodes by id (held-out grasps of the homes the model serves)."""
     if held_out_homes:
         return split(records, held_out_homes=held_out_homes)
-    return [r for r in records if not held_out_by_id(r)], [r for r in records if held_out_by_id(r)]
+    return [r for r in records if not held_out_by_id(r, share)], [r for r in records if held_out_by_id(r, share)]
 
 
 def _baseline_metrics(baseline: Path, eval_records: Sequence[EpisodeRecord], blob_root: Path, mine: Evaluation) -> dict[str, float]:

@@ -41,7 +41,8 @@ def train(
     folder: Annotated[Path | None, typer.Option(help="A folder export to train on instead of the store.")] = None,
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
     out: Annotated[Path, typer.Option(help="Folder for the weight file and its manifest.")] = Path("fleet-data/models"),
-    held_out_home: Annotated[list[str] | None, typer.Option(help="Home to hold out for evaluation (repeatable); default: 10% of episodes.")] = None,
+    held_out_home: Annotated[list[str] | None, typer.Option(help="Home to hold out for evaluation (repeatable); default: --held-out-share of the episodes.")] = None,
+    held_out_share: Annotated[float, typer.Option(min=0.01, max=0.5, help="Share of the episodes held out for evaluation (stable by episode id) when no home is.")] = 0.1,
     backbone: Annotated[str, typer.Option(help="small (fast, CPU) or resnet18 (the paper's).")] = "small",
     patch_size: Annotated[int | None, typer.Option(help="Patch side in pixels; default: the backbone's (small: 32, resnet18: 224).")] = None,
     spacing: Annotated[int, typer.Option(help="Pixels between candidate patch centres.")] = 8,
@@ -74,7 +75,7 @@ def train(
         console.quiet = True
 
     records, blob_root = _source(data_dir, folder, db, require_consent)
-    train_set, eval_set = split_for_training(records, held_out_home or [])
+    train_set, eval_set = split_for_training(records, held_out_home or [], held_out_share)
     console.print(f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes")
     model_config = ModelConfig(backbone=backbone, patch_size=patch_size, spacing=spacing, pretrained_path=str(pretrained) if pretrained else None)
     train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed, turn=turn, colour=colour, device=device)
