@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench clean postgres
+.PHONY: demo test lint bench clean postgres
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,7 +27,12 @@ postgres:
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null); } || \
 	  echo "PostgreSQL is not installed: its tests will be skipped (apt-get install postgresql)"
 
-test: $(STAMP) postgres
+# The linter and the formatter (ruff; settings in pyproject.toml): `make test` runs them first.
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: $(STAMP) postgres lint
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

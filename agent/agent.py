@@ -25,7 +25,19 @@ from agent.model_updates import ModelUpdater
 from agent.outbox import Outbox
 from agent.policy import GraspPolicy, RandomGraspPolicy
 from agent.robot import Observation, Robot
-from fleet.protocol import AckStatus, Battery, Command, CommandKind, Episode, Grasp, GroundTruth, Heartbeat, Keys, RobotState, encode
+from fleet.protocol import (
+    AckStatus,
+    Battery,
+    Command,
+    CommandKind,
+    Episode,
+    Grasp,
+    GroundTruth,
+    Heartbeat,
+    Keys,
+    RobotState,
+    encode,
+)
 from fleet.protocol.keys import DEFAULT_FLEET_ID
 from fleet.protocol.messages import encode_png
 from fleet.protocol.session import DEFAULT_ENDPOINT, TlsFiles
@@ -88,7 +100,7 @@ class _Session:
         return json.dumps(asdict(self))
 
     @classmethod
-    def from_json(cls, text: str) -> "_Session":
+    def from_json(cls, text: str) -> _Session:
         return cls(**json.loads(text))
 
 
@@ -102,13 +114,22 @@ class Agent:
         self.outbox = Outbox(config.outbox_file)
         tls, verifier = _credentials(config.credentials)
         self.link = AgentLink(config.robot_id, self.keys, config.connect, self._commands_put, tls=tls)
-        self.models = ModelUpdater(self.link, config.model_dir, self._policy_ready, epsilon=config.epsilon, correct_execution=config.correct_execution, verifier=verifier)
+        self.models = ModelUpdater(
+            self.link,
+            config.model_dir,
+            self._policy_ready,
+            epsilon=config.epsilon,
+            correct_execution=config.correct_execution,
+            verifier=verifier,
+        )
         self._next_policy: GraspPolicy | None = None
         self._policy_lock = threading.Lock()
         self.collected = 0
         self.acknowledged = 0
         self._commands: queue.Queue[Command] = queue.Queue(maxsize=100)
-        self._session: _Session | None = _Session(None, config.max_episodes, None) if config.collect else self._resumed_session()
+        self._session: _Session | None = (
+            _Session(None, config.max_episodes, None) if config.collect else self._resumed_session()
+        )
         self._state = RobotState.COLLECTING if self._session is not None else RobotState.IDLE
         # What heartbeats report, refreshed by the collection thread: only it may touch the robot.
         self._battery = robot.battery()
@@ -130,7 +151,11 @@ class Agent:
             t.start()
         try:
             while not stop.is_set() and not self._done():
-                self._battery, self._docked, self._clock = self.robot.battery(), self.robot.docked, self.robot.now()
+                self._battery, self._docked, self._clock = (
+                    self.robot.battery(),
+                    self.robot.docked,
+                    self.robot.now(),
+                )
                 self._swap_policy()
                 self._handle_commands()
                 self._resume_after_charge()
@@ -145,7 +170,12 @@ class Agent:
 
     def _done(self) -> bool:
         c = self.config
-        return c.exit_when_done and c.max_episodes is not None and self.collected >= c.max_episodes and len(self.outbox) == 0
+        return (
+            c.exit_when_done
+            and c.max_episodes is not None
+            and self.collected >= c.max_episodes
+            and len(self.outbox) == 0
+        )
 
     def _shutdown(self) -> None:
         # Give the outbox a moment to drain; whatever is left stays on disk for the next run.
@@ -158,7 +188,13 @@ class Agent:
         for t in self._threads:
             t.join(timeout=self.config.ack_timeout_s + 1)
         self.link.close()
-        log.info("agent %s stopped: %d collected, %d acknowledged, %d left in the outbox", self.config.robot_id, self.collected, self.acknowledged, len(self.outbox))
+        log.info(
+            "agent %s stopped: %d collected, %d acknowledged, %d left in the outbox",
+            self.config.robot_id,
+            self.collected,
+            self.acknowledged,
+            len(self.outbox),
+        )
         self.outbox.close()
 
     def _resumed_session(self) -> _Session | None:
@@ -167,7 +203,9 @@ class Agent:
         if saved is None:
             return None
         session = _Session.from_json(saved)
-        log.info("resuming session %s: %d of %s grasps done", session.session_id, session.done, session.target)
+        log.info(
+            "resuming session %s: %d of %s grasps done", session.session_id, session.done, session.target
+        )
         return session
 
     def _save_session(self) -> None:
@@ -226,7 +264,11 @@ class Agent:
             self._end_session("sent to charge")
             self.robot.dock()
             self._state = RobotState.CHARGING
-        elif command.kind is CommandKind.MODEL_AVAILABLE and command.model_version and command.model_version != self.policy.version:
+        elif (
+            command.kind is CommandKind.MODEL_AVAILABLE
+            and command.model_version
+            and command.model_version != self.policy.version
+        ):
             self.models.request(command.model_version)
 
     def _end_session(self, why: str) -> None:
@@ -238,7 +280,12 @@ class Agent:
 
     def _resume_after_charge(self) -> None:
         """In --collect mode the agent is its own scheduler: back to work once charged."""
-        if self.config.collect and self._session is None and self._state is RobotState.CHARGING and not self._done_collecting():
+        if (
+            self.config.collect
+            and self._session is None
+            and self._state is RobotState.CHARGING
+            and not self._done_collecting()
+        ):
             if min(self._battery.base, self._battery.computer) >= self.config.resume_battery:
                 self.robot.undock()
                 self._session = _Session(None, self._remaining(), None)
@@ -280,7 +327,9 @@ class Agent:
         s = self._session
         assert s is not None
         s.done += 1
-        self.outbox.put(episode.episode_id, encode(episode), session=s.to_json() if s.session_id is not None else None)
+        self.outbox.put(
+            episode.episode_id, encode(episode), session=s.to_json() if s.session_id is not None else None
+        )
         self.collected += 1
         self._wake_delivery.set()
 
@@ -289,7 +338,12 @@ class Agent:
         battery = self.robot.battery()
         truth = None
         if result.executed_uv is not None and result.patch_index is not None:
-            truth = GroundTruth(executed_u=float(result.executed_uv[0]), executed_v=float(result.executed_uv[1]), patch_index=result.patch_index, executed_world_xyz=result.executed_world_xyz)
+            truth = GroundTruth(
+                executed_u=float(result.executed_uv[0]),
+                executed_v=float(result.executed_uv[1]),
+                patch_index=result.patch_index,
+                executed_world_xyz=result.executed_world_xyz,
+            )
         depth = None
         if obs.depth is not None:
             depth = encode_png(np.clip(obs.depth * 1000.0, 0, 65535).astype(np.uint16))
@@ -322,13 +376,15 @@ class Agent:
                 continue
             answers = self.link.deliver([payload for _, payload in pending], self.config.ack_timeout_s)
             failed = None
-            for (episode_id, _), answer in zip(pending, answers):
+            for (episode_id, _), answer in zip(pending, answers, strict=True):
                 if isinstance(answer, str):
                     failed = failed or answer
                     log.debug("episode %s not acknowledged: %s", episode_id, answer)
                 elif answer.status is AckStatus.REJECTED:
                     log.error("episode %s refused by the coordinator: %s", episode_id, answer.reason)
-                    self.outbox.refused(episode_id, answer.reason, keep_payload=not answer.reason.startswith("no_consent"))
+                    self.outbox.refused(
+                        episode_id, answer.reason, keep_payload=not answer.reason.startswith("no_consent")
+                    )
                 else:
                     self.outbox.acknowledged(episode_id)
                     self.acknowledged += 1

@@ -27,5 +27,7 @@ def load_driver(name: str) -> Driver:
     found = entry_points(group="fleet.robots", name=name)
     if not found:
         known = sorted(ep.name for ep in entry_points(group="fleet.robots"))
-        raise DriverNotFound(f"no robot driver {name!r}; registered: {known or 'none'}; or give module:callable")
+        raise DriverNotFound(
+            f"no robot driver {name!r}; registered: {known or 'none'}; or give module:callable"
+        )
     return next(iter(found)).load()

@@ -18,12 +18,23 @@ class LearnedPolicy:
     time; a fleet that knows its robots can use it).
     """
 
-    def __init__(self, manifest_path: Path, *, expected_sha256: str | None = None, epsilon: float = 0.2, top_k: int = 10, correct_execution: bool = True, seed: int | None = None) -> None:
+    def __init__(
+        self,
+        manifest_path: Path,
+        *,
+        expected_sha256: str | None = None,
+        epsilon: float = 0.2,
+        top_k: int = 10,
+        correct_execution: bool = True,
+        seed: int | None = None,
+    ) -> None:
         model, manifest = load(manifest_path, expected_sha256=expected_sha256)
         self.version: str | None = manifest["version"]
         self.correct_execution = correct_execution
         self.inner = ModelPolicy(model, version=self.version, epsilon=epsilon, top_k=top_k, seed=seed)
 
     def choose(self, observation: Observation, robot_id: str) -> GraspChoice:
-        g = self.inner.choose(observation.rgb, observation.objects, robot_id=robot_id, correct_for_robot=self.correct_execution)
+        g = self.inner.choose(
+            observation.rgb, observation.objects, robot_id=robot_id, correct_for_robot=self.correct_execution
+        )
         return GraspChoice(g.u, g.v, g.angle_bin, g.probability)

@@ -19,7 +19,15 @@ log = logging.getLogger("fleet.agent.link")
 
 
 class AgentLink:
-    def __init__(self, robot_id: str, keys: Keys, connect: list[str], on_command: Callable[[Command], None], *, tls: TlsFiles | None = None) -> None:
+    def __init__(
+        self,
+        robot_id: str,
+        keys: Keys,
+        connect: list[str],
+        on_command: Callable[[Command], None],
+        *,
+        tls: TlsFiles | None = None,
+    ) -> None:
         self.robot_id = robot_id
         self.tls = tls
         self.keys = keys
@@ -30,7 +38,9 @@ class AgentLink:
         self._entities: list = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._opener = threading.Thread(target=self._open_until_connected, name="fleet-agent-link", daemon=True)
+        self._opener = threading.Thread(
+            target=self._open_until_connected, name="fleet-agent-link", daemon=True
+        )
 
     def start(self) -> None:
         self._opener.start()

@@ -32,7 +32,16 @@ MAX_MODEL_BYTES = 512 * 1024 * 1024
 
 
 class ModelUpdater:
-    def __init__(self, link: AgentLink, folder: Path, on_ready: Callable[[LearnedPolicy], None], *, epsilon: float = 0.2, correct_execution: bool = True, verifier: ModelVerifier | None = None) -> None:
+    def __init__(
+        self,
+        link: AgentLink,
+        folder: Path,
+        on_ready: Callable[[LearnedPolicy], None],
+        *,
+        epsilon: float = 0.2,
+        correct_execution: bool = True,
+        verifier: ModelVerifier | None = None,
+    ) -> None:
         self.link = link
         # None: models are accepted unsigned (a fleet without credentials, on loopback).
         self.verifier = verifier
@@ -60,7 +69,9 @@ class ModelUpdater:
     def request(self, version: str) -> None:
         """Fetch and load `version` in the background, unless a fetch is already running."""
         if self._busy.acquire(blocking=False):
-            threading.Thread(target=self._fetch, args=(version,), name="fleet-agent-model", daemon=True).start()
+            threading.Thread(
+                target=self._fetch, args=(version,), name="fleet-agent-model", daemon=True
+            ).start()
 
     def current_version(self, timeout_s: float = 5.0) -> str | None:
         """The promoted model's version, asked of the coordinator (None if none or no answer)."""
@@ -93,7 +104,12 @@ class ModelUpdater:
         model = decode(ModelFile, replies[0].ok.payload.to_bytes(), max_bytes=MAX_MODEL_BYTES)
         actual = hashlib.sha256(model.weights).hexdigest()
         if actual != model.manifest.sha256:
-            log.error("model %s refused: weights hash %s... does not match the manifest's %s...", version, actual[:12], model.manifest.sha256[:12])
+            log.error(
+                "model %s refused: weights hash %s... does not match the manifest's %s...",
+                version,
+                actual[:12],
+                model.manifest.sha256[:12],
+            )
             self.failures += 1
             return None
         refusal = self.refusal(version, model)
@@ -102,15 +118,29 @@ class ModelUpdater:
             self.failures += 1
             return None
         learner_manifest = save_received(self.folder, version, model.learner_manifest, model.weights)
-        policy = LearnedPolicy(learner_manifest, expected_sha256=model.manifest.sha256, epsilon=self.epsilon, correct_execution=self.correct_execution)
+        policy = LearnedPolicy(
+            learner_manifest,
+            expected_sha256=model.manifest.sha256,
+            epsilon=self.epsilon,
+            correct_execution=self.correct_execution,
+        )
         self.accept(model.manifest)
-        log.info("model %s loaded (promotion %d, %s)", version, model.manifest.promotion_seq, model.manifest.promotion_kind)
+        log.info(
+            "model %s loaded (promotion %d, %s)",
+            version,
+            model.manifest.promotion_seq,
+            model.manifest.promotion_kind,
+        )
         return policy
 
     def accept(self, manifest: ModelManifest) -> None:
         """Record the promotion this robot now runs: nothing older is taken from here on."""
         self.folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-        self._record.write_text(json.dumps({"seq": manifest.promotion_seq, "version": manifest.version, "kind": manifest.promotion_kind}))
+        self._record.write_text(
+            json.dumps(
+                {"seq": manifest.promotion_seq, "version": manifest.version, "kind": manifest.promotion_kind}
+            )
+        )
 
     def refusal(self, version: str, model: ModelFile) -> str | None:
         """Why this model must not be loaded (signatures, promotion record), or None."""
@@ -122,7 +152,9 @@ class ModelUpdater:
         if self.verifier is not None:
             try:
                 self.verifier.verify(m.signature, version, m.sha256, model.learner_manifest)
-                self.verifier.verify_promotion(m.promotion_signature, version, m.sha256, m.promotion_seq, m.promotion_kind)
+                self.verifier.verify_promotion(
+                    m.promotion_signature, version, m.sha256, m.promotion_seq, m.promotion_kind
+                )
             except SignatureError as exc:
                 return str(exc)
         if m.promotion_seq < self.accepted_seq:

@@ -53,7 +53,10 @@ class Outbox:
         """Keep an episode; with `session`, also record the session's state after it, atomically."""
         with self._lock:
             self._db.execute("BEGIN")
-            self._db.execute("INSERT OR IGNORE INTO pending(episode_id, created, payload) VALUES (?, ?, ?)", (episode_id, time.time(), payload))
+            self._db.execute(
+                "INSERT OR IGNORE INTO pending(episode_id, created, payload) VALUES (?, ?, ?)",
+                (episode_id, time.time(), payload),
+            )
             if session is not None:
                 self._db.execute("INSERT OR REPLACE INTO session(one, state) VALUES (1, ?)", (session,))
             self._db.execute("COMMIT")
@@ -73,7 +76,9 @@ class Outbox:
 
     def oldest(self, limit: int) -> list[tuple[str, bytes]]:
         with self._lock:
-            return self._db.execute("SELECT episode_id, payload FROM pending ORDER BY created LIMIT ?", (limit,)).fetchall()
+            return self._db.execute(
+                "SELECT episode_id, payload FROM pending ORDER BY created LIMIT ?", (limit,)
+            ).fetchall()
 
     def attempted(self, episode_id: str) -> None:
         with self._lock:
@@ -108,7 +113,7 @@ class Outbox:
         with self._lock:
             self._db.close()
 
-    def __enter__(self) -> "Outbox":
+    def __enter__(self) -> Outbox:
         return self
 
     def __exit__(self, *exc: object) -> None:

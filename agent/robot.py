@@ -75,5 +75,5 @@ class Robot(abc.ABC):
         """The fleet clock in seconds; a simulator returns its own (faster than real) clock."""
         return time.time()
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional to override: a robot may hold nothing to release)
         """Release the hardware or physics client."""

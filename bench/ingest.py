@@ -44,10 +44,10 @@ sys.path.insert(0, str(REPO))
 
 from agent.agent import AgentConfig  # noqa: E402
 from agent.link import AgentLink  # noqa: E402
+from fleet.coordinator.ingest import IngestPipeline  # noqa: E402
 from fleet.protocol import Ack, AckStatus, Battery, Episode, Grasp, Keys, decode, encode  # noqa: E402
 from fleet.protocol.messages import encode_png  # noqa: E402
 from fleet.protocol.session import zenoh_config  # noqa: E402
-from fleet.coordinator.ingest import IngestPipeline  # noqa: E402
 from fleet.store.blobs import BlobStore  # noqa: E402
 from fleet.store.database import open_engine, sqlite_url  # noqa: E402
 from fleet.store.episodes import EpisodeStore  # noqa: E402
@@ -64,15 +64,25 @@ def make_payloads(n: int, side: int, robots: int) -> list[tuple[str, bytes]]:
         rgb = rng.integers(0, 256, (side, side, 3), dtype=np.uint8)
         robot = f"r{i % robots}"
         episode = Episode(
-            episode_id=str(uuid.uuid4()), robot_id=robot, home_id=f"home-{i % robots % 3}", time=float(i), image_png=encode_png(rgb),
-            image_width=side, image_height=side, grasp=Grasp(u=side / 2, v=side / 2, theta_deg=0.0, angle_bin=9),
-            success=bool(i % 4 == 0), battery=Battery(base=0.8, computer=0.7), base_pose=(0.0, 0.0, 0.0),
+            episode_id=str(uuid.uuid4()),
+            robot_id=robot,
+            home_id=f"home-{i % robots % 3}",
+            time=float(i),
+            image_png=encode_png(rgb),
+            image_width=side,
+            image_height=side,
+            grasp=Grasp(u=side / 2, v=side / 2, theta_deg=0.0, angle_bin=9),
+            success=bool(i % 4 == 0),
+            battery=Battery(base=0.8, computer=0.7),
+            base_pose=(0.0, 0.0, 0.0),
         )
         out.append((robot, encode(episode)))
     return out
 
 
-def send_all(links: list[AgentLink], payloads: list[tuple[str, bytes]], window: int, expect_ack: bool) -> float:
+def send_all(
+    links: list[AgentLink], payloads: list[tuple[str, bytes]], window: int, expect_ack: bool
+) -> float:
     """Send every payload through its robot's agent link, `window` in flight; return the seconds."""
     errors: list[str] = []
 
@@ -172,18 +182,52 @@ def scale_out(args: argparse.Namespace, payloads: list[tuple[str, bytes]], size_
         from pg_server import PostgresServer
 
         server = PostgresServer(int(free_endpoint().rsplit(":", 1)[1]))
-    print(f"{'workers':>8} {'episodes/s':>11} {'MB/s':>7} {'vs 1 worker':>12}   store: {'PostgreSQL' if args.postgresql or args.db else 'SQLite'}")
+    print(
+        f"{'workers':>8} {'episodes/s':>11} {'MB/s':>7} {'vs 1 worker':>12}   store: {'PostgreSQL' if args.postgresql or args.db else 'SQLite'}"
+    )
     first = None
     try:
         for n in counts:
             with tempfile.TemporaryDirectory(prefix="fleet-bench-scale-") as tmp:
-                url = args.db or (server.new_database() if server else sqlite_url(Path(tmp) / "shared" / "fleet.db"))
+                url = args.db or (
+                    server.new_database() if server else sqlite_url(Path(tmp) / "shared" / "fleet.db")
+                )
                 router = free_endpoint()
-                procs = [subprocess.Popen([sys.executable, "-m", "fleet", "router", "up", "--listen", router], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+                procs = [
+                    subprocess.Popen(
+                        [sys.executable, "-m", "fleet", "router", "up", "--listen", router],
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    )
+                ]
                 try:
                     for w in range(n):
                         extra = ["--roles", "ingest"] if w else []
-                        procs.append(subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", f"{tmp}/shared", "--db", url, "--connect", router, "--retrain-after", "0", "--shard", f"{w}/{n}", *extra], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                        procs.append(
+                            subprocess.Popen(
+                                [
+                                    sys.executable,
+                                    "-m",
+                                    "fleet",
+                                    "coordinator",
+                                    "up",
+                                    "--no-require-consent",
+                                    "--data-dir",
+                                    f"{tmp}/shared",
+                                    "--db",
+                                    url,
+                                    "--connect",
+                                    router,
+                                    "--retrain-after",
+                                    "0",
+                                    "--shard",
+                                    f"{w}/{n}",
+                                    *extra,
+                                ],
+                                stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL,
+                            )
+                        )
                     wait_ready(router)
                     time.sleep(1.0 + 0.5 * n)  # every worker's queryable declared
                     with agent_links(router, args.agents) as links:
@@ -204,10 +248,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agents", type=int, default=16, help="concurrent senders (agents)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes per half of the run")
-    ap.add_argument("--window", type=int, default=AgentConfig.delivery_window, help="episodes in flight per agent (the agent's default)")
+    ap.add_argument(
+        "--window",
+        type=int,
+        default=AgentConfig.delivery_window,
+        help="episodes in flight per agent (the agent's default)",
+    )
     ap.add_argument("--side", type=int, default=184, help="image side in pixels (184: ~100 KB PNG of noise)")
-    ap.add_argument("--ingest-workers", help="measure scale-out instead: comma-separated worker counts, e.g. 1,2,4")
-    ap.add_argument("--postgresql", action="store_true", help="with --ingest-workers: a private PostgreSQL server as the store")
+    ap.add_argument(
+        "--ingest-workers", help="measure scale-out instead: comma-separated worker counts, e.g. 1,2,4"
+    )
+    ap.add_argument(
+        "--postgresql",
+        action="store_true",
+        help="with --ingest-workers: a private PostgreSQL server as the store",
+    )
     ap.add_argument("--db", help="with --ingest-workers: the store's SQLAlchemy URL (an empty database)")
     ap.add_argument("--echo-server", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -217,14 +272,32 @@ def main() -> None:
     payloads = make_payloads(2 * args.episodes, args.side, robots=args.agents)
     mb = sum(len(p) for _, p in payloads) / 1e6
     size_kb = 1000 * mb / len(payloads)
-    print(f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents, {args.window} in flight each")
+    print(
+        f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents, {args.window} in flight each"
+    )
     if args.ingest_workers:
         return scale_out(args, payloads, size_kb)
 
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as tmp:
         # 1. ingest through the real coordinator process, in two halves
         endpoint = free_endpoint()
-        coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", f"{tmp}/coord", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp)
+        coord = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "fleet",
+                "coordinator",
+                "up",
+                "--no-require-consent",
+                "--data-dir",
+                f"{tmp}/coord",
+                "--listen",
+                endpoint,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            cwd=tmp,
+        )
         try:
             wait_ready(endpoint)
             half = len(payloads) // 2
@@ -264,10 +337,18 @@ def main() -> None:
         engine.dispose()
 
     floor = min(network, storage)
-    print(f"ingest   {ingest:8.0f} episodes/s  {ingest * size_kb / 1000:6.1f} MB/s  (stored durably and acknowledged)")
-    print(f"network  {network:8.0f} episodes/s  {network * size_kb / 1000:6.1f} MB/s  (query/reply floor, no storage)")
-    print(f"storage  {storage:8.0f} episodes/s  {storage * size_kb / 1000:6.1f} MB/s  (blob fsync + row commit floor, no network)")
-    print(f"ratio ingest / slower floor ({'network' if network < storage else 'storage'}): {ingest / floor:.2f}")
+    print(
+        f"ingest   {ingest:8.0f} episodes/s  {ingest * size_kb / 1000:6.1f} MB/s  (stored durably and acknowledged)"
+    )
+    print(
+        f"network  {network:8.0f} episodes/s  {network * size_kb / 1000:6.1f} MB/s  (query/reply floor, no storage)"
+    )
+    print(
+        f"storage  {storage:8.0f} episodes/s  {storage * size_kb / 1000:6.1f} MB/s  (blob fsync + row commit floor, no network)"
+    )
+    print(
+        f"ratio ingest / slower floor ({'network' if network < storage else 'storage'}): {ingest / floor:.2f}"
+    )
     print(f"coordinator CPU: {coord_cpu_ms:.2f} ms per episode (user + system, start-up included)")
     print(f"coordinator peak RSS: {rss1:.0f} MB after {half} episodes, {rss2:.0f} MB after {len(payloads)}")
 

@@ -59,14 +59,19 @@ def stage2_setup(config: ModelConfig, batch_size: int) -> tuple[RobustGrasp, tor
     opt = adam(model.parameters(), lr=1e-3)
     p = config.patch_size
     batch = {
-        "patches": torch.randn(batch_size, 9, 3, p, p), "probabilities": torch.rand(batch_size, 9),
+        "patches": torch.randn(batch_size, 9, 3, p, p),
+        "probabilities": torch.rand(batch_size, 9),
         "scene": torch.randn(batch_size, 3, config.scene_size, config.scene_size),
-        "onehot": model.robot_onehot(["r1"] * batch_size), "uv": torch.rand(batch_size, 2), "label": torch.randint(0, 2, (batch_size,)).float(),
+        "onehot": model.robot_onehot(["r1"] * batch_size),
+        "uv": torch.rand(batch_size, 2),
+        "label": torch.randint(0, 2, (batch_size,)).float(),
     }
     return model, opt, batch
 
 
-def training_rates(config: ModelConfig, batch_size: int, steps: int, rounds: int) -> tuple[float, float, list[float]]:
+def training_rates(
+    config: ModelConfig, batch_size: int, steps: int, rounds: int
+) -> tuple[float, float, list[float]]:
     """Stage-2 samples/s warming up and joint, timed in alternating rounds so that both see the
     same machine (a shared 2-core machine drifts by tens of percent within a minute): the medians
     of the rounds, and each round's ratio."""
@@ -83,7 +88,7 @@ def training_rates(config: ModelConfig, batch_size: int, steps: int, rounds: int
                 stage2_step(model, batch, warm, opt)
             seconds[warm].append((time.perf_counter() - t0) / per_round)
     warm, joint = (batch_size / statistics.median(seconds[k]) for k in (True, False))
-    return warm, joint, [j / w for w, j in zip(seconds[True], seconds[False])]
+    return warm, joint, [j / w for w, j in zip(seconds[True], seconds[False], strict=True)]
 
 
 @torch.no_grad()
@@ -117,13 +122,31 @@ def write_episodes(folder: Path, n: int, size: int = 128) -> list[EpisodeRecord]
         path = folder / sha[:2] / sha
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
-        records.append(EpisodeRecord(f"e{i}", f"r{i % 4}", f"h{i % 3}", sha, size, size, float(rng.uniform(0, size)), float(rng.uniform(0, size)), int(rng.integers(18)), bool(rng.random() < 0.3)))
+        records.append(
+            EpisodeRecord(
+                f"e{i}",
+                f"r{i % 4}",
+                f"h{i % 3}",
+                sha,
+                size,
+                size,
+                float(rng.uniform(0, size)),
+                float(rng.uniform(0, size)),
+                int(rng.integers(18)),
+                bool(rng.random() < 0.3),
+            )
+        )
     return records
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=20, help="training steps timed per way and backbone (ResNet-18: a quarter)")
+    ap.add_argument(
+        "--steps",
+        type=int,
+        default=20,
+        help="training steps timed per way and backbone (ResNet-18: a quarter)",
+    )
     ap.add_argument("--rounds", type=int, default=5, help="alternating rounds the timed steps are split into")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--small-patch", type=int, default=32, help="small backbone patch side (at least 24)")
@@ -133,17 +156,29 @@ def main() -> None:
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu")
     configs = {
-        f"small@{args.small_patch}": ModelConfig(backbone="small", patch_size=args.small_patch, robot_ids=["r1", "r2"]),
-        f"resnet18@{args.resnet_patch}": ModelConfig(backbone="resnet18", patch_size=args.resnet_patch, spacing=32, scene_size=64, robot_ids=["r1", "r2"]),
+        f"small@{args.small_patch}": ModelConfig(
+            backbone="small", patch_size=args.small_patch, robot_ids=["r1", "r2"]
+        ),
+        f"resnet18@{args.resnet_patch}": ModelConfig(
+            backbone="resnet18",
+            patch_size=args.resnet_patch,
+            spacing=32,
+            scene_size=64,
+            robot_ids=["r1", "r2"],
+        ),
     }
     for name, config in configs.items():
         bs = args.batch_size if config.backbone == "small" else max(4, args.batch_size // 8)
         steps = args.steps if config.backbone == "small" else max(2, args.steps // 4)
         warm, joint, ratios = training_rates(config, bs, steps, rounds=min(args.rounds, steps))
-        print(f"{name:14s} stage 2: {warm:8.0f} samples/s in the NMN warm-up (GPN scores precomputed), {joint:6.0f} joint (9 patches through the GPN), ratio {warm / joint:.1f} (rounds {min(ratios):.1f}-{max(ratios):.1f})")
+        print(
+            f"{name:14s} stage 2: {warm:8.0f} samples/s in the NMN warm-up (GPN scores precomputed), {joint:6.0f} joint (9 patches through the GPN), ratio {warm / joint:.1f} (rounds {min(ratios):.1f}-{max(ratios):.1f})"
+        )
         if config.backbone == "small":
             batched, single, n = inference_times(config, repeats=3)
-            print(f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, {1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}")
+            print(
+                f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, {1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}"
+            )
 
     with tempfile.TemporaryDirectory(prefix="fleet-bench-learner-") as tmp:
         records = write_episodes(Path(tmp), args.episodes)
@@ -152,12 +187,25 @@ def main() -> None:
         def progress(stage: str, epoch: int, epochs: int, loss: float, rate: float) -> None:
             rates[stage] = rate
 
-        train(records, Path(tmp), ModelConfig(patch_size=args.small_patch), TrainConfig(stage1_epochs=1, stage2_epochs=2, workers=args.workers, batch_size=args.batch_size), progress)
+        train(
+            records,
+            Path(tmp),
+            ModelConfig(patch_size=args.small_patch),
+            TrainConfig(stage1_epochs=1, stage2_epochs=2, workers=args.workers, batch_size=args.batch_size),
+            progress,
+        )
     s1, s2w, s2 = rates["stage 1 (GPN)"], rates["stage 2 (NMN, GPN fixed)"], rates["stage 2 (GPN+NMN)"]
     full = 28_000 * (5 / s1 + 12.5 / s2w + 12.5 / s2)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(f"end to end from PNG files ({args.workers} loader workers): stage 1 {s1:.0f} samples/s, stage 2 {s2w:.0f} warming up, {s2:.0f} joint")
-    print(f"projected retraining on 28,000 episodes (5 + 25 epochs, half of stage 2 warm-up): {full / 60:.1f} min; peak RSS {peak:.0f} MB")
+    peak = (
+        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    )
+    print(
+        f"end to end from PNG files ({args.workers} loader workers): stage 1 {s1:.0f} samples/s, stage 2 {s2w:.0f} warming up, {s2:.0f} joint"
+    )
+    print(
+        f"projected retraining on 28,000 episodes (5 + 25 epochs, half of stage 2 warm-up): {full / 60:.1f} min; peak RSS {peak:.0f} MB"
+    )
 
 
 if __name__ == "__main__":

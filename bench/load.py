@@ -44,13 +44,24 @@ def _episode(robot_id: str, rng: np.random.Generator) -> tuple[str, bytes]:
     rgb = rng.integers(0, 256, (48, 48, 3), dtype=np.uint8)
     episode_id = str(uuid.uuid4())
     episode = Episode(
-        episode_id=episode_id, robot_id=robot_id, home_id=f"home-{robot_id}", time=time.time(), image_png=encode_png(rgb), image_width=48, image_height=48,
-        grasp=Grasp(u=24.0, v=24.0, theta_deg=0.0, angle_bin=9), success=bool(rng.random() < 0.3), battery=Battery(base=0.8, computer=0.8), base_pose=(0.0, 0.0, 0.0),
+        episode_id=episode_id,
+        robot_id=robot_id,
+        home_id=f"home-{robot_id}",
+        time=time.time(),
+        image_png=encode_png(rgb),
+        image_width=48,
+        image_height=48,
+        grasp=Grasp(u=24.0, v=24.0, theta_deg=0.0, angle_bin=9),
+        success=bool(rng.random() < 0.3),
+        battery=Battery(base=0.8, computer=0.8),
+        base_pose=(0.0, 0.0, 0.0),
     )
     return episode_id, encode(episode)
 
 
-def run_agents(endpoint: str, robots: list[str], seconds: float, period: float, drain_s: float, out: Path) -> None:
+def run_agents(
+    endpoint: str, robots: list[str], seconds: float, period: float, drain_s: float, out: Path
+) -> None:
     """A worker process: one thread per robot; writes its acked ids and latencies to `out`."""
     acked: list[str] = []
     latencies: list[float] = []
@@ -84,14 +95,17 @@ def run_agents(endpoint: str, robots: list[str], seconds: float, period: float, 
                 answers = link.deliver([p for _, p, _ in window], timeout_s=10.0)
                 done_at = time.monotonic()
                 kept = []
-                for (episode_id, payload, made), answer in zip(window, answers):
-                    if not isinstance(answer, str) and answer.status in (AckStatus.STORED, AckStatus.DUPLICATE):
+                for (episode_id, payload, made), answer in zip(window, answers, strict=True):
+                    if not isinstance(answer, str) and answer.status in (
+                        AckStatus.STORED,
+                        AckStatus.DUPLICATE,
+                    ):
                         with lock:
                             acked.append(episode_id)
                             latencies.append(done_at - made)
                     else:
                         kept.append((episode_id, payload, made))
-                pending = kept + pending[len(window):]
+                pending = kept + pending[len(window) :]
                 if kept:
                     time.sleep(0.05)
         finally:
@@ -131,21 +145,70 @@ def _status(endpoint: str) -> dict:
     return json.loads(replies[0].ok.payload.to_bytes()) if replies and replies[0].ok is not None else {}
 
 
-def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Path, flood_burst: int = 0) -> dict[str, float]:
+def one_run(
+    n_agents: int, workers: int, seconds: float, period: float, tmp: Path, flood_burst: int = 0
+) -> dict[str, float]:
     endpoint = free_endpoint()
     data = tmp / f"coord-{n_agents}-{'flood' if flood_burst else 'plain'}"
-    coord = subprocess.Popen([sys.executable, "-m", "fleet", "coordinator", "up", "--no-require-consent", "--data-dir", str(data), "--listen", endpoint, "--retrain-after", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    coord = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fleet",
+            "coordinator",
+            "up",
+            "--no-require-consent",
+            "--data-dir",
+            str(data),
+            "--listen",
+            endpoint,
+            "--retrain-after",
+            "0",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         wait_ready(endpoint)
         robots = [f"load{i}" for i in range(n_agents)]
         outs = [tmp / f"worker-{n_agents}-{w}.json" for w in range(workers)]
         procs = [
-            subprocess.Popen([sys.executable, __file__, "--worker", endpoint, "--robots", ",".join(robots[w::workers]), "--seconds", str(seconds), "--period", str(period), "--out", str(outs[w])])
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    endpoint,
+                    "--robots",
+                    ",".join(robots[w::workers]),
+                    "--seconds",
+                    str(seconds),
+                    "--period",
+                    str(period),
+                    "--out",
+                    str(outs[w]),
+                ]
+            )
             for w in range(workers)
         ]
         flood_out = tmp / f"flood-{n_agents}-{flood_burst}.json"
         if flood_burst:
-            procs.append(subprocess.Popen([sys.executable, __file__, "--flood-worker", endpoint, "--seconds", str(seconds), "--flood", str(flood_burst), "--out", str(flood_out)]))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        __file__,
+                        "--flood-worker",
+                        endpoint,
+                        "--seconds",
+                        str(seconds),
+                        "--flood",
+                        str(flood_burst),
+                        "--out",
+                        str(flood_out),
+                    ]
+                )
+            )
         for p in procs:
             p.wait()
         rss = peak_rss_mb(coord.pid)
@@ -159,44 +222,75 @@ def one_run(n_agents: int, workers: int, seconds: float, period: float, tmp: Pat
     with sqlite3.connect(data / "fleet.db") as db:
         stored = {row[0] for row in db.execute("SELECT episode_id FROM episodes")}
     return {
-        "agents": n_agents, "stored": len(stored), "lost": len(acked - stored), "unacked": sum(r["unacked"] for r in results),
+        "agents": n_agents,
+        "stored": len(stored),
+        "lost": len(acked - stored),
+        "unacked": sum(r["unacked"] for r in results),
         "p50_ms": 1000 * float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
         "p99_ms": 1000 * float(np.percentile(latencies, 99)) if len(latencies) else float("nan"),
-        "rate": len(stored) / seconds, "rss_mb": rss, "coord_p99_ms": status.get("ack_ms_p99") or float("nan"),
+        "rate": len(stored) / seconds,
+        "rss_mb": rss,
+        "coord_p99_ms": status.get("ack_ms_p99") or float("nan"),
         **({"flood": json.loads(flood_out.read_text())} if flood_burst else {}),
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--agents", type=int, default=200, help="agents in the first run (the second has twice as many)")
+    ap.add_argument(
+        "--agents", type=int, default=200, help="agents in the first run (the second has twice as many)"
+    )
     ap.add_argument("--seconds", type=float, default=10.0, help="how long each run collects")
     ap.add_argument("--period", type=float, default=1.0, help="seconds between one agent's episodes")
     ap.add_argument("--workers", type=int, default=4, help="processes the agents are spread over")
-    ap.add_argument("--flood", type=int, default=10_000, help="invalid heartbeats per burst in the flood run (0: no flood run)")
+    ap.add_argument(
+        "--flood",
+        type=int,
+        default=10_000,
+        help="invalid heartbeats per burst in the flood run (0: no flood run)",
+    )
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--flood-worker", help=argparse.SUPPRESS)
     ap.add_argument("--robots", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        return run_agents(args.worker, args.robots.split(","), args.seconds, args.period, drain_s=30.0, out=Path(args.out))
+        return run_agents(
+            args.worker, args.robots.split(","), args.seconds, args.period, drain_s=30.0, out=Path(args.out)
+        )
     if args.flood_worker:
         return flood(args.flood_worker, args.seconds, args.flood, Path(args.out))
-    print(f"each agent: one 48x48 episode every {args.period:g} s for {args.seconds:g} s, then drain; {args.workers} worker processes")
-    print(f"{'agents':>7} {'stored':>7} {'lost':>5} {'unacked':>8} {'stored/s':>9} {'ack p50':>9} {'ack p99':>9} {'in coord':>9} {'coord peak RSS':>15}")
+    print(
+        f"each agent: one 48x48 episode every {args.period:g} s for {args.seconds:g} s, then drain; {args.workers} worker processes"
+    )
+    print(
+        f"{'agents':>7} {'stored':>7} {'lost':>5} {'unacked':>8} {'stored/s':>9} {'ack p50':>9} {'ack p99':>9} {'in coord':>9} {'coord peak RSS':>15}"
+    )
     rows = []
     with tempfile.TemporaryDirectory(prefix="fleet-load-") as tmp:
         runs = [(args.agents, 0), (2 * args.agents, 0)] + ([(args.agents, args.flood)] if args.flood else [])
         for n, burst in runs:
             r = one_run(n, args.workers, args.seconds, args.period, Path(tmp), flood_burst=burst)
             rows.append(r)
-            print(f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} {r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms {r['coord_p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB" + (f"   under a flood of {r['flood']['sent']:,} invalid heartbeats: slowest status answer {1000 * r['flood']['status_s']:.0f} ms" if burst else ""))
+            print(
+                f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} {r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms {r['coord_p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB"
+                + (
+                    f"   under a flood of {r['flood']['sent']:,} invalid heartbeats: slowest status answer {1000 * r['flood']['status_s']:.0f} ms"
+                    if burst
+                    else ""
+                )
+            )
     a, b = rows[:2]
-    print(f"ratio 2x agents / 1x: stored {b['stored'] / max(a['stored'], 1):.2f}, ack p99 {b['p99_ms'] / a['p99_ms']:.2f} (in the coordinator {b['coord_p99_ms'] / a['coord_p99_ms']:.2f}), coordinator RSS {b['rss_mb'] / a['rss_mb']:.2f}")
-    print("ack p99: as the agents wait for it; in coord: from the delivery's arrival at the coordinator to its ack (its status query)")
+    print(
+        f"ratio 2x agents / 1x: stored {b['stored'] / max(a['stored'], 1):.2f}, ack p99 {b['p99_ms'] / a['p99_ms']:.2f} (in the coordinator {b['coord_p99_ms'] / a['coord_p99_ms']:.2f}), coordinator RSS {b['rss_mb'] / a['rss_mb']:.2f}"
+    )
+    print(
+        "ack p99: as the agents wait for it; in coord: from the delivery's arrival at the coordinator to its ack (its status query)"
+    )
     if len(rows) > 2:
-        print(f"ratio flood / no flood ({args.agents} agents): ack p99 {rows[2]['p99_ms'] / a['p99_ms']:.2f}, stored {rows[2]['stored'] / max(a['stored'], 1):.2f}")
+        print(
+            f"ratio flood / no flood ({args.agents} agents): ack p99 {rows[2]['p99_ms'] / a['p99_ms']:.2f}, stored {rows[2]['stored'] / max(a['stored'], 1):.2f}"
+        )
     if any(r["lost"] for r in rows):
         raise SystemExit("episodes were lost")
 

@@ -14,10 +14,9 @@ state, on fresh scenes of novel objects (the ceiling a learned policy is measure
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections import defaultdict
-
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -55,13 +54,17 @@ def main() -> None:
     ap.add_argument("--grasps", type=int, default=40, help="grasp attempts per robot")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--oracle-k", type=int, default=10, help="random grasps the oracle tries per scene")
-    ap.add_argument("--oracle-scenes", type=int, default=40, help="fresh scenes of novel objects for the oracle")
+    ap.add_argument(
+        "--oracle-scenes", type=int, default=40, help="fresh scenes of novel objects for the oracle"
+    )
     args = ap.parse_args()
     timed(world.World, "step", "physics")
     timed(camera.Camera, "render", "rendering")
     rng = np.random.default_rng(args.seed)
     policy = RandomGraspPolicy(args.seed)
-    homes = [make_home("lab", args.seed, kind="lab")] + [make_home(f"home-{i + 1}", args.seed) for i in range(args.homes)]
+    homes = [make_home("lab", args.seed, kind="lab")] + [
+        make_home(f"home-{i + 1}", args.seed) for i in range(args.homes)
+    ]
     results: dict[tuple[str, str], list[bool]] = {}
     moving: list[bool] = []
     total, t0 = 0, time.perf_counter()
@@ -71,7 +74,13 @@ def main() -> None:
             outcomes = []
             for _ in range(args.grasps):
                 obs = robot.observe()
-                moving.append(max(np.linalg.norm(p.getBaseVelocity(b, physicsClientId=robot.world.client)[0]) for b in robot.world.in_scene) > 0.05)
+                moving.append(
+                    max(
+                        np.linalg.norm(p.getBaseVelocity(b, physicsClientId=robot.world.client)[0])
+                        for b in robot.world.in_scene
+                    )
+                    > 0.05
+                )
                 choice = policy.choose(obs, robot.robot_id)
                 outcomes.append(robot.grasp(choice.u, choice.v, choice.theta_deg).success)
             results[(home.home_id, kind)] = outcomes
@@ -79,8 +88,12 @@ def main() -> None:
             robot.close()
     elapsed = time.perf_counter() - t0
     rest = elapsed - TIMES["physics"] - TIMES["rendering"]
-    print(f"{total} grasp attempts in {elapsed:.1f} s: {total / elapsed:.1f} attempts/s per process (one core)")
-    print(f"time: physics {TIMES['physics'] / elapsed:.0%}, rendering {TIMES['rendering'] / elapsed:.0%}, rest {rest / elapsed:.0%}")
+    print(
+        f"{total} grasp attempts in {elapsed:.1f} s: {total / elapsed:.1f} attempts/s per process (one core)"
+    )
+    print(
+        f"time: physics {TIMES['physics'] / elapsed:.0%}, rendering {TIMES['rendering'] / elapsed:.0%}, rest {rest / elapsed:.0%}"
+    )
     print("random-policy success (paper's home data: 18.6%):")
     for kind in ("accurate", "biased"):
         row = [f"{h.home_id} {np.mean(results[(h.home_id, kind)]):.0%}" for h in homes]
@@ -95,9 +108,15 @@ def oracle(args: argparse.Namespace) -> None:
     from fleet.experiments.live import live_success, oracle_chooser, random_chooser
 
     homes = [make_home(f"eval-{i}", args.seed + 100, novel_objects=True) for i in range(2)]
-    best = live_success(oracle_chooser(args.seed, args.oracle_k), "oracle", homes, RobotBias(), args.oracle_scenes, args.seed)
-    single = live_success(random_chooser(args.seed), "oracle", homes, RobotBias(), args.oracle_scenes, args.seed)
-    print(f"novel objects, the same {args.oracle_scenes} fresh scenes: one random grasp {single[0] / single[1]:.1%}, the oracle (best of {args.oracle_k}) {best[0] / best[1]:.1%}")
+    best = live_success(
+        oracle_chooser(args.seed, args.oracle_k), "oracle", homes, RobotBias(), args.oracle_scenes, args.seed
+    )
+    single = live_success(
+        random_chooser(args.seed), "oracle", homes, RobotBias(), args.oracle_scenes, args.seed
+    )
+    print(
+        f"novel objects, the same {args.oracle_scenes} fresh scenes: one random grasp {single[0] / single[1]:.1%}, the oracle (best of {args.oracle_k}) {best[0] / best[1]:.1%}"
+    )
 
 
 if __name__ == "__main__":

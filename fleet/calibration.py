@@ -29,14 +29,26 @@ class Calibrated:
     report: Calibration
 
 
-def calibrate_robot(sessions: sessionmaker[Session], registry: ModelRegistry, blob_root: Path, models_dir: Path, robot_id: str, *, episodes: int = 200, require_consent: bool = True, promote: bool = True) -> Calibrated:
+def calibrate_robot(
+    sessions: sessionmaker[Session],
+    registry: ModelRegistry,
+    blob_root: Path,
+    models_dir: Path,
+    robot_id: str,
+    *,
+    episodes: int = 200,
+    require_consent: bool = True,
+    promote: bool = True,
+) -> Calibrated:
     """Fit `robot_id` into the promoted model on its last `episodes` episodes; register (and promote) it."""
     current = registry.current()
     if current is None:
         raise RegistryError("no promoted model to calibrate a robot into")
     recent = list(records(sessions, robots=[robot_id], require_consent=require_consent))[-episodes:]
     if len(recent) < MIN_EPISODES:
-        raise RegistryError(f"robot {robot_id} has {len(recent)} usable episodes; calibration needs at least {MIN_EPISODES}")
+        raise RegistryError(
+            f"robot {robot_id} has {len(recent)} usable episodes; calibration needs at least {MIN_EPISODES}"
+        )
     model, manifest = load(Path(current.path), expected_sha256=current.sha256)
     calibrated, report = calibrate(model, robot_id, recent, blob_root)
     version = new_version()
@@ -44,13 +56,25 @@ def calibrate_robot(sessions: sessionmaker[Session], registry: ModelRegistry, bl
     dataset = base | {
         "homes": sorted(set(base.get("homes", [])) | {r.home_id for r in recent}),
         "robots": sorted(set(base.get("robots", [])) | {robot_id}),
-        "calibrated_robot": robot_id, "calibration_episodes": len(recent), "calibrated_from": current.version,
+        "calibrated_robot": robot_id,
+        "calibration_episodes": len(recent),
+        "calibrated_from": current.version,
     }
     metrics = dict(current.metrics) | {
-        "calibration_episodes": float(len(recent)), "calibration_loss_before": report.loss_before, "calibration_loss_after": report.loss_after,
-        "calibration_shift_u_px": report.shift_px[0], "calibration_shift_v_px": report.shift_px[1],
+        "calibration_episodes": float(len(recent)),
+        "calibration_loss_before": report.loss_before,
+        "calibration_loss_after": report.loss_after,
+        "calibration_shift_u_px": report.shift_px[0],
+        "calibration_shift_v_px": report.shift_px[1],
     }
-    path = save(calibrated, models_dir, version, kind=manifest.get("kind", "robust-grasp"), metrics=metrics, dataset=dataset)
+    path = save(
+        calibrated,
+        models_dir,
+        version,
+        kind=manifest.get("kind", "robust-grasp"),
+        metrics=metrics,
+        dataset=dataset,
+    )
     registry.register(path)
     if promote:
         note = f"{current.version} with {robot_id} calibrated on {len(recent)} episodes (mean shift {report.shift_px[0]:+.1f}, {report.shift_px[1]:+.1f} px; loss {report.loss_before:.3f} -> {report.loss_after:.3f})"

@@ -47,8 +47,12 @@ class DemoConfig:
 
 @dataclass
 class Snapshot:
-    per_robot_model: dict[tuple[str, str], tuple[int, int]]  # (robot, model or "random") -> (episodes, successes)
-    models: list[tuple]  # version, status, episodes used, AUC, its interval (lo, hi), log-loss, the base rate's, note
+    per_robot_model: dict[
+        tuple[str, str], tuple[int, int]
+    ]  # (robot, model or "random") -> (episodes, successes)
+    models: list[
+        tuple
+    ]  # version, status, episodes used, AUC, its interval (lo, hi), log-loss, the base rate's, note
     total: int
 
 
@@ -57,9 +61,22 @@ def snapshot(db: Path) -> Snapshot:
         return Snapshot({}, [], 0)
     with sqlite3.connect(db, timeout=10) as con:
         try:
-            rows = con.execute("SELECT robot_id, COALESCE(model_version, 'random'), COUNT(*), SUM(success) FROM episodes GROUP BY 1, 2").fetchall()
-            fields = ", ".join(f"json_extract(metrics, '$.{k}')" for k in ("heldout_auc", "heldout_auc_lo", "heldout_auc_hi", "heldout_logloss", "heldout_base_logloss"))
-            models = con.execute(f"SELECT version, status, episodes_used, {fields}, note FROM models ORDER BY created_at").fetchall()
+            rows = con.execute(
+                "SELECT robot_id, COALESCE(model_version, 'random'), COUNT(*), SUM(success) FROM episodes GROUP BY 1, 2"
+            ).fetchall()
+            fields = ", ".join(
+                f"json_extract(metrics, '$.{k}')"
+                for k in (
+                    "heldout_auc",
+                    "heldout_auc_lo",
+                    "heldout_auc_hi",
+                    "heldout_logloss",
+                    "heldout_base_logloss",
+                )
+            )
+            models = con.execute(
+                f"SELECT version, status, episodes_used, {fields}, note FROM models ORDER BY created_at"
+            ).fetchall()
         except sqlite3.OperationalError:
             return Snapshot({}, [], 0)
     per = {(r, m): (n, s or 0) for r, m, n, s in rows}
@@ -68,7 +85,9 @@ def snapshot(db: Path) -> Snapshot:
 
 def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
     versions = ["random"] + [m[0] for m in snap.models if any(k[1] == m[0] for k in snap.per_robot_model)]
-    live = Table(title=f"Live grasp success per robot and model ({snap.total} episodes, {elapsed / 60:.1f} min)")
+    live = Table(
+        title=f"Live grasp success per robot and model ({snap.total} episodes, {elapsed / 60:.1f} min)"
+    )
     live.add_column("robot")
     for v in versions:
         live.add_column(v)
@@ -85,12 +104,25 @@ def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
         totals.append(f"{s / n:.0%} of {n}" if n else "-")
     live.add_row("training robots", *totals)
     models = Table(title="Models")
-    for col in ("version", "status", "episodes used", "held-out AUC [95%]", "held-out log-loss", "base rate's", "note"):
+    for col in (
+        "version",
+        "status",
+        "episodes used",
+        "held-out AUC [95%]",
+        "held-out log-loss",
+        "base rate's",
+        "note",
+    ):
         models.add_column(col)
     for version, status, used, auc, lo, hi, loss, base, note in snap.models:
         models.add_row(
-            version, status, str(used), "-" if auc is None else f"{auc:.3f} [{lo:.3f}, {hi:.3f}]",
-            "-" if loss is None else f"{loss:.4f}", "-" if base is None else f"{base:.4f}", note,
+            version,
+            status,
+            str(used),
+            "-" if auc is None else f"{auc:.3f} [{lo:.3f}, {hi:.3f}]",
+            "-" if loss is None else f"{loss:.4f}",
+            "-" if base is None else f"{base:.4f}",
+            note,
         )
     return Group(models, live)
 
@@ -102,14 +134,28 @@ def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | Non
     db = config.data_dir / "fleet.db"
     start = time.time()
     with LocalFleet(config.data_dir / "run", config.endpoint) as local:
-        local.register(config.data_dir, {robot_id: options["home"]["id"] for robot_id, options in robots.items()})
-        local.start_coordinator(config.data_dir, [
-            "--schedule", "--target-grasps", "40", "--retrain-after", str(config.retrain_after), "--retrain-min", str(config.retrain_after),
-            "--train-args", config.train_args,
-        ])
+        local.register(
+            config.data_dir, {robot_id: options["home"]["id"] for robot_id, options in robots.items()}
+        )
+        local.start_coordinator(
+            config.data_dir,
+            [
+                "--schedule",
+                "--target-grasps",
+                "40",
+                "--retrain-after",
+                str(config.retrain_after),
+                "--retrain-min",
+                str(config.retrain_after),
+                "--train-args",
+                config.train_args,
+            ],
+        )
         if config.viewer:
             local.start_viewer(["--serve"])
-            console.print("live viewer: http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy")
+            console.print(
+                "live viewer: http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+            )
         for robot_id, options in robots.items():
             local.start_agent(robot_id, "sim", options | {"clock_start": start})
         names = list(robots)
@@ -119,7 +165,9 @@ def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | Non
                 snap = snapshot(db)
                 live.update(render(snap, names, time.time() - start))
                 if local.exited():
-                    raise RuntimeError(f"fleet processes exited early: {local.exited()}; logs in {config.data_dir / 'run'}")
+                    raise RuntimeError(
+                        f"fleet processes exited early: {local.exited()}; logs in {config.data_dir / 'run'}"
+                    )
                 if _done(snap, config, names) or time.time() - start > 60 * config.max_minutes:
                     break
     return snapshot(db)

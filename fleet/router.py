@@ -31,19 +31,32 @@ log = logging.getLogger("fleet.router")
 def registered_robots(sessions: sessionmaker[Session]) -> list[str]:
     """The active robots of the registry (retired ones are not admitted)."""
     with sessions() as db:
-        return list(db.scalars(select(Robot.robot_id).where(Robot.status == "active").order_by(Robot.robot_id)))
+        return list(
+            db.scalars(select(Robot.robot_id).where(Robot.status == "active").order_by(Robot.robot_id))
+        )
 
 
 def robots_by_home(sessions: sessionmaker[Session]) -> dict[str, list[str]]:
     """The active robots of the registry, per home."""
     out: dict[str, list[str]] = {}
     with sessions() as db:
-        for robot_id, home_id in db.execute(select(Robot.robot_id, Robot.home_id).where(Robot.status == "active", Robot.home_id.is_not(None)).order_by(Robot.robot_id)):
+        for robot_id, home_id in db.execute(
+            select(Robot.robot_id, Robot.home_id)
+            .where(Robot.status == "active", Robot.home_id.is_not(None))
+            .order_by(Robot.robot_id)
+        ):
             out.setdefault(home_id, []).append(robot_id)
     return out
 
 
-def router_config(keys: Keys, listen: list[str], connect: list[str], security: Security | None, robot_ids: list[str], homes: dict[str, list[str]] | None = None) -> zenoh.Config:
+def router_config(
+    keys: Keys,
+    listen: list[str],
+    connect: list[str],
+    security: Security | None,
+    robot_ids: list[str],
+    homes: dict[str, list[str]] | None = None,
+) -> zenoh.Config:
     """The central router's config: plain, or TLS-only with access control for these robots,
     the viewers issued, and the routers issued to homes (`homes`: home -> its robots)."""
     if security is None:
@@ -51,11 +64,18 @@ def router_config(keys: Keys, listen: list[str], connect: list[str], security: S
     security.check_endpoints(listen + connect)
     routers = {home: (homes or {}).get(home, []) for home in security.routers()}
     acl = access_control(keys, robot_ids, security.viewers(), routers)
-    log.info("access control: %d robots, %d viewers and %d home routers may connect", len(robot_ids), len(security.viewers()), len(routers))
+    log.info(
+        "access control: %d robots, %d viewers and %d home routers may connect",
+        len(robot_ids),
+        len(security.viewers()),
+        len(routers),
+    )
     return zenoh_config("router", listen=listen, connect=connect, tls=security.tls, access_control=acl)
 
 
-def home_router_config(keys: Keys, listen: list[str], connect: list[str], bundle: Path, robot_ids: list[str]) -> zenoh.Config:
+def home_router_config(
+    keys: Keys, listen: list[str], connect: list[str], bundle: Path, robot_ids: list[str]
+) -> zenoh.Config:
     """A home router's config, from its own bundle: TLS-only, admitting these robots (and the
     central router above it, whose certificate is the coordinator's)."""
     Security.check_endpoints(listen + connect)

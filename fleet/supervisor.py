@@ -34,7 +34,13 @@ class LocalFleet:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log = open(self.run_dir / f"{name}.log", "ab")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen([sys.executable, "-m", "fleet", *args], stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "fleet", *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
         log.close()
         self.children[name] = proc
         return proc
@@ -51,7 +57,20 @@ class LocalFleet:
             engine.dispose()
 
     def start_coordinator(self, data_dir: Path, extra: list[str] = ()) -> None:
-        self._start("coordinator", ["coordinator", "up", "--data-dir", str(data_dir), "--listen", self.endpoint, "--fleet-id", self.fleet_id, *extra])
+        self._start(
+            "coordinator",
+            [
+                "coordinator",
+                "up",
+                "--data-dir",
+                str(data_dir),
+                "--listen",
+                self.endpoint,
+                "--fleet-id",
+                self.fleet_id,
+                *extra,
+            ],
+        )
         self.wait_for_coordinator()
 
     def wait_for_coordinator(self, timeout: float = 60.0) -> None:
@@ -61,7 +80,9 @@ class LocalFleet:
         while time.monotonic() < deadline:
             proc = self.children.get("coordinator")
             if proc is not None and proc.poll() is not None:
-                raise RuntimeError(f"the coordinator exited with {proc.returncode}; see {self.run_dir / 'coordinator.log'}")
+                raise RuntimeError(
+                    f"the coordinator exited with {proc.returncode}; see {self.run_dir / 'coordinator.log'}"
+                )
             try:
                 with zenoh.open(zenoh_config("client", connect=[self.endpoint], connect_timeout_ms=500)) as s:
                     reply = next(iter(s.get(keys.coordinator_status, timeout=2.0)), None)
@@ -75,8 +96,22 @@ class LocalFleet:
     def start_agent(self, robot_id: str, driver: str, options: dict[str, Any], extra: list[str] = ()) -> None:
         self._start(
             robot_id,
-            ["agent", "--robot-id", robot_id, "--connect", self.endpoint, "--fleet-id", self.fleet_id, "--driver", driver,
-             "--driver-options", json.dumps(options), "--outbox", str(self.run_dir / "agents" / robot_id / "outbox.db"), *extra],
+            [
+                "agent",
+                "--robot-id",
+                robot_id,
+                "--connect",
+                self.endpoint,
+                "--fleet-id",
+                self.fleet_id,
+                "--driver",
+                driver,
+                "--driver-options",
+                json.dumps(options),
+                "--outbox",
+                str(self.run_dir / "agents" / robot_id / "outbox.db"),
+                *extra,
+            ],
         )
 
     def start_viewer(self, extra: list[str] = ()) -> None:
@@ -101,7 +136,7 @@ class LocalFleet:
                     proc.kill()
                     proc.wait()
 
-    def __enter__(self) -> "LocalFleet":
+    def __enter__(self) -> LocalFleet:
         return self
 
     def __exit__(self, *exc: object) -> None:

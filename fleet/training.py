@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from fleet.versions import new_version
 from learner import distributed
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
@@ -20,7 +21,6 @@ from learner.errors import OutdatedWeightsError
 from learner.evaluate import Evaluation, evaluate
 from learner.metrics import paired_logloss_difference
 from learner.train import Progress, TrainConfig, train
-from fleet.versions import new_version
 from learner.weights import load, save
 
 
@@ -44,10 +44,14 @@ def split_for_training(
     episodes by id (held-out grasps of the homes the model serves)."""
     if held_out_homes:
         return split(records, held_out_homes=held_out_homes)
-    return [r for r in records if not held_out_by_id(r, share)], [r for r in records if held_out_by_id(r, share)]
+    return [r for r in records if not held_out_by_id(r, share)], [
+        r for r in records if held_out_by_id(r, share)
+    ]
 
 
-def _baseline_metrics(baseline: Path, eval_records: Sequence[EpisodeRecord], blob_root: Path, mine: Evaluation) -> dict[str, float]:
+def _baseline_metrics(
+    baseline: Path, eval_records: Sequence[EpisodeRecord], blob_root: Path, mine: Evaluation
+) -> dict[str, float]:
     """The current model on the same held-out episodes, and the paired difference of log-losses."""
     try:
         base_model, base_manifest = load(baseline)
@@ -55,11 +59,17 @@ def _baseline_metrics(baseline: Path, eval_records: Sequence[EpisodeRecord], blo
         # A model from before an upgrade: no agent of this version can run it, so there is
         # nothing to compare against; the registry lets this model replace it (if it beats a constant).
         return {"baseline_outdated": 1.0}
-    base = evaluate(base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp")
+    base = evaluate(
+        base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp"
+    )
     diff = paired_logloss_difference(mine.probabilities, base.probabilities, mine.labels)
     return {
-        "baseline_heldout_accuracy": base.accuracy, "baseline_heldout_logloss": base.logloss, "baseline_heldout_auc": base.scores.auc.value,
-        "logloss_vs_baseline": diff.value, "logloss_vs_baseline_lo": diff.lo, "logloss_vs_baseline_hi": diff.hi,
+        "baseline_heldout_accuracy": base.accuracy,
+        "baseline_heldout_logloss": base.logloss,
+        "baseline_heldout_auc": base.scores.auc.value,
+        "logloss_vs_baseline": diff.value,
+        "logloss_vs_baseline_lo": diff.lo,
+        "logloss_vs_baseline_hi": diff.hi,
     }
 
 
@@ -86,12 +96,16 @@ def train_model(
     model, curves = train(train_records, blob_root, model_config, train_config, progress)
     if not distributed.is_main():  # under torchrun, rank 0 evaluates and writes the model
         return None
-    result = evaluate(model, eval_records, blob_root, patch_only=train_config.patch_only) if eval_records else None
+    result = (
+        evaluate(model, eval_records, blob_root, patch_only=train_config.patch_only) if eval_records else None
+    )
     metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
     if result is not None:
         metrics |= result.scores.to_metrics() | {"heldout_gpn_accuracy": result.gpn_accuracy}
         metrics |= {f"nmn_top1/{robot}": rec.top1 for robot, rec in result.recovery.items()}
-        metrics |= {f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()}
+        metrics |= {
+            f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()
+        }
         if baseline is not None:
             metrics |= _baseline_metrics(baseline, eval_records, blob_root, result)
     # A figure that does not exist (AUC of a one-class held-out set) is left out, not written as
@@ -102,7 +116,9 @@ def train_model(
         "homes": sorted({r.home_id for r in train_records}),
         "robots": sorted({r.robot_id for r in train_records}),
         "success_rate": sum(r.success for r in train_records) / len(train_records),
-        "store_episodes": store_episodes if store_episodes is not None else len(train_records) + len(eval_records),
+        "store_episodes": store_episodes
+        if store_episodes is not None
+        else len(train_records) + len(eval_records),
         "curves": curves,
     }
     kind = "patch-grasp" if train_config.patch_only else "robust-grasp"

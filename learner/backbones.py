@@ -77,9 +77,11 @@ def _load_local_weights(net: nn.Module, path: Path) -> None:
     from safetensors.torch import load_file
 
     state = {k: v for k, v in load_file(str(path)).items() if not k.startswith("fc.")}
-    missing, unexpected = net.load_state_dict(state, strict=False)
+    missing, unexpected = net.load_state_dict(state, strict=True)
     if unexpected or [m for m in missing if not m.startswith("fc.")]:
-        raise WeightsError(f"{path}: not ResNet-18 weights (missing {missing[:3]}, unexpected {unexpected[:3]})")
+        raise WeightsError(
+            f"{path}: not ResNet-18 weights (missing {missing[:3]}, unexpected {unexpected[:3]})"
+        )
 
 
 def make_backbone(name: str, patch_size: int, pretrained_path: str | None = None) -> nn.Module:

@@ -45,7 +45,9 @@ def with_robot(model: RobustGrasp, robot_id: str) -> RobustGrasp:
     """A copy of `model` whose NMN has a slot for `robot_id`, at the shared prior (zero weights)."""
     if robot_id in model.config.robot_ids:
         return copy.deepcopy(model)
-    config = ModelConfig.from_dict(model.config.to_dict() | {"robot_ids": [*model.config.robot_ids, robot_id]})
+    config = ModelConfig.from_dict(
+        model.config.to_dict() | {"robot_ids": [*model.config.robot_ids, robot_id]}
+    )
     grown = RobustGrasp(config)
     state = model.state_dict()
     n = len(model.config.robot_ids)
@@ -53,12 +55,25 @@ def with_robot(model: RobustGrasp, robot_id: str) -> RobustGrasp:
     d = state[first].shape[1] - n - 2  # inputs: scene features, one-hot robot, pixel (u, v)
     w = state[first]
     state[first] = torch.cat([w[:, : d + n], torch.zeros(w.shape[0], 1), w[:, d + n :]], dim=1)
-    state["nmn.robot_skip.weight"] = torch.cat([state["nmn.robot_skip.weight"][:, :n], torch.zeros(state["nmn.robot_skip.weight"].shape[0], 1)], dim=1)
+    state["nmn.robot_skip.weight"] = torch.cat(
+        [state["nmn.robot_skip.weight"][:, :n], torch.zeros(state["nmn.robot_skip.weight"].shape[0], 1)],
+        dim=1,
+    )
     grown.load_state_dict(state)
     return grown.eval()
 
 
-def calibrate(model: RobustGrasp, robot_id: str, records: Sequence[EpisodeRecord], blob_root: Path, *, epochs: int = 40, lr: float = 0.05, batch_size: int = 64, seed: int = 0) -> tuple[RobustGrasp, Calibration]:
+def calibrate(
+    model: RobustGrasp,
+    robot_id: str,
+    records: Sequence[EpisodeRecord],
+    blob_root: Path,
+    *,
+    epochs: int = 40,
+    lr: float = 0.05,
+    batch_size: int = 64,
+    seed: int = 0,
+) -> tuple[RobustGrasp, Calibration]:
     """Fit `robot_id`'s noise parameters on its `records`; return the calibrated copy of `model`."""
     records = [r for r in records if r.robot_id == robot_id]
     if not records:
@@ -78,7 +93,7 @@ def calibrate(model: RobustGrasp, robot_id: str, records: Sequence[EpisodeRecord
     masks[0][:, d + column] = 1.0
     masks[1][:, column] = 1.0
     hooks = []
-    for p, mask in zip(params, masks):
+    for p, mask in zip(params, masks, strict=True):
         p.requires_grad_(True)
         hooks.append(p.register_hook(lambda grad, mask=mask: grad * mask))
     opt = torch.optim.Adam(params, lr=lr)
@@ -89,7 +104,9 @@ def calibrate(model: RobustGrasp, robot_id: str, records: Sequence[EpisodeRecord
         scenes = cache.batch(np.arange(len(cache)), patches=None)
 
         def loss_of(rows: np.ndarray) -> torch.Tensor:
-            noise = nmn(scenes["scene"][rows], robot_onehot(scenes["robot"][rows], n), scenes["uv"][rows]).exp()
+            noise = nmn(
+                scenes["scene"][rows], robot_onehot(scenes["robot"][rows], n), scenes["uv"][rows]
+            ).exp()
             p = marginalize(probs[rows], noise).clamp(1e-6, 1 - 1e-6)
             return nn.functional.binary_cross_entropy(p, scenes["label"][rows])
 
@@ -103,11 +120,13 @@ def calibrate(model: RobustGrasp, robot_id: str, records: Sequence[EpisodeRecord
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-        for p, hook in zip(params, hooks):
+        for p, hook in zip(params, hooks, strict=True):
             p.requires_grad_(False)
             hook.remove()
         with torch.no_grad():
             after = float(loss_of(everything))
             noise = nmn(scenes["scene"], robot_onehot(scenes["robot"], n), scenes["uv"]).exp().numpy()
     shift = (noise @ candidate_offsets(model.config.spacing)).mean(0)
-    return model, Calibration(robot_id, len(records), new_robot, before, after, (float(shift[0]), float(shift[1])))
+    return model, Calibration(
+        robot_id, len(records), new_robot, before, after, (float(shift[0]), float(shift[1]))
+    )

@@ -61,7 +61,12 @@ def read_records(path: Path) -> list[EpisodeRecord]:
         return [EpisodeRecord(**json.loads(line)) for line in f if line.strip()]
 
 
-def split(records: Sequence[EpisodeRecord], *, held_out_homes: Iterable[str] = (), held_out_robots: Iterable[str] = ()) -> tuple[list[EpisodeRecord], list[EpisodeRecord]]:
+def split(
+    records: Sequence[EpisodeRecord],
+    *,
+    held_out_homes: Iterable[str] = (),
+    held_out_robots: Iterable[str] = (),
+) -> tuple[list[EpisodeRecord], list[EpisodeRecord]]:
     """(train, held out): every episode of a held-out home or robot is held out, so they stay unseen."""
     homes, robots = set(held_out_homes), set(held_out_robots)
     test = [r for r in records if r.home_id in homes or r.robot_id in robots]
@@ -94,27 +99,50 @@ class CropCache:
     page cache, not the dataset. `batch` turns rows into tensors, augmented on request.
     """
 
-    def __init__(self, records: Sequence[EpisodeRecord], blob_root: Path, config: ModelConfig, folder: Path, *, threads: int = 4) -> None:
+    def __init__(
+        self,
+        records: Sequence[EpisodeRecord],
+        blob_root: Path,
+        config: ModelConfig,
+        folder: Path,
+        *,
+        threads: int = 4,
+    ) -> None:
         self.records = list(records)
         self.config = config
         n = len(self.records)
         size = config.patch_size
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        self.patches = np.lib.format.open_memmap(folder / "patches.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), N_CANDIDATES, size, size, 3))
-        self.scenes = np.lib.format.open_memmap(folder / "scenes.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), config.scene_size, config.scene_size, 3))
+        self.patches = np.lib.format.open_memmap(
+            folder / "patches.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), N_CANDIDATES, size, size, 3)
+        )
+        self.scenes = np.lib.format.open_memmap(
+            folder / "scenes.npy",
+            mode="w+",
+            dtype=np.uint8,
+            shape=(max(n, 1), config.scene_size, config.scene_size, 3),
+        )
         index = {r: i for i, r in enumerate(config.robot_ids)}
         self.robot = np.array([index.get(r.robot_id, -1) for r in self.records], np.int64)
-        self.uv = np.array([(r.u / r.image_width, r.v / r.image_height) for r in self.records], np.float32).reshape(-1, 2)
+        self.uv = np.array(
+            [(r.u / r.image_width, r.v / r.image_height) for r in self.records], np.float32
+        ).reshape(-1, 2)
         self.bins = np.array([r.angle_bin for r in self.records], np.int64)
         self.labels = np.array([float(r.success) for r in self.records], np.float32)
-        self.true_patch = np.array([-1 if r.true_patch is None else r.true_patch for r in self.records], np.int64)
+        self.true_patch = np.array(
+            [-1 if r.true_patch is None else r.true_patch for r in self.records], np.int64
+        )
 
         def fill(i: int) -> None:
             r = self.records[i]
             rgb = load_rgb(blob_root, r.image_sha256)
-            self.patches[i] = candidate_patches(rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing)
-            self.scenes[i] = cv2.resize(rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA)
+            self.patches[i] = candidate_patches(
+                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing
+            )
+            self.scenes[i] = cv2.resize(
+                rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA
+            )
 
         from concurrent.futures import ThreadPoolExecutor
 
@@ -124,7 +152,15 @@ class CropCache:
     def __len__(self) -> int:
         return len(self.records)
 
-    def batch(self, rows: np.ndarray, *, patches: str | None = "all", turn: bool = False, colour: bool = False, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+    def batch(
+        self,
+        rows: np.ndarray,
+        *,
+        patches: str | None = "all",
+        turn: bool = False,
+        colour: bool = False,
+        rng: np.random.Generator | None = None,
+    ) -> dict[str, torch.Tensor]:
         """Rows as tensors, with "patches" (B, 9, 3, P, P) of all candidates, or (B, 3, P, P) of
         the commanded one (`patches="commanded"`), or none; optionally augmented (learner/augment.py)."""
         rows = np.sort(rows)  # memmap reads in file order

@@ -1,9 +1,9 @@
 """Errors of the learner.
 
-    LearnerError
-    ├── WeightsError        a weight file or manifest that must not be loaded (hash, format)
-    │   └── OutdatedWeightsError   written in an older weight format of this project: retrain
-    └── DatasetError        episodes that cannot be read or split as asked
+LearnerError
+├── WeightsError        a weight file or manifest that must not be loaded (hash, format)
+│   └── OutdatedWeightsError   written in an older weight format of this project: retrain
+└── DatasetError        episodes that cannot be read or split as asked
 """
 
 

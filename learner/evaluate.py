@@ -41,13 +41,20 @@ class NoiseRecovery:
 
     @property
     def shift_error_px(self) -> float:
-        return float(np.hypot(self.predicted_shift_px[0] - self.true_shift_px[0], self.predicted_shift_px[1] - self.true_shift_px[1]))
+        return float(
+            np.hypot(
+                self.predicted_shift_px[0] - self.true_shift_px[0],
+                self.predicted_shift_px[1] - self.true_shift_px[1],
+            )
+        )
 
 
 @dataclass
 class Evaluation:
     n: int
-    probabilities: np.ndarray  # the model's prediction per episode: marginal for Robust-Grasp, GPN for Patch-Grasp
+    probabilities: (
+        np.ndarray
+    )  # the model's prediction per episode: marginal for Robust-Grasp, GPN for Patch-Grasp
     gpn_probabilities: np.ndarray  # the GPN alone on the noisy patch
     labels: np.ndarray
     scores: metrics.Scores
@@ -67,16 +74,34 @@ class Evaluation:
 
     @property
     def gpn_accuracy(self) -> float:
-        return float(((self.gpn_probabilities >= 0.5) == (self.labels >= 0.5)).mean()) if self.n else float("nan")
+        return (
+            float(((self.gpn_probabilities >= 0.5) == (self.labels >= 0.5)).mean())
+            if self.n
+            else float("nan")
+        )
 
 
-def evaluate(model: RobustGrasp, records: Sequence[EpisodeRecord], blob_root: Path, *, patch_only: bool = False, batch_size: int = 256) -> Evaluation:
+def evaluate(
+    model: RobustGrasp,
+    records: Sequence[EpisodeRecord],
+    blob_root: Path,
+    *,
+    patch_only: bool = False,
+    batch_size: int = 256,
+) -> Evaluation:
     with tempfile.TemporaryDirectory(prefix="fleet-eval-") as tmp:
-        return evaluate_cache(model, CropCache(records, blob_root, model.config, Path(tmp)), patch_only=patch_only, batch_size=batch_size)
+        return evaluate_cache(
+            model,
+            CropCache(records, blob_root, model.config, Path(tmp)),
+            patch_only=patch_only,
+            batch_size=batch_size,
+        )
 
 
 @torch.no_grad()
-def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = False, batch_size: int = 256) -> Evaluation:
+def evaluate_cache(
+    model: RobustGrasp, data: CropCache, *, patch_only: bool = False, batch_size: int = 256
+) -> Evaluation:
     model.eval()
     c = model.config
     device = next(model.parameters()).device
@@ -90,14 +115,26 @@ def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = Fa
         gpn_p = patch_probs[:, 0]
         noise = model.nmn(batch["scene"], robot_onehot(batch["robot"], len(c.robot_ids)), batch["uv"]).exp()
         p = gpn_p if patch_only else marginalize(patch_probs, noise)
-        probs[rows], gpn_probs[rows], noise_all[rows] = p.cpu().numpy(), gpn_p.cpu().numpy(), noise.cpu().numpy()
+        probs[rows], gpn_probs[rows], noise_all[rows] = (
+            p.cpu().numpy(),
+            gpn_p.cpu().numpy(),
+            noise.cpu().numpy(),
+        )
     labels = data.labels[:n].astype(float)
-    result = Evaluation(n=n, probabilities=probs, gpn_probabilities=gpn_probs, labels=labels, scores=metrics.score(probs, labels))
+    result = Evaluation(
+        n=n,
+        probabilities=probs,
+        gpn_probabilities=gpn_probs,
+        labels=labels,
+        scores=metrics.score(probs, labels),
+    )
     result.recovery = noise_recovery(data.records, noise_all, c.spacing)
     return result
 
 
-def noise_recovery(records: Sequence[EpisodeRecord], noise: np.ndarray, spacing: float) -> dict[str, NoiseRecovery]:
+def noise_recovery(
+    records: Sequence[EpisodeRecord], noise: np.ndarray, spacing: float
+) -> dict[str, NoiseRecovery]:
     """Per robot with ground truth: NMN's distributions `noise` (N, 9) against where grasps really went."""
     offsets = candidate_offsets(spacing)
     rows: dict[str, list[int]] = defaultdict(list)
@@ -107,13 +144,17 @@ def noise_recovery(records: Sequence[EpisodeRecord], noise: np.ndarray, spacing:
     out = {}
     for robot, idx in rows.items():
         idx = np.array(idx)
-        truth = np.array([(records[i].executed_u - records[i].u, records[i].executed_v - records[i].v) for i in idx])
+        truth = np.array(
+            [(records[i].executed_u - records[i].u, records[i].executed_v - records[i].v) for i in idx]
+        )
         true_patch = np.array([records[i].true_patch for i in idx])
         hits = noise[idx].argmax(1) == true_patch
         near = np.linalg.norm(truth - offsets[true_patch], axis=1) <= spacing / 3
         out[robot] = NoiseRecovery(
-            n=len(idx), top1=float(hits.mean()),
-            well_defined_n=int(near.sum()), well_defined_top1=float(hits[near].mean()) if near.any() else float("nan"),
+            n=len(idx),
+            top1=float(hits.mean()),
+            well_defined_n=int(near.sum()),
+            well_defined_top1=float(hits[near].mean()) if near.any() else float("nan"),
             predicted_shift_px=tuple(float(x) for x in (noise[idx] @ offsets).mean(0)),
             true_shift_px=tuple(float(x) for x in truth.mean(0)),
             mean_distribution=tuple(float(x) for x in noise[idx].mean(0)),

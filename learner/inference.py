@@ -18,7 +18,7 @@ import torch
 from learner.angles import N_BINS, angle_of_bin
 from learner.data import to_batch, to_tensor
 from learner.networks import RobustGrasp
-from learner.patches import canonical_patch, candidate_offsets
+from learner.patches import candidate_offsets, canonical_patch
 
 Box = tuple[float, float, float, float]
 BATCH = 2048
@@ -53,7 +53,16 @@ def grid_points(width: int, height: int, step: float, boxes: Sequence[Box] = ())
 
 
 class GraspPolicy:
-    def __init__(self, model: RobustGrasp, *, version: str | None = None, grid_step: float = 4, epsilon: float = 0.0, top_k: int = 5, seed: int | None = None) -> None:
+    def __init__(
+        self,
+        model: RobustGrasp,
+        *,
+        version: str | None = None,
+        grid_step: float = 4,
+        epsilon: float = 0.0,
+        top_k: int = 5,
+        seed: int | None = None,
+    ) -> None:
         self.model = model.eval()
         self.version = version
         self.grid_step = grid_step
@@ -69,11 +78,21 @@ class GraspPolicy:
         step = self.grid_step if boxes else 4 * self.grid_step
         centres = grid_points(w, h, step, boxes)
         size = self.model.config.patch_size
-        patches = np.stack([canonical_patch(rgb, u, v, angle_of_bin(b), size) for u, v in centres for b in range(N_BINS)])
-        logits = torch.cat([self.model.gpn(to_batch(patches[i : i + BATCH])) for i in range(0, len(patches), BATCH)])
+        patches = np.stack(
+            [canonical_patch(rgb, u, v, angle_of_bin(b), size) for u, v in centres for b in range(N_BINS)]
+        )
+        logits = torch.cat(
+            [self.model.gpn(to_batch(patches[i : i + BATCH])) for i in range(0, len(patches), BATCH)]
+        )
         return centres, torch.sigmoid(logits).view(len(centres), N_BINS).numpy()
 
-    def choose(self, rgb: np.ndarray, objects: Sequence[Box] = (), robot_id: str | None = None, correct_for_robot: bool = False) -> Grasp:
+    def choose(
+        self,
+        rgb: np.ndarray,
+        objects: Sequence[Box] = (),
+        robot_id: str | None = None,
+        correct_for_robot: bool = False,
+    ) -> Grasp:
         centres, scores = self.score(rgb, objects)
         if correct_for_robot and robot_id is not None:
             centres = centres - self.correction(rgb, centres, robot_id)
@@ -83,7 +102,12 @@ class GraspPolicy:
             pick = flat[self.rng.integers(min(self.top_k, len(flat)))]
         i, b = divmod(int(pick), scores.shape[1])
         h, w = rgb.shape[:2]
-        return Grasp(float(np.clip(centres[i, 0], 0, w - 1)), float(np.clip(centres[i, 1], 0, h - 1)), b, float(scores[i, b]))
+        return Grasp(
+            float(np.clip(centres[i, 0], 0, w - 1)),
+            float(np.clip(centres[i, 1], 0, h - 1)),
+            b,
+            float(scores[i, b]),
+        )
 
     def correction(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> np.ndarray:
         """The shift (pixels) to command against, per centre: the NMN's expected offset where it is
@@ -104,11 +128,15 @@ class GraspPolicy:
         return self._shift_and_stay(rgb, centres, robot_id)[0]
 
     @torch.no_grad()
-    def _shift_and_stay(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
+    def _shift_and_stay(
+        self, rgb: np.ndarray, centres: np.ndarray, robot_id: str
+    ) -> tuple[np.ndarray, np.ndarray]:
         """NMN's expected offset (N, 2) per centre, and its probability (N,) of the commanded patch."""
         c = self.model.config
         h, w = rgb.shape[:2]
-        scene = to_tensor(cv2.resize(rgb, (c.scene_size, c.scene_size), interpolation=cv2.INTER_AREA))[None].expand(len(centres), -1, -1, -1)
+        scene = to_tensor(cv2.resize(rgb, (c.scene_size, c.scene_size), interpolation=cv2.INTER_AREA))[
+            None
+        ].expand(len(centres), -1, -1, -1)
         onehot = self.model.robot_onehot([robot_id] * len(centres))
         uv = torch.tensor(centres / [w, h], dtype=torch.float32)
         noise = self.model.nmn(scene, onehot, uv).exp().numpy()

@@ -50,13 +50,19 @@ def reliability(p: np.ndarray, y: np.ndarray, bins: int = 10) -> list[tuple[floa
     """(mean predicted, observed rate, count) per equal-width probability bin that has episodes."""
     p, y = np.asarray(p, float), np.asarray(y, float)
     which = np.minimum((p * bins).astype(int), bins - 1)
-    return [(float(p[which == b].mean()), float(y[which == b].mean()), int((which == b).sum())) for b in range(bins) if (which == b).any()]
+    return [
+        (float(p[which == b].mean()), float(y[which == b].mean()), int((which == b).sum()))
+        for b in range(bins)
+        if (which == b).any()
+    ]
 
 
 def expected_calibration_error(p: np.ndarray, y: np.ndarray, bins: int = 10) -> float:
     """Count-weighted mean gap between predicted probability and observed rate over the bins."""
     n = len(p)
-    return float(sum(c * abs(mp - rate) for mp, rate, c in reliability(p, y, bins)) / n) if n else float("nan")
+    return (
+        float(sum(c * abs(mp - rate) for mp, rate, c in reliability(p, y, bins)) / n) if n else float("nan")
+    )
 
 
 @dataclass(frozen=True)
@@ -108,11 +114,14 @@ class Scores:
         return {
             f"{prefix}n": float(self.n),
             f"{prefix}positive_rate": self.positive_rate,
-            f"{prefix}auc": self.auc.value, f"{prefix}auc_lo": self.auc.lo, f"{prefix}auc_hi": self.auc.hi,
+            f"{prefix}auc": self.auc.value,
+            f"{prefix}auc_lo": self.auc.lo,
+            f"{prefix}auc_hi": self.auc.hi,
             f"{prefix}logloss": self.logloss,
             f"{prefix}base_logloss": self.base_logloss,
             f"{prefix}logloss_vs_base": self.logloss_gain.value,
-            f"{prefix}logloss_vs_base_lo": self.logloss_gain.lo, f"{prefix}logloss_vs_base_hi": self.logloss_gain.hi,
+            f"{prefix}logloss_vs_base_lo": self.logloss_gain.lo,
+            f"{prefix}logloss_vs_base_hi": self.logloss_gain.hi,
             f"{prefix}ece": self.ece,
             f"{prefix}accuracy": self.accuracy,
             f"{prefix}majority_rate": self.majority_rate,

@@ -1,6 +1,6 @@
 """GPN, NMN and Robust-Grasp (GPN marginalized over the 9 patches with NMN's weights).
 
-    P(g | I_P, theta, R) = sum_k P(g | patch_k, theta) * P(z = k | R)
+P(g | I_P, theta, R) = sum_k P(g | patch_k, theta) * P(z = k | R)
 """
 
 from __future__ import annotations
@@ -48,8 +48,10 @@ class NoiseModelNetwork(nn.Module):
         d = SCENE_DIM if config.backbone == "small" else 512
         h1, h2 = config.nmn_hidden
         self.fc = nn.Sequential(
-            nn.Linear(d + self.n_robots + 2, h1), nn.ReLU(inplace=True),
-            nn.Linear(h1, h2), nn.ReLU(inplace=True),
+            nn.Linear(d + self.n_robots + 2, h1),
+            nn.ReLU(inplace=True),
+            nn.Linear(h1, h2),
+            nn.ReLU(inplace=True),
             nn.Linear(h2, N_CANDIDATES),
         )
         # The one-hot also reaches the logits directly: a robot's own error is learnt as fast as
@@ -64,7 +66,9 @@ class NoiseModelNetwork(nn.Module):
             self.fc[-1].bias.zero_()
             self.fc[-1].bias[0] = math.log(8.0)
 
-    def forward(self, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor
+    ) -> torch.Tensor:
         """Log-probabilities (B, 9) of the patch the grasp was really executed in."""
         x = torch.cat([self.scene_norm(self.scene(scenes)), robot_onehot, pixel_uv], dim=1)
         skip = self.robot_skip(robot_onehot) if self.n_robots else 0.0
@@ -80,9 +84,14 @@ def _scene_encoder(config: ModelConfig) -> nn.Module:
     # A 4x4 patchifying stem first: stage 2 cannot share this encoder's work across the 9
     # candidates, and small full-resolution layers cost far more time than their arithmetic.
     return nn.Sequential(
-        nn.Conv2d(3, 32, 4, stride=4), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
-        nn.Conv2d(32, SCENE_DIM, 3, stride=2, padding=1), nn.BatchNorm2d(SCENE_DIM), nn.ReLU(inplace=True),
-        nn.AdaptiveAvgPool2d(1), nn.Flatten(),
+        nn.Conv2d(3, 32, 4, stride=4),
+        nn.BatchNorm2d(32),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(32, SCENE_DIM, 3, stride=2, padding=1),
+        nn.BatchNorm2d(SCENE_DIM),
+        nn.ReLU(inplace=True),
+        nn.AdaptiveAvgPool2d(1),
+        nn.Flatten(),
     )
 
 
@@ -111,7 +120,13 @@ class RobustGrasp(nn.Module):
                 out[row, index[rid]] = 1.0
         return out
 
-    def success_probability(self, candidates: torch.Tensor, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor) -> torch.Tensor:
+    def success_probability(
+        self,
+        candidates: torch.Tensor,
+        scenes: torch.Tensor,
+        robot_onehot: torch.Tensor,
+        pixel_uv: torch.Tensor,
+    ) -> torch.Tensor:
         patch_probs = torch.sigmoid(self.gpn.candidates(candidates))
         noise = self.nmn(scenes, robot_onehot, pixel_uv).exp()
         return marginalize(patch_probs, noise)

@@ -42,9 +42,19 @@ def canonical_matrix(u: float, v: float, theta_deg: float, size: int) -> np.ndar
 
 def canonical_patch(image: np.ndarray, u: float, v: float, theta_deg: float, size: int) -> np.ndarray:
     """The size x size patch of `image` centred at (u, v), turned so theta lies along +u."""
-    return cv2.warpAffine(image, canonical_matrix(u, v, theta_deg, size), (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return cv2.warpAffine(
+        image,
+        canonical_matrix(u, v, theta_deg, size),
+        (size, size),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
 
 
-def candidate_patches(image: np.ndarray, u: float, v: float, theta_deg: float, size: int, spacing: float) -> np.ndarray:
+def candidate_patches(
+    image: np.ndarray, u: float, v: float, theta_deg: float, size: int, spacing: float
+) -> np.ndarray:
     """(9, size, size, C): the canonical patch of each candidate centre, in candidate order."""
-    return np.stack([canonical_patch(image, u + du, v + dv, theta_deg, size) for du, dv in candidate_offsets(spacing)])
+    return np.stack(
+        [canonical_patch(image, u + du, v + dv, theta_deg, size) for du, dv in candidate_offsets(spacing)]
+    )

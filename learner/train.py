@@ -74,7 +74,15 @@ def _batches(n: int, batch_size: int, rng: np.random.Generator) -> list[np.ndarr
     return [order[i : i + batch_size] for i in range(0, n, batch_size)]
 
 
-def train(records: Sequence[EpisodeRecord], blob_root: Path, model_config: ModelConfig, config: TrainConfig, progress: Progress | None = None, *, cache_dir: Path | None = None) -> tuple[RobustGrasp, dict[str, list[float]]]:
+def train(
+    records: Sequence[EpisodeRecord],
+    blob_root: Path,
+    model_config: ModelConfig,
+    config: TrainConfig,
+    progress: Progress | None = None,
+    *,
+    cache_dir: Path | None = None,
+) -> tuple[RobustGrasp, dict[str, list[float]]]:
     """Train Robust-Grasp (or Patch-Grasp) on `records`; returns the model and its loss curves.
 
     Images are decoded once into a crop cache under `cache_dir` (a temporary folder by default).
@@ -116,7 +124,9 @@ def adam(params: Any, **kwargs: Any) -> torch.optim.Adam:
     return torch.optim.Adam(params, fused=True, **kwargs)
 
 
-def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | None = None) -> tuple[RobustGrasp, dict[str, list[float]]]:
+def train_on_cache(
+    cache: CropCache, config: TrainConfig, progress: Progress | None = None
+) -> tuple[RobustGrasp, dict[str, list[float]]]:
     """Both stages on the crop cache. Under torchrun each rank takes its share of every batch."""
     torch.manual_seed(config.seed)
     rank, world = distributed.rank_and_size()
@@ -145,20 +155,33 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
         total, n = distributed.total(total, n)
         curves["stage1"].append(total / max(n, 1))
         if progress:
-            progress("stage 1 (GPN)" if not config.patch_only else "Patch-Grasp", epoch + 1, stage1, total / max(n, 1), n / (time.perf_counter() - t0))
+            progress(
+                "stage 1 (GPN)" if not config.patch_only else "Patch-Grasp",
+                epoch + 1,
+                stage1,
+                total / max(n, 1),
+                n / (time.perf_counter() - t0),
+            )
     if config.patch_only:
         return model, curves
     step2 = distributed.wrap(_Stage2Loss(model, config.device))
-    opt = adam([
-        {"params": model.gpn.parameters(), "lr": config.lr * config.stage2_gpn_lr_scale},
-        {"params": [p for n, p in model.nmn.named_parameters() if not n.startswith("robot_skip")], "lr": config.lr * config.stage2_nmn_shared_lr_scale},
-        {"params": model.nmn.robot_skip.parameters(), "lr": config.lr * config.stage2_nmn_robot_lr_scale},
-    ])
+    opt = adam(
+        [
+            {"params": model.gpn.parameters(), "lr": config.lr * config.stage2_gpn_lr_scale},
+            {
+                "params": [p for n, p in model.nmn.named_parameters() if not n.startswith("robot_skip")],
+                "lr": config.lr * config.stage2_nmn_shared_lr_scale,
+            },
+            {"params": model.nmn.robot_skip.parameters(), "lr": config.lr * config.stage2_nmn_robot_lr_scale},
+        ]
+    )
     warmup = round(config.stage2_nmn_warmup * config.stage2_epochs)
     if warmup:
         # The GPN is held fixed while the NMN warms up: score every candidate once, as stage 1
         # left the GPN, rather than in every epoch (the 9 patches are most of stage 2's work).
-        frozen = distributed.wrap(_NoiseLoss(model, gpn_probabilities(model, cache, config.device), config.device))
+        frozen = distributed.wrap(
+            _NoiseLoss(model, gpn_probabilities(model, cache, config.device), config.device)
+        )
     for epoch in range(config.stage2_epochs):
         warming_up = epoch < warmup
         opt.param_groups[0]["lr"] = 0.0 if warming_up else config.lr * config.stage2_gpn_lr_scale
@@ -179,12 +202,20 @@ def train_on_cache(cache: CropCache, config: TrainConfig, progress: Progress | N
         total, n = distributed.total(total, n)
         curves["stage2"].append(total / max(n, 1))
         if progress:
-            progress("stage 2 (NMN, GPN fixed)" if warming_up else "stage 2 (GPN+NMN)", epoch + 1, config.stage2_epochs, total / max(n, 1), n / (time.perf_counter() - t0))
+            progress(
+                "stage 2 (NMN, GPN fixed)" if warming_up else "stage 2 (GPN+NMN)",
+                epoch + 1,
+                config.stage2_epochs,
+                total / max(n, 1),
+                n / (time.perf_counter() - t0),
+            )
     return model, curves
 
 
 @torch.no_grad()
-def gpn_probabilities(model: RobustGrasp, cache: CropCache, device: str, batch_size: int = 256) -> torch.Tensor:
+def gpn_probabilities(
+    model: RobustGrasp, cache: CropCache, device: str, batch_size: int = 256
+) -> torch.Tensor:
     """(N, 9): the GPN's success probability of every episode's candidates, in eval mode."""
     was_training = model.gpn.training
     model.gpn.eval()
@@ -214,7 +245,9 @@ class _NoiseLoss(nn.Module):
         return nn.functional.binary_cross_entropy(p, batch["label"].to(self.device))
 
 
-def stage2_loss(model: RobustGrasp, batch: dict[str, torch.Tensor], device: str, dropout: float = 0.0) -> torch.Tensor:
+def stage2_loss(
+    model: RobustGrasp, batch: dict[str, torch.Tensor], device: str, dropout: float = 0.0
+) -> torch.Tensor:
     """Binary cross-entropy of the marginalized success probability against the label."""
     onehot = robot_onehot(batch["robot"].to(device), len(model.config.robot_ids), dropout)
     patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"].to(device)))

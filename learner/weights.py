@@ -34,7 +34,15 @@ def sha256_of(path: Path) -> str:
     return h.hexdigest()
 
 
-def save(model: RobustGrasp, folder: Path, version: str, *, kind: str = "robust-grasp", metrics: dict[str, float] | None = None, dataset: dict[str, Any] | None = None) -> Path:
+def save(
+    model: RobustGrasp,
+    folder: Path,
+    version: str,
+    *,
+    kind: str = "robust-grasp",
+    metrics: dict[str, float] | None = None,
+    dataset: dict[str, Any] | None = None,
+) -> Path:
     """Write `<version>.safetensors` and `<version>.json` into `folder`; return the manifest path."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -65,7 +73,9 @@ def read_manifest(path: Path) -> dict[str, Any]:
     if found != FORMAT:
         family, _, version = found.partition("/")
         if family == _FAMILY and version.isdigit() and int(version) < int(_VERSION):
-            raise OutdatedWeightsError(f"{path}: format {found!r}, written by an older Fleet; this one reads {FORMAT}: retrain with `fleet train`")
+            raise OutdatedWeightsError(
+                f"{path}: format {found!r}, written by an older Fleet; this one reads {FORMAT}: retrain with `fleet train`"
+            )
         raise WeightsError(f"{path}: not a {FORMAT} manifest (format {found!r})")
     return manifest
 
@@ -107,12 +117,16 @@ def load(manifest_path: Path, *, expected_sha256: str | None = None) -> tuple[Ro
     actual = sha256_of(weights)
     for expected in filter(None, (manifest["sha256"], expected_sha256)):
         if actual != expected:
-            raise WeightsError(f"{weights}: sha256 {actual[:12]}... does not match {expected[:12]}...; refusing to load")
+            raise WeightsError(
+                f"{weights}: sha256 {actual[:12]}... does not match {expected[:12]}...; refusing to load"
+            )
     model = RobustGrasp(ModelConfig.from_dict(manifest["config"]))
     state = load_file(str(weights))
-    missing, unexpected = model.load_state_dict(state, strict=False)
+    missing, unexpected = model.load_state_dict(state, strict=True)
     if missing or unexpected:
-        raise WeightsError(f"{weights}: does not fit the manifest's model (missing {missing[:3]}, unexpected {unexpected[:3]})")
+        raise WeightsError(
+            f"{weights}: does not fit the manifest's model (missing {missing[:3]}, unexpected {unexpected[:3]})"
+        )
     model.eval()
     return model, manifest
 

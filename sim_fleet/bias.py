@@ -42,16 +42,22 @@ class RobotBias:
     step_offset_m: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], where: str = "bias") -> "RobotBias":
+    def from_table(cls, table: Mapping[str, Any], where: str = "bias") -> RobotBias:
         """The bias a fleet file's table declares; an unknown key or a wrong type is refused by name."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(table) - known)
         if unknown:
-            raise ValueError(f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (known: {', '.join(sorted(known))})")
+            raise ValueError(
+                f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (known: {', '.join(sorted(known))})"
+            )
         values: dict[str, Any] = {}
         for key, value in table.items():
             if key in PAIRS:
-                if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+                if not (
+                    isinstance(value, (list, tuple))
+                    and len(value) == 2
+                    and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+                ):
                     raise ValueError(f"{where}.{key} must be two numbers (metres), not {value!r}")
                 values[key] = (float(value[0]), float(value[1]))
             elif key == "step_after_grasps":
@@ -66,24 +72,35 @@ class RobotBias:
 
     def to_table(self) -> dict[str, Any]:
         """The fleet-file table of this bias (what `from_table` reads)."""
-        return {f.name: list(getattr(self, f.name)) if f.name in PAIRS else getattr(self, f.name) for f in fields(self)}
+        return {
+            f.name: list(getattr(self, f.name)) if f.name in PAIRS else getattr(self, f.name)
+            for f in fields(self)
+        }
 
     @property
     def accurate(self) -> bool:
-        return self.offset_m == (0.0, 0.0) and self.scale == 0.0 and self.rotation_deg == 0.0 and not self.drifts
+        return (
+            self.offset_m == (0.0, 0.0) and self.scale == 0.0 and self.rotation_deg == 0.0 and not self.drifts
+        )
 
     @property
     def drifts(self) -> bool:
-        return self.drift_m_per_hour != (0.0, 0.0) or (self.step_after_grasps > 0 and self.step_offset_m != (0.0, 0.0))
+        return self.drift_m_per_hour != (0.0, 0.0) or (
+            self.step_after_grasps > 0 and self.step_offset_m != (0.0, 0.0)
+        )
 
     def offset_at(self, hours: float = 0.0, grasps: int = 0) -> tuple[float, float]:
         """The offset after `hours` of operation and `grasps` grasps (metres, robot frame)."""
         ox, oy = self.offset_m
         dx, dy = self.drift_m_per_hour
-        sx, sy = self.step_offset_m if self.step_after_grasps and grasps >= self.step_after_grasps else (0.0, 0.0)
+        sx, sy = (
+            self.step_offset_m if self.step_after_grasps and grasps >= self.step_after_grasps else (0.0, 0.0)
+        )
         return ox + dx * hours + sx, oy + dy * hours + sy
 
-    def systematic(self, xy: np.ndarray, centre: np.ndarray, yaw: float, *, hours: float = 0.0, grasps: int = 0) -> np.ndarray:
+    def systematic(
+        self, xy: np.ndarray, centre: np.ndarray, yaw: float, *, hours: float = 0.0, grasps: int = 0
+    ) -> np.ndarray:
         """Where the robot really goes for believed point `xy`, without jitter.
 
         The offset is fixed in the robot's frame (yaw of its base), as a miscalibrated arm would be.
@@ -96,8 +113,19 @@ class RobotBias:
         ox, oy = self.offset_at(hours, grasps)
         return centre + warped + np.array([c * ox - s * oy, s * ox + c * oy])
 
-    def execute(self, xy: np.ndarray, centre: np.ndarray, yaw: float, rng: np.random.Generator, *, hours: float = 0.0, grasps: int = 0) -> np.ndarray:
-        return self.systematic(xy, centre, yaw, hours=hours, grasps=grasps) + rng.normal(0.0, self.jitter_m, 2)
+    def execute(
+        self,
+        xy: np.ndarray,
+        centre: np.ndarray,
+        yaw: float,
+        rng: np.random.Generator,
+        *,
+        hours: float = 0.0,
+        grasps: int = 0,
+    ) -> np.ndarray:
+        return self.systematic(xy, centre, yaw, hours=hours, grasps=grasps) + rng.normal(
+            0.0, self.jitter_m, 2
+        )
 
 
 def candidate_offsets(spacing: float) -> np.ndarray:

@@ -27,7 +27,7 @@ class CameraPose:
     up: tuple[float, float, float]
 
     @staticmethod
-    def mounted(base_xy: tuple[float, float], yaw: float, height: float, tilt_deg: float) -> "CameraPose":
+    def mounted(base_xy: tuple[float, float], yaw: float, height: float, tilt_deg: float) -> CameraPose:
         """A camera `height` above the base, tilted `tilt_deg` from straight down, facing `yaw`."""
         forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         reach = height * math.tan(math.radians(tilt_deg))
@@ -51,7 +51,14 @@ class Camera:
     def render(self, client: int, light: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """RGB (HxWx3 uint8), depth in metres (HxW float32) and segmentation (HxW int32)."""
         _, _, rgba, depth_buffer, seg = p.getCameraImage(
-            self.width, self.height, self.view, self.projection, renderer=p.ER_TINY_RENDERER, shadow=0, physicsClientId=client, **light
+            self.width,
+            self.height,
+            self.view,
+            self.projection,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=0,
+            physicsClientId=client,
+            **light,
         )
         rgb = np.asarray(rgba, np.uint8).reshape(self.height, self.width, 4)[..., :3]
         d = np.asarray(depth_buffer, np.float32).reshape(self.height, self.width)
@@ -71,7 +78,9 @@ class Camera:
     def floor_to_pixel(self, xy: np.ndarray, z: float = 0.0) -> tuple[float, float]:
         clip = self._world_to_clip @ np.array([xy[0], xy[1], z, 1.0])
         ndc = clip[:3] / clip[3]
-        return float((ndc[0] + 1.0) * self.width / 2.0 + RENDER_OFFSET[0]), float((1.0 - ndc[1]) * self.height / 2.0 + RENDER_OFFSET[1])
+        return float((ndc[0] + 1.0) * self.width / 2.0 + RENDER_OFFSET[0]), float(
+            (1.0 - ndc[1]) * self.height / 2.0 + RENDER_OFFSET[1]
+        )
 
     def image_angle_to_yaw(self, u: float, v: float, theta_deg: float) -> float:
         """World yaw of a direction at angle theta in the image (from +u towards +v) at (u, v)."""

@@ -58,7 +58,9 @@ class FleetConfig:
         ids = {h.id for h in self.homes}
         for robot in self.robots:
             if robot.home not in ids:
-                raise ValueError(f"robot {robot.id} is in home {robot.home!r}, which the fleet does not declare")
+                raise ValueError(
+                    f"robot {robot.id} is in home {robot.home!r}, which the fleet does not declare"
+                )
 
     def home(self, home_id: str) -> HomeConfig:
         return next(h for h in self.homes if h.id == home_id)
@@ -94,7 +96,9 @@ def random_bias(rng: np.random.Generator, strength_m: tuple[float, float] = (0.0
     )
 
 
-def make_fleet(robots: int, homes: int, seed: int = 0, *, accurate: int = 1, clock_speed: float = 60.0) -> FleetConfig:
+def make_fleet(
+    robots: int, homes: int, seed: int = 0, *, accurate: int = 1, clock_speed: float = 60.0
+) -> FleetConfig:
     """N robots in M homes; the first `accurate` robots are well calibrated, the rest biased."""
     rng = np.random.default_rng(seed)
     home_list = tuple(HomeConfig(f"home-{i + 1}") for i in range(homes))
@@ -108,7 +112,10 @@ def make_fleet(robots: int, homes: int, seed: int = 0, *, accurate: int = 1, clo
 def load_fleet(path: Path) -> FleetConfig:
     data = tomllib.loads(Path(path).read_text())
     top = data.get("fleet", {})
-    homes = tuple(HomeConfig(h["id"], h.get("kind", "home"), h.get("novel_objects", False)) for h in data.get("homes", []))
+    homes = tuple(
+        HomeConfig(h["id"], h.get("kind", "home"), h.get("novel_objects", False))
+        for h in data.get("homes", [])
+    )
     robots = tuple(
         RobotConfig(
             r["id"],

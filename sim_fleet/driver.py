@@ -21,16 +21,29 @@ from sim_fleet.robot import SimRobot, SimRobotConfig
 
 def make_robot(robot_id: str, options: dict[str, Any]) -> SimRobot:
     if "fleet_file" in options:
-        options = load_fleet(Path(options["fleet_file"])).to_options(robot_id) | {k: v for k, v in options.items() if k != "fleet_file"}
+        options = load_fleet(Path(options["fleet_file"])).to_options(robot_id) | {
+            k: v for k, v in options.items() if k != "fleet_file"
+        }
     home = options.get("home", {})
     seed = int(options.get("seed", 0))
-    spec = make_home(home.get("id", "home-1"), seed, kind=home.get("kind", "home"), novel_objects=home.get("novel_objects", False))
+    spec = make_home(
+        home.get("id", "home-1"),
+        seed,
+        kind=home.get("kind", "home"),
+        novel_objects=home.get("novel_objects", False),
+    )
     bias = options.get("bias", {})
     return SimRobot(
         robot_id,
         spec,
         RobotBias.from_table(bias, f"robot {robot_id}: bias"),
         battery=BatterySpec(**options.get("battery", {})),
-        clock=SimClock(speed=float(options.get("clock_speed", 60.0)), start=float(options.get("clock_start", 0.0))),
-        config=SimRobotConfig(image_size=int(options.get("image_size", 128)), patch_spacing_px=float(options.get("patch_spacing_px", 8.0)), seed=seed),
+        clock=SimClock(
+            speed=float(options.get("clock_speed", 60.0)), start=float(options.get("clock_start", 0.0))
+        ),
+        config=SimRobotConfig(
+            image_size=int(options.get("image_size", 128)),
+            patch_spacing_px=float(options.get("patch_spacing_px", 8.0)),
+            seed=seed,
+        ),
     )

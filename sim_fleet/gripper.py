@@ -35,11 +35,21 @@ class Gripper:
         finger_v = p.createVisualShape(p.GEOM_BOX, halfExtents=FINGER_HALF, rgbaColor=[0.3, 0.3, 0.3, 1], **c)
         drop = -(PALM_HALF[2] + FINGER_HALF[2])
         self.body = p.createMultiBody(
-            baseMass=0.5, baseCollisionShapeIndex=palm, baseVisualShapeIndex=palm_v, basePosition=PARK,
-            linkMasses=[0.05, 0.05], linkCollisionShapeIndices=[finger, finger], linkVisualShapeIndices=[finger_v, finger_v],
-            linkPositions=[[0, FINGER_Y, drop], [0, -FINGER_Y, drop]], linkOrientations=[[0, 0, 0, 1]] * 2,
-            linkInertialFramePositions=[[0, 0, 0]] * 2, linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2,
-            linkParentIndices=[0, 0], linkJointTypes=[p.JOINT_PRISMATIC] * 2, linkJointAxis=[[0, -1, 0], [0, 1, 0]], **c,
+            baseMass=0.5,
+            baseCollisionShapeIndex=palm,
+            baseVisualShapeIndex=palm_v,
+            basePosition=PARK,
+            linkMasses=[0.05, 0.05],
+            linkCollisionShapeIndices=[finger, finger],
+            linkVisualShapeIndices=[finger_v, finger_v],
+            linkPositions=[[0, FINGER_Y, drop], [0, -FINGER_Y, drop]],
+            linkOrientations=[[0, 0, 0, 1]] * 2,
+            linkInertialFramePositions=[[0, 0, 0]] * 2,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2,
+            linkParentIndices=[0, 0],
+            linkJointTypes=[p.JOINT_PRISMATIC] * 2,
+            linkJointAxis=[[0, -1, 0], [0, 1, 0]],
+            **c,
         )
         for link in (0, 1):
             p.changeDynamics(self.body, link, lateralFriction=1.0, spinningFriction=0.01, **c)
@@ -48,7 +58,15 @@ class Gripper:
 
     def _set_fingers(self, opening: float, force: float = 40.0) -> None:
         for link in (0, 1):
-            p.setJointMotorControl2(self.body, link, p.POSITION_CONTROL, targetPosition=opening, force=force, maxVelocity=0.5, physicsClientId=self.client)
+            p.setJointMotorControl2(
+                self.body,
+                link,
+                p.POSITION_CONTROL,
+                targetPosition=opening,
+                force=force,
+                maxVelocity=0.5,
+                physicsClientId=self.client,
+            )
 
     def park(self) -> None:
         c = dict(physicsClientId=self.client)

@@ -46,16 +46,29 @@ def _stable_int(text: str) -> int:
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little")
 
 
-def make_home(home_id: str, seed: int = 0, *, kind: str = "home", novel_objects: bool = False, n_objects: int = 16) -> HomeSpec:
+def make_home(
+    home_id: str, seed: int = 0, *, kind: str = "home", novel_objects: bool = False, n_objects: int = 16
+) -> HomeSpec:
     """The home `home_id`: the same (id, seed, kind, novel_objects) always gives the same home."""
     rng = np.random.default_rng([_stable_int(home_id), seed, int(novel_objects)])
     pool = [i for i in range(N_RANDOM_URDFS) if is_novel_object(i) == novel_objects]
     objects = tuple(int(i) for i in rng.choice(pool, size=n_objects, replace=False))
     if kind == "lab":
         return HomeSpec(
-            home_id=home_id, kind="lab", floor_rgb=(0.62, 0.62, 0.64), floor_pattern="plain", pattern_scale=1.0,
-            light_direction=(0.0, 0.0, 1.0), light_color=(1.0, 1.0, 1.0), light_ambient=0.6, light_diffuse=0.5,
-            camera_height_m=0.9, camera_tilt_deg=10.0, clutter=(), object_ids=objects, object_scale=0.8,
+            home_id=home_id,
+            kind="lab",
+            floor_rgb=(0.62, 0.62, 0.64),
+            floor_pattern="plain",
+            pattern_scale=1.0,
+            light_direction=(0.0, 0.0, 1.0),
+            light_color=(1.0, 1.0, 1.0),
+            light_ambient=0.6,
+            light_diffuse=0.5,
+            camera_height_m=0.9,
+            camera_tilt_deg=10.0,
+            clutter=(),
+            object_ids=objects,
+            object_scale=0.8,
         )
     if kind != "home":
         raise ValueError(f"home kind must be 'home' or 'lab', not {kind!r}")
@@ -63,7 +76,13 @@ def make_home(home_id: str, seed: int = 0, *, kind: str = "home", novel_objects:
     warmth = rng.uniform(-0.15, 0.15)
     n_clutter = int(rng.integers(2, 7))
     clutter = tuple(
-        (float(rng.uniform(-0.22, 0.22)), float(rng.uniform(-0.22, 0.22)), float(rng.uniform(0.04, 0.16)), float(rng.uniform(0.04, 0.16)), *map(float, rng.uniform(0.05, 0.95, 3)))
+        (
+            float(rng.uniform(-0.22, 0.22)),
+            float(rng.uniform(-0.22, 0.22)),
+            float(rng.uniform(0.04, 0.16)),
+            float(rng.uniform(0.04, 0.16)),
+            *map(float, rng.uniform(0.05, 0.95, 3)),
+        )
         for _ in range(n_clutter)
     )
     elevation = rng.uniform(0.35, 1.0)
@@ -74,7 +93,11 @@ def make_home(home_id: str, seed: int = 0, *, kind: str = "home", novel_objects:
         floor_rgb=tuple(float(x) for x in hue),
         floor_pattern=str(rng.choice(FLOOR_PATTERNS)),
         pattern_scale=float(rng.uniform(3.0, 12.0)),
-        light_direction=(float(np.cos(azimuth) * (1 - elevation)), float(np.sin(azimuth) * (1 - elevation)), float(elevation)),
+        light_direction=(
+            float(np.cos(azimuth) * (1 - elevation)),
+            float(np.sin(azimuth) * (1 - elevation)),
+            float(elevation),
+        ),
         light_color=(float(1.0 + warmth), 1.0, float(1.0 - warmth)),
         light_ambient=float(rng.uniform(0.35, 0.75)),
         light_diffuse=float(rng.uniform(0.3, 0.8)),

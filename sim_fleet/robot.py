@@ -35,7 +35,16 @@ class SimRobotConfig:
 
 
 class SimRobot(Robot):
-    def __init__(self, robot_id: str, home: HomeSpec, bias: RobotBias, *, battery: BatterySpec | None = None, clock: SimClock | None = None, config: SimRobotConfig | None = None) -> None:
+    def __init__(
+        self,
+        robot_id: str,
+        home: HomeSpec,
+        bias: RobotBias,
+        *,
+        battery: BatterySpec | None = None,
+        clock: SimClock | None = None,
+        config: SimRobotConfig | None = None,
+    ) -> None:
         self.robot_id = robot_id
         self.home_id = home.home_id
         self.bias = bias
@@ -43,7 +52,9 @@ class SimRobot(Robot):
         self.clock = clock or SimClock()
         self.battery_state = Battery(battery or BatterySpec(), self.clock.now())
         seed = [self.config.seed, sum(map(ord, robot_id))]  # stable across processes, unlike hash()
-        self.world = World(home, seed=int(np.random.default_rng(seed).integers(2**31)), image_size=self.config.image_size)
+        self.world = World(
+            home, seed=int(np.random.default_rng(seed).integers(2**31)), image_size=self.config.image_size
+        )
         self.rng = np.random.default_rng(seed + [1])
         self._grasps_in_scene = self.config.scene_every  # force a new scene first
         # What a drifting bias depends on: operating hours (fleet clock) and grasps made.
@@ -57,7 +68,9 @@ class SimRobot(Robot):
             self._grasps_in_scene = 0
         rgb, depth, boxes = self.world.render()
         self.clock.advance(OBSERVE_SECONDS)
-        self.last_observation = Observation(rgb=rgb, depth=depth, objects=boxes, base_pose=self.world.base_pose)
+        self.last_observation = Observation(
+            rgb=rgb, depth=depth, objects=boxes, base_pose=self.world.base_pose
+        )
         return self.last_observation
 
     def _execute(self, u: float, v: float, theta_deg: float) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -67,7 +80,9 @@ class SimRobot(Robot):
         believed = camera.pixel_to_floor(u, v)
         centre = camera.pixel_to_floor(camera.width / 2, camera.height / 2)
         hours = (self.clock.now() - self._started_at) / 3600.0
-        executed = self.bias.execute(believed, centre, self.world.base_pose[2], self.rng, hours=hours, grasps=self.grasps_made)
+        executed = self.bias.execute(
+            believed, centre, self.world.base_pose[2], self.rng, hours=hours, grasps=self.grasps_made
+        )
         yaw = camera.image_angle_to_yaw(u, v, theta_deg)
         return believed, executed, self.world.grasp_at(float(executed[0]), float(executed[1]), yaw)
 

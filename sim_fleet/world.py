@@ -32,7 +32,9 @@ MAX_SETTLE_STEPS = 480  # 4 simulated seconds: a body still rolling then is left
 
 
 class World:
-    def __init__(self, home: HomeSpec, seed: int, image_size: int, objects_per_scene: tuple[int, int] = (3, 5)) -> None:
+    def __init__(
+        self, home: HomeSpec, seed: int, image_size: int, objects_per_scene: tuple[int, int] = (3, 5)
+    ) -> None:
         self.home = home
         self.image_size = image_size
         self.objects_per_scene = objects_per_scene
@@ -48,22 +50,32 @@ class World:
         self._texture_floor()
         self.clutter_ids: list[int] = []
         self.objects = [
-            p.loadURDF(os.path.join("random_urdfs", f"{i:03d}", f"{i:03d}.urdf"), _parking(k), globalScaling=home.object_scale, **c)
+            p.loadURDF(
+                os.path.join("random_urdfs", f"{i:03d}", f"{i:03d}.urdf"),
+                _parking(k),
+                globalScaling=home.object_scale,
+                **c,
+            )
             for k, i in enumerate(home.object_ids)
         ]
         # Mass and inertia as the URDF gives them: setting the mass again would make pybullet
         # recompute the inertia from the collision shape (about a third of the URDF's).
         self.dynamics = {body: p.getDynamicsInfo(body, -1, **c)[:3:2] for body in self.objects}
         for body in self.objects:
-            p.changeDynamics(body, -1, lateralFriction=1.0, rollingFriction=0.001, spinningFriction=0.001, **c)
+            p.changeDynamics(
+                body, -1, lateralFriction=1.0, rollingFriction=0.001, spinningFriction=0.001, **c
+            )
         self._park_all()
         self.gripper = Gripper(self.client)
         self.camera: Camera | None = None
         self.in_scene: list[int] = []
         self.base_pose = (0.0, 0.0, 0.0)
         self.light = dict(
-            lightDirection=list(home.light_direction), lightColor=list(home.light_color),
-            lightAmbientCoeff=home.light_ambient, lightDiffuseCoeff=home.light_diffuse, lightSpecularCoeff=0.1,
+            lightDirection=list(home.light_direction),
+            lightColor=list(home.light_color),
+            lightAmbientCoeff=home.light_ambient,
+            lightDiffuseCoeff=home.light_diffuse,
+            lightSpecularCoeff=0.1,
         )
 
     def _texture_floor(self) -> None:
@@ -76,7 +88,9 @@ class World:
             tmp = path.with_suffix(f".{os.getpid()}.png")
             cv2.imwrite(str(tmp), cv2.cvtColor(texture, cv2.COLOR_RGB2BGR))
             os.replace(tmp, path)
-        p.changeVisualShape(self.floor, -1, textureUniqueId=p.loadTexture(str(path), **c), rgbaColor=[1, 1, 1, 1], **c)
+        p.changeVisualShape(
+            self.floor, -1, textureUniqueId=p.loadTexture(str(path), **c), rgbaColor=[1, 1, 1, 1], **c
+        )
 
     def step(self, n: int) -> None:
         for _ in range(n):
@@ -88,16 +102,26 @@ class World:
         bx, by = self.rng.uniform(-1.0, 1.0, 2)
         yaw = float(self.rng.uniform(-math.pi, math.pi))
         self.base_pose = (float(bx), float(by), yaw)
-        self.camera = Camera(CameraPose.mounted((bx, by), yaw, self.home.camera_height_m, self.home.camera_tilt_deg), self.image_size, self.image_size)
+        self.camera = Camera(
+            CameraPose.mounted((bx, by), yaw, self.home.camera_height_m, self.home.camera_tilt_deg),
+            self.image_size,
+            self.image_size,
+        )
         centre = np.array(self.camera.pose.target[:2])
         rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
         for body in self.clutter_ids:
             p.removeBody(body, **c)
         self.clutter_ids = []
         for x, y, w, h, r, g, b in self.home.clutter:
-            shape = p.createVisualShape(p.GEOM_BOX, halfExtents=[w / 2, h / 2, 0.001], rgbaColor=[r, g, b, 1], **c)
+            shape = p.createVisualShape(
+                p.GEOM_BOX, halfExtents=[w / 2, h / 2, 0.001], rgbaColor=[r, g, b, 1], **c
+            )
             pos = centre + rot @ np.array([x, y])
-            self.clutter_ids.append(p.createMultiBody(0, -1, shape, [pos[0], pos[1], 0.001], p.getQuaternionFromEuler([0, 0, yaw]), **c))
+            self.clutter_ids.append(
+                p.createMultiBody(
+                    0, -1, shape, [pos[0], pos[1], 0.001], p.getQuaternionFromEuler([0, 0, yaw]), **c
+                )
+            )
         self.gripper.park()
         self._park_all()
         lo, hi = self.objects_per_scene
@@ -131,7 +155,9 @@ class World:
             self.step(8)
             taken += 8
             speeds = [p.getBaseVelocity(b, **c) for b in self.in_scene]
-            if all(np.linalg.norm(lin) < REST_SPEED and np.linalg.norm(ang) < REST_SPIN for lin, ang in speeds):
+            if all(
+                np.linalg.norm(lin) < REST_SPEED and np.linalg.norm(ang) < REST_SPIN for lin, ang in speeds
+            ):
                 break
         return taken
 
@@ -151,8 +177,14 @@ class World:
         c = dict(physicsClientId=self.client)
         before = {b: p.getBasePositionAndOrientation(b, **c)[0][2] for b in self.in_scene}
         self.gripper.grasp(x, y, yaw, self.step)
-        lifted = [b for b in self.in_scene if p.getBasePositionAndOrientation(b, **c)[0][2] - before[b] > SUCCESS_RISE_M]
-        success = bool(lifted) and all(p.getBasePositionAndOrientation(b, **c)[0][2] < LIFT_Z + 0.1 for b in lifted)
+        lifted = [
+            b
+            for b in self.in_scene
+            if p.getBasePositionAndOrientation(b, **c)[0][2] - before[b] > SUCCESS_RISE_M
+        ]
+        success = bool(lifted) and all(
+            p.getBasePositionAndOrientation(b, **c)[0][2] < LIFT_Z + 0.1 for b in lifted
+        )
         self.gripper.park()
         self.settle()  # what the grasp moved or dropped comes to rest before the next picture
         return success

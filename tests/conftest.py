@@ -12,7 +12,6 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-
 from pg_server import PostgresServer, binaries
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,7 +27,9 @@ def free_port() -> int:
 def postgres() -> Iterator[PostgresServer]:
     """One PostgreSQL server for the whole run (skipped where PostgreSQL is not installed)."""
     if binaries() is None:
-        pytest.skip("PostgreSQL is not installed (make test installs it where it can: apt-get install postgresql)")
+        pytest.skip(
+            "PostgreSQL is not installed (make test installs it where it can: apt-get install postgresql)"
+        )
     server = PostgresServer(free_port())
     yield server
     server.stop()
@@ -74,7 +75,9 @@ class Processes:
     def fleet(self, name: str, *args: str) -> subprocess.Popen:
         env = dict(os.environ, PYTHONPATH=str(REPO / "tests"), PYTHONUNBUFFERED="1")
         log = open(self.logs / f"{name}.log", "ab")
-        proc = subprocess.Popen(self.command(*args), stdout=log, stderr=subprocess.STDOUT, env=env, cwd=self.logs)
+        proc = subprocess.Popen(
+            self.command(*args), stdout=log, stderr=subprocess.STDOUT, env=env, cwd=self.logs
+        )
         log.close()
         self.running.append(proc)
         return proc

@@ -10,7 +10,9 @@ from fleet.protocol import Battery, Episode, Grasp, Heartbeat, RobotState
 from fleet.protocol.messages import encode_png
 
 
-def make_episode(robot_id: str = "r1", home_id: str = "home-a", size: int = 64, seed: int = 0, **overrides: object) -> Episode:
+def make_episode(
+    robot_id: str = "r1", home_id: str = "home-a", size: int = 64, seed: int = 0, **overrides: object
+) -> Episode:
     rng = np.random.default_rng(seed)
     rgb = rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
     fields: dict[str, object] = dict(
@@ -31,7 +33,13 @@ def make_episode(robot_id: str = "r1", home_id: str = "home-a", size: int = 64, 
 
 
 def make_heartbeat(robot_id: str = "r1", **overrides: object) -> Heartbeat:
-    fields: dict[str, object] = dict(robot_id=robot_id, time=1000.0, battery=Battery(base=0.7, computer=0.6), state=RobotState.IDLE, home_id="home-a")
+    fields: dict[str, object] = dict(
+        robot_id=robot_id,
+        time=1000.0,
+        battery=Battery(base=0.7, computer=0.6),
+        state=RobotState.IDLE,
+        home_id="home-a",
+    )
     fields.update(overrides)
     return Heartbeat(**fields)
 

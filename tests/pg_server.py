@@ -39,7 +39,9 @@ class PostgresServer:
         self._run("pg_ctl", "-D", str(self.data), "-o", options, "-l", str(self.root / "log"), "-w", "start")
 
     def _run(self, tool: str, *args: str) -> None:
-        subprocess.run([*self._as_user, str(self.bin / tool), *args], check=True, capture_output=True, cwd=self.root)
+        subprocess.run(
+            [*self._as_user, str(self.bin / tool), *args], check=True, capture_output=True, cwd=self.root
+        )
 
     def url(self, database: str = "postgres") -> str:
         return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/{database}"

@@ -13,7 +13,14 @@ from agent.robot import BatteryLevels, GraspResult, Observation, Robot
 
 
 class ScriptedRobot(Robot):
-    def __init__(self, robot_id: str, home_id: str = "home-a", size: int = 64, seed: int = 0, drain_per_grasp: float = 0.0) -> None:
+    def __init__(
+        self,
+        robot_id: str,
+        home_id: str = "home-a",
+        size: int = 64,
+        seed: int = 0,
+        drain_per_grasp: float = 0.0,
+    ) -> None:
         self.robot_id = robot_id
         self.home_id = home_id
         self.size = size

@@ -23,7 +23,15 @@ from learner.patches import candidate_offsets
 SHIFTS = {"r0": (0, 0), "r1": (8, 0), "r2": (0, 8), "r3": (-8, -8), "r4": (0, 0), "r5": (0, 0), "r6": (0, 0)}
 
 
-def make_dataset(folder: Path, n: int, size: int = 64, seed: int = 0, radius: float = 5.0, spread: float = 10.0, robots: dict[str, tuple[int, int]] = SHIFTS) -> list[EpisodeRecord]:
+def make_dataset(
+    folder: Path,
+    n: int,
+    size: int = 64,
+    seed: int = 0,
+    radius: float = 5.0,
+    spread: float = 10.0,
+    robots: dict[str, tuple[int, int]] = SHIFTS,
+) -> list[EpisodeRecord]:
     rng = np.random.default_rng(seed)
     blobs = folder / "blobs"
     records = []
@@ -50,6 +58,23 @@ def make_dataset(folder: Path, n: int, size: int = 64, seed: int = 0, radius: fl
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
         true_patch = int(np.argmin(np.linalg.norm(offsets - [su, sv], axis=1)))
-        records.append(EpisodeRecord(f"e{i:06d}", robot, "home-s", sha, size, size, u, v, int(rng.integers(18)), success, time=float(i), true_patch=true_patch, executed_u=eu, executed_v=ev))
+        records.append(
+            EpisodeRecord(
+                f"e{i:06d}",
+                robot,
+                "home-s",
+                sha,
+                size,
+                size,
+                u,
+                v,
+                int(rng.integers(18)),
+                success,
+                time=float(i),
+                true_patch=true_patch,
+                executed_u=eu,
+                executed_v=ev,
+            )
+        )
     write_records(folder / "episodes.jsonl", records)
     return records

@@ -10,7 +10,6 @@ import sqlite3
 from pathlib import Path
 
 import sqlalchemy as sa
-
 from conftest import Processes, wait_for
 
 DRIVER = "scripted_robot:make_robot"
@@ -39,17 +38,52 @@ def _outbox(path: Path) -> int:
 
 
 def _coordinator(procs: Processes, tmp_path: Path, endpoint: str, name: str, store_url: str):  # noqa: ANN202
-    return procs.fleet(name, "coordinator", "up", "--no-require-consent", "--data-dir", str(tmp_path / "coord"), "--db", store_url, "--listen", endpoint)
-
-
-def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, interval: float, name: str | None = None):  # noqa: ANN202
     return procs.fleet(
-        name or robot, "agent", "--robot-id", robot, "--connect", endpoint, "--driver", DRIVER, "--outbox", str(tmp_path / robot / "outbox.db"),
-        "--collect", "--max-episodes", str(n), "--exit-when-done", "--grasp-interval", str(interval),
+        name,
+        "coordinator",
+        "up",
+        "--no-require-consent",
+        "--data-dir",
+        str(tmp_path / "coord"),
+        "--db",
+        store_url,
+        "--listen",
+        endpoint,
     )
 
 
-def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(procs: Processes, tmp_path: Path, endpoint: str, store_url: str) -> None:
+def _agent(
+    procs: Processes,
+    tmp_path: Path,
+    endpoint: str,
+    robot: str,
+    n: int,
+    interval: float,
+    name: str | None = None,
+):  # noqa: ANN202
+    return procs.fleet(
+        name or robot,
+        "agent",
+        "--robot-id",
+        robot,
+        "--connect",
+        endpoint,
+        "--driver",
+        DRIVER,
+        "--outbox",
+        str(tmp_path / robot / "outbox.db"),
+        "--collect",
+        "--max-episodes",
+        str(n),
+        "--exit-when-done",
+        "--grasp-interval",
+        str(interval),
+    )
+
+
+def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(
+    procs: Processes, tmp_path: Path, endpoint: str, store_url: str
+) -> None:
     db = store_url
     coordinator = _coordinator(procs, tmp_path, endpoint, "coordinator-1", store_url)
     agents = [_agent(procs, tmp_path, endpoint, f"r{i}", n=60, interval=0.05) for i in range(3)]
@@ -66,10 +100,14 @@ def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(procs: Proces
     assert all(_outbox(tmp_path / f"r{i}" / "outbox.db") == 0 for i in range(3))
 
 
-def test_agent_killed_with_unacknowledged_episodes_redelivers_on_restart(procs: Processes, tmp_path: Path, endpoint: str, store_url: str) -> None:
+def test_agent_killed_with_unacknowledged_episodes_redelivers_on_restart(
+    procs: Processes, tmp_path: Path, endpoint: str, store_url: str
+) -> None:
     db = store_url
     outbox = tmp_path / "r1" / "outbox.db"
-    agent = _agent(procs, tmp_path, endpoint, "r1", n=1000, interval=0.01, name="r1-first")  # no coordinator yet
+    agent = _agent(
+        procs, tmp_path, endpoint, "r1", n=1000, interval=0.01, name="r1-first"
+    )  # no coordinator yet
     wait_for(lambda: _outbox(outbox) >= 20, 60, "20 episodes waiting in the outbox")
     agent.send_signal(signal.SIGKILL)
     agent.wait()
@@ -82,7 +120,9 @@ def test_agent_killed_with_unacknowledged_episodes_redelivers_on_restart(procs: 
     assert _outbox(outbox) == 0
 
 
-def test_agent_stops_cleanly_on_sigterm_keeping_its_outbox(procs: Processes, tmp_path: Path, endpoint: str) -> None:
+def test_agent_stops_cleanly_on_sigterm_keeping_its_outbox(
+    procs: Processes, tmp_path: Path, endpoint: str
+) -> None:
     outbox = tmp_path / "r1" / "outbox.db"
     agent = _agent(procs, tmp_path, endpoint, "r1", n=1000, interval=0.01)
     wait_for(lambda: _outbox(outbox) >= 5, 60, "episodes in the outbox")

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import sqlalchemy as sa
 import zenoh
-
 from conftest import Processes, free_port, wait_for
+
 from fleet.protocol import Keys
 from fleet.protocol.session import zenoh_config
 
@@ -38,39 +38,96 @@ def _count(url: str) -> int:
 def _stored_by_worker(router: str) -> list[bool]:
     """Whether each coordinator process stored something, from their status replies."""
     with zenoh.open(zenoh_config("client", connect=[router])) as s:
-        replies = s.get(Keys().coordinator_status, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=5.0)
+        replies = s.get(
+            Keys().coordinator_status,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=5.0,
+        )
         return [json.loads(r.ok.payload.to_bytes())["stored"] > 0 for r in replies if r.ok is not None]
 
 
-def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, interval: float) -> subprocess.Popen:
+def _agent(
+    procs: Processes, tmp_path: Path, endpoint: str, robot: str, n: int, interval: float
+) -> subprocess.Popen:
     return procs.fleet(
-        robot, "agent", "--robot-id", robot, "--connect", endpoint, "--driver", DRIVER, "--outbox", str(tmp_path / robot / "outbox.db"),
-        "--collect", "--max-episodes", str(n), "--exit-when-done", "--grasp-interval", str(interval),
+        robot,
+        "agent",
+        "--robot-id",
+        robot,
+        "--connect",
+        endpoint,
+        "--driver",
+        DRIVER,
+        "--outbox",
+        str(tmp_path / robot / "outbox.db"),
+        "--collect",
+        "--max-episodes",
+        str(n),
+        "--exit-when-done",
+        "--grasp-interval",
+        str(interval),
     )
 
 
-def test_agents_on_a_home_router_reach_a_coordinator_on_the_central_one(procs: Processes, tmp_path: Path) -> None:
+def test_agents_on_a_home_router_reach_a_coordinator_on_the_central_one(
+    procs: Processes, tmp_path: Path
+) -> None:
     central, home = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     url = f"sqlite:///{tmp_path / 'coord' / 'fleet.db'}"
     procs.fleet("central", "router", "up", "--listen", central)
     procs.fleet("home", "router", "up", "--listen", home, "--connect", central)
-    procs.fleet("coordinator", "coordinator", "up", "--no-require-consent", "--data-dir", str(tmp_path / "coord"), "--connect", central, "--retrain-after", "0")
+    procs.fleet(
+        "coordinator",
+        "coordinator",
+        "up",
+        "--no-require-consent",
+        "--data-dir",
+        str(tmp_path / "coord"),
+        "--connect",
+        central,
+        "--retrain-after",
+        "0",
+    )
     agents = [_agent(procs, tmp_path, home, f"r{i}", n=50, interval=0.02) for i in range(3)]
     for i, agent in enumerate(agents):
         assert agent.wait(timeout=120) == 0, procs.log_of(f"r{i}")
     assert _count(url) == 150
     assert _scalar(url, "SELECT COUNT(DISTINCT episode_id) FROM episodes") == 150
     # Presence crossed the mesh too.
-    wait_for(lambda: _scalar(url, "SELECT COUNT(*) FROM robots WHERE last_heartbeat IS NOT NULL") == 3, 20, "heartbeats of all three robots")
+    wait_for(
+        lambda: _scalar(url, "SELECT COUNT(*) FROM robots WHERE last_heartbeat IS NOT NULL") == 3,
+        20,
+        "heartbeats of all three robots",
+    )
 
 
-def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(procs: Processes, tmp_path: Path, postgres) -> None:  # noqa: ANN001
+def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(
+    procs: Processes, tmp_path: Path, postgres
+) -> None:  # noqa: ANN001
     url = postgres.new_database()
     router = f"tcp/127.0.0.1:{free_port()}"
     procs.fleet("router", "router", "up", "--listen", router)
-    common = ["coordinator", "up", "--no-require-consent", "--db", url, "--connect", router, "--retrain-after", "0", "--schedule", "--target-grasps", "1000"]
+    common = [
+        "coordinator",
+        "up",
+        "--no-require-consent",
+        "--db",
+        url,
+        "--connect",
+        router,
+        "--retrain-after",
+        "0",
+        "--schedule",
+        "--target-grasps",
+        "1000",
+    ]
     first = procs.fleet("worker-a", *common, "--data-dir", str(tmp_path / "shared"), "--shard", "0/2")
-    wait_for(lambda: _scalar(url, "SELECT holder FROM leases WHERE name = 'control'"), 30, "worker A to take the control lease")
+    wait_for(
+        lambda: _scalar(url, "SELECT holder FROM leases WHERE name = 'control'"),
+        30,
+        "worker A to take the control lease",
+    )
     leader = _scalar(url, "SELECT holder FROM leases WHERE name = 'control'")
     second = procs.fleet("worker-b", *common, "--data-dir", str(tmp_path / "shared"), "--shard", "1/2")
     wait_for(lambda: "coordinator up" in procs.log_of("worker-b"), 30, "worker B up")
@@ -93,7 +150,11 @@ def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(procs: Processes
     engine.dispose()
     assert all((tmp_path / "shared" / "blobs" / sha[:2] / sha).exists() for sha in shas)
     # The scheduler's lease moved to the survivor once the dead leader's expired.
-    wait_for(lambda: _scalar(url, "SELECT holder FROM leases WHERE name = 'control'") not in (None, leader), 30, "the lease to move to worker B")
+    wait_for(
+        lambda: _scalar(url, "SELECT holder FROM leases WHERE name = 'control'") not in (None, leader),
+        30,
+        "the lease to move to worker B",
+    )
     assert str(second.pid) in _scalar(url, "SELECT holder FROM leases WHERE name = 'control'")
     assert "took the control lease" in procs.log_of("worker-b")
 

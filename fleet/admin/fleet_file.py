@@ -32,17 +32,29 @@ from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from fleet.protocol.keys import check_id
 from fleet.protocol.errors import ProtocolError
+from fleet.protocol.keys import check_id
 
 SCOPES = ("collect", "train")
 # The keys of a robot's `bias` table, which only the simulator reads (sim_fleet/bias.py RobotBias;
 # a test keeps the two the same). Checked here too, so that `fleet apply` refuses the file that
 # `fleet sim up` would refuse, naming the key.
-SIMULATOR_BIAS_KEYS = frozenset({"offset_m", "scale", "rotation_deg", "jitter_m", "drift_m_per_hour", "step_after_grasps", "step_offset_m"})
+SIMULATOR_BIAS_KEYS = frozenset(
+    {
+        "offset_m",
+        "scale",
+        "rotation_deg",
+        "jitter_m",
+        "drift_m_per_hour",
+        "step_after_grasps",
+        "step_offset_m",
+    }
+)
 ROBOT_STATUSES = ("active", "retired")
 _DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
-_HOURS = re.compile(r"^(?P<days>daily|[a-z]{3}(?:-[a-z]{3})?)\s+(?P<start>\d{1,2}:\d{2})-(?P<end>\d{1,2}:\d{2})$")
+_HOURS = re.compile(
+    r"^(?P<days>daily|[a-z]{3}(?:-[a-z]{3})?)\s+(?P<start>\d{1,2}:\d{2})-(?P<end>\d{1,2}:\d{2})$"
+)
 
 
 class FleetFileError(ValueError):
@@ -90,7 +102,9 @@ def parse_hours(entries: list[str]) -> list[list[Any]]:
     for entry in entries:
         m = _HOURS.match(entry.strip().lower())
         if m is None:
-            raise FleetFileError(f"opening hours {entry!r}: write them like 'mon-fri 09:00-17:00' or 'daily 08:00-20:00'")
+            raise FleetFileError(
+                f"opening hours {entry!r}: write them like 'mon-fri 09:00-17:00' or 'daily 08:00-20:00'"
+            )
         start, end = (_hour(m[k], entry) for k in ("start", "end"))
         if not start < end:
             raise FleetFileError(f"opening hours {entry!r}: the end must come after the start (same day)")
@@ -102,7 +116,9 @@ def parse_hours(entries: list[str]) -> list[list[Any]]:
         if first not in _DAYS or (last and last not in _DAYS):
             raise FleetFileError(f"opening hours {entry!r}: days are {', '.join(_DAYS)}")
         a, b = _DAYS.index(first), _DAYS.index(last or first)
-        rows.extend([d, start, end] for d in (range(a, b + 1) if a <= b else [*range(a, 7), *range(0, b + 1)]))
+        rows.extend(
+            [d, start, end] for d in (range(a, b + 1) if a <= b else [*range(a, 7), *range(0, b + 1)])
+        )
     return rows
 
 
@@ -128,9 +144,9 @@ def parse_time(value: Any, what: str) -> float:
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if isinstance(value, dt.datetime):
-        return (value if value.tzinfo else value.replace(tzinfo=dt.timezone.utc)).timestamp()
+        return (value if value.tzinfo else value.replace(tzinfo=dt.UTC)).timestamp()
     if isinstance(value, dt.date):
-        return dt.datetime(value.year, value.month, value.day, tzinfo=dt.timezone.utc).timestamp()
+        return dt.datetime(value.year, value.month, value.day, tzinfo=dt.UTC).timestamp()
     if isinstance(value, str):
         try:
             return parse_time(dt.datetime.fromisoformat(value), what)
@@ -142,12 +158,18 @@ def parse_time(value: Any, what: str) -> float:
 def parse_consent(d: dict[str, Any], home: str) -> Consent:
     unknown = set(d) - {"by", "at", "scope", "expires"}
     if unknown or not d.get("by") or "at" not in d:
-        raise FleetFileError(f"home {home}: consent needs by and at (and may have scope, expires){'; unknown: ' + ', '.join(sorted(unknown)) if unknown else ''}")
+        raise FleetFileError(
+            f"home {home}: consent needs by and at (and may have scope, expires){'; unknown: ' + ', '.join(sorted(unknown)) if unknown else ''}"
+        )
     scope = tuple(d.get("scope", SCOPES))
     if not scope or set(scope) - set(SCOPES):
         raise FleetFileError(f"home {home}: consent scope must be some of {', '.join(SCOPES)}")
-    expires = parse_time(d["expires"], f"home {home} consent expires") if d.get("expires") is not None else None
-    return Consent(by=str(d["by"]), at=parse_time(d["at"], f"home {home} consent at"), scope=scope, expires=expires)
+    expires = (
+        parse_time(d["expires"], f"home {home} consent expires") if d.get("expires") is not None else None
+    )
+    return Consent(
+        by=str(d["by"]), at=parse_time(d["at"], f"home {home} consent at"), scope=scope, expires=expires
+    )
 
 
 def check_timezone(name: str, home: str) -> str:
@@ -174,12 +196,17 @@ def parse(text: str) -> FleetSpec:
     for h in data.get("homes", []):
         home_id = valid_id(h.get("id"), "home id")
         hours = h.get("hours")
-        homes.append(HomeSpec(
-            id=home_id, name=str(h.get("name", home_id)), timezone=check_timezone(str(h.get("timezone", "UTC")), home_id),
-            hours=parse_hours(hours) if hours else None, notes=str(h.get("notes", "")),
-            retention_days=float(h["retention_days"]) if h.get("retention_days") is not None else None,
-            consent=parse_consent(h["consent"], home_id) if h.get("consent") else None,
-        ))
+        homes.append(
+            HomeSpec(
+                id=home_id,
+                name=str(h.get("name", home_id)),
+                timezone=check_timezone(str(h.get("timezone", "UTC")), home_id),
+                hours=parse_hours(hours) if hours else None,
+                notes=str(h.get("notes", "")),
+                retention_days=float(h["retention_days"]) if h.get("retention_days") is not None else None,
+                consent=parse_consent(h["consent"], home_id) if h.get("consent") else None,
+            )
+        )
     robots = []
     known = {h.id for h in homes}
     for r in data.get("robots", []):
@@ -192,7 +219,9 @@ def parse(text: str) -> FleetSpec:
             raise FleetFileError(f"robot {robot_id}: status must be one of {', '.join(ROBOT_STATUSES)}")
         unknown = sorted(set(r.get("bias") or {}) - SIMULATOR_BIAS_KEYS)
         if unknown:
-            raise FleetFileError(f"robot {robot_id}: unknown bias key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (known: {', '.join(sorted(SIMULATOR_BIAS_KEYS))})")
+            raise FleetFileError(
+                f"robot {robot_id}: unknown bias key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (known: {', '.join(sorted(SIMULATOR_BIAS_KEYS))})"
+            )
         robots.append(RobotSpec(id=robot_id, home=home, hardware=str(r.get("hardware", "")), status=status))
     for kind, items in (("home", homes), ("robot", robots)):
         ids = [x.id for x in items]

@@ -33,7 +33,9 @@ class Deleted:
     models_tainted: tuple[str, ...]
 
 
-def forget_home(sessions: sessionmaker[Session], blobs: BlobStore, home_id: str, by: str, note: str = "") -> Deleted:
+def forget_home(
+    sessions: sessionmaker[Session], blobs: BlobStore, home_id: str, by: str, note: str = ""
+) -> Deleted:
     now = time.time()
     with sessions.begin() as db:
         lock_for_writing(db, exclusive=True)
@@ -43,21 +45,40 @@ def forget_home(sessions: sessionmaker[Session], blobs: BlobStore, home_id: str,
         home.consent_withdrawn_at = home.consent_withdrawn_at or now
         doomed = _delete_episodes(db, Episode.home_id == home_id)
         db.execute(delete(CollectionSession).where(CollectionSession.home_id == home_id))
-        tainted = _taint_models(db, home_id, f"trained on home {home_id}, forgotten {time.strftime('%Y-%m-%d', time.gmtime(now))}")
+        tainted = _taint_models(
+            db, home_id, f"trained on home {home_id}, forgotten {time.strftime('%Y-%m-%d', time.gmtime(now))}"
+        )
         orphans = _unreferenced(db, doomed)
         size = sum(_size(blobs, sha) for sha in orphans)
-        db.add(ForgetRecord(home_id=home_id, reason="forget", requested_by=by, at=now, episodes_deleted=doomed.count, blobs_deleted=len(orphans), bytes_deleted=size, models_tainted=list(tainted), note=note))
+        db.add(
+            ForgetRecord(
+                home_id=home_id,
+                reason="forget",
+                requested_by=by,
+                at=now,
+                episodes_deleted=doomed.count,
+                blobs_deleted=len(orphans),
+                bytes_deleted=size,
+                models_tainted=list(tainted),
+                note=note,
+            )
+        )
         for sha in orphans:
             blobs.delete(sha)
     return Deleted(doomed.count, len(orphans), size, tuple(tainted))
 
 
-def apply_retention(sessions: sessionmaker[Session], blobs: BlobStore, now: float | None = None) -> dict[str, Deleted]:
+def apply_retention(
+    sessions: sessionmaker[Session], blobs: BlobStore, now: float | None = None
+) -> dict[str, Deleted]:
     """Delete, per home with a retention period, the episodes received longer ago than it."""
     now = time.time() if now is None else now
     done: dict[str, Deleted] = {}
     with sessions() as db:
-        homes = [(h.home_id, h.retention_days) for h in db.scalars(select(Home).where(Home.retention_days.is_not(None)))]
+        homes = [
+            (h.home_id, h.retention_days)
+            for h in db.scalars(select(Home).where(Home.retention_days.is_not(None)))
+        ]
     for home_id, days in homes:
         with sessions.begin() as db:
             lock_for_writing(db, exclusive=True)
@@ -68,7 +89,19 @@ def apply_retention(sessions: sessionmaker[Session], blobs: BlobStore, now: floa
                 continue
             orphans = _unreferenced(db, doomed)
             size = sum(_size(blobs, sha) for sha in orphans)
-            db.add(ForgetRecord(home_id=home_id, reason="retention", requested_by="retention", at=now, episodes_deleted=doomed.count, blobs_deleted=len(orphans), bytes_deleted=size, models_tainted=[], note=f"older than {days:g} days"))
+            db.add(
+                ForgetRecord(
+                    home_id=home_id,
+                    reason="retention",
+                    requested_by="retention",
+                    at=now,
+                    episodes_deleted=doomed.count,
+                    blobs_deleted=len(orphans),
+                    bytes_deleted=size,
+                    models_tainted=[],
+                    note=f"older than {days:g} days",
+                )
+            )
             for sha in orphans:
                 blobs.delete(sha)
         done[home_id] = Deleted(doomed.count, len(orphans), size, ())

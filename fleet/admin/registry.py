@@ -29,14 +29,22 @@ class Change:
     fields: tuple[str, ...] = ()
 
     def __str__(self) -> str:
-        return f"{self.kind} {self.id}: {self.action}" + (f" ({', '.join(self.fields)})" if self.fields else "")
+        return f"{self.kind} {self.id}: {self.action}" + (
+            f" ({', '.join(self.fields)})" if self.fields else ""
+        )
 
 
 def home_values(spec: HomeSpec) -> dict[str, object]:
     c: Consent | None = spec.consent
     return {
-        "name": spec.name or spec.id, "timezone": spec.timezone, "hours": spec.hours, "notes": spec.notes, "retention_days": spec.retention_days,
-        "consent_by": c.by if c else None, "consent_at": c.at if c else None, "consent_scope": list(c.scope) if c else None,
+        "name": spec.name or spec.id,
+        "timezone": spec.timezone,
+        "hours": spec.hours,
+        "notes": spec.notes,
+        "retention_days": spec.retention_days,
+        "consent_by": c.by if c else None,
+        "consent_at": c.at if c else None,
+        "consent_scope": list(c.scope) if c else None,
         "consent_expires": c.expires if c else None,
     }
 
@@ -95,10 +103,16 @@ def remove_home(sessions: sessionmaker[Session], home_id: str) -> None:
             raise AdminError(f"no home {home_id!r}")
         episodes = db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == home_id))
         if episodes:
-            raise AdminError(f"home {home_id} still has {episodes} episodes: `fleet homes forget {home_id}` deletes them first")
-        robots = list(db.scalars(select(Robot.robot_id).where(Robot.home_id == home_id, Robot.status == "active")))
+            raise AdminError(
+                f"home {home_id} still has {episodes} episodes: `fleet homes forget {home_id}` deletes them first"
+            )
+        robots = list(
+            db.scalars(select(Robot.robot_id).where(Robot.home_id == home_id, Robot.status == "active"))
+        )
         if robots:
-            raise AdminError(f"robots {', '.join(robots)} are assigned to home {home_id}: move or retire them first")
+            raise AdminError(
+                f"robots {', '.join(robots)} are assigned to home {home_id}: move or retire them first"
+            )
         db.delete(home)
 
 

@@ -4,9 +4,29 @@ from __future__ import annotations
 
 import typer
 
-from fleet.cli import agent_cmd, apply_cmd, coordinator_cmd, credentials_cmd, db_cmd, demo_cmd, experiment_cmd, homes_cmd, learn_cmd, models_cmd, robots_cmd, router_cmd, sim_cmd, status_cmd, viewer_cmd
+from fleet.cli import (
+    agent_cmd,
+    apply_cmd,
+    coordinator_cmd,
+    credentials_cmd,
+    db_cmd,
+    demo_cmd,
+    experiment_cmd,
+    homes_cmd,
+    learn_cmd,
+    models_cmd,
+    robots_cmd,
+    router_cmd,
+    sim_cmd,
+    status_cmd,
+    viewer_cmd,
+)
 
-app = typer.Typer(help="Fleet: low-cost home robots that collect grasps and learn from them.", no_args_is_help=True, add_completion=False)
+app = typer.Typer(
+    help="Fleet: low-cost home robots that collect grasps and learn from them.",
+    no_args_is_help=True,
+    add_completion=False,
+)
 app.add_typer(coordinator_cmd.app, name="coordinator")
 app.add_typer(sim_cmd.app, name="sim")
 app.add_typer(models_cmd.app, name="models")

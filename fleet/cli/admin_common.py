@@ -17,7 +17,7 @@ Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store (defau
 
 
 @contextmanager
-def store(data_dir: Path, db: str | None) -> Iterator["sessionmaker[Session]"]:
+def store(data_dir: Path, db: str | None) -> Iterator[sessionmaker[Session]]:
     from fleet.store.database import open_engine, session_factory, sqlite_url
 
     engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))

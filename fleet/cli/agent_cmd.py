@@ -14,19 +14,46 @@ from fleet.protocol.session import DEFAULT_ENDPOINT
 
 def agent(
     robot_id: Annotated[str, typer.Option(help="This robot's id.")],
-    connect: Annotated[list[str] | None, typer.Option(help="Router endpoint to connect to (repeatable).")] = None,
-    driver: Annotated[str, typer.Option(help="Robot driver: a registered name (fleet.robots entry point) or module:callable.")] = "sim",
+    connect: Annotated[
+        list[str] | None, typer.Option(help="Router endpoint to connect to (repeatable).")
+    ] = None,
+    driver: Annotated[
+        str,
+        typer.Option(help="Robot driver: a registered name (fleet.robots entry point) or module:callable."),
+    ] = "sim",
     driver_options: Annotated[str, typer.Option(help="JSON object of options for the driver.")] = "{}",
-    outbox: Annotated[Path | None, typer.Option(help="Outbox file (default agent-data/<robot-id>/outbox.db).")] = None,
+    outbox: Annotated[
+        Path | None, typer.Option(help="Outbox file (default agent-data/<robot-id>/outbox.db).")
+    ] = None,
     fleet_id: Annotated[str, typer.Option(help="Fleet id.")] = "default",
-    collect: Annotated[bool, typer.Option(help="Collect at once, without waiting for a session from the coordinator.")] = False,
-    max_episodes: Annotated[int | None, typer.Option(help="Stop collecting after this many grasps, also within sessions the coordinator starts.")] = None,
-    exit_when_done: Annotated[bool, typer.Option(help="Exit once --max-episodes are collected and acknowledged.")] = False,
+    collect: Annotated[
+        bool, typer.Option(help="Collect at once, without waiting for a session from the coordinator.")
+    ] = False,
+    max_episodes: Annotated[
+        int | None,
+        typer.Option(
+            help="Stop collecting after this many grasps, also within sessions the coordinator starts."
+        ),
+    ] = None,
+    exit_when_done: Annotated[
+        bool, typer.Option(help="Exit once --max-episodes are collected and acknowledged.")
+    ] = False,
     grasp_interval: Annotated[float, typer.Option(help="Seconds to wait between grasps.")] = 0.0,
-    epsilon: Annotated[float, typer.Option(help="Share of grasps a learned policy explores among its top few.")] = 0.2,
-    policy_seed: Annotated[int | None, typer.Option(help="Seed of the random collection policy (reproducible datasets).")] = None,
-    correct: Annotated[bool, typer.Option(help="Move commanded grasps against this robot's error as the model predicts it.")] = True,
-    credentials: Annotated[Path | None, typer.Option(help="This robot's credentials bundle (`fleet credentials robot ID`): mutual TLS, and only signed models are loaded.")] = None,
+    epsilon: Annotated[
+        float, typer.Option(help="Share of grasps a learned policy explores among its top few.")
+    ] = 0.2,
+    policy_seed: Annotated[
+        int | None, typer.Option(help="Seed of the random collection policy (reproducible datasets).")
+    ] = None,
+    correct: Annotated[
+        bool, typer.Option(help="Move commanded grasps against this robot's error as the model predicts it.")
+    ] = True,
+    credentials: Annotated[
+        Path | None,
+        typer.Option(
+            help="This robot's credentials bundle (`fleet credentials robot ID`): mutual TLS, and only signed models are loaded."
+        ),
+    ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Drive one robot: collect grasps in sessions, keep them in a durable outbox, deliver them."""

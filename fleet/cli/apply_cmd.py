@@ -11,7 +11,12 @@ from fleet.cli.admin_common import DataDir, Db, fail, store
 
 
 def apply(
-    file: Annotated[Path, typer.Argument(help="The fleet file (TOML), with its tables of homes and of robots; see the README's 'Operating a fleet'.")],
+    file: Annotated[
+        Path,
+        typer.Argument(
+            help="The fleet file (TOML), with its tables of homes and of robots; see the README's 'Operating a fleet'."
+        ),
+    ],
     data_dir: DataDir = Path("fleet-data"),
     db: Db = None,
     dry_run: Annotated[bool, typer.Option(help="Show what would change, change nothing.")] = False,
@@ -30,4 +35,8 @@ def apply(
         changes = registry.apply(sessions, spec, dry_run=dry_run)
     for change in changes:
         typer.echo(("would be " if dry_run else "") + str(change))
-    typer.echo(f"{len(changes)} change{'s' if len(changes) != 1 else ''}" + (" (dry run)" if dry_run else "") + f"; {len(spec.homes)} homes, {len(spec.robots)} robots in {file}")
+    typer.echo(
+        f"{len(changes)} change{'s' if len(changes) != 1 else ''}"
+        + (" (dry run)" if dry_run else "")
+        + f"; {len(spec.homes)} homes, {len(spec.robots)} robots in {file}"
+    )

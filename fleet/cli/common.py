@@ -10,7 +10,12 @@ from rich.logging import RichHandler
 
 
 def setup_logging(verbose: bool) -> None:
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(name)s: %(message)s", datefmt="[%X]", handlers=[RichHandler(show_path=False)])
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(name)s: %(message)s",
+        datefmt="[%X]",
+        handlers=[RichHandler(show_path=False)],
+    )
     # Alembic narrates every schema check at INFO; only its warnings concern an operator.
     logging.getLogger("alembic").setLevel(logging.WARNING)
 

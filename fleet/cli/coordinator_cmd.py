@@ -25,27 +25,84 @@ def _shard(text: str):  # noqa: ANN202
 
 @app.command("up")
 def up(
-    data_dir: Annotated[Path, typer.Option(help="Folder for the SQLite file, the blob store and the models.")] = Path("fleet-data"),
-    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")] = None,
-    listen: Annotated[list[str] | None, typer.Option(help="Endpoint for the embedded router to listen on (repeatable).")] = None,
-    connect: Annotated[list[str] | None, typer.Option(help="Join existing Zenoh routers instead of embedding one (repeatable).")] = None,
-    fleet_id: Annotated[str, typer.Option(help="Fleet id: all keys live under fleet/<fleet-id>/.")] = "default",
-    schedule: Annotated[bool, typer.Option(help="Plan collection sessions (otherwise agents collect only with --collect).")] = False,
+    data_dir: Annotated[
+        Path, typer.Option(help="Folder for the SQLite file, the blob store and the models.")
+    ] = Path("fleet-data"),
+    db: Annotated[
+        str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")
+    ] = None,
+    listen: Annotated[
+        list[str] | None, typer.Option(help="Endpoint for the embedded router to listen on (repeatable).")
+    ] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option(help="Join existing Zenoh routers instead of embedding one (repeatable)."),
+    ] = None,
+    fleet_id: Annotated[
+        str, typer.Option(help="Fleet id: all keys live under fleet/<fleet-id>/.")
+    ] = "default",
+    schedule: Annotated[
+        bool, typer.Option(help="Plan collection sessions (otherwise agents collect only with --collect).")
+    ] = False,
     session_s: Annotated[float, typer.Option(help="Length of a session, in fleet-clock seconds.")] = 1800.0,
-    target_grasps: Annotated[int, typer.Option(help="Grasps per session (more in homes with less data).")] = 60,
+    target_grasps: Annotated[
+        int, typer.Option(help="Grasps per session (more in homes with less data).")
+    ] = 60,
     max_active: Annotated[int, typer.Option(help="Sessions running at once at most.")] = 100,
-    min_battery: Annotated[float, typer.Option(help="No battery may be planned to fall below this share.")] = 0.2,
-    retrain_after: Annotated[int | None, typer.Option(help="Retrain when this many new episodes arrived (0: never on data).")] = 500,
-    retrain_every: Annotated[float | None, typer.Option(help="Also retrain every this many seconds when there is new data.")] = None,
-    retrain_min: Annotated[int, typer.Option(help="No training before the store holds this many episodes.")] = 200,
-    margin: Annotated[float, typer.Option(help="How much lower a new model's held-out log-loss must be than the current one's to be promoted.")] = 0.0,
-    calibrate_after: Annotated[int, typer.Option(help="Calibrate a robot the current model does not know into it once it has made this many grasps (seconds; the rest of the model frozen); 0: never. Needs retraining on.")] = 200,
-    credentials: Annotated[Path | None, typer.Option(help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models.")] = None,
-    episode_rate: Annotated[float, typer.Option(help="Episodes per second one robot may deliver (sustained).")] = 20.0,
-    require_consent: Annotated[bool, typer.Option(help="Store episodes only from registered homes whose owner consents now (fleet homes, fleet apply); --no-require-consent for a lab.")] = True,
-    shard: Annotated[str, typer.Option(help="i/N: this is ingest worker i of N; it serves the robots whose id ends in its share of characters first, and any robot whose worker is down.")] = "0/1",
-    roles: Annotated[str, typer.Option(help="Comma-separated: ingest (serve deliveries), control (scheduling, pushes, presence), trainer (retraining). An extra ingest worker: --roles ingest.")] = "ingest,control,trainer",
-    train_args: Annotated[str, typer.Option(help="Extra arguments for each `fleet train` run.")] = "--stage1-epochs 5 --stage2-epochs 25",
+    min_battery: Annotated[
+        float, typer.Option(help="No battery may be planned to fall below this share.")
+    ] = 0.2,
+    retrain_after: Annotated[
+        int | None, typer.Option(help="Retrain when this many new episodes arrived (0: never on data).")
+    ] = 500,
+    retrain_every: Annotated[
+        float | None, typer.Option(help="Also retrain every this many seconds when there is new data.")
+    ] = None,
+    retrain_min: Annotated[
+        int, typer.Option(help="No training before the store holds this many episodes.")
+    ] = 200,
+    margin: Annotated[
+        float,
+        typer.Option(
+            help="How much lower a new model's held-out log-loss must be than the current one's to be promoted."
+        ),
+    ] = 0.0,
+    calibrate_after: Annotated[
+        int,
+        typer.Option(
+            help="Calibrate a robot the current model does not know into it once it has made this many grasps (seconds; the rest of the model frozen); 0: never. Needs retraining on."
+        ),
+    ] = 200,
+    credentials: Annotated[
+        Path | None,
+        typer.Option(
+            help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models."
+        ),
+    ] = None,
+    episode_rate: Annotated[
+        float, typer.Option(help="Episodes per second one robot may deliver (sustained).")
+    ] = 20.0,
+    require_consent: Annotated[
+        bool,
+        typer.Option(
+            help="Store episodes only from registered homes whose owner consents now (fleet homes, fleet apply); --no-require-consent for a lab."
+        ),
+    ] = True,
+    shard: Annotated[
+        str,
+        typer.Option(
+            help="i/N: this is ingest worker i of N; it serves the robots whose id ends in its share of characters first, and any robot whose worker is down."
+        ),
+    ] = "0/1",
+    roles: Annotated[
+        str,
+        typer.Option(
+            help="Comma-separated: ingest (serve deliveries), control (scheduling, pushes, presence), trainer (retraining). An extra ingest worker: --roles ingest."
+        ),
+    ] = "ingest,control,trainer",
+    train_args: Annotated[
+        str, typer.Option(help="Extra arguments for each `fleet train` run.")
+    ] = "--stage1-epochs 5 --stage2-epochs 25",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT or SIGTERM."""
@@ -57,13 +114,36 @@ def up(
     setup_logging(verbose)
     retrain = None
     if retrain_after or retrain_every:
-        retrain = RetrainConfig(every_s=retrain_every, after_episodes=retrain_after or None, min_episodes=retrain_min, margin=margin, train_args=shlex.split(train_args), calibrate_after=calibrate_after or None)
+        retrain = RetrainConfig(
+            every_s=retrain_every,
+            after_episodes=retrain_after or None,
+            min_episodes=retrain_min,
+            margin=margin,
+            train_args=shlex.split(train_args),
+            calibrate_after=calibrate_after or None,
+        )
     try:
         config = CoordinatorConfig(
             # With credentials every link is TLS, so the default endpoint is too.
-            data_dir=data_dir, db_url=db, fleet_id=fleet_id, listen=listen or [DEFAULT_TLS_ENDPOINT if credentials and not connect else DEFAULT_ENDPOINT], connect=connect or [],
-            scheduler=SchedulerConfig(session_s=session_s, target_grasps=target_grasps, max_active=max_active, min_battery=min_battery) if schedule else None,
-            retrain=retrain, credentials=credentials, episode_rate=episode_rate, roles=frozenset(r.strip() for r in roles.split(",") if r.strip()), shard=_shard(shard), require_consent=require_consent,
+            data_dir=data_dir,
+            db_url=db,
+            fleet_id=fleet_id,
+            listen=listen or [DEFAULT_TLS_ENDPOINT if credentials and not connect else DEFAULT_ENDPOINT],
+            connect=connect or [],
+            scheduler=SchedulerConfig(
+                session_s=session_s,
+                target_grasps=target_grasps,
+                max_active=max_active,
+                min_battery=min_battery,
+            )
+            if schedule
+            else None,
+            retrain=retrain,
+            credentials=credentials,
+            episode_rate=episode_rate,
+            roles=frozenset(r.strip() for r in roles.split(",") if r.strip()),
+            shard=_shard(shard),
+            require_consent=require_consent,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

@@ -17,9 +17,14 @@ from typing import Annotated
 
 import typer
 
-app = typer.Typer(help="Create the fleet CA and issue credentials to robots, viewers and home routers.", no_args_is_help=True)
+app = typer.Typer(
+    help="Create the fleet CA and issue credentials to robots, viewers and home routers.",
+    no_args_is_help=True,
+)
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
-CredDir = Annotated[Path | None, typer.Option("--dir", help="Credentials folder (default: <data-dir>/credentials).")]
+CredDir = Annotated[
+    Path | None, typer.Option("--dir", help="Credentials folder (default: <data-dir>/credentials).")
+]
 
 
 def _ca(data_dir: Path, folder: Path | None):  # noqa: ANN202
@@ -35,7 +40,12 @@ def _fail(exc: Exception) -> None:
 
 @app.command("init")
 def init(
-    host: Annotated[list[str] | None, typer.Option(help="A name or address robots reach the coordinator at (repeatable; default localhost, 127.0.0.1).")] = None,
+    host: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="A name or address robots reach the coordinator at (repeatable; default localhost, 127.0.0.1)."
+        ),
+    ] = None,
     data_dir: DataDir = Path("fleet-data"),
     folder: CredDir = None,
 ) -> None:
@@ -73,13 +83,19 @@ def robot(
         if s.get(Robot, robot_id) is None:
             s.add(Robot(robot_id=robot_id, first_seen=time.time()))
     engine.dispose()
-    typer.echo(f"credentials for robot {robot_id} in {bundle}; registered (restart the coordinator to admit it)")
-    typer.echo(f"on the robot: fleet agent --robot-id {robot_id} --credentials {bundle} --connect tls/<coordinator>:7447")
+    typer.echo(
+        f"credentials for robot {robot_id} in {bundle}; registered (restart the coordinator to admit it)"
+    )
+    typer.echo(
+        f"on the robot: fleet agent --robot-id {robot_id} --credentials {bundle} --connect tls/<coordinator>:7447"
+    )
 
 
 @app.command("viewer")
 def viewer(
-    name: Annotated[str, typer.Argument(help="A name for this viewer (its certificate's Common Name is viewer-NAME).")],
+    name: Annotated[
+        str, typer.Argument(help="A name for this viewer (its certificate's Common Name is viewer-NAME).")
+    ],
     data_dir: DataDir = Path("fleet-data"),
     folder: CredDir = None,
 ) -> None:
@@ -96,8 +112,14 @@ def viewer(
 
 @app.command("router")
 def router(
-    home: Annotated[str, typer.Argument(help="The home this router serves (its certificate's Common Name is router-HOME).")],
-    host: Annotated[list[str] | None, typer.Option(help="A name or address the home's robots reach the router at (repeatable).")] = None,
+    home: Annotated[
+        str,
+        typer.Argument(help="The home this router serves (its certificate's Common Name is router-HOME)."),
+    ],
+    host: Annotated[
+        list[str] | None,
+        typer.Option(help="A name or address the home's robots reach the router at (repeatable)."),
+    ] = None,
     data_dir: DataDir = Path("fleet-data"),
     folder: CredDir = None,
 ) -> None:
@@ -109,5 +131,9 @@ def router(
         bundle = _ca(data_dir, folder).issue("router", home, hosts=host or [])
     except (CredentialsError, ProtocolError) as exc:
         _fail(exc)
-    typer.echo(f"credentials for the router of {home} in {bundle} (restart the coordinator to admit it); the bundle holds no CA or signing key")
-    typer.echo(f"on the home's router: fleet router up --credentials {bundle} --listen tls/0.0.0.0:7447 --connect tls/<coordinator>:7447 --robot <id> ...")
+    typer.echo(
+        f"credentials for the router of {home} in {bundle} (restart the coordinator to admit it); the bundle holds no CA or signing key"
+    )
+    typer.echo(
+        f"on the home's router: fleet router up --credentials {bundle} --listen tls/0.0.0.0:7447 --connect tls/<coordinator>:7447 --robot <id> ..."
+    )

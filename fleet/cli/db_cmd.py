@@ -9,7 +9,9 @@ import typer
 
 app = typer.Typer(help="The coordinator store's schema: show it, upgrade it.", no_args_is_help=True)
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder (its default SQLite file).")]
-Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store, e.g. postgresql+psycopg://fleet@db/fleet.")]
+Db = Annotated[
+    str | None, typer.Option(help="SQLAlchemy URL of the store, e.g. postgresql+psycopg://fleet@db/fleet.")
+]
 
 
 def _engine(data_dir: Path, db: str | None):  # noqa: ANN202

@@ -14,13 +14,31 @@ def demo(
     homes: Annotated[int, typer.Option(help="Training homes they collect in.")] = 3,
     trainings: Annotated[int, typer.Option(help="Models to train before the demo ends.")] = 3,
     retrain_after: Annotated[int, typer.Option(help="Retrain after this many new episodes.")] = 500,
-    episodes_per_model: Annotated[int, typer.Option(help="Grasps per robot with the last promoted model.")] = 60,
-    train_args: Annotated[str | None, typer.Option(help="Arguments for each `fleet train` run (default: 4 + 10 epochs, a fifth of the episodes held out for the gate).")] = None,
-    max_minutes: Annotated[float, typer.Option(help="Stop after this many minutes whatever happened.")] = 14.0,
+    episodes_per_model: Annotated[
+        int, typer.Option(help="Grasps per robot with the last promoted model.")
+    ] = 60,
+    train_args: Annotated[
+        str | None,
+        typer.Option(
+            help="Arguments for each `fleet train` run (default: 4 + 10 epochs, a fifth of the episodes held out for the gate)."
+        ),
+    ] = None,
+    max_minutes: Annotated[
+        float, typer.Option(help="Stop after this many minutes whatever happened.")
+    ] = 14.0,
     seed: Annotated[int, typer.Option(help="Seed of the fleet.")] = 0,
-    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = Path("fleet-data/demo"),
-    viewer: Annotated[bool, typer.Option(help="Also serve the live Rerun viewer at http://127.0.0.1:9090.")] = False,
-    live_trials: Annotated[int, typer.Option(help="Grasps per policy and robot in the closing comparison (the pipeline with an untrained network against the promoted model).")] = 40,
+    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = Path(
+        "fleet-data/demo"
+    ),
+    viewer: Annotated[
+        bool, typer.Option(help="Also serve the live Rerun viewer at http://127.0.0.1:9090.")
+    ] = False,
+    live_trials: Annotated[
+        int,
+        typer.Option(
+            help="Grasps per policy and robot in the closing comparison (the pipeline with an untrained network against the promoted model)."
+        ),
+    ] = 40,
 ) -> None:
     """Run the closed loop: collect, retrain, promote, push, and show live success per model."""
     from fleet.cli.common import setup_logging
@@ -29,15 +47,25 @@ def demo(
 
     setup_logging(False)
     console = Console()
-    config = DemoConfig(trainings=trainings, retrain_after=retrain_after, episodes_per_model=episodes_per_model, train_args=train_args or DemoConfig.train_args, max_minutes=max_minutes, data_dir=data_dir, viewer=viewer)
+    config = DemoConfig(
+        trainings=trainings,
+        retrain_after=retrain_after,
+        episodes_per_model=episodes_per_model,
+        train_args=train_args or DemoConfig.train_args,
+        max_minutes=max_minutes,
+        data_dir=data_dir,
+        viewer=viewer,
+    )
     fleet = make_fleet(robots, homes, seed, clock_speed=config.clock_speed)
     snap = run_demo(config, {r.id: fleet.to_options(r.id) for r in fleet.robots}, console)
     console.print(render(snap, [r.id for r in fleet.robots], 0))
     console.print(_learning_table(data_dir, fleet, trials=live_trials, seed=seed))
-    console.print(f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and `fleet models list --data-dir {data_dir}` show more")
+    console.print(
+        f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and `fleet models list --data-dir {data_dir}` show more"
+    )
 
 
-def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> "Table":  # noqa: ANN001, F821 (FleetConfig; rich Table)
+def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table:  # noqa: ANN001, F821 (FleetConfig; rich Table)
     """What the learning adds, apart from what the pipeline adds: on the same fresh scenes of the
     held-out home, the random policy, the inference pipeline with an untrained network, and the
     promoted model (as is, and with its NMN's execution correction), for an accurate and a biased robot."""
@@ -56,16 +84,27 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> "Table"
         current = ModelRegistry(session_factory(engine)).current()
     finally:
         engine.dispose()
-    table = Table(title=f"What the learning adds: live success on fresh scenes of home-eval (novel objects, never trained on), {trials} grasps per cell")
+    table = Table(
+        title=f"What the learning adds: live success on fresh scenes of home-eval (novel objects, never trained on), {trials} grasps per cell"
+    )
     table.add_column("policy")
-    picked = [r for r in fleet.robots if r.bias.accurate][:1] + [r for r in fleet.robots if not r.bias.accurate][:1]
+    picked = [r for r in fleet.robots if r.bias.accurate][:1] + [
+        r for r in fleet.robots if not r.bias.accurate
+    ][:1]
     for r in picked:
         table.add_column(f"{r.id} ({'accurate' if r.bias.accurate else 'biased'})")
-    policies = {"random policy": lambda: random_chooser(seed), "untrained network, same pipeline": lambda: model_chooser(untrained_policy(seed, [r.id for r in fleet.robots]))}
+    policies = {
+        "random policy": lambda: random_chooser(seed),
+        "untrained network, same pipeline": lambda: model_chooser(
+            untrained_policy(seed, [r.id for r in fleet.robots])
+        ),
+    }
     if current is not None:
         model, _ = load(Path(current.path))
         policies[f"promoted model {current.version}"] = lambda: model_chooser(GraspPolicy(model, seed=seed))
-        policies[f"promoted model {current.version}, NMN-corrected"] = lambda: model_chooser(GraspPolicy(model, seed=seed), correct=True)
+        policies[f"promoted model {current.version}, NMN-corrected"] = lambda: model_chooser(
+            GraspPolicy(model, seed=seed), correct=True
+        )
     home = make_home("home-eval", fleet.seed, novel_objects=True)
     for name, make in policies.items():
         table.add_row(name, *(fmt(*live_success(make(), r.id, [home], r.bias, trials, seed)) for r in picked))

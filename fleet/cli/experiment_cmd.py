@@ -14,17 +14,45 @@ app = typer.Typer(help="Experiments on the simulated fleet.", no_args_is_help=Tr
 
 @app.command("paper")
 def paper(
-    scale: Annotated[str, typer.Option(help="small (minutes: 1,200 episodes per dataset), medium (the paper's fleet with 6,000 per dataset, about half an hour) or paper (the paper's ~28,000 per dataset, about an hour and a quarter on two cores).")] = "small",
-    episodes: Annotated[int | None, typer.Option(help="Training episodes per dataset (Lab and Home); default: the scale's.")] = None,
-    trials: Annotated[int | None, typer.Option(help="Live grasp trials per policy and robot; default: the scale's.")] = None,
+    scale: Annotated[
+        str,
+        typer.Option(
+            help="small (minutes: 1,200 episodes per dataset), medium (the paper's fleet with 6,000 per dataset, about half an hour) or paper (the paper's ~28,000 per dataset, about an hour and a quarter on two cores)."
+        ),
+    ] = "small",
+    episodes: Annotated[
+        int | None, typer.Option(help="Training episodes per dataset (Lab and Home); default: the scale's.")
+    ] = None,
+    trials: Annotated[
+        int | None, typer.Option(help="Live grasp trials per policy and robot; default: the scale's.")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of fleets, homes, training and trials.")] = 0,
-    stage1_epochs: Annotated[int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")] = None,
-    stage2_epochs: Annotated[int | None, typer.Option(help="Epochs of GPN and NMN together; default: the scale's (small 15, paper 8).")] = None,
+    stage1_epochs: Annotated[
+        int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
+    ] = None,
+    stage2_epochs: Annotated[
+        int | None,
+        typer.Option(help="Epochs of GPN and NMN together; default: the scale's (small 15, paper 8)."),
+    ] = None,
     out: Annotated[Path, typer.Option(help="Folder for results.md and its figures.")] = Path("docs"),
-    work_dir: Annotated[Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")] = Path("fleet-data/experiment"),
-    endpoint: Annotated[str, typer.Option(help="Router endpoint of the experiment's coordinator.")] = "tcp/127.0.0.1:7457",
-    reuse_store: Annotated[bool, typer.Option(help="Train and evaluate on the store an earlier run of the same scale and seed collected in --work-dir, instead of collecting again.")] = False,
-    seeds: Annotated[str | None, typer.Option(help="Comma-separated seeds (e.g. 0,1,2): run the experiment for each, in OUT/seed-N and WORK_DIR/seed-N, and write OUT/seeds.md, which says what holds in every seed. Overrides --seed.")] = None,
+    work_dir: Annotated[
+        Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")
+    ] = Path("fleet-data/experiment"),
+    endpoint: Annotated[
+        str, typer.Option(help="Router endpoint of the experiment's coordinator.")
+    ] = "tcp/127.0.0.1:7457",
+    reuse_store: Annotated[
+        bool,
+        typer.Option(
+            help="Train and evaluate on the store an earlier run of the same scale and seed collected in --work-dir, instead of collecting again."
+        ),
+    ] = False,
+    seeds: Annotated[
+        str | None,
+        typer.Option(
+            help="Comma-separated seeds (e.g. 0,1,2): run the experiment for each, in OUT/seed-N and WORK_DIR/seed-N, and write OUT/seeds.md, which says what holds in every seed. Overrides --seed."
+        ),
+    ] = None,
 ) -> None:
     """Collect Lab and Home data through the fleet, train Patch-Grasp and Robust-Grasp, run the diagnosis, and write the tables."""
     from fleet.cli.common import setup_logging
@@ -39,7 +67,19 @@ def paper(
         raise typer.BadParameter(f"comma-separated integers, not {seeds!r}", param_hint="--seeds") from None
     setup_logging(False)
     command = "fleet " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    config = PaperConfig.at_scale(scale, episodes=episodes, trials=trials, seed=seed, stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, out=out, work_dir=work_dir, endpoint=endpoint, command=command, reuse_store=reuse_store)
+    config = PaperConfig.at_scale(
+        scale,
+        episodes=episodes,
+        trials=trials,
+        seed=seed,
+        stage1_epochs=stage1_epochs,
+        stage2_epochs=stage2_epochs,
+        out=out,
+        work_dir=work_dir,
+        endpoint=endpoint,
+        command=command,
+        reuse_store=reuse_store,
+    )
     if seed_list:
         run_seeds(config, seed_list, progress=lambda msg: typer.echo(msg))
     else:

@@ -20,17 +20,28 @@ from rich.table import Table
 
 from fleet.cli.admin_common import DataDir, Db, fail, store
 
-app = typer.Typer(help="Register homes, their opening hours and their owners' consent; forget a home.", no_args_is_help=True)
+app = typer.Typer(
+    help="Register homes, their opening hours and their owners' consent; forget a home.", no_args_is_help=True
+)
 console = Console()
 HomeId = Annotated[str, typer.Argument(help="The home's id.")]
 Name = Annotated[str | None, typer.Option(help="A name for people.")]
-Timezone = Annotated[str | None, typer.Option(help="The home's time zone, e.g. Europe/London (opening hours are in it).")]
-Hours = Annotated[list[str] | None, typer.Option(help="When collection is allowed, e.g. 'mon-fri 09:00-17:00' (repeatable; none: always).")]
+Timezone = Annotated[
+    str | None, typer.Option(help="The home's time zone, e.g. Europe/London (opening hours are in it).")
+]
+Hours = Annotated[
+    list[str] | None,
+    typer.Option(help="When collection is allowed, e.g. 'mon-fri 09:00-17:00' (repeatable; none: always)."),
+]
 Notes = Annotated[str | None, typer.Option(help="Free text for operators.")]
-Retention = Annotated[float | None, typer.Option(help="Delete this home's episodes once older than this many days.")]
+Retention = Annotated[
+    float | None, typer.Option(help="Delete this home's episodes once older than this many days.")
+]
 ConsentBy = Annotated[str | None, typer.Option(help="Who gave consent (the owner's name).")]
 ConsentAt = Annotated[str | None, typer.Option(help="When consent was given (ISO date/time; default now).")]
-ConsentScope = Annotated[list[str] | None, typer.Option(help="What consent covers: collect, train (repeatable; default both).")]
+ConsentScope = Annotated[
+    list[str] | None, typer.Option(help="What consent covers: collect, train (repeatable; default both).")
+]
 ConsentExpires = Annotated[str | None, typer.Option(help="When consent ends (ISO date/time).")]
 
 
@@ -46,14 +57,23 @@ def _when(text: str | None, default: float | None) -> float | None:
 
 
 def _date(t: float | None) -> str:
-    return "-" if t is None else dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return "-" if t is None else dt.datetime.fromtimestamp(t, dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
 @app.command("add")
 def add(
-    home_id: HomeId, name: Name = None, timezone: Timezone = "UTC", hours: Hours = None, notes: Notes = "", retention_days: Retention = None,
-    consent_by: ConsentBy = None, consent_at: ConsentAt = None, consent_scope: ConsentScope = None, consent_expires: ConsentExpires = None,
-    data_dir: DataDir = Path("fleet-data"), db: Db = None,
+    home_id: HomeId,
+    name: Name = None,
+    timezone: Timezone = "UTC",
+    hours: Hours = None,
+    notes: Notes = "",
+    retention_days: Retention = None,
+    consent_by: ConsentBy = None,
+    consent_at: ConsentAt = None,
+    consent_scope: ConsentScope = None,
+    consent_expires: ConsentExpires = None,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
 ) -> None:
     """Register a home (with its owner's consent, or none yet: then nothing is collected there)."""
     from fleet.admin import fleet_file, registry
@@ -62,10 +82,23 @@ def add(
     try:
         consent = None
         if consent_by:
-            consent = fleet_file.parse_consent({"by": consent_by, "at": _when(consent_at, time.time()), "scope": consent_scope or list(fleet_file.SCOPES), "expires": _when(consent_expires, None)}, home_id)
+            consent = fleet_file.parse_consent(
+                {
+                    "by": consent_by,
+                    "at": _when(consent_at, time.time()),
+                    "scope": consent_scope or list(fleet_file.SCOPES),
+                    "expires": _when(consent_expires, None),
+                },
+                home_id,
+            )
         spec = fleet_file.HomeSpec(
-            id=fleet_file.valid_id(home_id, "home id"), name=name or home_id, timezone=fleet_file.check_timezone(timezone or "UTC", home_id),
-            hours=fleet_file.parse_hours(hours) if hours else None, notes=notes or "", retention_days=retention_days, consent=consent,
+            id=fleet_file.valid_id(home_id, "home id"),
+            name=name or home_id,
+            timezone=fleet_file.check_timezone(timezone or "UTC", home_id),
+            hours=fleet_file.parse_hours(hours) if hours else None,
+            notes=notes or "",
+            retention_days=retention_days,
+            consent=consent,
         )
     except fleet_file.FleetFileError as exc:
         fail(str(exc))
@@ -73,16 +106,32 @@ def add(
         if s.get(Home, home_id) is not None:
             fail(f"home {home_id} exists: use `fleet homes edit`")
         registry.upsert_home(s, spec, time.time())
-    typer.echo(f"home {home_id} added" + ("" if consent else " (no consent on record: nothing will be collected there)"))
+    typer.echo(
+        f"home {home_id} added"
+        + ("" if consent else " (no consent on record: nothing will be collected there)")
+    )
 
 
 @app.command("edit")
 def edit(
-    home_id: HomeId, name: Name = None, timezone: Timezone = None, hours: Hours = None, notes: Notes = None, retention_days: Retention = None,
-    consent_by: ConsentBy = None, consent_at: ConsentAt = None, consent_scope: ConsentScope = None, consent_expires: ConsentExpires = None,
-    withdraw_consent: Annotated[bool, typer.Option(help="The owner withdraws consent: no more collection or training from now on.")] = False,
-    always_open: Annotated[bool, typer.Option(help="Clear the opening hours (collection at any time).")] = False,
-    data_dir: DataDir = Path("fleet-data"), db: Db = None,
+    home_id: HomeId,
+    name: Name = None,
+    timezone: Timezone = None,
+    hours: Hours = None,
+    notes: Notes = None,
+    retention_days: Retention = None,
+    consent_by: ConsentBy = None,
+    consent_at: ConsentAt = None,
+    consent_scope: ConsentScope = None,
+    consent_expires: ConsentExpires = None,
+    withdraw_consent: Annotated[
+        bool, typer.Option(help="The owner withdraws consent: no more collection or training from now on.")
+    ] = False,
+    always_open: Annotated[
+        bool, typer.Option(help="Clear the opening hours (collection at any time).")
+    ] = False,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
 ) -> None:
     """Change what is given; leave the rest as it is."""
     from fleet.admin import fleet_file
@@ -106,8 +155,22 @@ def edit(
             if retention_days is not None:
                 home.retention_days = retention_days if retention_days > 0 else None
             if consent_by:
-                c = fleet_file.parse_consent({"by": consent_by, "at": _when(consent_at, time.time()), "scope": consent_scope or list(fleet_file.SCOPES), "expires": _when(consent_expires, None)}, home_id)
-                home.consent_by, home.consent_at, home.consent_scope, home.consent_expires, home.consent_withdrawn_at = c.by, c.at, list(c.scope), c.expires, None
+                c = fleet_file.parse_consent(
+                    {
+                        "by": consent_by,
+                        "at": _when(consent_at, time.time()),
+                        "scope": consent_scope or list(fleet_file.SCOPES),
+                        "expires": _when(consent_expires, None),
+                    },
+                    home_id,
+                )
+                (
+                    home.consent_by,
+                    home.consent_at,
+                    home.consent_scope,
+                    home.consent_expires,
+                    home.consent_withdrawn_at,
+                ) = c.by, c.at, list(c.scope), c.expires, None
             if withdraw_consent:
                 home.consent_withdrawn_at = time.time()
         except fleet_file.FleetFileError as exc:
@@ -129,12 +192,22 @@ def list_homes(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
         table.add_column(col)
     with store(data_dir, db) as sessions, sessions() as s:
         episodes = dict(s.execute(select(Episode.home_id, func.count()).group_by(Episode.home_id)).all())
-        robots = dict(s.execute(select(Robot.home_id, func.count()).where(Robot.status == "active").group_by(Robot.home_id)).all())
+        robots = dict(
+            s.execute(
+                select(Robot.home_id, func.count()).where(Robot.status == "active").group_by(Robot.home_id)
+            ).all()
+        )
         for h in s.scalars(select(Home).order_by(Home.home_id)):
             problem = consent_problem(h, COLLECT)
             table.add_row(
-                h.home_id, h.name, "[green]yes[/]" if problem is None else f"[red]no[/]: {problem.split(' ', 2)[-1]}", format_hours(h.hours), h.timezone,
-                str(robots.get(h.home_id, 0)), str(episodes.get(h.home_id, 0)), "-" if h.retention_days is None else f"{h.retention_days:g} days",
+                h.home_id,
+                h.name,
+                "[green]yes[/]" if problem is None else f"[red]no[/]: {problem.split(' ', 2)[-1]}",
+                format_hours(h.hours),
+                h.timezone,
+                str(robots.get(h.home_id, 0)),
+                str(episodes.get(h.home_id, 0)),
+                "-" if h.retention_days is None else f"{h.retention_days:g} days",
             )
     console.print(table)
 
@@ -159,13 +232,28 @@ def show(home_id: HomeId, data_dir: DataDir = Path("fleet-data"), db: Db = None)
         records = history(sessions, [home_id])
     table = Table(show_header=False, title=f"home {h.home_id}")
     rows = [
-        ("name", h.name), ("time zone", h.timezone), ("opening hours", format_hours(h.hours)), ("notes", h.notes or "-"),
-        ("consent by", h.consent_by or "-"), ("consent given", _date(h.consent_at)), ("consent scope", ", ".join(h.consent_scope or []) or "-"),
-        ("consent expires", _date(h.consent_expires)), ("consent withdrawn", _date(h.consent_withdrawn_at)),
-        ("may collect now", consent_problem(h, COLLECT) or "yes"), ("may train now", consent_problem(h, TRAIN) or "yes"),
-        ("retention", "-" if h.retention_days is None else f"{h.retention_days:g} days"), ("robots", ", ".join(robots) or "-"), ("episodes", str(n)),
+        ("name", h.name),
+        ("time zone", h.timezone),
+        ("opening hours", format_hours(h.hours)),
+        ("notes", h.notes or "-"),
+        ("consent by", h.consent_by or "-"),
+        ("consent given", _date(h.consent_at)),
+        ("consent scope", ", ".join(h.consent_scope or []) or "-"),
+        ("consent expires", _date(h.consent_expires)),
+        ("consent withdrawn", _date(h.consent_withdrawn_at)),
+        ("may collect now", consent_problem(h, COLLECT) or "yes"),
+        ("may train now", consent_problem(h, TRAIN) or "yes"),
+        ("retention", "-" if h.retention_days is None else f"{h.retention_days:g} days"),
+        ("robots", ", ".join(robots) or "-"),
+        ("episodes", str(n)),
     ]
-    rows += [(f"{r.reason} {_date(r.at)}", f"by {r.requested_by}: {r.episodes_deleted} episodes, {r.blobs_deleted} images ({r.bytes_deleted / 1e6:.1f} MB) deleted; models tainted: {', '.join(r.models_tainted) or 'none'}") for r in records]
+    rows += [
+        (
+            f"{r.reason} {_date(r.at)}",
+            f"by {r.requested_by}: {r.episodes_deleted} episodes, {r.blobs_deleted} images ({r.bytes_deleted / 1e6:.1f} MB) deleted; models tainted: {', '.join(r.models_tainted) or 'none'}",
+        )
+        for r in records
+    ]
     for k, v in rows:
         table.add_row(k, v)
     console.print(table)
@@ -208,10 +296,18 @@ def forget(
             fail(str(exc))
         finally:
             blobs.close()
-    typer.echo(f"home {home_id} forgotten: {done.episodes} episodes and {done.blobs} images ({done.bytes / 1e6:.1f} MB) deleted")
+    typer.echo(
+        f"home {home_id} forgotten: {done.episodes} episodes and {done.blobs} images ({done.bytes / 1e6:.1f} MB) deleted"
+    )
     if done.models_tainted:
-        typer.secho(f"models trained on it, now tainted (never promoted again): {', '.join(done.models_tainted)}", fg=typer.colors.YELLOW)
-        typer.secho("if one of them is the current model, retrain and promote a new one (`fleet train`, `fleet models promote`)", fg=typer.colors.YELLOW)
+        typer.secho(
+            f"models trained on it, now tainted (never promoted again): {', '.join(done.models_tainted)}",
+            fg=typer.colors.YELLOW,
+        )
+        typer.secho(
+            "if one of them is the current model, retrain and promote a new one (`fleet train`, `fleet models promote`)",
+            fg=typer.colors.YELLOW,
+        )
 
 
 @app.command("retention")

@@ -1,8 +1,8 @@
 """`fleet train`, `fleet eval` and `fleet export`: Robust-Grasp on the fleet's episodes.
 
-    fleet train --data-dir fleet-data                  # from the coordinator's store
-    fleet train --folder exported/ --held-out-home home-3
-    fleet eval models/m20261212-101500-123.json --folder exported/
+fleet train --data-dir fleet-data                  # from the coordinator's store
+fleet train --folder exported/ --held-out-home home-3
+fleet eval models/m20261212-101500-123.json --folder exported/
 """
 
 from __future__ import annotations
@@ -37,28 +37,63 @@ def _source(data_dir: Path, folder: Path | None, db: str | None, require_consent
 
 
 def train(
-    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder (its store is the dataset).")] = Path("fleet-data"),
-    folder: Annotated[Path | None, typer.Option(help="A folder export to train on instead of the store.")] = None,
+    data_dir: Annotated[
+        Path, typer.Option(help="The coordinator's data folder (its store is the dataset).")
+    ] = Path("fleet-data"),
+    folder: Annotated[
+        Path | None, typer.Option(help="A folder export to train on instead of the store.")
+    ] = None,
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
-    out: Annotated[Path, typer.Option(help="Folder for the weight file and its manifest.")] = Path("fleet-data/models"),
-    held_out_home: Annotated[list[str] | None, typer.Option(help="Home to hold out for evaluation (repeatable); default: --held-out-share of the episodes.")] = None,
-    held_out_share: Annotated[float, typer.Option(min=0.01, max=0.5, help="Share of the episodes held out for evaluation (stable by episode id) when no home is.")] = 0.1,
+    out: Annotated[Path, typer.Option(help="Folder for the weight file and its manifest.")] = Path(
+        "fleet-data/models"
+    ),
+    held_out_home: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Home to hold out for evaluation (repeatable); default: --held-out-share of the episodes."
+        ),
+    ] = None,
+    held_out_share: Annotated[
+        float,
+        typer.Option(
+            min=0.01,
+            max=0.5,
+            help="Share of the episodes held out for evaluation (stable by episode id) when no home is.",
+        ),
+    ] = 0.1,
     backbone: Annotated[str, typer.Option(help="small (fast, CPU) or resnet18 (the paper's).")] = "small",
-    patch_size: Annotated[int | None, typer.Option(help="Patch side in pixels; default: the backbone's (small: 32, resnet18: 224).")] = None,
+    patch_size: Annotated[
+        int | None,
+        typer.Option(help="Patch side in pixels; default: the backbone's (small: 32, resnet18: 224)."),
+    ] = None,
     spacing: Annotated[int, typer.Option(help="Pixels between candidate patch centres.")] = 8,
-    pretrained: Annotated[Path | None, typer.Option(help="ImageNet ResNet-18 weights (.safetensors) from a local file.")] = None,
+    pretrained: Annotated[
+        Path | None, typer.Option(help="ImageNet ResNet-18 weights (.safetensors) from a local file.")
+    ] = None,
     stage1_epochs: Annotated[int, typer.Option(help="Epochs of GPN alone (the paper: 5).")] = 5,
     stage2_epochs: Annotated[int, typer.Option(help="Epochs of GPN and NMN jointly (the paper: 25).")] = 25,
     batch_size: Annotated[int, typer.Option()] = 64,
     workers: Annotated[int, typer.Option(help="Data-loading processes.")] = 2,
     patch_only: Annotated[bool, typer.Option(help="Train the Patch-Grasp baseline instead.")] = False,
     version: Annotated[str | None, typer.Option(help="Model version (default: from the time).")] = None,
-    baseline: Annotated[Path | None, typer.Option(help="A model manifest to evaluate on the same held-out episodes, for the promotion gate.")] = None,
+    baseline: Annotated[
+        Path | None,
+        typer.Option(
+            help="A model manifest to evaluate on the same held-out episodes, for the promotion gate."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option()] = 0,
-    turn: Annotated[bool, typer.Option(help="Augmentation: patches turned by 180 degrees (the same grasp).")] = True,
+    turn: Annotated[
+        bool, typer.Option(help="Augmentation: patches turned by 180 degrees (the same grasp).")
+    ] = True,
     colour: Annotated[bool, typer.Option(help="Colour jitter of the patches.")] = True,
     device: Annotated[str, typer.Option(help="cpu, or cuda (one GPU per process under torchrun).")] = "cpu",
-    require_consent: Annotated[bool, typer.Option(help="Train only on homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home).")] = True,
+    require_consent: Annotated[
+        bool,
+        typer.Option(
+            help="Train only on homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home)."
+        ),
+    ] = True,
 ) -> None:
     """Train Robust-Grasp (or Patch-Grasp) and write a versioned model with its held-out metrics.
 
@@ -76,10 +111,34 @@ def train(
 
     records, blob_root = _source(data_dir, folder, db, require_consent)
     train_set, eval_set = split_for_training(records, held_out_home or [], held_out_share)
-    console.print(f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes")
-    model_config = ModelConfig(backbone=backbone, patch_size=patch_size, spacing=spacing, pretrained_path=str(pretrained) if pretrained else None)
-    train_config = TrainConfig(stage1_epochs=stage1_epochs, stage2_epochs=stage2_epochs, batch_size=batch_size, workers=workers, patch_only=patch_only, seed=seed, turn=turn, colour=colour, device=device)
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} epochs"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console) as bars:
+    console.print(
+        f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes"
+    )
+    model_config = ModelConfig(
+        backbone=backbone,
+        patch_size=patch_size,
+        spacing=spacing,
+        pretrained_path=str(pretrained) if pretrained else None,
+    )
+    train_config = TrainConfig(
+        stage1_epochs=stage1_epochs,
+        stage2_epochs=stage2_epochs,
+        batch_size=batch_size,
+        workers=workers,
+        patch_only=patch_only,
+        seed=seed,
+        turn=turn,
+        colour=colour,
+        device=device,
+    )
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} epochs"),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bars:
         tasks: dict[str, int] = {}
 
         def progress(stage: str, epoch: int, epochs: int, loss: float, rate: float) -> None:
@@ -87,7 +146,18 @@ def train(
                 tasks[stage] = bars.add_task(stage, total=epochs, info="")
             bars.update(tasks[stage], completed=epoch, info=f"loss {loss:.4f}  {rate:,.0f} samples/s")
 
-        trained = train_model(train_set, eval_set, blob_root, out, model_config, train_config, version=version, progress=progress, baseline=baseline, store_episodes=len(records))
+        trained = train_model(
+            train_set,
+            eval_set,
+            blob_root,
+            out,
+            model_config,
+            train_config,
+            version=version,
+            progress=progress,
+            baseline=baseline,
+            store_episodes=len(records),
+        )
     distributed.shutdown()
     if trained is None:  # another rank than 0 under torchrun
         return
@@ -105,7 +175,7 @@ def train(
             )
 
 
-def scores_table(title: str, e: "Evaluation") -> Table:  # noqa: F821 (learner.evaluate, imported lazily)
+def scores_table(title: str, e: Evaluation) -> Table:  # noqa: F821 (learner.evaluate, imported lazily)
     """The figures a constant cannot pass, each beside what a constant scores."""
     s = e.scores
     table = Table(title=f"{title}: {s.n} episodes, success rate {s.positive_rate:.1%}")
@@ -114,7 +184,11 @@ def scores_table(title: str, e: "Evaluation") -> Table:  # noqa: F821 (learner.e
     table.add_column("a constant")
     table.add_row("ROC-AUC [95%]", f"{s.auc.value:.3f} [{s.auc.lo:.3f}, {s.auc.hi:.3f}]", "0.500")
     table.add_row("log-loss", f"{s.logloss:.4f}", f"{s.base_logloss:.4f} (the base rate)")
-    table.add_row("log-loss minus the base rate's [95%]", f"{s.logloss_gain.value:+.4f} [{s.logloss_gain.lo:+.4f}, {s.logloss_gain.hi:+.4f}]", "0")
+    table.add_row(
+        "log-loss minus the base rate's [95%]",
+        f"{s.logloss_gain.value:+.4f} [{s.logloss_gain.lo:+.4f}, {s.logloss_gain.hi:+.4f}]",
+        "0",
+    )
     table.add_row("expected calibration error", f"{s.ece:.3f}", "0.000 (but ranks nothing)")
     table.add_row("accuracy", f"{s.accuracy:.1%}", f"{s.majority_rate:.1%} (the majority class)")
     table.add_row("GPN alone on the noisy patch: accuracy", f"{e.gpn_accuracy:.1%}", "")
@@ -131,7 +205,9 @@ def scores_table(title: str, e: "Evaluation") -> Table:  # noqa: F821 (learner.e
 def eval_cmd(
     model: Annotated[Path, typer.Argument(help="A model manifest (.json).")],
     data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
-    folder: Annotated[Path | None, typer.Option(help="A folder export to evaluate on instead of the store.")] = None,
+    folder: Annotated[
+        Path | None, typer.Option(help="A folder export to evaluate on instead of the store.")
+    ] = None,
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
     home: Annotated[list[str] | None, typer.Option(help="Evaluate only on these homes (repeatable).")] = None,
 ) -> None:
@@ -152,7 +228,12 @@ def export(
     data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
     home: Annotated[list[str] | None, typer.Option(help="Only these homes (repeatable).")] = None,
-    require_consent: Annotated[bool, typer.Option(help="Export only homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home).")] = True,
+    require_consent: Annotated[
+        bool,
+        typer.Option(
+            help="Export only homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home)."
+        ),
+    ] = True,
 ) -> None:
     """Write a self-contained folder export of the store's episodes (what `--folder` reads), by the same consent rules as training."""
     from fleet.store.blobs import BlobStore
@@ -162,7 +243,13 @@ def export(
     engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
     blobs = BlobStore(data_dir / "blobs")
     try:
-        n = export_folder(session_factory(engine), blobs, out, require_consent=require_consent, **({"homes": home} if home else {}))
+        n = export_folder(
+            session_factory(engine),
+            blobs,
+            out,
+            require_consent=require_consent,
+            **({"homes": home} if home else {}),
+        )
     finally:
         blobs.close()
         engine.dispose()

@@ -30,13 +30,40 @@ def _registry(data_dir: Path, db: str | None):  # noqa: ANN202
 def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
     """Every model: version, status, episodes used, held-out AUC and log-loss beside the base rate's and the then-current model's, and why it was promoted or not."""
     table = Table(title="Models")
-    for col in ("version", "status", "created", "episodes used", "held-out AUC [95%]", "held-out log-loss", "base rate's", "current's then", "note"):
+    for col in (
+        "version",
+        "status",
+        "created",
+        "episodes used",
+        "held-out AUC [95%]",
+        "held-out log-loss",
+        "base rate's",
+        "current's then",
+        "note",
+    ):
         table.add_column(col)
     for m in _registry(data_dir, db).list():
-        auc, lo, hi, loss, base, then = (m.metrics.get(k) for k in ("heldout_auc", "heldout_auc_lo", "heldout_auc_hi", "heldout_logloss", "heldout_base_logloss", "baseline_heldout_logloss"))
+        auc, lo, hi, loss, base, then = (
+            m.metrics.get(k)
+            for k in (
+                "heldout_auc",
+                "heldout_auc_lo",
+                "heldout_auc_hi",
+                "heldout_logloss",
+                "heldout_base_logloss",
+                "baseline_heldout_logloss",
+            )
+        )
         table.add_row(
-            m.version, m.status + (" [red](tainted)[/]" if m.tainted else ""), dt.datetime.fromtimestamp(m.created_at).strftime("%Y-%m-%d %H:%M:%S"), str(m.episodes_used),
-            "-" if auc is None else f"{auc:.3f} [{lo:.3f}, {hi:.3f}]", _f(loss), _f(base), _f(then), m.taint_note if m.tainted else m.note,
+            m.version,
+            m.status + (" [red](tainted)[/]" if m.tainted else ""),
+            dt.datetime.fromtimestamp(m.created_at).strftime("%Y-%m-%d %H:%M:%S"),
+            str(m.episodes_used),
+            "-" if auc is None else f"{auc:.3f} [{lo:.3f}, {hi:.3f}]",
+            _f(loss),
+            _f(base),
+            _f(then),
+            m.taint_note if m.tainted else m.note,
         )
     Console().print(table)
 
@@ -46,7 +73,11 @@ def _f(x: float | None) -> str:
 
 
 @app.command("promote")
-def promote(version: Annotated[str, typer.Argument(help="The model to make current.")], data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def promote(
+    version: Annotated[str, typer.Argument(help="The model to make current.")],
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+) -> None:
     """Make VERSION the current model, whatever its metrics."""
     from fleet.coordinator.registry import RegistryError
 
@@ -58,7 +89,13 @@ def promote(version: Annotated[str, typer.Argument(help="The model to make curre
 
 
 @app.command("rollback")
-def rollback(version: Annotated[str | None, typer.Argument(help="The model to go back to (default: the one before the current).")] = None, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def rollback(
+    version: Annotated[
+        str | None, typer.Argument(help="The model to go back to (default: the one before the current).")
+    ] = None,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+) -> None:
     """Go back to an earlier model."""
     from fleet.coordinator.registry import RegistryError
 

@@ -20,8 +20,12 @@ RobotId = Annotated[str, typer.Argument(help="The robot's id.")]
 @app.command("add")
 def add(
     robot_id: RobotId,
-    home: Annotated[str | None, typer.Option(help="The home it works in (registered first with `fleet homes add`).")] = None,
-    hardware: Annotated[str, typer.Option(help="What it is made of, e.g. 'LoCoBot base, Dobot arm, NUC'.")] = "",
+    home: Annotated[
+        str | None, typer.Option(help="The home it works in (registered first with `fleet homes add`).")
+    ] = None,
+    hardware: Annotated[
+        str, typer.Option(help="What it is made of, e.g. 'LoCoBot base, Dobot arm, NUC'.")
+    ] = "",
     data_dir: DataDir = Path("fleet-data"),
     db: Db = None,
 ) -> None:
@@ -30,7 +34,9 @@ def add(
     from fleet.store.schema import Home
 
     try:
-        spec = fleet_file.RobotSpec(id=fleet_file.valid_id(robot_id, "robot id"), home=home, hardware=hardware)
+        spec = fleet_file.RobotSpec(
+            id=fleet_file.valid_id(robot_id, "robot id"), home=home, hardware=hardware
+        )
     except fleet_file.FleetFileError as exc:
         fail(str(exc))
     with store(data_dir, db) as sessions, sessions.begin() as s:
@@ -66,7 +72,15 @@ def list_robots(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
     with store(data_dir, db) as sessions, sessions() as s:
         counts = dict(s.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all())
         for r in s.scalars(select(Robot).order_by(Robot.robot_id)):
-            table.add_row(r.robot_id, r.status, r.home_id or "-", r.hardware or "-", "yes" if r.online else "no", str(counts.get(r.robot_id, 0)), r.model_version or "-")
+            table.add_row(
+                r.robot_id,
+                r.status,
+                r.home_id or "-",
+                r.hardware or "-",
+                "yes" if r.online else "no",
+                str(counts.get(r.robot_id, 0)),
+                r.model_version or "-",
+            )
     console.print(table)
 
 
@@ -84,9 +98,18 @@ def show(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = Non
         n = s.scalar(select(func.count()).select_from(Episode).where(Episode.robot_id == robot_id))
     table = Table(show_header=False, title=f"robot {robot_id}")
     for k, v in (
-        ("status", r.status), ("home", r.home_id or "-"), ("hardware", r.hardware or "-"), ("online", "yes" if r.online else "no"), ("state", r.state),
-        ("battery (base, computer)", "-" if r.battery_base is None else f"{r.battery_base:.0%}, {r.battery_computer:.0%}"),
-        ("model", r.model_version or "-"), ("episodes", str(n)), ("waiting in its outbox", str(r.pending_episodes)),
+        ("status", r.status),
+        ("home", r.home_id or "-"),
+        ("hardware", r.hardware or "-"),
+        ("online", "yes" if r.online else "no"),
+        ("state", r.state),
+        (
+            "battery (base, computer)",
+            "-" if r.battery_base is None else f"{r.battery_base:.0%}, {r.battery_computer:.0%}",
+        ),
+        ("model", r.model_version or "-"),
+        ("episodes", str(n)),
+        ("waiting in its outbox", str(r.pending_episodes)),
     ):
         table.add_row(k, v)
     console.print(table)
@@ -96,8 +119,16 @@ def show(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = Non
 def calibrate(
     robot_id: RobotId,
     episodes: Annotated[int, typer.Option(help="Fit on the robot's most recent N episodes.")] = 200,
-    promote: Annotated[bool, typer.Option(help="Promote the calibrated model (the coordinator then pushes it to the robots).")] = True,
-    credentials: Annotated[Path | None, typer.Option(help="The fleet's credentials folder, to sign the new model (needed where agents verify signatures).")] = None,
+    promote: Annotated[
+        bool,
+        typer.Option(help="Promote the calibrated model (the coordinator then pushes it to the robots)."),
+    ] = True,
+    credentials: Annotated[
+        Path | None,
+        typer.Option(
+            help="The fleet's credentials folder, to sign the new model (needed where agents verify signatures)."
+        ),
+    ] = None,
     data_dir: DataDir = Path("fleet-data"),
     db: Db = None,
 ) -> None:
@@ -114,7 +145,15 @@ def calibrate(
     t0 = time.time()
     with store(data_dir, db) as sessions:
         try:
-            done = calibrate_robot(sessions, ModelRegistry(sessions, signer=signer), data_dir / "blobs", data_dir / "models", robot_id, episodes=episodes, promote=promote)
+            done = calibrate_robot(
+                sessions,
+                ModelRegistry(sessions, signer=signer),
+                data_dir / "blobs",
+                data_dir / "models",
+                robot_id,
+                episodes=episodes,
+                promote=promote,
+            )
         except RegistryError as exc:
             fail(str(exc))
     r = done.report

@@ -14,15 +14,36 @@ app = typer.Typer(help="Run a Zenoh router (for machines without zenohd).", no_a
 
 
 Listen = Annotated[list[str] | None, typer.Option(help="Endpoint to listen on (repeatable).")]
-Connect = Annotated[list[str] | None, typer.Option(help="Another router to connect to, e.g. the central one (repeatable).")]
+Connect = Annotated[
+    list[str] | None, typer.Option(help="Another router to connect to, e.g. the central one (repeatable).")
+]
 FleetId = Annotated[str, typer.Option(help="Fleet id (for the access control's keys).")]
-Credentials = Annotated[Path | None, typer.Option(help="TLS-only links with access control. A home router: its own bundle (`fleet credentials router HOME`), admitting --robot (or, with a store, the home's registered robots). The central router: the fleet's credentials folder, with the robot registry from --db or --data-dir.")]
-Robots = Annotated[list[str] | None, typer.Option("--robot", help="A robot this home router admits (repeatable; default: the home's robots in the store, if one is given).")]
+Credentials = Annotated[
+    Path | None,
+    typer.Option(
+        help="TLS-only links with access control. A home router: its own bundle (`fleet credentials router HOME`), admitting --robot (or, with a store, the home's registered robots). The central router: the fleet's credentials folder, with the robot registry from --db or --data-dir."
+    ),
+]
+Robots = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--robot",
+        help="A robot this home router admits (repeatable; default: the home's robots in the store, if one is given).",
+    ),
+]
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder (for its robot registry).")]
 Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the coordinator's store.")]
 
 
-def _config(listen: list[str] | None, connect: list[str] | None, fleet_id: str, credentials: Path | None, data_dir: Path, db: str | None, robot: list[str] | None = None):  # noqa: ANN202
+def _config(
+    listen: list[str] | None,
+    connect: list[str] | None,
+    fleet_id: str,
+    credentials: Path | None,
+    data_dir: Path,
+    db: str | None,
+    robot: list[str] | None = None,
+):  # noqa: ANN202
     from fleet.protocol import Keys
     from fleet.router import home_router_config, registered_robots, robots_by_home, router_config
     from fleet.security.acl import ROUTER_PREFIX
@@ -45,16 +66,27 @@ def _config(listen: list[str] | None, connect: list[str] | None, fleet_id: str, 
         home = common_name_of(credentials).removeprefix(ROUTER_PREFIX)
         robots = robot or (registry(robots_by_home).get(home, []) if has_store else [])
         if not robots:
-            raise typer.BadParameter(f"no robots to admit: name them with --robot, or give the store (--db / --data-dir) where home {home}'s robots are registered", param_hint="--robot")
+            raise typer.BadParameter(
+                f"no robots to admit: name them with --robot, or give the store (--db / --data-dir) where home {home}'s robots are registered",
+                param_hint="--robot",
+            )
         return home_router_config(keys, listen, connect, credentials, robots)
     security = Security.load(credentials)
-    return router_config(keys, listen, connect, security, registry(registered_robots), registry(robots_by_home))
+    return router_config(
+        keys, listen, connect, security, registry(registered_robots), registry(robots_by_home)
+    )
 
 
 @app.command("up")
 def up(
-    listen: Listen = None, connect: Connect = None, fleet_id: FleetId = "default", credentials: Credentials = None,
-    data_dir: DataDir = Path("fleet-data"), db: Db = None, robot: Robots = None, verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    listen: Listen = None,
+    connect: Connect = None,
+    fleet_id: FleetId = "default",
+    credentials: Credentials = None,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+    robot: Robots = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Route the fleet's traffic until SIGINT or SIGTERM."""
     from fleet.router import run_router
@@ -62,13 +94,23 @@ def up(
     setup_logging(verbose)
     stop = stop_on_signals()
     config = _config(listen, connect, fleet_id, credentials, data_dir, db, robot)
-    run_router(config, stop, f"listening on {','.join(listen or [DEFAULT_ENDPOINT])}" + (f", connected to {','.join(connect)}" if connect else ""))
+    run_router(
+        config,
+        stop,
+        f"listening on {','.join(listen or [DEFAULT_ENDPOINT])}"
+        + (f", connected to {','.join(connect)}" if connect else ""),
+    )
 
 
 @app.command("config")
 def config(
-    listen: Listen = None, connect: Connect = None, fleet_id: FleetId = "default", credentials: Credentials = None,
-    data_dir: DataDir = Path("fleet-data"), db: Db = None, robot: Robots = None,
+    listen: Listen = None,
+    connect: Connect = None,
+    fleet_id: FleetId = "default",
+    credentials: Credentials = None,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+    robot: Robots = None,
 ) -> None:
     """Print the same router's configuration as JSON, for `zenohd -c FILE` where zenohd is installed."""
     typer.echo(str(_config(listen, connect, fleet_id, credentials, data_dir, db, robot)))

@@ -34,12 +34,26 @@ def up(
     robots: Annotated[int, typer.Option(help="Number of simulated robots (one agent process each).")] = 3,
     homes: Annotated[int, typer.Option(help="Number of homes the robots are spread over.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of the fleet: homes, biases and grasps.")] = 0,
-    config: Annotated[Path | None, typer.Option(help="Fleet TOML file (homes, robots, bias, battery) instead of --robots/--homes.")] = None,
-    episodes: Annotated[int | None, typer.Option(help="Grasps per robot, then stop (default: run until Ctrl-C).")] = None,
-    connect: Annotated[str | None, typer.Option(help="Use the coordinator (router) at this endpoint instead of starting one.")] = None,
-    listen: Annotated[str, typer.Option(help="Endpoint of the coordinator this command starts.")] = DEFAULT_ENDPOINT,
-    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (when it starts one).")] = Path("fleet-data"),
-    run_dir: Annotated[Path, typer.Option(help="Folder for the processes' logs and the agents' outboxes.")] = Path("fleet-data/run"),
+    config: Annotated[
+        Path | None,
+        typer.Option(help="Fleet TOML file (homes, robots, bias, battery) instead of --robots/--homes."),
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option(help="Grasps per robot, then stop (default: run until Ctrl-C).")
+    ] = None,
+    connect: Annotated[
+        str | None,
+        typer.Option(help="Use the coordinator (router) at this endpoint instead of starting one."),
+    ] = None,
+    listen: Annotated[
+        str, typer.Option(help="Endpoint of the coordinator this command starts.")
+    ] = DEFAULT_ENDPOINT,
+    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (when it starts one).")] = Path(
+        "fleet-data"
+    ),
+    run_dir: Annotated[
+        Path, typer.Option(help="Folder for the processes' logs and the agents' outboxes.")
+    ] = Path("fleet-data/run"),
     clock_speed: Annotated[float, typer.Option(help="Simulated seconds per wall second.")] = 60.0,
     image_size: Annotated[int, typer.Option(help="Camera image side in pixels.")] = 128,
 ) -> None:
@@ -62,9 +76,16 @@ def up(
                 _apply_file(config, data_dir)
             local.start_coordinator(data_dir)
         start = time.time()
-        extra = ["--collect"] + (["--max-episodes", str(episodes), "--exit-when-done"] if episodes is not None else [])
+        extra = ["--collect"] + (
+            ["--max-episodes", str(episodes), "--exit-when-done"] if episodes is not None else []
+        )
         for robot in fleet.robots:
-            local.start_agent(robot.id, "sim", fleet.to_options(robot.id) | {"clock_start": start, "image_size": image_size}, extra)
+            local.start_agent(
+                robot.id,
+                "sim",
+                fleet.to_options(robot.id) | {"clock_start": start, "image_size": image_size},
+                extra,
+            )
         console.print(f"{len(fleet.robots)} robots in {len(fleet.homes)} homes; logs in {run_dir}")
         db = data_dir / "fleet.db" if connect is None else None
         with Live(_table(fleet, db, local), console=console, refresh_per_second=1) as live:
@@ -97,7 +118,12 @@ def _table(fleet, db: Path | None, local) -> Table:  # noqa: ANN001
 
         with sqlite3.connect(db, timeout=5) as con:
             try:
-                counts = {r: (n, s) for r, n, s in con.execute("SELECT robot_id, COUNT(*), SUM(success) FROM episodes GROUP BY robot_id")}
+                counts = {
+                    r: (n, s)
+                    for r, n, s in con.execute(
+                        "SELECT robot_id, COUNT(*), SUM(success) FROM episodes GROUP BY robot_id"
+                    )
+                }
             except sqlite3.OperationalError:
                 counts = {}
     table = Table(title="Simulated fleet")
@@ -112,15 +138,23 @@ def _table(fleet, db: Path | None, local) -> Table:  # noqa: ANN001
     return table
 
 
-def describe_bias(b: "RobotBias") -> str:
+def describe_bias(b: RobotBias) -> str:
     """A bias in a few words: offset (cm), and scale, rotation or drift where it has them."""
     if b.accurate:
         return "accurate"
     parts = [f"{100 * b.offset_m[0]:+.1f}, {100 * b.offset_m[1]:+.1f}"] if b.offset_m != (0.0, 0.0) else []
     parts += [f"scale {b.scale:+.0%}"] if b.scale else []
     parts += [f"rot {b.rotation_deg:+.1f} deg"] if b.rotation_deg else []
-    parts += [f"drift {100 * b.drift_m_per_hour[0]:+.2f}, {100 * b.drift_m_per_hour[1]:+.2f}/h"] if b.drift_m_per_hour != (0.0, 0.0) else []
-    parts += [f"step {100 * b.step_offset_m[0]:+.1f}, {100 * b.step_offset_m[1]:+.1f} after {b.step_after_grasps}"] if b.step_after_grasps else []
+    parts += (
+        [f"drift {100 * b.drift_m_per_hour[0]:+.2f}, {100 * b.drift_m_per_hour[1]:+.2f}/h"]
+        if b.drift_m_per_hour != (0.0, 0.0)
+        else []
+    )
+    parts += (
+        [f"step {100 * b.step_offset_m[0]:+.1f}, {100 * b.step_offset_m[1]:+.1f} after {b.step_after_grasps}"]
+        if b.step_after_grasps
+        else []
+    )
     return "; ".join(parts)
 
 
@@ -141,7 +175,9 @@ def snapshot(
     out.mkdir(parents=True, exist_ok=True)
     specs = [make_home("lab", seed, kind="lab")] + [make_home(f"home-{i + 1}", seed) for i in range(homes)]
     for spec in specs:
-        robot = SimRobot("snapshot", spec, RobotBias(), config=SimRobotConfig(image_size=image_size, seed=seed))
+        robot = SimRobot(
+            "snapshot", spec, RobotBias(), config=SimRobotConfig(image_size=image_size, seed=seed)
+        )
         rgb = robot.observe().rgb
         robot.close()
         path = out / f"sim-{spec.home_id}.png"

@@ -13,18 +13,29 @@ from rich.table import Table
 
 def status(
     data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
-    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")] = None,
-    connect: Annotated[str | None, typer.Option(help="Also ask the running coordinator (through this router endpoint) whether it is healthy; exit 3 if it is not, or does not answer (a readiness probe).")] = None,
-    credentials: Annotated[Path | None, typer.Option(help="A viewer's credentials bundle, for a TLS endpoint.")] = None,
+    db: Annotated[
+        str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")
+    ] = None,
+    connect: Annotated[
+        str | None,
+        typer.Option(
+            help="Also ask the running coordinator (through this router endpoint) whether it is healthy; exit 3 if it is not, or does not answer (a readiness probe)."
+        ),
+    ] = None,
+    credentials: Annotated[
+        Path | None, typer.Option(help="A viewer's credentials bundle, for a TLS endpoint.")
+    ] = None,
 ) -> None:
     """Show robots (online, battery, home, state, episodes, model), homes and sessions; with --connect, the coordinator's health."""
-    from fleet.store.database import open_engine, session_factory, sqlite_url
     from fleet.admin.forget import tainted_current
+    from fleet.store.database import open_engine, session_factory, sqlite_url
     from fleet.store.queries import fleet_overview
 
     url = db or sqlite_url(data_dir / "fleet.db")
     if db is None and not (data_dir / "fleet.db").exists():
-        raise typer.BadParameter(f"no database at {data_dir / 'fleet.db'}; is the coordinator's --data-dir elsewhere?")
+        raise typer.BadParameter(
+            f"no database at {data_dir / 'fleet.db'}; is the coordinator's --data-dir elsewhere?"
+        )
     engine = open_engine(url)
     try:
         overview = fleet_overview(session_factory(engine))
@@ -33,7 +44,18 @@ def status(
         engine.dispose()
     console = Console()
     robots = Table(title="Robots")
-    for col in ("robot", "online", "state", "home", "battery base", "battery computer", "episodes", "pending", "model", "last seen"):
+    for col in (
+        "robot",
+        "online",
+        "state",
+        "home",
+        "battery base",
+        "battery computer",
+        "episodes",
+        "pending",
+        "model",
+        "last seen",
+    ):
         robots.add_column(col)
     now = time.time()
     for r in overview.robots:
@@ -54,18 +76,27 @@ def status(
     for col in ("home", "episodes", "success rate", "robots"):
         homes.add_column(col)
     for h in overview.homes:
-        homes.add_row(h.home_id, str(h.episodes), f"{h.success_rate:.1%}" if h.episodes else "-", str(h.robots))
+        homes.add_row(
+            h.home_id, str(h.episodes), f"{h.success_rate:.1%}" if h.episodes else "-", str(h.robots)
+        )
     console.print(homes)
     sessions = Table(title="Sessions")
     for col in ("session", "robot", "home", "status", "target", "end reason"):
         sessions.add_column(col)
     for s in overview.sessions:
-        sessions.add_row(s.session_id, s.robot_id, s.home_id, s.status, str(s.target_grasps), s.end_reason or "-")
+        sessions.add_row(
+            s.session_id, s.robot_id, s.home_id, s.status, str(s.target_grasps), s.end_reason or "-"
+        )
     console.print(sessions)
     if overview.rejections:
-        console.print("Refused messages: " + ", ".join(f"{reason} {n}" for reason, n in sorted(overview.rejections.items())))
+        console.print(
+            "Refused messages: "
+            + ", ".join(f"{reason} {n}" for reason, n in sorted(overview.rejections.items()))
+        )
     if tainted is not None:
-        console.print(f"[bold red]warning:[/] the current model {tainted.version} is tainted ({tainted.taint_note}); train and promote one without that home")
+        console.print(
+            f"[bold red]warning:[/] the current model {tainted.version} is tainted ({tainted.taint_note}); train and promote one without that home"
+        )
     if connect is not None:
         verdict = _health(connect, credentials)
         console.print(f"coordinator: {verdict or 'healthy'}")
@@ -84,7 +115,9 @@ def _health(endpoint: str, credentials: Path | None) -> str | None:
 
     tls = TlsFiles.from_bundle(credentials) if credentials else None
     try:
-        with zenoh.open(zenoh_config("client", connect=[endpoint], tls=tls, connect_timeout_ms=3000)) as session:
+        with zenoh.open(
+            zenoh_config("client", connect=[endpoint], tls=tls, connect_timeout_ms=3000)
+        ) as session:
             replies = list(session.get(Keys().coordinator_status, timeout=5.0))
     except zenoh.ZError as exc:
         return f"unreachable ({exc})"

@@ -1,9 +1,9 @@
 """`fleet viewer`: the live fleet on Rerun.
 
-    fleet viewer --save run.rrd --duration 60     # record a minute of the fleet
-    fleet viewer --serve                          # web viewer at http://127.0.0.1:9090
-    fleet viewer --spawn                          # native viewer (needs a screen)
-    fleet viewer --connect-viewer rerun+http://127.0.0.1:9876/proxy
+fleet viewer --save run.rrd --duration 60     # record a minute of the fleet
+fleet viewer --serve                          # web viewer at http://127.0.0.1:9090
+fleet viewer --spawn                          # native viewer (needs a screen)
+fleet viewer --connect-viewer rerun+http://127.0.0.1:9876/proxy
 """
 
 from __future__ import annotations
@@ -24,17 +24,33 @@ from fleet.protocol.session import DEFAULT_ENDPOINT, TlsFiles
 
 
 def viewer(
-    connect: Annotated[list[str] | None, typer.Option(help="Zenoh router endpoint of the fleet (repeatable).")] = None,
+    connect: Annotated[
+        list[str] | None, typer.Option(help="Zenoh router endpoint of the fleet (repeatable).")
+    ] = None,
     fleet_id: Annotated[str, typer.Option(help="Fleet id.")] = "default",
     spawn: Annotated[bool, typer.Option(help="Spawn a native Rerun viewer.")] = False,
     serve: Annotated[bool, typer.Option(help="Serve the web viewer (gRPC + web on this machine).")] = False,
     web_port: Annotated[int, typer.Option(help="Web viewer port (--serve).")] = 9090,
     grpc_port: Annotated[int, typer.Option(help="gRPC port the web viewer reads from (--serve).")] = 9876,
-    bind: Annotated[str, typer.Option(help="Address the served viewer listens on (--serve); loopback unless you mean otherwise.")] = "127.0.0.1",
-    connect_viewer: Annotated[str | None, typer.Option(help="Send to a running viewer at this gRPC URL.")] = None,
+    bind: Annotated[
+        str,
+        typer.Option(
+            help="Address the served viewer listens on (--serve); loopback unless you mean otherwise."
+        ),
+    ] = "127.0.0.1",
+    connect_viewer: Annotated[
+        str | None, typer.Option(help="Send to a running viewer at this gRPC URL.")
+    ] = None,
     save: Annotated[Path | None, typer.Option(help="Write an .rrd file instead.")] = None,
-    duration: Annotated[float | None, typer.Option(help="Stop after this many seconds (default: until Ctrl-C).")] = None,
-    credentials: Annotated[Path | None, typer.Option(help="A viewer's credentials bundle (`fleet credentials viewer NAME`), for a fleet behind TLS.")] = None,
+    duration: Annotated[
+        float | None, typer.Option(help="Stop after this many seconds (default: until Ctrl-C).")
+    ] = None,
+    credentials: Annotated[
+        Path | None,
+        typer.Option(
+            help="A viewer's credentials bundle (`fleet credentials viewer NAME`), for a fleet behind TLS."
+        ),
+    ] = None,
 ) -> None:
     """Show the fleet live: cameras with grasps, batteries, success, state, models, NMN fields."""
     import rerun as rr
@@ -64,12 +80,17 @@ def viewer(
     started = time.monotonic()
     endpoints = connect or [DEFAULT_ENDPOINT]
     try:
-        with ViewerService(rec, endpoints, fleet_id, tls=TlsFiles.from_bundle(credentials) if credentials else None):
+        with ViewerService(
+            rec, endpoints, fleet_id, tls=TlsFiles.from_bundle(credentials) if credentials else None
+        ):
             while not stop.wait(0.5):
                 if duration is not None and time.monotonic() - started >= duration:
                     break
     except zenoh.ZError:
-        raise typer.BadParameter(f"no fleet router at {', '.join(endpoints)}: is `fleet coordinator up` running there?", param_hint="--connect") from None
+        raise typer.BadParameter(
+            f"no fleet router at {', '.join(endpoints)}: is `fleet coordinator up` running there?",
+            param_hint="--connect",
+        ) from None
     finally:
         rec.flush()
         rec.disconnect()
@@ -80,8 +101,20 @@ def viewer(
 
 def _serve_web(bind: str, grpc_port: int, web_port: int) -> subprocess.Popen:
     exe = Path(sys.executable).with_name("rerun")
-    cmd = [str(exe) if exe.exists() else "rerun", "--serve-web", "--bind", bind, "--port", str(grpc_port), "--web-viewer-port", str(web_port), "--hide-welcome-screen"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_ANALYTICS="0"))
+    cmd = [
+        str(exe) if exe.exists() else "rerun",
+        "--serve-web",
+        "--bind",
+        bind,
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        "--hide-welcome-screen",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_ANALYTICS="0")
+    )
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
         with socket.socket() as sock:

@@ -14,7 +14,6 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from sqlalchemy import func, select
@@ -30,7 +29,18 @@ log = logging.getLogger("fleet.calibrating")
 
 
 class Calibrator:
-    def __init__(self, sessions: sessionmaker[Session], registry: ModelRegistry, data_dir: Path, *, after: int = 200, every_s: float = 30.0, require_consent: bool = True, on_event: Callable[[str, dict], None] = lambda kind, data: None, fence: Fence | None = None) -> None:
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        registry: ModelRegistry,
+        data_dir: Path,
+        *,
+        after: int = 200,
+        every_s: float = 30.0,
+        require_consent: bool = True,
+        on_event: Callable[[str, dict], None] = lambda kind, data: None,
+        fence: Fence | None = None,
+    ) -> None:
         self.sessions = sessions
         self.registry = registry
         self.data_dir = Path(data_dir)
@@ -40,7 +50,7 @@ class Calibrator:
         self.on_event = on_event
         self.fence = fence
         self._thread: threading.Thread | None = None
-        self._done: "Calibrated | None" = None
+        self._done: Calibrated | None = None
         self._tried: set[tuple[str, str]] = set()  # (base version, robot) fitted or failed
         self._last_check = -float("inf")
 
@@ -62,24 +72,43 @@ class Calibrator:
         known = set(current.manifest.get("config", {}).get("robot_ids", []))
         with self.sessions() as db:
             counts = db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all()
-        due = sorted(r for r, n in counts if n >= self.after and r not in known and (current.version, r) not in self._tried)
+        due = sorted(
+            r
+            for r, n in counts
+            if n >= self.after and r not in known and (current.version, r) not in self._tried
+        )
         if due:
             self._tried.add((current.version, due[0]))
-            self._thread = threading.Thread(target=self._fit, args=(due[0],), name="fleet-calibrate", daemon=True)
+            self._thread = threading.Thread(
+                target=self._fit, args=(due[0],), name="fleet-calibrate", daemon=True
+            )
             self._thread.start()
 
     def _fit(self, robot_id: str) -> None:
         from fleet.calibration import calibrate_robot
 
         try:
-            self._done = calibrate_robot(self.sessions, self.registry, self.data_dir / "blobs", self.data_dir / "models", robot_id, episodes=self.after, require_consent=self.require_consent, promote=False)
+            self._done = calibrate_robot(
+                self.sessions,
+                self.registry,
+                self.data_dir / "blobs",
+                self.data_dir / "models",
+                robot_id,
+                episodes=self.after,
+                require_consent=self.require_consent,
+                promote=False,
+            )
         except Exception:  # a failed fit leaves the current model as it is
             log.exception("calibrating %s failed", robot_id)
 
-    def _promote(self, done: "Calibrated") -> None:
+    def _promote(self, done: Calibrated) -> None:
         current = self.registry.current()
         if current is None or current.version != done.base_version:
-            log.info("calibration %s of %s dropped: the current model changed meanwhile", done.version, done.report.robot_id)
+            log.info(
+                "calibration %s of %s dropped: the current model changed meanwhile",
+                done.version,
+                done.report.robot_id,
+            )
             return
         r = done.report
         note = f"{done.base_version} with {r.robot_id} calibrated on {r.episodes} episodes (mean shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px)"

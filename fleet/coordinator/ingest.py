@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import errno
+import functools
 import logging
 import queue
 import threading
@@ -71,7 +72,19 @@ class AckLatency:
 
 
 class IngestPipeline:
-    def __init__(self, store: EpisodeStore, keys: Keys, decoder: Decoder, *, queue_max: int = 2048, queue_max_bytes: int = 256 << 20, batch_max: int = 128, linger_s: float = 0.004, rate_limit: RateLimiter | None = None, on_stored: Callable[[str, zenoh.ZBytes], None] | None = None) -> None:
+    def __init__(
+        self,
+        store: EpisodeStore,
+        keys: Keys,
+        decoder: Decoder,
+        *,
+        queue_max: int = 2048,
+        queue_max_bytes: int = 256 << 20,
+        batch_max: int = 128,
+        linger_s: float = 0.004,
+        rate_limit: RateLimiter | None = None,
+        on_stored: Callable[[str, zenoh.ZBytes], None] | None = None,
+    ) -> None:
         self.store = store
         self.keys = keys
         self.decoder = decoder
@@ -88,7 +101,10 @@ class IngestPipeline:
         self._queue: queue.Queue[zenoh.Query] = queue.Queue(maxsize=queue_max)
         self._valid: queue.Queue[list[tuple[zenoh.Query, Episode]] | None] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
-        self.workers = [Worker("ingest-validate", self._validate_loop), Worker("ingest-write", self._write_loop)]
+        self.workers = [
+            Worker("ingest-validate", self._validate_loop),
+            Worker("ingest-write", self._write_loop),
+        ]
         self.latency = AckLatency()
         self._arrived: dict[int, float] = {}  # id(query) -> when it was offered, while queued
 
@@ -105,7 +121,10 @@ class IngestPipeline:
         """Zenoh callback: enqueue, or answer at once when the robot is over its rate or the queue is full."""
         if self.rate_limit is not None and not self.rate_limit.allow(str(query.key_expr)):
             self.stats.add(rate_limited=1)
-            _answer(query, lambda: query.reply_err(b"rate_limited: too many episodes from this robot, retry later"))
+            _answer(
+                query,
+                lambda: query.reply_err(b"rate_limited: too many episodes from this robot, retry later"),
+            )
             return
         size = len(query.payload) if query.payload is not None else 0
         with self._bytes_lock:
@@ -161,7 +180,14 @@ class IngestPipeline:
             except Exception as exc:  # a decoder bug must cost one query, never the thread
                 log.exception("decoding a delivery failed")
                 self.decoder.rejected.add("internal_error")
-                self._reply(q, Ack(episode_id="", status=AckStatus.REJECTED, reason=f"internal_error: {type(exc).__name__}"))
+                self._reply(
+                    q,
+                    Ack(
+                        episode_id="",
+                        status=AckStatus.REJECTED,
+                        reason=f"internal_error: {type(exc).__name__}",
+                    ),
+                )
                 continue
             valid.append((q, episode))
         return valid
@@ -197,7 +223,11 @@ class IngestPipeline:
         except Exception as exc:  # the disk or database failed: no ack, the agents keep them
             self.stats.add(store_errors=len(valid))
             if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
-                log.error("the blob disk is full (%s): %d episodes not acknowledged; they wait in the agents' outboxes until there is room", exc, len(valid))
+                log.error(
+                    "the blob disk is full (%s): %d episodes not acknowledged; they wait in the agents' outboxes until there is room",
+                    exc,
+                    len(valid),
+                )
             else:
                 log.error("storing %d episodes failed, not acknowledged: %s", len(valid), exc)
             message = f"store_failed: {exc}".encode()
@@ -209,8 +239,12 @@ class IngestPipeline:
             stored=sum(s is AckStatus.STORED for s, _ in statuses),
             duplicates=sum(s is AckStatus.DUPLICATE for s, _ in statuses),
         )
-        stored = [(e.robot_id, q.payload) for (q, e), (status, _) in zip(valid, statuses) if status is AckStatus.STORED]
-        for (q, episode), (status, reason) in zip(valid, statuses):
+        stored = [
+            (e.robot_id, q.payload)
+            for (q, e), (status, _) in zip(valid, statuses, strict=True)
+            if status is AckStatus.STORED
+        ]
+        for (q, episode), (status, reason) in zip(valid, statuses, strict=True):
             if status is AckStatus.REJECTED:
                 self.decoder.rejected.add(reason.split(":", 1)[0])
                 log.warning("episode %s refused: %s", episode.episode_id, reason)
@@ -246,7 +280,7 @@ class IngestPipeline:
             except queue.Empty:
                 return
             self._arrived.pop(id(q), None)
-            _answer(q, lambda: q.reply_err(b"busy: coordinator stopping"))
+            _answer(q, functools.partial(q.reply_err, b"busy: coordinator stopping"))
 
 
 def _answer(query: zenoh.Query, reply: Callable[[], None]) -> None:

@@ -33,7 +33,9 @@ class RateLimiter:
             bucket = self._buckets.get(robot_id)
             if bucket is None:
                 if len(self._buckets) >= self.max_robots:  # bounded: forget the idlest half
-                    for rid, _ in sorted(self._buckets.items(), key=lambda kv: kv[1].at)[: self.max_robots // 2]:
+                    for rid, _ in sorted(self._buckets.items(), key=lambda kv: kv[1].at)[
+                        : self.max_robots // 2
+                    ]:
                         del self._buckets[rid]
                 bucket = self._buckets[robot_id] = _Bucket(self.burst, now)
             bucket.tokens = min(self.burst, bucket.tokens + (now - bucket.at) * self.rate)

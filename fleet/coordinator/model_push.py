@@ -33,14 +33,25 @@ def wire_manifest(row: Model) -> ModelManifest:
     m = row.manifest
     dataset = {k: v for k, v in m.get("dataset", {}).items() if k != "curves"}
     return ModelManifest(
-        version=row.version, sha256=row.sha256, size_bytes=int(m["size_bytes"]), created_at=float(m["created_at"]),
-        backbone=m["backbone"], config=m["config"], metrics={k: float(v) for k, v in row.metrics.items()}, dataset=dataset,
-        signature=row.signature, promotion_seq=row.promotion_seq, promotion_kind=row.promotion_kind, promotion_signature=row.promotion_signature,
+        version=row.version,
+        sha256=row.sha256,
+        size_bytes=int(m["size_bytes"]),
+        created_at=float(m["created_at"]),
+        backbone=m["backbone"],
+        config=m["config"],
+        metrics={k: float(v) for k, v in row.metrics.items()},
+        dataset=dataset,
+        signature=row.signature,
+        promotion_seq=row.promotion_seq,
+        promotion_kind=row.promotion_kind,
+        promotion_signature=row.promotion_signature,
     )
 
 
 class ModelServer:
-    def __init__(self, sessions: sessionmaker[Session], keys: Keys, registry: ModelRegistry, *, repush_s: float = 5.0) -> None:
+    def __init__(
+        self, sessions: sessionmaker[Session], keys: Keys, registry: ModelRegistry, *, repush_s: float = 5.0
+    ) -> None:
         self.sessions = sessions
         self.keys = keys
         self.registry = registry
@@ -71,12 +82,19 @@ class ModelServer:
                 query.reply(query.key_expr, encode(wire_manifest(current)))
                 return
             if version != current.version:
-                query.reply_err(f"model {version} is not the promoted one ({current.version}); only that is served".encode())
+                query.reply_err(
+                    f"model {version} is not the promoted one ({current.version}); only that is served".encode()
+                )
                 return
             row = current
             path = Path(row.path)
             weights = (path.parent / row.manifest["weights"]).read_bytes()
-            query.reply(query.key_expr, encode(ModelFile(manifest=wire_manifest(row), learner_manifest=path.read_text(), weights=weights)))
+            query.reply(
+                query.key_expr,
+                encode(
+                    ModelFile(manifest=wire_manifest(row), learner_manifest=path.read_text(), weights=weights)
+                ),
+            )
         except Exception as exc:  # a broken file must not kill the queryable
             log.exception("serving model %s failed", version)
             query.reply_err(f"cannot serve model {version}: {exc}".encode())
@@ -90,7 +108,9 @@ class ModelServer:
             return
         now = now or time.monotonic()
         with self.sessions() as db:
-            robots = [(r.robot_id, r.model_version) for r in db.scalars(select(Robot).where(Robot.online.is_(True)))]
+            robots = [
+                (r.robot_id, r.model_version) for r in db.scalars(select(Robot).where(Robot.online.is_(True)))
+            ]
         for robot_id, version in robots:
             if version == current.version:
                 continue
@@ -98,7 +118,18 @@ class ModelServer:
             if now - self._last_push.get(key, -1e9) < self.repush_s:
                 continue
             self._last_push[key] = now
-            command = Command(command_id=uuid.uuid4().hex, robot_id=robot_id, kind=CommandKind.MODEL_AVAILABLE, time=time.time(), model_version=current.version)
+            command = Command(
+                command_id=uuid.uuid4().hex,
+                robot_id=robot_id,
+                kind=CommandKind.MODEL_AVAILABLE,
+                time=time.time(),
+                model_version=current.version,
+            )
             session.put(self.keys.commands(robot_id), encode(command))
             self.pushes += 1
-            log.info("told %s that model %s is available (it runs %s)", robot_id, current.version, version or "no model")
+            log.info(
+                "told %s that model %s is available (it runs %s)",
+                robot_id,
+                current.version,
+                version or "no model",
+            )

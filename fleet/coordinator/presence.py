@@ -51,11 +51,27 @@ class _Raw:
 
 
 def _new_robot_row(robot_id: str, now: float) -> dict:
-    return {"robot_id": robot_id, "first_seen": now, "online": False, "state": "offline", "docked": False, "pending_episodes": 0}
+    return {
+        "robot_id": robot_id,
+        "first_seen": now,
+        "online": False,
+        "state": "offline",
+        "docked": False,
+        "pending_episodes": 0,
+    }
 
 
 class PresenceTracker:
-    def __init__(self, sessions: sessionmaker[Session], keys: Keys, decoder: Decoder, *, queue_max: int = 10_000, rate_limit: RateLimiter | None = None, require_consent: bool = True) -> None:
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        keys: Keys,
+        decoder: Decoder,
+        *,
+        queue_max: int = 10_000,
+        rate_limit: RateLimiter | None = None,
+        require_consent: bool = True,
+    ) -> None:
         self.sessions = sessions
         self.keys = keys
         self.decoder = decoder
@@ -133,7 +149,9 @@ class PresenceTracker:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            updates = [u for u in (self._decoded(i) if isinstance(i, _Raw) else i for i in batch) if u is not None]
+            updates = [
+                u for u in (self._decoded(i) if isinstance(i, _Raw) else i for i in batch) if u is not None
+            ]
             if updates:
                 self.write(updates)
 
@@ -143,13 +161,21 @@ class PresenceTracker:
             self._write(batch)
             return
         except Exception as exc:  # one bad update must not cost the batch
-            log.warning("writing %d presence updates failed (%s); writing them one by one", len(batch), (str(exc).splitlines() or [""])[0][:200])
+            log.warning(
+                "writing %d presence updates failed (%s); writing them one by one",
+                len(batch),
+                (str(exc).splitlines() or [""])[0][:200],
+            )
         for item in batch:
             try:
                 self._write([item])
             except Exception as exc:  # a failing database must not kill presence tracking
                 self._count("errors")
-                log.error("presence update of %s not written: %s", item.robot_id, (str(exc).splitlines() or [""])[0][:200])
+                log.error(
+                    "presence update of %s not written: %s",
+                    item.robot_id,
+                    (str(exc).splitlines() or [""])[0][:200],
+                )
 
     def problems(self) -> list[str]:
         return self.worker.problems()
@@ -166,8 +192,12 @@ class PresenceTracker:
             robots = {r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(ids)))}
             missing = [robot_id for robot_id in ids if robot_id not in robots]
             if missing:  # ingest may create the same robots at this moment: theirs or ours, one row
-                insert_ignoring_existing(db, Robot.__table__, [_new_robot_row(robot_id, now) for robot_id in missing], "robot_id")
-                robots |= {r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(missing)))}
+                insert_ignoring_existing(
+                    db, Robot.__table__, [_new_robot_row(robot_id, now) for robot_id in missing], "robot_id"
+                )
+                robots |= {
+                    r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(missing)))
+                }
             for item in batch:
                 robot = robots[item.robot_id]
                 robot.last_seen = now
@@ -188,7 +218,19 @@ class PresenceTracker:
                 if item.home_id:
                     self._claim_home(db, robot, item.home_id, now)
             if beats:
-                db.execute(insert(BatteryReading), [{"robot_id": b.robot_id, "time": b.time, "base": b.battery.base, "computer": b.battery.computer, "state": b.state.value} for b in beats])
+                db.execute(
+                    insert(BatteryReading),
+                    [
+                        {
+                            "robot_id": b.robot_id,
+                            "time": b.time,
+                            "base": b.battery.base,
+                            "computer": b.battery.computer,
+                            "state": b.state.value,
+                        }
+                        for b in beats
+                    ],
+                )
         self._count("heartbeats", len(beats))
 
     def _claim_home(self, db: Session, robot: Robot, home_id: str, now: float) -> None:
@@ -199,7 +241,12 @@ class PresenceTracker:
             self.decoder.rejected.add("wrong_home")
             if robot.robot_id not in self._warned:
                 self._warned.add(robot.robot_id)
-                log.warning("robot %s says it is in home %s; the registry has it in %s (unchanged)", robot.robot_id, home_id, robot.home_id)
+                log.warning(
+                    "robot %s says it is in home %s; the registry has it in %s (unchanged)",
+                    robot.robot_id,
+                    home_id,
+                    robot.home_id,
+                )
             return
         if self.require_consent:
             return  # homes and their robots come from the registry
@@ -207,7 +254,6 @@ class PresenceTracker:
         if db.get(Home, home_id) is None:
             db.add(Home(home_id=home_id, name=home_id, created_at=now))
             db.flush()
-
 
     def _mark_all_offline(self) -> None:
         """After a restart nothing is known to be online until its token is seen again."""

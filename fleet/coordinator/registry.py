@@ -40,7 +40,9 @@ def constant_gate(metrics: dict[str, float]) -> str | None:
     it) and predict them better than the base-rate predictor (log-loss below the constant's at
     the held-out success rate).
     """
-    auc, auc_lo, ll, base = (metrics.get(k) for k in ("heldout_auc", "heldout_auc_lo", "heldout_logloss", "heldout_base_logloss"))
+    auc, auc_lo, ll, base = (
+        metrics.get(k) for k in ("heldout_auc", "heldout_auc_lo", "heldout_logloss", "heldout_base_logloss")
+    )
     if auc is None or auc_lo is None or ll is None or base is None:
         return "no held-out AUC and base-rate log-loss to judge it by"
     if not ll < base:
@@ -84,11 +86,33 @@ class ModelRegistry:
             # A training that started before a home was forgotten registers after it: the taint
             # is decided by the homes the model was trained on, here as at the forget.
             trained_on = manifest.get("dataset", {}).get("homes") or []
-            forgotten = sorted(set(db.scalars(select(ForgetRecord.home_id).where(ForgetRecord.reason == "forget", ForgetRecord.home_id.in_(trained_on))))) if trained_on else []
+            forgotten = (
+                sorted(
+                    set(
+                        db.scalars(
+                            select(ForgetRecord.home_id).where(
+                                ForgetRecord.reason == "forget", ForgetRecord.home_id.in_(trained_on)
+                            )
+                        )
+                    )
+                )
+                if trained_on
+                else []
+            )
             row = Model(
-                version=manifest["version"], created_at=manifest["created_at"], sha256=manifest["sha256"], path=str(Path(manifest_path).resolve()),
-                manifest=manifest, metrics=manifest.get("metrics", {}), episodes_used=int(manifest.get("dataset", {}).get("episodes", 0)), status="candidate",
-                signature=signature, tainted=bool(forgotten), taint_note=f"trained on home {', '.join(forgotten)}, forgotten before it was registered" if forgotten else "",
+                version=manifest["version"],
+                created_at=manifest["created_at"],
+                sha256=manifest["sha256"],
+                path=str(Path(manifest_path).resolve()),
+                manifest=manifest,
+                metrics=manifest.get("metrics", {}),
+                episodes_used=int(manifest.get("dataset", {}).get("episodes", 0)),
+                status="candidate",
+                signature=signature,
+                tainted=bool(forgotten),
+                taint_note=f"trained on home {', '.join(forgotten)}, forgotten before it was registered"
+                if forgotten
+                else "",
             )
             db.merge(row)
         return row
@@ -140,15 +164,23 @@ class ModelRegistry:
         if current.tainted:  # a forgotten home's data must leave service, whatever it scored
             return Verdict(True, f"replaces {current.version} ({current.taint_note}); {figures}")
         if m.get("baseline_outdated"):
-            return Verdict(True, f"replaces {current.version} (its weights are in a format this Fleet no longer loads); {figures}")
+            return Verdict(
+                True,
+                f"replaces {current.version} (its weights are in a format this Fleet no longer loads); {figures}",
+            )
         mine, theirs = m.get(GATE_METRIC), m.get(f"baseline_{GATE_METRIC}")
         if mine is None or theirs is None:
             return Verdict(False, "no held-out comparison with the current model")
         if mine < theirs - margin:
             return Verdict(True, f"{figures}; {current.version}: {theirs:.3f}")
-        return Verdict(False, f"{GATE_METRIC} {mine:.3f} is not below {theirs:.3f} of {current.version} by {margin}; {figures}")
+        return Verdict(
+            False,
+            f"{GATE_METRIC} {mine:.3f} is not below {theirs:.3f} of {current.version} by {margin}; {figures}",
+        )
 
-    def promote(self, version: str, note: str = "by command", *, kind: str = "promote", fence: Fence | None = None) -> None:
+    def promote(
+        self, version: str, note: str = "by command", *, kind: str = "promote", fence: Fence | None = None
+    ) -> None:
         """Make `version` current, under the next promotion number (signed where we hold the key;
         otherwise the coordinator signs the record when it first serves it)."""
         with self.sessions.begin() as db:
@@ -157,7 +189,9 @@ class ModelRegistry:
             if row is None:
                 raise RegistryError(f"no model {version!r}")
             if row.tainted:
-                raise RegistryError(f"model {version} is tainted ({row.taint_note}): it is never promoted again")
+                raise RegistryError(
+                    f"model {version} is tainted ({row.taint_note}): it is never promoted again"
+                )
             for old in db.scalars(select(Model).where(Model.status == "promoted")):
                 old.status = "retired"
             row.status = "promoted"
@@ -165,7 +199,11 @@ class ModelRegistry:
             row.note = note
             row.promotion_seq = (db.scalar(select(func.max(Model.promotion_seq))) or 0) + 1
             row.promotion_kind = kind
-            row.promotion_signature = self.signer.sign_promotion(version, row.sha256, row.promotion_seq, kind) if self.signer else None
+            row.promotion_signature = (
+                self.signer.sign_promotion(version, row.sha256, row.promotion_seq, kind)
+                if self.signer
+                else None
+            )
             if fence is not None:
                 fence(db)
 
@@ -173,7 +211,9 @@ class ModelRegistry:
         """The promoted row with its promotion record signed (by this process's key), stored."""
         if self.signer is None or row.promotion_signature or row.promotion_seq is None:
             return row
-        signature = self.signer.sign_promotion(row.version, row.sha256, row.promotion_seq, row.promotion_kind or "promote")
+        signature = self.signer.sign_promotion(
+            row.version, row.sha256, row.promotion_seq, row.promotion_kind or "promote"
+        )
         with self.sessions.begin() as db:
             stored = db.get(Model, row.version)
             if stored is not None and stored.promotion_seq == row.promotion_seq:
@@ -184,7 +224,11 @@ class ModelRegistry:
     def rollback(self, version: str | None = None) -> str:
         """Promote `version`, or the model promoted before the current one; returns the version."""
         if version is None:
-            earlier = [m for m in self.list() if m.status == "retired" and m.promoted_at is not None and not m.tainted]
+            earlier = [
+                m
+                for m in self.list()
+                if m.status == "retired" and m.promoted_at is not None and not m.tainted
+            ]
             if not earlier:
                 raise RegistryError("no earlier promoted model to roll back to")
             version = max(earlier, key=lambda m: m.promoted_at).version

@@ -45,7 +45,18 @@ class RetrainConfig:
 
 
 class Retrainer:
-    def __init__(self, sessions: sessionmaker[Session], registry: ModelRegistry, data_dir: Path, db_url: str, config: RetrainConfig, *, require_consent: bool = True, on_event: Callable[[str, dict], None] = lambda kind, data: None, fence: Fence | None = None) -> None:
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        registry: ModelRegistry,
+        data_dir: Path,
+        db_url: str,
+        config: RetrainConfig,
+        *,
+        require_consent: bool = True,
+        on_event: Callable[[str, dict], None] = lambda kind, data: None,
+        fence: Fence | None = None,
+    ) -> None:
         self.sessions = sessions
         # The trainer lease's check: a verdict is recorded only while this process holds it.
         self.fence = fence
@@ -98,7 +109,21 @@ class Retrainer:
         self._last_start_time = self._started_at = time.time()
         models = self.data_dir / "models"
         models.mkdir(parents=True, exist_ok=True)
-        args = [sys.executable, "-m", "fleet", "train", "--db", self.db_url, "--data-dir", str(self.data_dir), "--out", str(models), "--version", self._version, *self.config.train_args]
+        args = [
+            sys.executable,
+            "-m",
+            "fleet",
+            "train",
+            "--db",
+            self.db_url,
+            "--data-dir",
+            str(self.data_dir),
+            "--out",
+            str(models),
+            "--version",
+            self._version,
+            *self.config.train_args,
+        ]
         if not self.require_consent:
             args.append("--no-require-consent")
         current = self.registry.current()
@@ -107,8 +132,16 @@ class Retrainer:
         log_file = open(models / f"{self._version}.log", "wb")
         self._proc = subprocess.Popen(args, stdout=log_file, stderr=subprocess.STDOUT)
         log_file.close()
-        log.info("training %s started (%s; %d episodes in the store)", self._version, reason, self._last_start_count)
-        self.on_event("training_started", {"version": self._version, "reason": reason, "episodes": self._last_start_count})
+        log.info(
+            "training %s started (%s; %d episodes in the store)",
+            self._version,
+            reason,
+            self._last_start_count,
+        )
+        self.on_event(
+            "training_started",
+            {"version": self._version, "reason": reason, "episodes": self._last_start_count},
+        )
         return self._version
 
     def _finish(self) -> None:
@@ -117,16 +150,27 @@ class Retrainer:
         manifest = self.data_dir / "models" / f"{version}.json"
         took = time.time() - self._started_at
         if proc.returncode != 0 or not manifest.exists():
-            log.error("training %s failed (exit %s); see %s", version, proc.returncode, manifest.with_suffix(".log"))
+            log.error(
+                "training %s failed (exit %s); see %s", version, proc.returncode, manifest.with_suffix(".log")
+            )
             self.on_event("training_failed", {"version": version, "exit": proc.returncode})
             return
         self.registry.register(manifest)
         verdict = self.registry.judge(version, self.config.margin, fence=self.fence)
         self.verdicts.append((version, verdict))
         metrics = json.loads(manifest.read_text()).get("metrics", {})
-        log.info("training %s finished in %.0fs: %s; %s", version, took, {k: round(v, 3) for k, v in metrics.items() if "/" not in k}, "promoted" if verdict.promoted else "not promoted: " + verdict.reason)
+        log.info(
+            "training %s finished in %.0fs: %s; %s",
+            version,
+            took,
+            {k: round(v, 3) for k, v in metrics.items() if "/" not in k},
+            "promoted" if verdict.promoted else "not promoted: " + verdict.reason,
+        )
         self.on_event("training_finished", {"version": version, "seconds": took, "metrics": metrics})
-        self.on_event("model_promoted" if verdict.promoted else "model_rejected", {"version": version, "reason": verdict.reason})
+        self.on_event(
+            "model_promoted" if verdict.promoted else "model_rejected",
+            {"version": version, "reason": verdict.reason},
+        )
 
     def stop(self) -> None:
         if self._proc is not None and self._proc.poll() is None:

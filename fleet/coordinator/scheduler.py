@@ -56,7 +56,9 @@ def is_open(home: Home, at: float) -> bool:
         return True
     local = dt.datetime.fromtimestamp(at, ZoneInfo(home.timezone or "UTC"))
     hour = local.hour + local.minute / 60
-    return any((day is None or day == local.weekday()) and start <= hour < end for day, start, end in home.hours)
+    return any(
+        (day is None or day == local.weekday()) and start <= hour < end for day, start, end in home.hours
+    )
 
 
 def closes_at(home: Home, at: float) -> float | None:
@@ -65,7 +67,11 @@ def closes_at(home: Home, at: float) -> float | None:
         return None
     local = dt.datetime.fromtimestamp(at, ZoneInfo(home.timezone or "UTC"))
     hour = local.hour + local.minute / 60
-    ends = [end for day, start, end in home.hours if (day is None or day == local.weekday()) and start <= hour < end]
+    ends = [
+        end
+        for day, start, end in home.hours
+        if (day is None or day == local.weekday()) and start <= hour < end
+    ]
     if not ends:
         return at
     midnight = local.replace(hour=0, minute=0, second=0, microsecond=0)
@@ -80,7 +86,14 @@ class Action:
 
 
 class Scheduler:
-    def __init__(self, sessions: sessionmaker[Session], config: SchedulerConfig | None = None, *, require_consent: bool = True, fence: Callable[[Session], None] | None = None) -> None:
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        config: SchedulerConfig | None = None,
+        *,
+        require_consent: bool = True,
+        fence: Callable[[Session], None] | None = None,
+    ) -> None:
         self.sessions = sessions
         # The control lease's check, run before each round commits: a scheduler that lost its
         # lease (or whose round outlasted it) starts and ends no session.
@@ -112,8 +125,13 @@ class Scheduler:
             # A robot whose session just ended waits for the next round (it has a command to act on).
             busy = {s.robot_id for s in active}
             candidates = [
-                r for r in robots.values()
-                if r.robot_id not in busy and r.online and r.status == "active" and r.home_id in homes and r.last_heartbeat is not None
+                r
+                for r in robots.values()
+                if r.robot_id not in busy
+                and r.online
+                and r.status == "active"
+                and r.home_id in homes
+                and r.last_heartbeat is not None
                 and (not self.require_consent or allows(homes[r.home_id], COLLECT))
             ]
             # The homes with the least data first: diversity is what reduces the dataset's bias.
@@ -128,7 +146,12 @@ class Scheduler:
                 if not self._battery_lasts(robot, ends - now, c.min_battery):
                     if not robot.docked and robot.state != "charging":
                         actions.append(self._command(robot.robot_id, CommandKind.CHARGE, None, robot))
-                        log.info("%s sent to charge before a session (base %.0f%%, computer %.0f%%)", robot.robot_id, 100 * robot.battery_base, 100 * robot.battery_computer)
+                        log.info(
+                            "%s sent to charge before a session (base %.0f%%, computer %.0f%%)",
+                            robot.robot_id,
+                            100 * robot.battery_base,
+                            100 * robot.battery_computer,
+                        )
                     continue
                 if robot.docked and min(robot.battery_base, robot.battery_computer) < c.resume_battery:
                     continue  # still charging
@@ -136,13 +159,25 @@ class Scheduler:
                     break
                 richer = sum(1 for n in counts if n > per_home.get(robot.home_id, 0))
                 s = CollectionSession(
-                    session_id=f"s-{uuid.uuid4().hex[:12]}", robot_id=robot.robot_id, home_id=robot.home_id, status="active",
-                    starts_at=now, ends_at=ends, target_grasps=c.target_grasps + c.underrepresented_bonus * richer, created_at=now,
+                    session_id=f"s-{uuid.uuid4().hex[:12]}",
+                    robot_id=robot.robot_id,
+                    home_id=robot.home_id,
+                    status="active",
+                    starts_at=now,
+                    ends_at=ends,
+                    target_grasps=c.target_grasps + c.underrepresented_bonus * richer,
+                    created_at=now,
                 )
                 db.add(s)
                 slots -= 1
                 actions.append(self._command(robot.robot_id, CommandKind.START_SESSION, s, robot))
-                log.info("session %s: %s in %s, %d grasps", s.session_id, robot.robot_id, robot.home_id, s.target_grasps)
+                log.info(
+                    "session %s: %s in %s, %d grasps",
+                    s.session_id,
+                    robot.robot_id,
+                    robot.home_id,
+                    s.target_grasps,
+                )
             if self.fence is not None and (actions or db.new or db.dirty):
                 db.flush()
                 self.fence(db)
@@ -156,7 +191,9 @@ class Scheduler:
             s.status, s.end_reason = "ended", reason
             return self._command(s.robot_id, CommandKind.STOP_SESSION, s, db.get(Robot, s.robot_id))
 
-    def _end_reason(self, db: Session, s: CollectionSession, robot: Robot | None, home: Home | None) -> str | None:
+    def _end_reason(
+        self, db: Session, s: CollectionSession, robot: Robot | None, home: Home | None
+    ) -> str | None:
         if self.require_consent and not allows(home, COLLECT):
             return "consent withdrawn"
         if robot is not None and robot.status != "active":
@@ -169,7 +206,10 @@ class Scheduler:
         now = robot.last_heartbeat
         if now >= s.ends_at or (home is not None and not is_open(home, now)):
             return "home closing time"
-        if robot.battery_base is not None and min(robot.battery_base, robot.battery_computer) < self.config.min_battery:
+        if (
+            robot.battery_base is not None
+            and min(robot.battery_base, robot.battery_computer) < self.config.min_battery
+        ):
             return "battery low"
         if robot.session_id is None and robot.state in ("idle", "charging") and now > s.starts_at + 60:
             return "robot left the session"
@@ -179,15 +219,27 @@ class Scheduler:
         if robot.battery_base is None or robot.battery_computer is None:
             return False
         hours = seconds / 3600
-        return robot.battery_base - hours * self.config.base_drain_per_h >= floor and robot.battery_computer - hours * self.config.computer_drain_per_h >= floor
+        return (
+            robot.battery_base - hours * self.config.base_drain_per_h >= floor
+            and robot.battery_computer - hours * self.config.computer_drain_per_h >= floor
+        )
 
     @staticmethod
-    def _command(robot_id: str, kind: CommandKind, s: CollectionSession | None, robot: Robot | None) -> Action:
+    def _command(
+        robot_id: str, kind: CommandKind, s: CollectionSession | None, robot: Robot | None
+    ) -> Action:
         now = robot.last_heartbeat if robot is not None and robot.last_heartbeat is not None else 0.0
-        return Action(Command(
-            command_id=uuid.uuid4().hex, robot_id=robot_id, kind=kind, time=now,
-            session_id=s.session_id if s is not None and kind is CommandKind.START_SESSION else None,
-            home_id=s.home_id if s is not None else None,
-            target_grasps=s.target_grasps if s is not None and kind is CommandKind.START_SESSION else None,
-            ends_at=s.ends_at if s is not None and kind is CommandKind.START_SESSION else None,
-        ))
+        return Action(
+            Command(
+                command_id=uuid.uuid4().hex,
+                robot_id=robot_id,
+                kind=kind,
+                time=now,
+                session_id=s.session_id if s is not None and kind is CommandKind.START_SESSION else None,
+                home_id=s.home_id if s is not None else None,
+                target_grasps=s.target_grasps
+                if s is not None and kind is CommandKind.START_SESSION
+                else None,
+                ends_at=s.ends_at if s is not None and kind is CommandKind.START_SESSION else None,
+            )
+        )

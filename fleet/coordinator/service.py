@@ -91,7 +91,9 @@ class CoordinatorConfig:
 
     def __post_init__(self) -> None:
         if not self.roles or not self.roles <= ROLES:
-            raise ValueError(f"roles must be some of {', '.join(sorted(ROLES))}, not {', '.join(sorted(self.roles)) or 'none'}")
+            raise ValueError(
+                f"roles must be some of {', '.join(sorted(ROLES))}, not {', '.join(sorted(self.roles)) or 'none'}"
+            )
 
     @property
     def listen_endpoints(self) -> list[str]:
@@ -123,7 +125,7 @@ class Coordinator:
         self.state = State.UNOPENED
         self._declared: list = []
 
-    def open(self) -> "Coordinator":
+    def open(self) -> Coordinator:
         if self.state is not State.UNOPENED:
             raise RuntimeError(f"coordinator is {self.state.value}")
         c = self.config
@@ -137,18 +139,65 @@ class Coordinator:
             self._rejections_at_open = {r.reason: r.count for r in db.scalars(select(Rejection))}
         self.blobs = BlobStore(c.blob_dir)
         self.ingest = IngestPipeline(
-            EpisodeStore(self.engine, self.blobs, require_consent=c.require_consent), self.keys, self.decoder, queue_max=c.ingest_queue_max, batch_max=c.ingest_batch_max,
-            rate_limit=RateLimiter(c.episode_rate, c.episode_burst), on_stored=self._publish_stored,
+            EpisodeStore(self.engine, self.blobs, require_consent=c.require_consent),
+            self.keys,
+            self.decoder,
+            queue_max=c.ingest_queue_max,
+            batch_max=c.ingest_batch_max,
+            rate_limit=RateLimiter(c.episode_rate, c.episode_burst),
+            on_stored=self._publish_stored,
         )
-        self.presence = PresenceTracker(self.sessions, self.keys, self.decoder, rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate), require_consent=c.require_consent)
+        self.presence = PresenceTracker(
+            self.sessions,
+            self.keys,
+            self.decoder,
+            rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate),
+            require_consent=c.require_consent,
+        )
         self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
-        self.scheduler = Scheduler(self.sessions, c.scheduler, require_consent=c.require_consent, fence=lambda db: self.leases["control"].fence(db)) if c.scheduler else None
-        self.calibrator = Calibrator(self.sessions, self.registry, c.data_dir, after=c.retrain.calibrate_after, require_consent=c.require_consent, on_event=self.publish_event, fence=lambda db: self.leases["trainer"].fence(db)) if c.retrain and c.retrain.calibrate_after else None
-        self.retrainer = Retrainer(self.sessions, self.registry, c.data_dir, c.database_url, c.retrain, require_consent=c.require_consent, on_event=self.publish_event, fence=lambda db: self.leases["trainer"].fence(db)) if c.retrain else None
+        self.scheduler = (
+            Scheduler(
+                self.sessions,
+                c.scheduler,
+                require_consent=c.require_consent,
+                fence=lambda db: self.leases["control"].fence(db),
+            )
+            if c.scheduler
+            else None
+        )
+        self.calibrator = (
+            Calibrator(
+                self.sessions,
+                self.registry,
+                c.data_dir,
+                after=c.retrain.calibrate_after,
+                require_consent=c.require_consent,
+                on_event=self.publish_event,
+                fence=lambda db: self.leases["trainer"].fence(db),
+            )
+            if c.retrain and c.retrain.calibrate_after
+            else None
+        )
+        self.retrainer = (
+            Retrainer(
+                self.sessions,
+                self.registry,
+                c.data_dir,
+                c.database_url,
+                c.retrain,
+                require_consent=c.require_consent,
+                on_event=self.publish_event,
+                fence=lambda db: self.leases["trainer"].fence(db),
+            )
+            if c.retrain
+            else None
+        )
         holder = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
         # Only a process that can train competes for the trainer lease.
-        wanted = [role for role in LEASED if role in c.roles and (role != "trainer" or self.retrainer is not None)]
+        wanted = [
+            role for role in LEASED if role in c.roles and (role != "trainer" or self.retrainer is not None)
+        ]
         self.leases = {role: LeaseKeeper(self.sessions, role, holder, c.lease_s) for role in wanted}
         self.holds: set[str] = set()
         self._renew_leases()
@@ -158,10 +207,19 @@ class Coordinator:
         s = self.session
         self._declared = [
             # complete: each delivery goes to one ingest worker, not to all of them (shards.py).
-            *(s.declare_queryable(key, self.ingest.offer, complete=True) for key in (c.shard.complete_keys(self.keys) if "ingest" in c.roles else [])),
-            *([s.declare_queryable(self.keys.all_robots("episodes"), self._orphaned_delivery)] if "ingest" in c.roles and c.shard.count > 1 else []),
+            *(
+                s.declare_queryable(key, self.ingest.offer, complete=True)
+                for key in (c.shard.complete_keys(self.keys) if "ingest" in c.roles else [])
+            ),
+            *(
+                [s.declare_queryable(self.keys.all_robots("episodes"), self._orphaned_delivery)]
+                if "ingest" in c.roles and c.shard.count > 1
+                else []
+            ),
             s.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
-            s.liveliness().declare_subscriber(self.keys.all_robots("alive"), self.presence.on_liveliness, history=True),
+            s.liveliness().declare_subscriber(
+                self.keys.all_robots("alive"), self.presence.on_liveliness, history=True
+            ),
             s.declare_queryable(self.keys.all_models, self.models.on_query),
             s.declare_queryable(self.keys.coordinator_status, self._status_query),
         ]
@@ -171,13 +229,20 @@ class Coordinator:
         self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
         self._control.start()
         self.state = State.OPEN
-        log.info("coordinator up: fleet %s, %s, db %s", c.fleet_id, "joining " + ",".join(c.connect) if c.connect else "router on " + ",".join(c.listen), c.database_url)
+        log.info(
+            "coordinator up: fleet %s, %s, db %s",
+            c.fleet_id,
+            "joining " + ",".join(c.connect) if c.connect else "router on " + ",".join(c.listen),
+            c.database_url,
+        )
         return self
 
     def _zenoh_config(self, security: Security | None) -> zenoh.Config:
         c = self.config
         if c.connect:  # join routers; with credentials they hold the access control, we are "coordinator"
-            return zenoh_config("peer", connect=c.connect, listen=c.listen_endpoints, tls=security.tls if security else None)
+            return zenoh_config(
+                "peer", connect=c.connect, listen=c.listen_endpoints, tls=security.tls if security else None
+            )
         robot_ids = registered_robots(self.sessions) if security is not None else []
         homes = robots_by_home(self.sessions) if security is not None else {}
         return router_config(self.keys, c.listen_endpoints, [], security, robot_ids, homes)
@@ -206,7 +271,7 @@ class Coordinator:
         self.blobs.close()
         self.engine.dispose()
 
-    def __enter__(self) -> "Coordinator":
+    def __enter__(self) -> Coordinator:
         return self.open()
 
     def __exit__(self, *exc: object) -> None:
@@ -218,7 +283,9 @@ class Coordinator:
             return
         publisher = self._stored_publishers.get(robot_id)
         if publisher is None:
-            publisher = self._stored_publishers[robot_id] = self.session.declare_publisher(self.keys.stored(robot_id))
+            publisher = self._stored_publishers[robot_id] = self.session.declare_publisher(
+                self.keys.stored(robot_id)
+            )
         if publisher.matching_status.matching:
             publisher.put(payload)
 
@@ -288,18 +355,32 @@ class Coordinator:
             return
         self._last_housekeeping = now
         for home_id, done in apply_retention(self.sessions, self.blobs).items():
-            log.info("retention: %d episodes of home %s deleted (%d images)", done.episodes, home_id, done.blobs)
+            log.info(
+                "retention: %d episodes of home %s deleted (%d images)", done.episodes, home_id, done.blobs
+            )
         orphans = collect_orphan_blobs(self.sessions, self.blobs)
         if orphans:
             log.info("deleted %d image files that no episode names (left by an interrupted ingest)", orphans)
         tainted = tainted_current(self.sessions)
         if tainted is not None:
-            log.warning("the current model %s is tainted (%s): a replacement trained without that home is needed", tainted.version, tainted.taint_note)
+            log.warning(
+                "the current model %s is tainted (%s): a replacement trained without that home is needed",
+                tainted.version,
+                tainted.taint_note,
+            )
 
     def send(self, command: Command) -> None:
         self.session.put(self.keys.commands(command.robot_id), encode(command))
         if command.kind in (CommandKind.START_SESSION, CommandKind.STOP_SESSION, CommandKind.CHARGE):
-            self.publish_event("session", {"robot": command.robot_id, "command": command.kind.value, "session": command.session_id, "home": command.home_id})
+            self.publish_event(
+                "session",
+                {
+                    "robot": command.robot_id,
+                    "command": command.kind.value,
+                    "session": command.session_id,
+                    "home": command.home_id,
+                },
+            )
 
     def publish_event(self, kind: str, data: dict) -> None:
         self.session.put(self.keys.event(kind), encode(Event(kind=kind, time=time.time(), data=_plain(data))))
@@ -336,14 +417,19 @@ class Coordinator:
 
 def _plain(data: dict) -> dict:
     """Event data as plain msgpack-able values."""
-    return {k: (v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v)) for k, v in data.items()}
+    return {
+        k: (v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v))
+        for k, v in data.items()
+    }
 
 
 class WorkerDied(RuntimeError):
     """A worker thread of the coordinator died: the process stops so that its supervisor restarts it."""
 
 
-def run_coordinator(config: CoordinatorConfig, stop: threading.Event, report_every_s: float = 10.0, check_every_s: float = 1.0) -> None:
+def run_coordinator(
+    config: CoordinatorConfig, stop: threading.Event, report_every_s: float = 10.0, check_every_s: float = 1.0
+) -> None:
     """Run until `stop` is set, logging a line of figures every `report_every_s` seconds.
 
     A worker that dies stops the process (WorkerDied, a non-zero exit): a coordinator that cannot

@@ -31,7 +31,7 @@ class Shard:
             raise ValueError(f"shard {self.index}/{self.count}: the index must be in 0..{self.count - 1}")
 
     @classmethod
-    def parse(cls, text: str) -> "Shard":
+    def parse(cls, text: str) -> Shard:
         """'i/N', as in `fleet coordinator up --shard 1/4`."""
         try:
             index, count = (int(x) for x in text.split("/"))

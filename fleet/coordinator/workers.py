@@ -19,7 +19,9 @@ STALL_S = 30.0
 
 
 class Worker:
-    def __init__(self, name: str, loop: Callable[[Callable[[], None]], None], stall_s: float = STALL_S) -> None:
+    def __init__(
+        self, name: str, loop: Callable[[Callable[[], None]], None], stall_s: float = STALL_S
+    ) -> None:
         self.name = name
         self.stall_s = stall_s
         self._loop = loop

@@ -6,7 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def noisy_depth(depth: np.ndarray, rng: np.random.Generator, sigma_m: float = 0.006, dropout: float = 0.08) -> np.ndarray:
+def noisy_depth(
+    depth: np.ndarray, rng: np.random.Generator, sigma_m: float = 0.006, dropout: float = 0.08
+) -> np.ndarray:
     """Gaussian noise plus missing pixels (read as far away), as sunlight does to an RGB-D camera."""
     noisy = depth + rng.normal(0, sigma_m, depth.shape)
     noisy[rng.random(depth.shape) < dropout] = depth.max()

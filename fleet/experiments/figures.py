@@ -27,14 +27,41 @@ def draw_fields(model: RobustGrasp, test: list[EpisodeRecord], blobs: Path, out:
         pts = np.stack([us.ravel(), vs.ravel()], 1)
         shifts = policy.expected_shift(rgb, pts, robot)
         scale = 4
-        big = cv2.resize(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+        big = cv2.resize(
+            cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), (w * scale, h * scale), interpolation=cv2.INTER_NEAREST
+        )
         pred, true = big.copy(), big.copy()
-        for (u, v), (du, dv) in zip(pts, shifts):
-            cv2.arrowedLine(pred, (int(u * scale), int(v * scale)), (int((u + 2 * du) * scale), int((v + 2 * dv) * scale)), (255, 140, 60), 2, tipLength=0.3)
+        for (u, v), (du, dv) in zip(pts, shifts, strict=True):
+            cv2.arrowedLine(
+                pred,
+                (int(u * scale), int(v * scale)),
+                (int((u + 2 * du) * scale), int((v + 2 * dv) * scale)),
+                (255, 140, 60),
+                2,
+                tipLength=0.3,
+            )
         for r in mine[:40]:
-            cv2.arrowedLine(true, (int(r.u * scale), int(r.v * scale)), (int((r.u + 2 * (r.executed_u - r.u)) * scale), int((r.v + 2 * (r.executed_v - r.v)) * scale)), (30, 170, 250), 2, tipLength=0.3)
+            cv2.arrowedLine(
+                true,
+                (int(r.u * scale), int(r.v * scale)),
+                (
+                    int((r.u + 2 * (r.executed_u - r.u)) * scale),
+                    int((r.v + 2 * (r.executed_v - r.v)) * scale),
+                ),
+                (30, 170, 250),
+                2,
+                tipLength=0.3,
+            )
         panel = np.hstack([pred, true])
-        cv2.putText(panel, f"{robot}: NMN predicted | true (x2)", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
+        cv2.putText(
+            panel,
+            f"{robot}: NMN predicted | true (x2)",
+            (8, 24),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.7,
+            (255, 255, 255),
+            2,
+        )
         panels.append(panel)
     if panels:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -44,7 +71,9 @@ def draw_fields(model: RobustGrasp, test: list[EpisodeRecord], blobs: Path, out:
 COLOURS = ((200, 90, 30), (40, 140, 240), (60, 170, 60), (160, 60, 170))  # BGR
 
 
-def draw_reliability(curves: dict[str, tuple[np.ndarray, np.ndarray]], out: Path, title: str, size: int = 420) -> None:
+def draw_reliability(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]], out: Path, title: str, size: int = 420
+) -> None:
     """Observed success rate against predicted probability per bin, one line per model; the
     diagonal is perfect calibration, marker area grows with the bin's count."""
     margin = 50
@@ -53,18 +82,38 @@ def draw_reliability(curves: dict[str, tuple[np.ndarray, np.ndarray]], out: Path
     cv2.rectangle(img, to_px(0, 1), to_px(1, 0), (0, 0, 0), 1)
     cv2.line(img, to_px(0, 0), to_px(1, 1), (150, 150, 150), 1)
     for t in (0.0, 0.25, 0.5, 0.75, 1.0):
-        cv2.putText(img, f"{t:.2f}", (to_px(t, 0)[0] - 14, size + margin + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        cv2.putText(
+            img,
+            f"{t:.2f}",
+            (to_px(t, 0)[0] - 14, size + margin + 18),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            (0, 0, 0),
+            1,
+        )
         cv2.putText(img, f"{t:.2f}", (8, to_px(0, t)[1] + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-    cv2.putText(img, "predicted probability", (margin + size // 2 - 70, size + margin + 40), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(
+        img,
+        "predicted probability",
+        (margin + size // 2 - 70, size + margin + 40),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        (0, 0, 0),
+        1,
+    )
     cv2.putText(img, title, (margin, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
     for k, (name, (p, y)) in enumerate(curves.items()):
         colour = COLOURS[k % len(COLOURS)]
         pts = [(to_px(mp, rate), c) for mp, rate, c in reliability(p, y)]
-        for (a, _), (b, _) in zip(pts, pts[1:]):
+        for (a, _), (b, _) in zip(pts, pts[1:], strict=True):
             cv2.line(img, a, b, colour, 2)
         for pt, c in pts:
             cv2.circle(img, pt, max(2, int(np.sqrt(c) / 2)), colour, -1)
-        cv2.putText(img, name, (size + margin + 12, margin + 20 + 22 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1)
-    cv2.putText(img, "observed", (size + margin + 12, size + margin - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        cv2.putText(
+            img, name, (size + margin + 12, margin + 20 + 22 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1
+        )
+    cv2.putText(
+        img, "observed", (size + margin + 12, size + margin - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), img)

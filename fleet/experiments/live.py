@@ -79,11 +79,13 @@ def oracle_chooser(seed: int, k: int = 10) -> Chooser:
     return choose
 
 
-def live_success(choose: Chooser, robot_id: str, homes: list[HomeSpec], bias: RobotBias, trials: int, seed: int) -> tuple[int, int]:
+def live_success(
+    choose: Chooser, robot_id: str, homes: list[HomeSpec], bias: RobotBias, trials: int, seed: int
+) -> tuple[int, int]:
     """(successes, trials), the trials spread evenly over `homes`, the same scenes for every policy."""
     successes = n = 0
     per_home = [trials // len(homes) + (1 if i < trials % len(homes) else 0) for i in range(len(homes))]
-    for home, k in zip(homes, per_home):
+    for home, k in zip(homes, per_home, strict=True):
         robot = SimRobot(robot_id, home, bias, config=SimRobotConfig(seed=seed, scene_every=1))
         try:
             for _ in range(k):

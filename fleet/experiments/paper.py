@@ -25,7 +25,14 @@ from pathlib import Path
 import torch
 
 from fleet.experiments.figures import draw_fields, draw_reliability
-from fleet.experiments.live import depth_chooser, live_success, model_chooser, oracle_chooser, random_chooser, untrained_policy
+from fleet.experiments.live import (
+    depth_chooser,
+    live_success,
+    model_chooser,
+    oracle_chooser,
+    random_chooser,
+    untrained_policy,
+)
 from fleet.experiments.report import Results, write_report
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.export import records
@@ -42,20 +49,56 @@ from sim_fleet.homes import make_home
 
 SCALES: dict[str, dict] = {
     # Minutes on two cores: what CI and a first look can afford.
-    "small": dict(episodes=1200, trials=100, curve_sizes=(300, 600, 1200), home_counts=(1, 3), home_robots=4, homes=3, accurate_robots=1, lab_robots=1),
+    "small": dict(
+        episodes=1200,
+        trials=100,
+        curve_sizes=(300, 600, 1200),
+        home_counts=(1, 3),
+        home_robots=4,
+        homes=3,
+        accurate_robots=1,
+        lab_robots=1,
+    ),
     # The paper's fleet (six homes, two accurate robots) at a fifth of its data: about half an
     # hour here, so that several seeds fit in a session (`--seeds 0,1,2`).
-    "medium": dict(episodes=6000, trials=100, stage2_epochs=10, curve_sizes=(1500, 6000), home_counts=(1, 4), home_robots=6, homes=6, accurate_robots=2, lab_robots=2, model_curve=False),
+    "medium": dict(
+        episodes=6000,
+        trials=100,
+        stage2_epochs=10,
+        curve_sizes=(1500, 6000),
+        home_counts=(1, 4),
+        home_robots=6,
+        homes=6,
+        accurate_robots=2,
+        lab_robots=2,
+        model_curve=False,
+    ),
     # The paper's dataset size (about 28,000 grasps each side), about an hour and a half here.
     # Robust-Grasp's own curve over data is left out at this scale for time (the GPN's is there).
-    "paper": dict(episodes=28000, trials=100, stage2_epochs=8, curve_sizes=(1000, 4000, 16000, 28000), home_counts=(1, 2, 4, 6), home_robots=6, homes=6, accurate_robots=2, lab_robots=3, model_curve=False),
+    "paper": dict(
+        episodes=28000,
+        trials=100,
+        stage2_epochs=8,
+        curve_sizes=(1000, 4000, 16000, 28000),
+        home_counts=(1, 2, 4, 6),
+        home_robots=6,
+        homes=6,
+        accurate_robots=2,
+        lab_robots=3,
+        model_curve=False,
+    ),
 }
 
 
 # Batteries that charge in a minute of fleet time: robots that start together drain together, and
 # with the paper's hour on the dock all of them sat charging at once for a third of the run
 # (measured: 22 episodes/s stored against 40 with quick charging). The datasets do not depend on it.
-COLLECTION_BATTERY = {"base_hours": 1.5, "computer_hours": 3.0, "base_per_grasp": 0.0005, "charge_hours": 0.02}
+COLLECTION_BATTERY = {
+    "base_hours": 1.5,
+    "computer_hours": 3.0,
+    "base_per_grasp": 0.0005,
+    "charge_hours": 0.02,
+}
 
 
 @dataclass(kw_only=True)
@@ -93,7 +136,7 @@ class PaperConfig:
     notes: list[str] = field(default_factory=list)
 
     @classmethod
-    def at_scale(cls, scale: str, **overrides: object) -> "PaperConfig":
+    def at_scale(cls, scale: str, **overrides: object) -> PaperConfig:
         if scale not in SCALES:
             raise ValueError(f"scale must be one of {sorted(SCALES)}, not {scale!r}")
         return cls(scale=scale, **(SCALES[scale] | {k: v for k, v in overrides.items() if v is not None}))
@@ -144,27 +187,49 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
         progress(f"  reusing the {_stored(data):,} episodes stored in {data}")
         return _records(data)
     shutil.rmtree(config.work_dir, ignore_errors=True)
-    home_fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots, clock_speed=60.0)
+    home_fleet = make_fleet(
+        config.home_robots, config.homes, config.seed, accurate=config.accurate_robots, clock_speed=60.0
+    )
     total = int(config.episodes / (1 - config.held_out_share)) + 1
     unseen = config.unseen_episodes or max(config.episodes // 4, 8)
-    jobs = [(f"lab-{i + 1}", {"home": {"id": "lab", "kind": "lab"}}, total // config.lab_robots + 1) for i in range(config.lab_robots)]
+    jobs = [
+        (f"lab-{i + 1}", {"home": {"id": "lab", "kind": "lab"}}, total // config.lab_robots + 1)
+        for i in range(config.lab_robots)
+    ]
     per_robot = total // len(home_fleet.robots) + 1
     for r in home_fleet.robots:
         jobs.append((r.id, home_fleet.to_options(r.id), per_robot))
     for i, (rid, bias) in enumerate(unseen_robots(home_fleet).items()):
-        options = {"home": {"id": f"unseen-{i + 1}", "kind": "home", "novel_objects": True}, "bias": bias.to_table()}
+        options = {
+            "home": {"id": f"unseen-{i + 1}", "kind": "home", "novel_objects": True},
+            "bias": bias.to_table(),
+        }
         jobs.append((rid, options, unseen // 2 + 1))
     with LocalFleet(config.work_dir / "run", config.endpoint) as local:
         local.register(data, {rid: options["home"]["id"] for rid, options, _ in jobs})
         local.start_coordinator(data, ["--retrain-after", "0"])
         for rid, options, n in jobs:
-            local.start_agent(rid, "sim", options | {"seed": config.seed, "clock_speed": 60.0, "battery": COLLECTION_BATTERY}, ["--collect", "--max-episodes", str(n), "--exit-when-done", "--policy-seed", str(config.seed)])
+            local.start_agent(
+                rid,
+                "sim",
+                options | {"seed": config.seed, "clock_speed": 60.0, "battery": COLLECTION_BATTERY},
+                [
+                    "--collect",
+                    "--max-episodes",
+                    str(n),
+                    "--exit-when-done",
+                    "--policy-seed",
+                    str(config.seed),
+                ],
+            )
         t0, last = time.time(), 0.0
         while len(local.exited()) < len(jobs):
             time.sleep(1.0)
             if time.time() - last > 120:
                 last = time.time()
-                progress(f"  collecting: {_stored(data)} of {sum(n for _, _, n in jobs)} episodes stored after {(last - t0) / 60:.1f} min")
+                progress(
+                    f"  collecting: {_stored(data)} of {sum(n for _, _, n in jobs)} episodes stored after {(last - t0) / 60:.1f} min"
+                )
         failed = {k: v for k, v in local.exited().items() if v != 0}
         if failed:
             raise RuntimeError(f"collection failed: {failed}; see {config.work_dir / 'run'}")
@@ -209,27 +274,53 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     lab = [r for r in recs if r.home_id == "lab"]
     home = [r for r in recs if r.home_id.startswith("home-")]
     unseen = [r for r in recs if r.home_id.startswith("unseen-")]
-    lab_train, lab_test = [r for r in lab if not _held_out(r, config.held_out_share)], [r for r in lab if _held_out(r, config.held_out_share)]
-    home_train, home_test = [r for r in home if not _held_out(r, config.held_out_share)], [r for r in home if _held_out(r, config.held_out_share)]
+    lab_train, lab_test = (
+        [r for r in lab if not _held_out(r, config.held_out_share)],
+        [r for r in lab if _held_out(r, config.held_out_share)],
+    )
+    home_train, home_test = (
+        [r for r in home if not _held_out(r, config.held_out_share)],
+        [r for r in home if _held_out(r, config.held_out_share)],
+    )
     # Equal sizes, as in the paper, unless one side's collection fell short (a stopped run reused
     # with --reuse-store): then each side takes what it has, and the report says so.
     n = min(len(home_train), config.episodes)
     lab_train, home_train = _first(lab_train, min(len(lab_train), n)), _first(home_train, n)
     res.n, res.n_lab = n, len(lab_train)
     res.tests = {"Lab": lab_test, "Home": home_test, "Unseen homes, novel objects": unseen}
-    res.success_rates = {"Lab": _rate(lab_train), "Home": _rate(home_train), "Unseen homes, novel objects": _rate(unseen)}
+    res.success_rates = {
+        "Lab": _rate(lab_train),
+        "Home": _rate(home_train),
+        "Unseen homes, novel objects": _rate(unseen),
+    }
     fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots)
     res.biases = {r.id: r.bias for r in fleet.robots}
 
     def fit(data: list[EpisodeRecord], patch_only: bool, name: str) -> RobustGrasp:
         say(f"training {name} on {len(data)} episodes...")
         t = time.time()
-        model = train(data, blobs, ModelConfig(robot_ids=sorted({r.robot_id for r in data})), TrainConfig(stage1_epochs=config.stage1_epochs, stage2_epochs=config.stage2_epochs, workers=1, seed=config.seed, patch_only=patch_only))[0]
+        model = train(
+            data,
+            blobs,
+            ModelConfig(robot_ids=sorted({r.robot_id for r in data})),
+            TrainConfig(
+                stage1_epochs=config.stage1_epochs,
+                stage2_epochs=config.stage2_epochs,
+                workers=1,
+                seed=config.seed,
+                patch_only=patch_only,
+            ),
+        )[0]
         res.timings[f"train {name}"] = time.time() - t
         return model
 
     models: dict[str, RobustGrasp] = {}
-    for name, data in (("Patch-Grasp / Lab", lab_train), ("Robust-Grasp / Lab", lab_train), ("Patch-Grasp / Home", home_train), ("Robust-Grasp / Home", home_train)):
+    for name, data in (
+        ("Patch-Grasp / Lab", lab_train),
+        ("Robust-Grasp / Lab", lab_train),
+        ("Patch-Grasp / Home", home_train),
+        ("Robust-Grasp / Home", home_train),
+    ):
         models[name] = fit(data, name.startswith("Patch"), name)
     torch.manual_seed(config.seed)
     models["Untrained network"] = RobustGrasp(ModelConfig(robot_ids=sorted({r.robot_id for r in home_train})))
@@ -252,21 +343,34 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     for k in sizes:
         if k <= len(exec_train):
             model = fit(exec_train[:k], True, f"GPN on executed patches ({k})")
-            res.learnability[k] = (evaluate(model, exec_home, blobs, patch_only=True), evaluate(model, exec_unseen, blobs, patch_only=True))
+            res.learnability[k] = (
+                evaluate(model, exec_home, blobs, patch_only=True),
+                evaluate(model, exec_unseen, blobs, patch_only=True),
+            )
     say("learning curves over dataset size and over homes...")
     for k in sizes if config.model_curve else []:
         row = {}
         for kind in ("Patch-Grasp", "Robust-Grasp"):
-            model = models[f"{kind} / Home"] if k == n else fit(home_train[:k], kind == "Patch-Grasp", f"{kind} / Home ({k})")
+            model = (
+                models[f"{kind} / Home"]
+                if k == n
+                else fit(home_train[:k], kind == "Patch-Grasp", f"{kind} / Home ({k})")
+            )
             row[kind] = evaluate(model, unseen, blobs, patch_only=kind == "Patch-Grasp")
         res.size_curve[k] = row
     homes_sorted = sorted({r.home_id for r in home_train})
-    per_count = min(len([r for r in exec_train if r.home_id == h]) for h in homes_sorted) if homes_sorted else 0
+    per_count = (
+        min(len([r for r in exec_train if r.home_id == h]) for h in homes_sorted) if homes_sorted else 0
+    )
     for h in config.home_counts:
         if h <= len(homes_sorted) and per_count:
             subset = _first([r for r in exec_train if r.home_id in homes_sorted[:h]], per_count)
             model = fit(subset, True, f"GPN on executed patches, {h} home(s)")
-            res.home_curve[h] = (len({r.robot_id for r in subset}), len(subset), evaluate(model, exec_unseen, blobs, patch_only=True))
+            res.home_curve[h] = (
+                len({r.robot_id for r in subset}),
+                len(subset),
+                evaluate(model, exec_unseen, blobs, patch_only=True),
+            )
 
     say("live grasps in unseen homes with novel objects...")
     t = time.time()
@@ -283,25 +387,45 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
         "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
         "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
-        f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(oracle_chooser(s, config.oracle_k), rid, bias),
+        f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
+            oracle_chooser(s, config.oracle_k), rid, bias
+        ),
     }
     res.biased_robot = biased.id
     res.table2 = baselines(biased.id, biased.bias) | {
-        "Patch-Grasp trained on Home": live(model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias),
-        "Robust-Grasp trained on Lab": live(model_chooser(policy("Robust-Grasp / Lab")), biased.id, biased.bias),
-        "Robust-Grasp trained on Home": live(model_chooser(policy("Robust-Grasp / Home")), biased.id, biased.bias),
-        "Robust-Grasp trained on Home, execution corrected by its NMN": live(model_chooser(policy("Robust-Grasp / Home"), correct=True), biased.id, biased.bias),
+        "Patch-Grasp trained on Home": live(
+            model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias
+        ),
+        "Robust-Grasp trained on Lab": live(
+            model_chooser(policy("Robust-Grasp / Lab")), biased.id, biased.bias
+        ),
+        "Robust-Grasp trained on Home": live(
+            model_chooser(policy("Robust-Grasp / Home")), biased.id, biased.bias
+        ),
+        "Robust-Grasp trained on Home, execution corrected by its NMN": live(
+            model_chooser(policy("Robust-Grasp / Home"), correct=True), biased.id, biased.bias
+        ),
     }
     accurate = RobotBias(jitter_m=0.002)
     res.table3 = baselines("accurate-test", accurate) | {
-        "Patch-Grasp trained on Lab": live(model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate),
-        "Patch-Grasp trained on Home": live(model_chooser(policy("Patch-Grasp / Home")), "accurate-test", accurate),
-        "Robust-Grasp trained on Home": live(model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate),
+        "Patch-Grasp trained on Lab": live(
+            model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate
+        ),
+        "Patch-Grasp trained on Home": live(
+            model_chooser(policy("Patch-Grasp / Home")), "accurate-test", accurate
+        ),
+        "Robust-Grasp trained on Home": live(
+            model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate
+        ),
     }
     for r in fleet.robots:
         res.correction[r.id] = (
-            live(model_chooser(policy("Robust-Grasp / Home"), correct=False), r.id, r.bias, max(trials // 2, 2)),
-            live(model_chooser(policy("Robust-Grasp / Home"), correct=True), r.id, r.bias, max(trials // 2, 2)),
+            live(
+                model_chooser(policy("Robust-Grasp / Home"), correct=False), r.id, r.bias, max(trials // 2, 2)
+            ),
+            live(
+                model_chooser(policy("Robust-Grasp / Home"), correct=True), r.id, r.bias, max(trials // 2, 2)
+            ),
         )
     res.timings["live trials"] = time.time() - t
 
@@ -311,8 +435,12 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     res.reliability_png = config.out / "results-reliability.png"
     target = "Unseen homes, novel objects"
     draw_reliability(
-        {name: (res.table1[(name, target)].probabilities, res.table1[(name, target)].labels) for name in ("Robust-Grasp / Home", "Patch-Grasp / Home", "Robust-Grasp / Lab")},
-        res.reliability_png, "Reliability, unseen homes with novel objects (held out)",
+        {
+            name: (res.table1[(name, target)].probabilities, res.table1[(name, target)].labels)
+            for name in ("Robust-Grasp / Home", "Patch-Grasp / Home", "Robust-Grasp / Lab")
+        },
+        res.reliability_png,
+        "Reliability, unseen homes with novel objects (held out)",
     )
     res.timings["total"] = time.time() - t0
     return res
@@ -320,4 +448,3 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
 
 def _rate(rs: list[EpisodeRecord]) -> float:
     return sum(r.success for r in rs) / max(len(rs), 1)
-

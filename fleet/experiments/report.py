@@ -29,10 +29,16 @@ class Results:
     biases: dict[str, RobotBias] = field(default_factory=dict)
     table1: dict[tuple[str, str], Evaluation] = field(default_factory=dict)
     unseen_robots: dict[str, RobotBias] = field(default_factory=dict)  # the unseen homes' robots
-    gpn_executed: dict[str, Evaluation] = field(default_factory=dict)  # each model's GPN alone, unseen, executed patches
-    learnability: dict[int, tuple[Evaluation, Evaluation]] = field(default_factory=dict)  # size -> (Home held out, unseen)
+    gpn_executed: dict[str, Evaluation] = field(
+        default_factory=dict
+    )  # each model's GPN alone, unseen, executed patches
+    learnability: dict[int, tuple[Evaluation, Evaluation]] = field(
+        default_factory=dict
+    )  # size -> (Home held out, unseen)
     size_curve: dict[int, dict[str, Evaluation]] = field(default_factory=dict)
-    home_curve: dict[int, tuple[int, int, Evaluation]] = field(default_factory=dict)  # homes -> (robots, episodes, unseen)
+    home_curve: dict[int, tuple[int, int, Evaluation]] = field(
+        default_factory=dict
+    )  # homes -> (robots, episodes, unseen)
     biased_robot: str = ""
     table2: dict[str, tuple[int, int]] = field(default_factory=dict)
     table3: dict[str, tuple[int, int]] = field(default_factory=dict)
@@ -71,22 +77,51 @@ def write_report(path: Path, r: Results) -> None:
         "the same model, randomly initialised, through the same pipeline: what learning adds is the distance to it.",
         "",
         f"The scale asks for {c.episodes:,} training episodes per dataset. Held-out sets: Lab {len(r.tests['Lab']):,}, Home {len(r.tests['Home']):,}, unseen homes with novel objects {len(r.tests[UNSEEN]):,} episodes.",
-        "Success rates of the random grasps: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in r.success_rates.items()) + ".",
+        "Success rates of the random grasps: "
+        + ", ".join(f"{k} {100 * v:.1f}%" for k, v in r.success_rates.items())
+        + ".",
         "Home robots: " + ", ".join(f"{rid} ({_bias(b)})" for rid, b in r.biases.items()) + ".",
     ]
     L += _head("Table 1a: held-out ROC-AUC [95% bootstrap interval] (a constant predictor: 0.500)", tests)
     L += [f"| {m} | " + " | ".join(iv(r.table1[(m, t)].scores.auc) for t in tests) + " |" for m in models]
-    L += _head("Table 1b: held-out log-loss, and its difference from the base-rate predictor's [95%] (below zero: better than a constant)", tests) + [
-        "| base-rate predictor | " + " | ".join(f"{r.table1[(models[0], t)].scores.base_logloss:.4f}" for t in tests) + " |",
+    L += _head(
+        "Table 1b: held-out log-loss, and its difference from the base-rate predictor's [95%] (below zero: better than a constant)",
+        tests,
+    ) + [
+        "| base-rate predictor | "
+        + " | ".join(f"{r.table1[(models[0], t)].scores.base_logloss:.4f}" for t in tests)
+        + " |",
     ]
-    L += [f"| {m} | " + " | ".join(f"{r.table1[(m, t)].scores.logloss:.4f}; {signed(r.table1[(m, t)].scores.logloss_gain)}" for t in tests) + " |" for m in models]
+    L += [
+        f"| {m} | "
+        + " | ".join(
+            f"{r.table1[(m, t)].scores.logloss:.4f}; {signed(r.table1[(m, t)].scores.logloss_gain)}"
+            for t in tests
+        )
+        + " |"
+        for m in models
+    ]
     L += _head("Table 1c: calibration (ECE) and accuracy beside the majority-class rate", tests) + [
-        "| majority class | " + " | ".join(f"{100 * r.table1[(models[0], t)].scores.majority_rate:.1f}%" for t in tests) + " |",
+        "| majority class | "
+        + " | ".join(f"{100 * r.table1[(models[0], t)].scores.majority_rate:.1f}%" for t in tests)
+        + " |",
     ]
     for m in models:
-        L.append(f"| {m} | " + " | ".join(f"ECE {e.scores.ece:.3f}; {fmt(round(e.accuracy * e.n), e.n) if e.n else '-'}" for e in (r.table1[(m, t)] for t in tests)) + " |")
+        L.append(
+            f"| {m} | "
+            + " | ".join(
+                f"ECE {e.scores.ece:.3f}; {fmt(round(e.accuracy * e.n), e.n) if e.n else '-'}"
+                for e in (r.table1[(m, t)] for t in tests)
+            )
+            + " |"
+        )
     if r.reliability_png:
-        L += ["", f"![Reliability diagram]({r.reliability_png.name})", "", "Reliability on the unseen homes: observed success rate against predicted probability per decile bin (the diagonal is perfect calibration)."]
+        L += [
+            "",
+            f"![Reliability diagram]({r.reliability_png.name})",
+            "",
+            "Reliability on the unseen homes: observed success rate against predicted probability per decile bin (the diagonal is perfect calibration).",
+        ]
     L += _unseen(r) + _learnability(r) + _curves(r) + _live(r) + _nmn(r) + _robust_vs_patch(r) + _verdicts(r)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
@@ -94,7 +129,13 @@ def write_report(path: Path, r: Results) -> None:
 
 def _head(title: str, tests: list[str]) -> list[str]:
     """A table 1 section: its heading and a column per held-out set."""
-    return ["", f"## {title}", "", "| model / trained on | " + " | ".join(tests) + " |", "| --- | " + " | ".join("---" for _ in tests) + " |"]
+    return [
+        "",
+        f"## {title}",
+        "",
+        "| model / trained on | " + " | ".join(tests) + " |",
+        "| --- | " + " | ".join("---" for _ in tests) + " |",
+    ]
 
 
 def _sizes(r: Results) -> str:
@@ -127,12 +168,18 @@ def _unseen(r: Results) -> list[str]:
         "each model's GPN on the patches where the grasps were really executed (simulator ground truth): what it learnt",
         "from the camera, apart from what no model can know of a robot it never saw. AUC [95%]; log-loss minus the base rate's.",
         "",
-        "| model / trained on | " + " | ".join(f"{rid} ({_bias(b)})" for rid, b in r.unseen_robots.items()) + " | GPN alone, executed patches |",
+        "| model / trained on | "
+        + " | ".join(f"{rid} ({_bias(b)})" for rid, b in r.unseen_robots.items())
+        + " | GPN alone, executed patches |",
         "| --- | " + " | ".join("---" for _ in robots) + " | --- |",
     ]
     for m in r.gpn_executed:
         cells = [unseen_by_robot(r, m, rid) for rid in robots] + [r.gpn_executed[m].scores]
-        L.append(f"| {m} | " + " | ".join(f"{iv(s.auc)}; {signed(s.logloss_gain)} (n={s.n:,})" for s in cells) + " |")
+        L.append(
+            f"| {m} | "
+            + " | ".join(f"{iv(s.auc)}; {signed(s.logloss_gain)} (n={s.n:,})" for s in cells)
+            + " |"
+        )
     return L
 
 
@@ -148,21 +195,38 @@ def _learnability(r: Results) -> list[str]:
         "| --- | --- | --- | --- |",
     ]
     for k, (home, unseen) in sorted(r.learnability.items()):
-        L.append(f"| {k:,} | {iv(home.scores.auc)} | {iv(unseen.scores.auc)} | {unseen.scores.logloss:.4f} vs {unseen.scores.base_logloss:.4f}: {signed(unseen.scores.logloss_gain)} |")
+        L.append(
+            f"| {k:,} | {iv(home.scores.auc)} | {iv(unseen.scores.auc)} | {unseen.scores.logloss:.4f} vs {unseen.scores.base_logloss:.4f}: {signed(unseen.scores.logloss_gain)} |"
+        )
     return L
 
 
 def _curves(r: Results) -> list[str]:
     L = ["", "## Learning curves on the unseen homes with novel objects", ""]
     if r.size_curve:
-        L += ["Over dataset size (Home data, noisy patches as collected):", "", "| episodes | Patch-Grasp AUC | Robust-Grasp AUC | Robust-Grasp log-loss vs base rate |", "| --- | --- | --- | --- |"]
+        L += [
+            "Over dataset size (Home data, noisy patches as collected):",
+            "",
+            "| episodes | Patch-Grasp AUC | Robust-Grasp AUC | Robust-Grasp log-loss vs base rate |",
+            "| --- | --- | --- | --- |",
+        ]
     else:
-        L += ["Over dataset size: the GPN's curve is the learnability table above (Robust-Grasp's own is left out at this scale for time; `--scale small` has it)."]
+        L += [
+            "Over dataset size: the GPN's curve is the learnability table above (Robust-Grasp's own is left out at this scale for time; `--scale small` has it)."
+        ]
     for k, row in sorted(r.size_curve.items()):
         rg = row["Robust-Grasp"].scores
-        L.append(f"| {k:,} | {iv(row['Patch-Grasp'].scores.auc)} | {iv(rg.auc)} | {signed(rg.logloss_gain)} |")
+        L.append(
+            f"| {k:,} | {iv(row['Patch-Grasp'].scores.auc)} | {iv(rg.auc)} | {signed(rg.logloss_gain)} |"
+        )
     if r.home_curve:
-        L += ["", "Over the number of training homes (GPN on executed patches, the same number of episodes for each row; each home has its own objects):", "", "| homes | robots | episodes | AUC, unseen homes |", "| --- | --- | --- | --- |"]
+        L += [
+            "",
+            "Over the number of training homes (GPN on executed patches, the same number of episodes for each row; each home has its own objects):",
+            "",
+            "| homes | robots | episodes | AUC, unseen homes |",
+            "| --- | --- | --- | --- |",
+        ]
         for h, (robots, episodes, e) in sorted(r.home_curve.items()):
             L.append(f"| {h} | {robots} | {episodes:,} | {iv(e.scores.auc)} |")
     return L
@@ -177,9 +241,23 @@ def _live(r: Results) -> list[str]:
         "| --- | --- |",
     ]
     L += [f"| {k} | {fmt(*v)} |" for k, v in r.table2.items()]
-    L += ["", "## Table 3: live grasp success, novel objects in unseen homes, accurate robot (unknown to the NMN)", "", "| policy | success |", "| --- | --- |"]
+    L += [
+        "",
+        "## Table 3: live grasp success, novel objects in unseen homes, accurate robot (unknown to the NMN)",
+        "",
+        "| policy | success |",
+        "| --- | --- |",
+    ]
     L += [f"| {k} | {fmt(*v)} |" for k, v in r.table3.items()]
-    L += ["", "## Beyond the paper: correcting execution with the NMN", "", "Robust-Grasp (Home) on each Home robot in unseen homes with novel objects, commanding the best grasp as is, or moved against the robot's predicted error.", "", "| robot | bias | without correction | with correction |", "| --- | --- | --- | --- |"]
+    L += [
+        "",
+        "## Beyond the paper: correcting execution with the NMN",
+        "",
+        "Robust-Grasp (Home) on each Home robot in unseen homes with novel objects, commanding the best grasp as is, or moved against the robot's predicted error.",
+        "",
+        "| robot | bias | without correction | with correction |",
+        "| --- | --- | --- | --- |",
+    ]
     for robot, (without, with_c) in r.correction.items():
         L.append(f"| {robot} | {_bias(r.biases[robot])} | {fmt(*without)} | {fmt(*with_c)} |")
     return L
@@ -206,23 +284,37 @@ def _nmn(r: Results) -> list[str]:
             f"{rec.predicted_shift_px[0]:+.1f}, {rec.predicted_shift_px[1]:+.1f} | {rec.true_shift_px[0]:+.1f}, {rec.true_shift_px[1]:+.1f} | {rec.shift_error_px:.1f} | {weights} |"
         )
     if r.fields_png:
-        L += ["", f"![NMN correction fields]({r.fields_png.name})", "", "Predicted correction fields (left, blue) beside the true executed offsets (right, orange), per robot (the paper's figure 4)."]
+        L += [
+            "",
+            f"![NMN correction fields]({r.fields_png.name})",
+            "",
+            "Predicted correction fields (left, blue) beside the true executed offsets (right, orange), per robot (the paper's figure 4).",
+        ]
     return L
 
 
 def _biased_rows(r: Results) -> np.ndarray:
-    return np.array([not r.biases.get(rec.robot_id, RobotBias()).accurate for rec in r.tests["Home"]], dtype=bool)
+    return np.array(
+        [not r.biases.get(rec.robot_id, RobotBias()).accurate for rec in r.tests["Home"]], dtype=bool
+    )
 
 
 def robust_minus_patch(r: Results) -> Interval:
     rows = _biased_rows(r)
     robust, patch = r.table1[("Robust-Grasp / Home", "Home")], r.table1[("Patch-Grasp / Home", "Home")]
-    return paired_logloss_difference(robust.probabilities[rows], patch.probabilities[rows], robust.labels[rows])
+    return paired_logloss_difference(
+        robust.probabilities[rows], patch.probabilities[rows], robust.labels[rows]
+    )
 
 
 def _robust_vs_patch(r: Results) -> list[str]:
     d = robust_minus_patch(r)
-    return ["", "## Robust-Grasp against Patch-Grasp on the biased robots", "", f"Home held-out episodes of the biased robots ({int(_biased_rows(r).sum()):,}): Robust-Grasp's log-loss minus Patch-Grasp's, paired bootstrap: {signed(d)} (below zero: Robust-Grasp better)."]
+    return [
+        "",
+        "## Robust-Grasp against Patch-Grasp on the biased robots",
+        "",
+        f"Home held-out episodes of the biased robots ({int(_biased_rows(r).sum()):,}): Robust-Grasp's log-loss minus Patch-Grasp's, paired bootstrap: {signed(d)} (below zero: Robust-Grasp better).",
+    ]
 
 
 def _apart(a: tuple[int, int], b: tuple[int, int]) -> bool:
@@ -238,12 +330,18 @@ def _verdicts(r: Results) -> list[str]:
     e = r.table1[("Robust-Grasp / Home", UNSEEN)].scores
     gain = 1 - e.logloss / e.base_logloss
     L = ["", "## Targets, as measured (seed " + str(r.config.seed) + ")", ""]
-    L.append(f"- Robust-Grasp (Home) held-out AUC on unseen homes with novel objects >= 0.80: {'met' if e.auc.lo >= 0.80 else 'met in the point estimate only' if e.auc.value >= 0.80 else 'not met'} ({iv(e.auc)}).")
-    L.append(f"- Log-loss at least 15% below the base-rate predictor's there: {'met' if gain >= 0.15 else 'not met'} ({100 * gain:.1f}% below: {e.logloss:.4f} vs {e.base_logloss:.4f}).")
+    L.append(
+        f"- Robust-Grasp (Home) held-out AUC on unseen homes with novel objects >= 0.80: {'met' if e.auc.lo >= 0.80 else 'met in the point estimate only' if e.auc.value >= 0.80 else 'not met'} ({iv(e.auc)})."
+    )
+    L.append(
+        f"- Log-loss at least 15% below the base-rate predictor's there: {'met' if gain >= 0.15 else 'not met'} ({100 * gain:.1f}% below: {e.logloss:.4f} vs {e.base_logloss:.4f})."
+    )
     if "Robust-Grasp / Home" in r.gpn_executed:
         g = r.gpn_executed["Robust-Grasp / Home"].scores
         ggain = 1 - g.logloss / g.base_logloss
-        L.append(f"- Its GPN alone on the executed patches of the unseen homes (table 1d): AUC {iv(g.auc)} ({'met' if g.auc.lo >= 0.80 else 'not met'}); log-loss {100 * ggain:.1f}% below the base rate's ({'met' if ggain >= 0.15 else 'not met'}).")
+        L.append(
+            f"- Its GPN alone on the executed patches of the unseen homes (table 1d): AUC {iv(g.auc)} ({'met' if g.auc.lo >= 0.80 else 'not met'}); log-loss {100 * ggain:.1f}% below the base rate's ({'met' if ggain >= 0.15 else 'not met'})."
+        )
     for table, name in ((r.table2, "biased robot"), (r.table3, "accurate robot")):
         learned = table["Robust-Grasp trained on Home"]
         rnd = table["Random policy (the data-collection policy)"]
@@ -260,11 +358,21 @@ def _verdicts(r: Results) -> list[str]:
     recovery = r.table1[("Robust-Grasp / Home", "Home")].recovery
     for robot, rec in sorted(recovery.items()):
         if not r.biases.get(robot, RobotBias()).accurate:
-            L.append(f"- NMN, {robot} ({rec.n:,} held-out episodes): shift error {rec.shift_error_px:.1f} px ({'within' if rec.shift_error_px <= 1.5 else 'not within'} 1.5 px); well-defined top-1 {100 * rec.well_defined_top1:.0f}% ({'>=' if rec.well_defined_top1 >= 0.8 else 'below'} 80%).")
+            L.append(
+                f"- NMN, {robot} ({rec.n:,} held-out episodes): shift error {rec.shift_error_px:.1f} px ({'within' if rec.shift_error_px <= 1.5 else 'not within'} 1.5 px); well-defined top-1 {100 * rec.well_defined_top1:.0f}% ({'>=' if rec.well_defined_top1 >= 0.8 else 'below'} 80%)."
+            )
     d = robust_minus_patch(r)
-    L.append(f"- Robust-Grasp beats Patch-Grasp on the biased robots' held-out log-loss: {'yes, interval clear of zero' if d.hi < 0 else 'not shown'} ({signed(d)}).")
+    L.append(
+        f"- Robust-Grasp beats Patch-Grasp on the biased robots' held-out log-loss: {'yes, interval clear of zero' if d.hi < 0 else 'not shown'} ({signed(d)})."
+    )
     t2 = r.table2
-    L.append(f"- ... and in live success on a biased robot: {'yes' if _apart(t2['Robust-Grasp trained on Home'], t2['Patch-Grasp trained on Home']) else 'not shown'} ({fmt(*t2['Robust-Grasp trained on Home'])} vs {fmt(*t2['Patch-Grasp trained on Home'])}).")
-    L.append(f"- Home-trained beats Lab-trained on the unseen homes: AUC {iv(e.auc)} vs {iv(r.table1[('Robust-Grasp / Lab', UNSEEN)].scores.auc)}; live on the biased robot {fmt(*t2['Robust-Grasp trained on Home'])} vs {fmt(*t2['Robust-Grasp trained on Lab'])}.")
-    L.append("- One seed on this page: a direction counts as reproduced only if it holds in every seed (`--seeds 0,1,2` runs each and writes seeds.md).")
+    L.append(
+        f"- ... and in live success on a biased robot: {'yes' if _apart(t2['Robust-Grasp trained on Home'], t2['Patch-Grasp trained on Home']) else 'not shown'} ({fmt(*t2['Robust-Grasp trained on Home'])} vs {fmt(*t2['Patch-Grasp trained on Home'])})."
+    )
+    L.append(
+        f"- Home-trained beats Lab-trained on the unseen homes: AUC {iv(e.auc)} vs {iv(r.table1[('Robust-Grasp / Lab', UNSEEN)].scores.auc)}; live on the biased robot {fmt(*t2['Robust-Grasp trained on Home'])} vs {fmt(*t2['Robust-Grasp trained on Lab'])}."
+    )
+    L.append(
+        "- One seed on this page: a direction counts as reproduced only if it holds in every seed (`--seeds 0,1,2` runs each and writes seeds.md)."
+    )
     return L

@@ -60,17 +60,24 @@ def _robust_beats_patch(r: Results) -> tuple[str, bool]:
 
 
 def _home_beats_lab(r: Results) -> tuple[str, bool]:
-    home, lab = r.table1[(ROBUST_HOME, UNSEEN)].scores.auc, r.table1[("Robust-Grasp / Lab", UNSEEN)].scores.auc
+    home, lab = (
+        r.table1[(ROBUST_HOME, UNSEEN)].scores.auc,
+        r.table1[("Robust-Grasp / Lab", UNSEEN)].scores.auc,
+    )
     return f"{iv(home)} vs {iv(lab)}", home.lo > lab.hi
 
 
 def _nmn_top1(r: Results) -> tuple[str, bool]:
     recovery = r.table1[(ROBUST_HOME, "Home")].recovery
-    biased = {k: v for k, v in recovery.items() if not r.biases.get(k, RobotBias()).accurate and v.well_defined_n}
+    biased = {
+        k: v for k, v in recovery.items() if not r.biases.get(k, RobotBias()).accurate and v.well_defined_n
+    }
     if not biased:
         return "no biased robot", False
     worst = min(biased, key=lambda k: biased[k].well_defined_top1)
-    return f"lowest {100 * biased[worst].well_defined_top1:.0f}% ({worst})", biased[worst].well_defined_top1 >= 0.8
+    return f"lowest {100 * biased[worst].well_defined_top1:.0f}% ({worst})", biased[
+        worst
+    ].well_defined_top1 >= 0.8
 
 
 RANDOM = "Random policy (the data-collection policy)"
@@ -79,18 +86,42 @@ DEPTH = "Depth heuristic (centroid and axis, noisy depth)"
 LEARNED = "Robust-Grasp trained on Home"
 
 DIRECTIONS = [
-    Direction("Robust-Grasp (Home) ranks unseen-home grasps better than a constant (AUC interval above 0.5)", _auc_clear),
-    Direction("... and its log-loss there is below the base rate's (interval below zero)", _logloss_below_base),
+    Direction(
+        "Robust-Grasp (Home) ranks unseen-home grasps better than a constant (AUC interval above 0.5)",
+        _auc_clear,
+    ),
+    Direction(
+        "... and its log-loss there is below the base rate's (interval below zero)", _logloss_below_base
+    ),
     Direction("Its GPN alone ranks the executed unseen-home patches better than a constant", _gpn_executed),
-    Direction("Robust-Grasp beats Patch-Grasp on the biased robots' Home held-out log-loss (paired interval below zero)", _robust_beats_patch),
-    Direction("Home-trained Robust-Grasp ranks unseen homes better than Lab-trained (AUC intervals apart)", _home_beats_lab),
+    Direction(
+        "Robust-Grasp beats Patch-Grasp on the biased robots' Home held-out log-loss (paired interval below zero)",
+        _robust_beats_patch,
+    ),
+    Direction(
+        "Home-trained Robust-Grasp ranks unseen homes better than Lab-trained (AUC intervals apart)",
+        _home_beats_lab,
+    ),
     Direction("NMN well-defined top-1 >= 80% for every biased Home robot", _nmn_top1),
-    Direction("Live, accurate robot: Robust-Grasp (Home) above the random policy", _live("table3", LEARNED, RANDOM)),
-    Direction("Live, accurate robot: above the untrained network through the same pipeline", _live("table3", LEARNED, UNTRAINED)),
+    Direction(
+        "Live, accurate robot: Robust-Grasp (Home) above the random policy", _live("table3", LEARNED, RANDOM)
+    ),
+    Direction(
+        "Live, accurate robot: above the untrained network through the same pipeline",
+        _live("table3", LEARNED, UNTRAINED),
+    ),
     Direction("Live, accurate robot: above the depth heuristic", _live("table3", LEARNED, DEPTH)),
-    Direction("Live, biased robot: Robust-Grasp (Home) above the random policy", _live("table2", LEARNED, RANDOM)),
-    Direction("Live, biased robot: above Patch-Grasp (Home)", _live("table2", LEARNED, "Patch-Grasp trained on Home")),
-    Direction("Live, biased robot: the NMN's correction above no correction", _live("table2", "Robust-Grasp trained on Home, execution corrected by its NMN", LEARNED)),
+    Direction(
+        "Live, biased robot: Robust-Grasp (Home) above the random policy", _live("table2", LEARNED, RANDOM)
+    ),
+    Direction(
+        "Live, biased robot: above Patch-Grasp (Home)",
+        _live("table2", LEARNED, "Patch-Grasp trained on Home"),
+    ),
+    Direction(
+        "Live, biased robot: the NMN's correction above no correction",
+        _live("table2", "Robust-Grasp trained on Home, execution corrected by its NMN", LEARNED),
+    ),
 ]
 
 
@@ -100,7 +131,9 @@ def run_seeds(config: PaperConfig, seeds: Sequence[int], progress: Callable[[str
     done: list[Results] = []
     for seed in seeds:
         progress(f"seed {seed} ({len(done) + 1} of {len(seeds)})")
-        one = dataclasses.replace(config, seed=seed, out=config.out / f"seed-{seed}", work_dir=config.work_dir / f"seed-{seed}")
+        one = dataclasses.replace(
+            config, seed=seed, out=config.out / f"seed-{seed}", work_dir=config.work_dir / f"seed-{seed}"
+        )
         res = paper_results(one, progress)
         write_report(one.out / "results.md", res)
         done.append(res)
@@ -126,6 +159,8 @@ def write_summary(path: Path, results: Sequence[Results], command: str) -> None:
     for d in DIRECTIONS:
         shown = [d.measure(r) for r in results]
         cells = [f"{figure}: {'holds' if holds else 'does not hold'}" for figure, holds in shown]
-        L.append(f"| {d.claim} | " + " | ".join(cells) + f" | {'yes' if all(h for _, h in shown) else 'no'} |")
+        L.append(
+            f"| {d.claim} | " + " | ".join(cells) + f" | {'yes' if all(h for _, h in shown) else 'no'} |"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")

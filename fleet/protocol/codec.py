@@ -46,8 +46,15 @@ def decode(kind: type[M], payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES)
         raise ProtocolError("oversized", f"{len(payload)} bytes > limit {max_bytes}")
     try:
         data = msgpack.unpackb(
-            payload, raw=False, strict_map_key=True, use_list=True,
-            max_str_len=MAX_STR_BYTES, max_bin_len=max_bytes, max_array_len=MAX_CONTAINER_ITEMS, max_map_len=MAX_CONTAINER_ITEMS, max_ext_len=0,
+            payload,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            max_str_len=MAX_STR_BYTES,
+            max_bin_len=max_bytes,
+            max_array_len=MAX_CONTAINER_ITEMS,
+            max_map_len=MAX_CONTAINER_ITEMS,
+            max_ext_len=0,
         )
     except Exception as exc:  # msgpack raises several unrelated types for corrupt or oversized input
         raise ProtocolError("not_msgpack", str(exc)[:200]) from None
@@ -155,7 +162,12 @@ class Decoder:
         if n < self.LOGGED_PER_MINUTE:
             log.warning("refused %s: %s", schema, exc)
         elif n == self.LOGGED_PER_MINUTE:
-            log.warning("refused %s: %s; more refusals for %s are counted but not logged for a minute", schema, exc, exc.reason)
+            log.warning(
+                "refused %s: %s; more refusals for %s are counted but not logged for a minute",
+                schema,
+                exc,
+                exc.reason,
+            )
 
     def decode(self, kind: type[M], payload: bytes, *, key_robot_id: str | None = None) -> M:
         """Decode, and also check the payload's robot id against the key's (when it has one)."""
@@ -163,7 +175,9 @@ class Decoder:
             message = decode(kind, payload, max_bytes=self.max_bytes)
             robot_id = getattr(message, "robot_id", None)
             if key_robot_id is not None and robot_id is not None and robot_id != key_robot_id:
-                raise ProtocolError("robot_mismatch", f"payload robot {robot_id!r} on key of {key_robot_id!r}")
+                raise ProtocolError(
+                    "robot_mismatch", f"payload robot {robot_id!r} on key of {key_robot_id!r}"
+                )
             return message
         except ProtocolError as exc:
             self.rejected.add(exc.reason)

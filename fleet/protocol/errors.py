@@ -1,7 +1,7 @@
 """Errors of the wire protocol.
 
-    ProtocolError            a message that must be refused; `.reason` is a short, stable code
-                             (counted per code) and `.detail` the human explanation (logged)
+ProtocolError            a message that must be refused; `.reason` is a short, stable code
+                         (counted per code) and `.detail` the human explanation (logged)
 """
 
 

@@ -27,4 +27,6 @@ def check_png_header(data: bytes, width: int, height: int, what: str) -> None:
         raise ProtocolError("bad_image", f"{what} declares {w}x{h}, the episode says {width}x{height}")
     want_type, want_depth, name = _FORMATS[what]
     if (colour_type, bit_depth) != (want_type, want_depth):
-        raise ProtocolError("bad_image", f"{what} must be {name} PNG (colour type {colour_type}, bit depth {bit_depth})")
+        raise ProtocolError(
+            "bad_image", f"{what} must be {name} PNG (colour type {colour_type}, bit depth {bit_depth})"
+        )

@@ -42,7 +42,7 @@ class Message(BaseModel):
     SCHEMA: ClassVar[str]
 
 
-class RobotState(str, enum.Enum):
+class RobotState(enum.StrEnum):
     IDLE = "idle"
     COLLECTING = "collecting"
     CHARGING = "charging"
@@ -125,10 +125,12 @@ class Episode(Message):
         return value
 
     @model_validator(mode="after")
-    def _check_image_and_pixels(self) -> "Episode":
+    def _check_image_and_pixels(self) -> Episode:
         w, h = self.image_width, self.image_height
         if not (0 <= self.grasp.u < w and 0 <= self.grasp.v < h):
-            raise ProtocolError("out_of_range", f"grasp pixel ({self.grasp.u}, {self.grasp.v}) outside the {w}x{h} image")
+            raise ProtocolError(
+                "out_of_range", f"grasp pixel ({self.grasp.u}, {self.grasp.v}) outside the {w}x{h} image"
+            )
         # The header first: a small file may declare a huge image, and decoding it would cost
         # seconds and hundreds of megabytes before its size could be refused.
         check_png_header(self.image_png, w, h, "image")
@@ -136,11 +138,15 @@ class Episode(Message):
             check_png_header(self.depth_png, w, h, "depth")
         rgb = decode_png(self.image_png, cv2.IMREAD_UNCHANGED)
         if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
-            raise ProtocolError("bad_image", f"image decodes to {rgb.shape} {rgb.dtype}, expected {(h, w, 3)} uint8")
+            raise ProtocolError(
+                "bad_image", f"image decodes to {rgb.shape} {rgb.dtype}, expected {(h, w, 3)} uint8"
+            )
         if self.depth_png is not None:
             depth = decode_png(self.depth_png, cv2.IMREAD_UNCHANGED)
             if depth.shape != (h, w) or depth.dtype != np.uint16:
-                raise ProtocolError("bad_image", f"depth decodes to {depth.shape} {depth.dtype}, expected {(h, w)} uint16")
+                raise ProtocolError(
+                    "bad_image", f"depth decodes to {depth.shape} {depth.dtype}, expected {(h, w)} uint16"
+                )
         return self
 
     def rgb(self) -> np.ndarray:
@@ -165,7 +171,7 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-class AckStatus(str, enum.Enum):
+class AckStatus(enum.StrEnum):
     STORED = "stored"  # committed now
     DUPLICATE = "duplicate"  # committed earlier: the agent may drop it too
     REJECTED = "rejected"  # will never be stored: the agent drops it and logs the reason
@@ -181,7 +187,7 @@ class Ack(Message):
     reason: str = ""
 
 
-class CommandKind(str, enum.Enum):
+class CommandKind(enum.StrEnum):
     START_SESSION = "start_session"
     STOP_SESSION = "stop_session"
     CHARGE = "charge"

@@ -31,7 +31,7 @@ class TlsFiles:
     key: Path
 
     @classmethod
-    def from_bundle(cls, folder: Path) -> "TlsFiles":
+    def from_bundle(cls, folder: Path) -> TlsFiles:
         """The TLS files of a bundle issued by `fleet credentials robot|viewer`."""
         folder = Path(folder)
         files = cls(ca=folder / "ca.pem", cert=folder / "cert.pem", key=folder / "key.pem")
@@ -41,7 +41,15 @@ class TlsFiles:
         return files
 
 
-def zenoh_config(mode: str, *, listen: list[str] = (), connect: list[str] = (), connect_timeout_ms: int | None = None, tls: TlsFiles | None = None, access_control: dict[str, Any] | None = None) -> zenoh.Config:
+def zenoh_config(
+    mode: str,
+    *,
+    listen: list[str] = (),
+    connect: list[str] = (),
+    connect_timeout_ms: int | None = None,
+    tls: TlsFiles | None = None,
+    access_control: dict[str, Any] | None = None,
+) -> zenoh.Config:
     """A Zenoh config: `mode` is "router", "peer" or "client".
 
     With `tls`, links on tls/ endpoints are mutually authenticated: each side presents a
@@ -55,7 +63,10 @@ def zenoh_config(mode: str, *, listen: list[str] = (), connect: list[str] = (), 
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        config.insert_json5("connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 2000, "period_increase_factor": 2}))
+        config.insert_json5(
+            "connect/retry",
+            json.dumps({"period_init_ms": 200, "period_max_ms": 2000, "period_increase_factor": 2}),
+        )
     if connect_timeout_ms is not None:
         config.insert_json5("connect/timeout_ms", json.dumps(connect_timeout_ms))
     if tls is not None:

@@ -35,7 +35,9 @@ def signed_bytes(version: str, weights_sha256: str, learner_manifest: str) -> by
 
 
 def promotion_bytes(version: str, weights_sha256: str, seq: int, kind: str) -> bytes:
-    return b"\n".join([_PROMOTION, version.encode(), weights_sha256.encode(), str(int(seq)).encode(), kind.encode()])
+    return b"\n".join(
+        [_PROMOTION, version.encode(), weights_sha256.encode(), str(int(seq)).encode(), kind.encode()]
+    )
 
 
 class ModelSigner:
@@ -48,7 +50,9 @@ class ModelSigner:
         self._key = key
 
     def sign(self, version: str, weights_sha256: str, learner_manifest: str) -> str:
-        return base64.b64encode(self._key.sign(signed_bytes(version, weights_sha256, learner_manifest))).decode()
+        return base64.b64encode(
+            self._key.sign(signed_bytes(version, weights_sha256, learner_manifest))
+        ).decode()
 
     def sign_promotion(self, version: str, weights_sha256: str, seq: int, kind: str) -> str:
         return base64.b64encode(self._key.sign(promotion_bytes(version, weights_sha256, seq, kind))).decode()
@@ -68,15 +72,25 @@ class ModelVerifier:
         if not signature:
             raise SignatureError(f"model {version} is not signed")
         try:
-            self._key.verify(base64.b64decode(signature, validate=True), signed_bytes(version, weights_sha256, learner_manifest))
+            self._key.verify(
+                base64.b64decode(signature, validate=True),
+                signed_bytes(version, weights_sha256, learner_manifest),
+            )
         except (InvalidSignature, ValueError) as exc:
-            raise SignatureError(f"model {version}: the signature does not match its weights and manifest") from exc
+            raise SignatureError(
+                f"model {version}: the signature does not match its weights and manifest"
+            ) from exc
 
-    def verify_promotion(self, signature: str | None, version: str, weights_sha256: str, seq: int, kind: str) -> None:
+    def verify_promotion(
+        self, signature: str | None, version: str, weights_sha256: str, seq: int, kind: str
+    ) -> None:
         """Return if the promotion record's signature is valid; raise SignatureError otherwise."""
         if not signature:
             raise SignatureError(f"the promotion of model {version} is not signed")
         try:
-            self._key.verify(base64.b64decode(signature, validate=True), promotion_bytes(version, weights_sha256, seq, kind))
+            self._key.verify(
+                base64.b64decode(signature, validate=True),
+                promotion_bytes(version, weights_sha256, seq, kind),
+            )
         except (InvalidSignature, ValueError) as exc:
             raise SignatureError(f"model {version}: the promotion record's signature does not match") from exc

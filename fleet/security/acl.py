@@ -38,7 +38,13 @@ COORDINATOR_CN = "coordinator"
 
 
 def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
-    return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": key_exprs}
+    return {
+        "id": rule_id,
+        "permission": "allow",
+        "flows": flows,
+        "messages": messages,
+        "key_exprs": key_exprs,
+    }
 
 
 def robot_rules(keys: Keys, robot_id: str, prefix: str = "") -> list[dict[str, Any]]:
@@ -47,23 +53,52 @@ def robot_rules(keys: Keys, robot_id: str, prefix: str = "") -> list[dict[str, A
     models = f"{keys.prefix}/models/**"
     robot_id_ = prefix + robot_id
     return [
-        _rule(f"{robot_id_}-in", ["ingress"], ["put", "liveliness_token"], [f"{own}/heartbeat", f"{own}/alive"]),
+        _rule(
+            f"{robot_id_}-in", ["ingress"], ["put", "liveliness_token"], [f"{own}/heartbeat", f"{own}/alive"]
+        ),
         _rule(f"{robot_id_}-ask", ["ingress"], ["query"], [keys.episodes(robot_id), models]),
         _rule(f"{robot_id_}-listen", ["ingress"], ["declare_subscriber"], [keys.commands(robot_id)]),
         _rule(f"{robot_id_}-out", ["egress"], ["put"], [keys.commands(robot_id)]),
         _rule(f"{robot_id_}-answers", ["egress"], ["reply"], [keys.episodes(robot_id), models]),
-        _rule(f"{robot_id_}-routes", ["egress"], ["declare_subscriber", "declare_queryable"], [f"{own}/**", models]),
+        _rule(
+            f"{robot_id_}-routes",
+            ["egress"],
+            ["declare_subscriber", "declare_queryable"],
+            [f"{own}/**", models],
+        ),
     ]
 
 
-def access_control(keys: Keys, robot_ids: list[str], viewers: list[str], routers: dict[str, list[str]] | None = None) -> dict[str, Any]:
+def access_control(
+    keys: Keys, robot_ids: list[str], viewers: list[str], routers: dict[str, list[str]] | None = None
+) -> dict[str, Any]:
     """Zenoh's `access_control` section for these robots, viewers and home routers (each home
     router's name is the home it serves, mapped to the robots registered there); default: deny."""
     everything = f"{keys.prefix}/**"
     readable_by_viewers = f"{keys.prefix}/models/**"
     rules = [
-        _rule("coordinator-all", ["ingress", "egress"], ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"], [everything]),
-        _rule("viewer-in", ["ingress"], ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], [everything]),
+        _rule(
+            "coordinator-all",
+            ["ingress", "egress"],
+            [
+                "put",
+                "delete",
+                "declare_subscriber",
+                "query",
+                "declare_queryable",
+                "reply",
+                "liveliness_token",
+                "declare_liveliness_subscriber",
+                "liveliness_query",
+            ],
+            [everything],
+        ),
+        _rule(
+            "viewer-in",
+            ["ingress"],
+            ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            [everything],
+        ),
         _rule("viewer-ask", ["ingress"], ["query"], [readable_by_viewers, keys.coordinator_status]),
         _rule("viewer-out", ["egress"], ["put", "liveliness_token", "declare_queryable"], [everything]),
         _rule("viewer-answers", ["egress"], ["reply"], [readable_by_viewers, keys.coordinator_status]),
@@ -72,21 +107,52 @@ def access_control(keys: Keys, robot_ids: list[str], viewers: list[str], routers
     policies = [{"id": "coordinator", "rules": ["coordinator-all"], "subjects": ["coordinator"]}]
     if viewers:
         subjects.append({"id": "viewers", "cert_common_names": [VIEWER_PREFIX + v for v in viewers]})
-        policies.append({"id": "viewers", "rules": ["viewer-in", "viewer-ask", "viewer-out", "viewer-answers"], "subjects": ["viewers"]})
+        policies.append(
+            {
+                "id": "viewers",
+                "rules": ["viewer-in", "viewer-ask", "viewer-out", "viewer-answers"],
+                "subjects": ["viewers"],
+            }
+        )
     for robot_id in robot_ids:
         mine = robot_rules(keys, robot_id)
         rules.extend(mine)
         subjects.append({"id": f"robot-{robot_id}", "cert_common_names": [robot_id]})
-        policies.append({"id": f"robot-{robot_id}", "rules": [r["id"] for r in mine], "subjects": [f"robot-{robot_id}"]})
+        policies.append(
+            {"id": f"robot-{robot_id}", "rules": [r["id"] for r in mine], "subjects": [f"robot-{robot_id}"]}
+        )
     for home, robots in sorted((routers or {}).items()):
-        theirs = [rule for robot_id in robots for rule in robot_rules(keys, robot_id, prefix=f"{ROUTER_PREFIX}{home}-")]
+        theirs = [
+            rule
+            for robot_id in robots
+            for rule in robot_rules(keys, robot_id, prefix=f"{ROUTER_PREFIX}{home}-")
+        ]
         if not theirs:
             continue  # a router of a home without robots may connect to nothing
         # A router routes by declarations: it must learn of the coordinator's queryables and
         # subscribers, declared over every robot's keys (robots/*/episodes), to forward its
         # robots' traffic to them. Declarations only: data still flows for its robots' keys alone.
-        theirs.append(_rule(f"{ROUTER_PREFIX}{home}-routes", ["egress"], ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"], [f"{keys.prefix}/robots/**", f"{keys.prefix}/models/**"]))
+        theirs.append(
+            _rule(
+                f"{ROUTER_PREFIX}{home}-routes",
+                ["egress"],
+                ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"],
+                [f"{keys.prefix}/robots/**", f"{keys.prefix}/models/**"],
+            )
+        )
         rules.extend(theirs)
         subjects.append({"id": f"{ROUTER_PREFIX}{home}", "cert_common_names": [ROUTER_PREFIX + home]})
-        policies.append({"id": f"{ROUTER_PREFIX}{home}", "rules": [r["id"] for r in theirs], "subjects": [f"{ROUTER_PREFIX}{home}"]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+        policies.append(
+            {
+                "id": f"{ROUTER_PREFIX}{home}",
+                "rules": [r["id"] for r in theirs],
+                "subjects": [f"{ROUTER_PREFIX}{home}"],
+            }
+        )
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }

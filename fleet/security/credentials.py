@@ -28,15 +28,13 @@ from cryptography.hazmat.primitives.asymmetric import ec, ed25519
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from fleet.protocol.keys import check_id
-from fleet.security.acl import COORDINATOR_CN, ROUTER_PREFIX, VIEWER_PREFIX
 from fleet.protocol.session import CredentialsError, TlsFiles
 from fleet.protocol.signing import ModelSigner
+from fleet.security.acl import COORDINATOR_CN, ROUTER_PREFIX, VIEWER_PREFIX
 
 KINDS = ("robot", "viewer", "router", "coordinator")
 _PREFIXES = {"robot": "", "viewer": VIEWER_PREFIX, "router": ROUTER_PREFIX}
 _VALID = dt.timedelta(days=3650)
-
-
 
 
 @dataclass(frozen=True)
@@ -62,7 +60,9 @@ class FleetCA:
         return self.root / "model-signing.pub"
 
     def coordinator_tls(self) -> TlsFiles:
-        return TlsFiles(ca=self.ca_cert, cert=self.root / "coordinator.pem", key=self.root / "coordinator.key")
+        return TlsFiles(
+            ca=self.ca_cert, cert=self.root / "coordinator.pem", key=self.root / "coordinator.key"
+        )
 
     def bundle(self, kind: str, name: str) -> Path:
         return self.root / "issued" / f"{kind}-{name}"
@@ -78,19 +78,41 @@ class FleetCA:
         self.root.mkdir(mode=0o700, parents=True, exist_ok=True)
         key = ec.generate_private_key(ec.SECP256R1())
         name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "fleet-ca")])
-        now = dt.datetime.now(dt.timezone.utc)
+        now = dt.datetime.now(dt.UTC)
         cert = (
-            x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
-            .serial_number(x509.random_serial_number()).not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + _VALID)
+            x509.CertificateBuilder()
+            .subject_name(name)
+            .issuer_name(name)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - dt.timedelta(minutes=5))
+            .not_valid_after(now + _VALID)
             .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False, key_encipherment=False, data_encipherment=False, key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+            .add_extension(
+                x509.KeyUsage(
+                    digital_signature=True,
+                    key_cert_sign=True,
+                    crl_sign=True,
+                    content_commitment=False,
+                    key_encipherment=False,
+                    data_encipherment=False,
+                    key_agreement=False,
+                    encipher_only=False,
+                    decipher_only=False,
+                ),
+                critical=True,
+            )
             .sign(key, hashes.SHA256())
         )
         _write_key(self.ca_key, key)
         self.ca_cert.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         signing = ed25519.Ed25519PrivateKey.generate()
         _write_key(self.signing_key, signing)
-        self.signing_public.write_bytes(signing.public_key().public_bytes(serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo))
+        self.signing_public.write_bytes(
+            signing.public_key().public_bytes(
+                serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+            )
+        )
         tls = self.coordinator_tls()
         self._issue_to(COORDINATOR_CN, hosts or ["localhost", "127.0.0.1"], tls.cert, tls.key)
 
@@ -118,13 +140,20 @@ class FleetCA:
         ca_key = serialization.load_pem_private_key(self.ca_key.read_bytes(), password=None)
         ca_cert = x509.load_pem_x509_certificate(self.ca_cert.read_bytes())
         key = ec.generate_private_key(ec.SECP256R1())
-        now = dt.datetime.now(dt.timezone.utc)
+        now = dt.datetime.now(dt.UTC)
         builder = (
-            x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
-            .issuer_name(ca_cert.subject).public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + _VALID)
+            x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
+            .issuer_name(ca_cert.subject)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - dt.timedelta(minutes=5))
+            .not_valid_after(now + _VALID)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+            .add_extension(
+                x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                critical=False,
+            )
         )
         names = [_general_name(h) for h in hosts] or [x509.DNSName(common_name)]
         builder = builder.add_extension(x509.SubjectAlternativeName(names), critical=False)
@@ -148,7 +177,9 @@ def _general_name(host: str) -> x509.GeneralName:
 
 def _write_key(path: Path, key: object) -> None:
     """A private key, readable by its owner alone."""
-    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    data = key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
     path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     # O_CREAT's mode applies only to a new file: a key file issued again keeps a loose mode unless told.
@@ -166,10 +197,12 @@ class Security:
     signer: ModelSigner
 
     @classmethod
-    def load(cls, folder: Path) -> "Security":
+    def load(cls, folder: Path) -> Security:
         ca = FleetCA(Path(folder))
         if not ca.exists():
-            raise CredentialsError(f"no fleet CA in {folder}: run `fleet credentials init --dir {folder}` first")
+            raise CredentialsError(
+                f"no fleet CA in {folder}: run `fleet credentials init --dir {folder}` first"
+            )
         return cls(ca=ca, tls=ca.coordinator_tls(), signer=ModelSigner(ca.signing_key))
 
     def viewers(self) -> list[str]:
@@ -182,11 +215,17 @@ class Security:
 
     def _issued(self, kind: str) -> list[str]:
         issued = self.ca.root / "issued"
-        return sorted(p.name.removeprefix(f"{kind}-") for p in issued.glob(f"{kind}-*")) if issued.exists() else []
+        return (
+            sorted(p.name.removeprefix(f"{kind}-") for p in issued.glob(f"{kind}-*"))
+            if issued.exists()
+            else []
+        )
 
     @staticmethod
     def check_endpoints(endpoints: list[str]) -> None:
         """With credentials every link is TLS: a plain endpoint would bypass authentication."""
         plain = [e for e in endpoints if not e.startswith("tls/")]
         if plain:
-            raise CredentialsError(f"with credentials, every endpoint must be tls/...: {', '.join(plain)} is not")
+            raise CredentialsError(
+                f"with credentials, every endpoint must be tls/...: {', '.join(plain)} is not"
+            )

@@ -44,8 +44,10 @@ class BlobStore:
 
     def put_many(self, blobs: Sequence[bytes]) -> list[str]:
         """Store every blob durably (in parallel) and return their sha256s, in order."""
-        digests = list(self._pool.map(self.hash_of, blobs)) if len(blobs) > 1 else [self.hash_of(b) for b in blobs]
-        todo = {d: b for d, b in zip(digests, blobs) if not self.path(d).exists()}
+        digests = (
+            list(self._pool.map(self.hash_of, blobs)) if len(blobs) > 1 else [self.hash_of(b) for b in blobs]
+        )
+        todo = {d: b for d, b in zip(digests, blobs, strict=True) if not self.path(d).exists()}
         if todo:
             list(self._pool.map(self._write_file, todo.keys(), todo.values()))
         return digests

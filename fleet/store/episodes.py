@@ -65,7 +65,12 @@ class EpisodeStore:
                 raise
             except Exception as exc:
                 errors.append(exc)
-                statuses.append((AckStatus.REJECTED, f"store_refused: {type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"))
+                statuses.append(
+                    (
+                        AckStatus.REJECTED,
+                        f"store_refused: {type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}",
+                    )
+                )
         if len(errors) == len(episodes):
             raise errors[0]
         return statuses
@@ -85,7 +90,13 @@ class EpisodeStore:
             ids = [e.episode_id for e in episodes]
             known = set(db.scalars(select(EPISODES.c.episode_id).where(EPISODES.c.episode_id.in_(ids))))
             refused = self._without_consent(db, {e.home_id for e in episodes}) if self.require_consent else {}
-            homes_of = dict(db.execute(select(Robot.robot_id, Robot.home_id).where(Robot.robot_id.in_({e.robot_id for e in episodes}), Robot.home_id.is_not(None))).all())
+            homes_of = dict(
+                db.execute(
+                    select(Robot.robot_id, Robot.home_id).where(
+                        Robot.robot_id.in_({e.robot_id for e in episodes}), Robot.home_id.is_not(None)
+                    )
+                ).all()
+            )
             statuses: list[tuple[AckStatus, str]] = []
             new: dict[str, EpisodeMessage] = {}
             for message in episodes:
@@ -93,7 +104,12 @@ class EpisodeStore:
                 if message.episode_id in known or message.episode_id in new:
                     statuses.append((AckStatus.DUPLICATE, ""))
                 elif registered is not None and registered != message.home_id:
-                    statuses.append((AckStatus.REJECTED, f"wrong_home: robot {message.robot_id} is registered in home {registered}, not {message.home_id}"))
+                    statuses.append(
+                        (
+                            AckStatus.REJECTED,
+                            f"wrong_home: robot {message.robot_id} is registered in home {registered}, not {message.home_id}",
+                        )
+                    )
                 elif message.home_id in refused:
                     statuses.append((AckStatus.REJECTED, f"no_consent: {refused[message.home_id]}"))
                 else:
@@ -102,10 +118,16 @@ class EpisodeStore:
             if new:
                 # Blobs first: a row is committed only once the images it names are on disk.
                 messages = list(new.values())
-                digests = self.blobs.put_many([m.image_png for m in messages] + [m.depth_png for m in messages if m.depth_png is not None])
+                digests = self.blobs.put_many(
+                    [m.image_png for m in messages]
+                    + [m.depth_png for m in messages if m.depth_png is not None]
+                )
                 images, depth_of = digests[: len(messages)], iter(digests[len(messages) :])
                 now = time.time()
-                rows = [_row(m, now, image, next(depth_of) if m.depth_png is not None else None) for m, image in zip(messages, images)]
+                rows = [
+                    _row(m, now, image, next(depth_of) if m.depth_png is not None else None)
+                    for m, image in zip(messages, images, strict=True)
+                ]
                 self._ensure_homes_and_robots(db, messages, now)
                 db.execute(self._insert_episodes, rows)
         return statuses
@@ -113,26 +135,51 @@ class EpisodeStore:
     @staticmethod
     def _without_consent(db: Connection, home_ids: set[str]) -> dict[str, str]:
         """The homes of `home_ids` that do not allow collection now, with why."""
-        rows = {h.home_id: h for h in db.execute(select(Home).where(Home.home_id.in_(home_ids)).with_for_update(read=True))}
+        rows = {
+            h.home_id: h
+            for h in db.execute(select(Home).where(Home.home_id.in_(home_ids)).with_for_update(read=True))
+        }
         problems = {home_id: consent_problem(rows.get(home_id), COLLECT) for home_id in home_ids}
-        return {home_id: (p if home_id in rows else f"home {home_id} is not registered (fleet homes add, or fleet apply)") for home_id, p in problems.items() if p}
+        return {
+            home_id: (
+                p
+                if home_id in rows
+                else f"home {home_id} is not registered (fleet homes add, or fleet apply)"
+            )
+            for home_id, p in problems.items()
+            if p
+        }
 
     def _ensure_homes_and_robots(self, db: Connection, messages: list[EpisodeMessage], now: float) -> None:
         homes = {m.home_id for m in messages} - self._known_homes
         if homes:
-            db.execute(self._insert_home, [{"home_id": h, "name": h, "created_at": now, "notes": ""} for h in homes])
+            db.execute(
+                self._insert_home, [{"home_id": h, "name": h, "created_at": now, "notes": ""} for h in homes]
+            )
         robots = {m.robot_id: m.home_id for m in messages if m.robot_id not in self._known_robots}
         if robots:
             db.execute(self._insert_robot, [_robot_row(r, h, now) for r, h in robots.items()])
             # A robot first seen through its liveliness token has no home yet.
             for robot_id, home_id in robots.items():
-                db.execute(Robot.__table__.update().where(Robot.robot_id == robot_id, Robot.home_id.is_(None)).values(home_id=home_id))
+                db.execute(
+                    Robot.__table__.update()
+                    .where(Robot.robot_id == robot_id, Robot.home_id.is_(None))
+                    .values(home_id=home_id)
+                )
         self._known_homes |= homes
         self._known_robots |= robots.keys()
 
 
 def _robot_row(robot_id: str, home_id: str, now: float) -> dict:
-    return {"robot_id": robot_id, "home_id": home_id, "first_seen": now, "online": False, "state": "offline", "docked": False, "pending_episodes": 0}
+    return {
+        "robot_id": robot_id,
+        "home_id": home_id,
+        "first_seen": now,
+        "online": False,
+        "state": "offline",
+        "docked": False,
+        "pending_episodes": 0,
+    }
 
 
 def _row(m: EpisodeMessage, now: float, image_sha: str, depth_sha: str | None) -> dict:

@@ -33,10 +33,21 @@ def trainable_homes(sessions: sessionmaker[Session], require_consent: bool = Tru
         homes = list(db.scalars(select(Home)))
     if require_consent:
         return [h.home_id for h in homes if allows(h, TRAIN, now)]
-    return [h.home_id for h in homes if h.consent_withdrawn_at is None and (h.consent_expires is None or now < h.consent_expires)]
+    return [
+        h.home_id
+        for h in homes
+        if h.consent_withdrawn_at is None and (h.consent_expires is None or now < h.consent_expires)
+    ]
 
 
-def records(sessions: sessionmaker[Session], *, homes: Iterable[str] | None = None, robots: Iterable[str] | None = None, require_consent: bool = True, batch: int = 5000) -> Iterator[EpisodeRecord]:
+def records(
+    sessions: sessionmaker[Session],
+    *,
+    homes: Iterable[str] | None = None,
+    robots: Iterable[str] | None = None,
+    require_consent: bool = True,
+    batch: int = 5000,
+) -> Iterator[EpisodeRecord]:
     """Every stored episode that may be used (see trainable_homes; optionally of some homes or
     robots only) as a learner record, streamed."""
     allowed = set(trainable_homes(sessions, require_consent))
@@ -49,9 +60,20 @@ def records(sessions: sessionmaker[Session], *, homes: Iterable[str] | None = No
         for row in db.scalars(query.execution_options(yield_per=batch)):
             truth = row.ground_truth or {}
             yield EpisodeRecord(
-                episode_id=row.episode_id, robot_id=row.robot_id, home_id=row.home_id, image_sha256=row.image_sha256,
-                image_width=row.image_width, image_height=row.image_height, u=row.u, v=row.v, angle_bin=row.angle_bin,
-                success=row.success, time=row.time, true_patch=truth.get("patch_index"), executed_u=truth.get("executed_u"), executed_v=truth.get("executed_v"),
+                episode_id=row.episode_id,
+                robot_id=row.robot_id,
+                home_id=row.home_id,
+                image_sha256=row.image_sha256,
+                image_width=row.image_width,
+                image_height=row.image_height,
+                u=row.u,
+                v=row.v,
+                angle_bin=row.angle_bin,
+                success=row.success,
+                time=row.time,
+                true_patch=truth.get("patch_index"),
+                executed_u=truth.get("executed_u"),
+                executed_v=truth.get("executed_v"),
             )
 
 

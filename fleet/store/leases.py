@@ -49,7 +49,8 @@ class LeaseKeeper:
                 update(Lease)
                 .where(Lease.name == self.name, (Lease.holder == self.holder) | (Lease.expires_at < now))
                 .values(
-                    holder=self.holder, expires_at=now + self.ttl_s,
+                    holder=self.holder,
+                    expires_at=now + self.ttl_s,
                     acquired_at=case((Lease.holder == self.holder, Lease.acquired_at), else_=now),
                     token=case((Lease.holder == self.holder, Lease.token), else_=Lease.token + 1),
                 )
@@ -61,7 +62,15 @@ class LeaseKeeper:
         try:
             with self.sessions.begin() as db:
                 now = database_now(db)
-                db.add(Lease(name=self.name, holder=self.holder, expires_at=now + self.ttl_s, acquired_at=now, token=1))
+                db.add(
+                    Lease(
+                        name=self.name,
+                        holder=self.holder,
+                        expires_at=now + self.ttl_s,
+                        acquired_at=now,
+                        token=1,
+                    )
+                )
             self.token = 1
             return True
         except IntegrityError:  # someone holds it (or took it a moment ago)
@@ -75,7 +84,9 @@ class LeaseKeeper:
         PostgreSQL it share-locks the lease row, so a take-over waits for this transaction; on
         SQLite the one writer orders them.
         """
-        query = select(Lease.token, Lease.expires_at).where(Lease.name == self.name, Lease.holder == self.holder)
+        query = select(Lease.token, Lease.expires_at).where(
+            Lease.name == self.name, Lease.holder == self.holder
+        )
         if db.get_bind().dialect.name == "postgresql":
             query = query.with_for_update(read=True)
         row = db.execute(query).first()

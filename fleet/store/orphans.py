@@ -22,7 +22,13 @@ from fleet.store.schema import Episode
 CHUNK = 500
 
 
-def collect_orphan_blobs(sessions: sessionmaker[Session], blobs: BlobStore, *, older_than_s: float = 3600.0, now: float | None = None) -> int:
+def collect_orphan_blobs(
+    sessions: sessionmaker[Session],
+    blobs: BlobStore,
+    *,
+    older_than_s: float = 3600.0,
+    now: float | None = None,
+) -> int:
     """Delete the blob files older than `older_than_s` that no episode names; return how many."""
     now = time.time() if now is None else now
     candidates = [sha for sha, mtime in blobs.files() if mtime < now - older_than_s]

@@ -44,19 +44,39 @@ def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -
     with sessions() as db:
         per_robot = dict(db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all())
         robots = [
-            RobotRow(r.robot_id, r.online, r.state, r.home_id, r.battery_base, r.battery_computer, per_robot.get(r.robot_id, 0), r.pending_episodes, r.model_version, r.last_seen)
+            RobotRow(
+                r.robot_id,
+                r.online,
+                r.state,
+                r.home_id,
+                r.battery_base,
+                r.battery_computer,
+                per_robot.get(r.robot_id, 0),
+                r.pending_episodes,
+                r.model_version,
+                r.last_seen,
+            )
             for r in db.scalars(select(Robot).order_by(Robot.robot_id))
         ]
         per_home = {
             home: (n, succ or 0, nrob)
             for home, n, succ, nrob in db.execute(
-                select(Episode.home_id, func.count(), func.sum(case((Episode.success, 1), else_=0)), func.count(func.distinct(Episode.robot_id))).group_by(Episode.home_id)
+                select(
+                    Episode.home_id,
+                    func.count(),
+                    func.sum(case((Episode.success, 1), else_=0)),
+                    func.count(func.distinct(Episode.robot_id)),
+                ).group_by(Episode.home_id)
             ).all()
         }
         homes = []
         for h in db.scalars(select(Home).order_by(Home.home_id)):
             n, succ, nrob = per_home.get(h.home_id, (0, 0, 0))
             homes.append(HomeRow(h.home_id, n, succ / n if n else 0.0, nrob))
-        recent = list(db.scalars(select(CollectionSession).order_by(CollectionSession.created_at.desc()).limit(recent_sessions)))
+        recent = list(
+            db.scalars(
+                select(CollectionSession).order_by(CollectionSession.created_at.desc()).limit(recent_sessions)
+            )
+        )
         rejections = {r.reason: r.count for r in db.scalars(select(Rejection))}
     return Overview(robots, homes, recent, rejections)

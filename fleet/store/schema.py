@@ -144,7 +144,6 @@ class Rejection(Base):
     count: Mapped[int] = mapped_column(Integer, default=0)
 
 
-
 class Lease(Base):
     """A role only one coordinator process may hold at a time (the scheduler, the trainer).
 

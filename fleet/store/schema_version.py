@@ -61,7 +61,9 @@ def ensure(engine: Engine) -> None:
             if attempt == 2:
                 raise
     if revision != head():
-        raise SchemaOutdated(f"the database is at schema revision {revision}, this Fleet needs {head()}: run `fleet db upgrade` (back it up first)")
+        raise SchemaOutdated(
+            f"the database is at schema revision {revision}, this Fleet needs {head()}: run `fleet db upgrade` (back it up first)"
+        )
 
 
 def upgrade(engine: Engine) -> tuple[str | None, str]:

@@ -35,21 +35,29 @@ def grasp_outline(u: float, v: float, theta_deg: float) -> np.ndarray:
     along = np.array([math.cos(t), math.sin(t)]) * GRASP_HALF_LENGTH
     across = np.array([-math.sin(t), math.cos(t)]) * GRASP_HALF_WIDTH
     c = np.array([u, v])
-    return np.array([c - along - across, c + along - across, c + along + across, c - along + across, c - along - across])
+    return np.array(
+        [c - along - across, c + along - across, c + along + across, c - along + across, c - along - across]
+    )
 
 
 class FleetBridge:
-    def __init__(self, recording: rr.RecordingStream, keys: Keys, correction_field: CorrectionField | None = None) -> None:
+    def __init__(
+        self, recording: rr.RecordingStream, keys: Keys, correction_field: CorrectionField | None = None
+    ) -> None:
         self.rec = recording
         self.keys = keys
         self.decoder = Decoder()
         self.correction_field = correction_field
         self.robots: list[str] = []
         self.online: set[str] = set()
-        self._outcomes: dict[str, collections.deque] = collections.defaultdict(lambda: collections.deque(maxlen=SUCCESS_WINDOW))
+        self._outcomes: dict[str, collections.deque] = collections.defaultdict(
+            lambda: collections.deque(maxlen=SUCCESS_WINDOW)
+        )
         self._episodes: collections.Counter[str] = collections.Counter()
         self._per_home: collections.Counter[str] = collections.Counter()
-        self._true: dict[str, collections.deque] = collections.defaultdict(lambda: collections.deque(maxlen=200))
+        self._true: dict[str, collections.deque] = collections.defaultdict(
+            lambda: collections.deque(maxlen=200)
+        )
         self._last_rgb: dict[str, np.ndarray] = {}
 
     # -- raw Zenoh payloads -------------------------------------------------------------------
@@ -105,7 +113,15 @@ class FleetBridge:
         cam = robot_path(e.robot_id, "camera")
         self.rec.log(cam, rr.Image(rgb))
         color = GREEN if e.success else RED
-        self.rec.log(f"{cam}/grasp", rr.LineStrips2D([grasp_outline(e.grasp.u, e.grasp.v, e.grasp.theta_deg)], colors=[color], radii=[0.8], labels=[f"{e.grasp.theta_deg:+.0f}°"]))
+        self.rec.log(
+            f"{cam}/grasp",
+            rr.LineStrips2D(
+                [grasp_outline(e.grasp.u, e.grasp.v, e.grasp.theta_deg)],
+                colors=[color],
+                radii=[0.8],
+                labels=[f"{e.grasp.theta_deg:+.0f}°"],
+            ),
+        )
         outcomes = self._outcomes[e.robot_id]
         outcomes.append(e.success)
         self._episodes[e.robot_id] += 1
@@ -115,9 +131,19 @@ class FleetBridge:
         self.rec.log(f"fleet/homes/{e.home_id}/episodes", rr.Scalars(self._per_home[e.home_id]))
         if e.ground_truth is not None:
             truth = self._true[e.robot_id]
-            truth.append((e.grasp.u, e.grasp.v, e.ground_truth.executed_u - e.grasp.u, e.ground_truth.executed_v - e.grasp.v))
+            truth.append(
+                (
+                    e.grasp.u,
+                    e.grasp.v,
+                    e.ground_truth.executed_u - e.grasp.u,
+                    e.ground_truth.executed_v - e.grasp.v,
+                )
+            )
             arr = np.array(truth)
-            self.rec.log(robot_path(e.robot_id, "nmn/true"), rr.Arrows2D(origins=arr[:, :2], vectors=arr[:, 2:], colors=[(250, 170, 30)]))
+            self.rec.log(
+                robot_path(e.robot_id, "nmn/true"),
+                rr.Arrows2D(origins=arr[:, :2], vectors=arr[:, 2:], colors=[(250, 170, 30)]),
+            )
         if self.correction_field is not None and self._episodes[e.robot_id] % 10 == 1:
             self.log_correction(e.robot_id)
 
@@ -127,7 +153,10 @@ class FleetBridge:
         if rgb is None or self.correction_field is None:
             return
         points, shifts = self.correction_field(rgb, robot_id)
-        self.rec.log(robot_path(robot_id, "nmn/predicted"), rr.Arrows2D(origins=points, vectors=shifts * 3.0, colors=[(60, 140, 255)]))
+        self.rec.log(
+            robot_path(robot_id, "nmn/predicted"),
+            rr.Arrows2D(origins=points, vectors=shifts * 3.0, colors=[(60, 140, 255)]),
+        )
 
     def event(self, ev: Event) -> None:
         self.rec.set_time("fleet_time", timestamp=ev.time)
@@ -136,7 +165,15 @@ class FleetBridge:
         if ev.kind == "training_finished":
             metrics = data.get("metrics", {})
             # Each figure beside what a constant scores: AUC beside 0.5, log-loss beside the base rate's.
-            for name in ("heldout_auc", "heldout_logloss", "heldout_base_logloss", "heldout_ece", "heldout_accuracy", "heldout_majority_rate", "train_loss"):
+            for name in (
+                "heldout_auc",
+                "heldout_logloss",
+                "heldout_base_logloss",
+                "heldout_ece",
+                "heldout_accuracy",
+                "heldout_majority_rate",
+                "train_loss",
+            ):
                 if name in metrics:
                     self.rec.log(f"fleet/models/{name}", rr.Scalars(float(metrics[name])))
         if ev.kind == "model_promoted":

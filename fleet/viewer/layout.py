@@ -1,14 +1,14 @@
 """Entity paths and the Rerun blueprint of the fleet viewer.
 
-    robots/<id>/camera              latest scene image
-    robots/<id>/camera/grasp        the commanded grasp (green: success, red: failure)
-    robots/<id>/battery/{base,computer}, robots/<id>/success_rate, robots/<id>/episodes   series
-    robots/<id>/state               collecting | charging | idle | offline
-    robots/<id>/nmn/predicted       the NMN's correction field (the paper's figure 4)
-    robots/<id>/nmn/true            the simulator's true executed offsets, beside it
-    fleet/homes/<home>/episodes     episodes per home
-    fleet/models/*                  held-out accuracy and training loss per model
-    fleet/events                    promotions, trainings, sessions
+robots/<id>/camera              latest scene image
+robots/<id>/camera/grasp        the commanded grasp (green: success, red: failure)
+robots/<id>/battery/{base,computer}, robots/<id>/success_rate, robots/<id>/episodes   series
+robots/<id>/state               collecting | charging | idle | offline
+robots/<id>/nmn/predicted       the NMN's correction field (the paper's figure 4)
+robots/<id>/nmn/true            the simulator's true executed offsets, beside it
+fleet/homes/<home>/episodes     episodes per home
+fleet/models/*                  held-out accuracy and training loss per model
+fleet/events                    promotions, trainings, sessions
 """
 
 from __future__ import annotations
@@ -28,7 +28,11 @@ def blueprint(robot_ids: Sequence[str]) -> rrb.Blueprint:
         rrb.Vertical(
             rrb.Spatial2DView(origin=robot_path(r, "camera"), name=f"{r} camera"),
             rrb.Spatial2DView(origin=robot_path(r, "nmn"), name=f"{r} NMN correction (predicted, true)"),
-            rrb.TimeSeriesView(origin=robot_path(r), contents=[f"+ {robot_path(r, 'battery')}/**", f"+ {robot_path(r, 'success_rate')}"], name=f"{r} battery, success"),
+            rrb.TimeSeriesView(
+                origin=robot_path(r),
+                contents=[f"+ {robot_path(r, 'battery')}/**", f"+ {robot_path(r, 'success_rate')}"],
+                name=f"{r} battery, success",
+            ),
             rrb.TextDocumentView(origin=robot_path(r, "state"), name=f"{r} state"),
             row_shares=[3, 3, 2, 1],
         )
@@ -39,4 +43,6 @@ def blueprint(robot_ids: Sequence[str]) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="fleet/models", name="models: held-out accuracy, loss"),
         rrb.TextLogView(origin="fleet/events", name="events"),
     )
-    return rrb.Blueprint(rrb.Horizontal(*columns, fleet, column_shares=[3] * len(columns) + [2]), collapse_panels=True)
+    return rrb.Blueprint(
+        rrb.Horizontal(*columns, fleet, column_shares=[3] * len(columns) + [2]), collapse_panels=True
+    )

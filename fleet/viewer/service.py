@@ -22,7 +22,13 @@ GRID = 6  # NMN arrows on a GRID x GRID lattice of pixel locations
 
 
 class ViewerService:
-    def __init__(self, recording: rr.RecordingStream, connect: list[str], fleet_id: str = "default", tls: TlsFiles | None = None) -> None:
+    def __init__(
+        self,
+        recording: rr.RecordingStream,
+        connect: list[str],
+        fleet_id: str = "default",
+        tls: TlsFiles | None = None,
+    ) -> None:
         self.keys = Keys(fleet_id)
         self.connect = connect
         self.tls = tls
@@ -32,12 +38,18 @@ class ViewerService:
         self._model_dir = tempfile.TemporaryDirectory(prefix="fleet-viewer-")
         self._entities: list = []
 
-    def __enter__(self) -> "ViewerService":
+    def __enter__(self) -> ViewerService:
         self.session = zenoh.open(zenoh_config("client", connect=self.connect, tls=self.tls))
         s, k = self.session, self.keys
         self._entities = [
-            s.declare_subscriber(k.all_robots("heartbeat"), lambda x: self._locked(self.bridge.heartbeat_payload, str(x.key_expr), x.payload.to_bytes())),
-            s.declare_subscriber(k.all_robots("stored"), lambda x: self._locked(self.bridge.episode_payload, str(x.key_expr), x.payload.to_bytes())),
+            s.declare_subscriber(
+                k.all_robots("heartbeat"),
+                lambda x: self._locked(self.bridge.heartbeat_payload, str(x.key_expr), x.payload.to_bytes()),
+            ),
+            s.declare_subscriber(
+                k.all_robots("stored"),
+                lambda x: self._locked(self.bridge.episode_payload, str(x.key_expr), x.payload.to_bytes()),
+            ),
             s.declare_subscriber(k.all_events, self._event),
             s.liveliness().declare_subscriber(k.all_robots("alive"), self._presence, history=True),
         ]
@@ -87,7 +99,9 @@ class ViewerService:
             if not replies or replies[0].ok is None:
                 return
             model_file = decode(ModelFile, replies[0].ok.payload.to_bytes(), max_bytes=512 * 1024 * 1024)
-            path = save_received(Path(self._model_dir.name), version, model_file.learner_manifest, model_file.weights)
+            path = save_received(
+                Path(self._model_dir.name), version, model_file.learner_manifest, model_file.weights
+            )
             model, _ = load(path, expected_sha256=model_file.manifest.sha256)
             self._policy = GraspPolicy(model, version=version)
             log.info("viewer drawing NMN fields of model %s", version)

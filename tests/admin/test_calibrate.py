@@ -9,9 +9,9 @@ import sys
 from pathlib import Path
 
 import torch
-
 from conftest import wait_for
 from episodes import make_episode
+
 from fleet.admin import registry
 from fleet.coordinator.registry import ModelRegistry
 from fleet.coordinator.retraining import RetrainConfig
@@ -35,7 +35,12 @@ def test_a_new_robot_is_calibrated_into_the_current_model(tmp_path: Path) -> Non
     store = EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True)
     store.store_batch([make_episode("r9", home_id="home-b", seed=i, success=i % 3 == 0) for i in range(40)])
     models = ModelRegistry(sessions)
-    base = save(RobustGrasp(ModelConfig(robot_ids=["r1"])), tmp_path / "models", "v1", dataset={"homes": ["home-a"], "robots": ["r1"]})
+    base = save(
+        RobustGrasp(ModelConfig(robot_ids=["r1"])),
+        tmp_path / "models",
+        "v1",
+        dataset={"homes": ["home-a"], "robots": ["r1"]},
+    )
     models.register(base)
     models.promote("v1")
 
@@ -48,24 +53,52 @@ def test_a_new_robot_is_calibrated_into_the_current_model(tmp_path: Path) -> Non
     assert current.version != "v1" and "r9 calibrated on 30 episodes" in current.note
     model, manifest = load(Path(current.path))
     assert model.config.robot_ids == ["r1", "r9"]
-    assert manifest["dataset"]["homes"] == ["home-a", "home-b"] and manifest["dataset"]["calibrated_from"] == "v1"
+    assert (
+        manifest["dataset"]["homes"] == ["home-a", "home-b"]
+        and manifest["dataset"]["calibrated_from"] == "v1"
+    )
     # The GPN is the base model's, weight for weight.
     old, _ = load(base)
-    assert all(torch.equal(a, b) for a, b in zip(old.gpn.state_dict().values(), model.gpn.state_dict().values()))
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(old.gpn.state_dict().values(), model.gpn.state_dict().values(), strict=True)
+    )
     engine.dispose()
 
 
-def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped_enough(tmp_path: Path, endpoint: str) -> None:
+def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped_enough(
+    tmp_path: Path, endpoint: str
+) -> None:
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)
     registry.apply(sessions, registry.simulated_fleet({"r1": "home-a", "r9": "home-b"}))
-    EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch([make_episode("r9", home_id="home-b", seed=i) for i in range(30)])
+    EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
+        [make_episode("r9", home_id="home-b", seed=i) for i in range(30)]
+    )
     models = ModelRegistry(sessions)
-    models.register(save(RobustGrasp(ModelConfig(robot_ids=["r1"])), tmp_path / "models", "v1", dataset={"homes": ["home-a"]}))
+    models.register(
+        save(
+            RobustGrasp(ModelConfig(robot_ids=["r1"])),
+            tmp_path / "models",
+            "v1",
+            dataset={"homes": ["home-a"]},
+        )
+    )
     models.promote("v1")
     engine.dispose()
     # Retraining on, but not due (it needs 10,000 new episodes); calibration after 25 grasps.
-    config = CoordinatorConfig(data_dir=tmp_path, listen=[endpoint], tick_s=0.2, retrain=RetrainConfig(after_episodes=10_000, min_episodes=10_000, calibrate_after=25))
+    config = CoordinatorConfig(
+        data_dir=tmp_path,
+        listen=[endpoint],
+        tick_s=0.2,
+        retrain=RetrainConfig(after_episodes=10_000, min_episodes=10_000, calibrate_after=25),
+    )
     with Coordinator(config) as coordinator:
-        current = wait_for(lambda: (m := coordinator.registry.current()) is not None and m.version != "v1" and m, 60, "the calibrated model")
-    assert "r9 calibrated on 25 episodes" in current.note and load(Path(current.path))[0].config.robot_ids == ["r1", "r9"]
+        current = wait_for(
+            lambda: (m := coordinator.registry.current()) is not None and m.version != "v1" and m,
+            60,
+            "the calibrated model",
+        )
+    assert "r9 calibrated on 25 episodes" in current.note and load(Path(current.path))[
+        0
+    ].config.robot_ids == ["r1", "r9"]

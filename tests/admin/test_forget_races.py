@@ -12,9 +12,9 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from episodes import make_episode, new_id
 from sqlalchemy import func, select
 
-from episodes import make_episode, new_id
 from fleet.admin import registry
 from fleet.admin.forget import forget_home
 from fleet.coordinator.registry import ModelRegistry
@@ -55,14 +55,18 @@ def _fleet(url: str):  # noqa: ANN202 (a sessionmaker and its engine)
     return engine, sessions
 
 
-def test_forgetting_a_home_never_deletes_an_image_another_homes_new_episode_uses(tmp_path: Path, store_url: str) -> None:
+def test_forgetting_a_home_never_deletes_an_image_another_homes_new_episode_uses(
+    tmp_path: Path, store_url: str
+) -> None:
     engine, sessions = _fleet(store_url)
     plain = BlobStore(tmp_path / "blobs")
     first = make_episode("ra", home_id="home-a", seed=1)
     assert EpisodeStore(engine, plain, require_consent=True).store_batch([first]) == [(AckStatus.STORED, "")]
     racing = ForgetAfterPut(tmp_path / "blobs", lambda: forget_home(sessions, plain, "home-a", by="test"))
     same_image = make_episode("rb", home_id="home-b", seed=1, episode_id=new_id())
-    assert EpisodeStore(engine, racing, require_consent=True).store_batch([same_image]) == [(AckStatus.STORED, "")]
+    assert EpisodeStore(engine, racing, require_consent=True).store_batch([same_image]) == [
+        (AckStatus.STORED, "")
+    ]
     racing.thread.join(timeout=30)
     with sessions() as db:
         [sha] = db.scalars(select(Episode.image_sha256).where(Episode.home_id == "home-b"))
@@ -75,13 +79,17 @@ def test_no_episode_of_a_home_slips_in_while_it_is_forgotten(tmp_path: Path, sto
     engine, sessions = _fleet(store_url)
     plain = BlobStore(tmp_path / "blobs")
     racing = ForgetAfterPut(tmp_path / "blobs", lambda: forget_home(sessions, plain, "home-b", by="test"))
-    EpisodeStore(engine, racing, require_consent=True).store_batch([make_episode("rb", home_id="home-b", seed=2)])
+    EpisodeStore(engine, racing, require_consent=True).store_batch(
+        [make_episode("rb", home_id="home-b", seed=2)]
+    )
     racing.thread.join(timeout=30)
     with sessions() as db:
         left = db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == "home-b"))
     assert left == 0, "an episode committed around the forget must be forgotten too"
     # And after the forget, the home's episodes are refused.
-    [(status, reason)] = EpisodeStore(engine, plain, require_consent=True).store_batch([make_episode("rb", home_id="home-b", seed=3)])
+    [(status, reason)] = EpisodeStore(engine, plain, require_consent=True).store_batch(
+        [make_episode("rb", home_id="home-b", seed=3)]
+    )
     assert status is AckStatus.REJECTED and "withdrew consent" in reason
     engine.dispose()
 
@@ -90,9 +98,28 @@ def test_a_model_trained_on_a_home_forgotten_before_it_registered_is_tainted(tmp
     """A training that started before the forget registers after it: it must not be promoted."""
     engine, sessions = _fleet(sqlite_url(tmp_path / "fleet.db"))
     forget_home(sessions, BlobStore(tmp_path / "blobs"), "home-a", by="test")
-    beats_a_constant = {"heldout_logloss": 0.55, "heldout_base_logloss": 0.62, "heldout_auc": 0.74, "heldout_auc_lo": 0.70, "heldout_auc_hi": 0.78, "heldout_n": 400.0}
-    late = save(RobustGrasp(ModelConfig(robot_ids=["ra", "rb"])), tmp_path / "models", "v1", dataset={"homes": ["home-a", "home-b"]}, metrics=beats_a_constant)
-    clean = save(RobustGrasp(ModelConfig(robot_ids=["rb"])), tmp_path / "models", "v2", dataset={"homes": ["home-b"]}, metrics=beats_a_constant)
+    beats_a_constant = {
+        "heldout_logloss": 0.55,
+        "heldout_base_logloss": 0.62,
+        "heldout_auc": 0.74,
+        "heldout_auc_lo": 0.70,
+        "heldout_auc_hi": 0.78,
+        "heldout_n": 400.0,
+    }
+    late = save(
+        RobustGrasp(ModelConfig(robot_ids=["ra", "rb"])),
+        tmp_path / "models",
+        "v1",
+        dataset={"homes": ["home-a", "home-b"]},
+        metrics=beats_a_constant,
+    )
+    clean = save(
+        RobustGrasp(ModelConfig(robot_ids=["rb"])),
+        tmp_path / "models",
+        "v2",
+        dataset={"homes": ["home-b"]},
+        metrics=beats_a_constant,
+    )
     models = ModelRegistry(sessions)
     assert models.register(late).tainted and not models.register(clean).tainted
     verdict = models.judge("v1", margin=0.0)
@@ -106,9 +133,14 @@ def test_orphan_blobs_left_by_an_interrupted_ingest_are_collected(tmp_path: Path
     no episode names. Old ones are deleted; named ones and fresh ones (an ingest may be running) stay."""
     engine, sessions = _fleet(sqlite_url(tmp_path / "fleet.db"))
     blobs = BlobStore(tmp_path / "blobs")
-    EpisodeStore(engine, blobs, require_consent=True).store_batch([make_episode("ra", home_id="home-a", seed=1)])
+    EpisodeStore(engine, blobs, require_consent=True).store_batch(
+        [make_episode("ra", home_id="home-a", seed=1)]
+    )
     [named] = [sha for sha, _ in blobs.files()]
-    old_orphan, fresh_orphan = blobs.put(b"an image whose row never committed"), blobs.put(b"one being ingested now")
+    old_orphan, fresh_orphan = (
+        blobs.put(b"an image whose row never committed"),
+        blobs.put(b"one being ingested now"),
+    )
     hour_ago = time.time() - 7200
     for sha in (named, old_orphan):
         os.utime(blobs.path(sha), (hour_ago, hour_ago))

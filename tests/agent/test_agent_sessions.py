@@ -7,28 +7,51 @@ import threading
 from pathlib import Path
 
 import pytest
+from conftest import wait_for
+from scripted_robot import ScriptedRobot
 from sqlalchemy import func, select
 
 from agent.agent import Agent, AgentConfig
-from conftest import wait_for
 from fleet.coordinator.scheduler import SchedulerConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.schema import CollectionSession, Episode
-from scripted_robot import ScriptedRobot
 
 
-def test_max_episodes_caps_a_session_the_scheduler_starts(tmp_path: Path, endpoint: str, caplog: pytest.LogCaptureFixture) -> None:
+def test_max_episodes_caps_a_session_the_scheduler_starts(
+    tmp_path: Path, endpoint: str, caplog: pytest.LogCaptureFixture
+) -> None:
     """`--collect --max-episodes 4` is a cap: a scheduled session of 50 grasps does not lift it."""
     caplog.set_level(logging.INFO, logger="fleet.agent")
-    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], scheduler=SchedulerConfig(target_grasps=50), tick_s=0.2)
+    config = CoordinatorConfig(
+        require_consent=False,
+        data_dir=tmp_path / "coord",
+        listen=[endpoint],
+        scheduler=SchedulerConfig(target_grasps=50),
+        tick_s=0.2,
+    )
     with Coordinator(config) as c:
         robot = ScriptedRobot("r0")
-        agent = Agent(AgentConfig(robot_id="r0", connect=[endpoint], outbox_path=tmp_path / "r0" / "outbox.db", collect=True, max_episodes=4, heartbeat_s=0.2, grasp_interval_s=0.02), robot)
+        agent = Agent(
+            AgentConfig(
+                robot_id="r0",
+                connect=[endpoint],
+                outbox_path=tmp_path / "r0" / "outbox.db",
+                collect=True,
+                max_episodes=4,
+                heartbeat_s=0.2,
+                grasp_interval_s=0.02,
+            ),
+            robot,
+        )
         stop = threading.Event()
         thread = threading.Thread(target=agent.run, args=(stop,))
         thread.start()
         try:
-            wait_for(lambda: "--max-episodes (4) reached" in caplog.text, 30, "the agent to end the scheduler's session at its cap")
+            wait_for(
+                lambda: "--max-episodes (4) reached" in caplog.text,
+                30,
+                "the agent to end the scheduler's session at its cap",
+            )
             wait_for(lambda: agent.acknowledged == 4, 30, "the four episodes acknowledged")
         finally:
             stop.set()

@@ -8,10 +8,12 @@ import threading
 from pathlib import Path
 
 import pytest
+from conftest import wait_for
+from scripted_robot import ScriptedRobot
 from sqlalchemy import select
+from synthetic import make_dataset
 
 from agent.agent import Agent, AgentConfig
-from conftest import wait_for
 from fleet.coordinator.registry import ModelRegistry, RegistryError
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.database import open_engine, session_factory, sqlite_url
@@ -21,13 +23,19 @@ from learner.config import ModelConfig
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig
 from learner.weights import save
-from scripted_robot import ScriptedRobot
-from synthetic import make_dataset
 
 
 def _model(folder: Path, version: str, logloss: float, baseline: float | None = None) -> Path:
     # Held-out figures that beat a constant (the base rate's log-loss is 0.69 at a 50% success rate).
-    metrics = {"heldout_accuracy": 0.7, "heldout_logloss": logloss, "heldout_base_logloss": 0.69, "heldout_auc": 0.8, "heldout_auc_lo": 0.75, "heldout_auc_hi": 0.85, "heldout_n": 500.0}
+    metrics = {
+        "heldout_accuracy": 0.7,
+        "heldout_logloss": logloss,
+        "heldout_base_logloss": 0.69,
+        "heldout_auc": 0.8,
+        "heldout_auc_lo": 0.75,
+        "heldout_auc_hi": 0.85,
+        "heldout_n": 500.0,
+    }
     if baseline is not None:
         metrics["baseline_heldout_logloss"] = baseline
     return save(RobustGrasp(ModelConfig(robot_ids=["r1"])), folder, version, metrics=metrics)
@@ -61,7 +69,16 @@ def test_after_an_upgrade_a_current_model_of_an_older_weight_format_is_replaced(
     # A world the GPN can learn (a disc under the grasp), so that the new model beats a constant.
     records = make_dataset(tmp_path, 1000, robots={"r1": (0, 0)})
     config = TrainConfig(stage1_epochs=4, stage2_epochs=1, batch_size=64, workers=0, turn=False)
-    trained = train_model(records[:800], records[800:], tmp_path / "blobs", tmp_path / "models", ModelConfig(robot_ids=["r1"]), config, version="v2", baseline=old)
+    trained = train_model(
+        records[:800],
+        records[800:],
+        tmp_path / "blobs",
+        tmp_path / "models",
+        ModelConfig(robot_ids=["r1"]),
+        config,
+        version="v2",
+        baseline=old,
+    )
     assert trained.evaluation is not None
     registry.register(trained.manifest_path)
     verdict = registry.judge("v2", margin=0.01)
@@ -69,11 +86,15 @@ def test_after_an_upgrade_a_current_model_of_an_older_weight_format_is_replaced(
 
 
 def _agent(tmp_path: Path, endpoint: str, robot_id: str) -> Agent:
-    config = AgentConfig(robot_id=robot_id, connect=[endpoint], outbox_path=tmp_path / robot_id / "outbox.db", heartbeat_s=0.2)
+    config = AgentConfig(
+        robot_id=robot_id, connect=[endpoint], outbox_path=tmp_path / robot_id / "outbox.db", heartbeat_s=0.2
+    )
     return Agent(config, ScriptedRobot(robot_id))
 
 
-def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(tmp_path: Path, endpoint: str) -> None:
+def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(
+    tmp_path: Path, endpoint: str
+) -> None:
     stop = threading.Event()
     threads: list[threading.Thread] = []
 
@@ -83,7 +104,11 @@ def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(tmp_
         threads.append(t)
 
     try:
-        with Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)) as c:
+        with Coordinator(
+            CoordinatorConfig(
+                require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2
+            )
+        ) as c:
             online = [_agent(tmp_path, endpoint, f"r{i}") for i in range(2)]
             for a in online:
                 start(a)

@@ -13,28 +13,68 @@ from fleet.protocol import CommandKind
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.schema import CollectionSession, Episode, Home, Robot
 
-TEN_AM = dt.datetime(2026, 12, 14, 10, 0, tzinfo=dt.timezone.utc).timestamp()  # a Monday
+TEN_AM = dt.datetime(2026, 12, 14, 10, 0, tzinfo=dt.UTC).timestamp()  # a Monday
 
 
 def _store(tmp_path: Path):  # noqa: ANN202
     return session_factory(open_engine(sqlite_url(tmp_path / "fleet.db")))
 
 
-def _add(sessions, *, homes: dict[str, list | None], robots: dict[str, tuple[str, float]], now: float = TEN_AM) -> None:  # noqa: ANN001
+def _add(
+    sessions, *, homes: dict[str, list | None], robots: dict[str, tuple[str, float]], now: float = TEN_AM
+) -> None:  # noqa: ANN001
     with sessions.begin() as db:
         for home_id, hours in homes.items():
-            db.add(Home(home_id=home_id, name=home_id, created_at=now, hours=hours, consent_by="owner", consent_at=0.0, consent_scope=["collect", "train"]))
+            db.add(
+                Home(
+                    home_id=home_id,
+                    name=home_id,
+                    created_at=now,
+                    hours=hours,
+                    consent_by="owner",
+                    consent_at=0.0,
+                    consent_scope=["collect", "train"],
+                )
+            )
         for robot_id, (home_id, battery) in robots.items():
-            db.add(Robot(robot_id=robot_id, home_id=home_id, online=True, state="idle", battery_base=battery, battery_computer=battery, last_heartbeat=now, first_seen=now))
+            db.add(
+                Robot(
+                    robot_id=robot_id,
+                    home_id=home_id,
+                    online=True,
+                    state="idle",
+                    battery_base=battery,
+                    battery_computer=battery,
+                    last_heartbeat=now,
+                    first_seen=now,
+                )
+            )
 
 
 def _episodes(sessions, home_id: str, n: int, session_id: str | None = None, robot_id: str = "rx") -> None:  # noqa: ANN001
     with sessions.begin() as db:
         for _ in range(n):
-            db.add(Episode(
-                episode_id=str(uuid.uuid4()), robot_id=robot_id, home_id=home_id, session_id=session_id, time=0.0, received_at=0.0, image_sha256="0" * 64,
-                image_width=8, image_height=8, u=1.0, v=1.0, theta_deg=0.0, angle_bin=9, success=False, battery_base=1.0, battery_computer=1.0, base_pose=[0, 0, 0],
-            ))
+            db.add(
+                Episode(
+                    episode_id=str(uuid.uuid4()),
+                    robot_id=robot_id,
+                    home_id=home_id,
+                    session_id=session_id,
+                    time=0.0,
+                    received_at=0.0,
+                    image_sha256="0" * 64,
+                    image_width=8,
+                    image_height=8,
+                    u=1.0,
+                    v=1.0,
+                    theta_deg=0.0,
+                    angle_bin=9,
+                    success=False,
+                    battery_base=1.0,
+                    battery_computer=1.0,
+                    base_pose=[0, 0, 0],
+                )
+            )
 
 
 def _kinds(actions) -> list[tuple[str, CommandKind]]:  # noqa: ANN001
@@ -66,11 +106,17 @@ def test_a_robot_whose_battery_would_not_last_is_sent_to_charge_not_scheduled(tm
 
 def test_a_home_outside_its_hours_gets_no_session(tmp_path: Path) -> None:
     sessions = _store(tmp_path)
-    _add(sessions, homes={"evening": [[None, 18, 22]], "weekdays": [[0, 9, 17], [1, 9, 17]]}, robots={"r1": ("evening", 1.0), "r2": ("weekdays", 1.0)})
+    _add(
+        sessions,
+        homes={"evening": [[None, 18, 22]], "weekdays": [[0, 9, 17], [1, 9, 17]]},
+        robots={"r1": ("evening", 1.0), "r2": ("weekdays", 1.0)},
+    )
     actions = Scheduler(sessions).tick()
     assert _kinds(actions) == [("r2", CommandKind.START_SESSION)]
     s = next(a.command for a in actions if a.command.robot_id == "r2")
-    assert s.ends_at == dt.datetime(2026, 12, 14, 10, 30, tzinfo=dt.timezone.utc).timestamp()  # 30 min session, home open until 17:00
+    assert (
+        s.ends_at == dt.datetime(2026, 12, 14, 10, 30, tzinfo=dt.UTC).timestamp()
+    )  # 30 min session, home open until 17:00
 
 
 def test_a_session_ends_at_the_homes_closing_time(tmp_path: Path) -> None:
@@ -119,7 +165,11 @@ def test_a_restart_keeps_sessions_and_the_schedule(tmp_path: Path) -> None:
 
 def test_no_session_without_valid_consent_and_a_withdrawal_ends_the_running_one(tmp_path: Path) -> None:
     sessions = _store(tmp_path)
-    _add(sessions, homes={"given": None, "none": None, "expired": None, "later": None}, robots={"r1": ("given", 0.9), "r2": ("none", 0.9), "r3": ("expired", 0.9), "r4": ("later", 0.9)})
+    _add(
+        sessions,
+        homes={"given": None, "none": None, "expired": None, "later": None},
+        robots={"r1": ("given", 0.9), "r2": ("none", 0.9), "r3": ("expired", 0.9), "r4": ("later", 0.9)},
+    )
     with sessions.begin() as db:
         db.get(Home, "none").consent_at = None
         db.get(Home, "expired").consent_expires = 1.0  # long ago
@@ -131,7 +181,9 @@ def test_no_session_without_valid_consent_and_a_withdrawal_ends_the_running_one(
     (stop,) = Scheduler(sessions).tick()
     assert (stop.command.robot_id, stop.command.kind) == ("r1", CommandKind.STOP_SESSION)
     with sessions() as db:
-        assert [(s.status, s.end_reason) for s in db.scalars(select(CollectionSession))] == [("ended", "consent withdrawn")]
+        assert [(s.status, s.end_reason) for s in db.scalars(select(CollectionSession))] == [
+            ("ended", "consent withdrawn")
+        ]
     assert Scheduler(sessions).tick() == []
     # A lab that keeps no consent records plans sessions anywhere.
     assert len(Scheduler(sessions, require_consent=False).tick()) == 4

@@ -11,8 +11,8 @@ import dataclasses
 from pathlib import Path
 
 import pytest
-
 from conftest import free_port
+
 from fleet.experiments.paper import PaperConfig, paper_results
 from fleet.experiments.report import write_report
 from fleet.experiments.seeds import LEARNED, RANDOM, write_summary
@@ -21,15 +21,47 @@ from fleet.experiments.seeds import LEARNED, RANDOM, write_summary
 @pytest.mark.slow
 def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     config = PaperConfig(
-        episodes=48, trials=4, stage1_epochs=1, stage2_epochs=2, curve_sizes=(24, 48), home_counts=(1, 3),
-        out=tmp_path / "docs", work_dir=tmp_path / "work", endpoint=f"tcp/127.0.0.1:{free_port()}", command="test",
+        episodes=48,
+        trials=4,
+        stage1_epochs=1,
+        stage2_epochs=2,
+        curve_sizes=(24, 48),
+        home_counts=(1, 3),
+        out=tmp_path / "docs",
+        work_dir=tmp_path / "work",
+        endpoint=f"tcp/127.0.0.1:{free_port()}",
+        command="test",
     )
     res = paper_results(config, progress=lambda msg: None)
     write_report(config.out / "results.md", res)
     report = (config.out / "results.md").read_text()
-    for heading in ("Table 1a: held-out ROC-AUC", "Table 1b", "Table 1c", "Table 1d", "Is the simulator learnable", "Learning curves", "Table 2", "Table 3", "NMN recovery", "Beyond the paper", "Robust-Grasp against Patch-Grasp", "Targets, as measured"):
+    for heading in (
+        "Table 1a: held-out ROC-AUC",
+        "Table 1b",
+        "Table 1c",
+        "Table 1d",
+        "Is the simulator learnable",
+        "Learning curves",
+        "Table 2",
+        "Table 3",
+        "NMN recovery",
+        "Beyond the paper",
+        "Robust-Grasp against Patch-Grasp",
+        "Targets, as measured",
+    ):
         assert f"## {heading}" in report, heading
-    for row in ("| Patch-Grasp / Lab |", "| Robust-Grasp / Home |", "| Untrained network |", "| base-rate predictor |", "| majority class |", "Random policy", "Untrained network, same inference pipeline", "Simulator oracle", "Depth heuristic", "| r2 |"):
+    for row in (
+        "| Patch-Grasp / Lab |",
+        "| Robust-Grasp / Home |",
+        "| Untrained network |",
+        "| base-rate predictor |",
+        "| majority class |",
+        "Random policy",
+        "Untrained network, same inference pipeline",
+        "Simulator oracle",
+        "Depth heuristic",
+        "| r2 |",
+    ):
         assert row in report, row
     assert report.count("[") > 60 and "(n=" in report  # every figure with its interval and count
     for figure in ("results-nmn-field.png", "results-reliability.png"):
@@ -38,10 +70,19 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
 
     # Over seeds, a direction is reproduced only if it holds in every seed.
     def seed(k: int, learned: tuple[int, int]) -> object:
-        return dataclasses.replace(res, config=dataclasses.replace(config, seed=k), table3=res.table3 | {LEARNED: learned, RANDOM: (10, 100)})
+        return dataclasses.replace(
+            res,
+            config=dataclasses.replace(config, seed=k),
+            table3=res.table3 | {LEARNED: learned, RANDOM: (10, 100)},
+        )
 
     claim = "| Live, accurate robot: Robust-Grasp (Home) above the random policy |"
-    for seeds, verdict in (([seed(0, (90, 100)), seed(1, (80, 100))], "| yes |"), ([seed(0, (90, 100)), seed(1, (15, 100))], "| no |")):
+    for seeds, verdict in (
+        ([seed(0, (90, 100)), seed(1, (80, 100))], "| yes |"),
+        ([seed(0, (90, 100)), seed(1, (15, 100))], "| no |"),
+    ):
         write_summary(tmp_path / "seeds.md", seeds, "test")
-        row = next(line for line in (tmp_path / "seeds.md").read_text().splitlines() if line.startswith(claim))
+        row = next(
+            line for line in (tmp_path / "seeds.md").read_text().splitlines() if line.startswith(claim)
+        )
         assert row.endswith(verdict), row

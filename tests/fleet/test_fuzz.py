@@ -8,14 +8,28 @@ from collections.abc import Iterator
 import msgpack
 import pytest
 import zenoh
+from conftest import free_port
+from episodes import make_episode, make_heartbeat
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sqlalchemy import select
 
-from conftest import free_port
-from episodes import make_episode, make_heartbeat
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
-from fleet.protocol import Ack, AckStatus, Command, Decoder, Episode, Event, Heartbeat, Keys, ModelFile, ModelManifest, ProtocolError, decode, encode
+from fleet.protocol import (
+    Ack,
+    AckStatus,
+    Command,
+    Decoder,
+    Episode,
+    Event,
+    Heartbeat,
+    Keys,
+    ModelFile,
+    ModelManifest,
+    ProtocolError,
+    decode,
+    encode,
+)
 from fleet.protocol.session import zenoh_config
 from fleet.store.schema import Episode as EpisodeRow
 
@@ -24,10 +38,20 @@ VALID_EPISODE = msgpack.unpackb(encode(make_episode()))
 VALID_HEARTBEAT = msgpack.unpackb(encode(make_heartbeat()))
 
 scalars = st.one_of(
-    st.none(), st.booleans(), st.integers(min_value=-(2**63), max_value=2**64 - 1), st.floats(allow_nan=True, allow_infinity=True),
-    st.text(max_size=40), st.binary(max_size=200),
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(2**63), max_value=2**64 - 1),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=40),
+    st.binary(max_size=200),
 )
-values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=5), st.dictionaries(st.text(max_size=12), inner, max_size=5)), max_leaves=20)
+values = st.recursive(
+    scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=5), st.dictionaries(st.text(max_size=12), inner, max_size=5)
+    ),
+    max_leaves=20,
+)
 FUZZ = settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -85,14 +109,22 @@ def test_mutated_episodes(path: list[str], value: object, delete: bool) -> None:
 @FUZZ
 @given(st.sampled_from(_paths(VALID_HEARTBEAT)), values, st.booleans())
 def test_mutated_heartbeats(path: list[str], value: object, delete: bool) -> None:
-    _refused_or_valid(Heartbeat, msgpack.packb(_mutate(VALID_HEARTBEAT, path, value, delete), use_bin_type=True))
+    _refused_or_valid(
+        Heartbeat, msgpack.packb(_mutate(VALID_HEARTBEAT, path, value, delete), use_bin_type=True)
+    )
 
 
 @pytest.fixture(scope="module")
 def live_ingest(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Coordinator, zenoh.Session]]:
     """One coordinator for the whole module (hypothesis calls the test thousands of times)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path_factory.mktemp("fuzz"), listen=[endpoint], episode_rate=1e6, episode_burst=1e6)
+    config = CoordinatorConfig(
+        require_consent=False,
+        data_dir=tmp_path_factory.mktemp("fuzz"),
+        listen=[endpoint],
+        episode_rate=1e6,
+        episode_burst=1e6,
+    )
     with Coordinator(config) as coordinator, zenoh.open(zenoh_config("client", connect=[endpoint])) as client:
         yield coordinator, client
 
@@ -100,13 +132,21 @@ def live_ingest(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Coor
 malformed_episodes = st.one_of(
     st.binary(max_size=400),
     values.map(lambda v: msgpack.packb(v, use_bin_type=True)),
-    st.tuples(st.sampled_from(_paths(VALID_EPISODE)), values, st.booleans()).map(lambda t: msgpack.packb(_mutate(VALID_EPISODE, *t), use_bin_type=True)),
+    st.tuples(st.sampled_from(_paths(VALID_EPISODE)), values, st.booleans()).map(
+        lambda t: msgpack.packb(_mutate(VALID_EPISODE, *t), use_bin_type=True)
+    ),
 )
 
 
-@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=2000,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(malformed_episodes)
-def test_ingest_answers_every_malformed_delivery_with_a_reason(live_ingest: tuple[Coordinator, zenoh.Session], payload: bytes) -> None:
+def test_ingest_answers_every_malformed_delivery_with_a_reason(
+    live_ingest: tuple[Coordinator, zenoh.Session], payload: bytes
+) -> None:
     coordinator, client = live_ingest
     [reply] = list(client.get(Keys().episodes("r1"), payload=payload, timeout=10.0))
     assert reply.ok is not None
@@ -116,28 +156,44 @@ def test_ingest_answers_every_malformed_delivery_with_a_reason(live_ingest: tupl
 
 def test_ingest_still_stores_after_the_fuzzing(live_ingest: tuple[Coordinator, zenoh.Session]) -> None:
     coordinator, client = live_ingest
-    [reply] = list(client.get(Keys().episodes("r1"), payload=encode(make_episode("r1", seed=12345)), timeout=10.0))
+    [reply] = list(
+        client.get(Keys().episodes("r1"), payload=encode(make_episode("r1", seed=12345)), timeout=10.0)
+    )
     assert decode(Ack, reply.ok.payload.to_bytes()).status in (AckStatus.STORED, AckStatus.DUPLICATE)
     assert coordinator.decoder.rejected.total > 0
 
 
 traffic = st.lists(
-    st.tuples(st.sampled_from(["r1", "r2", "r3"]), st.integers(0, 20), st.sampled_from(["episode", "heartbeat"]), st.integers(0, 2**64 - 1)),
-    min_size=1, max_size=15,
+    st.tuples(
+        st.sampled_from(["r1", "r2", "r3"]),
+        st.integers(0, 20),
+        st.sampled_from(["episode", "heartbeat"]),
+        st.integers(0, 2**64 - 1),
+    ),
+    min_size=1,
+    max_size=15,
 )
 _sent: dict[str, AckStatus] = {}  # over the whole module's store: episode id -> its first ack
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=150,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(traffic)
-def test_generated_traffic_keeps_the_store_exact(live_ingest: tuple[Coordinator, zenoh.Session], sends: list[tuple[str, int, str, int]]) -> None:
+def test_generated_traffic_keeps_the_store_exact(
+    live_ingest: tuple[Coordinator, zenoh.Session], sends: list[tuple[str, int, str, int]]
+) -> None:
     """Heartbeats (some with counts beyond a database integer) and episodes (some sent again)
     through the live store: each episode is stored once and acknowledged STORED once, then
     DUPLICATE; every acknowledged one is in the store; no heartbeat write ever fails."""
     coordinator, client = live_ingest
     for robot, seed, kind, pending in sends:
         if kind == "heartbeat":
-            payload = msgpack.packb(VALID_HEARTBEAT | {"robot_id": robot, "pending_episodes": pending}, use_bin_type=True)
+            payload = msgpack.packb(
+                VALID_HEARTBEAT | {"robot_id": robot, "pending_episodes": pending}, use_bin_type=True
+            )
             client.put(Keys().heartbeat(robot), payload)
             continue
         episode = make_episode(robot, seed=seed * 3 + ord(robot[-1]))

@@ -7,22 +7,26 @@ from pathlib import Path
 
 import msgpack
 import zenoh
+from conftest import wait_for
+from episodes import make_episode
+from scripted_robot import ScriptedRobot
 from sqlalchemy import func, select
 
 from agent.agent import Agent, AgentConfig
-from conftest import wait_for
-from episodes import make_episode
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Keys, decode, encode
 from fleet.protocol.session import zenoh_config
 from fleet.store.database import open_engine, session_factory
 from fleet.store.queries import fleet_overview
 from fleet.store.schema import BatteryReading, Episode, Robot
-from scripted_robot import ScriptedRobot
 
 
 def _coordinator(tmp_path: Path, endpoint: str, store_url: str) -> Coordinator:
-    return Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", db_url=store_url, listen=[endpoint]))
+    return Coordinator(
+        CoordinatorConfig(
+            require_consent=False, data_dir=tmp_path / "coord", db_url=store_url, listen=[endpoint]
+        )
+    )
 
 
 def _episode_count(c: Coordinator) -> int:
@@ -30,10 +34,21 @@ def _episode_count(c: Coordinator) -> int:
         return db.scalar(select(func.count()).select_from(Episode))
 
 
-def _run_agents(tmp_path: Path, endpoint: str, n_agents: int, per_agent: int, interval_s: float = 0.0) -> list[Agent]:
+def _run_agents(
+    tmp_path: Path, endpoint: str, n_agents: int, per_agent: int, interval_s: float = 0.0
+) -> list[Agent]:
     agents = [
         Agent(
-            AgentConfig(robot_id=f"r{i}", connect=[endpoint], outbox_path=tmp_path / f"r{i}" / "outbox.db", collect=True, max_episodes=per_agent, exit_when_done=True, heartbeat_s=0.2, grasp_interval_s=interval_s),
+            AgentConfig(
+                robot_id=f"r{i}",
+                connect=[endpoint],
+                outbox_path=tmp_path / f"r{i}" / "outbox.db",
+                collect=True,
+                max_episodes=per_agent,
+                exit_when_done=True,
+                heartbeat_s=0.2,
+                grasp_interval_s=interval_s,
+            ),
             ScriptedRobot(f"r{i}", home_id=f"home-{i % 2}", seed=i),
         )
         for i in range(n_agents)
@@ -56,7 +71,9 @@ def test_several_agents_all_episodes_arrive_once(tmp_path: Path, endpoint: str, 
         assert _episode_count(c) == 100
         assert c.stats()["stored"] == 100
         with c.sessions() as db:
-            per_robot = dict(db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all())
+            per_robot = dict(
+                db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all()
+            )
             blobs = list(db.scalars(select(Episode.image_sha256)))
         assert per_robot == {f"r{i}": 25 for i in range(4)}
         assert all(c.blobs.has(sha) for sha in blobs)
@@ -89,14 +106,19 @@ def _query(session: zenoh.Session, key: str, payload: bytes) -> Ack | str:
 def test_duplicates_are_acknowledged_and_stored_once(tmp_path: Path, endpoint: str, store_url: str) -> None:
     keys = Keys()
     episode = make_episode("r1")
-    with _coordinator(tmp_path, endpoint, store_url) as c, zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
+    with (
+        _coordinator(tmp_path, endpoint, store_url) as c,
+        zenoh.open(zenoh_config("client", connect=[endpoint])) as s,
+    ):
         first = _query(s, keys.episodes("r1"), encode(episode))
         second = _query(s, keys.episodes("r1"), encode(episode))
         assert (first.status, second.status) == (AckStatus.STORED, AckStatus.DUPLICATE)
         assert _episode_count(c) == 1
 
 
-def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path: Path, endpoint: str, store_url: str) -> None:
+def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(
+    tmp_path: Path, endpoint: str, store_url: str
+) -> None:
     keys = Keys()
     good = encode(make_episode("r9"))
     data = msgpack.unpackb(good)
@@ -108,7 +130,10 @@ def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path
         "robot_mismatch": (keys.episodes("r8"), good),
         "oversized": (keys.episodes("r9"), b"\x00" * (9 * 1024 * 1024)),
     }
-    with _coordinator(tmp_path, endpoint, store_url) as c, zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
+    with (
+        _coordinator(tmp_path, endpoint, store_url) as c,
+        zenoh.open(zenoh_config("client", connect=[endpoint])) as s,
+    ):
         collector = threading.Thread(target=_run_agents, args=(tmp_path, endpoint, 2, 30))
         collector.start()
         for reason, (key, payload) in bad.items():
@@ -118,9 +143,16 @@ def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(tmp_path
         collector.join(timeout=60)
         assert _query(s, keys.episodes("r9"), good).status is AckStatus.STORED
         assert _episode_count(c) == 61
-        wait_for(lambda: c.decoder.rejected.snapshot().get("not_msgpack", 0) == 2, 5, "the bad heartbeat counted")
+        wait_for(
+            lambda: c.decoder.rejected.snapshot().get("not_msgpack", 0) == 2, 5, "the bad heartbeat counted"
+        )
         rejected = c.decoder.rejected.snapshot()
-        assert {k: rejected[k] for k in bad} == {"not_msgpack": 2, "not_finite": 1, "robot_mismatch": 1, "oversized": 1}
+        assert {k: rejected[k] for k in bad} == {
+            "not_msgpack": 2,
+            "not_finite": 1,
+            "robot_mismatch": 1,
+            "oversized": 1,
+        }
     # The counts outlive the process, for `fleet status`.
     engine = open_engine(store_url)
     overview = fleet_overview(session_factory(engine))
@@ -134,5 +166,11 @@ def test_fleet_status_shows_robots_homes_and_refusals(tmp_path: Path, endpoint: 
 
     with _coordinator(tmp_path, endpoint, store_url):
         _run_agents(tmp_path, endpoint, n_agents=2, per_agent=3)
-    out = subprocess.run([sys.executable, "-m", "fleet", "status", "--data-dir", str(tmp_path / "coord"), "--db", store_url], capture_output=True, text=True, env={"COLUMNS": "200", "PATH": ""}, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "fleet", "status", "--data-dir", str(tmp_path / "coord"), "--db", store_url],
+        capture_output=True,
+        text=True,
+        env={"COLUMNS": "200", "PATH": ""},
+        check=True,
+    ).stdout
     assert "r0" in out and "r1" in out and "home-0" in out and "home-1" in out

@@ -5,9 +5,22 @@ from __future__ import annotations
 import msgpack
 import numpy as np
 import pytest
-
 from episodes import make_episode, make_heartbeat
-from fleet.protocol import Ack, AckStatus, Command, CommandKind, Decoder, Episode, Heartbeat, Keys, ModelManifest, ProtocolError, decode, encode
+
+from fleet.protocol import (
+    Ack,
+    AckStatus,
+    Command,
+    CommandKind,
+    Decoder,
+    Episode,
+    Heartbeat,
+    Keys,
+    ModelManifest,
+    ProtocolError,
+    decode,
+    encode,
+)
 from fleet.protocol.messages import encode_png
 
 
@@ -22,7 +35,14 @@ def test_episode_round_trip_is_exact() -> None:
         make_heartbeat(),
         Ack(episode_id="x", status=AckStatus.STORED),
         Command(command_id="c1", robot_id="r1", kind=CommandKind.START_SESSION, time=1.0, target_grasps=5),
-        ModelManifest(version="v1", sha256="0" * 64, size_bytes=10, created_at=1.0, backbone="small", metrics={"acc": 0.7}),
+        ModelManifest(
+            version="v1",
+            sha256="0" * 64,
+            size_bytes=10,
+            created_at=1.0,
+            backbone="small",
+            metrics={"acc": 0.7},
+        ),
     ],
 )
 def test_other_messages_round_trip(message) -> None:  # noqa: ANN001
@@ -63,7 +83,10 @@ BAD = {
     "negative pixel": (_set("grasp.v", -1.0), "out_of_range"),
     "angle bin out of range": (_set("grasp.angle_bin", 18), "out_of_range"),
     "image does not decode": (_set("image_png", b"\x89PNG not really"), "bad_image"),
-    "image has the wrong shape": (_set("image_png", encode_png(np.zeros((32, 64, 3), np.uint8))), "bad_image"),
+    "image has the wrong shape": (
+        _set("image_png", encode_png(np.zeros((32, 64, 3), np.uint8))),
+        "bad_image",
+    ),
     "grey image": (_set("image_png", encode_png(np.zeros((64, 64), np.uint16))), "bad_image"),
     "bad episode id": (_set("episode_id", "not-a-uuid-but-thirty-six-chars-long"), "invalid_value"),
     "robot id with a slash": (_set("robot_id", "r1/../r2"), "bad_id"),
@@ -82,7 +105,11 @@ def test_bad_episode_refused_with_reason(name: str) -> None:
 
 def test_not_msgpack_and_not_a_map() -> None:
     decoder = Decoder()
-    for payload, reason in [(b"\xc1\xc1garbage", "not_msgpack"), (msgpack.packb([1, 2]), "not_a_map"), (b"", "not_msgpack")]:
+    for payload, reason in [
+        (b"\xc1\xc1garbage", "not_msgpack"),
+        (msgpack.packb([1, 2]), "not_a_map"),
+        (b"", "not_msgpack"),
+    ]:
         with pytest.raises(ProtocolError) as caught:
             decoder.decode(Episode, payload)
         assert caught.value.reason == reason

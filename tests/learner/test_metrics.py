@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from sqlalchemy.orm import Session, sessionmaker
+from synthetic import make_dataset
 
 from fleet.coordinator.registry import ModelRegistry, constant_gate
 from fleet.store.database import open_engine, session_factory, sqlite_url
@@ -22,7 +23,6 @@ from learner.evaluate import evaluate
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig
 from learner.weights import save
-from synthetic import make_dataset
 
 ACCURATE = {"r0": (0, 0)}
 
@@ -65,7 +65,9 @@ def _registry(tmp_path: Path) -> ModelRegistry:
 def test_a_constant_and_a_shuffled_label_model_fail_the_gate_and_a_learnt_one_passes(tmp_path: Path) -> None:
     train_records = make_dataset(tmp_path / "train", 900, seed=0, robots=ACCURATE)
     test_records = make_dataset(tmp_path / "test", 400, seed=1, robots=ACCURATE)
-    config = TrainConfig(stage1_epochs=4, stage2_epochs=0, patch_only=True, batch_size=64, workers=0, turn=False, seed=0)
+    config = TrainConfig(
+        stage1_epochs=4, stage2_epochs=0, patch_only=True, batch_size=64, workers=0, turn=False, seed=0
+    )
     registry = _registry(tmp_path)
     blobs_train, blobs_test = tmp_path / "train" / "blobs", tmp_path / "test" / "blobs"
     # Copy the test images beside the training ones so one blob root serves both.
@@ -83,15 +85,25 @@ def test_a_constant_and_a_shuffled_label_model_fail_the_gate_and_a_learnt_one_pa
         constant.gpn.head[-1].bias.fill_(float(np.log(rate / (1 - rate))))
     e = evaluate(constant, test_records, blobs_train, patch_only=True)
     assert abs(e.scores.auc.value - 0.5) < 1e-9
-    registry.register(save(constant, tmp_path / "models", "constant", kind="patch-grasp", metrics=e.scores.to_metrics()))
+    registry.register(
+        save(constant, tmp_path / "models", "constant", kind="patch-grasp", metrics=e.scores.to_metrics())
+    )
     verdict = registry.judge("constant", margin=0.0)
     assert not verdict.promoted and ("AUC" in verdict.reason or "base-rate" in verdict.reason)
 
     # Shuffled labels: whatever it learns cannot be about the outcome.
     rng = np.random.default_rng(3)
     labels = rng.permutation([r.success for r in train_records])
-    shuffled = [dataclasses.replace(r, success=bool(s)) for r, s in zip(train_records, labels)]
-    trained = train_model(shuffled, test_records, blobs_train, tmp_path / "models", ModelConfig(robot_ids=["r0"]), config, version="shuffled")
+    shuffled = [dataclasses.replace(r, success=bool(s)) for r, s in zip(train_records, labels, strict=True)]
+    trained = train_model(
+        shuffled,
+        test_records,
+        blobs_train,
+        tmp_path / "models",
+        ModelConfig(robot_ids=["r0"]),
+        config,
+        version="shuffled",
+    )
     s = trained.evaluation.scores
     assert s.auc.lo < 0.5 + 0.05 and s.auc.value < 0.6, s.auc
     registry.register(trained.manifest_path)
@@ -99,7 +111,15 @@ def test_a_constant_and_a_shuffled_label_model_fail_the_gate_and_a_learnt_one_pa
     assert not verdict.promoted, verdict.reason
 
     # The same training on the true labels learns, and passes.
-    trained = train_model(train_records, test_records, blobs_train, tmp_path / "models", ModelConfig(robot_ids=["r0"]), config, version="learnt")
+    trained = train_model(
+        train_records,
+        test_records,
+        blobs_train,
+        tmp_path / "models",
+        ModelConfig(robot_ids=["r0"]),
+        config,
+        version="learnt",
+    )
     s = trained.evaluation.scores
     assert s.auc.lo > 0.7 and s.logloss < s.base_logloss, (s.auc, s.logloss, s.base_logloss)
     registry.register(trained.manifest_path)

@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from synthetic import SHIFTS, make_dataset
 
 from learner.angles import angle_of_bin, bin_of_angle
+from learner.augment import turn_half
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import CropCache, split
@@ -18,11 +20,9 @@ from learner.errors import LearnerError, OutdatedWeightsError, WeightsError
 from learner.evaluate import evaluate
 from learner.inference import GraspPolicy
 from learner.networks import RobustGrasp, marginalize
-from learner.augment import turn_half
 from learner.patches import candidate_offsets, candidate_patches, canonical_patch
 from learner.train import TrainConfig, robot_onehot, stage2_loss, train
 from learner.weights import load, save, state_equal
-from synthetic import SHIFTS, make_dataset
 
 
 def test_angle_bins() -> None:
@@ -57,7 +57,11 @@ def test_candidate_patches_are_each_centre_turned_by_the_angle() -> None:
     image[41:43, 31:33] = 128  # 10 pixels below
     flat = canonical_patch(image, 32.0, 32.0, 0.0, 32)
     turned = canonical_patch(image, 32.0, 32.0, 90.0, 32)
-    assert flat[15:17, 25:27].min() == 255 and turned[15:17, 25:27].mean() > 100 and turned[15:17, 25:27].max() < 200
+    assert (
+        flat[15:17, 25:27].min() == 255
+        and turned[15:17, 25:27].mean() > 100
+        and turned[15:17, 25:27].max() < 200
+    )
     # Candidate k is the commanded patch of the point moved by offset k in the image.
     cands = candidate_patches(image, 32.0, 32.0, 30.0, 32, 8)
     for k, (du, dv) in enumerate(candidate_offsets(8)):
@@ -131,14 +135,18 @@ def test_the_half_turn_augmentation_is_the_grasp_at_the_opposite_angle() -> None
         assert np.abs(patch[::-1, ::-1].astype(int) - opposite).max() <= 1
     batch = np.stack([patch] * 64)[:, None]
     out = turn_half(batch, rng)
-    turned = [not np.array_equal(o, b) for o, b in zip(out, batch)]
-    assert 10 < sum(turned) < 54 and all(np.array_equal(o[0], patch[::-1, ::-1]) for o, t in zip(out, turned) if t)
+    turned = [not np.array_equal(o, b) for o, b in zip(out, batch, strict=True)]
+    assert 10 < sum(turned) < 54 and all(
+        np.array_equal(o[0], patch[::-1, ::-1]) for o, t in zip(out, turned, strict=True) if t
+    )
 
 
 def test_split_keeps_held_out_homes_unseen() -> None:
     from learner.data import EpisodeRecord
 
-    recs = [EpisodeRecord(f"e{i}", f"r{i % 2}", f"h{i % 3}", "0" * 64, 8, 8, 1, 1, 0, False) for i in range(12)]
+    recs = [
+        EpisodeRecord(f"e{i}", f"r{i % 2}", f"h{i % 3}", "0" * 64, 8, 8, 1, 1, 0, False) for i in range(12)
+    ]
     train_set, test_set = split(recs, held_out_homes=["h2"])
     assert {r.home_id for r in test_set} == {"h2"} and "h2" not in {r.home_id for r in train_set}
 
@@ -147,20 +155,39 @@ def test_split_keeps_held_out_homes_unseen() -> None:
 def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
     records = make_dataset(tmp_path / "train", 2400, seed=0)
     test_records = make_dataset(tmp_path / "test", 400, seed=1)
-    model, curves = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, turn=False, seed=0))
+    model, curves = train(
+        records,
+        tmp_path / "train" / "blobs",
+        ModelConfig(),
+        TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, turn=False, seed=0),
+    )
     assert curves["stage2"][-1] < curves["stage2"][0]
     result = evaluate(model, test_records, tmp_path / "test" / "blobs")
     for robot in SHIFTS:
         assert result.recovery[robot].top1 > 0.8, (robot, result.recovery[robot])
-    patch_only, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(), TrainConfig(stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, turn=False, seed=0, patch_only=True))
+    patch_only, _ = train(
+        records,
+        tmp_path / "train" / "blobs",
+        ModelConfig(),
+        TrainConfig(
+            stage1_epochs=3, stage2_epochs=6, batch_size=64, workers=0, turn=False, seed=0, patch_only=True
+        ),
+    )
     baseline = evaluate(patch_only, test_records, tmp_path / "test" / "blobs", patch_only=True)
     assert result.accuracy > baseline.accuracy
 
     # Run-time correction, doing no harm: a shifted robot is moved against its shift; an accurate
     # one, and one the NMN does not know (the shared prior), are left where they are told.
-    policy, centres, scene = GraspPolicy(model), np.array([[32.0, 32.0], [20.0, 40.0]]), np.full((64, 64, 3), 40, np.uint8)
+    policy, centres, scene = (
+        GraspPolicy(model),
+        np.array([[32.0, 32.0], [20.0, 40.0]]),
+        np.full((64, 64, 3), 40, np.uint8),
+    )
     assert np.allclose(policy.correction(scene, centres, "r1"), SHIFTS["r1"], atol=2.0)
-    assert not policy.correction(scene, centres, "r0").any() and not policy.correction(scene, centres, "never-seen").any()
+    assert (
+        not policy.correction(scene, centres, "r0").any()
+        and not policy.correction(scene, centres, "never-seen").any()
+    )
 
     # A robot that joins later, shifted like r1: 200 of its grasps calibrate it alone, in seconds.
     newcomer = make_dataset(tmp_path / "new", 200, seed=2, robots={"r9": SHIFTS["r1"]})
@@ -170,15 +197,28 @@ def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
     assert np.hypot(report.shift_px[0] - SHIFTS["r1"][0], report.shift_px[1] - SHIFTS["r1"][1]) < 1.5, report
     after = calibrated.nmn(*_nmn_inputs(calibrated, test_records, tmp_path / "test" / "blobs"))
     assert torch.allclose(before, after, atol=1e-6), "every other robot's noise model is unchanged"
-    assert evaluate(calibrated, make_dataset(tmp_path / "new-test", 100, seed=3, robots={"r9": SHIFTS["r1"]}), tmp_path / "new-test" / "blobs").recovery["r9"].top1 > 0.8
+    assert (
+        evaluate(
+            calibrated,
+            make_dataset(tmp_path / "new-test", 100, seed=3, robots={"r9": SHIFTS["r1"]}),
+            tmp_path / "new-test" / "blobs",
+        )
+        .recovery["r9"]
+        .top1
+        > 0.8
+    )
 
 
 @torch.no_grad()
-def _nmn_inputs(model: RobustGrasp, records: list, blobs: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _nmn_inputs(
+    model: RobustGrasp, records: list, blobs: Path
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The NMN's inputs for `records` under `model`'s robot ids (one-hot, scene, pixel)."""
     model.eval()
     with tempfile.TemporaryDirectory() as tmp:
-        batch = CropCache(records, blobs, model.config, Path(tmp)).batch(np.arange(len(records)), patches=None)
+        batch = CropCache(records, blobs, model.config, Path(tmp)).batch(
+            np.arange(len(records)), patches=None
+        )
     return batch["scene"], robot_onehot(batch["robot"], len(model.config.robot_ids)), batch["uv"]
 
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from episodes import make_episode
 
 from agent.outbox import Outbox
-from episodes import make_episode
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Keys, decode, encode
 from fleet.protocol.session import zenoh_config
@@ -42,13 +42,20 @@ def open_umask():  # noqa: ANN201
 
 def test_the_store_and_an_outbox_are_private(tmp_path: Path, endpoint: str, open_umask: None) -> None:
     data = tmp_path / "coord"
-    with Coordinator(CoordinatorConfig(require_consent=False, data_dir=data, listen=[endpoint])), zenoh.open(zenoh_config("client", connect=[endpoint])) as client:
+    with (
+        Coordinator(CoordinatorConfig(require_consent=False, data_dir=data, listen=[endpoint])),
+        zenoh.open(zenoh_config("client", connect=[endpoint])) as client,
+    ):
         [reply] = list(client.get(Keys().episodes("r1"), payload=encode(make_episode("r1")), timeout=10.0))
         assert decode(Ack, reply.ok.payload.to_bytes()).status is AckStatus.STORED
         # While it runs: the database's -wal and -shm files exist only then.
         written = list(data.rglob("*"))
-        assert any(p.name == "fleet.db-wal" for p in written) and any(p.is_file() and "blobs" in p.parts for p in written)
-        loose = [str(p.relative_to(data)) for p in written if _loose(p) and (p.is_file() or "blobs" in p.parts)]
+        assert any(p.name == "fleet.db-wal" for p in written) and any(
+            p.is_file() and "blobs" in p.parts for p in written
+        )
+        loose = [
+            str(p.relative_to(data)) for p in written if _loose(p) and (p.is_file() or "blobs" in p.parts)
+        ]
     assert not loose, f"readable by others: {loose}"
     outbox = Outbox(tmp_path / "agent" / "outbox.db")
     outbox.put("e1", b"an image of someone's kitchen")
@@ -71,7 +78,10 @@ def test_a_received_model_is_written_under_our_names_only(tmp_path: Path, open_u
     folder = tmp_path / "robot" / "models"
     path = save_received(folder, "v7", json.dumps(manifest), weights)
     assert sorted(p.name for p in folder.iterdir()) == ["v7.json", "v7.safetensors"]
-    assert not (tmp_path / "outside.safetensors").exists() and not (tmp_path / "robot" / "outside.safetensors").exists()
+    assert (
+        not (tmp_path / "outside.safetensors").exists()
+        and not (tmp_path / "robot" / "outside.safetensors").exists()
+    )
     assert not _loose(folder) and not any(_loose(p) for p in folder.iterdir())
     load(path, expected_sha256=manifest["sha256"])  # loads what it wrote
     with pytest.raises(WeightsError, match="a file name beside the manifest"):

@@ -41,7 +41,10 @@ def _fetch(client: zenoh.Session, version: str) -> tuple[ModelManifest | None, s
 
 
 def test_only_the_promoted_model_is_served_with_its_promotion_number(tmp_path: Path, endpoint: str) -> None:
-    with Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path, listen=[endpoint])) as c, zenoh.open(zenoh_config("client", connect=[endpoint])) as client:
+    with (
+        Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path, listen=[endpoint])) as c,
+        zenoh.open(zenoh_config("client", connect=[endpoint])) as client,
+    ):
         _models(tmp_path / "models", c.registry, "v1", "v2")
         assert "no model promoted" in _fetch(client, "v1")[1]
         c.registry.promote("v1")
@@ -60,9 +63,19 @@ def _signed(path: Path, signer: ModelSigner, seq: int, kind: str) -> ModelFile:
     """What the coordinator serves for the model saved at `path` under promotion `seq`."""
     text = path.read_text()
     m = json.loads(text)
-    row = Model(version=m["version"], sha256=m["sha256"], manifest=m, metrics={}, signature=signer.sign(m["version"], m["sha256"], text), promotion_seq=seq, promotion_kind=kind)
+    row = Model(
+        version=m["version"],
+        sha256=m["sha256"],
+        manifest=m,
+        metrics={},
+        signature=signer.sign(m["version"], m["sha256"], text),
+        promotion_seq=seq,
+        promotion_kind=kind,
+    )
     row.promotion_signature = signer.sign_promotion(m["version"], m["sha256"], seq, kind)
-    return ModelFile(manifest=wire_manifest(row), learner_manifest=text, weights=(path.parent / m["weights"]).read_bytes())
+    return ModelFile(
+        manifest=wire_manifest(row), learner_manifest=text, weights=(path.parent / m["weights"]).read_bytes()
+    )
 
 
 def test_an_agent_refuses_a_replayed_older_promotion_and_takes_a_rollback(tmp_path: Path) -> None:
@@ -71,7 +84,9 @@ def test_an_agent_refuses_a_replayed_older_promotion_and_takes_a_rollback(tmp_pa
     signer, verifier = ModelSigner(ca.signing_key), ModelVerifier(ca.signing_public)
     v1 = save(RobustGrasp(ModelConfig(robot_ids=["r1"])), tmp_path / "trainer", "v1")
     v2 = save(RobustGrasp(ModelConfig(robot_ids=["r1"])), tmp_path / "trainer", "v2")
-    updater = ModelUpdater(None, tmp_path / "robot", lambda policy: None, verifier=verifier)  # the checks need no link
+    updater = ModelUpdater(
+        None, tmp_path / "robot", lambda policy: None, verifier=verifier
+    )  # the checks need no link
     first, second = _signed(v1, signer, 1, "promote"), _signed(v2, signer, 2, "promote")
     assert updater.refusal("v1", first) is None
     updater.accept(first.manifest)
@@ -82,7 +97,11 @@ def test_an_agent_refuses_a_replayed_older_promotion_and_takes_a_rollback(tmp_pa
     # A record whose number was changed no longer matches its signature.
     forged = first.model_copy(update={"manifest": first.manifest.model_copy(update={"promotion_seq": 9})})
     assert "promotion record's signature does not match" in updater.refusal("v1", forged)
-    unsigned = first.model_copy(update={"manifest": first.manifest.model_copy(update={"promotion_seq": 9, "promotion_signature": None})})
+    unsigned = first.model_copy(
+        update={
+            "manifest": first.manifest.model_copy(update={"promotion_seq": 9, "promotion_signature": None})
+        }
+    )
     assert "is not signed" in updater.refusal("v1", unsigned)
     # The number survives a restart of the agent.
     assert ModelUpdater(None, tmp_path / "robot", lambda policy: None, verifier=verifier).accepted_seq == 2

@@ -15,12 +15,13 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from conftest import free_port, wait_for
+from episodes import make_episode, make_heartbeat
+from scripted_robot import ScriptedRobot
 from sqlalchemy import func, select
 
 from agent.agent import Agent, AgentConfig
 from agent.link import AgentLink
-from conftest import free_port, wait_for
-from episodes import make_episode, make_heartbeat
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Command, CommandKind, Keys, decode, encode
 from fleet.protocol.session import CredentialsError, TlsFiles, zenoh_config
@@ -30,7 +31,6 @@ from fleet.store.schema import Episode, Model, Robot
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
 from learner.weights import save
-from scripted_robot import ScriptedRobot
 
 KEYS = Keys()
 
@@ -47,17 +47,32 @@ def fleet(tmp_path: Path) -> Iterator[tuple[Coordinator, FleetCA, str]]:
         ca.issue("robot", robot)
     ca.issue("viewer", "ops")
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], credentials=ca.root, tick_s=0.2)
+    config = CoordinatorConfig(
+        require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], credentials=ca.root, tick_s=0.2
+    )
     with Coordinator(config) as coordinator:
         yield coordinator, ca, endpoint
 
 
 def _session(ca: FleetCA, kind: str, name: str, endpoint: str) -> zenoh.Session:
-    return zenoh.open(zenoh_config("client", connect=[endpoint], tls=TlsFiles.from_bundle(ca.bundle(kind, name)), connect_timeout_ms=3000))
+    return zenoh.open(
+        zenoh_config(
+            "client",
+            connect=[endpoint],
+            tls=TlsFiles.from_bundle(ca.bundle(kind, name)),
+            connect_timeout_ms=3000,
+        )
+    )
 
 
 def _link(ca: FleetCA, robot: str, endpoint: str, commands: list | None = None) -> AgentLink:
-    link = AgentLink(robot, KEYS, [endpoint], on_command=(commands.append if commands is not None else lambda c: None), tls=TlsFiles.from_bundle(ca.bundle("robot", robot)))
+    link = AgentLink(
+        robot,
+        KEYS,
+        [endpoint],
+        on_command=(commands.append if commands is not None else lambda c: None),
+        tls=TlsFiles.from_bundle(ca.bundle("robot", robot)),
+    )
     link.start()
     return link
 
@@ -66,7 +81,10 @@ def _link(ca: FleetCA, robot: str, endpoint: str, commands: list | None = None) 
 def _heard_by_the_coordinator(c: Coordinator) -> Iterator[set[str]]:
     """The keys of heartbeats and commands that reach the coordinator's own session (the router's)."""
     heard: set[str] = set()
-    subs = [c.session.declare_subscriber(KEYS.all_robots(leaf), lambda s: heard.add(str(s.key_expr))) for leaf in ("heartbeat", "commands")]
+    subs = [
+        c.session.declare_subscriber(KEYS.all_robots(leaf), lambda s: heard.add(str(s.key_expr)))
+        for leaf in ("heartbeat", "commands")
+    ]
     try:
         yield heard
     finally:
@@ -94,10 +112,19 @@ def test_only_a_robot_with_valid_registered_credentials_gets_in(fleet, tmp_path:
     stranger.init(["127.0.0.1"])
     stranger.issue("robot", "r1")
     with pytest.raises(zenoh.ZError):
-        zenoh.open(zenoh_config("client", connect=[endpoint], tls=TlsFiles.from_bundle(stranger.bundle("robot", "r1")), connect_timeout_ms=2000))
+        zenoh.open(
+            zenoh_config(
+                "client",
+                connect=[endpoint],
+                tls=TlsFiles.from_bundle(stranger.bundle("robot", "r1")),
+                connect_timeout_ms=2000,
+            )
+        )
     # No certificate at all, on plain TCP to the TLS port.
     with pytest.raises(zenoh.ZError):
-        zenoh.open(zenoh_config("client", connect=[endpoint.replace("tls/", "tcp/")], connect_timeout_ms=2000))
+        zenoh.open(
+            zenoh_config("client", connect=[endpoint.replace("tls/", "tcp/")], connect_timeout_ms=2000)
+        )
     # Our CA, but not in the registry: connected, yet the router lets nothing of it through.
     unregistered = _link(ca, "r3", endpoint)
     try:
@@ -152,13 +179,27 @@ def test_a_viewer_reads_and_cannot_publish(fleet) -> None:
         r1 = _link(ca, "r1", endpoint)
         try:
             assert r1.wait_connected(10)
-            wait_for(lambda: (r1.deliver([encode(make_episode("r1", seed=int(time.monotonic() * 1000) % 10_000))], 5), seen)[1], 20, "the viewer to see a stored episode", interval=0.5)
+            wait_for(
+                lambda: (
+                    r1.deliver([encode(make_episode("r1", seed=int(time.monotonic() * 1000) % 10_000))], 5),
+                    seen,
+                )[1],
+                20,
+                "the viewer to see a stored episode",
+                interval=0.5,
+            )
         finally:
             r1.close()
         before = _stored(c)
-        assert list(viewer.get(KEYS.episodes("r1"), payload=encode(make_episode("r1", seed=99)), timeout=2.0)) == []
+        assert (
+            list(viewer.get(KEYS.episodes("r1"), payload=encode(make_episode("r1", seed=99)), timeout=2.0))
+            == []
+        )
         viewer.put(KEYS.heartbeat("r1"), encode(make_heartbeat("r1", home_id="from-viewer")))
-        viewer.put(KEYS.commands("r2"), encode(Command(command_id="x", robot_id="r2", kind=CommandKind.CHARGE, time=0.0)))
+        viewer.put(
+            KEYS.commands("r2"),
+            encode(Command(command_id="x", robot_id="r2", kind=CommandKind.CHARGE, time=0.0)),
+        )
         # What it may ask: the coordinator's status. Asked after the puts on the same link, its
         # answer comes once the router has dealt with them.
         [status] = list(viewer.get(KEYS.coordinator_status, timeout=5.0))
@@ -176,22 +217,37 @@ def test_credentials_refuse_plain_endpoints_and_impostor_names(tmp_path: Path) -
             ca.issue("robot", bad)
     with pytest.raises(CredentialsError):
         ca.init([])  # never overwrites a CA
-    config = CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[f"tcp/127.0.0.1:{free_port()}"], credentials=ca.root)
+    config = CoordinatorConfig(
+        require_consent=False,
+        data_dir=tmp_path / "coord",
+        listen=[f"tcp/127.0.0.1:{free_port()}"],
+        credentials=ca.root,
+    )
     with pytest.raises(CredentialsError):
         Coordinator(config).open()
 
 
 def _register(c: Coordinator, folder: Path, version: str) -> Path:
-    manifest = save(RobustGrasp(ModelConfig(robot_ids=["r1"])), folder, version, metrics={"heldout_logloss": 0.5})
+    manifest = save(
+        RobustGrasp(ModelConfig(robot_ids=["r1"])), folder, version, metrics={"heldout_logloss": 0.5}
+    )
     c.registry.register(manifest)
     c.registry.promote(version)
     return manifest
 
 
-def test_a_tampered_model_is_refused_and_the_agent_keeps_its_model(fleet, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_a_tampered_model_is_refused_and_the_agent_keeps_its_model(
+    fleet, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     c, ca, endpoint = fleet
     stop = threading.Event()
-    config = AgentConfig(robot_id="r1", connect=[endpoint], outbox_path=tmp_path / "r1" / "outbox.db", heartbeat_s=0.2, credentials=ca.bundle("robot", "r1"))
+    config = AgentConfig(
+        robot_id="r1",
+        connect=[endpoint],
+        outbox_path=tmp_path / "r1" / "outbox.db",
+        heartbeat_s=0.2,
+        credentials=ca.bundle("robot", "r1"),
+    )
     agent = Agent(config, ScriptedRobot("r1"))
     thread = threading.Thread(target=agent.run, args=(stop,))
     thread.start()
@@ -209,7 +265,9 @@ def test_a_tampered_model_is_refused_and_the_agent_keeps_its_model(fleet, tmp_pa
             db.get(Model, "v2").sha256 = hashlib.sha256(bytes(data)).hexdigest()
         failures = agent.models.failures
         # Refused and done (a model that loaded would be handed over before the fetch ends).
-        wait_for(lambda: agent.models.failures > failures and not agent.models.busy, 30, "the agent to refuse v2")
+        wait_for(
+            lambda: agent.models.failures > failures and not agent.models.busy, 30, "the agent to refuse v2"
+        )
         assert agent.policy.version == "v1"
         assert any("v2 refused" in r.getMessage() and "signature" in r.getMessage() for r in caplog.records)
     finally:
@@ -242,5 +300,26 @@ def test_a_plain_endpoint_with_credentials_is_one_line_of_error(tmp_path: Path) 
 
     ca = FleetCA(tmp_path / "cred")
     ca.init([])
-    result = subprocess.run([sys.executable, "-m", "fleet", "coordinator", "up", "--credentials", str(ca.root), "--data-dir", str(tmp_path / "d"), "--listen", f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 1 and "every endpoint must be tls/" in result.stderr and "Traceback" not in result.stderr, result.stderr
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fleet",
+            "coordinator",
+            "up",
+            "--credentials",
+            str(ca.root),
+            "--data-dir",
+            str(tmp_path / "d"),
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert (
+        result.returncode == 1
+        and "every endpoint must be tls/" in result.stderr
+        and "Traceback" not in result.stderr
+    ), result.stderr

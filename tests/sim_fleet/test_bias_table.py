@@ -37,8 +37,13 @@ def test_an_unknown_bias_key_is_refused_by_name_by_sim_and_apply(tmp_path: Path)
     path.write_text(FILE)
     with pytest.raises(fleet_file.FleetFileError, match="unknown bias key 'wobble'"):
         fleet_file.parse(FILE)
-    for command in (["apply", str(path), "--dry-run", "--data-dir", str(tmp_path / "d")], ["sim", "up", "--config", str(path), "--data-dir", str(tmp_path / "s")]):
-        result = subprocess.run([sys.executable, "-m", "fleet", *command], capture_output=True, text=True, timeout=120)
+    for command in (
+        ["apply", str(path), "--dry-run", "--data-dir", str(tmp_path / "d")],
+        ["sim", "up", "--config", str(path), "--data-dir", str(tmp_path / "s")],
+    ):
+        result = subprocess.run(
+            [sys.executable, "-m", "fleet", *command], capture_output=True, text=True, timeout=120
+        )
         assert result.returncode != 0 and "wobble" in result.stderr + result.stdout, (command, result.stderr)
         assert "Traceback" not in result.stderr, result.stderr
     with pytest.raises(ValueError, match="offset_m must be two numbers"):
@@ -46,13 +51,26 @@ def test_an_unknown_bias_key_is_refused_by_name_by_sim_and_apply(tmp_path: Path)
 
 
 def test_a_bias_drifts_with_hours_and_steps_after_a_bump() -> None:
-    bias = RobotBias.from_table({"offset_m": [0.01, 0.0], "drift_m_per_hour": [0.002, 0.0], "step_after_grasps": 100, "step_offset_m": [0.0, 0.03]})
+    bias = RobotBias.from_table(
+        {
+            "offset_m": [0.01, 0.0],
+            "drift_m_per_hour": [0.002, 0.0],
+            "step_after_grasps": 100,
+            "step_offset_m": [0.0, 0.03],
+        }
+    )
     assert bias.offset_at(0.0, 0) == (0.01, 0.0) and not bias.accurate
     assert bias.offset_at(5.0, 99) == pytest.approx((0.02, 0.0))
     assert bias.offset_at(5.0, 100) == pytest.approx((0.02, 0.03))
     assert RobotBias.from_table(bias.to_table()) == bias
     # The simulated robot lives it: the same grasp lands elsewhere after the bump.
-    robot = SimRobot("r1", make_home("home-1", 0), RobotBias(jitter_m=0.0, step_after_grasps=3, step_offset_m=(0.03, 0.0)), clock=SimClock(speed=1e6), config=SimRobotConfig(image_size=96))
+    robot = SimRobot(
+        "r1",
+        make_home("home-1", 0),
+        RobotBias(jitter_m=0.0, step_after_grasps=3, step_offset_m=(0.03, 0.0)),
+        clock=SimClock(speed=1e6),
+        config=SimRobotConfig(image_size=96),
+    )
     try:
         robot.observe()
         landed = []

@@ -39,10 +39,21 @@ def _scene(yaw: float) -> tuple[SimRobot, int, np.ndarray]:
     for body in world.in_scene:
         p.resetBasePositionAndOrientation(body, [40.0, 40.0, 0.1], [0, 0, 0, 1], **c)
     centre = np.array(world.camera.pose.target[:2])
-    shapes = dict(shapeTypes=[p.GEOM_BOX, p.GEOM_BOX], halfExtents=[ARM, FOOT], collisionFramePositions=[[0, 0, 0], [ARM[0] - FOOT[0], FOOT[1] + ARM[1], 0]])
+    shapes = dict(
+        shapeTypes=[p.GEOM_BOX, p.GEOM_BOX],
+        halfExtents=[ARM, FOOT],
+        collisionFramePositions=[[0, 0, 0], [ARM[0] - FOOT[0], FOOT[1] + ARM[1], 0]],
+    )
     col = p.createCollisionShapeArray(**shapes, **c)
-    vis = p.createVisualShapeArray(**{k: v for k, v in shapes.items() if k != "collisionFramePositions"}, visualFramePositions=shapes["collisionFramePositions"], rgbaColors=[[0.8, 0.3, 0.2, 1]] * 2, **c)
-    body = p.createMultiBody(0.15, col, vis, [centre[0], centre[1], ARM[2] + 0.002], p.getQuaternionFromEuler([0, 0, yaw]), **c)
+    vis = p.createVisualShapeArray(
+        **{k: v for k, v in shapes.items() if k != "collisionFramePositions"},
+        visualFramePositions=shapes["collisionFramePositions"],
+        rgbaColors=[[0.8, 0.3, 0.2, 1]] * 2,
+        **c,
+    )
+    body = p.createMultiBody(
+        0.15, col, vis, [centre[0], centre[1], ARM[2] + 0.002], p.getQuaternionFromEuler([0, 0, yaw]), **c
+    )
     p.changeDynamics(body, -1, lateralFriction=1.0, **c)
     world.in_scene = [body]
     world.settle()
@@ -83,7 +94,11 @@ def test_a_grasp_across_the_arm_succeeds_along_it_fails_and_the_patch_shows_whic
             rows, cols = np.nonzero(mask)
             # In the canonical patch the jaws close along u: across the arm, the arm runs along v.
             extent_u, extent_v = np.ptp(cols), np.ptp(rows)
-            assert (extent_v > 1.5 * extent_u) if closing == "across" else (extent_u > 1.5 * extent_v), (closing, extent_u, extent_v)
+            assert (extent_v > 1.5 * extent_u) if closing == "across" else (extent_u > 1.5 * extent_v), (
+                closing,
+                extent_u,
+                extent_v,
+            )
             assert robot.grasp(u, v, agent_angle_of_bin(b)).success is expect, closing
         finally:
             robot.close()
@@ -107,6 +122,11 @@ def test_turning_the_scene_turns_the_grasp_and_leaves_its_canonical_patch() -> N
     iou = lambda a, b: (a & b).sum() / (a | b).sum()  # noqa: E731
     # A half turn resamples nothing: any half-pixel disagreement between where the camera model and
     # the renderer put a point shows at double size (it did: 0.73 before sim_fleet/camera.py's RENDER_OFFSET).
-    assert iou(masks[0], masks[2]) > 0.95 and iou(masks[0], masks[1]) > 0.75, (iou(masks[0], masks[2]), iou(masks[0], masks[1]))
-    assert iou(masks[0][::-1, ::-1], masks[3]) > 0.9 and iou(masks[0], masks[3]) < 0.6  # an L is not symmetric
+    assert iou(masks[0], masks[2]) > 0.95 and iou(masks[0], masks[1]) > 0.75, (
+        iou(masks[0], masks[2]),
+        iou(masks[0], masks[1]),
+    )
+    assert (
+        iou(masks[0][::-1, ::-1], masks[3]) > 0.9 and iou(masks[0], masks[3]) < 0.6
+    )  # an L is not symmetric
     assert outcomes == [True, True, True, True]

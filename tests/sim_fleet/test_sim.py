@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import Processes
+
 from sim_fleet.battery import Battery, BatterySpec
 from sim_fleet.bias import RobotBias, candidate_offsets, patch_index
 from sim_fleet.clock import SimClock
@@ -18,16 +18,22 @@ from sim_fleet.homes import is_novel_object, make_home
 from sim_fleet.robot import SimRobot
 
 
-def _robot(bias: RobotBias = RobotBias(jitter_m=0.0), seed: int = 3, home: str = "home-a", kind: str = "home") -> SimRobot:
+def _robot(
+    bias: RobotBias | None = None, seed: int = 3, home: str = "home-a", kind: str = "home"
+) -> SimRobot:
+    """A simulated robot; by default accurate and without jitter."""
     from sim_fleet.robot import SimRobotConfig
 
+    bias = bias if bias is not None else RobotBias(jitter_m=0.0)
     return SimRobot("r1", make_home(home, seed, kind=kind), bias, config=SimRobotConfig(seed=seed))
 
 
 def test_same_seed_same_home_and_different_homes_differ() -> None:
     assert make_home("home-a", 1) == make_home("home-a", 1)
     a, b = make_home("home-a", 1), make_home("home-b", 1)
-    assert a.object_ids != b.object_ids and a.floor_rgb != b.floor_rgb and a.camera_height_m != b.camera_height_m
+    assert (
+        a.object_ids != b.object_ids and a.floor_rgb != b.floor_rgb and a.camera_height_m != b.camera_height_m
+    )
 
 
 def test_novel_objects_only_in_novel_homes() -> None:
@@ -96,7 +102,9 @@ def test_ground_truth_patch_matches_executed_offset() -> None:
     spacing = 8.0
     offsets = candidate_offsets(spacing)
     for k in range(9):
-        assert patch_index((50.0, 50.0), (50.0 + offsets[k][0] + 0.5, 50.0 + offsets[k][1] - 0.5), spacing) == k
+        assert (
+            patch_index((50.0, 50.0), (50.0 + offsets[k][0] + 0.5, 50.0 + offsets[k][1] - 0.5), spacing) == k
+        )
     robot = _robot(RobotBias(offset_m=(0.03, 0.01), jitter_m=0.0))
     robot.observe()
     result = robot.grasp(64.0, 64.0, 0.0)
@@ -142,16 +150,33 @@ def test_fleet_file_round_trip(tmp_path: Path) -> None:
         '[[robots]]\nid = "r1"\nhome = "lab"\n[[robots]]\nid = "r2"\nhome = "h2"\nbias = { offset_m = [0.03, 0.0], scale = 0.02 }\n'
     )
     fleet = load_fleet(f)
-    assert fleet.seed == 4 and fleet.robot("r2").bias.offset_m == (0.03, 0.0) and fleet.robot("r1").bias.accurate
+    assert (
+        fleet.seed == 4 and fleet.robot("r2").bias.offset_m == (0.03, 0.0) and fleet.robot("r1").bias.accurate
+    )
     assert fleet.home("lab").kind == "lab"
     made = make_fleet(robots=4, homes=2, seed=1)
     assert made.robots[0].bias.accurate and not any(r.bias.accurate for r in made.robots[1:])
 
 
-def test_fleet_of_three_in_two_homes_delivers_to_the_coordinator(procs: Processes, tmp_path: Path, endpoint: str) -> None:
+def test_fleet_of_three_in_two_homes_delivers_to_the_coordinator(
+    procs: Processes, tmp_path: Path, endpoint: str
+) -> None:
     proc = procs.fleet(
-        "sim", "sim", "up", "--robots", "3", "--homes", "2", "--episodes", "8", "--listen", endpoint,
-        "--data-dir", str(tmp_path / "data"), "--run-dir", str(tmp_path / "run"),
+        "sim",
+        "sim",
+        "up",
+        "--robots",
+        "3",
+        "--homes",
+        "2",
+        "--episodes",
+        "8",
+        "--listen",
+        endpoint,
+        "--data-dir",
+        str(tmp_path / "data"),
+        "--run-dir",
+        str(tmp_path / "run"),
     )
     assert proc.wait(timeout=120) == 0, procs.log_of("sim")
     with sqlite3.connect(tmp_path / "data" / "fleet.db") as con:

@@ -14,7 +14,10 @@ from fleet.store.schema import Home
 def test_a_holder_that_outlived_its_lease_writes_nothing(store_url: str) -> None:
     engine = open_engine(store_url)
     sessions = session_factory(engine)
-    a, b = LeaseKeeper(sessions, "control", "host-a", ttl_s=0.3), LeaseKeeper(sessions, "control", "host-b", ttl_s=0.3)
+    a, b = (
+        LeaseKeeper(sessions, "control", "host-a", ttl_s=0.3),
+        LeaseKeeper(sessions, "control", "host-b", ttl_s=0.3),
+    )
     assert a.acquire() and not b.acquire()
     with sessions.begin() as db:  # a write under the lease, while it is held
         db.add(Home(home_id="by-a", name="a", created_at=0.0))
@@ -30,10 +33,15 @@ def test_a_holder_that_outlived_its_lease_writes_nothing(store_url: str) -> None
     engine.dispose()
 
 
-def test_a_host_whose_clock_runs_ahead_does_not_take_a_live_lease(store_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_host_whose_clock_runs_ahead_does_not_take_a_live_lease(
+    store_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     engine = open_engine(store_url)
     sessions = session_factory(engine)
-    a, b = LeaseKeeper(sessions, "trainer", "host-a", ttl_s=30.0), LeaseKeeper(sessions, "trainer", "host-b", ttl_s=30.0)
+    a, b = (
+        LeaseKeeper(sessions, "trainer", "host-a", ttl_s=30.0),
+        LeaseKeeper(sessions, "trainer", "host-b", ttl_s=30.0),
+    )
     assert a.acquire()
     real = time.time
     monkeypatch.setattr(time, "time", lambda: real() + 3600.0)  # b's host is an hour ahead

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import rerun as rr
 import zenoh
+from conftest import wait_for
 from rerun.chunk import RrdReader
 
 from agent.agent import Agent, AgentConfig
-from conftest import wait_for
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Keys
 from fleet.protocol.session import zenoh_config
@@ -31,19 +31,37 @@ def _rows_per_entity(path: Path) -> dict[str, int]:
     return dict(rows)
 
 
-def test_viewer_records_every_robot_and_survives_joins_leaves_and_garbage(tmp_path: Path, endpoint: str) -> None:
+def test_viewer_records_every_robot_and_survives_joins_leaves_and_garbage(
+    tmp_path: Path, endpoint: str
+) -> None:
     rrd = tmp_path / "run.rrd"
     rec = rr.RecordingStream("fleet-test")
     rec.save(rrd)
     stop = threading.Event()
-    with Coordinator(CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)) as c:
+    with Coordinator(
+        CoordinatorConfig(require_consent=False, data_dir=tmp_path / "coord", listen=[endpoint], tick_s=0.2)
+    ) as c:
         c.registry.register(save(RobustGrasp(ModelConfig(robot_ids=["r1", "r2"])), tmp_path / "models", "v1"))
         c.registry.promote("v1")
         with ViewerService(rec, [endpoint]) as viewer:
             agents, threads = [], []
             for i, bias in ((1, RobotBias()), (2, RobotBias(offset_m=(0.03, 0.0)))):
-                robot = SimRobot(f"r{i}", make_home(f"home-{i}", 0), bias, config=SimRobotConfig(image_size=64))
-                agent = Agent(AgentConfig(robot_id=f"r{i}", connect=[endpoint], outbox_path=tmp_path / f"r{i}" / "outbox.db", collect=True, max_episodes=12, exit_when_done=True, heartbeat_s=0.1, grasp_interval_s=0.05), robot)
+                robot = SimRobot(
+                    f"r{i}", make_home(f"home-{i}", 0), bias, config=SimRobotConfig(image_size=64)
+                )
+                agent = Agent(
+                    AgentConfig(
+                        robot_id=f"r{i}",
+                        connect=[endpoint],
+                        outbox_path=tmp_path / f"r{i}" / "outbox.db",
+                        collect=True,
+                        max_episodes=12,
+                        exit_when_done=True,
+                        heartbeat_s=0.1,
+                        grasp_interval_s=0.05,
+                    ),
+                    robot,
+                )
                 agents.append(agent)
                 threads.append(threading.Thread(target=agent.run, args=(stop,)))
             with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
@@ -51,7 +69,12 @@ def test_viewer_records_every_robot_and_survives_joins_leaves_and_garbage(tmp_pa
                 threads[0].start()
                 wait_for(lambda: "r1" in viewer.bridge.online, 30, "r1 in the viewer")  # r2 joins later
                 threads[1].start()
-                for key in (keys.heartbeat("r1"), keys.stored("r1"), "fleet/default/events/x", keys.stored("r9")):
+                for key in (
+                    keys.heartbeat("r1"),
+                    keys.stored("r1"),
+                    "fleet/default/events/x",
+                    keys.stored("r9"),
+                ):
                     s.put(key, b"\x00garbage")
             for t in threads:
                 t.join(timeout=120)

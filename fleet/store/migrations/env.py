@@ -8,6 +8,8 @@ from fleet.store.schema import Base
 
 connection = context.config.attributes["connection"]
 # SQLite alters tables by copying them ("batch" mode); PostgreSQL alters them in place.
-context.configure(connection=connection, target_metadata=Base.metadata, render_as_batch=connection.dialect.name == "sqlite")
+context.configure(
+    connection=connection, target_metadata=Base.metadata, render_as_batch=connection.dialect.name == "sqlite"
+)
 with context.begin_transaction():
     context.run_migrations()

@@ -53,5 +53,12 @@ def downgrade() -> None:
         batch.drop_column("status")
         batch.drop_column("hardware")
     with op.batch_alter_table("homes") as batch:
-        for column in ("retention_days", "consent_withdrawn_at", "consent_expires", "consent_scope", "consent_at", "consent_by"):
+        for column in (
+            "retention_days",
+            "consent_withdrawn_at",
+            "consent_expires",
+            "consent_scope",
+            "consent_at",
+            "consent_by",
+        ):
             batch.drop_column(column)
