@@ -333,7 +333,7 @@ class Agent:
         self.collected += 1
         self._wake_delivery.set()
 
-    def _episode(self, obs: Observation, u: float, v: float, angle_bin: int, theta: float, result) -> Episode:  # noqa: ANN001
+    def _episode(self, obs: Observation, u: float, v: float, angle_bin: int, theta: float, result) -> Episode:
         h, w = obs.rgb.shape[:2]
         battery = self.robot.battery()
         truth = None

@@ -158,5 +158,8 @@ class ModelUpdater:
             except SignatureError as exc:
                 return str(exc)
         if m.promotion_seq < self.accepted_seq:
-            return f"its promotion record ({m.promotion_seq}) is older than the one this robot runs ({self.accepted_seq}): a downgrade"
+            return (
+                f"its promotion record ({m.promotion_seq}) "
+                f"is older than the one this robot runs ({self.accepted_seq}): a downgrade"
+            )
         return None

@@ -95,7 +95,10 @@ class Outbox:
         with self._lock:
             self._db.execute("BEGIN")
             self._db.execute(
-                f"INSERT OR REPLACE INTO refused SELECT episode_id, ?, ?, {payload} FROM pending WHERE episode_id = ?",
+                (
+                    f"INSERT OR REPLACE INTO refused SELECT episode_id, ?, ?, {payload} "
+                    "FROM pending WHERE episode_id = ?"
+                ),
                 (time.time(), reason, episode_id),
             )
             self._db.execute("DELETE FROM pending WHERE episode_id = ?", (episode_id,))

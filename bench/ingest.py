@@ -39,19 +39,19 @@ import numpy as np
 import psutil
 import zenoh
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agent.agent import AgentConfig
+from agent.link import AgentLink
+from fleet.coordinator.ingest import IngestPipeline
+from fleet.protocol import Ack, AckStatus, Battery, Episode, Grasp, Keys, decode, encode
+from fleet.protocol.messages import encode_png
+from fleet.protocol.session import zenoh_config
+from fleet.store.blobs import BlobStore
+from fleet.store.database import open_engine, sqlite_url
+from fleet.store.episodes import EpisodeStore
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from agent.agent import AgentConfig  # noqa: E402
-from agent.link import AgentLink  # noqa: E402
-from fleet.coordinator.ingest import IngestPipeline  # noqa: E402
-from fleet.protocol import Ack, AckStatus, Battery, Episode, Grasp, Keys, decode, encode  # noqa: E402
-from fleet.protocol.messages import encode_png  # noqa: E402
-from fleet.protocol.session import zenoh_config  # noqa: E402
-from fleet.store.blobs import BlobStore  # noqa: E402
-from fleet.store.database import open_engine, sqlite_url  # noqa: E402
-from fleet.store.episodes import EpisodeStore  # noqa: E402
-
 KEYS = Keys()
 INGEST_BATCH_MAX = inspect.signature(IngestPipeline).parameters["batch_max"].default
 
@@ -183,7 +183,8 @@ def scale_out(args: argparse.Namespace, payloads: list[tuple[str, bytes]], size_
 
         server = PostgresServer(int(free_endpoint().rsplit(":", 1)[1]))
     print(
-        f"{'workers':>8} {'episodes/s':>11} {'MB/s':>7} {'vs 1 worker':>12}   store: {'PostgreSQL' if args.postgresql or args.db else 'SQLite'}"
+        f"{'workers':>8} {'episodes/s':>11} {'MB/s':>7} {'vs 1 worker':>12}   store: "
+        f"{'PostgreSQL' if args.postgresql or args.db else 'SQLite'}"
     )
     first = None
     try:
@@ -273,7 +274,8 @@ def main() -> None:
     mb = sum(len(p) for _, p in payloads) / 1e6
     size_kb = 1000 * mb / len(payloads)
     print(
-        f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents, {args.window} in flight each"
+        f"{len(payloads)} episodes of {size_kb:.0f} KB from {args.agents} agents, "
+        f"{args.window} in flight each"
     )
     if args.ingest_workers:
         return scale_out(args, payloads, size_kb)
@@ -338,13 +340,16 @@ def main() -> None:
 
     floor = min(network, storage)
     print(
-        f"ingest   {ingest:8.0f} episodes/s  {ingest * size_kb / 1000:6.1f} MB/s  (stored durably and acknowledged)"
+        f"ingest   {ingest:8.0f} episodes/s  {ingest * size_kb / 1000:6.1f} MB/s  "
+        "(stored durably and acknowledged)"
     )
     print(
-        f"network  {network:8.0f} episodes/s  {network * size_kb / 1000:6.1f} MB/s  (query/reply floor, no storage)"
+        f"network  {network:8.0f} episodes/s  {network * size_kb / 1000:6.1f} MB/s  "
+        "(query/reply floor, no storage)"
     )
     print(
-        f"storage  {storage:8.0f} episodes/s  {storage * size_kb / 1000:6.1f} MB/s  (blob fsync + row commit floor, no network)"
+        f"storage  {storage:8.0f} episodes/s  {storage * size_kb / 1000:6.1f} MB/s  "
+        "(blob fsync + row commit floor, no network)"
     )
     print(
         f"ratio ingest / slower floor ({'network' if network < storage else 'storage'}): {ingest / floor:.2f}"

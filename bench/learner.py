@@ -32,12 +32,12 @@ import torch
 # This script's own name would shadow the learner package: the repository goes first on the path.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from learner.config import ModelConfig  # noqa: E402
-from learner.data import EpisodeRecord, to_batch  # noqa: E402
-from learner.inference import GraspPolicy  # noqa: E402
-from learner.networks import RobustGrasp, marginalize  # noqa: E402
-from learner.patches import canonical_patch  # noqa: E402
-from learner.train import TrainConfig, adam, train  # noqa: E402
+from learner.config import ModelConfig
+from learner.data import EpisodeRecord, to_batch
+from learner.inference import GraspPolicy
+from learner.networks import RobustGrasp, marginalize
+from learner.patches import canonical_patch
+from learner.train import TrainConfig, adam, train
 
 
 def stage2_step(model: RobustGrasp, batch: dict, warm_up: bool, opt: torch.optim.Optimizer) -> None:
@@ -172,12 +172,15 @@ def main() -> None:
         steps = args.steps if config.backbone == "small" else max(2, args.steps // 4)
         warm, joint, ratios = training_rates(config, bs, steps, rounds=min(args.rounds, steps))
         print(
-            f"{name:14s} stage 2: {warm:8.0f} samples/s in the NMN warm-up (GPN scores precomputed), {joint:6.0f} joint (9 patches through the GPN), ratio {warm / joint:.1f} (rounds {min(ratios):.1f}-{max(ratios):.1f})"
+            f"{name:14s} stage 2: {warm:8.0f} samples/s in the NMN warm-up (GPN scores precomputed), "
+            f"{joint:6.0f} joint (9 patches through the GPN), "
+            f"ratio {warm / joint:.1f} (rounds {min(ratios):.1f}-{max(ratios):.1f})"
         )
         if config.backbone == "small":
             batched, single, n = inference_times(config, repeats=3)
             print(
-                f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, {1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}"
+                f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, "
+                f"{1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}"
             )
 
     with tempfile.TemporaryDirectory(prefix="fleet-bench-learner-") as tmp:
@@ -201,10 +204,12 @@ def main() -> None:
         + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     )
     print(
-        f"end to end from PNG files ({args.workers} loader workers): stage 1 {s1:.0f} samples/s, stage 2 {s2w:.0f} warming up, {s2:.0f} joint"
+        f"end to end from PNG files ({args.workers} loader workers): "
+        f"stage 1 {s1:.0f} samples/s, stage 2 {s2w:.0f} warming up, {s2:.0f} joint"
     )
     print(
-        f"projected retraining on 28,000 episodes (5 + 25 epochs, half of stage 2 warm-up): {full / 60:.1f} min; peak RSS {peak:.0f} MB"
+        "projected retraining on 28,000 episodes (5 + 25 epochs, half of stage 2 warm-up): "
+        f"{full / 60:.1f} min; peak RSS {peak:.0f} MB"
     )
 
 

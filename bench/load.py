@@ -30,14 +30,13 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agent.link import AgentLink  # noqa: E402
-from bench.ingest import free_endpoint, peak_rss_mb, wait_ready  # noqa: E402
-from fleet.protocol import AckStatus, Battery, Episode, Grasp, Keys, encode  # noqa: E402
-from fleet.protocol.messages import encode_png  # noqa: E402
-from fleet.protocol.session import zenoh_config  # noqa: E402
+from agent.link import AgentLink
+from bench.ingest import free_endpoint, peak_rss_mb, wait_ready
+from fleet.protocol import AckStatus, Battery, Episode, Grasp, Keys, encode
+from fleet.protocol.messages import encode_png
+from fleet.protocol.session import zenoh_config
 
 
 def _episode(robot_id: str, rng: np.random.Generator) -> tuple[str, bytes]:
@@ -261,10 +260,12 @@ def main() -> None:
     if args.flood_worker:
         return flood(args.flood_worker, args.seconds, args.flood, Path(args.out))
     print(
-        f"each agent: one 48x48 episode every {args.period:g} s for {args.seconds:g} s, then drain; {args.workers} worker processes"
+        f"each agent: one 48x48 episode every {args.period:g} s for {args.seconds:g} s, "
+        f"then drain; {args.workers} worker processes"
     )
     print(
-        f"{'agents':>7} {'stored':>7} {'lost':>5} {'unacked':>8} {'stored/s':>9} {'ack p50':>9} {'ack p99':>9} {'in coord':>9} {'coord peak RSS':>15}"
+        f"{'agents':>7} {'stored':>7} {'lost':>5} {'unacked':>8} {'stored/s':>9} "
+        f"{'ack p50':>9} {'ack p99':>9} {'in coord':>9} {'coord peak RSS':>15}"
     )
     rows = []
     with tempfile.TemporaryDirectory(prefix="fleet-load-") as tmp:
@@ -273,23 +274,35 @@ def main() -> None:
             r = one_run(n, args.workers, args.seconds, args.period, Path(tmp), flood_burst=burst)
             rows.append(r)
             print(
-                f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} {r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms {r['coord_p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB"
+                (
+                    f"{r['agents']:>7} {r['stored']:>7} {r['lost']:>5} {r['unacked']:>8} "
+                    f"{r['rate']:>9.0f} {r['p50_ms']:>7.1f}ms {r['p99_ms']:>7.1f}ms "
+                    f"{r['coord_p99_ms']:>7.1f}ms {r['rss_mb']:>12.0f} MB"
+                )
                 + (
-                    f"   under a flood of {r['flood']['sent']:,} invalid heartbeats: slowest status answer {1000 * r['flood']['status_s']:.0f} ms"
+                    (
+                        f"   under a flood of {r['flood']['sent']:,} invalid heartbeats: "
+                        f"slowest status answer {1000 * r['flood']['status_s']:.0f} ms"
+                    )
                     if burst
                     else ""
                 )
             )
     a, b = rows[:2]
     print(
-        f"ratio 2x agents / 1x: stored {b['stored'] / max(a['stored'], 1):.2f}, ack p99 {b['p99_ms'] / a['p99_ms']:.2f} (in the coordinator {b['coord_p99_ms'] / a['coord_p99_ms']:.2f}), coordinator RSS {b['rss_mb'] / a['rss_mb']:.2f}"
+        f"ratio 2x agents / 1x: stored {b['stored'] / max(a['stored'], 1):.2f}, "
+        f"ack p99 {b['p99_ms'] / a['p99_ms']:.2f} "
+        f"(in the coordinator {b['coord_p99_ms'] / a['coord_p99_ms']:.2f}), "
+        f"coordinator RSS {b['rss_mb'] / a['rss_mb']:.2f}"
     )
     print(
-        "ack p99: as the agents wait for it; in coord: from the delivery's arrival at the coordinator to its ack (its status query)"
+        "ack p99: as the agents wait for it; in coord: "
+        "from the delivery's arrival at the coordinator to its ack (its status query)"
     )
     if len(rows) > 2:
         print(
-            f"ratio flood / no flood ({args.agents} agents): ack p99 {rows[2]['p99_ms'] / a['p99_ms']:.2f}, stored {rows[2]['stored'] / max(a['stored'], 1):.2f}"
+            f"ratio flood / no flood ({args.agents} agents): ack p99 {rows[2]['p99_ms'] / a['p99_ms']:.2f}, "
+            f"stored {rows[2]['stored'] / max(a['stored'], 1):.2f}"
         )
     if any(r["lost"] for r in rows):
         raise SystemExit("episodes were lost")

@@ -25,12 +25,12 @@ import pybullet as p
 # bench/learner.py would shadow the learner package: the repository goes first on the path.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agent.policy import RandomGraspPolicy  # noqa: E402
-from sim_fleet import camera, world  # noqa: E402
-from sim_fleet.bias import RobotBias  # noqa: E402
-from sim_fleet.config import random_bias  # noqa: E402
-from sim_fleet.homes import make_home  # noqa: E402
-from sim_fleet.robot import SimRobot, SimRobotConfig  # noqa: E402
+from agent.policy import RandomGraspPolicy
+from sim_fleet import camera, world
+from sim_fleet.bias import RobotBias
+from sim_fleet.config import random_bias
+from sim_fleet.homes import make_home
+from sim_fleet.robot import SimRobot, SimRobotConfig
 
 TIMES: dict[str, float] = defaultdict(float)
 
@@ -38,7 +38,7 @@ TIMES: dict[str, float] = defaultdict(float)
 def timed(cls: type, name: str, bucket: str) -> None:
     original = getattr(cls, name)
 
-    def wrapper(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def wrapper(*args, **kwargs):
         t0 = time.perf_counter()
         try:
             return original(*args, **kwargs)
@@ -92,7 +92,8 @@ def main() -> None:
         f"{total} grasp attempts in {elapsed:.1f} s: {total / elapsed:.1f} attempts/s per process (one core)"
     )
     print(
-        f"time: physics {TIMES['physics'] / elapsed:.0%}, rendering {TIMES['rendering'] / elapsed:.0%}, rest {rest / elapsed:.0%}"
+        f"time: physics {TIMES['physics'] / elapsed:.0%}, "
+        f"rendering {TIMES['rendering'] / elapsed:.0%}, rest {rest / elapsed:.0%}"
     )
     print("random-policy success (paper's home data: 18.6%):")
     for kind in ("accurate", "biased"):
@@ -115,7 +116,8 @@ def oracle(args: argparse.Namespace) -> None:
         random_chooser(args.seed), "oracle", homes, RobotBias(), args.oracle_scenes, args.seed
     )
     print(
-        f"novel objects, the same {args.oracle_scenes} fresh scenes: one random grasp {single[0] / single[1]:.1%}, the oracle (best of {args.oracle_k}) {best[0] / best[1]:.1%}"
+        f"novel objects, the same {args.oracle_scenes} fresh scenes: one random grasp "
+        f"{single[0] / single[1]:.1%}, the oracle (best of {args.oracle_k}) {best[0] / best[1]:.1%}"
     )
 
 

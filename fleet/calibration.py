@@ -77,6 +77,10 @@ def calibrate_robot(
     )
     registry.register(path)
     if promote:
-        note = f"{current.version} with {robot_id} calibrated on {len(recent)} episodes (mean shift {report.shift_px[0]:+.1f}, {report.shift_px[1]:+.1f} px; loss {report.loss_before:.3f} -> {report.loss_after:.3f})"
+        note = (
+            f"{current.version} with {robot_id} calibrated on {len(recent)} episodes "
+            f"(mean shift {report.shift_px[0]:+.1f}, {report.shift_px[1]:+.1f} px; "
+            f"loss {report.loss_before:.3f} -> {report.loss_after:.3f})"
+        )
         registry.promote(version, note=note[:500])
     return Calibrated(version, current.version, report)

@@ -62,7 +62,8 @@ def snapshot(db: Path) -> Snapshot:
     with sqlite3.connect(db, timeout=10) as con:
         try:
             rows = con.execute(
-                "SELECT robot_id, COALESCE(model_version, 'random'), COUNT(*), SUM(success) FROM episodes GROUP BY 1, 2"
+                "SELECT robot_id, COALESCE(model_version, 'random'), COUNT(*), SUM(success) "
+                "FROM episodes GROUP BY 1, 2"
             ).fetchall()
             fields = ", ".join(
                 f"json_extract(metrics, '$.{k}')"

@@ -126,7 +126,7 @@ def calibrate(
         with torch.no_grad():
             after = float(loss_of(everything))
             noise = nmn(scenes["scene"], robot_onehot(scenes["robot"], n), scenes["uv"]).exp().numpy()
-    shift = (noise @ candidate_offsets(model.config.spacing)).mean(0)
+    shift = (noise @ candidate_offsets(model.config.spacing, model.config.grid)).mean(0)
     return model, Calibration(
         robot_id, len(records), new_robot, before, after, (float(shift[0]), float(shift[1]))
     )

@@ -18,6 +18,9 @@ class ModelConfig:
     patch_size: int | None = None
     # Pixels between the centres of neighbouring candidate patches.
     spacing: int = 8
+    # Side of the grid of candidate patches (odd): 3, the paper's 9 candidates; 5 (with spacing 4)
+    # resolves errors below the paper's spacing, or (with spacing 8) reaches beyond one spacing.
+    grid: int = 3
     # Side the whole scene is resized to for the noise network: it tells the NMN about the
     # setting and camera pose, not fine detail, and its encoder is work that stage 2 cannot share.
     scene_size: int = 32
@@ -37,9 +40,16 @@ class ModelConfig:
             self.patch_size = 32 if self.backbone == "small" else 224
         if self.spacing < 1:
             raise LearnerError(f"spacing must be a positive number of pixels, not {self.spacing}")
+        if self.grid < 3 or self.grid % 2 == 0:
+            raise LearnerError(f"the candidate grid's side must be odd and at least 3, not {self.grid}")
         if self.backbone == "small" and self.patch_size < 24:
             raise LearnerError("the small backbone needs patches of at least 24 pixels")
         self.nmn_hidden = tuple(self.nmn_hidden)
+
+    @property
+    def candidates(self) -> int:
+        """How many candidate patches the noise model weighs."""
+        return self.grid * self.grid
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -20,7 +20,7 @@ from learner import augment
 from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.errors import DatasetError
-from learner.patches import N_CANDIDATES, candidate_patches
+from learner.patches import candidate_patches
 
 
 @dataclass(frozen=True)
@@ -115,7 +115,10 @@ class CropCache:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         self.patches = np.lib.format.open_memmap(
-            folder / "patches.npy", mode="w+", dtype=np.uint8, shape=(max(n, 1), N_CANDIDATES, size, size, 3)
+            folder / "patches.npy",
+            mode="w+",
+            dtype=np.uint8,
+            shape=(max(n, 1), config.candidates, size, size, 3),
         )
         self.scenes = np.lib.format.open_memmap(
             folder / "scenes.npy",
@@ -138,7 +141,7 @@ class CropCache:
             r = self.records[i]
             rgb = load_rgb(blob_root, r.image_sha256)
             self.patches[i] = candidate_patches(
-                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing
+                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing, config.grid
             )
             self.scenes[i] = cv2.resize(
                 rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA

@@ -21,7 +21,7 @@ import torch
 from learner import metrics
 from learner.data import CropCache, EpisodeRecord
 from learner.networks import RobustGrasp, marginalize
-from learner.patches import candidate_offsets
+from learner.patches import candidate_offsets, nearest_candidate
 from learner.train import robot_onehot
 
 
@@ -107,7 +107,7 @@ def evaluate_cache(
     device = next(model.parameters()).device
     n = len(data)
     probs, gpn_probs = np.zeros(n), np.zeros(n)
-    noise_all = np.zeros((n, 9))
+    noise_all = np.zeros((n, c.candidates))
     for start in range(0, n, batch_size):
         rows = np.arange(start, min(start + batch_size, n))
         batch = {k: v.to(device) for k, v in data.batch(rows).items()}
@@ -128,18 +128,20 @@ def evaluate_cache(
         labels=labels,
         scores=metrics.score(probs, labels),
     )
-    result.recovery = noise_recovery(data.records, noise_all, c.spacing)
+    result.recovery = noise_recovery(data.records, noise_all, c.spacing, c.grid)
     return result
 
 
 def noise_recovery(
-    records: Sequence[EpisodeRecord], noise: np.ndarray, spacing: float
+    records: Sequence[EpisodeRecord], noise: np.ndarray, spacing: float, side: int = 3
 ) -> dict[str, NoiseRecovery]:
-    """Per robot with ground truth: NMN's distributions `noise` (N, 9) against where grasps really went."""
-    offsets = candidate_offsets(spacing)
+    """Per robot with ground truth: NMN's distributions `noise` (N, K) against where grasps really
+    went. The true candidate is the nearest on the model's own grid (the episode's `true_patch`
+    is the paper's 3x3 one)."""
+    offsets = candidate_offsets(spacing, side)
     rows: dict[str, list[int]] = defaultdict(list)
     for i, r in enumerate(records):
-        if r.true_patch is not None and r.executed_u is not None:
+        if r.executed_u is not None and r.executed_v is not None:
             rows[r.robot_id].append(i)
     out = {}
     for robot, idx in rows.items():
@@ -147,7 +149,7 @@ def noise_recovery(
         truth = np.array(
             [(records[i].executed_u - records[i].u, records[i].executed_v - records[i].v) for i in idx]
         )
-        true_patch = np.array([records[i].true_patch for i in idx])
+        true_patch = nearest_candidate(truth, spacing, side)
         hits = noise[idx].argmax(1) == true_patch
         near = np.linalg.norm(truth - offsets[true_patch], axis=1) <= spacing / 3
         out[robot] = NoiseRecovery(

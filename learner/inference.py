@@ -72,7 +72,8 @@ class GraspPolicy:
 
     @torch.no_grad()
     def score(self, rgb: np.ndarray, boxes: Sequence[Box] = ()) -> tuple[np.ndarray, np.ndarray]:
-        """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each angle bin."""
+        """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each
+        angle bin."""
         h, w = rgb.shape[:2]
         # No detector: a coarse grid over everything (every point costs 18 patches through the GPN).
         step = self.grid_step if boxes else 4 * self.grid_step
@@ -140,4 +141,4 @@ class GraspPolicy:
         onehot = self.model.robot_onehot([robot_id] * len(centres))
         uv = torch.tensor(centres / [w, h], dtype=torch.float32)
         noise = self.model.nmn(scene, onehot, uv).exp().numpy()
-        return noise @ candidate_offsets(c.spacing), noise[:, 0]
+        return noise @ candidate_offsets(c.spacing, c.grid), noise[:, 0]

@@ -10,6 +10,7 @@ intervals over episodes; differences between two predictors on the same episodes
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,7 +76,9 @@ class Interval:
         return f"{self.value:.3f} [{self.lo:.3f}, {self.hi:.3f}]"
 
 
-def bootstrap(stat, *arrays: np.ndarray, rounds: int = BOOTSTRAP_ROUNDS, seed: int = 0) -> Interval:  # noqa: ANN001 (stat(*arrays) -> float)
+def bootstrap(
+    stat: Callable[..., float], *arrays: np.ndarray, rounds: int = BOOTSTRAP_ROUNDS, seed: int = 0
+) -> Interval:
     """`stat` on the arrays, with the 2.5-97.5 percentiles of it over episode resamples."""
     arrays = tuple(np.asarray(a) for a in arrays)
     n = len(arrays[0])

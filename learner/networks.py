@@ -1,4 +1,4 @@
-"""GPN, NMN and Robust-Grasp (GPN marginalized over the 9 patches with NMN's weights).
+"""GPN, NMN and Robust-Grasp (GPN marginalized over the candidate patches with NMN's weights).
 
 P(g | I_P, theta, R) = sum_k P(g | patch_k, theta) * P(z = k | R)
 """
@@ -12,7 +12,6 @@ from torch import nn
 
 from learner.backbones import make_backbone
 from learner.config import ModelConfig
-from learner.patches import N_CANDIDATES
 
 SCENE_DIM = 64
 
@@ -32,13 +31,14 @@ class GraspPredictionNetwork(nn.Module):
         return self.head(self.backbone(patches.contiguous(memory_format=torch.channels_last))).squeeze(1)
 
     def candidates(self, patches: torch.Tensor) -> torch.Tensor:
-        """(B, 9, 3, P, P) canonical patches of the 9 candidates -> (B, 9) logits, in one batch."""
+        """(B, K, 3, P, P) canonical patches of the K candidates -> (B, K) logits, in one batch."""
         b, k = patches.shape[:2]
         return self.forward(patches.reshape(b * k, *patches.shape[2:])).view(b, k)
 
 
 class NoiseModelNetwork(nn.Module):
-    """Whole-scene feature + one-hot robot id + raw grasp pixel -> 3 FC layers -> softmax over 9."""
+    """Whole-scene feature + one-hot robot id + raw grasp pixel -> 3 FC layers -> softmax over
+    the candidates."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -52,11 +52,11 @@ class NoiseModelNetwork(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(h1, h2),
             nn.ReLU(inplace=True),
-            nn.Linear(h2, N_CANDIDATES),
+            nn.Linear(h2, config.candidates),
         )
         # The one-hot also reaches the logits directly: a robot's own error is learnt as fast as
         # what all robots share, so the softmax does not saturate on the shared compromise first.
-        self.robot_skip = nn.Linear(max(self.n_robots, 1), N_CANDIDATES, bias=False)
+        self.robot_skip = nn.Linear(max(self.n_robots, 1), config.candidates, bias=False)
         self.scene_norm = nn.LayerNorm(d)
         # Start from a prior that favours the commanded patch (a robot is roughly calibrated,
         # P(z = 0) = 0.5) and spreads the rest evenly; the robot's own logits start at zero.
@@ -64,12 +64,12 @@ class NoiseModelNetwork(nn.Module):
             nn.init.zeros_(layer.weight)
         with torch.no_grad():
             self.fc[-1].bias.zero_()
-            self.fc[-1].bias[0] = math.log(8.0)
+            self.fc[-1].bias[0] = math.log(config.candidates - 1.0)
 
     def forward(
         self, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor
     ) -> torch.Tensor:
-        """Log-probabilities (B, 9) of the patch the grasp was really executed in."""
+        """Log-probabilities (B, K) of the candidate patch the grasp was really executed in."""
         x = torch.cat([self.scene_norm(self.scene(scenes)), robot_onehot, pixel_uv], dim=1)
         skip = self.robot_skip(robot_onehot) if self.n_robots else 0.0
         return torch.log_softmax(self.fc(x) + skip, dim=1)
@@ -96,7 +96,7 @@ def _scene_encoder(config: ModelConfig) -> nn.Module:
 
 
 def marginalize(patch_probs: torch.Tensor, noise_probs: torch.Tensor) -> torch.Tensor:
-    """sum_k P(g | patch_k, theta) P(z = k | R): (B, 9), (B, 9) -> (B,)."""
+    """sum_k P(g | patch_k, theta) P(z = k | R): (B, K), (B, K) -> (B,)."""
     return (patch_probs * noise_probs).sum(dim=1)
 
 

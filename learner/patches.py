@@ -6,11 +6,13 @@ grasp at 30 degrees serves one at 120 degrees on a turned object. (Measured: wit
 angle bin on unturned patches, the paper's head, held-out AUC in unseen homes was 0.70 on 16,000
 episodes; on turned patches 0.76; docs/learning.md.)
 
-The 9 candidate patches of the noise model are the commanded point (index 0) and its 8
-neighbours on a 3x3 grid `spacing` pixels apart in the image, in ring order (+1,0) (+1,+1)
-(0,+1) (-1,+1) (-1,0) (-1,-1) (0,-1) (+1,-1) in units of spacing (u right, v down); each is
-turned by the grasp's angle about its own centre. The grid is in the image, where the robot's
-error is.
+The candidate patches of the noise model are the commanded point (index 0) and its neighbours
+on a side x side grid `spacing` pixels apart in the image (the paper's: 3x3, 9 candidates), in
+ring order: ring 1 is (+1,0) (+1,+1) (0,+1) (-1,+1) (-1,0) (-1,-1) (0,-1) (+1,-1) in units of
+spacing (u right, v down), and each wider ring runs the same way, from +u towards +v. Each
+candidate is turned by the grasp's angle about its own centre. The grid is in the image, where
+the robot's error is. A finer or wider grid (5x5) expresses errors below one spacing, or beyond
+it, that the paper's cannot.
 
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
@@ -18,16 +20,40 @@ Angles run from +u towards +v (clockwise on screen, v down).
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
-GRID = ((0, 0), (1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
-N_CANDIDATES = 9
+
+def candidate_grid(side: int = 3) -> tuple[tuple[int, int], ...]:
+    """The cells (du, dv) of a side x side grid in ring order: the centre, then ring after ring
+    outwards, each from +u turning towards +v."""
+    if side < 3 or side % 2 == 0:
+        raise ValueError(f"the candidate grid's side must be odd and at least 3, not {side}")
+    cells = [
+        (du, dv) for du in range(-(side // 2), side // 2 + 1) for dv in range(-(side // 2), side // 2 + 1)
+    ]
+
+    def ring_then_angle(cell: tuple[int, int]) -> tuple[int, float]:
+        du, dv = cell
+        return max(abs(du), abs(dv)), math.atan2(dv, du) % (2 * math.pi)
+
+    return tuple(sorted(cells, key=ring_then_angle))
 
 
-def candidate_offsets(spacing: float) -> np.ndarray:
-    """(9, 2) offsets (du, dv) in pixels of the candidate centres from the commanded one."""
-    return np.array(GRID, float) * spacing
+GRID = candidate_grid(3)  # the paper's 9 candidates
+
+
+def candidate_offsets(spacing: float, side: int = 3) -> np.ndarray:
+    """(side^2, 2) offsets (du, dv) in pixels of the candidate centres from the commanded one."""
+    return np.array(candidate_grid(side), float) * spacing
+
+
+def nearest_candidate(offsets_px: np.ndarray, spacing: float, side: int = 3) -> np.ndarray:
+    """(N,) index of the candidate whose centre is nearest to each executed offset (N, 2)."""
+    centres = candidate_offsets(spacing, side)
+    return np.linalg.norm(np.asarray(offsets_px, float)[:, None, :] - centres[None], axis=2).argmin(1)
 
 
 def canonical_matrix(u: float, v: float, theta_deg: float, size: int) -> np.ndarray:
@@ -52,9 +78,12 @@ def canonical_patch(image: np.ndarray, u: float, v: float, theta_deg: float, siz
 
 
 def candidate_patches(
-    image: np.ndarray, u: float, v: float, theta_deg: float, size: int, spacing: float
+    image: np.ndarray, u: float, v: float, theta_deg: float, size: int, spacing: float, side: int = 3
 ) -> np.ndarray:
-    """(9, size, size, C): the canonical patch of each candidate centre, in candidate order."""
+    """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order."""
     return np.stack(
-        [canonical_patch(image, u + du, v + dv, theta_deg, size) for du, dv in candidate_offsets(spacing)]
+        [
+            canonical_patch(image, u + du, v + dv, theta_deg, size)
+            for du, dv in candidate_offsets(spacing, side)
+        ]
     )

@@ -216,10 +216,10 @@ def train_on_cache(
 def gpn_probabilities(
     model: RobustGrasp, cache: CropCache, device: str, batch_size: int = 256
 ) -> torch.Tensor:
-    """(N, 9): the GPN's success probability of every episode's candidates, in eval mode."""
+    """(N, K): the GPN's success probability of every episode's candidates, in eval mode."""
     was_training = model.gpn.training
     model.gpn.eval()
-    out = torch.zeros(len(cache), 9)
+    out = torch.zeros(len(cache), cache.config.candidates)
     for start in range(0, len(cache), batch_size):
         rows = np.arange(start, min(start + batch_size, len(cache)))
         out[rows] = torch.sigmoid(model.gpn.candidates(cache.batch(rows)["patches"].to(device))).cpu()

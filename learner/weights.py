@@ -74,7 +74,8 @@ def read_manifest(path: Path) -> dict[str, Any]:
         family, _, version = found.partition("/")
         if family == _FAMILY and version.isdigit() and int(version) < int(_VERSION):
             raise OutdatedWeightsError(
-                f"{path}: format {found!r}, written by an older Fleet; this one reads {FORMAT}: retrain with `fleet train`"
+                f"{path}: format {found!r}, written by an older Fleet; "
+                f"this one reads {FORMAT}: retrain with `fleet train`"
             )
         raise WeightsError(f"{path}: not a {FORMAT} manifest (format {found!r})")
     return manifest
@@ -125,7 +126,8 @@ def load(manifest_path: Path, *, expected_sha256: str | None = None) -> tuple[Ro
     missing, unexpected = model.load_state_dict(state, strict=True)
     if missing or unexpected:
         raise WeightsError(
-            f"{weights}: does not fit the manifest's model (missing {missing[:3]}, unexpected {unexpected[:3]})"
+            f"{weights}: does not fit the manifest's model "
+            f"(missing {missing[:3]}, unexpected {unexpected[:3]})"
         )
     model.eval()
     return model, manifest

@@ -3,12 +3,13 @@
 executed = commanded + offset(t) + (scale and rotation error) x (distance from the image centre)
            + small random jitter,
 all on the ground plane, in metres. The offset may change over a robot's life: it can drift
-with operating hours (a camera mount that sags) and jump once after a number of grasps (a bump). The 9 candidate patches are the commanded one (index 0) and
-its 8 neighbours on a 3x3 grid `spacing` pixels apart (equidistant in the max-norm), in ring
-order from +u counter-clockwise on screen: (+1,0) (+1,+1) (0,+1) (-1,+1) (-1,0) (-1,-1) (0,-1)
-(+1,-1) in units of spacing, u to the right, v down. A grid rather than a circle, so that a
-convolutional network scores all 9 from one pass (learner/patches.py uses the same layout). The
-executed position's patch is the nearest candidate centre: the simulator's ground truth.
+with operating hours (a camera mount that sags) and jump once after a number of grasps (a bump).
+The 9 candidate patches are the commanded one (index 0) and its 8 neighbours on a 3x3 grid
+`spacing` pixels apart (equidistant in the max-norm), in ring order from +u counter-clockwise on
+screen: (+1,0) (+1,+1) (0,+1) (-1,+1) (-1,0) (-1,-1) (0,-1) (+1,-1) in units of spacing, u to the
+right, v down. A grid rather than a circle, so that a convolutional network scores all 9 from one
+pass (learner/patches.py uses the same layout). The executed position's patch is the nearest
+candidate centre: the simulator's ground truth.
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ class RobotBias:
         unknown = sorted(set(table) - known)
         if unknown:
             raise ValueError(
-                f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (known: {', '.join(sorted(known))})"
+                f"{where}: unknown key{'s' if len(unknown) > 1 else ''} "
+                f"{', '.join(map(repr, unknown))} (known: {', '.join(sorted(known))})"
             )
         values: dict[str, Any] = {}
         for key, value in table.items():

@@ -7,6 +7,7 @@ height, close, lift.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pybullet as p
 
@@ -76,7 +77,7 @@ class Gripper:
             p.resetJointState(self.body, link, 0.0, **c)
         self._set_fingers(0.0)
 
-    def grasp(self, x: float, y: float, yaw: float, step) -> None:  # noqa: ANN001 (step(n) runs physics)
+    def grasp(self, x: float, y: float, yaw: float, step: Callable[[int], None]) -> None:
         """Descend at (x, y) with the fingers closing across `yaw`, close, lift. Leaves it lifted."""
         c = dict(physicsClientId=self.client)
         # The fingers close along the palm's y axis; turn it onto the grasp direction.

@@ -37,7 +37,7 @@ def _outbox(path: Path) -> int:
             return 0
 
 
-def _coordinator(procs: Processes, tmp_path: Path, endpoint: str, name: str, store_url: str):  # noqa: ANN202
+def _coordinator(procs: Processes, tmp_path: Path, endpoint: str, name: str, store_url: str):
     return procs.fleet(
         name,
         "coordinator",
@@ -60,7 +60,7 @@ def _agent(
     n: int,
     interval: float,
     name: str | None = None,
-):  # noqa: ANN202
+):
     return procs.fleet(
         name or robot,
         "agent",

@@ -104,7 +104,7 @@ def test_agents_on_a_home_router_reach_a_coordinator_on_the_central_one(
 
 def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(
     procs: Processes, tmp_path: Path, postgres
-) -> None:  # noqa: ANN001
+) -> None:
     url = postgres.new_database()
     router = f"tcp/127.0.0.1:{free_port()}"
     procs.fleet("router", "router", "up", "--listen", router)

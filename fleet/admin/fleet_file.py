@@ -10,7 +10,10 @@
     hours = ["mon-fri 09:00-17:00", "sat 10:00-14:00"]   # when collection is allowed; omit: always
     retention_days = 365                                  # episodes older than this are deleted
     notes = "cat in the kitchen"
-    consent = { by = "A. Owner", at = 2026-12-01T10:00:00Z, scope = ["collect", "train"], expires = 2027-12-01T00:00:00Z }
+    consent.by = "A. Owner"
+    consent.at = 2026-12-01T10:00:00Z
+    consent.scope = ["collect", "train"]
+    consent.expires = 2027-12-01T00:00:00Z
 
     [[robots]]
     id = "r1"
@@ -159,7 +162,8 @@ def parse_consent(d: dict[str, Any], home: str) -> Consent:
     unknown = set(d) - {"by", "at", "scope", "expires"}
     if unknown or not d.get("by") or "at" not in d:
         raise FleetFileError(
-            f"home {home}: consent needs by and at (and may have scope, expires){'; unknown: ' + ', '.join(sorted(unknown)) if unknown else ''}"
+            f"home {home}: consent needs by and at (and may have scope, expires)"
+            f"{'; unknown: ' + ', '.join(sorted(unknown)) if unknown else ''}"
         )
     scope = tuple(d.get("scope", SCOPES))
     if not scope or set(scope) - set(SCOPES):
@@ -220,7 +224,8 @@ def parse(text: str) -> FleetSpec:
         unknown = sorted(set(r.get("bias") or {}) - SIMULATOR_BIAS_KEYS)
         if unknown:
             raise FleetFileError(
-                f"robot {robot_id}: unknown bias key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} (known: {', '.join(sorted(SIMULATOR_BIAS_KEYS))})"
+                f"robot {robot_id}: unknown bias key{'s' if len(unknown) > 1 else ''} "
+                f"{', '.join(map(repr, unknown))} (known: {', '.join(sorted(SIMULATOR_BIAS_KEYS))})"
             )
         robots.append(RobotSpec(id=robot_id, home=home, hardware=str(r.get("hardware", "")), status=status))
     for kind, items in (("home", homes), ("robot", robots)):

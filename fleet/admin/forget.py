@@ -16,13 +16,13 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from sqlalchemy import delete, or_, select
+from sqlalchemy import ColumnElement, delete, or_, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.admin.registry import AdminError
 from fleet.store.blobs import BlobStore
 from fleet.store.database import lock_for_writing
-from fleet.store.schema import CollectionSession, Episode, ForgetRecord, Home, Model
+from fleet.store.schema import CollectionSession, CurationEvent, Episode, ForgetRecord, Home, Model
 
 
 @dataclass(frozen=True)
@@ -114,9 +114,13 @@ class _Doomed:
     shas: frozenset[str]
 
 
-def _delete_episodes(db: Session, condition) -> _Doomed:  # noqa: ANN001 (a SQL expression)
+def _delete_episodes(db: Session, condition: ColumnElement[bool]) -> _Doomed:
     rows = db.execute(select(Episode.image_sha256, Episode.depth_sha256).where(condition)).all()
     shas = frozenset(s for row in rows for s in row if s)
+    # Curators' notes on these episodes go with them.
+    db.execute(
+        delete(CurationEvent).where(CurationEvent.episode_id.in_(select(Episode.episode_id).where(condition)))
+    )
     db.execute(delete(Episode).where(condition))
     return _Doomed(len(rows), shas)
 

@@ -104,7 +104,8 @@ def remove_home(sessions: sessionmaker[Session], home_id: str) -> None:
         episodes = db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == home_id))
         if episodes:
             raise AdminError(
-                f"home {home_id} still has {episodes} episodes: `fleet homes forget {home_id}` deletes them first"
+                f"home {home_id} still has {episodes} episodes: "
+                f"`fleet homes forget {home_id}` deletes them first"
             )
         robots = list(
             db.scalars(select(Robot.robot_id).where(Robot.home_id == home_id, Robot.status == "active"))

@@ -9,8 +9,10 @@ from fleet.cli import (
     apply_cmd,
     coordinator_cmd,
     credentials_cmd,
+    dataset_cmd,
     db_cmd,
     demo_cmd,
+    episodes_cmd,
     experiment_cmd,
     homes_cmd,
     learn_cmd,
@@ -36,12 +38,14 @@ app.add_typer(db_cmd.app, name="db")
 app.add_typer(homes_cmd.app, name="homes")
 app.add_typer(robots_cmd.app, name="robots")
 app.add_typer(experiment_cmd.app, name="experiment")
+app.add_typer(episodes_cmd.app, name="episodes")
 app.command("agent")(agent_cmd.agent)
 app.command("status")(status_cmd.status)
 app.command("demo")(demo_cmd.demo)
 app.command("train")(learn_cmd.train)
 app.command("eval")(learn_cmd.eval_cmd)
-app.command("export")(learn_cmd.export)
+app.command("export")(dataset_cmd.export)
+app.command("import")(dataset_cmd.import_folder)
 app.command("viewer")(viewer_cmd.viewer)
 app.command("apply")(apply_cmd.apply)
 

@@ -51,7 +51,10 @@ def agent(
     credentials: Annotated[
         Path | None,
         typer.Option(
-            help="This robot's credentials bundle (`fleet credentials robot ID`): mutual TLS, and only signed models are loaded."
+            help=(
+                "This robot's credentials bundle (`fleet credentials robot ID`): "
+                "mutual TLS, and only signed models are loaded."
+            )
         ),
     ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,

@@ -14,7 +14,10 @@ def apply(
     file: Annotated[
         Path,
         typer.Argument(
-            help="The fleet file (TOML), with its tables of homes and of robots; see the README's 'Operating a fleet'."
+            help=(
+                "The fleet file (TOML), with its tables of homes and of robots; "
+                "see the README's 'Operating a fleet'."
+            )
         ),
     ],
     data_dir: DataDir = Path("fleet-data"),

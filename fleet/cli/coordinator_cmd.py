@@ -14,7 +14,7 @@ from fleet.protocol.session import DEFAULT_ENDPOINT
 app = typer.Typer(help="Run the coordinator.", no_args_is_help=True)
 
 
-def _shard(text: str):  # noqa: ANN202
+def _shard(text: str):
     from fleet.coordinator.shards import Shard
 
     try:
@@ -64,19 +64,29 @@ def up(
     margin: Annotated[
         float,
         typer.Option(
-            help="How much lower a new model's held-out log-loss must be than the current one's to be promoted."
+            help=(
+                "How much lower a new model's held-out log-loss "
+                "must be than the current one's to be promoted."
+            )
         ),
     ] = 0.0,
     calibrate_after: Annotated[
         int,
         typer.Option(
-            help="Calibrate a robot the current model does not know into it once it has made this many grasps (seconds; the rest of the model frozen); 0: never. Needs retraining on."
+            help=(
+                "Calibrate a robot the current model does not know into it once it has made "
+                "this many grasps (seconds; the rest of the model frozen); 0: never. "
+                "Needs retraining on."
+            )
         ),
     ] = 200,
     credentials: Annotated[
         Path | None,
         typer.Option(
-            help="Credentials folder (`fleet credentials init`): TLS-only links, access control from the robot registry, signed models."
+            help=(
+                "Credentials folder (`fleet credentials init`): TLS-only links, "
+                "access control from the robot registry, signed models."
+            )
         ),
     ] = None,
     episode_rate: Annotated[
@@ -85,19 +95,28 @@ def up(
     require_consent: Annotated[
         bool,
         typer.Option(
-            help="Store episodes only from registered homes whose owner consents now (fleet homes, fleet apply); --no-require-consent for a lab."
+            help=(
+                "Store episodes only from registered homes whose owner consents now "
+                "(fleet homes, fleet apply); --no-require-consent for a lab."
+            )
         ),
     ] = True,
     shard: Annotated[
         str,
         typer.Option(
-            help="i/N: this is ingest worker i of N; it serves the robots whose id ends in its share of characters first, and any robot whose worker is down."
+            help=(
+                "i/N: this is ingest worker i of N; it serves the robots whose id ends in its share "
+                "of characters first, and any robot whose worker is down."
+            )
         ),
     ] = "0/1",
     roles: Annotated[
         str,
         typer.Option(
-            help="Comma-separated: ingest (serve deliveries), control (scheduling, pushes, presence), trainer (retraining). An extra ingest worker: --roles ingest."
+            help=(
+                "Comma-separated: ingest (serve deliveries), control (scheduling, pushes, presence), "
+                "trainer (retraining). An extra ingest worker: --roles ingest."
+            )
         ),
     ] = "ingest,control,trainer",
     train_args: Annotated[
@@ -105,7 +124,8 @@ def up(
     ] = "--stage1-epochs 5 --stage2-epochs 25",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
-    """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT or SIGTERM."""
+    """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT
+    or SIGTERM."""
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
     from fleet.coordinator.service import CoordinatorConfig, WorkerDied, run_coordinator

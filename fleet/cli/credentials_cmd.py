@@ -27,7 +27,7 @@ CredDir = Annotated[
 ]
 
 
-def _ca(data_dir: Path, folder: Path | None):  # noqa: ANN202
+def _ca(data_dir: Path, folder: Path | None):
     from fleet.security.credentials import FleetCA
 
     return FleetCA(folder or data_dir / "credentials")
@@ -43,7 +43,10 @@ def init(
     host: Annotated[
         list[str] | None,
         typer.Option(
-            help="A name or address robots reach the coordinator at (repeatable; default localhost, 127.0.0.1)."
+            help=(
+                "A name or address robots reach the coordinator at "
+                "(repeatable; default localhost, 127.0.0.1)."
+            )
         ),
     ] = None,
     data_dir: DataDir = Path("fleet-data"),
@@ -87,7 +90,8 @@ def robot(
         f"credentials for robot {robot_id} in {bundle}; registered (restart the coordinator to admit it)"
     )
     typer.echo(
-        f"on the robot: fleet agent --robot-id {robot_id} --credentials {bundle} --connect tls/<coordinator>:7447"
+        f"on the robot: fleet agent --robot-id {robot_id} "
+        f"--credentials {bundle} --connect tls/<coordinator>:7447"
     )
 
 
@@ -123,7 +127,8 @@ def router(
     data_dir: DataDir = Path("fleet-data"),
     folder: CredDir = None,
 ) -> None:
-    """Issue a home router's bundle: it admits that home's robots, and the central router admits it for their traffic only."""
+    """Issue a home router's bundle: it admits that home's robots, and the central router admits it
+    for their traffic only."""
     from fleet.protocol import ProtocolError
     from fleet.protocol.session import CredentialsError
 
@@ -132,8 +137,10 @@ def router(
     except (CredentialsError, ProtocolError) as exc:
         _fail(exc)
     typer.echo(
-        f"credentials for the router of {home} in {bundle} (restart the coordinator to admit it); the bundle holds no CA or signing key"
+        f"credentials for the router of {home} in {bundle} (restart the coordinator to admit it); "
+        "the bundle holds no CA or signing key"
     )
     typer.echo(
-        f"on the home's router: fleet router up --credentials {bundle} --listen tls/0.0.0.0:7447 --connect tls/<coordinator>:7447 --robot <id> ..."
+        f"on the home's router: fleet router up --credentials {bundle} "
+        "--listen tls/0.0.0.0:7447 --connect tls/<coordinator>:7447 --robot <id> ..."
     )

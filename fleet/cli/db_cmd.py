@@ -14,7 +14,7 @@ Db = Annotated[
 ]
 
 
-def _engine(data_dir: Path, db: str | None):  # noqa: ANN202
+def _engine(data_dir: Path, db: str | None):
     from fleet.store.database import open_engine, sqlite_url
 
     return open_engine(db or sqlite_url(data_dir / "fleet.db"), create=False)

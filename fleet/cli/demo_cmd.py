@@ -20,7 +20,8 @@ def demo(
     train_args: Annotated[
         str | None,
         typer.Option(
-            help="Arguments for each `fleet train` run (default: 4 + 10 epochs, a fifth of the episodes held out for the gate)."
+            help="Arguments for each `fleet train` run (default: 4 + 10 epochs, a fifth of the episodes "
+            "held out for the gate)."
         ),
     ] = None,
     max_minutes: Annotated[
@@ -36,7 +37,8 @@ def demo(
     live_trials: Annotated[
         int,
         typer.Option(
-            help="Grasps per policy and robot in the closing comparison (the pipeline with an untrained network against the promoted model)."
+            help="Grasps per policy and robot in the closing comparison (the pipeline with an untrained "
+            "network against the promoted model)."
         ),
     ] = 40,
 ) -> None:
@@ -61,7 +63,8 @@ def demo(
     console.print(render(snap, [r.id for r in fleet.robots], 0))
     console.print(_learning_table(data_dir, fleet, trials=live_trials, seed=seed))
     console.print(
-        f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and `fleet models list --data-dir {data_dir}` show more"
+        f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and "
+        f"`fleet models list --data-dir {data_dir}` show more"
     )
 
 
@@ -85,7 +88,8 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
     finally:
         engine.dispose()
     table = Table(
-        title=f"What the learning adds: live success on fresh scenes of home-eval (novel objects, never trained on), {trials} grasps per cell"
+        title="What the learning adds: live success on fresh scenes of home-eval (novel objects, never "
+        f"trained on), {trials} grasps per cell"
     )
     table.add_column("policy")
     picked = [r for r in fleet.robots if r.bias.accurate][:1] + [

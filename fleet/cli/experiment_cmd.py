@@ -17,7 +17,11 @@ def paper(
     scale: Annotated[
         str,
         typer.Option(
-            help="small (minutes: 1,200 episodes per dataset), medium (the paper's fleet with 6,000 per dataset, about half an hour) or paper (the paper's ~28,000 per dataset, about an hour and a quarter on two cores)."
+            help=(
+                "small (minutes: 1,200 episodes per dataset), "
+                "medium (the paper's fleet with 6,000 per dataset, about half an hour) "
+                "or paper (the paper's ~28,000 per dataset, about an hour and a quarter on two cores)."
+            )
         ),
     ] = "small",
     episodes: Annotated[
@@ -44,17 +48,25 @@ def paper(
     reuse_store: Annotated[
         bool,
         typer.Option(
-            help="Train and evaluate on the store an earlier run of the same scale and seed collected in --work-dir, instead of collecting again."
+            help=(
+                "Train and evaluate on the store an earlier run of the same scale "
+                "and seed collected in --work-dir, instead of collecting again."
+            )
         ),
     ] = False,
     seeds: Annotated[
         str | None,
         typer.Option(
-            help="Comma-separated seeds (e.g. 0,1,2): run the experiment for each, in OUT/seed-N and WORK_DIR/seed-N, and write OUT/seeds.md, which says what holds in every seed. Overrides --seed."
+            help=(
+                "Comma-separated seeds (e.g. 0,1,2): run the experiment for each, "
+                "in OUT/seed-N and WORK_DIR/seed-N, and write OUT/seeds.md, "
+                "which says what holds in every seed. Overrides --seed."
+            )
         ),
     ] = None,
 ) -> None:
-    """Collect Lab and Home data through the fleet, train Patch-Grasp and Robust-Grasp, run the diagnosis, and write the tables."""
+    """Collect Lab and Home data through the fleet, train Patch-Grasp and Robust-Grasp, run the
+    diagnosis, and write the tables."""
     from fleet.cli.common import setup_logging
     from fleet.experiments.paper import SCALES, PaperConfig, run_paper
     from fleet.experiments.seeds import run_seeds

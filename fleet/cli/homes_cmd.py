@@ -250,7 +250,11 @@ def show(home_id: HomeId, data_dir: DataDir = Path("fleet-data"), db: Db = None)
     rows += [
         (
             f"{r.reason} {_date(r.at)}",
-            f"by {r.requested_by}: {r.episodes_deleted} episodes, {r.blobs_deleted} images ({r.bytes_deleted / 1e6:.1f} MB) deleted; models tainted: {', '.join(r.models_tainted) or 'none'}",
+            (
+                f"by {r.requested_by}: {r.episodes_deleted} episodes, "
+                f"{r.blobs_deleted} images ({r.bytes_deleted / 1e6:.1f} MB) deleted; "
+                f"models tainted: {', '.join(r.models_tainted) or 'none'}"
+            ),
         )
         for r in records
     ]
@@ -297,7 +301,8 @@ def forget(
         finally:
             blobs.close()
     typer.echo(
-        f"home {home_id} forgotten: {done.episodes} episodes and {done.blobs} images ({done.bytes / 1e6:.1f} MB) deleted"
+        f"home {home_id} forgotten: {done.episodes} episodes and "
+        f"{done.blobs} images ({done.bytes / 1e6:.1f} MB) deleted"
     )
     if done.models_tainted:
         typer.secho(
@@ -305,7 +310,10 @@ def forget(
             fg=typer.colors.YELLOW,
         )
         typer.secho(
-            "if one of them is the current model, retrain and promote a new one (`fleet train`, `fleet models promote`)",
+            (
+                "if one of them is the current model, "
+                "retrain and promote a new one (`fleet train`, `fleet models promote`)"
+            ),
             fg=typer.colors.YELLOW,
         )
 

@@ -1,4 +1,4 @@
-"""`fleet train`, `fleet eval` and `fleet export`: Robust-Grasp on the fleet's episodes.
+"""`fleet train` and `fleet eval`: Robust-Grasp on the fleet's episodes (`fleet export`: dataset_cmd.py).
 
 fleet train --data-dir fleet-data                  # from the coordinator's store
 fleet train --folder exported/ --held-out-home home-3
@@ -67,6 +67,13 @@ def train(
         typer.Option(help="Patch side in pixels; default: the backbone's (small: 32, resnet18: 224)."),
     ] = None,
     spacing: Annotated[int, typer.Option(help="Pixels between candidate patch centres.")] = 8,
+    grid: Annotated[
+        int,
+        typer.Option(
+            help="Side of the candidate grid (odd): 3, the paper's 9 patches; 5 with --spacing 4 for errors "
+            "below 8 pixels."
+        ),
+    ] = 3,
     pretrained: Annotated[
         Path | None, typer.Option(help="ImageNet ResNet-18 weights (.safetensors) from a local file.")
     ] = None,
@@ -91,7 +98,8 @@ def train(
     require_consent: Annotated[
         bool,
         typer.Option(
-            help="Train only on homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home)."
+            help="Train only on homes whose owner's consent covers training; --no-require-consent for a "
+            "lab (withdrawn or expired consent still excludes a home)."
         ),
     ] = True,
 ) -> None:
@@ -112,12 +120,14 @@ def train(
     records, blob_root = _source(data_dir, folder, db, require_consent)
     train_set, eval_set = split_for_training(records, held_out_home or [], held_out_share)
     console.print(
-        f"{len(train_set)} episodes to train on, {len(eval_set)} held out, from {len({r.home_id for r in records})} homes"
+        f"{len(train_set)} episodes to train on, {len(eval_set)} held out, "
+        f"from {len({r.home_id for r in records})} homes"
     )
     model_config = ModelConfig(
         backbone=backbone,
         patch_size=patch_size,
         spacing=spacing,
+        grid=grid,
         pretrained_path=str(pretrained) if pretrained else None,
     )
     train_config = TrainConfig(
@@ -170,8 +180,10 @@ def train(
         m = json.loads(trained.manifest_path.read_text())["metrics"]
         if "logloss_vs_baseline" in m:
             console.print(
-                f"baseline {baseline.name} on the same held-out episodes: log-loss {m['baseline_heldout_logloss']:.4f}, AUC {m['baseline_heldout_auc']:.3f}; "
-                f"new minus baseline log-loss {m['logloss_vs_baseline']:+.4f} [{m['logloss_vs_baseline_lo']:+.4f}, {m['logloss_vs_baseline_hi']:+.4f}]"
+                f"baseline {baseline.name} on the same held-out episodes: "
+                f"log-loss {m['baseline_heldout_logloss']:.4f}, AUC {m['baseline_heldout_auc']:.3f}; "
+                f"new minus baseline log-loss {m['logloss_vs_baseline']:+.4f} "
+                f"[{m['logloss_vs_baseline_lo']:+.4f}, {m['logloss_vs_baseline_hi']:+.4f}]"
             )
 
 
@@ -196,7 +208,9 @@ def scores_table(title: str, e: Evaluation) -> Table:  # noqa: F821 (learner.eva
         (pu, pv), (tu, tv) = rec.predicted_shift_px, rec.true_shift_px
         table.add_row(
             f"NMN {robot}",
-            f"top-1 {rec.top1:.1%} (well-defined {rec.well_defined_top1:.1%} of {rec.well_defined_n}); mean shift {pu:+.1f},{pv:+.1f} px vs true {tu:+.1f},{tv:+.1f} (error {rec.shift_error_px:.1f} px)",
+            f"top-1 {rec.top1:.1%} (well-defined {rec.well_defined_top1:.1%} of {rec.well_defined_n}); "
+            f"mean shift {pu:+.1f},{pv:+.1f} px vs true {tu:+.1f},{tv:+.1f} "
+            f"(error {rec.shift_error_px:.1f} px)",
             "top-1 11.1% (chance)",
         )
     return table
@@ -211,7 +225,8 @@ def eval_cmd(
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
     home: Annotated[list[str] | None, typer.Option(help="Evaluate only on these homes (repeatable).")] = None,
 ) -> None:
-    """A model's AUC, log-loss and calibration beside a constant's, and where ground truth exists, NMN's recovery per robot."""
+    """A model's AUC, log-loss and calibration beside a constant's, and where ground truth exists,
+    NMN's recovery per robot."""
     from learner.evaluate import evaluate
     from learner.weights import load
 
@@ -221,36 +236,3 @@ def eval_cmd(
         records = [r for r in records if r.home_id in set(home)]
     result = evaluate(net, records, blob_root, patch_only=manifest.get("kind") == "patch-grasp")
     console.print(scores_table(f"{manifest['version']} ({manifest.get('kind')})", result))
-
-
-def export(
-    out: Annotated[Path, typer.Argument(help="Folder to write episodes.jsonl and blobs/ into.")],
-    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
-    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
-    home: Annotated[list[str] | None, typer.Option(help="Only these homes (repeatable).")] = None,
-    require_consent: Annotated[
-        bool,
-        typer.Option(
-            help="Export only homes whose owner's consent covers training; --no-require-consent for a lab (withdrawn or expired consent still excludes a home)."
-        ),
-    ] = True,
-) -> None:
-    """Write a self-contained folder export of the store's episodes (what `--folder` reads), by the same consent rules as training."""
-    from fleet.store.blobs import BlobStore
-    from fleet.store.database import open_engine, session_factory, sqlite_url
-    from fleet.store.export import export_folder
-
-    engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
-    blobs = BlobStore(data_dir / "blobs")
-    try:
-        n = export_folder(
-            session_factory(engine),
-            blobs,
-            out,
-            require_consent=require_consent,
-            **({"homes": home} if home else {}),
-        )
-    finally:
-        blobs.close()
-        engine.dispose()
-    console.print(f"exported {n} episodes to {out}")

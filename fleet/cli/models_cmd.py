@@ -19,7 +19,7 @@ DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
 Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")]
 
 
-def _registry(data_dir: Path, db: str | None):  # noqa: ANN202
+def _registry(data_dir: Path, db: str | None):
     from fleet.coordinator.registry import ModelRegistry
     from fleet.store.database import open_engine, session_factory, sqlite_url
 
@@ -28,7 +28,8 @@ def _registry(data_dir: Path, db: str | None):  # noqa: ANN202
 
 @app.command("list")
 def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
-    """Every model: version, status, episodes used, held-out AUC and log-loss beside the base rate's and the then-current model's, and why it was promoted or not."""
+    """Every model: version, status, episodes used, held-out AUC and log-loss beside the base rate's
+    and the then-current model's, and why it was promoted or not."""
     table = Table(title="Models")
     for col in (
         "version",

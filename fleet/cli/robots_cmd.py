@@ -1,4 +1,5 @@
-"""`fleet robots add|list|show|retire|calibrate`: the robots of the fleet, where they are, and their noise model."""
+"""`fleet robots add|list|show|retire|calibrate`: the robots of the fleet, where they are, and their
+noise model."""
 
 from __future__ import annotations
 
@@ -48,7 +49,8 @@ def add(
 
 @app.command("retire")
 def retire(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
-    """Take a robot out of service: no more sessions, and the router's access control drops it at the next start."""
+    """Take a robot out of service: no more sessions, and the router's access control drops it at the
+    next start."""
     from fleet.store.schema import Robot
 
     with store(data_dir, db) as sessions, sessions.begin() as s:
@@ -126,13 +128,17 @@ def calibrate(
     credentials: Annotated[
         Path | None,
         typer.Option(
-            help="The fleet's credentials folder, to sign the new model (needed where agents verify signatures)."
+            help=(
+                "The fleet's credentials folder, "
+                "to sign the new model (needed where agents verify signatures)."
+            )
         ),
     ] = None,
     data_dir: DataDir = Path("fleet-data"),
     db: Db = None,
 ) -> None:
-    """Fit one robot's noise parameters into the current model (the rest frozen), in seconds: a new robot, or one whose error drifted."""
+    """Fit one robot's noise parameters into the current model (the rest frozen), in seconds: a new
+    robot, or one whose error drifted."""
     from fleet.calibration import calibrate_robot
     from fleet.coordinator.registry import ModelRegistry, RegistryError
     from fleet.protocol.session import CredentialsError
@@ -158,7 +164,9 @@ def calibrate(
             fail(str(exc))
     r = done.report
     typer.echo(
-        f"{done.version}: {done.base_version} with {robot_id} {'added' if r.new_robot else 'recalibrated'} on {r.episodes} episodes in {time.time() - t0:.1f} s; "
-        f"mean predicted shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px; loss {r.loss_before:.3f} -> {r.loss_after:.3f}; "
+        f"{done.version}: {done.base_version} with {robot_id} {'added' if r.new_robot else 'recalibrated'} "
+        f"on {r.episodes} episodes in {time.time() - t0:.1f} s; "
+        f"mean predicted shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px; "
+        f"loss {r.loss_before:.3f} -> {r.loss_after:.3f}; "
         + ("promoted (a running coordinator pushes it)" if promote else "registered, not promoted")
     )

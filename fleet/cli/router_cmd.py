@@ -21,14 +21,23 @@ FleetId = Annotated[str, typer.Option(help="Fleet id (for the access control's k
 Credentials = Annotated[
     Path | None,
     typer.Option(
-        help="TLS-only links with access control. A home router: its own bundle (`fleet credentials router HOME`), admitting --robot (or, with a store, the home's registered robots). The central router: the fleet's credentials folder, with the robot registry from --db or --data-dir."
+        help=(
+            "TLS-only links with access control. "
+            "A home router: its own bundle (`fleet credentials router HOME`), admitting --robot "
+            "(or, with a store, the home's registered robots). "
+            "The central router: the fleet's credentials folder, "
+            "with the robot registry from --db or --data-dir."
+        )
     ),
 ]
 Robots = Annotated[
     list[str] | None,
     typer.Option(
         "--robot",
-        help="A robot this home router admits (repeatable; default: the home's robots in the store, if one is given).",
+        help=(
+            "A robot this home router admits (repeatable; default: "
+            "the home's robots in the store, if one is given)."
+        ),
     ),
 ]
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder (for its robot registry).")]
@@ -43,7 +52,7 @@ def _config(
     data_dir: Path,
     db: str | None,
     robot: list[str] | None = None,
-):  # noqa: ANN202
+):
     from fleet.protocol import Keys
     from fleet.router import home_router_config, registered_robots, robots_by_home, router_config
     from fleet.security.acl import ROUTER_PREFIX
@@ -55,7 +64,7 @@ def _config(
         return router_config(keys, listen, connect, None, [])
     has_store = db is not None or (data_dir / "fleet.db").exists()
 
-    def registry(read):  # noqa: ANN001, ANN202
+    def registry(read):
         engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
         try:
             return read(session_factory(engine))
@@ -67,7 +76,10 @@ def _config(
         robots = robot or (registry(robots_by_home).get(home, []) if has_store else [])
         if not robots:
             raise typer.BadParameter(
-                f"no robots to admit: name them with --robot, or give the store (--db / --data-dir) where home {home}'s robots are registered",
+                (
+                    "no robots to admit: name them with --robot, "
+                    f"or give the store (--db / --data-dir) where home {home}'s robots are registered"
+                ),
                 param_hint="--robot",
             )
         return home_router_config(keys, listen, connect, credentials, robots)

@@ -111,7 +111,7 @@ def _apply_file(path: Path, data_dir: Path) -> None:
         engine.dispose()
 
 
-def _table(fleet, db: Path | None, local) -> Table:  # noqa: ANN001
+def _table(fleet, db: Path | None, local) -> Table:
     counts: dict[str, tuple[int, int]] = {}
     if db is not None and db.exists():
         import sqlite3

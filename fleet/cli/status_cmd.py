@@ -19,14 +19,18 @@ def status(
     connect: Annotated[
         str | None,
         typer.Option(
-            help="Also ask the running coordinator (through this router endpoint) whether it is healthy; exit 3 if it is not, or does not answer (a readiness probe)."
+            help=(
+                "Also ask the running coordinator (through this router endpoint) whether it is healthy; "
+                "exit 3 if it is not, or does not answer (a readiness probe)."
+            )
         ),
     ] = None,
     credentials: Annotated[
         Path | None, typer.Option(help="A viewer's credentials bundle, for a TLS endpoint.")
     ] = None,
 ) -> None:
-    """Show robots (online, battery, home, state, episodes, model), homes and sessions; with --connect, the coordinator's health."""
+    """Show robots (online, battery, home, state, episodes, model), homes and sessions; with
+    --connect, the coordinator's health."""
     from fleet.admin.forget import tainted_current
     from fleet.store.database import open_engine, session_factory, sqlite_url
     from fleet.store.queries import fleet_overview
@@ -95,7 +99,8 @@ def status(
         )
     if tainted is not None:
         console.print(
-            f"[bold red]warning:[/] the current model {tainted.version} is tainted ({tainted.taint_note}); train and promote one without that home"
+            f"[bold red]warning:[/] the current model {tainted.version} is tainted "
+            f"({tainted.taint_note}); train and promote one without that home"
         )
     if connect is not None:
         verdict = _health(connect, credentials)

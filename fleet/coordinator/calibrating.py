@@ -111,7 +111,10 @@ class Calibrator:
             )
             return
         r = done.report
-        note = f"{done.base_version} with {r.robot_id} calibrated on {r.episodes} episodes (mean shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px)"
+        note = (
+            f"{done.base_version} with {r.robot_id} calibrated on {r.episodes} episodes "
+            f"(mean shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px)"
+        )
         self.registry.promote(done.version, note=note, fence=self.fence)
         log.info("promoted %s: %s", done.version, note)
         self.on_event("model_promoted", {"version": done.version, "reason": note})

@@ -11,13 +11,14 @@ and the agent simply retries later from its outbox. A robot over its rate limit 
 
 No message can stop the pipeline: anything a decoder raises is a refusal of that one query, and a
 batch the database refuses is stored again episode by episode (EpisodeStore.store_batch), so that
-only the episode at fault is refused (with its reason, counted) and the others are stored. Each thread beats a clock on
-every round; `problems()` says when one has died or stopped beating, and the coordinator reports
-itself unhealthy.
+only the episode at fault is refused (with its reason, counted) and the others are stored. Each
+thread beats a clock on every round; `problems()` says when one has died or stopped beating, and
+the coordinator reports itself unhealthy.
 """
 
 from __future__ import annotations
 
+import bisect
 import collections
 import errno
 import functools
@@ -25,7 +26,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import zenoh
@@ -45,12 +46,30 @@ class IngestStats:
     busy: int = 0
     rate_limited: int = 0
     store_errors: int = 0
+    # By robot and by refusal reason (both bounded sets), for /metrics' labels (metrics.py).
+    stored_by_robot: collections.Counter[str] = field(default_factory=collections.Counter, repr=False)
+    refused_by_reason: collections.Counter[str] = field(default_factory=collections.Counter, repr=False)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def add(self, **counts: int) -> None:
         with self.lock:
             for name, n in counts.items():
                 setattr(self, name, getattr(self, name) + n)
+
+    def tally(self, *, stored_by: Iterable[str] = (), refused: Iterable[str] = ()) -> None:
+        with self.lock:
+            self.stored_by_robot.update(stored_by)
+            self.refused_by_reason.update(refused)
+
+    def tallies(self) -> tuple[dict[str, int], dict[str, int]]:
+        """(stored by robot, refused by reason), copied under the lock."""
+        with self.lock:
+            return dict(self.stored_by_robot), dict(self.refused_by_reason)
+
+
+# Upper bounds (seconds) of the ack latency histogram's buckets: a loopback ack takes a few ms,
+# the 400-agent p99 was 0.45-0.75 s (docs/reliability.md), and an agent gives up after 5 s.
+ACK_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
 
 
 class AckLatency:
@@ -60,10 +79,22 @@ class AckLatency:
     def __init__(self, window: int = 10_000) -> None:
         self._lock = threading.Lock()
         self._seconds: collections.deque[float] = collections.deque(maxlen=window)
+        # Since the start, for a Prometheus histogram: acks per bucket (the last: above them all).
+        self._in_bucket = [0] * (len(ACK_BUCKETS_S) + 1)
+        self._sum_s = 0.0
 
     def add(self, seconds: float) -> None:
         with self._lock:
             self._seconds.append(seconds)
+            self._in_bucket[bisect.bisect_left(ACK_BUCKETS_S, seconds)] += 1
+            self._sum_s += seconds
+
+    def histogram(self) -> tuple[list[tuple[float, int]], float]:
+        """([(upper bound, acks at or below it)...] ending with (inf, all acks), sum of seconds)."""
+        with self._lock:
+            counts, total = list(self._in_bucket), self._sum_s
+        cumulative = [sum(counts[: i + 1]) for i in range(len(counts))]
+        return list(zip((*ACK_BUCKETS_S, float("inf")), cumulative, strict=True)), total
 
     def percentile_ms(self, q: float) -> float | None:
         with self._lock:
@@ -144,6 +175,11 @@ class IngestPipeline:
             self.stats.add(busy=1)
             _answer(query, lambda: query.reply_err(b"busy: ingest queue full, retry later"))
 
+    @property
+    def queue_depth(self) -> int:
+        """Deliveries waiting to be validated."""
+        return self._queue.qsize()
+
     def _dequeued(self, query: zenoh.Query) -> None:
         with self._bytes_lock:
             self._queued_bytes -= len(query.payload) if query.payload is not None else 0
@@ -175,11 +211,13 @@ class IngestPipeline:
             try:
                 episode = self._decode(q)
             except ProtocolError as exc:
+                self.stats.tally(refused=[exc.reason])
                 self._reply(q, Ack(episode_id="", status=AckStatus.REJECTED, reason=str(exc)))
                 continue
             except Exception as exc:  # a decoder bug must cost one query, never the thread
                 log.exception("decoding a delivery failed")
                 self.decoder.rejected.add("internal_error")
+                self.stats.tally(refused=["internal_error"])
                 self._reply(
                     q,
                     Ack(
@@ -224,7 +262,10 @@ class IngestPipeline:
             self.stats.add(store_errors=len(valid))
             if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
                 log.error(
-                    "the blob disk is full (%s): %d episodes not acknowledged; they wait in the agents' outboxes until there is room",
+                    (
+                        "the blob disk is full (%s): %d episodes not acknowledged; "
+                        "they wait in the agents' outboxes until there is room"
+                    ),
                     exc,
                     len(valid),
                 )
@@ -244,6 +285,10 @@ class IngestPipeline:
             for (q, e), (status, _) in zip(valid, statuses, strict=True)
             if status is AckStatus.STORED
         ]
+        self.stats.tally(
+            stored_by=[robot_id for robot_id, _ in stored],
+            refused=[reason.split(":", 1)[0] for status, reason in statuses if status is AckStatus.REJECTED],
+        )
         for (q, episode), (status, reason) in zip(valid, statuses, strict=True):
             if status is AckStatus.REJECTED:
                 self.decoder.rejected.add(reason.split(":", 1)[0])

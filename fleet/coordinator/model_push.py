@@ -82,9 +82,8 @@ class ModelServer:
                 query.reply(query.key_expr, encode(wire_manifest(current)))
                 return
             if version != current.version:
-                query.reply_err(
-                    f"model {version} is not the promoted one ({current.version}); only that is served".encode()
-                )
+                why = f"model {version} is not the promoted one ({current.version}); only that is served"
+                query.reply_err(why.encode())
                 return
             row = current
             path = Path(row.path)

@@ -92,6 +92,11 @@ class PresenceTracker:
     def start(self) -> None:
         self.worker.start()
 
+    @property
+    def queue_depth(self) -> int:
+        """Heartbeats and liveliness changes waiting to be written."""
+        return self._queue.qsize()
+
     def _count(self, name: str, n: int = 1) -> None:
         with self._counts_lock:
             setattr(self, name, getattr(self, name) + n)

@@ -2,10 +2,11 @@
 
 A candidate is promoted only if it does better than a constant on its held-out episodes (AUC
 clear of 0.5, log-loss below the base-rate predictor's) and beats the current model on the same
-episodes by `margin`: its held-out log-loss must be lower by at least that much. (Log-loss rather than
-accuracy: with success rates of 20-40%, models that differ in how well they rank grasps often tie
-on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback` are also what an operator runs
-(`fleet models promote|rollback`); the coordinator notices the change and pushes the weights.
+episodes by `margin`: its held-out log-loss must be lower by at least that much. (Log-loss rather
+than accuracy: with success rates of 20-40%, models that differ in how well they rank grasps often
+tie on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback`
+are also what an operator runs (`fleet models promote|rollback`); the coordinator notices the
+change and pushes the weights.
 A model trained on a home that was since forgotten is tainted: it is never promoted again, and
 while it is the current one, any model trained without that home that beats a constant replaces
 it (until one does, it stays current and `fleet status` warns of it; `fleet models rollback`
@@ -55,8 +56,10 @@ def constant_gate(metrics: dict[str, float]) -> str | None:
 def describe(metrics: dict[str, float]) -> str:
     """The held-out figures a note gives: log-loss beside the base rate's, AUC with its interval."""
     return (
-        f"held-out log-loss {metrics['heldout_logloss']:.3f} vs base rate {metrics['heldout_base_logloss']:.3f}, "
-        f"AUC {metrics['heldout_auc']:.3f} [{metrics['heldout_auc_lo']:.3f}, {metrics.get('heldout_auc_hi', float('nan')):.3f}] "
+        f"held-out log-loss {metrics['heldout_logloss']:.3f} "
+        f"vs base rate {metrics['heldout_base_logloss']:.3f}, "
+        f"AUC {metrics['heldout_auc']:.3f} [{metrics['heldout_auc_lo']:.3f}, "
+        f"{metrics.get('heldout_auc_hi', float('nan')):.3f}] "
         f"on {int(metrics.get('heldout_n', 0))}"
     )
 
@@ -166,7 +169,10 @@ class ModelRegistry:
         if m.get("baseline_outdated"):
             return Verdict(
                 True,
-                f"replaces {current.version} (its weights are in a format this Fleet no longer loads); {figures}",
+                (
+                    f"replaces {current.version} "
+                    f"(its weights are in a format this Fleet no longer loads); {figures}"
+                ),
             )
         mine, theirs = m.get(GATE_METRIC), m.get(f"baseline_{GATE_METRIC}")
         if mine is None or theirs is None:

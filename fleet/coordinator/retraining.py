@@ -8,6 +8,7 @@ registry's gate.
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import subprocess
@@ -74,6 +75,9 @@ class Retrainer:
         self._last_start_count = self._episodes_at_last_training()
         self._last_start_time = time.time()
         self.verdicts: list[tuple[str, Verdict]] = []
+        # This process's finished and failed trainings and their seconds in all (for /metrics).
+        self.runs: collections.Counter[str] = collections.Counter()
+        self.run_seconds = 0.0
 
     @property
     def running(self) -> bool:
@@ -149,7 +153,10 @@ class Retrainer:
         self._proc = None
         manifest = self.data_dir / "models" / f"{version}.json"
         took = time.time() - self._started_at
-        if proc.returncode != 0 or not manifest.exists():
+        failed = proc.returncode != 0 or not manifest.exists()
+        self.runs["failed" if failed else "finished"] += 1
+        self.run_seconds += took
+        if failed:
             log.error(
                 "training %s failed (exit %s); see %s", version, proc.returncode, manifest.with_suffix(".log")
             )

@@ -92,7 +92,8 @@ class CoordinatorConfig:
     def __post_init__(self) -> None:
         if not self.roles or not self.roles <= ROLES:
             raise ValueError(
-                f"roles must be some of {', '.join(sorted(ROLES))}, not {', '.join(sorted(self.roles)) or 'none'}"
+                f"roles must be some of {', '.join(sorted(ROLES))}, "
+                f"not {', '.join(sorted(self.roles)) or 'none'}"
             )
 
     @property

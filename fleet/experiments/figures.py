@@ -78,7 +78,10 @@ def draw_reliability(
     diagonal is perfect calibration, marker area grows with the bin's count."""
     margin = 50
     img = np.full((size + 2 * margin, size + 2 * margin + 190, 3), 255, np.uint8)
-    to_px = lambda x, y: (int(margin + x * size), int(margin + (1 - y) * size))  # noqa: E731
+
+    def to_px(x: float, y: float) -> tuple[int, int]:
+        return int(margin + x * size), int(margin + (1 - y) * size)
+
     cv2.rectangle(img, to_px(0, 1), to_px(1, 0), (0, 0, 0), 1)
     cv2.line(img, to_px(0, 0), to_px(1, 1), (150, 150, 150), 1)
     for t in (0.0, 0.25, 0.5, 0.75, 1.0):

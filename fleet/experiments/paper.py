@@ -228,7 +228,8 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
             if time.time() - last > 120:
                 last = time.time()
                 progress(
-                    f"  collecting: {_stored(data)} of {sum(n for _, _, n in jobs)} episodes stored after {(last - t0) / 60:.1f} min"
+                    f"  collecting: {_stored(data)} of {sum(n for _, _, n in jobs)} "
+                    f"episodes stored after {(last - t0) / 60:.1f} min"
                 )
         failed = {k: v for k, v in local.exited().items() if v != 0}
         if failed:
@@ -266,7 +267,10 @@ def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> P
 def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) -> Results:
     """Collect, train, evaluate and run the live trials of one seed; the figures, not yet written."""
     t0 = time.time()
-    say = lambda msg: progress(f"[{(time.time() - t0) / 60:5.1f} min] {msg}")  # noqa: E731
+
+    def say(msg: str) -> None:
+        progress(f"[{(time.time() - t0) / 60:5.1f} min] {msg}")
+
     say(f"collecting the Lab, Home and unseen-home datasets through the fleet ({config.scale} scale)...")
     recs, blobs = collect(config, say)
     res = Results(config=config)
@@ -376,21 +380,26 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     t = time.time()
     live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]
     biased = next(r for r in fleet.robots if not r.bias.accurate)
-    policy = lambda name: GraspPolicy(models[name], seed=config.seed)  # noqa: E731
+
+    def policy(name: str) -> GraspPolicy:
+        return GraspPolicy(models[name], seed=config.seed)
+
     untrained = untrained_policy(config.seed, sorted(res.biases))
     trials, s = config.trials, config.seed
 
-    def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:  # noqa: ANN001
+    def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:
         return live_success(choose, robot_id, live_homes, bias, k, s)
 
-    baselines = lambda rid, bias: {  # noqa: E731
-        "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
-        "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
-        "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
-        f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
-            oracle_chooser(s, config.oracle_k), rid, bias
-        ),
-    }
+    def baselines(rid: str, bias: RobotBias) -> dict[str, tuple[int, int]]:
+        return {
+            "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
+            "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
+            "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
+            f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
+                oracle_chooser(s, config.oracle_k), rid, bias
+            ),
+        }
+
     res.biased_robot = biased.id
     res.table2 = baselines(biased.id, biased.bias) | {
         "Patch-Grasp trained on Home": live(

@@ -1,1 +1,2 @@
-"""The fleet's credentials (a CA, per-robot certificates, the model-signing key) and the router's access control."""
+"""The fleet's credentials (a CA, per-robot certificates, the model-signing key) and the router's
+access control."""

@@ -10,8 +10,9 @@ what that process needs:
 
 Each certificate's Common Name is the identity Zenoh's access control matches: a robot's id,
 `viewer-<name>`, or `router-<home>` for a home's router. A bundle never holds the CA's key or
-the model-signing key: those stay in this folder, on the machine that issues and signs. A certificate without a Common Name crashes Zenoh's TLS link (upstream issue
-2400), so none is ever issued.
+the model-signing key: those stay in this folder, on the machine that issues and signs. A
+certificate without a Common Name crashes Zenoh's TLS link (upstream issue 2400), so none is ever
+issued.
 """
 
 from __future__ import annotations

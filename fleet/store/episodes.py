@@ -107,7 +107,10 @@ class EpisodeStore:
                     statuses.append(
                         (
                             AckStatus.REJECTED,
-                            f"wrong_home: robot {message.robot_id} is registered in home {registered}, not {message.home_id}",
+                            (
+                                f"wrong_home: robot {message.robot_id} is registered "
+                                f"in home {registered}, not {message.home_id}"
+                            ),
                         )
                     )
                 elif message.home_id in refused:

@@ -80,3 +80,38 @@ def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -
         )
         rejections = {r.reason: r.count for r in db.scalars(select(Rejection))}
     return Overview(robots, homes, recent, rejections)
+
+
+@dataclass(frozen=True)
+class EpisodeFilter:
+    """What `fleet episodes list` narrows to; None leaves a field open."""
+
+    robot_id: str | None = None
+    home_id: str | None = None
+    session_id: str | None = None
+    since: float | None = None  # received at or after (wall clock)
+    success: bool | None = None  # the current label (a curator's, if relabelled)
+    flagged: bool | None = None
+
+
+def find_episodes(
+    sessions: sessionmaker[Session], where: EpisodeFilter, limit: int = 50
+) -> tuple[int, list[Episode]]:
+    """(how many match, the newest `limit` of them): a curator's view of the store."""
+    conditions = [
+        column == value
+        for column, value in (
+            (Episode.robot_id, where.robot_id),
+            (Episode.home_id, where.home_id),
+            (Episode.session_id, where.session_id),
+            (Episode.success, where.success),
+            (Episode.flagged, where.flagged),
+        )
+        if value is not None
+    ]
+    if where.since is not None:
+        conditions.append(Episode.received_at >= where.since)
+    with sessions() as db:
+        total = db.scalar(select(func.count()).select_from(Episode).where(*conditions))
+        newest = select(Episode).where(*conditions).order_by(Episode.received_at.desc(), Episode.episode_id)
+        return total, list(db.scalars(newest.limit(limit)))

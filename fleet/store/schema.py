@@ -6,7 +6,7 @@ Robots hold their latest reported state; battery readings keep the time series.
 
 from __future__ import annotations
 
-from sqlalchemy import JSON, Boolean, Float, Index, Integer, String
+from sqlalchemy import JSON, Boolean, Float, Index, Integer, String, false
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 
@@ -82,13 +82,20 @@ class Episode(Base):
     image_height: Mapped[int] = mapped_column(Integer)
     u: Mapped[float] = mapped_column(Float)
     v: Mapped[float] = mapped_column(Float)
-    theta_deg: Mapped[float] = mapped_column(Float)
+    # theta_deg, the batteries and base_pose are null only for episodes imported from a folder
+    # export, whose index does not carry them (fleet/store/importer.py).
+    theta_deg: Mapped[float | None] = mapped_column(Float, nullable=True)
     angle_bin: Mapped[int] = mapped_column(Integer)
     world_xyz: Mapped[list | None] = mapped_column(JSON, nullable=True)
+    # The label training uses: the robot's, or a curator's relabelling (fleet/store/curation.py).
     success: Mapped[bool] = mapped_column(Boolean)
-    battery_base: Mapped[float] = mapped_column(Float)
-    battery_computer: Mapped[float] = mapped_column(Float)
-    base_pose: Mapped[list] = mapped_column(JSON)
+    # What the robot reported, kept once a curator relabels the episode; null while never relabelled.
+    original_success: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
+    # Flagged by a curator: left out of training, evaluation and exports unless asked for.
+    flagged: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    battery_base: Mapped[float | None] = mapped_column(Float, nullable=True)
+    battery_computer: Mapped[float | None] = mapped_column(Float, nullable=True)
+    base_pose: Mapped[list | None] = mapped_column(JSON, nullable=True)
     # Simulator ground truth, kept apart from the training inputs above.
     ground_truth: Mapped[dict | None] = mapped_column(JSON, nullable=True)
 
@@ -174,3 +181,18 @@ class ForgetRecord(Base):
     bytes_deleted: Mapped[int] = mapped_column(Integer)
     models_tainted: Mapped[list] = mapped_column(JSON, default=list)
     note: Mapped[str] = mapped_column(String(500), default="")
+
+
+class CurationEvent(Base):
+    """One curator's change to one episode (flag, unflag, relabel): who, when, why, and the labels."""
+
+    __tablename__ = "curation_events"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    episode_id: Mapped[str] = mapped_column(String(36), index=True)
+    action: Mapped[str] = mapped_column(String(16))  # flag | unflag | relabel
+    by: Mapped[str] = mapped_column(String(200))
+    at: Mapped[float] = mapped_column(Float)  # wall clock
+    reason: Mapped[str] = mapped_column(String(500))
+    # For a relabel: the label before and after.
+    success_before: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
+    success_after: Mapped[bool | None] = mapped_column(Boolean, nullable=True)

@@ -62,7 +62,8 @@ def ensure(engine: Engine) -> None:
                 raise
     if revision != head():
         raise SchemaOutdated(
-            f"the database is at schema revision {revision}, this Fleet needs {head()}: run `fleet db upgrade` (back it up first)"
+            f"the database is at schema revision {revision}, "
+            f"this Fleet needs {head()}: run `fleet db upgrade` (back it up first)"
         )
 
 

@@ -102,7 +102,10 @@ class FleetBridge:
         self.rec.set_time("fleet_time", timestamp=hb.time)
         self.rec.log(robot_path(hb.robot_id, "battery/base"), rr.Scalars(hb.battery.base))
         self.rec.log(robot_path(hb.robot_id, "battery/computer"), rr.Scalars(hb.battery.computer))
-        text = f"{hb.state.value}  home {hb.home_id or '-'}  model {hb.model_version or 'random'}  pending {hb.pending_episodes}"
+        text = (
+            f"{hb.state.value}  home {hb.home_id or '-'}  "
+            f"model {hb.model_version or 'random'}  pending {hb.pending_episodes}"
+        )
         self.rec.log(robot_path(hb.robot_id, "state"), rr.TextDocument(text))
 
     def episode(self, e: Episode) -> None:

@@ -62,7 +62,7 @@ class ViewerService:
         self.session.close()
         self._model_dir.cleanup()
 
-    def _locked(self, fn, *args) -> None:  # noqa: ANN001, ANN002
+    def _locked(self, fn, *args) -> None:
         with self._lock:
             try:
                 fn(*args)

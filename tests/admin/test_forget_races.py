@@ -13,7 +13,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from episodes import make_episode, new_id
-from sqlalchemy import func, select
+from sqlalchemy import Engine, func, select
+from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.admin import registry
 from fleet.admin.forget import forget_home
@@ -48,7 +49,7 @@ class ForgetAfterPut(BlobStore):
         return digests
 
 
-def _fleet(url: str):  # noqa: ANN202 (a sessionmaker and its engine)
+def _fleet(url: str) -> tuple[Engine, sessionmaker[Session]]:
     engine = open_engine(url)
     sessions = session_factory(engine)
     registry.apply(sessions, registry.simulated_fleet({"ra": "home-a", "rb": "home-b"}))

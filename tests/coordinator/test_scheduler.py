@@ -16,13 +16,13 @@ from fleet.store.schema import CollectionSession, Episode, Home, Robot
 TEN_AM = dt.datetime(2026, 12, 14, 10, 0, tzinfo=dt.UTC).timestamp()  # a Monday
 
 
-def _store(tmp_path: Path):  # noqa: ANN202
+def _store(tmp_path: Path):
     return session_factory(open_engine(sqlite_url(tmp_path / "fleet.db")))
 
 
 def _add(
     sessions, *, homes: dict[str, list | None], robots: dict[str, tuple[str, float]], now: float = TEN_AM
-) -> None:  # noqa: ANN001
+) -> None:
     with sessions.begin() as db:
         for home_id, hours in homes.items():
             db.add(
@@ -51,7 +51,7 @@ def _add(
             )
 
 
-def _episodes(sessions, home_id: str, n: int, session_id: str | None = None, robot_id: str = "rx") -> None:  # noqa: ANN001
+def _episodes(sessions, home_id: str, n: int, session_id: str | None = None, robot_id: str = "rx") -> None:
     with sessions.begin() as db:
         for _ in range(n):
             db.add(
@@ -77,7 +77,7 @@ def _episodes(sessions, home_id: str, n: int, session_id: str | None = None, rob
             )
 
 
-def _kinds(actions) -> list[tuple[str, CommandKind]]:  # noqa: ANN001
+def _kinds(actions) -> list[tuple[str, CommandKind]]:
     return sorted((a.command.robot_id, a.command.kind) for a in actions)
 
 

@@ -91,12 +91,12 @@ def _mutate(base: dict, path: list[str], value: object, delete: bool) -> dict:
     return data
 
 
-def _paths(d: dict, prefix: list[str] = []) -> list[list[str]]:  # noqa: B006 (read only)
+def _paths(d: dict, prefix: tuple[str, ...] = ()) -> list[list[str]]:
     out = []
     for k, v in d.items():
-        out.append(prefix + [k])
+        out.append([*prefix, k])
         if isinstance(v, dict):
-            out += _paths(v, prefix + [k])
+            out += _paths(v, (*prefix, k))
     return out
 
 

@@ -45,17 +45,17 @@ def test_episode_round_trip_is_exact() -> None:
         ),
     ],
 )
-def test_other_messages_round_trip(message) -> None:  # noqa: ANN001
+def test_other_messages_round_trip(message) -> None:
     assert decode(type(message), encode(message)) == message
 
 
-def _mutated(change) -> bytes:  # noqa: ANN001
+def _mutated(change) -> bytes:
     data = msgpack.unpackb(encode(make_episode()))
     change(data)
     return msgpack.packb(data, use_bin_type=True)
 
 
-def _set(path: str, value: object):  # noqa: ANN202
+def _set(path: str, value: object):
     def change(data: dict) -> None:
         *parents, leaf = path.split(".")
         for p in parents:
@@ -65,7 +65,7 @@ def _set(path: str, value: object):  # noqa: ANN202
     return change
 
 
-def _delete(field: str):  # noqa: ANN202
+def _delete(field: str):
     return lambda data: data.pop(field)
 
 

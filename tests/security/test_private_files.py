@@ -33,7 +33,7 @@ def _loose(path: Path) -> bool:
 
 
 @pytest.fixture
-def open_umask():  # noqa: ANN201
+def open_umask():
     """The most permissive umask a user might have: files would be 0666 and folders 0777."""
     old = os.umask(0)
     yield

@@ -119,7 +119,10 @@ def test_turning_the_scene_turns_the_grasp_and_leaves_its_canonical_patch() -> N
             outcomes.append(robot.grasp(u, v, theta).success)
         finally:
             robot.close()
-    iou = lambda a, b: (a & b).sum() / (a | b).sum()  # noqa: E731
+
+    def iou(a: np.ndarray, b: np.ndarray) -> float:
+        return (a & b).sum() / (a | b).sum()
+
     # A half turn resamples nothing: any half-pixel disagreement between where the camera model and
     # the renderer put a point shows at double size (it did: 0.73 before sim_fleet/camera.py's RENDER_OFFSET).
     assert iou(masks[0], masks[2]) > 0.95 and iou(masks[0], masks[1]) > 0.75, (

@@ -147,7 +147,8 @@ def test_fleet_file_round_trip(tmp_path: Path) -> None:
     f = tmp_path / "fleet.toml"
     f.write_text(
         '[fleet]\nseed = 4\n[[homes]]\nid = "lab"\nkind = "lab"\n[[homes]]\nid = "h2"\n'
-        '[[robots]]\nid = "r1"\nhome = "lab"\n[[robots]]\nid = "r2"\nhome = "h2"\nbias = { offset_m = [0.03, 0.0], scale = 0.02 }\n'
+        '[[robots]]\nid = "r1"\nhome = "lab"\n'
+        '[[robots]]\nid = "r2"\nhome = "h2"\nbias = { offset_m = [0.03, 0.0], scale = 0.02 }\n'
     )
     fleet = load_fleet(f)
     assert (

@@ -20,24 +20,31 @@ def _store_at_first_revision(url: str, versioned: bool) -> None:
         command.upgrade(schema_version._config(connection), schema_version.FIRST)
         connection.execute(
             sa.text(
-                "INSERT INTO homes (home_id, name, created_at, notes, timezone) VALUES ('h1', 'Flat 1', 1.0, '', 'UTC')"
+                "INSERT INTO homes (home_id, name, created_at, notes, timezone) "
+                "VALUES ('h1', 'Flat 1', 1.0, '', 'UTC')"
             )
         )
         connection.execute(
             sa.text(
-                "INSERT INTO robots (robot_id, home_id, online, state, docked, pending_episodes, first_seen) VALUES ('r1', 'h1', false, 'idle', false, 0, 2.0)"
+                "INSERT INTO robots (robot_id, home_id, online, state, docked, pending_episodes, first_seen) "
+                "VALUES ('r1', 'h1', false, 'idle', false, 0, 2.0)"
             )
         )
         connection.execute(
             sa.text(
-                "INSERT INTO episodes (episode_id, robot_id, home_id, time, received_at, image_sha256, image_width, image_height, u, v, theta_deg, angle_bin, success, battery_base, battery_computer, base_pose) "
-                "VALUES ('e1', 'r1', 'h1', 3.0, 4.0, :sha, 64, 64, 10.0, 20.0, 0.0, 9, true, 0.5, 0.6, '[0, 0, 0]')"
+                "INSERT INTO episodes (episode_id, robot_id, home_id, time, received_at, "
+                "image_sha256, image_width, image_height, u, v, theta_deg, angle_bin, success, "
+                "battery_base, battery_computer, base_pose) "
+                "VALUES ('e1', 'r1', 'h1', 3.0, 4.0, :sha, 64, 64, 10.0, 20.0, 0.0, 9, true, "
+                "0.5, 0.6, '[0, 0, 0]')"
             ),
             {"sha": "a" * 64},
         )
         connection.execute(
             sa.text(
-                "INSERT INTO models (version, created_at, sha256, path, manifest, metrics, episodes_used, status, note) VALUES ('v1', 5.0, :sha, '/m/v1.json', '{}', '{}', 1, 'promoted', '')"
+                "INSERT INTO models "
+                "(version, created_at, sha256, path, manifest, metrics, episodes_used, status, note) "
+                "VALUES ('v1', 5.0, :sha, '/m/v1.json', '{}', '{}', 1, 'promoted', '')"
             ),
             {"sha": "b" * 64},
         )

@@ -1,0 +1,171 @@
+"""`fleet export` and `fleet import`: the fleet's episodes as a dataset, out of a store and into one.
+
+    fleet export exported/                     # a folder export: what `fleet train --folder` reads
+    fleet export hf-out/ --format hf           # Parquet shards for Hugging Face `datasets`, with a card
+    fleet import hf-out/ --data-dir other-site # merge an export into another store (idempotent)
+
+Both stream (memory does not grow with the store) and resume: run again after an interruption,
+an export keeps what it completed (fleet/store/hf_export.py) and an import skips what it stored.
+"""
+
+from __future__ import annotations
+
+import getpass
+from enum import StrEnum
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from fleet.cli.admin_common import DataDir, Db, fail, store
+
+if TYPE_CHECKING:  # every `fleet` command loads this module; only these two need pyarrow and SQL
+    from fleet.store.hf_export import HfExport
+
+console = Console()
+RequireConsent = Annotated[
+    bool,
+    typer.Option(
+        help=(
+            "Only homes whose owner's consent covers training; --no-require-consent for a lab "
+            "(withdrawn or expired consent still excludes a home)."
+        )
+    ),
+]
+
+
+class Format(StrEnum):
+    folder = "folder"
+    hf = "hf"
+
+
+def _bar(description: str) -> Progress:
+    return Progress(
+        TextColumn(description),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("episodes"),
+        TimeRemainingColumn(),
+        console=console,
+    )
+
+
+def export(
+    out: Annotated[Path, typer.Argument(help="Folder to write the export into.")],
+    format: Annotated[
+        Format,
+        typer.Option(
+            help=(
+                "folder: episodes.jsonl and blobs/ (what --folder reads); "
+                "hf: Parquet shards and a dataset card."
+            )
+        ),
+    ] = Format.folder,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+    home: Annotated[list[str] | None, typer.Option(help="Only these homes (repeatable).")] = None,
+    include_flagged: Annotated[
+        bool, typer.Option(help="Export flagged episodes too (the HF export marks them).")
+    ] = False,
+    require_consent: RequireConsent = True,
+    shard_size: Annotated[int, typer.Option(min=1, help="hf: episodes per Parquet shard.")] = 5000,
+    row_group_size: Annotated[
+        int, typer.Option(min=1, help="hf: episodes per row group (what memory holds at once).")
+    ] = 256,
+) -> None:
+    """Export the store's episodes (by the same consent rules as training, flagged ones left out)."""
+    from fleet.store.blobs import BlobStore
+    from fleet.store.export import Selection, count, export_folder
+    from fleet.store.hf_export import ExportError, export_hf
+
+    selection = Selection(
+        homes=tuple(home) if home else None, require_consent=require_consent, include_flagged=include_flagged
+    )
+    with store(data_dir, db) as sessions, _bar("exporting") as bar:
+        blobs = BlobStore(data_dir / "blobs")
+        task = bar.add_task("export", total=count(sessions, selection))
+
+        def advance(n: int) -> None:
+            bar.advance(task, n)
+
+        try:
+            if format is Format.folder:
+                n = export_folder(sessions, blobs, out, selection, advance)
+                done = f"exported {n} episodes to {out}"
+            else:
+                result = export_hf(
+                    sessions,
+                    blobs,
+                    out,
+                    selection,
+                    shard_size=shard_size,
+                    row_group_size=row_group_size,
+                    progress=advance,
+                )
+                done = _hf_summary(result)
+        except ExportError as exc:
+            fail(str(exc))
+        finally:
+            blobs.close()
+    console.print(done, highlight=False)
+
+
+def _hf_summary(result: HfExport) -> str:
+    kept = f", {result.resumed} kept from the earlier run" if result.resumed else ""
+    restarted = f" (started over: {result.restarted})" if result.restarted else ""
+    return (
+        f"exported {result.episodes} episodes of {len(result.homes)} homes to {result.out}: "
+        f"{len(result.shards)} shards{kept}{restarted}; dataset card {result.out / 'README.md'}"
+    )
+
+
+def import_folder(
+    folder: Annotated[Path, typer.Argument(help="A Fleet export: a folder export or an HF one.")],
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+    require_consent: Annotated[
+        bool,
+        typer.Option(
+            help=(
+                "Take only homes registered here whose owner's consent covers collection; "
+                "--no-require-consent for a lab (withdrawn or expired consent still refuses a home)."
+            )
+        ),
+    ] = True,
+    by: Annotated[str | None, typer.Option(help="Who imports (recorded; default: your user name).")] = None,
+) -> None:
+    """Merge a Fleet export into the store: episodes dedupe by id, images by hash; this store's
+    consent rules apply."""
+    from fleet.store.blobs import BlobStore
+    from fleet.store.importer import ImportSourceError, import_export, size
+
+    try:
+        total = size(folder)
+    except ImportSourceError as exc:
+        fail(str(exc))
+    with store(data_dir, db) as sessions, _bar("importing") as bar:
+        blobs = BlobStore(data_dir / "blobs")
+        task = bar.add_task("import", total=total)
+        try:
+            report = import_export(
+                sessions,
+                blobs,
+                folder,
+                by=by or getpass.getuser(),
+                require_consent=require_consent,
+                progress=lambda n: bar.advance(task, n),
+            )
+        except ImportSourceError as exc:
+            fail(str(exc))
+        finally:
+            blobs.close()
+    refused = sum(report.refused.values())
+    console.print(
+        f"imported {folder} ({report.source} export): {report.stored} stored, "
+        f"{report.duplicates} already here, {refused} refused, {report.corrupt} corrupt",
+        highlight=False,
+    )
+    for home, n in sorted(report.refused.items()):
+        console.print(f"  refused {n} of home {home}: {report.reasons[home]}", highlight=False)
