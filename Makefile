@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint bench clean postgres
+.PHONY: demo test lint bench clean postgres prometheus
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,12 +27,20 @@ postgres:
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends postgresql >/dev/null); } || \
 	  echo "PostgreSQL is not installed: its tests will be skipped (apt-get install postgresql)"
 
+# The alert rules are checked with promtool, and a real Prometheus scrapes a live coordinator in
+# the tests (Debian's prometheus package): installed here when missing and possible; skipped otherwise.
+prometheus:
+	@command -v prometheus >/dev/null && command -v promtool >/dev/null || \
+	  { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus >/dev/null); } || \
+	  echo "Prometheus is not installed: its tests will be skipped (apt-get install prometheus)"
+
 # The linter and the formatter (ruff; settings in pyproject.toml): `make test` runs them first.
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-test: $(STAMP) postgres lint
+test: $(STAMP) postgres prometheus lint
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

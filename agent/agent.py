@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.link import AgentLink
+from agent.metrics import serve_metrics
 from agent.model_updates import ModelUpdater
 from agent.outbox import Outbox
 from agent.policy import GraspPolicy, RandomGraspPolicy
@@ -79,6 +80,8 @@ class AgentConfig:
     correct_execution: bool = True
     # In --collect mode, a robot that docked on low battery starts again at this charge.
     resume_battery: float = 0.9
+    # HOST:PORT to serve this agent's own metrics on (agent/metrics.py); None: not served.
+    metrics_listen: str | None = None
 
     @property
     def outbox_file(self) -> Path:
@@ -146,6 +149,10 @@ class Agent:
     # -- lifecycle ---------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
         """Run until `stop` is set (or, with exit_when_done, until all is collected and acked)."""
+        # First: an address that is taken fails before the robot moves.
+        self._metrics = (
+            serve_metrics(self.config.metrics_listen, self) if self.config.metrics_listen else None
+        )
         self.link.start()
         for t in self._threads:
             t.start()
@@ -188,6 +195,9 @@ class Agent:
         for t in self._threads:
             t.join(timeout=self.config.ack_timeout_s + 1)
         self.link.close()
+        if self._metrics is not None:
+            self._metrics.shutdown()
+            self._metrics.server_close()
         log.info(
             "agent %s stopped: %d collected, %d acknowledged, %d left in the outbox",
             self.config.robot_id,
@@ -402,19 +412,21 @@ class Agent:
             self._stop.wait(self.config.heartbeat_s)
 
     def _send_heartbeat(self) -> None:
+        self.link.heartbeat(self.status())
+
+    def status(self) -> Heartbeat:
+        """What this robot reports now (its heartbeat, and its own metrics)."""
         b = self._battery
-        self.link.heartbeat(
-            Heartbeat(
-                robot_id=self.config.robot_id,
-                time=self._clock,
-                battery=Battery(base=_fraction(b.base), computer=_fraction(b.computer)),
-                state=self._state,
-                home_id=self.robot.home_id,
-                session_id=self._session.session_id if self._session else None,
-                model_version=self.policy.version,
-                docked=self._docked,
-                pending_episodes=len(self.outbox),
-            )
+        return Heartbeat(
+            robot_id=self.config.robot_id,
+            time=self._clock,
+            battery=Battery(base=_fraction(b.base), computer=_fraction(b.computer)),
+            state=self._state,
+            home_id=self.robot.home_id,
+            session_id=self._session.session_id if self._session else None,
+            model_version=self.policy.version,
+            docked=self._docked,
+            pending_episodes=len(self.outbox),
         )
 
 

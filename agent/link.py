@@ -49,6 +49,13 @@ class AgentLink:
     def connected(self) -> bool:
         return self._session is not None
 
+    @property
+    def linked(self) -> bool:
+        """A router (or peer) is reachable now; `connected` only says the session was opened, after
+        which Zenoh reconnects by itself."""
+        session = self._session
+        return session is not None and bool(session.info.routers_zid() or session.info.peers_zid())
+
     def wait_connected(self, timeout: float) -> bool:
         self._opener.join(timeout)
         return self.connected

@@ -44,10 +44,18 @@ services:
   coordinator:
     build: { context: .., dockerfile: deploy/Dockerfile }
     command: ["coordinator", "up", "--db", "postgresql+psycopg://fleet:fleet@db/fleet", "--data-dir", "/srv/fleet",
-              "--connect", "tls/router:7447", "--credentials", "/srv/fleet/credentials", "--schedule"]
+              "--connect", "tls/router:7447", "--credentials", "/srv/fleet/credentials", "--schedule",
+              "--metrics-listen", "127.0.0.1:9464"]
     volumes: [fleetdata:/srv/fleet]
     depends_on: { migrate: { condition: service_completed_successfully }, router: { condition: service_started } }
     stop_signal: SIGTERM
+    # /readyz inside the container: workers alive, store writable, router reachable.
+    healthcheck:
+      test: ["CMD", "fleet", "coordinator", "ready", "--url", "http://127.0.0.1:9464"]
+      interval: 10s
+      timeout: 10s
+      start_period: 60s
+      retries: 3
 
 volumes:
   pgdata:

@@ -57,6 +57,10 @@ def agent(
             )
         ),
     ] = None,
+    metrics_listen: Annotated[
+        str | None,
+        typer.Option(help="HOST:PORT to serve this agent's metrics on, for Prometheus (default: none)."),
+    ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Drive one robot: collect grasps in sessions, keep them in a durable outbox, deliver them."""
@@ -78,6 +82,7 @@ def agent(
         policy_seed=policy_seed,
         correct_execution=correct,
         credentials=credentials,
+        metrics_listen=metrics_listen,
     )
     robot = load_driver(driver)(robot_id, json.loads(driver_options))
     try:

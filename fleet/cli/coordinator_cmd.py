@@ -122,10 +122,25 @@ def up(
     train_args: Annotated[
         str, typer.Option(help="Extra arguments for each `fleet train` run.")
     ] = "--stage1-epochs 5 --stage2-epochs 25",
+    metrics_listen: Annotated[
+        str | None,
+        typer.Option(
+            help=(
+                "HOST:PORT of /metrics (Prometheus), /healthz and /readyz; '' or off: none. "
+                "Default 127.0.0.1:9464, skipped with a warning when another process holds it."
+            )
+        ),
+    ] = None,
+    alert_url: Annotated[
+        list[str] | None,
+        typer.Option(help="Send the alerts (alerts.py) to this apprise URL, e.g. mailto://... (repeatable)."),
+    ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT
     or SIGTERM."""
+    from fleet.coordinator.alerts import check_urls
+    from fleet.coordinator.health_http import DEFAULT_LISTEN, parse_listen
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
     from fleet.coordinator.service import CoordinatorConfig, WorkerDied, run_coordinator
@@ -142,7 +157,12 @@ def up(
             train_args=shlex.split(train_args),
             calibrate_after=calibrate_after or None,
         )
+    listen_http = DEFAULT_LISTEN if metrics_listen is None else metrics_listen.strip()
+    listen_http = None if listen_http in ("", "off") else listen_http
     try:
+        if listen_http is not None:
+            parse_listen(listen_http)
+        check_urls(alert_url or [])
         config = CoordinatorConfig(
             # With credentials every link is TLS, so the default endpoint is too.
             data_dir=data_dir,
@@ -164,6 +184,9 @@ def up(
             roles=frozenset(r.strip() for r in roles.split(",") if r.strip()),
             shard=_shard(shard),
             require_consent=require_consent,
+            metrics_listen=listen_http,
+            metrics_listen_optional=metrics_listen is None,
+            alert_urls=alert_url or [],
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
@@ -175,3 +198,37 @@ def up(
     except WorkerDied as exc:
         typer.echo(f"error: {exc}; stopping so that the supervisor restarts the coordinator", err=True)
         raise typer.Exit(70) from None
+
+
+@app.command("alert-rules")
+def alert_rules() -> None:
+    """Print the Prometheus rules file of the fleet's alerts (deploy/prometheus/fleet-alerts.yml)."""
+    from fleet.coordinator.alerts import rules_file
+
+    typer.echo(rules_file(), nl=False)
+
+
+@app.command("ready")
+def ready(
+    url: Annotated[
+        str, typer.Option(help="The coordinator's --metrics-listen address, as a URL.")
+    ] = "http://127.0.0.1:9464",
+    wait: Annotated[
+        float, typer.Option(help="Keep asking for up to this many seconds until it is ready.")
+    ] = 0.0,
+    timeout: Annotated[float, typer.Option(help="Seconds to wait for each answer.")] = 5.0,
+) -> None:
+    """Exit 0 if the coordinator at URL is ready (/readyz), 3 with its problems if not: a probe for
+    container health checks, and with --wait a start-up gate for systemd."""
+    import time
+
+    from fleet.coordinator.health_http import probe
+
+    deadline = time.monotonic() + wait
+    is_ready, problems = probe(url, timeout)
+    while not is_ready and time.monotonic() < deadline:
+        time.sleep(1.0)
+        is_ready, problems = probe(url, timeout)
+    typer.echo("ready" if is_ready else "NOT READY: " + "; ".join(problems))
+    if not is_ready:
+        raise typer.Exit(3)

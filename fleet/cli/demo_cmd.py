@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -48,7 +49,8 @@ def demo(
     from sim_fleet.config import make_fleet
 
     setup_logging(False)
-    console = Console()
+    # Under a log file or CI, rich would cut every table at 80 columns: give it room instead.
+    console = Console(width=None if sys.stdout.isatty() else 160)
     config = DemoConfig(
         trainings=trainings,
         retrain_after=retrain_after,

@@ -96,3 +96,46 @@ def paper(
         run_seeds(config, seed_list, progress=lambda msg: typer.echo(msg))
     else:
         run_paper(config, progress=lambda msg: typer.echo(msg))
+
+
+@app.command("noise")
+def noise(
+    episodes_per_robot: Annotated[
+        int, typer.Option(help="Grasps each of the ten robots collects (a fifth held out).")
+    ] = 360,
+    trials: Annotated[int, typer.Option(help="Live grasp trials per policy and robot.")] = 50,
+    seed: Annotated[int, typer.Option(help="Seed of homes, collection, training and trials.")] = 0,
+    stage1_epochs: Annotated[int, typer.Option(help="Epochs of GPN alone.")] = 4,
+    stage2_epochs: Annotated[int, typer.Option(help="Epochs of GPN and NMN together.")] = 10,
+    out: Annotated[
+        Path, typer.Option(help="Folder whose results.md gets (or has replaced) the noise section.")
+    ] = Path("docs"),
+    work_dir: Annotated[
+        Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")
+    ] = Path("fleet-data/noise"),
+    endpoint: Annotated[
+        str, typer.Option(help="Router endpoint of the experiment's coordinator.")
+    ] = "tcp/127.0.0.1:7467",
+) -> None:
+    """Robots whose errors go beyond the paper's (below and beyond the candidate spacing, rotation,
+    scale, drift, a new robot): the NMN's shift error per robot on two candidate grids, live success
+    with and without correction, a new robot's calibration curve and a drifting robot over time."""
+    from fleet.cli.common import setup_logging
+    from fleet.experiments.noise import NoiseConfig, run_noise, write_section
+
+    setup_logging(False)
+    config = NoiseConfig(
+        episodes_per_robot=episodes_per_robot,
+        trials=trials,
+        seed=seed,
+        stage1_epochs=stage1_epochs,
+        stage2_epochs=stage2_epochs,
+        out=out,
+        work_dir=work_dir,
+        endpoint=endpoint,
+        command="fleet " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+    )
+    results = run_noise(config, progress=lambda msg: typer.echo(msg))
+    out.mkdir(parents=True, exist_ok=True)
+    write_section(out / "results.md", results)
+    typer.echo(f"wrote the noise section of {out / 'results.md'}")

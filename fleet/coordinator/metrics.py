@@ -258,7 +258,7 @@ def _homes(f: FleetFigures) -> Iterator[Metric]:
         "fleet_home_open", "1 inside the home's opening hours (wall clock).", labels=["home"]
     )
     allowed = GaugeMetricFamily(
-        "fleet_home_collection_allowed", "1 while the owner's consent covers collection now.", labels=["home"]
+        "fleet_home_consent_collect", "1 while the owner's consent covers collection now.", labels=["home"]
     )
     expiry = GaugeMetricFamily(
         "fleet_home_consent_expiry_timestamp_seconds",

@@ -21,11 +21,16 @@ import zenoh
 from sqlalchemy import select
 
 from fleet.admin.forget import apply_retention, tainted_current
+from fleet.coordinator.alerts import AlertNotifier, Seen
 from fleet.coordinator.calibrating import Calibrator
+from fleet.coordinator.figures import FiguresCache
+from fleet.coordinator.health_http import HealthServer
 from fleet.coordinator.ingest import IngestPipeline
 from fleet.coordinator.limits import RateLimiter
+from fleet.coordinator.metrics import registry_for
 from fleet.coordinator.model_push import ModelServer
 from fleet.coordinator.presence import PresenceTracker
+from fleet.coordinator.readiness import StoreProbe, lease_problems, router_problems
 from fleet.coordinator.registry import ModelRegistry
 from fleet.coordinator.retraining import RetrainConfig, Retrainer
 from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
@@ -88,6 +93,17 @@ class CoordinatorConfig:
     lease_s: float = 5.0
     # Which robots' deliveries this ingest worker serves first (shards.py): i of N workers.
     shard: Shard = field(default_factory=Shard)
+    # HOST:PORT of /metrics, /healthz and /readyz (health_http.py); None: not served.
+    metrics_listen: str | None = None
+    # If that address is taken (another coordinator on this host, on the CLI's default port), run
+    # without it, with a warning, instead of refusing to start. Only the CLI's default sets it.
+    metrics_listen_optional: bool = False
+    # Seconds the store's figures for /metrics and the alerts are reused (figures.py).
+    figures_ttl_s: float = 5.0
+    # Apprise URLs the alerts are sent to (alerts.py); empty: none are sent from here.
+    alert_urls: list[str] = field(default_factory=list)
+    # Seconds between evaluations of the alert rules.
+    alert_every_s: float = 15.0
 
     def __post_init__(self) -> None:
         if not self.roles or not self.roles <= ROLES:
@@ -125,6 +141,8 @@ class Coordinator:
         self.decoder = Decoder()
         self.state = State.UNOPENED
         self._declared: list = []
+        self.http: HealthServer | None = None
+        self.alerts: AlertNotifier | None = None
 
     def open(self) -> Coordinator:
         if self.state is not State.UNOPENED:
@@ -134,11 +152,14 @@ class Coordinator:
         security = Security.load(c.credentials) if c.credentials else None
         if security is not None:
             security.check_endpoints(c.listen_endpoints + c.connect)
+        self.http = self._bind_http()
         self.engine = open_engine(c.database_url)
         self.sessions = session_factory(self.engine)
         with self.sessions() as db:
             self._rejections_at_open = {r.reason: r.count for r in db.scalars(select(Rejection))}
         self.blobs = BlobStore(c.blob_dir)
+        self.figures = FiguresCache(self.sessions, c.blob_dir, ttl_s=c.figures_ttl_s)
+        self.store_probe = StoreProbe(self.sessions, c.blob_dir)
         self.ingest = IngestPipeline(
             EpisodeStore(self.engine, self.blobs, require_consent=c.require_consent),
             self.keys,
@@ -201,10 +222,12 @@ class Coordinator:
         ]
         self.leases = {role: LeaseKeeper(self.sessions, role, holder, c.lease_s) for role in wanted}
         self.holds: set[str] = set()
+        self._leases_renewed_at = time.monotonic()
         self._renew_leases()
         self.session = zenoh.open(self._zenoh_config(security))
         self.ingest.start()
         self.presence.start()
+        self.store_probe.start()
         s = self.session
         self._declared = [
             # complete: each delivery goes to one ingest worker, not to all of them (shards.py).
@@ -230,6 +253,11 @@ class Coordinator:
         self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
         self._control.start()
         self.state = State.OPEN
+        if self.http is not None:
+            self.http.start()
+        if c.alert_urls:
+            self.alerts = AlertNotifier(c.alert_urls, self.seen, every_s=c.alert_every_s)
+            self.alerts.start()
         log.info(
             "coordinator up: fleet %s, %s, db %s",
             c.fleet_id,
@@ -237,6 +265,20 @@ class Coordinator:
             c.database_url,
         )
         return self
+
+    def _bind_http(self) -> HealthServer | None:
+        c = self.config
+        if not c.metrics_listen:
+            return None
+        try:
+            return HealthServer(
+                c.metrics_listen, registry_for(self), alive=self.alive, readiness=self.readiness
+            )
+        except OSError as exc:
+            if not c.metrics_listen_optional:
+                raise
+            log.warning("no /metrics, /healthz or /readyz: %s is taken (%s)", c.metrics_listen, exc)
+            return None
 
     def _zenoh_config(self, security: Security | None) -> zenoh.Config:
         c = self.config
@@ -253,6 +295,10 @@ class Coordinator:
             self.state = State.CLOSED
             return
         self._stop.set()
+        if self.http is not None:
+            self.http.close()
+        if self.alerts is not None:
+            self.alerts.stop()
         self._control.join(timeout=10)
         self.save_rejections()
         for role in self.holds:
@@ -264,6 +310,7 @@ class Coordinator:
             entity.undeclare()
         self.ingest.stop()
         self.presence.stop()
+        self.store_probe.stop()
         self.models.close()
         self.state = State.CLOSED
         for publisher in self._stored_publishers.values():
@@ -324,6 +371,7 @@ class Coordinator:
                 log.info("%s the %s lease (%s)", "took" if held else "lost", role, keeper.holder)
             (self.holds.add if held else self.holds.discard)(role)
         self.presence.set_active("control" in self.holds)
+        self._leases_renewed_at = time.monotonic()
 
     def _control_loop(self) -> None:
         """Scheduling, model pushes and retraining, one round every tick, by their lease holders alone."""
@@ -387,11 +435,40 @@ class Coordinator:
         self.session.put(self.keys.event(kind), encode(Event(kind=kind, time=time.time(), data=_plain(data))))
 
     def problems(self) -> list[str]:
-        """What keeps this coordinator from doing its work: dead or stuck workers. Empty: healthy."""
+        """What keeps this coordinator from doing its work: dead or stuck workers, a store that takes
+        no writes, a closed router, leases not renewed (readiness.py). Empty: healthy and ready."""
         if self.state is not State.OPEN:
             return [f"coordinator is {self.state.value}"]
         control = [] if self._control.is_alive() else ["the control loop is not running"]
-        return self.ingest.problems() + self.presence.problems() + control
+        renewed_ago = time.monotonic() - self._leases_renewed_at
+        return (
+            self.ingest.problems()
+            + self.presence.problems()
+            + control
+            + self.store_probe.problems()
+            + router_problems(self.session, self.config.connect)
+            + lease_problems(sorted(self.leases), renewed_ago, self.config.lease_s)
+            + (self.alerts.worker.problems() if self.alerts is not None else [])
+        )
+
+    def alive(self) -> bool:
+        """/healthz: open (a dead worker stops the process; see run_coordinator)."""
+        return self.state is State.OPEN
+
+    def readiness(self) -> dict[str, object]:
+        """/readyz: the verdict of `problems()`, with the leases this process holds."""
+        problems = self.problems()
+        holds = sorted(self.holds) if self.state is State.OPEN else []
+        return {"ready": not problems, "problems": problems, "leases": holds}
+
+    def seen(self) -> Seen:
+        """What the alert rules judge now (alerts.py): the fleet's figures only under the control lease."""
+        scheduler = self.config.scheduler
+        return Seen(
+            self.figures.get() if "control" in self.holds else None,
+            self.problems(),
+            scheduler.min_battery if scheduler is not None else None,
+        )
 
     def stats(self) -> dict[str, object]:
         s = self.ingest.stats

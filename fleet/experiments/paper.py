@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from fleet.experiments.collection import Job, collect_through_fleet, store_records, stored
 from fleet.experiments.figures import draw_fields, draw_reliability
 from fleet.experiments.live import (
     depth_chooser,
@@ -34,9 +35,6 @@ from fleet.experiments.live import (
     untrained_policy,
 )
 from fleet.experiments.report import Results, write_report
-from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.export import records
-from fleet.supervisor import LocalFleet
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
 from learner.evaluate import evaluate
@@ -87,17 +85,6 @@ SCALES: dict[str, dict] = {
         lab_robots=3,
         model_curve=False,
     ),
-}
-
-
-# Batteries that charge in a minute of fleet time: robots that start together drain together, and
-# with the paper's hour on the dock all of them sat charging at once for a third of the run
-# (measured: 22 episodes/s stored against 40 with quick charging). The datasets do not depend on it.
-COLLECTION_BATTERY = {
-    "base_hours": 1.5,
-    "computer_hours": 3.0,
-    "base_per_grasp": 0.0005,
-    "charge_hours": 0.02,
 }
 
 
@@ -184,8 +171,8 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
     if config.reuse_store:
         if not (data / "fleet.db").exists():
             raise RuntimeError(f"--reuse-store: no store at {data}; run once without it")
-        progress(f"  reusing the {_stored(data):,} episodes stored in {data}")
-        return _records(data)
+        progress(f"  reusing the {stored(data):,} episodes stored in {data}")
+        return store_records(data)
     shutil.rmtree(config.work_dir, ignore_errors=True)
     home_fleet = make_fleet(
         config.home_robots, config.homes, config.seed, accurate=config.accurate_robots, clock_speed=60.0
@@ -193,66 +180,19 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
     total = int(config.episodes / (1 - config.held_out_share)) + 1
     unseen = config.unseen_episodes or max(config.episodes // 4, 8)
     jobs = [
-        (f"lab-{i + 1}", {"home": {"id": "lab", "kind": "lab"}}, total // config.lab_robots + 1)
+        Job(f"lab-{i + 1}", {"home": {"id": "lab", "kind": "lab"}}, total // config.lab_robots + 1)
         for i in range(config.lab_robots)
     ]
     per_robot = total // len(home_fleet.robots) + 1
     for r in home_fleet.robots:
-        jobs.append((r.id, home_fleet.to_options(r.id), per_robot))
+        jobs.append(Job(r.id, home_fleet.to_options(r.id), per_robot))
     for i, (rid, bias) in enumerate(unseen_robots(home_fleet).items()):
         options = {
             "home": {"id": f"unseen-{i + 1}", "kind": "home", "novel_objects": True},
             "bias": bias.to_table(),
         }
-        jobs.append((rid, options, unseen // 2 + 1))
-    with LocalFleet(config.work_dir / "run", config.endpoint) as local:
-        local.register(data, {rid: options["home"]["id"] for rid, options, _ in jobs})
-        local.start_coordinator(data, ["--retrain-after", "0"])
-        for rid, options, n in jobs:
-            local.start_agent(
-                rid,
-                "sim",
-                options | {"seed": config.seed, "clock_speed": 60.0, "battery": COLLECTION_BATTERY},
-                [
-                    "--collect",
-                    "--max-episodes",
-                    str(n),
-                    "--exit-when-done",
-                    "--policy-seed",
-                    str(config.seed),
-                ],
-            )
-        t0, last = time.time(), 0.0
-        while len(local.exited()) < len(jobs):
-            time.sleep(1.0)
-            if time.time() - last > 120:
-                last = time.time()
-                progress(
-                    f"  collecting: {_stored(data)} of {sum(n for _, _, n in jobs)} "
-                    f"episodes stored after {(last - t0) / 60:.1f} min"
-                )
-        failed = {k: v for k, v in local.exited().items() if v != 0}
-        if failed:
-            raise RuntimeError(f"collection failed: {failed}; see {config.work_dir / 'run'}")
-    return _records(data)
-
-
-def _records(data: Path) -> tuple[list[EpisodeRecord], Path]:
-    engine = open_engine(sqlite_url(data / "fleet.db"))
-    try:
-        return list(records(session_factory(engine))), data / "blobs"
-    finally:
-        engine.dispose()
-
-
-def _stored(data: Path) -> int:
-    import sqlite3
-
-    try:
-        with sqlite3.connect(data / "fleet.db", timeout=5) as con:
-            return con.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
-    except sqlite3.Error:
-        return 0
+        jobs.append(Job(rid, options, unseen // 2 + 1))
+    return store_records(collect_through_fleet(jobs, config.work_dir, config.endpoint, config.seed, progress))
 
 
 def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> Path:

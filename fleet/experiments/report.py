@@ -160,7 +160,7 @@ def write_report(path: Path, r: Results) -> None:
         ]
     L += _unseen(r) + _learnability(r) + _curves(r) + _live(r) + _nmn(r) + _robust_vs_patch(r) + _verdicts(r)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(L) + "\n")
+    path.write_text("\n".join(L) + "\n" + _kept_sections(path))
 
 
 def _head(title: str, tests: list[str]) -> list[str]:
@@ -485,3 +485,13 @@ def _verdicts(r: Results) -> list[str]:
         "holds in every seed (`--seeds 0,1,2` runs each and writes seeds.md)."
     )
     return L
+
+
+def _kept_sections(path: Path) -> str:
+    """What other experiments wrote into the page (`fleet experiment noise`), kept as it was."""
+    from fleet.experiments.noise import BEGIN, END
+
+    text = path.read_text() if path.exists() else ""
+    if BEGIN not in text or END not in text:
+        return ""
+    return "\n" + text[text.index(BEGIN) : text.index(END) + len(END)] + "\n"

@@ -257,21 +257,28 @@ def _write_shards(
     """Shards `first`, `first + 1`, ... from `pages`, each yielded once complete on disk."""
     index, writer, stats = first, None, _Stats()
     pending: list[RowMapping] = []
-    for page in pages:
-        pending.extend(page)
-        while pending:
-            take, pending = pending[: shard_size - stats.rows], pending[shard_size - stats.rows :]
-            if writer is None:
-                writer = pq.ParquetWriter(_partial(out, index), arrow_schema())
-            writer.write_table(pa.Table.from_pylist([_row(r, blobs) for r in take], schema=arrow_schema()))
-            stats.add(take)
-            if progress is not None:
-                progress(len(take))
-            if stats.rows == shard_size:
-                yield _finish(out, index, writer, stats)
-                index, writer, stats = index + 1, None, _Stats()
-    if writer is not None:
-        yield _finish(out, index, writer, stats)
+    try:
+        for page in pages:
+            pending.extend(page)
+            while pending:
+                take, pending = pending[: shard_size - stats.rows], pending[shard_size - stats.rows :]
+                if writer is None:
+                    writer = pq.ParquetWriter(_partial(out, index), arrow_schema())
+                writer.write_table(
+                    pa.Table.from_pylist([_row(r, blobs) for r in take], schema=arrow_schema())
+                )
+                stats.add(take)
+                if progress is not None:
+                    progress(len(take))
+                if stats.rows == shard_size:
+                    yield _finish(out, index, writer, stats)
+                    index, writer, stats = index + 1, None, _Stats()
+        if writer is not None:
+            yield _finish(out, index, writer, stats)
+            writer = None
+    finally:
+        if writer is not None:  # interrupted: the hidden partial file stays until the next run
+            writer.close()
 
 
 class _Stats:

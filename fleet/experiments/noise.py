@@ -1,0 +1,381 @@
+"""`fleet experiment noise`: robot errors beyond the paper's, measured through the real system.
+
+The paper's noise model weighs 9 candidate patches 8 pixels apart, one distribution per robot
+id. Real cheap robots also miss by less than that spacing, by more than it, by a rotation or a
+scale of their calibration, and drift over their life; and new robots join. One fleet of such
+robots collects through agents and the coordinator; Robust-Grasp is trained on its grid of 3x3
+candidates 8 px apart (the paper's) and on a 5x5 grid 5 px apart (finer, and wider: +-10 px), and
+Patch-Grasp beside them. For each robot, on its held-out grasps: the NMN's predicted mean shift
+against the true one (simulator ground truth), and live success with and without the NMN's
+correction. A robot that training never saw is calibrated on its first 25 to 200 grasps alone
+(learner/calibrate.py) and its shift error is followed; a drifting robot is followed over its
+life, with and without recalibrating it on its most recent grasps.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fleet.experiments.collection import Job, collect_through_fleet, store_records
+from fleet.experiments.live import live_success, model_chooser
+from fleet.experiments.stats import fmt, wilson
+from learner.calibrate import calibrate
+from learner.config import ModelConfig
+from learner.data import EpisodeRecord
+from learner.evaluate import Evaluation, NoiseRecovery, evaluate
+from learner.inference import GraspPolicy
+from learner.metrics import Interval, paired_logloss_difference
+from learner.networks import RobustGrasp
+from learner.train import TrainConfig, train
+from sim_fleet.bias import RobotBias
+from sim_fleet.homes import make_home
+
+# Metres on the floor per image pixel at the image centre (measured: an offset of 27.2 mm moved
+# the executed grasp 7.9 px). A robot's +x is the image's -v (up), its +y the image's -u (left).
+M_PER_PX = 0.00343
+
+
+def offset_px(du: float, dv: float) -> tuple[float, float]:
+    """The robot-frame offset (metres) that shifts grasps by (du, dv) pixels at the image centre."""
+    return (round(-dv * M_PER_PX, 5), round(-du * M_PER_PX, 5))
+
+
+# The fleet: what each robot's error is, in words and as a bias. Homes are assigned in turn.
+ROBOTS: dict[str, tuple[str, RobotBias]] = {
+    "acc-1": ("accurate", RobotBias()),
+    "acc-2": ("accurate", RobotBias()),
+    "on-grid": (
+        "offset of one paper spacing (+8, 0 px), on a paper candidate",
+        RobotBias(offset_m=offset_px(8, 0)),
+    ),
+    "half": (
+        "offset of half a spacing (0, +4 px), between paper candidates",
+        RobotBias(offset_m=offset_px(0, 4)),
+    ),
+    "small": ("small offset (-2.5, 0 px)", RobotBias(offset_m=offset_px(-2.5, 0))),
+    "large": ("large offset (0, -10 px), beyond one paper spacing", RobotBias(offset_m=offset_px(0, -10))),
+    "rotated": ("rotation of its calibration only (8 degrees)", RobotBias(rotation_deg=8.0)),
+    "scaled": ("scale of its calibration only (+10%)", RobotBias(scale=0.10)),
+    "drifting": (
+        "offset drifting with operating hours (from 0 towards +v)",
+        RobotBias(drift_m_per_hour=offset_px(0, 6)),
+    ),
+}
+# Never in training: calibrated on its own first grasps. Biased like "on-grid", so that its live
+# success after calibration can be set beside an equally biased robot that was in training.
+NEWCOMER = (
+    "newcomer",
+    "new robot, offset like on-grid's (+8, 0 px), never in training",
+    RobotBias(offset_m=offset_px(8, 0)),
+)
+HOMES = ("home-1", "home-2", "home-3")
+GRIDS = {"3x3, 8 px (the paper's)": (3, 8), "5x5, 5 px": (5, 5)}
+
+
+@dataclass(kw_only=True)
+class NoiseConfig:
+    # Grasps each robot collects (a fifth held out of training and of calibration).
+    episodes_per_robot: int = 360
+    trials: int = 50
+    seed: int = 0
+    stage1_epochs: int = 4
+    stage2_epochs: int = 10
+    # The newcomer's calibration curve: its first N grasps.
+    calibration_sizes: tuple[int, ...] = (25, 50, 100, 200)
+    # The drifting robot's life in this many windows, each recalibrated on the one before.
+    drift_windows: int = 4
+    held_out_share: float = 0.2
+    out: Path = Path("docs")
+    work_dir: Path = Path("fleet-data/noise")
+    endpoint: str = "tcp/127.0.0.1:7467"
+    command: str = "fleet experiment noise"
+
+
+@dataclass
+class RobotRow:
+    robot: str
+    what: str
+    recovery: dict[str, NoiseRecovery]  # grid -> NMN recovery on its held-out grasps
+    live: dict[str, tuple[int, int]] = field(default_factory=dict)  # policy -> (successes, trials)
+
+
+@dataclass
+class NoiseResults:
+    config: NoiseConfig
+    rows: list[RobotRow]
+    robust_vs_patch: Interval  # biased robots' held-out log-loss, Robust minus Patch (paper grid)
+    biased_n: int
+    calibration: list[tuple[int, float, tuple[float, float]]]  # N grasps -> shift error px, predicted shift
+    newcomer_true_px: tuple[float, float]
+    drift: list[
+        tuple[str, tuple[float, float], float, float]
+    ]  # window, true shift, error fixed, error recalibrated
+    episodes: int
+    minutes: float
+
+
+def _held_out(r: EpisodeRecord, share: float) -> bool:
+    """Stable by what the episode is, so the same seed holds out the same grasps."""
+    key = f"{r.robot_id}/{r.image_sha256}/{r.u:.3f}/{r.v:.3f}/{r.angle_bin}"
+    return int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) < share * 2**32
+
+
+def collect(config: NoiseConfig, progress: Callable[[str], None]) -> tuple[list[EpisodeRecord], Path]:
+    shutil.rmtree(config.work_dir, ignore_errors=True)
+    everyone = {rid: bias for rid, (_, bias) in ROBOTS.items()} | {NEWCOMER[0]: NEWCOMER[2]}
+    jobs = [
+        Job(
+            rid,
+            {"home": {"id": HOMES[i % len(HOMES)], "kind": "home"}, "bias": bias.to_table()},
+            config.episodes_per_robot,
+        )
+        for i, (rid, bias) in enumerate(everyone.items())
+    ]
+    return store_records(collect_through_fleet(jobs, config.work_dir, config.endpoint, config.seed, progress))
+
+
+def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> NoiseResults:
+    t0 = time.time()
+
+    def say(msg: str) -> None:
+        progress(f"[{(time.time() - t0) / 60:5.1f} min] {msg}")
+
+    say(
+        f"collecting {config.episodes_per_robot} grasps for each of {len(ROBOTS) + 1} robots through the fleet..."
+    )
+    recs, blobs = collect(config, say)
+    train_set = [r for r in recs if r.robot_id != NEWCOMER[0] and not _held_out(r, config.held_out_share)]
+    test_set = [r for r in recs if r.robot_id != NEWCOMER[0] and _held_out(r, config.held_out_share)]
+    newcomer = sorted((r for r in recs if r.robot_id == NEWCOMER[0]), key=lambda r: r.time)
+
+    def fit(grid: tuple[int, int] | None, patch_only: bool = False) -> RobustGrasp:
+        side, spacing = grid or (3, 8)
+        say(
+            f"training {'Patch-Grasp' if patch_only else f'Robust-Grasp ({side}x{side}, {spacing} px)'} on {len(train_set)} episodes..."
+        )
+        config_ = ModelConfig(grid=side, spacing=spacing, robot_ids=sorted({r.robot_id for r in train_set}))
+        tc = TrainConfig(
+            stage1_epochs=config.stage1_epochs,
+            stage2_epochs=config.stage2_epochs,
+            workers=1,
+            seed=config.seed,
+            patch_only=patch_only,
+        )
+        return train(train_set, blobs, config_, tc)[0]
+
+    models = {name: fit(grid) for name, grid in GRIDS.items()}
+    patch = fit(None, patch_only=True)
+    evaluations: dict[str, Evaluation] = {name: evaluate(m, test_set, blobs) for name, m in models.items()}
+    paper_grid = next(iter(GRIDS))
+    biased = np.array([ROBOTS[r.robot_id][0] != "accurate" for r in test_set])
+    patch_eval = evaluate(patch, test_set, blobs, patch_only=True)
+    robust_vs_patch = paired_logloss_difference(
+        evaluations[paper_grid].probabilities[biased],
+        patch_eval.probabilities[biased],
+        evaluations[paper_grid].labels[biased],
+    )
+    rows = [
+        RobotRow(rid, what, {name: e.recovery[rid] for name, e in evaluations.items()})
+        for rid, (what, _) in ROBOTS.items()
+    ]
+
+    say("calibrating the newcomer on its first grasps...")
+    calib_test = [r for r in newcomer if _held_out(r, config.held_out_share)]
+    calib_pool = [r for r in newcomer if not _held_out(r, config.held_out_share)]
+    calibration, calibrated = [], models[paper_grid]
+    sizes = sorted({min(n, len(calib_pool)) for n in config.calibration_sizes})
+    for n in sizes:
+        calibrated, report = calibrate(
+            models[paper_grid], NEWCOMER[0], calib_pool[:n], blobs, seed=config.seed
+        )
+        rec = evaluate(calibrated, calib_test, blobs).recovery[NEWCOMER[0]]
+        calibration.append((n, rec.shift_error_px, rec.predicted_shift_px))
+    newcomer_rec = evaluate(calibrated, calib_test, blobs).recovery[NEWCOMER[0]]
+    rows.append(RobotRow(NEWCOMER[0], NEWCOMER[1], {paper_grid: newcomer_rec}))
+
+    say("following the drifting robot over its life...")
+    drift = _follow_drift(models[paper_grid], [r for r in recs if r.robot_id == "drifting"], blobs, config)
+
+    say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
+    live_models = {paper_grid: models[paper_grid], "5x5, 5 px": models["5x5, 5 px"]}
+    for row in rows:
+        bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
+        home = make_home(HOMES[(list(ROBOTS) + [NEWCOMER[0]]).index(row.robot) % len(HOMES)], config.seed + 1)
+        for name, model in live_models.items():
+            if row.robot == NEWCOMER[0]:
+                if name != paper_grid:
+                    continue
+                model = calibrated
+            for correct in (False, True):
+                chooser = model_chooser(GraspPolicy(model, seed=config.seed), correct=correct)
+                row.live[f"{name}{', corrected' if correct else ''}"] = live_success(
+                    chooser, row.robot, [home], bias, config.trials, config.seed
+                )
+    return NoiseResults(
+        config,
+        rows,
+        robust_vs_patch,
+        int(biased.sum()),
+        calibration,
+        newcomer_rec.true_shift_px,
+        drift,
+        len(recs),
+        (time.time() - t0) / 60,
+    )
+
+
+def _follow_drift(
+    model: RobustGrasp, episodes: list[EpisodeRecord], blobs: Path, config: NoiseConfig
+) -> list[tuple[str, tuple[float, float], float, float]]:
+    """Per window of the robot's life: its true mean shift, the error of the model as trained, and
+    that of the model recalibrated on the window before (the recent-window update)."""
+    episodes = sorted(episodes, key=lambda r: r.time)
+    size = math.ceil(len(episodes) / config.drift_windows)
+    windows = [episodes[i : i + size] for i in range(0, len(episodes), size)]
+    out = []
+    for i, window in enumerate(windows):
+        fixed = evaluate(model, window, blobs).recovery["drifting"]
+        if i == 0:
+            recent = fixed
+        else:
+            updated, _ = calibrate(model, "drifting", windows[i - 1], blobs, seed=config.seed)
+            recent = evaluate(updated, window, blobs).recovery["drifting"]
+        label = f"grasps {i * size + 1}-{i * size + len(window)}"
+        out.append((label, fixed.true_shift_px, fixed.shift_error_px, recent.shift_error_px))
+    return out
+
+
+BEGIN, END = "<!-- fleet experiment noise: begin -->", "<!-- fleet experiment noise: end -->"
+
+
+def write_section(path: Path, r: NoiseResults) -> None:
+    """Write (or replace) the noise section of docs/results.md, leaving the rest of the page."""
+    text = path.read_text() if path.exists() else ""
+    if BEGIN in text:
+        text = text[: text.index(BEGIN)].rstrip() + text[text.index(END) + len(END) :]
+    path.write_text(text.rstrip() + "\n\n" + "\n".join(section(r)) + "\n")
+
+
+def section(r: NoiseResults) -> list[str]:
+    c = r.config
+    grids = list(GRIDS)
+    lines = [
+        BEGIN,
+        "## Beyond the paper's noise model: small, large, rotated, scaled, drifting and new robots",
+        "",
+        f"Generated by `{c.command}` (seed {c.seed}; {r.episodes:,} episodes, {c.episodes_per_robot} per robot, "
+        f"a fifth held out; {c.stage1_epochs} + {c.stage2_epochs} epochs; {c.trials} live trials per cell) "
+        f"in {r.minutes:.1f} minutes on this machine. Shifts are in image pixels (about {1000 * M_PER_PX:.1f} mm "
+        "on the floor per pixel at the image centre); the true shift is the mean of where each held-out grasp "
+        "really went minus where it was commanded (simulator ground truth), the predicted one the mean of the "
+        "NMN's expected offset on the same grasps. Live trials are fresh scenes of the robot's own home.",
+        "",
+        "### Predicted against true mean shift, per robot and candidate grid",
+        "",
+        "| robot | its error | true shift (px) | "
+        + " | ".join(f"{g}: predicted, error" for g in grids)
+        + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in grids) + " |",
+    ]
+    for row in r.rows:
+        first = next(iter(row.recovery.values()))
+        cells = []
+        for g in grids:
+            rec = row.recovery.get(g)
+            cells.append(
+                "-"
+                if rec is None
+                else f"{rec.predicted_shift_px[0]:+.1f}, {rec.predicted_shift_px[1]:+.1f}; {rec.shift_error_px:.1f} px"
+            )
+        lines.append(
+            f"| {row.robot} | {row.what} | {first.true_shift_px[0]:+.1f}, {first.true_shift_px[1]:+.1f} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    lines += [
+        "",
+        f"(The newcomer's row is after calibration on its first {r.calibration[-1][0]} grasps, paper grid.)",
+        "",
+        "### Live success with and without the NMN's correction [95% Wilson interval]",
+        "",
+    ]
+    policies = list(dict.fromkeys(k for row in r.rows for k in row.live))
+    lines += [
+        "| robot | " + " | ".join(policies) + " |",
+        "| --- | " + " | ".join("---" for _ in policies) + " |",
+    ]
+    for row in r.rows:
+        lines.append(
+            f"| {row.robot} | "
+            + " | ".join(fmt(*row.live[p]) if p in row.live else "-" for p in policies)
+            + " |"
+        )
+    lines += ["", _harm(r), ""]
+    lines += [
+        "### A new robot calibrated on its own first grasps (the rest of the model frozen)",
+        "",
+        f"True mean shift of the newcomer: {r.newcomer_true_px[0]:+.1f}, {r.newcomer_true_px[1]:+.1f} px "
+        "(on its held-out grasps). Target: within 1.5 px after 200 grasps.",
+        "",
+        "| its grasps used | predicted shift (px) | error (px) |",
+        "| --- | --- | --- |",
+    ]
+    for n, err, pred in r.calibration:
+        lines.append(f"| {n} | {pred[0]:+.1f}, {pred[1]:+.1f} | {err:.1f} |")
+    on_grid = next(row for row in r.rows if row.robot == "on-grid")
+    new = next(row for row in r.rows if row.robot == NEWCOMER[0])
+    key = f"{grids[0]}, corrected"
+    lines += [
+        "",
+        f"Live with correction: the calibrated newcomer {fmt(*new.live[key])}, the equally biased on-grid robot "
+        f"that was in training {fmt(*on_grid.live[key])}.",
+        "",
+        "### A drifting robot over its life (paper grid)",
+        "",
+        "The model as trained holds one distribution for the robot, fitted to its whole life; the recent-window "
+        "update recalibrates the robot alone on the window before (what `fleet robots calibrate` does on its "
+        "latest grasps).",
+        "",
+        "| window | true shift (px) | error as trained (px) | error recalibrated on the window before (px) |",
+        "| --- | --- | --- | --- |",
+    ]
+    for label, true, fixed, recent in r.drift:
+        lines.append(f"| {label} | {true[0]:+.1f}, {true[1]:+.1f} | {fixed:.1f} | {recent:.1f} |")
+    d = r.robust_vs_patch
+    lines += [
+        "",
+        "### Robust-Grasp against Patch-Grasp on the biased robots' held-out grasps (paper grid)",
+        "",
+        f"Log-loss of Robust-Grasp minus Patch-Grasp's on {r.biased_n} held-out grasps of the biased robots: "
+        f"{d.value:+.4f} [{d.lo:+.4f}, {d.hi:+.4f}] "
+        f"({'Robust-Grasp better, interval clear of zero' if d.hi < 0 else 'not shown better'}).",
+        END,
+    ]
+    return lines
+
+
+def _harm(r: NoiseResults) -> str:
+    """Do no harm: which robots' live success fell with correction beyond its interval."""
+    harmed = []
+    for row in r.rows:
+        for key, (s, n) in row.live.items():
+            if key.endswith(", corrected"):
+                base = row.live[key.removesuffix(", corrected")]
+                lo_base, _ = wilson(*base)
+                if n and s / n < lo_base:
+                    harmed.append(f"{row.robot} ({key.removesuffix(', corrected')})")
+    if harmed:
+        return (
+            "Correction made these robots worse beyond the interval of their uncorrected success: "
+            + ", ".join(harmed)
+            + "."
+        )
+    return "No robot's live success fell with correction below the interval of its uncorrected success."
