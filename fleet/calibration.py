@@ -16,6 +16,7 @@ from fleet.coordinator.registry import ModelRegistry, RegistryError
 from fleet.store.export import records
 from fleet.versions import new_version
 from learner.calibrate import Calibration, calibrate
+from learner.evaluate import evaluate
 from learner.weights import load, save
 
 # Fewer grasps than this say too little about a robot's error to fit it.
@@ -24,9 +25,17 @@ MIN_EPISODES = 20
 
 @dataclass(frozen=True)
 class Calibrated:
-    version: str
+    version: str | None  # None: the fit was no better on the held-out newest grasps, not registered
     base_version: str
     report: Calibration
+    # Log-loss of the model before and after on the robot's newest grasps, held out of the fit
+    # (with `check_share`); None without the check.
+    check_logloss: tuple[float, float] | None = None
+
+    @property
+    def better(self) -> bool:
+        """Whether the fit predicts the robot's newest grasps better (true without a check)."""
+        return self.check_logloss is None or self.check_logloss[1] < self.check_logloss[0]
 
 
 def calibrate_robot(
@@ -39,8 +48,13 @@ def calibrate_robot(
     episodes: int = 200,
     require_consent: bool = True,
     promote: bool = True,
+    check_share: float = 0.0,
 ) -> Calibrated:
-    """Fit `robot_id` into the promoted model on its last `episodes` episodes; register (and promote) it."""
+    """Fit `robot_id` into the promoted model on its last `episodes` episodes; register (and promote) it.
+
+    With `check_share`, the newest share of those episodes is left out of the fit and both models
+    are scored on it: a recalibration of a robot the model knew must predict what the robot does
+    now better than the model it replaces (see `Calibrated.better`)."""
     current = registry.current()
     if current is None:
         raise RegistryError("no promoted model to calibrate a robot into")
@@ -50,7 +64,17 @@ def calibrate_robot(
             f"robot {robot_id} has {len(recent)} usable episodes; calibration needs at least {MIN_EPISODES}"
         )
     model, manifest = load(Path(current.path), expected_sha256=current.sha256)
-    calibrated, report = calibrate(model, robot_id, recent, blob_root)
+    held = int(len(recent) * check_share)
+    fit_on, check_on = (recent[:-held], recent[-held:]) if held else (recent, [])
+    calibrated, report = calibrate(model, robot_id, fit_on, blob_root)
+    check = None
+    if check_on:
+        check = (
+            evaluate(model, check_on, blob_root).logloss,
+            evaluate(calibrated, check_on, blob_root).logloss,
+        )
+        if check[1] >= check[0]:  # no better on what the robot does now: nothing to register
+            return Calibrated(None, current.version, report, check)
     version = new_version()
     base = manifest.get("dataset", {})
     dataset = base | {
@@ -67,6 +91,8 @@ def calibrate_robot(
         "calibration_shift_u_px": report.shift_px[0],
         "calibration_shift_v_px": report.shift_px[1],
     }
+    if check is not None:
+        metrics |= {"calibration_check_logloss_before": check[0], "calibration_check_logloss_after": check[1]}
     path = save(
         calibrated,
         models_dir,
@@ -83,4 +109,4 @@ def calibrate_robot(
             f"loss {report.loss_before:.3f} -> {report.loss_after:.3f})"
         )
         registry.promote(version, note=note[:500])
-    return Calibrated(version, current.version, report)
+    return Calibrated(version, current.version, report, check)

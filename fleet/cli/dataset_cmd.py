@@ -77,8 +77,8 @@ def export(
 ) -> None:
     """Export the store's episodes (by the same consent rules as training, flagged ones left out)."""
     from fleet.store.blobs import BlobStore
-    from fleet.store.export import Selection, count, export_folder
     from fleet.store.hf_export import ExportError, export_hf
+    from fleet.store.selection import Selection, count
 
     selection = Selection(
         homes=tuple(home) if home else None, require_consent=require_consent, include_flagged=include_flagged
@@ -92,6 +92,8 @@ def export(
 
         try:
             if format is Format.folder:
+                from fleet.store.export import export_folder  # the learner's records: loads torch
+
                 n = export_folder(sessions, blobs, out, selection, advance)
                 done = f"exported {n} episodes to {out}"
             else:

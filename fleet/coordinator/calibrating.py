@@ -1,10 +1,15 @@
-"""Calibrating new robots as they arrive: the trainer's small job between retrainings.
+"""Calibrating robots as they arrive and as they drift: the trainer's small job between retrainings.
 
 When a robot the current model does not know has made `after` grasps, its noise parameters are
 fitted into the current model (fleet/calibration.py: seconds, everything else frozen) on a
 thread of its own, so the control loop keeps renewing its leases; the next round promotes the
 result under the trainer lease, and the model push takes it to the robots. A robot whose fit
 failed is not tried again until the next promotion.
+
+With `recalibrate_every`, a robot the model knows is fitted again on its latest `after` grasps
+each time it has made that many more (a camera that sags, a gripper that wears): the newest fifth
+of them is held out of the fit, and the result is promoted only if it predicts those grasps
+better than the current model. The counts live in memory: a restarted coordinator starts again.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ class Calibrator:
         data_dir: Path,
         *,
         after: int = 200,
+        recalibrate_every: int = 0,
         every_s: float = 30.0,
         require_consent: bool = True,
         on_event: Callable[[str, dict], None] = lambda kind, data: None,
@@ -45,6 +51,10 @@ class Calibrator:
         self.registry = registry
         self.data_dir = Path(data_dir)
         self.after = after
+        self.recalibrate_every = recalibrate_every
+        self._grasps_at_fit: dict[
+            str, int
+        ] = {}  # robot -> its episode count when last fitted (or first seen)
         self.every_s = every_s
         self.require_consent = require_consent
         self.on_event = on_event
@@ -77,18 +87,27 @@ class Calibrator:
             for r, n in counts
             if n >= self.after and r not in known and (current.version, r) not in self._tried
         )
+        recheck = False
+        if not due and self.recalibrate_every:
+            for r, n in counts:
+                self._grasps_at_fit.setdefault(r, n)
+            due = sorted(
+                r for r, n in counts if r in known and n - self._grasps_at_fit[r] >= self.recalibrate_every
+            )
+            recheck = True
         if due:
             self._tried.add((current.version, due[0]))
+            self._grasps_at_fit[due[0]] = dict(counts)[due[0]]
             self._thread = threading.Thread(
-                target=self._fit, args=(due[0],), name="fleet-calibrate", daemon=True
+                target=self._fit, args=(due[0], recheck), name="fleet-calibrate", daemon=True
             )
             self._thread.start()
 
-    def _fit(self, robot_id: str) -> None:
+    def _fit(self, robot_id: str, recheck: bool) -> None:
         from fleet.calibration import calibrate_robot
 
         try:
-            self._done = calibrate_robot(
+            done = calibrate_robot(
                 self.sessions,
                 self.registry,
                 self.data_dir / "blobs",
@@ -97,9 +116,18 @@ class Calibrator:
                 episodes=self.after,
                 require_consent=self.require_consent,
                 promote=False,
+                check_share=0.2 if recheck else 0.0,
             )
         except Exception:  # a failed fit leaves the current model as it is
             log.exception("calibrating %s failed", robot_id)
+            return
+        if done.version is None:
+            before, after = done.check_logloss or (float("nan"), float("nan"))
+            log.info(
+                "recalibrating %s: no better on its newest grasps (%.4f -> %.4f)", robot_id, before, after
+            )
+            return
+        self._done = done
 
     def _promote(self, done: Calibrated) -> None:
         current = self.registry.current()
@@ -113,8 +141,13 @@ class Calibrator:
         r = done.report
         note = (
             f"{done.base_version} with {r.robot_id} calibrated on {r.episodes} episodes "
-            f"(mean shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px)"
+            f"(mean shift {r.shift_px[0]:+.1f}, {r.shift_px[1]:+.1f} px"
         )
+        if done.check_logloss is not None:
+            note += (
+                f"; log-loss on its newest grasps {done.check_logloss[0]:.4f} -> {done.check_logloss[1]:.4f}"
+            )
+        note += ")"
         self.registry.promote(done.version, note=note, fence=self.fence)
         log.info("promoted %s: %s", done.version, note)
         self.on_event("model_promoted", {"version": done.version, "reason": note})

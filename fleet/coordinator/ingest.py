@@ -238,6 +238,8 @@ class IngestPipeline:
             try:
                 first = self._valid.get(timeout=0.2)
             except queue.Empty:
+                if self._stop.is_set() and self.workers[0].died:
+                    return  # stopping, and no end-of-batches mark will come from a dead validator
                 continue
             if first is None:
                 return

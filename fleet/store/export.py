@@ -1,7 +1,6 @@
 """From the coordinator's store to the learner's episode records, and plain folder exports.
 
-What may leave the store (`usable`): episodes of homes whose consent covers training, never a
-flagged one unless asked for (fleet/store/curation.py).
+What may leave the store is decided in one place, fleet/store/selection.py: consent, then flags.
 
 The learner reads a folder: `episodes.jsonl` beside `blobs/<aa>/<sha256>`. The coordinator's blob
 store has that layout already, so training from the store only writes the index and reads the
@@ -12,91 +11,16 @@ from __future__ import annotations
 
 import os
 import shutil
-import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
-from sqlalchemy import ColumnElement, func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store.blobs import BlobStore
-from fleet.store.consent import TRAIN, consent_problem
-from fleet.store.schema import Episode, Home
+from fleet.store.schema import Episode
+from fleet.store.selection import ORDER, Selection, usable
 from learner.data import EpisodeRecord, write_records
-
-
-def trainable_homes(sessions: sessionmaker[Session], require_consent: bool = True) -> list[str]:
-    """Homes whose episodes may train models and leave the store in exports.
-
-    With `require_consent`: those whose owner's consent covers training now. Without (a lab):
-    every home except those whose consent was withdrawn or has expired (a forgotten home's
-    consent is withdrawn, so it never comes back either way).
-    """
-    return [home for home, problem in _judged(sessions, require_consent).items() if problem is None]
-
-
-def excluded_homes(sessions: sessionmaker[Session], require_consent: bool = True) -> dict[str, str]:
-    """The homes `trainable_homes` leaves out, each with why (for a dataset card)."""
-    return {home: problem for home, problem in _judged(sessions, require_consent).items() if problem}
-
-
-def _judged(sessions: sessionmaker[Session], require_consent: bool) -> dict[str, str | None]:
-    now = time.time()
-    with sessions() as db:
-        homes = list(db.scalars(select(Home).order_by(Home.home_id)))
-    if require_consent:
-        return {h.home_id: consent_problem(h, TRAIN, now) for h in homes}
-    return {h.home_id: lab_problem(h, now) for h in homes}
-
-
-def lab_problem(home: Home, now: float) -> str | None:
-    """Why a lab (which keeps no consent records) may still not use a home: its consent was
-    withdrawn or has expired."""
-    if home.consent_withdrawn_at is not None:
-        return f"home {home.home_id} withdrew consent"
-    if home.consent_expires is not None and now >= home.consent_expires:
-        return f"home {home.home_id}'s consent expired"
-    return None
-
-
-# The order exports stream episodes in: stable, and new episodes come last.
-ORDER = (Episode.received_at, Episode.episode_id)
-
-
-@dataclass(frozen=True)
-class Selection:
-    """Which stored episodes an export (or a training run) takes."""
-
-    homes: tuple[str, ...] | None = None  # None: every home that consented
-    robots: tuple[str, ...] | None = None  # None: every robot
-    # Only homes whose owner's consent covers training; False for a lab (see trainable_homes).
-    require_consent: bool = True
-    # Flagged episodes are left out unless asked for.
-    include_flagged: bool = False
-
-
-def selected_homes(sessions: sessionmaker[Session], selection: Selection) -> list[str]:
-    """The homes `selection` takes episodes of: those asked for, of those consent allows."""
-    allowed = set(trainable_homes(sessions, selection.require_consent))
-    return sorted(allowed if selection.homes is None else allowed & set(selection.homes))
-
-
-def usable(sessions: sessionmaker[Session], selection: Selection) -> ColumnElement[bool]:
-    """The episodes of `selection` that may be used, as a condition on the episodes table: the one
-    rule that training, evaluation and every export share (consent, then flags)."""
-    condition = Episode.home_id.in_(selected_homes(sessions, selection))
-    if selection.robots is not None:
-        condition &= Episode.robot_id.in_(list(selection.robots))
-    if not selection.include_flagged:
-        condition &= Episode.flagged.is_(False)
-    return condition
-
-
-def count(sessions: sessionmaker[Session], selection: Selection) -> int:
-    """How many episodes `selection` holds now (for a progress bar)."""
-    with sessions() as db:
-        return db.scalar(select(func.count()).select_from(Episode).where(usable(sessions, selection)))
 
 
 def records(
@@ -122,9 +46,7 @@ def records(
 def _records(
     sessions: sessionmaker[Session], selection: Selection, batch: int = 5000
 ) -> Iterator[EpisodeRecord]:
-    query = (
-        select(Episode).where(usable(sessions, selection)).order_by(Episode.received_at, Episode.episode_id)
-    )
+    query = select(Episode).where(usable(sessions, selection)).order_by(*ORDER)
     with sessions() as db:
         for row in db.scalars(query.execution_options(yield_per=batch)):
             truth = row.ground_truth or {}

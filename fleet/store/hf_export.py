@@ -37,8 +37,8 @@ from sqlalchemy.orm import Session, sessionmaker
 from fleet.store import curation
 from fleet.store.blobs import BlobStore
 from fleet.store.dataset_card import Provenance, write_card
-from fleet.store.export import ORDER, Selection, count, excluded_homes, selected_homes, usable
 from fleet.store.schema import Episode
+from fleet.store.selection import ORDER, Selection, count, excluded_homes, selected_homes, usable
 
 FORMAT = "fleet-hf/1"
 STATE = ".fleet-export.json"

@@ -22,6 +22,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pyarrow.parquet as pq
 from sqlalchemy import select
@@ -31,10 +32,12 @@ from fleet.store.blobs import BlobStore
 from fleet.store.consent import COLLECT, consent_problem
 from fleet.store.curation import FLAG, RELABEL
 from fleet.store.database import insert_ignoring_existing, lock_for_writing
-from fleet.store.export import lab_problem
 from fleet.store.hf_export import FIELDS
 from fleet.store.schema import CurationEvent, Episode, Home, Robot
-from learner.data import EpisodeRecord
+from fleet.store.selection import lab_problem
+
+if TYPE_CHECKING:
+    from learner.data import EpisodeRecord
 
 FOLDER, HF = "folder", "hf"
 # The episodes table's columns an HF export carries (all of them; ground truth apart, a struct there).
@@ -132,6 +135,8 @@ def _from_hf(r: dict) -> Incoming:
 
 
 def _read_folder(folder: Path, batch: int) -> Iterator[list[Incoming]]:
+    from learner.data import EpisodeRecord  # the folder format; it loads torch: only here
+
     now = time.time()
     items: list[Incoming] = []
     with open(folder / "episodes.jsonl") as f:

@@ -102,3 +102,39 @@ def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped
     assert "r9 calibrated on 25 episodes" in current.note and load(Path(current.path))[
         0
     ].config.robot_ids == ["r1", "r9"]
+
+
+def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_better(tmp_path: Path) -> None:
+    """Recalibration (a drifting robot) holds its newest grasps out of the fit: a fit that does
+    not predict them better than the current model is not even registered."""
+    from fleet.calibration import calibrate_robot
+
+    engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
+    sessions = session_factory(engine)
+    registry.apply(sessions, registry.simulated_fleet({"r9": "home-b"}))
+    store = EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True)
+    # What the robot did before (all failures) and what it does now (all successes): a fit on the
+    # first four fifths learns the past, which the newest fifth contradicts.
+    store.store_batch(
+        [make_episode("r9", home_id="home-b", seed=i, success=i >= 40, time=1000.0 + i) for i in range(50)]
+    )
+    # An untrained GPN scores every candidate alike, leaving a noise fit nothing to choose: make
+    # its scores spread (0.01 to 0.99), so that where the robot's grasps land matters.
+    model = RobustGrasp(ModelConfig(robot_ids=["r9"]))
+    with torch.no_grad():
+        model.gpn.head[-1].weight.mul_(300.0)
+    models = ModelRegistry(sessions)
+    models.register(save(model, tmp_path / "models", "v1", dataset={}))
+    models.promote("v1")
+    kwargs = dict(episodes=50, promote=False, check_share=0.2)
+    stale = calibrate_robot(sessions, models, tmp_path / "blobs", tmp_path / "models", "r9", **kwargs)
+    assert stale.version is None and not stale.better and stale.check_logloss[1] >= stale.check_logloss[0]
+    assert [m.version for m in models.list()] == ["v1"], "nothing registered"
+    # Now its whole window agrees with its newest grasps: the fit predicts them better and is registered.
+    store.store_batch(
+        [make_episode("r9", home_id="home-b", seed=100 + i, success=True, time=2000.0 + i) for i in range(50)]
+    )
+    fresh = calibrate_robot(sessions, models, tmp_path / "blobs", tmp_path / "models", "r9", **kwargs)
+    assert fresh.better and fresh.version is not None and fresh.check_logloss[1] < fresh.check_logloss[0]
+    assert fresh.version in [m.version for m in models.list()]
+    engine.dispose()

@@ -58,9 +58,9 @@ def test_a_finer_grid_finds_an_error_below_the_paper_spacing(tmp_path: Path) -> 
     """A robot that misses by 4 pixels, half the paper's spacing: the 5x5 grid at 4 pixels names
     its error (top-1, mean shift within 1.5 px); the paper's 3x3 grid at 8 can only split."""
     robots = {"r0": (0, 0), "r1": (4, 0), "r2": (0, 0), "r3": (0, -4), "r4": (0, 0)}
-    records = make_dataset(tmp_path / "train", 1500, seed=0, robots=robots, radius=3.0, spread=7.0)
-    test_records = make_dataset(tmp_path / "test", 300, seed=1, robots=robots, radius=3.0, spread=7.0)
-    config = TrainConfig(stage1_epochs=3, stage2_epochs=5, batch_size=64, workers=0, turn=False, seed=0)
+    records = make_dataset(tmp_path / "train", 900, seed=0, robots=robots, radius=3.0, spread=7.0)
+    test_records = make_dataset(tmp_path / "test", 200, seed=1, robots=robots, radius=3.0, spread=7.0)
+    config = TrainConfig(stage1_epochs=2, stage2_epochs=4, batch_size=64, workers=0, turn=False, seed=0)
     fine, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(grid=5, spacing=4), config)
     recovery = evaluate(fine, test_records, tmp_path / "test" / "blobs").recovery
     for robot in ("r1", "r3"):

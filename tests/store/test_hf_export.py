@@ -7,6 +7,8 @@ out must not be there; an interrupted export must keep its complete shards and f
 from __future__ import annotations
 
 import hashlib
+import subprocess
+import sys
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -228,3 +230,27 @@ def test_an_export_refuses_a_folder_of_other_parquet_files(store: Store, tmp_pat
     with pytest.raises(ExportError, match="empty folder"):
         export_hf(store.sessions, store.blobs, tmp_path / "other", Selection())
     assert pq.read_table(theirs).to_pylist() == [{"x": 1}]
+
+
+def test_the_export_command_writes_and_resumes(store: Store, tmp_path: Path) -> None:
+    store.ingest.store_batch(_episodes(5))
+    data = tmp_path / "coord"
+
+    def fleet_export(*args: str) -> str:
+        result = subprocess.run(
+            [sys.executable, "-m", "fleet", "export", *args, "--data-dir", str(data)],
+            capture_output=True,
+            text=True,
+            env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"},
+        )
+        assert result.returncode == 0, result.stdout + result.stderr
+        return result.stdout
+
+    out = tmp_path / "hf"
+    first = fleet_export(str(out), "--format", "hf", "--shard-size", "2")
+    assert f"exported 5 episodes of 1 homes to {out}: 3 shards;" in first
+    assert "3 shards, 3 kept from the earlier run;" in fleet_export(
+        str(out), "--format", "hf", "--shard-size", "2"
+    )
+    assert "exported 5 episodes to" in fleet_export(str(tmp_path / "folder"))
+    assert len(read_records(tmp_path / "folder")) == 5

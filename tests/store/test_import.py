@@ -197,3 +197,20 @@ def test_the_import_command(source: Site, tmp_path: Path) -> None:
     assert "(hf export): 7 stored, 0 already here, 2 refused, 0 corrupt" in first
     assert "refused 2 of home home-b: home home-b is not registered here" in first
     assert "(hf export): 0 stored, 7 already here, 2 refused, 0 corrupt" in fleet_import()
+
+
+def test_episodes_flagged_there_arrive_flagged_and_on_record(source: Site, tmp_path: Path) -> None:
+    flagged = source.rows()
+    (episode_id,) = [i for i, r in flagged.items() if r["robot_id"] == "r1" and r["home_id"] == "home-b"][:1]
+    curation.flag(source.sessions, [episode_id], by="ana", reason="blurred")
+    export_hf(source.sessions, source.blobs, tmp_path / "hf", Selection(include_flagged=True))
+    lab = Site(tmp_path / "lab")
+    assert (
+        import_export(lab.sessions, lab.blobs, tmp_path / "hf", by="ben", require_consent=False).stored == 9
+    )
+    with lab.sessions() as db:
+        assert db.get(Episode, episode_id).flagged is True
+        events = {(e.episode_id, e.action, e.by) for e in db.scalars(select(CurationEvent))}
+    assert (episode_id, "flag", "ben") in events and len(events) == 2  # and the relabel
+    assert episode_id not in {r.episode_id for r in records(lab.sessions, require_consent=False)}
+    lab.close()
