@@ -85,6 +85,7 @@ def train_model(
     progress: Progress | None = None,
     baseline: Path | None = None,
     store_episodes: int | None = None,
+    held_out: dict | None = None,
 ) -> TrainedModel | None:
     """Train, evaluate on `eval_records` (and the `baseline` model on the same ones), and save.
 
@@ -121,6 +122,8 @@ def train_model(
         else len(train_records) + len(eval_records),
         "curves": curves,
     }
+    if held_out is not None:  # how the held-out set was chosen, so `fleet eval --held-out` can redo it
+        dataset["held_out"] = held_out
     kind = "patch-grasp" if train_config.patch_only else "robust-grasp"
     manifest = save(model, out_dir, version, kind=kind, metrics=metrics, dataset=dataset)
     return TrainedModel(version, manifest, result, len(train_records))

@@ -8,17 +8,23 @@ fleet eval models/m20261212-101500-123.json --folder exported/
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+if TYPE_CHECKING:  # torch and the learner load only when a command needs them
+    from learner.data import EpisodeRecord
+    from learner.evaluate import Evaluation
+
 console = Console()
 
 
-def _source(data_dir: Path, folder: Path | None, db: str | None, require_consent: bool = True):  # noqa: ANN202
+def _source(
+    data_dir: Path, folder: Path | None, db: str | None, require_consent: bool = True
+) -> tuple[list[EpisodeRecord], Path]:
     """(records, blob root) from a folder export or the coordinator's store."""
     from learner.data import read_records
 
@@ -167,6 +173,7 @@ def train(
             progress=progress,
             baseline=baseline,
             store_episodes=len(records),
+            held_out={"homes": sorted(held_out_home or []), "share": held_out_share},
         )
     distributed.shutdown()
     if trained is None:  # another rank than 0 under torchrun
@@ -187,7 +194,7 @@ def train(
             )
 
 
-def scores_table(title: str, e: Evaluation) -> Table:  # noqa: F821 (learner.evaluate, imported lazily)
+def scores_table(title: str, e: Evaluation, *, nmn: bool = True) -> Table:
     """The figures a constant cannot pass, each beside what a constant scores."""
     s = e.scores
     table = Table(title=f"{title}: {s.n} episodes, success rate {s.positive_rate:.1%}")
@@ -204,7 +211,7 @@ def scores_table(title: str, e: Evaluation) -> Table:  # noqa: F821 (learner.eva
     table.add_row("expected calibration error", f"{s.ece:.3f}", "0.000 (but ranks nothing)")
     table.add_row("accuracy", f"{s.accuracy:.1%}", f"{s.majority_rate:.1%} (the majority class)")
     table.add_row("GPN alone on the noisy patch: accuracy", f"{e.gpn_accuracy:.1%}", "")
-    for robot, rec in sorted(e.recovery.items()):
+    for robot, rec in sorted(e.recovery.items()) if nmn else ():
         (pu, pv), (tu, tv) = rec.predicted_shift_px, rec.true_shift_px
         table.add_row(
             f"NMN {robot}",
@@ -224,15 +231,58 @@ def eval_cmd(
     ] = None,
     db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
     home: Annotated[list[str] | None, typer.Option(help="Evaluate only on these homes (repeatable).")] = None,
+    held_out: Annotated[
+        bool,
+        typer.Option(
+            help="Only the episodes its training held out (the same split, redone on the store as it is now)."
+        ),
+    ] = False,
 ) -> None:
-    """A model's AUC, log-loss and calibration beside a constant's, and where ground truth exists,
-    NMN's recovery per robot."""
+    """A model's AUC, log-loss and calibration beside a constant's, per robot, and where ground truth
+    exists, NMN's recovery per robot."""
+    from fleet.training import split_for_training
     from learner.evaluate import evaluate
     from learner.weights import load
 
     net, manifest = load(model)
     records, blob_root = _source(data_dir, folder, db)
+    if held_out:
+        split = manifest.get("dataset", {}).get("held_out")
+        if split is None:
+            raise typer.BadParameter(
+                "its manifest does not say what its training held out", param_hint="--held-out"
+            )
+        records = split_for_training(records, split["homes"], split["share"])[1]
     if home:
         records = [r for r in records if r.home_id in set(home)]
-    result = evaluate(net, records, blob_root, patch_only=manifest.get("kind") == "patch-grasp")
-    console.print(scores_table(f"{manifest['version']} ({manifest.get('kind')})", result))
+    if not records:
+        raise typer.BadParameter("no episodes to evaluate on")
+    patch_only = manifest.get("kind") == "patch-grasp"
+    result = evaluate(net, records, blob_root, patch_only=patch_only)
+    title = f"{manifest['version']} ({manifest.get('kind')}){', held-out episodes' if held_out else ''}"
+    console.print(scores_table(title, result, nmn=not patch_only))
+    console.print(per_robot_table(records, result))
+
+
+def per_robot_table(records: list[EpisodeRecord], e: Evaluation) -> Table:
+    """Episodes, success rate and mean prediction per robot: where the figures above come from."""
+    import numpy as np
+
+    from learner.metrics import logloss
+
+    table = Table(title="per robot")
+    for col in ("robot", "episodes", "success rate", "mean predicted", "log-loss", "base rate's"):
+        table.add_column(col)
+    robots = np.array([r.robot_id for r in records])
+    for robot in sorted(set(robots)):
+        rows = robots == robot
+        y, p = e.labels[rows], e.probabilities[rows]
+        table.add_row(
+            robot,
+            str(int(rows.sum())),
+            f"{y.mean():.1%}",
+            f"{p.mean():.1%}",
+            f"{logloss(p, y):.4f}",
+            f"{logloss(np.full(len(y), y.mean()), y):.4f}",
+        )
+    return table

@@ -1,4 +1,4 @@
-"""`fleet models list|promote|rollback`: the model registry in the coordinator's store.
+"""`fleet models list|register|promote|rollback`: the model registry in the coordinator's store.
 
 A running coordinator notices a promotion or rollback within a few seconds and pushes the
 weights to the agents.
@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-app = typer.Typer(help="List, promote and roll back models.", no_args_is_help=True)
+app = typer.Typer(help="List, register, promote and roll back models.", no_args_is_help=True)
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
 Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")]
 
@@ -71,6 +71,53 @@ def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
 
 def _f(x: float | None) -> str:
     return "-" if x is None else f"{x:.4f}"
+
+
+@app.command("register")
+def register(
+    manifest: Annotated[
+        Path, typer.Argument(help="A model's manifest, as `fleet train` writes it (MODEL.json).", exists=True)
+    ],
+    promote: Annotated[
+        bool, typer.Option(help="Also make it the current model, whatever its metrics.")
+    ] = False,
+    credentials: Annotated[
+        Path | None,
+        typer.Option(
+            help="The fleet's credentials folder, to sign it (needed where agents verify signatures)."
+        ),
+    ] = None,
+    data_dir: DataDir = Path("fleet-data"),
+    db: Db = None,
+) -> None:
+    """Add a model trained outside the coordinator (`fleet train`) to the registry as a candidate."""
+    import json
+
+    from fleet.coordinator.registry import ModelRegistry, RegistryError
+    from fleet.protocol.session import CredentialsError
+    from fleet.security.credentials import Security
+    from learner.errors import LearnerError
+    from learner.weights import load
+
+    try:
+        signer = Security.load(credentials).signer if credentials else None
+        load(manifest)  # refuse what no agent could run: a wrong hash, a missing weight file
+        version = json.loads(manifest.read_text())["version"]
+    except (CredentialsError, LearnerError, KeyError, ValueError) as exc:
+        raise typer.BadParameter(str(exc), param_hint="MANIFEST") from None
+    from fleet.cli.admin_common import store
+
+    with store(data_dir, db) as sessions:
+        registry = ModelRegistry(sessions, signer=signer)
+        try:
+            registry.register(manifest)
+            if promote:
+                registry.promote(version, note="registered and promoted by command")
+        except RegistryError as exc:
+            raise typer.BadParameter(str(exc)) from None
+    typer.echo(
+        f"{version} registered" + (" and promoted" if promote else f"; `fleet models promote {version}`")
+    )
 
 
 @app.command("promote")

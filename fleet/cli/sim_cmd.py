@@ -56,8 +56,20 @@ def up(
     ] = Path("fleet-data/run"),
     clock_speed: Annotated[float, typer.Option(help="Simulated seconds per wall second.")] = 60.0,
     image_size: Annotated[int, typer.Option(help="Camera image side in pixels.")] = 128,
+    retrain_after: Annotated[
+        int,
+        typer.Option(
+            help="The coordinator it starts retrains after this many new episodes, promotes a model "
+            "that passes the gate and pushes it to the robots, which then grasp with it; 0: never."
+        ),
+    ] = 500,
 ) -> None:
-    """Start a coordinator (unless --connect) and one agent process per simulated robot."""
+    """Start a coordinator (unless --connect) and one agent process per simulated robot.
+
+    The robots collect with the random policy until a model is promoted: the coordinator this
+    command starts retrains as episodes arrive (--retrain-after; 0 turns it off), and the robots
+    swap each promoted model in. The fleet clock runs --clock-speed times faster than the wall
+    clock (its hours are what batteries, opening hours and drift count in)."""
     from fleet.supervisor import LocalFleet
     from sim_fleet.config import load_fleet, make_fleet
 
@@ -74,7 +86,7 @@ def up(
                 local.register(data_dir, {r.id: r.home for r in fleet.robots})
             else:  # the file says who consented (the coordinator refuses homes it does not cover)
                 _apply_file(config, data_dir)
-            local.start_coordinator(data_dir)
+            local.start_coordinator(data_dir, ["--retrain-after", str(retrain_after)])
         start = time.time()
         extra = ["--collect"] + (
             ["--max-episodes", str(episodes), "--exit-when-done"] if episodes is not None else []

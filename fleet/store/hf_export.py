@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
-from sqlalchemy import ColumnElement, RowMapping, and_, func, or_, select
+from sqlalchemy import ColumnElement, RowMapping, func, select, tuple_
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store import curation
@@ -137,13 +137,18 @@ def export_hf(
     out = Path(out)
     (out / "data").mkdir(parents=True, exist_ok=True)
     homes = selected_homes(sessions, selection)
-    plan = {
-        "format": FORMAT,
-        "selection": asdict(selection),
-        "homes": homes,
-        "curation": curation.last_change(sessions),
-    }
-    condition = usable(sessions, selection)
+    # As the state file will hold it (JSON: tuples become lists), to compare with an earlier run's.
+    plan = json.loads(
+        json.dumps(
+            {
+                "format": FORMAT,
+                "selection": asdict(selection),
+                "homes": homes,
+                "curation": curation.last_change(sessions),
+            }
+        )
+    )
+    condition = usable(sessions, selection, in_order=True)
     shards, restarted = _resumable(sessions, out, plan, condition)
     resumed = len(shards)
     if progress is not None and shards:
@@ -218,12 +223,8 @@ def _changed(
 
 
 def _after(key: tuple[float, str]) -> ColumnElement[bool]:
-    """Episodes after `key` in ORDER."""
-    received_at, episode_id = key
-    return or_(
-        EPISODES.c.received_at > received_at,
-        and_(EPISODES.c.received_at == received_at, EPISODES.c.episode_id > episode_id),
-    )
+    """Episodes after `key` in ORDER (a row-value comparison: a range of ORDER's index)."""
+    return tuple_(*ORDER) > tuple_(*key)
 
 
 def _pages(

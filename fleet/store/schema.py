@@ -102,7 +102,8 @@ class Episode(Base):
     __table_args__ = (
         Index("ix_episodes_home", "home_id"),
         Index("ix_episodes_robot", "robot_id"),
-        Index("ix_episodes_received", "received_at"),
+        # The order exports walk the store in (fleet/store/selection.py ORDER); serves received_at alone too.
+        Index("ix_episodes_order", "received_at", "episode_id"),
     )
 
 

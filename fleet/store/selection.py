@@ -75,10 +75,20 @@ def selected_homes(sessions: sessionmaker[Session], selection: Selection) -> lis
     return sorted(allowed if selection.homes is None else allowed & set(selection.homes))
 
 
-def usable(sessions: sessionmaker[Session], selection: Selection) -> ColumnElement[bool]:
+def usable(
+    sessions: sessionmaker[Session], selection: Selection, *, in_order: bool = False
+) -> ColumnElement[bool]:
     """The episodes of `selection` that may be used, as a condition on the episodes table: the one
-    rule that training, evaluation and every export share (consent, then flags)."""
-    condition = Episode.home_id.in_(selected_homes(sessions, selection))
+    rule that training, evaluation and every export share (consent, then flags).
+
+    With `in_order`, for a query that walks ORDER's index a page at a time: the homes are then
+    matched through an expression no index serves. Without table statistics, SQLite otherwise
+    plans such a page on the home index and sorts every remaining episode for each one (15 ms a
+    page of 256 at 20,000 episodes, growing with the store, against 1 ms walking the index).
+    """
+    homes = selected_homes(sessions, selection)
+    home = func.coalesce(Episode.home_id, "") if in_order else Episode.home_id
+    condition = home.in_(homes)
     if selection.robots is not None:
         condition &= Episode.robot_id.in_(list(selection.robots))
     if not selection.include_flagged:

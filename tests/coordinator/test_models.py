@@ -136,3 +136,32 @@ def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(
         stop.set()
         for t in threads:
             t.join(timeout=30)
+
+
+def test_a_model_trained_outside_the_coordinator_is_registered_then_promoted(tmp_path: Path) -> None:
+    """`fleet train` writes a manifest; `fleet models register` adds it; a tampered one is refused."""
+    import subprocess
+    import sys
+
+    def fleet(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "fleet", "models", *args, "--data-dir", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+
+    open_engine(sqlite_url(tmp_path / "fleet.db")).dispose()  # the store's schema, as a coordinator leaves it
+    manifest = _model(tmp_path / "models", "v7", 0.5)
+    tampered = _model(tmp_path / "other", "v8", 0.5)
+    (tampered.parent / json.loads(tampered.read_text())["weights"]).write_bytes(b"not weights")
+    refused = fleet("register", str(tampered))
+    assert refused.returncode != 0 and "v8" not in fleet("list").stdout
+    done = fleet("register", str(manifest))
+    assert done.returncode == 0 and "v7 registered" in done.stdout, done.stdout + done.stderr
+    engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
+    registry = ModelRegistry(session_factory(engine))
+    assert registry.current() is None and [m.status for m in registry.list()] == ["candidate"]
+    assert fleet("promote", "v7").returncode == 0
+    assert registry.current().version == "v7"
+    engine.dispose()

@@ -29,7 +29,7 @@ from fleet.protocol import Grasp
 from fleet.protocol.messages import GroundTruth, decode_png, encode_png
 from fleet.store import curation
 from fleet.store.blobs import BlobStore
-from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.database import open_engine, session_factory
 from fleet.store.episodes import EpisodeStore
 from fleet.store.export import Selection, export_folder
 from fleet.store.hf_export import FIELDS, ExportError, export_hf
@@ -80,9 +80,10 @@ class Store(NamedTuple):
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Iterator[Store]:
-    """A store with two homes: home-a's consent covers training, home-b's only collection."""
-    engine = open_engine(sqlite_url(tmp_path / "coord" / "fleet.db"))
+def store(store_url: str, tmp_path: Path) -> Iterator[Store]:
+    """A store with two homes (home-a's consent covers training, home-b's only collection), on
+    SQLite and on PostgreSQL; its images in tmp_path/coord/blobs."""
+    engine = open_engine(store_url)
     sessions = session_factory(engine)
     _home(sessions, "home-a", ["collect", "train"])
     _home(sessions, "home-b", ["collect"])  # no consent to train: never exported
@@ -232,13 +233,13 @@ def test_an_export_refuses_a_folder_of_other_parquet_files(store: Store, tmp_pat
     assert pq.read_table(theirs).to_pylist() == [{"x": 1}]
 
 
-def test_the_export_command_writes_and_resumes(store: Store, tmp_path: Path) -> None:
-    store.ingest.store_batch(_episodes(5))
+def test_the_export_command_writes_and_resumes(store: Store, store_url: str, tmp_path: Path) -> None:
+    store.ingest.store_batch(_episodes(5) + _episodes(2, home_id="home-b", first_seed=10))
     data = tmp_path / "coord"
 
     def fleet_export(*args: str) -> str:
         result = subprocess.run(
-            [sys.executable, "-m", "fleet", "export", *args, "--data-dir", str(data)],
+            [sys.executable, "-m", "fleet", "export", *args, "--data-dir", str(data), "--db", store_url],
             capture_output=True,
             text=True,
             env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"},
@@ -247,10 +248,8 @@ def test_the_export_command_writes_and_resumes(store: Store, tmp_path: Path) -> 
         return result.stdout
 
     out = tmp_path / "hf"
-    first = fleet_export(str(out), "--format", "hf", "--shard-size", "2")
-    assert f"exported 5 episodes of 1 homes to {out}: 3 shards;" in first
-    assert "3 shards, 3 kept from the earlier run;" in fleet_export(
-        str(out), "--format", "hf", "--shard-size", "2"
-    )
+    hf = (str(out), "--format", "hf", "--shard-size", "2", "--home", "home-a", "--home", "home-b")
+    assert f"exported 5 episodes of 1 homes to {out}: 3 shards;" in fleet_export(*hf)
+    assert "3 shards, 3 kept from the earlier run;" in fleet_export(*hf)
     assert "exported 5 episodes to" in fleet_export(str(tmp_path / "folder"))
     assert len(read_records(tmp_path / "folder")) == 5

@@ -36,9 +36,10 @@ COLLECT_AND_TRAIN = ["collect", "train"]
 class Site:
     """One coordinator's store: its database and blob folder."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, url: str | None = None) -> None:
         self.root = root
-        self.engine: Engine = open_engine(sqlite_url(root / "fleet.db"))
+        self.url = url or sqlite_url(root / "fleet.db")
+        self.engine: Engine = open_engine(self.url)
         self.sessions: sessionmaker[Session] = session_factory(self.engine)
         self.blobs = BlobStore(root / "blobs")
 
@@ -100,9 +101,11 @@ def _blob_files(site: Site) -> dict[str, int]:
     return {p.name: p.stat().st_mtime_ns for p in (site.root / "blobs").rglob("*") if p.is_file()}
 
 
-def test_an_hf_export_merges_into_a_store_by_its_consent_once(source: Site, tmp_path: Path) -> None:
+def test_an_hf_export_merges_into_a_store_by_its_consent_once(
+    source: Site, store_url: str, tmp_path: Path
+) -> None:
     export_hf(source.sessions, source.blobs, tmp_path / "hf", Selection(), shard_size=4)
-    site = Site(tmp_path / "b")
+    site = Site(tmp_path / "b", store_url)  # on SQLite and on PostgreSQL
     site.home("home-a", ["collect"])  # consents to collection here
     site.home("home-b", None)  # no consent on record here
     report = import_export(site.sessions, site.blobs, tmp_path / "hf", by="ben", batch=3)
@@ -200,8 +203,7 @@ def test_the_import_command(source: Site, tmp_path: Path) -> None:
 
 
 def test_episodes_flagged_there_arrive_flagged_and_on_record(source: Site, tmp_path: Path) -> None:
-    flagged = source.rows()
-    (episode_id,) = [i for i, r in flagged.items() if r["robot_id"] == "r1" and r["home_id"] == "home-b"][:1]
+    episode_id = next(i for i, r in source.rows().items() if r["home_id"] == "home-b")
     curation.flag(source.sessions, [episode_id], by="ana", reason="blurred")
     export_hf(source.sessions, source.blobs, tmp_path / "hf", Selection(include_flagged=True))
     lab = Site(tmp_path / "lab")

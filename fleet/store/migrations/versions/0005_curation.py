@@ -1,5 +1,6 @@
 """Curation: flagged episodes, relabelled ones (the robot's label kept), and the log of every change;
-the fields a folder export does not carry may be unknown for an imported episode.
+the fields a folder export does not carry may be unknown for an imported episode; the index that
+exports walk episodes by.
 
 Revision ID: 0005
 """
@@ -36,6 +37,9 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("id"),
     )
     op.create_index(op.f("ix_curation_events_episode_id"), "curation_events", ["episode_id"], unique=False)
+    # Exports walk episodes in (received_at, episode_id) order, a row group at a time.
+    op.create_index("ix_episodes_order", "episodes", ["received_at", "episode_id"], unique=False)
+    op.drop_index("ix_episodes_received", table_name="episodes")
 
 
 def downgrade() -> None:
@@ -56,6 +60,8 @@ def downgrade() -> None:
     )
     if missing:
         raise RuntimeError(f"{missing} imported episodes lack fields that revision 0004 requires")
+    op.create_index("ix_episodes_received", "episodes", ["received_at"], unique=False)
+    op.drop_index("ix_episodes_order", table_name="episodes")
     op.drop_index(op.f("ix_curation_events_episode_id"), table_name="curation_events")
     op.drop_table("curation_events")
     with op.batch_alter_table("episodes") as batch:
