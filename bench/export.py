@@ -10,7 +10,8 @@ the build is not what is measured), a quarter of the episodes first, and measure
            export holds a row group, so the two figures should match whatever the store's size;
   folder   `fleet export OUT` (episodes.jsonl and image copies) on the whole store;
   floor    reading the same image files and nothing else, the I/O no export avoids;
-  imports  the peak memory of a process that only imports what `fleet export --format hf` does.
+  imports  the time and peak memory of a process that only imports what `fleet export --format hf`
+           does (its start-up).
 """
 
 from __future__ import annotations
@@ -160,10 +161,11 @@ def main() -> None:
         t_hf, rss_hf = fleet_export(data, Path(tmp) / "hf", "--format", "hf", *shards)
         t_folder, rss_folder = fleet_export(data, Path(tmp) / "folder")
         floor = read_floor(data)
+        t_start = time.perf_counter()
         only = subprocess.run(
             [sys.executable, "-c", IMPORTS_ONLY], capture_output=True, text=True, check=True
         )
-        imports = _peak_mb(only.stdout)
+        start_up, imports = time.perf_counter() - t_start, _peak_mb(only.stdout)
         parquet = sum(p.stat().st_size for p in (Path(tmp) / "hf" / "data").glob("*.parquet"))
     n, mb = args.episodes, size / 1e6
     print(
@@ -172,7 +174,8 @@ def main() -> None:
     )
     print(
         f"hf       {n / t_hf:8.0f} episodes/s  {mb / t_hf:6.1f} MB/s  (`fleet export --format hf`, "
-        f"process start included; {parquet / 1e6:.0f} MB of Parquet)"
+        f"process start included; {parquet / 1e6:.0f} MB of Parquet; "
+        f"{n / (t_hf - start_up):.0f} episodes/s after the {start_up:.1f} s of imports)"
     )
     print(
         f"folder   {n / t_folder:8.0f} episodes/s  {mb / t_folder:6.1f} MB/s  (`fleet export`, image copies)"

@@ -23,16 +23,18 @@ def main() -> None:
     ap.add_argument("--url", default="http://127.0.0.1:9090", help="Prometheus")
     ap.add_argument("--expr", required=True)
     ap.add_argument("--range", default="10m", help="the graph's time range")
-    ap.add_argument("--size", default="1400x800")
+    ap.add_argument("--size", default="1400x900")
     args = ap.parse_args()
     w, h = (int(x) for x in args.size.split("x"))
     query = urllib.parse.urlencode({"g0.expr": args.expr, "g0.tab": "0", "g0.range_input": args.range})
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=FLAGS)
         page = browser.new_page(viewport={"width": w, "height": h})
-        page.goto(f"{args.url}/graph?{query}")
-        page.wait_for_selector(".graph-chart canvas, .graph-chart svg", timeout=30_000)
-        page.wait_for_timeout(1500)  # the chart draws its lines after its axes
+        # Wherever this build's graph page is: Debian's package redirects / to the classic UI's.
+        page.goto(f"{args.url}/")
+        page.goto(f"{page.url.split('?')[0]}?{query}")
+        page.wait_for_selector(".rickshaw_graph path, .graph-chart canvas", timeout=30_000)
+        page.wait_for_timeout(1500)  # the legend is drawn after the lines
         page.screenshot(path=args.out)
         browser.close()
 

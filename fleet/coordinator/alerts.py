@@ -241,6 +241,8 @@ def _duration(seconds: float) -> str:
 
 def check_urls(urls: list[str]) -> None:
     """ValueError naming the first URL apprise does not understand."""
+    if not urls:
+        return
     import apprise
 
     for url in urls:

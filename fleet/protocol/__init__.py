@@ -1,4 +1,4 @@
-"""The wire protocol between agents, the coordinator and viewers (see DESIGN.md, "Wire protocol").
+"""The wire protocol between agents, the coordinator and viewers (docs/wire.md).
 
 This is the one part of `fleet` that agents import. It knows Zenoh key expressions and message
 schemas, and nothing of storage or training.
