@@ -298,7 +298,10 @@ class AlertNotifier:
         seen = self._with_history(self.observe(), now)
         for rule in self.rules:
             if rule.scope == "fleet" and seen.figures is None:
-                continue  # another process judges the fleet; what fired here stays as it was
+                # Another process judges the fleet: what fired here stays as it was, and what was
+                # only holding starts its duration again when this process judges it next.
+                self._since = {k: t for k, t in self._since.items() if k[0] != rule.name}
+                continue
             holding = {(rule.name, tuple(sorted(labels.items()))) for labels in rule.check(seen, now)}
             for key in [k for k in self._since if k[0] == rule.name and k not in holding]:
                 del self._since[key]

@@ -8,9 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from conftest import wait_for
 from episodes import make_episode
+from synthetic import make_dataset
 
 from fleet.admin import registry
 from fleet.coordinator.registry import ModelRegistry
@@ -104,37 +106,66 @@ def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped
     ].config.robot_ids == ["r1", "r9"]
 
 
+def _as_episodes(records: list, blobs: Path, start: float) -> list:
+    """Synthetic learner records (tests/synthetic.py) as wire episodes of robot r9, in time order."""
+    from fleet.protocol import Grasp
+    from learner.angles import angle_of_bin
+
+    return [
+        make_episode(
+            "r9",
+            home_id="home-b",
+            seed=int(start) + i,
+            time=start + i,
+            image_png=(blobs / r.image_sha256[:2] / r.image_sha256).read_bytes(),
+            grasp=Grasp(u=r.u, v=r.v, theta_deg=angle_of_bin(r.angle_bin), angle_bin=r.angle_bin),
+            success=r.success,
+        )
+        for i, r in enumerate(records)
+    ]
+
+
+@pytest.mark.slow
 def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_better(tmp_path: Path) -> None:
     """Recalibration (a drifting robot) holds its newest grasps out of the fit: a fit that does
     not predict them better than the current model is not even registered."""
     from fleet.calibration import calibrate_robot
+    from learner.train import TrainConfig, train
 
+    # A model whose GPN knows the synthetic world (a grasp succeeds on the disc), and which has a
+    # slot for r9 still at the shared prior.
+    world = make_dataset(tmp_path / "world", 600, seed=0, robots={"r0": (0, 0)})
+    torch.manual_seed(0)
+    model, _ = train(
+        world,
+        tmp_path / "world" / "blobs",
+        ModelConfig(robot_ids=["r0", "r9"]),
+        TrainConfig(stage1_epochs=3, stage2_epochs=1, batch_size=64, workers=0, turn=False, seed=0),
+    )
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)
     registry.apply(sessions, registry.simulated_fleet({"r9": "home-b"}))
     store = EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True)
-    # What the robot did before (all failures) and what it does now (all successes): a fit on the
-    # first four fifths learns the past, which the newest fifth contradicts.
-    store.store_batch(
-        [make_episode("r9", home_id="home-b", seed=i, success=i >= 40, time=1000.0 + i) for i in range(50)]
-    )
-    # An untrained GPN scores every candidate alike, leaving a noise fit nothing to choose: make
-    # its scores spread (0.01 to 0.99), so that where the robot's grasps land matters.
-    model = RobustGrasp(ModelConfig(robot_ids=["r9"]))
-    with torch.no_grad():
-        model.gpn.head[-1].weight.mul_(300.0)
     models = ModelRegistry(sessions)
     models.register(save(model, tmp_path / "models", "v1", dataset={}))
     models.promote("v1")
-    kwargs = dict(episodes=50, promote=False, check_share=0.2)
+
+    def grasps(n: int, shift: tuple[int, int], seed: int) -> list:
+        folder = tmp_path / f"r9-{seed}"
+        return make_dataset(folder, n, seed=seed, robots={"r9": shift})
+
+    # r9 grasped where it was told for 80 grasps, then its mount bent: its newest 20 miss by 8 px.
+    # A fit on the window's first four fifths learns the old error, which the newest fifth refutes.
+    old, bent = grasps(80, (0, 0), 1), grasps(20, (8, 0), 2)
+    store.store_batch(_as_episodes(old, tmp_path / "r9-1" / "blobs", 1000.0))
+    store.store_batch(_as_episodes(bent, tmp_path / "r9-2" / "blobs", 2000.0))
+    kwargs = dict(episodes=100, promote=False, check_share=0.2)
     stale = calibrate_robot(sessions, models, tmp_path / "blobs", tmp_path / "models", "r9", **kwargs)
-    assert stale.version is None and not stale.better and stale.check_logloss[1] >= stale.check_logloss[0]
+    assert stale.version is None and not stale.better, stale.check_logloss
     assert [m.version for m in models.list()] == ["v1"], "nothing registered"
-    # Now its whole window agrees with its newest grasps: the fit predicts them better and is registered.
-    store.store_batch(
-        [make_episode("r9", home_id="home-b", seed=100 + i, success=True, time=2000.0 + i) for i in range(50)]
-    )
+    # A hundred grasps later, its whole window shows the new error: the fit predicts the newest better.
+    store.store_batch(_as_episodes(grasps(100, (8, 0), 3), tmp_path / "r9-3" / "blobs", 3000.0))
     fresh = calibrate_robot(sessions, models, tmp_path / "blobs", tmp_path / "models", "r9", **kwargs)
-    assert fresh.better and fresh.version is not None and fresh.check_logloss[1] < fresh.check_logloss[0]
-    assert fresh.version in [m.version for m in models.list()]
+    assert fresh.better and fresh.version is not None, fresh.check_logloss
+    assert fresh.version in [m.version for m in models.list()] and fresh.report.shift_px[0] > 4.0
     engine.dispose()
