@@ -7,6 +7,7 @@ from pathlib import Path
 from agent.policy import GraspChoice
 from agent.robot import Observation
 from learner.inference import GraspPolicy as ModelPolicy
+from learner.inference import correctable_robots
 from learner.weights import load
 
 
@@ -31,7 +32,14 @@ class LearnedPolicy:
         model, manifest = load(manifest_path, expected_sha256=expected_sha256)
         self.version: str | None = manifest["version"]
         self.correct_execution = correct_execution
-        self.inner = ModelPolicy(model, version=self.version, epsilon=epsilon, top_k=top_k, seed=seed)
+        self.inner = ModelPolicy(
+            model,
+            version=self.version,
+            epsilon=epsilon,
+            top_k=top_k,
+            seed=seed,
+            correct_robots=correctable_robots(manifest.get("metrics", {})),
+        )
 
     def choose(self, observation: Observation, robot_id: str) -> GraspChoice:
         g = self.inner.choose(

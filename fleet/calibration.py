@@ -17,6 +17,7 @@ from fleet.store.export import records
 from fleet.versions import new_version
 from learner.calibrate import Calibration, calibrate
 from learner.evaluate import evaluate
+from learner.inference import EVIDENCE_HI
 from learner.weights import load, save
 
 # Fewer grasps than this say too little about a robot's error to fit it.
@@ -49,12 +50,17 @@ def calibrate_robot(
     require_consent: bool = True,
     promote: bool = True,
     check_share: float = 0.0,
+    require_better: bool = False,
 ) -> Calibrated:
     """Fit `robot_id` into the promoted model on its last `episodes` episodes; register (and promote) it.
 
     With `check_share`, the newest share of those episodes is left out of the fit and both models
-    are scored on it: a recalibration of a robot the model knew must predict what the robot does
-    now better than the model it replaces (see `Calibrated.better`)."""
+    are scored on it; the calibrated robot's evidence for correction (learner/evaluate.py,
+    `noise_evidence`) is measured there and written into the model's metrics, so that agents
+    correct its execution only where it is supported. With `require_better`, a fit that does not
+    predict those grasps better than the current model is not registered (a recalibration of a
+    robot the model knew must predict what the robot does now better than what it replaces).
+    """
     current = registry.current()
     if current is None:
         raise RegistryError("no promoted model to calibrate a robot into")
@@ -67,14 +73,16 @@ def calibrate_robot(
     held = int(len(recent) * check_share)
     fit_on, check_on = (recent[:-held], recent[-held:]) if held else (recent, [])
     calibrated, report = calibrate(model, robot_id, fit_on, blob_root)
-    check = None
+    check, evidence = None, {}
     if check_on:
-        check = (
-            evaluate(model, check_on, blob_root).logloss,
-            evaluate(calibrated, check_on, blob_root).logloss,
-        )
-        if check[1] >= check[0]:  # no better on what the robot does now: nothing to register
+        after = evaluate(calibrated, check_on, blob_root)
+        check = (evaluate(model, check_on, blob_root).logloss, after.logloss)
+        if require_better and check[1] >= check[0]:  # no better on what the robot does now
             return Calibrated(None, current.version, report, check)
+        if robot_id in after.evidence:
+            e = after.evidence[robot_id]
+            evidence = {f"nmn_evidence/{robot_id}": e.value, f"nmn_evidence_lo/{robot_id}": e.lo}
+            evidence[f"{EVIDENCE_HI}{robot_id}"] = e.hi
     version = new_version()
     base = manifest.get("dataset", {})
     dataset = base | {
@@ -91,6 +99,8 @@ def calibrate_robot(
         "calibration_shift_u_px": report.shift_px[0],
         "calibration_shift_v_px": report.shift_px[1],
     }
+    # The robot's earlier evidence no longer describes the calibrated model.
+    metrics = {k: v for k, v in metrics.items() if not k.endswith(f"/{robot_id}")} | evidence
     if check is not None:
         metrics |= {"calibration_check_logloss_before": check[0], "calibration_check_logloss_after": check[1]}
     path = save(

@@ -19,6 +19,7 @@ from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
 from learner.errors import OutdatedWeightsError
 from learner.evaluate import Evaluation, evaluate
+from learner.inference import EVIDENCE_HI
 from learner.metrics import paired_logloss_difference
 from learner.train import Progress, TrainConfig, train
 from learner.weights import load, save
@@ -107,6 +108,9 @@ def train_model(
         metrics |= {
             f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()
         }
+        for robot, e in result.evidence.items():  # whether correcting each robot is supported
+            metrics |= {f"nmn_evidence/{robot}": e.value, f"nmn_evidence_lo/{robot}": e.lo}
+            metrics[f"{EVIDENCE_HI}{robot}"] = e.hi
         if baseline is not None:
             metrics |= _baseline_metrics(baseline, eval_records, blob_root, result)
     # A figure that does not exist (AUC of a one-class held-out set) is left out, not written as

@@ -59,6 +59,10 @@ class Evaluation:
     labels: np.ndarray
     scores: metrics.Scores
     recovery: dict[str, NoiseRecovery] = field(default_factory=dict)
+    # Per robot the NMN knows: its log-loss minus that of the same GPN assuming the robot grasps
+    # where it is told, with its bootstrap interval. Clear of zero below: the robot's own error
+    # model explains its held-out grasps, and correcting its execution is supported by evidence.
+    evidence: dict[str, metrics.Interval] = field(default_factory=dict)
 
     @property
     def accuracy(self) -> float:
@@ -129,7 +133,33 @@ def evaluate_cache(
         scores=metrics.score(probs, labels),
     )
     result.recovery = noise_recovery(data.records, noise_all, c.spacing, c.grid)
+    if not patch_only:
+        result.evidence = noise_evidence(data.records, probs, gpn_probs, labels, c.robot_ids)
     return result
+
+
+# Fewer held-out grasps of a robot than this say too little to trust a correction of it.
+MIN_EVIDENCE_GRASPS = 30
+
+
+def noise_evidence(
+    records: Sequence[EpisodeRecord],
+    probabilities: np.ndarray,
+    gpn_probabilities: np.ndarray,
+    labels: np.ndarray,
+    robot_ids: Sequence[str],
+) -> dict[str, metrics.Interval]:
+    """Per known robot with enough held-out grasps: Robust-Grasp's log-loss minus the GPN's on the
+    commanded patch (the same model with the robot's error taken as none), paired, bootstrapped."""
+    robots = np.array([r.robot_id for r in records])
+    out = {}
+    for robot in robot_ids:
+        rows = robots == robot
+        if rows.sum() >= MIN_EVIDENCE_GRASPS:
+            out[robot] = metrics.paired_logloss_difference(
+                probabilities[rows], gpn_probabilities[rows], labels[rows]
+            )
+    return out
 
 
 def noise_recovery(

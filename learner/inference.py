@@ -8,7 +8,7 @@ sometimes one of the top few (exploration).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -62,9 +62,13 @@ class GraspPolicy:
         epsilon: float = 0.0,
         top_k: int = 5,
         seed: int | None = None,
+        correct_robots: Collection[str] | None = None,
     ) -> None:
         self.model = model.eval()
         self.version = version
+        # The robots whose correction held-out evidence supports (`correctable_robots`); None:
+        # the model carries no such evidence, and the NMN's own confidence decides.
+        self.correct_robots = None if correct_robots is None else frozenset(correct_robots)
         self.grid_step = grid_step
         self.epsilon = epsilon
         self.top_k = top_k
@@ -115,13 +119,20 @@ class GraspPolicy:
         confident the robot does not grasp where it is told, and none otherwise.
 
         Do no harm: a robot unknown to the NMN gets the prior shared by all robots (mostly the
-        biased ones'), not an error of its own, so it is never corrected; nor is a robot whose
-        commanded patch keeps most of the NMN's weight (an accurate robot, or an error smaller than
-        the candidates' spacing, which "correcting" by a neighbour's offset made worse).
+        biased ones'), not an error of its own, so it is never corrected. A known robot is corrected
+        only where its held-out grasps showed that its error model predicts them better than "no
+        error" (`correct_robots`, from the model's manifest); a model without that evidence
+        corrects a robot only while its commanded patch keeps less than half the NMN's weight.
+        (Measured: a robot missing by 2.5 px, which outcomes barely reveal, was given a 5.6 px
+        shift in another direction, and correcting it cut its live success; docs/results.md.)
         """
         if robot_id not in self.model.config.robot_ids:
             return np.zeros_like(centres)
+        if self.correct_robots is not None and robot_id not in self.correct_robots:
+            return np.zeros_like(centres)
         shift, stay = self._shift_and_stay(rgb, centres, robot_id)
+        if self.correct_robots is not None:
+            return shift
         return shift if float(stay.mean()) < STAY_THRESHOLD else np.zeros_like(centres)
 
     def expected_shift(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> np.ndarray:
@@ -142,3 +153,16 @@ class GraspPolicy:
         uv = torch.tensor(centres / [w, h], dtype=torch.float32)
         noise = self.model.nmn(scene, onehot, uv).exp().numpy()
         return noise @ candidate_offsets(c.spacing, c.grid), noise[:, 0]
+
+
+EVIDENCE_HI = "nmn_evidence_hi/"
+
+
+def correctable_robots(metrics: Mapping[str, float]) -> set[str] | None:
+    """The robots a model's manifest shows correction is supported for: the upper end of the
+    interval of (Robust-Grasp minus no-error) held-out log-loss below zero. None where the
+    manifest carries no such evidence (an older model)."""
+    his = {k.removeprefix(EVIDENCE_HI): v for k, v in metrics.items() if k.startswith(EVIDENCE_HI)}
+    if not his:
+        return None
+    return {robot for robot, hi in his.items() if hi < 0}

@@ -2,10 +2,12 @@
 
     fleet export exported/                     # a folder export: what `fleet train --folder` reads
     fleet export hf-out/ --format hf           # Parquet shards for Hugging Face `datasets`, with a card
+    fleet export lr-out/ --format lerobot      # a LeRobotDataset (v3.0) for lerobot: docs/lerobot.md
     fleet import hf-out/ --data-dir other-site # merge an export into another store (idempotent)
 
 Both stream (memory does not grow with the store) and resume: run again after an interruption,
-an export keeps what it completed (fleet/store/hf_export.py) and an import skips what it stored.
+an export keeps what it completed (fleet/store/hf_export.py) and an import skips what it stored;
+a LeRobot export, whose indices number the whole dataset, is written whole again instead.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from fleet.cli.admin_common import DataDir, Db, fail, store
 
 if TYPE_CHECKING:  # every `fleet` command loads this module; only these two need pyarrow and SQL
     from fleet.store.hf_export import HfExport
+    from fleet.store.lerobot_export import LeRobotExport
 
 console = Console()
 RequireConsent = Annotated[
@@ -39,6 +42,7 @@ RequireConsent = Annotated[
 class Format(StrEnum):
     folder = "folder"
     hf = "hf"
+    lerobot = "lerobot"
 
 
 def _bar(description: str) -> Progress:
@@ -59,7 +63,8 @@ def export(
         typer.Option(
             help=(
                 "folder: episodes.jsonl and blobs/ (what --folder reads); "
-                "hf: Parquet shards and a dataset card."
+                "hf: Parquet shards and a dataset card; "
+                "lerobot: a LeRobotDataset v3.0, one frame per episode (docs/lerobot.md)."
             )
         ),
     ] = Format.folder,
@@ -72,7 +77,7 @@ def export(
     require_consent: RequireConsent = True,
     shard_size: Annotated[int, typer.Option(min=1, help="hf: episodes per Parquet shard.")] = 5000,
     row_group_size: Annotated[
-        int, typer.Option(min=1, help="hf: episodes per row group (what memory holds at once).")
+        int, typer.Option(min=1, help="hf, lerobot: episodes per row group (what memory holds at once).")
     ] = 256,
 ) -> None:
     """Export the store's episodes (by the same consent rules as training, flagged ones left out)."""
@@ -96,7 +101,7 @@ def export(
 
                 n = export_folder(sessions, blobs, out, selection, advance)
                 done = f"exported {n} episodes to {out}"
-            else:
+            elif format is Format.hf:
                 result = export_hf(
                     sessions,
                     blobs,
@@ -107,6 +112,14 @@ def export(
                     progress=advance,
                 )
                 done = _hf_summary(result)
+            else:
+                from fleet.store.lerobot_export import export_lerobot
+
+                done = _lerobot_summary(
+                    export_lerobot(
+                        sessions, blobs, out, selection, row_group_size=row_group_size, progress=advance
+                    )
+                )
         except ExportError as exc:
             fail(str(exc))
         finally:
@@ -120,6 +133,13 @@ def _hf_summary(result: HfExport) -> str:
     return (
         f"exported {result.episodes} episodes of {len(result.homes)} homes to {result.out}: "
         f"{len(result.shards)} shards{kept}{restarted}; dataset card {result.out / 'README.md'}"
+    )
+
+
+def _lerobot_summary(result: LeRobotExport) -> str:
+    return (
+        f"exported {result.episodes} episodes of {len(result.homes)} homes to {result.out} as a LeRobotDataset "
+        f"(v3.0): {len(result.files)} data files; dataset card {result.out / 'README.md'}"
     )
 
 

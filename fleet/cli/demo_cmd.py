@@ -80,7 +80,7 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
     from fleet.experiments.live import live_success, model_chooser, random_chooser, untrained_policy
     from fleet.experiments.stats import fmt
     from fleet.store.database import open_engine, session_factory, sqlite_url
-    from learner.inference import GraspPolicy
+    from learner.inference import GraspPolicy, correctable_robots
     from learner.weights import load
     from sim_fleet.homes import make_home
 
@@ -106,10 +106,11 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
         ),
     }
     if current is not None:
-        model, _ = load(Path(current.path))
+        model, manifest = load(Path(current.path))
+        supported = correctable_robots(manifest.get("metrics", {}))
         policies[f"promoted model {current.version}"] = lambda: model_chooser(GraspPolicy(model, seed=seed))
-        policies[f"promoted model {current.version}, NMN-corrected"] = lambda: model_chooser(
-            GraspPolicy(model, seed=seed), correct=True
+        policies[f"promoted model {current.version}, NMN-corrected where supported"] = lambda: model_chooser(
+            GraspPolicy(model, seed=seed, correct_robots=supported), correct=True
         )
     home = make_home("home-eval", fleet.seed, novel_objects=True)
     for name, make in policies.items():

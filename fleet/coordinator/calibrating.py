@@ -6,10 +6,12 @@ thread of its own, so the control loop keeps renewing its leases; the next round
 result under the trainer lease, and the model push takes it to the robots. A robot whose fit
 failed is not tried again until the next promotion.
 
-With `recalibrate_every`, a robot the model knows is fitted again on its latest `after` grasps
-each time it has made that many more (a camera that sags, a gripper that wears): the newest fifth
-of them is held out of the fit, and the result is promoted only if it predicts those grasps
-better than the current model. The counts live in memory: a restarted coordinator starts again.
+The newest fifth of the grasps is held out of every fit: the calibrated robot's evidence for
+run-time correction is measured there (agents correct only where it is supported). With
+`recalibrate_every`, a robot the model knows is fitted again on its latest `after` grasps each
+time it has made that many more (a camera that sags, a gripper that wears), and the result is
+promoted only if it predicts those held-out grasps better than the current model. The counts
+live in memory: a restarted coordinator starts again.
 """
 
 from __future__ import annotations
@@ -116,7 +118,8 @@ class Calibrator:
                 episodes=self.after,
                 require_consent=self.require_consent,
                 promote=False,
-                check_share=0.2 if recheck else 0.0,
+                check_share=0.2,
+                require_better=recheck,
             )
         except Exception:  # a failed fit leaves the current model as it is
             log.exception("calibrating %s failed", robot_id)

@@ -66,7 +66,7 @@ ROBOTS: dict[str, tuple[str, RobotBias]] = {
     "scaled": ("scale of its calibration only (+10%)", RobotBias(scale=0.10)),
     "drifting": (
         "offset drifting with operating hours (from 0 towards +v)",
-        RobotBias(drift_m_per_hour=offset_px(0, 6)),
+        RobotBias(drift_m_per_hour=offset_px(0, 12)),
     ),
 }
 # Never in training: calibrated on its own first grasps. Biased like "on-grid", so that its live
@@ -77,6 +77,9 @@ NEWCOMER = (
     RobotBias(offset_m=offset_px(8, 0)),
 )
 HOMES = ("home-1", "home-2", "home-3")
+# Robots take the homes in turn; the newcomer shares on-grid's, so their live figures compare.
+HOME_OF = {rid: HOMES[i % len(HOMES)] for i, rid in enumerate(ROBOTS)}
+HOME_OF[NEWCOMER[0]] = HOME_OF["on-grid"]
 GRIDS = {"3x3, 8 px (the paper's)": (3, 8), "5x5, 5 px": (5, 5)}
 
 
@@ -104,6 +107,8 @@ class RobotRow:
     robot: str
     what: str
     recovery: dict[str, NoiseRecovery]  # grid -> NMN recovery on its held-out grasps
+    # grid -> held-out log-loss minus that of "no error" (below zero: correcting it is supported)
+    evidence: dict[str, Interval] = field(default_factory=dict)
     live: dict[str, tuple[int, int]] = field(default_factory=dict)  # policy -> (successes, trials)
 
 
@@ -134,7 +139,7 @@ def collect(config: NoiseConfig, progress: Callable[[str], None]) -> tuple[list[
     jobs = [
         Job(
             rid,
-            {"home": {"id": HOMES[i % len(HOMES)], "kind": "home"}, "bias": bias.to_table()},
+            {"home": {"id": HOME_OF[rid], "kind": "home"}, "bias": bias.to_table()},
             config.episodes_per_robot,
         )
         for i, (rid, bias) in enumerate(everyone.items())
@@ -183,7 +188,12 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         evaluations[paper_grid].labels[biased],
     )
     rows = [
-        RobotRow(rid, what, {name: e.recovery[rid] for name, e in evaluations.items()})
+        RobotRow(
+            rid,
+            what,
+            {name: e.recovery[rid] for name, e in evaluations.items()},
+            {name: e.evidence[rid] for name, e in evaluations.items() if rid in e.evidence},
+        )
         for rid, (what, _) in ROBOTS.items()
     ]
 
@@ -198,8 +208,16 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         )
         rec = evaluate(calibrated, calib_test, blobs).recovery[NEWCOMER[0]]
         calibration.append((n, rec.shift_error_px, rec.predicted_shift_px))
-    newcomer_rec = evaluate(calibrated, calib_test, blobs).recovery[NEWCOMER[0]]
-    rows.append(RobotRow(NEWCOMER[0], NEWCOMER[1], {paper_grid: newcomer_rec}))
+    after = evaluate(calibrated, calib_test, blobs)
+    newcomer_rec = after.recovery[NEWCOMER[0]]
+    rows.append(
+        RobotRow(
+            NEWCOMER[0],
+            NEWCOMER[1],
+            {paper_grid: newcomer_rec},
+            {paper_grid: after.evidence[NEWCOMER[0]]} if NEWCOMER[0] in after.evidence else {},
+        )
+    )
 
     say("following the drifting robot over its life...")
     drift = _follow_drift(models[paper_grid], [r for r in recs if r.robot_id == "drifting"], blobs, config)
@@ -208,16 +226,25 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     live_models = {paper_grid: models[paper_grid], "5x5, 5 px": models["5x5, 5 px"]}
     for row in rows:
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
-        home = make_home(HOMES[(list(ROBOTS) + [NEWCOMER[0]]).index(row.robot) % len(HOMES)], config.seed + 1)
+        home = make_home(HOME_OF[row.robot], config.seed + 1)
         for name, model in live_models.items():
             if row.robot == NEWCOMER[0]:
                 if name != paper_grid:
                     continue
                 model = calibrated
-            for correct in (False, True):
-                chooser = model_chooser(GraspPolicy(model, seed=config.seed), correct=correct)
-                row.live[f"{name}{', corrected' if correct else ''}"] = live_success(
-                    chooser, row.robot, [home], bias, config.trials, config.seed
+            supported = {row.robot} if name in row.evidence and row.evidence[name].hi < 0 else set()
+            policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
+            if name == paper_grid:  # the rule before evidence: the NMN's own confidence
+                policies[f"{name}, {CONFIDENT}"] = (None, True)
+            for key, (correct_robots, correct) in policies.items():
+                policy = GraspPolicy(model, seed=config.seed, correct_robots=correct_robots)
+                row.live[key] = live_success(
+                    model_chooser(policy, correct=correct),
+                    row.robot,
+                    [home],
+                    bias,
+                    config.trials,
+                    config.seed,
                 )
     return NoiseResults(
         config,
@@ -253,6 +280,8 @@ def _follow_drift(
     return out
 
 
+SUPPORTED = "corrected where held-out evidence supports it"
+CONFIDENT = "corrected where P(commanded patch) < 0.5"
 BEGIN, END = "<!-- fleet experiment noise: begin -->", "<!-- fleet experiment noise: end -->"
 
 
@@ -281,19 +310,24 @@ def section(r: NoiseResults) -> list[str]:
         "",
         "### Predicted against true mean shift, per robot and candidate grid",
         "",
+        "The evidence column is what decides run-time correction: the robot's held-out log-loss under "
+        "Robust-Grasp minus that of the same GPN taking the robot's error as none, with its 95% bootstrap "
+        "interval; only a robot whose interval lies below zero is corrected (learner/inference.py).",
+        "",
         "| robot | its error | true shift (px) | "
-        + " | ".join(f"{g}: predicted, error" for g in grids)
+        + " | ".join(f"{g}: predicted, error | {g}: evidence [95%]" for g in grids)
         + " |",
-        "| --- | --- | --- | " + " | ".join("---" for _ in grids) + " |",
+        "| --- | --- | --- | " + " | ".join("--- | ---" for _ in grids) + " |",
     ]
     for row in r.rows:
         first = next(iter(row.recovery.values()))
         cells = []
         for g in grids:
-            rec = row.recovery.get(g)
+            rec, e = row.recovery.get(g), row.evidence.get(g)
             cells.append(
                 "-" if rec is None else f"{_px(rec.predicted_shift_px)}; {rec.shift_error_px:.1f} px"
             )
+            cells.append("-" if e is None else f"{e.value:+.3f} [{e.lo:+.3f}, {e.hi:+.3f}]")
         lines.append(f"| {row.robot} | {row.what} | {_px(first.true_shift_px)} | " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -327,7 +361,7 @@ def section(r: NoiseResults) -> list[str]:
         lines.append(f"| {n} | {pred[0]:+.1f}, {pred[1]:+.1f} | {err:.1f} |")
     on_grid = next(row for row in r.rows if row.robot == "on-grid")
     new = next(row for row in r.rows if row.robot == NEWCOMER[0])
-    key = f"{grids[0]}, corrected"
+    key = f"{grids[0]}, {SUPPORTED}"
     lines += [
         "",
         f"Live with correction: the calibrated newcomer {fmt(*new.live[key])}, the equally biased "
@@ -362,15 +396,15 @@ def _harm(r: NoiseResults) -> str:
     harmed = []
     for row in r.rows:
         for key, (s, n) in row.live.items():
-            if key.endswith(", corrected"):
-                base = row.live[key.removesuffix(", corrected")]
-                lo_base, _ = wilson(*base)
-                if n and s / n < lo_base:
-                    harmed.append(f"{row.robot} ({key.removesuffix(', corrected')})")
+            for rule in (SUPPORTED, CONFIDENT):
+                if key.endswith(f", {rule}"):
+                    lo_base, _ = wilson(*row.live[key.removesuffix(f", {rule}")])
+                    if n and s / n < lo_base:
+                        harmed.append(f"{row.robot} ({key})")
     if harmed:
         return (
-            "Correction made these robots worse beyond the interval of their uncorrected success: "
-            + ", ".join(harmed)
+            "Correction made these robots worse, below the interval of their uncorrected success: "
+            + "; ".join(harmed)
             + "."
         )
     return "No robot's live success fell with correction below the interval of its uncorrected success."

@@ -322,7 +322,12 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     biased = next(r for r in fleet.robots if not r.bias.accurate)
 
     def policy(name: str) -> GraspPolicy:
-        return GraspPolicy(models[name], seed=config.seed)
+        """The model as the agents run it: correcting only the robots its Home held-out grasps
+        support correcting."""
+        evidence = res.table1[(name, "Home")].evidence
+        return GraspPolicy(
+            models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
+        )
 
     untrained = untrained_policy(config.seed, sorted(res.biases))
     trials, s = config.trials, config.seed

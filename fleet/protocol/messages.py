@@ -222,11 +222,14 @@ class ModelManifest(Message):
     metrics: dict[str, float] = Field(default_factory=dict)
     dataset: dict[str, Any] = Field(default_factory=dict)
     signature: str | None = None
-    # The promotion record (fleet/protocol/signing.py): served models are promoted ones; an agent
-    # refuses a record numbered below the one it runs.
+    # The promotion record (fleet/protocol/signing.py): served models are promoted ones, or a canary's
+    # model, whose record is for its canary robots alone; an agent refuses a record numbered below
+    # the one it runs.
     promotion_seq: Count | None = None
-    promotion_kind: Literal["promote", "rollback"] | None = None
+    promotion_kind: Literal["promote", "rollback", "canary"] | None = None
     promotion_signature: str | None = None
+    # The robots a canary record is for (kind "canary" only).
+    canary_robots: tuple[Id, ...] | None = None
 
 
 class ModelFile(Message):

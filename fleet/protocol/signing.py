@@ -9,12 +9,22 @@ A promotion is signed too: (version, weights hash, sequence number, kind). The n
 one with every promotion or rollback, so an agent that runs record N refuses any record below it:
 an old signed model replayed to it (a downgrade) is refused, while a rollback, being a new
 record with a higher number, is taken.
+
+A canary record authorizes a model that passed the offline gate for its canary robots alone
+(fleet/coordinator/canary_rollout.py): (version, weights hash, sequence number, the canary robots'
+ids), under a domain of its own, so it can never pass for a fleet-wide promotion. It takes the
+next number of the same counter: once the canary is decided, the promotion of the candidate or the
+current model's record issued again is numbered above it, and an agent that took it refuses it
+from then on. An agent whose id is not in the list refuses it, so replaying it to another robot
+gets that robot nothing. Robot ids cannot hold a comma (fleet/protocol/keys.py), so the list joined
+by commas is unambiguous.
 """
 
 from __future__ import annotations
 
 import base64
 import hashlib
+from collections.abc import Sequence
 from pathlib import Path
 
 from cryptography.exceptions import InvalidSignature
@@ -23,6 +33,7 @@ from cryptography.hazmat.primitives.asymmetric import ed25519
 
 _DOMAIN = b"fleet.model-signature/1"
 _PROMOTION = b"fleet.model-promotion/1"
+_CANARY = b"fleet.model-canary/1"
 
 
 class SignatureError(ValueError):
@@ -38,6 +49,18 @@ def promotion_bytes(version: str, weights_sha256: str, seq: int, kind: str) -> b
     return b"\n".join(
         [_PROMOTION, version.encode(), weights_sha256.encode(), str(int(seq)).encode(), kind.encode()]
     )
+
+
+def canary_bytes(version: str, weights_sha256: str, seq: int, robots: Sequence[str]) -> bytes:
+    return b"\n".join(
+        [_CANARY, version.encode(), weights_sha256.encode(), str(int(seq)).encode(), _robot_list(robots)]
+    )
+
+
+def _robot_list(robots: Sequence[str]) -> bytes:
+    if not robots:
+        raise SignatureError("a canary record names at least one robot")
+    return ",".join(sorted(robots)).encode()
 
 
 class ModelSigner:
@@ -56,6 +79,9 @@ class ModelSigner:
 
     def sign_promotion(self, version: str, weights_sha256: str, seq: int, kind: str) -> str:
         return base64.b64encode(self._key.sign(promotion_bytes(version, weights_sha256, seq, kind))).decode()
+
+    def sign_canary(self, version: str, weights_sha256: str, seq: int, robots: Sequence[str]) -> str:
+        return base64.b64encode(self._key.sign(canary_bytes(version, weights_sha256, seq, robots))).decode()
 
 
 class ModelVerifier:
@@ -94,3 +120,16 @@ class ModelVerifier:
             )
         except (InvalidSignature, ValueError) as exc:
             raise SignatureError(f"model {version}: the promotion record's signature does not match") from exc
+
+    def verify_canary(
+        self, signature: str | None, version: str, weights_sha256: str, seq: int, robots: Sequence[str]
+    ) -> None:
+        """Return if the canary record's signature is valid for these robots; raise SignatureError otherwise."""
+        if not signature:
+            raise SignatureError(f"the canary record of model {version} is not signed")
+        try:
+            self._key.verify(
+                base64.b64decode(signature, validate=True), canary_bytes(version, weights_sha256, seq, robots)
+            )
+        except (InvalidSignature, ValueError) as exc:
+            raise SignatureError(f"model {version}: the canary record's signature does not match") from exc

@@ -1,8 +1,9 @@
-"""The dataset card (README.md) of an HF export: what a user of the data needs before loading it.
+"""The dataset card (README.md) of an export: what a user of the data needs before loading it.
 
-Its YAML header tells the Hugging Face Hub where the shards are; its body gives the schema, how
-many episodes each robot and home gave, which consent rules decided what was left out (and what
-was), how curation shows in the data, and the Fleet release that wrote it.
+Its YAML header tells the Hugging Face Hub where the files are (a Layout: the HF export's, or the
+LeRobotDataset's); its body gives how to load it, the schema, how many episodes each robot and
+home gave, which consent rules decided what was left out (and what was), how curation shows in
+the data, and the Fleet release that wrote it.
 """
 
 from __future__ import annotations
@@ -18,7 +19,18 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from fleet.store.hf_export import Shard
 
-HEADER = """---
+
+@dataclass(frozen=True)
+class Layout:
+    """How an export's files lie and load: the card's YAML header and the lines that show it."""
+
+    header: str
+    files: str  # what the data files are, after their count ("Parquet shards under `data/`")
+    usage: tuple[str, ...]  # Python that loads it, THIS_FOLDER for the export's folder
+
+
+HF = Layout(
+    header="""---
 pretty_name: Fleet grasp episodes
 tags: [robotics, grasping]
 configs:
@@ -27,7 +39,15 @@ configs:
   - split: train
     path: data/train-*.parquet
 ---
-"""
+""",
+    files="Parquet shards under `data/`",
+    usage=(
+        "import datasets",
+        'ds = datasets.load_dataset("parquet", data_dir="THIS_FOLDER")["train"]   # images as PIL',
+        "import pyarrow.parquet as pq",
+        'table = pq.read_table("THIS_FOLDER/data")   # or pyarrow alone: image = {bytes: PNG, path}',
+    ),
+)
 
 
 @dataclass(frozen=True)
@@ -42,29 +62,32 @@ class Provenance:
 
 
 def write_card(
-    out: Path, fields: Mapping[str, tuple[object, str]], shards: Sequence[Shard], provenance: Provenance
+    out: Path,
+    fields: Mapping[str, tuple[object, str]],
+    shards: Sequence[Shard],
+    provenance: Provenance,
+    layout: Layout = HF,
 ) -> Path:
     path = Path(out) / "README.md"
-    path.write_text(render(fields, shards, provenance))
+    path.write_text(render(fields, shards, provenance, layout))
     return path
 
 
-def render(fields: Mapping[str, tuple[object, str]], shards: Sequence[Shard], p: Provenance) -> str:
+def render(
+    fields: Mapping[str, tuple[object, str]], shards: Sequence[Shard], p: Provenance, layout: Layout = HF
+) -> str:
     episodes = sum(s.rows for s in shards)
     successes = sum(s.successes for s in shards)
     lines = [
-        HEADER,
+        layout.header,
         "# Fleet grasp episodes",
         "",
         f"{episodes:,} grasp attempts by a fleet of low-cost home robots ({_rate(successes, episodes)} "
-        f"successful), in {len(shards)} Parquet shards under `data/`. Exported by Fleet "
+        f"successful), in {len(shards)} {layout.files}. Exported by Fleet "
         f"{fleet_version()} on {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC.",
         "",
         "```python",
-        "import datasets",
-        'ds = datasets.load_dataset("parquet", data_dir="THIS_FOLDER")["train"]   # images as PIL',
-        "import pyarrow.parquet as pq",
-        'table = pq.read_table("THIS_FOLDER/data")   # or pyarrow alone: image = {bytes: PNG, path}',
+        *layout.usage,
         "```",
         "",
         "## Schema",

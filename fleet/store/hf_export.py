@@ -154,16 +154,17 @@ def export_hf(
     if progress is not None and shards:
         progress(sum(s.rows for s in shards))
     after = shards[-1].last if shards else None
-    pages = _pages(sessions, condition, after, row_group_size)
-    for shard in _write_shards(out, pages, blobs, len(shards), shard_size, progress):
+    rows = pages(sessions, condition, after, row_group_size)
+    for shard in _write_shards(out, rows, blobs, len(shards), shard_size, progress):
         shards.append(shard)
         _save_state(out, plan, shards)
     _save_state(out, plan, shards)
-    write_card(out, FIELDS, shards, _provenance(sessions, selection, homes))
+    write_card(out, FIELDS, shards, provenance(sessions, selection, homes))
     return HfExport(out, shards, resumed, restarted, homes)
 
 
-def _provenance(sessions: sessionmaker[Session], selection: Selection, homes: list[str]) -> Provenance:
+def provenance(sessions: sessionmaker[Session], selection: Selection, homes: list[str]) -> Provenance:
+    """What decided which episodes an export of `selection` holds (for its dataset card)."""
     flagged = replace(selection, include_flagged=True)
     return Provenance(
         require_consent=selection.require_consent,
@@ -227,7 +228,7 @@ def _after(key: tuple[float, str]) -> ColumnElement[bool]:
     return tuple_(*ORDER) > tuple_(*key)
 
 
-def _pages(
+def pages(
     sessions: sessionmaker[Session],
     condition: ColumnElement[bool],
     after: tuple[float, str] | None,
@@ -256,7 +257,7 @@ def _write_shards(
     progress: Callable[[int], None] | None,
 ) -> Iterator[Shard]:
     """Shards `first`, `first + 1`, ... from `pages`, each yielded once complete on disk."""
-    index, writer, stats = first, None, _Stats()
+    index, writer, stats = first, None, ShardStats()
     pending: list[RowMapping] = []
     try:
         for page in pages:
@@ -273,7 +274,7 @@ def _write_shards(
                     progress(len(take))
                 if stats.rows == shard_size:
                     yield _finish(out, index, writer, stats)
-                    index, writer, stats = index + 1, None, _Stats()
+                    index, writer, stats = index + 1, None, ShardStats()
         if writer is not None:
             yield _finish(out, index, writer, stats)
             writer = None
@@ -282,7 +283,7 @@ def _write_shards(
             writer.close()
 
 
-class _Stats:
+class ShardStats:
     """What a shard holds, counted as it is written (for the dataset card)."""
 
     def __init__(self) -> None:
@@ -301,21 +302,24 @@ class _Stats:
             self.flagged += bool(r["flagged"])
         self.last = (rows[-1]["received_at"], rows[-1]["episode_id"])
 
+    def shard(self, file: str) -> Shard:
+        return Shard(
+            file,
+            self.rows,
+            self.last,
+            dict(self.robots),
+            dict(self.homes),
+            self.successes,
+            self.relabelled,
+            self.flagged,
+        )
 
-def _finish(out: Path, index: int, writer: pq.ParquetWriter, stats: _Stats) -> Shard:
+
+def _finish(out: Path, index: int, writer: pq.ParquetWriter, stats: ShardStats) -> Shard:
     writer.close()
     name = f"data/train-{index:05d}.parquet"
     os.replace(_partial(out, index), out / name)
-    return Shard(
-        name,
-        stats.rows,
-        stats.last,
-        dict(stats.robots),
-        dict(stats.homes),
-        stats.successes,
-        stats.relabelled,
-        stats.flagged,
-    )
+    return stats.shard(name)
 
 
 def _partial(out: Path, index: int) -> Path:
@@ -327,9 +331,9 @@ def _row(r: Mapping, blobs: BlobStore) -> dict:
     truth = r["ground_truth"]
     return {
         **{name: r[name] for name in FIELDS if name in EPISODES.c and name != "ground_truth"},
-        "image": {"bytes": _image(blobs, r["image_sha256"], r["episode_id"]), "path": None},
+        "image": {"bytes": image_bytes(blobs, r["image_sha256"], r["episode_id"]), "path": None},
         "depth": (
-            {"bytes": _image(blobs, r["depth_sha256"], r["episode_id"]), "path": None}
+            {"bytes": image_bytes(blobs, r["depth_sha256"], r["episode_id"]), "path": None}
             if r["depth_sha256"]
             else None
         ),
@@ -337,7 +341,8 @@ def _row(r: Mapping, blobs: BlobStore) -> dict:
     }
 
 
-def _image(blobs: BlobStore, sha256: str, episode_id: str) -> bytes:
+def image_bytes(blobs: BlobStore, sha256: str, episode_id: str) -> bytes:
+    """An episode's image from the blob store; an ExportError names the episode if it is missing."""
     try:
         return blobs.get(sha256)
     except FileNotFoundError:

@@ -128,7 +128,8 @@ class Model(Base):
     manifest: Mapped[dict] = mapped_column(JSON)
     metrics: Mapped[dict] = mapped_column(JSON, default=dict)
     episodes_used: Mapped[int] = mapped_column(Integer, default=0)
-    # candidate (trained, not yet judged) | promoted (the current one) | rejected | retired (was promoted)
+    # candidate (trained, not yet judged) | canary (passed the offline gate; on its canary robots first,
+    # fleet/coordinator/canary_rollout.py) | promoted (the current one) | rejected | retired (was promoted)
     status: Mapped[str] = mapped_column(String(32), default="candidate")
     promoted_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     note: Mapped[str] = mapped_column(String(500), default="")
@@ -140,7 +141,8 @@ class Model(Base):
     # The promotion record agents check (fleet/protocol/signing.py): every promotion or rollback
     # takes the next number; an agent never goes to a record older than the one it runs.
     promotion_seq: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    promotion_kind: Mapped[str | None] = mapped_column(String(16), nullable=True)  # promote | rollback
+    # promote | rollback | canary (for the robots of its canary only)
+    promotion_kind: Mapped[str | None] = mapped_column(String(16), nullable=True)
     promotion_signature: Mapped[str | None] = mapped_column(String(200), nullable=True)
 
 
@@ -197,3 +199,27 @@ class CurationEvent(Base):
     # For a relabel: the label before and after.
     success_before: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
     success_after: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
+
+
+class Canary(Base):
+    """A gate-passing model on a share of the robots first: which robots, against which model, how it
+    stands and what was decided (fleet/coordinator/canary_rollout.py). A restarted coordinator goes on
+    from this row; one canary per model."""
+
+    __tablename__ = "canaries"
+    version: Mapped[str] = mapped_column(String(64), primary_key=True)
+    # The current model when it started: what the canaries go back to, and what it is compared with.
+    base_version: Mapped[str] = mapped_column(String(64))
+    robots: Mapped[list] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16))  # running | promoted | rolled_back
+    started_at: Mapped[float] = mapped_column(Float)  # wall clock, as episodes' received_at
+    decided_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # The rule it runs under, fixed at its start so that a restart with other flags keeps its error rate.
+    min_grasps: Mapped[int] = mapped_column(Integer)
+    max_grasps: Mapped[int] = mapped_column(Integer)
+    alpha: Mapped[float] = mapped_column(Float)
+    # Looks taken so far (each tests at alpha / looks in all): a restart does not take one again.
+    looks: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    # The latest figures (fleet/coordinator/canary.py: figures_json) and the decision's reason.
+    figures: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    reason: Mapped[str] = mapped_column(String(500), default="")

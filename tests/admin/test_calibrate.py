@@ -159,7 +159,7 @@ def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_bet
     old, bent = grasps(80, (0, 0), 1), grasps(20, (8, 0), 2)
     store.store_batch(_as_episodes(old, tmp_path / "r9-1" / "blobs", 1000.0))
     store.store_batch(_as_episodes(bent, tmp_path / "r9-2" / "blobs", 2000.0))
-    kwargs = dict(episodes=100, promote=False, check_share=0.2)
+    kwargs = dict(episodes=100, promote=False, check_share=0.2, require_better=True)
     stale = calibrate_robot(sessions, models, tmp_path / "blobs", tmp_path / "models", "r9", **kwargs)
     assert stale.version is None and not stale.better, stale.check_logloss
     assert [m.version for m in models.list()] == ["v1"], "nothing registered"

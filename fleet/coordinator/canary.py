@@ -1,0 +1,280 @@
+"""The canary's rule: is a model that passed the offline gate better, live, than the current one?
+
+A gate-passing model goes first to a share of the robots (the canaries; `choose_canaries`), and
+only after it has proved itself there to the whole fleet. It is judged on live grasp success,
+against two references (`decide`):
+
+- the same canary robots on the current model before (their history, weighted to the candidate's
+  mix of robots): robot and home effects cancel, a change over time does not;
+- the other robots on the current model during the canary: a change over time (light, wear,
+  a season of clutter) cancels, differences between robots do not, which is why the canaries are
+  spread over homes and over robots the current model's noise network knows and does not.
+
+It is promoted only when it is shown better than both: each one-sided lower bound of the
+difference of success rates above 0 (Newcombe's hybrid score interval of a difference of two
+proportions). By the intersection-union principle no correction is owed for asking both, and the
+chance of promoting a model no better than the current one is bounded by the level of the one
+comparison that is unbiased. The test looks at the data at `min_grasps` candidate grasps, then
+every `min_grasps` more, and last at `max_grasps` (K looks in all); each look tests at alpha / K
+(Bonferroni), so over the whole canary P(false promotion) <= alpha, however the looks fall.
+It is rolled back at a look where it is shown worse than either reference, and at `max_grasps` if
+it has not been shown better by then: a new model reaches the fleet only once it has proved
+itself, not because nothing was proved against it.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from statistics import NormalDist
+
+SAME_ROBOTS = "same_robots"
+OTHERS = "others"
+
+
+@dataclass(kw_only=True)
+class CanaryConfig:
+    # Share of the robots a model that passed the offline gate goes to first (at least one robot of
+    # each kind the current model's noise network knows and does not, where there are others left
+    # on the current model); 0: no canary, such a model is promoted fleet-wide at once.
+    share: float = 0.0
+    # Candidate grasps on the canaries before the first look, and between two looks.
+    min_grasps: int = 60
+    # Candidate grasps by which it must have been shown better, or it is rolled back.
+    max_grasps: int = 240
+    # The chance, at most, that a model no better live than the current one is promoted.
+    alpha: float = 0.05
+    # Seconds between two reads of the canary's figures from the store.
+    every_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.share <= 1.0:
+            raise ValueError(f"the canary share must be between 0 and 1, not {self.share}")
+        if not 1 <= self.min_grasps <= self.max_grasps:
+            raise ValueError(
+                f"canary grasps: need 1 <= minimum ({self.min_grasps}) <= maximum ({self.max_grasps})"
+            )
+        if not 0.0 < self.alpha < 1.0:
+            raise ValueError(f"the canary's alpha must be between 0 and 1, not {self.alpha}")
+
+
+@dataclass(frozen=True)
+class Tally:
+    """Grasps and successes; fractional where a history was weighted (its effective size)."""
+
+    successes: float
+    trials: float
+
+    @property
+    def rate(self) -> float | None:
+        return self.successes / self.trials if self.trials else None
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The candidate's success rate minus a reference's, with the interval whose one-sided bounds
+    are tested (None and [-1, 1] while either side has no grasps)."""
+
+    versus: str
+    difference: float | None
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
+class Figures:
+    candidate: Tally
+    same_robots: Tally
+    others: Tally | None  # None: no robot is left outside the canary
+    comparisons: tuple[Comparison, ...]
+    look: int  # looks taken, this one included
+    looks: int  # looks in all
+    level: float  # one-sided level of each look's tests: alpha / looks
+
+
+class Action(enum.StrEnum):
+    CONTINUE = "continue"
+    PROMOTE = "promote"
+    ROLL_BACK = "roll_back"
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: Action
+    reason: str
+    figures: Figures
+
+
+def look_points(min_grasps: int, max_grasps: int) -> list[int]:
+    """Candidate grasps at which the test looks: every `min_grasps`, and last at `max_grasps`."""
+    return [*range(min_grasps, max_grasps, min_grasps), max_grasps]
+
+
+def decide(
+    candidate: Tally,
+    same_robots: Tally,
+    others: Tally | None,
+    *,
+    min_grasps: int,
+    max_grasps: int,
+    alpha: float,
+    looks_done: int = 0,
+) -> Decision:
+    """Continue, promote or roll back, with the figures and their intervals.
+
+    `candidate`: the canaries' grasps on the candidate; `same_robots`: the same robots' on the
+    current model before; `others`: the other robots' on the current model during the canary
+    (None when there are none). `looks_done`: looks already taken (persisted across restarts):
+    a decision other than CONTINUE is taken only at a new look.
+    """
+    points = look_points(min_grasps, max_grasps)
+    level = alpha / len(points)
+    z = NormalDist().inv_cdf(1.0 - level)
+    comparisons = tuple(
+        difference(versus, candidate, ref, z)
+        for versus, ref in ((SAME_ROBOTS, same_robots), (OTHERS, others))
+        if ref is not None
+    )
+    due = sum(1 for p in points if candidate.trials >= p)
+    figures = Figures(candidate, same_robots, others, comparisons, max(due, looks_done), len(points), level)
+    if due <= looks_done:
+        next_at = points[min(looks_done, len(points) - 1)]
+        return Decision(Action.CONTINUE, f"{candidate.trials:.0f} grasps; next look at {next_at}", figures)
+    worse = [c for c in comparisons if c.upper < 0.0]
+    if worse:
+        return Decision(Action.ROLL_BACK, "shown worse than " + _against(worse), figures)
+    if all(c.lower > 0.0 for c in comparisons):
+        return Decision(Action.PROMOTE, "shown better than " + _against(comparisons), figures)
+    if candidate.trials >= max_grasps:
+        return Decision(
+            Action.ROLL_BACK,
+            f"not shown better within {max_grasps} grasps: " + _against(comparisons),
+            figures,
+        )
+    return Decision(Action.CONTINUE, f"look {due} of {len(points)}: not decided", figures)
+
+
+def difference(versus: str, a: Tally, b: Tally, z: float) -> Comparison:
+    """a's rate minus b's with Newcombe's hybrid score interval (his method 10), at z each side."""
+    if not a.trials or not b.trials:
+        return Comparison(versus, None, -1.0, 1.0)
+    pa, pb = a.rate, b.rate
+    la, ua = wilson(a.successes, a.trials, z)
+    lb, ub = wilson(b.successes, b.trials, z)
+    d = pa - pb
+    lower = d - math.sqrt((pa - la) ** 2 + (ub - pb) ** 2)
+    upper = d + math.sqrt((ua - pa) ** 2 + (pb - lb) ** 2)
+    return Comparison(versus, d, lower, upper)
+
+
+def wilson(successes: float, n: float, z: float) -> tuple[float, float]:
+    """The Wilson score interval of a proportion, at z each side (the experiments have their own:
+    the coordinator does not import the experiments)."""
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def weighted_history(candidate: dict[str, Tally], history: dict[str, Tally]) -> Tally:
+    """The canaries' history on the current model, each robot weighted by its share of the candidate's
+    grasps, as a tally of its effective size (Kish's): a robot that grasped more before than during the
+    canary then counts no more than it does in the candidate's figure, so the mix of robots is the same
+    on both sides of the comparison."""
+    robots = [r for r, t in candidate.items() if t.trials and history.get(r, Tally(0, 0)).trials]
+    total = sum(candidate[r].trials for r in robots)
+    if not total:
+        return Tally(0, 0)
+    weights = {r: candidate[r].trials / total for r in robots}
+    rate = sum(w * history[r].rate for r, w in weights.items())
+    size = 1.0 / sum(w * w / history[r].trials for r, w in weights.items())
+    return Tally(rate * size, size)
+
+
+def pooled(tallies: dict[str, Tally]) -> Tally:
+    return Tally(sum(t.successes for t in tallies.values()), sum(t.trials for t in tallies.values()))
+
+
+@dataclass(frozen=True)
+class Eligible:
+    """A robot that may be a canary: online, with grasps on the current model."""
+
+    robot_id: str
+    home_id: str
+    known: bool  # the current model's noise network has this robot
+
+
+def canary_count(share: float, robots: Sequence[Eligible]) -> int:
+    """ceil(share x robots), raised to one robot of each kind present (known to the noise network or
+    not), and kept below all of them so that others stay on the current model to compare with."""
+    n = len(robots)
+    if n <= 1:
+        return n
+    kinds = len({r.known for r in robots})
+    return min(n - 1, max(math.ceil(share * n), kinds, 1))
+
+
+def choose_canaries(share: float, robots: Sequence[Eligible], salt: str) -> list[str]:
+    """The canaries, spread first over the kinds (known or not), then over homes; ties broken by a hash
+    of `salt` (the candidate's version) and the robot id: deterministic, yet not the same robots for
+    every canary."""
+    left = sorted(robots, key=lambda r: hashlib.sha256(f"{salt}/{r.robot_id}".encode()).hexdigest())
+    per_kind: dict[bool, int] = {}
+    per_home: dict[str, int] = {}
+    chosen: list[str] = []
+    for _ in range(canary_count(share, robots)):
+        pick = min(left, key=lambda r: (per_kind.get(r.known, 0), per_home.get(r.home_id, 0)))
+        left.remove(pick)
+        per_kind[pick.known] = per_kind.get(pick.known, 0) + 1
+        per_home[pick.home_id] = per_home.get(pick.home_id, 0) + 1
+        chosen.append(pick.robot_id)
+    return sorted(chosen)
+
+
+def _against(comparisons: Sequence[Comparison]) -> str:
+    return " and ".join(f"{_NAMES[c.versus]} ({_points(c)})" for c in comparisons)
+
+
+_NAMES = {SAME_ROBOTS: "the same robots before", OTHERS: "the other robots meanwhile"}
+
+
+def _points(c: Comparison) -> str:
+    if c.difference is None:
+        return "no grasps to compare"
+    return f"{100 * c.difference:+.1f} points [{100 * c.lower:+.1f}, {100 * c.upper:+.1f}]"
+
+
+def describe(f: Figures) -> str:
+    """One line of the figures: each group's success rate, each difference with its interval."""
+    parts = [f"candidate {_rate(f.candidate)}", f"same robots before {_rate(f.same_robots)}"]
+    if f.others is not None:
+        parts.append(f"others meanwhile {_rate(f.others)}")
+    parts += [f"vs {_NAMES[c.versus]}: {_points(c)}" for c in f.comparisons]
+    parts.append(f"look {f.look} of {f.looks} at one-sided {100 * f.level:.2g}%")
+    return "; ".join(parts)
+
+
+def _rate(t: Tally) -> str:
+    return "-" if t.rate is None else f"{100 * t.rate:.1f}% of {t.trials:.0f}"
+
+
+def figures_json(f: Figures) -> dict:
+    """The figures as plain JSON (the canary's row, events)."""
+    return asdict(f)
+
+
+def figures_from_json(data: dict) -> Figures:
+    others = data.get("others")
+    return Figures(
+        Tally(**data["candidate"]),
+        Tally(**data["same_robots"]),
+        Tally(**others) if others is not None else None,
+        tuple(Comparison(**c) for c in data["comparisons"]),
+        data["look"],
+        data["looks"],
+        data["level"],
+    )
