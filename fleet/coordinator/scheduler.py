@@ -48,6 +48,14 @@ class SchedulerConfig:
     resume_battery: float = 0.9
     # Grasps a robot's target grows by, for each home with more data than its own (diversity).
     underrepresented_bonus: int = 20
+    # A robot that left its last session without a grasp (an agent at its own --max-episodes, one
+    # that refuses work) is offered the next only this long after that one started (fleet-clock
+    # seconds), twice as long after each further such session, up to the maximum.
+    decline_backoff_s: float = 600.0
+    decline_backoff_max_s: float = 6 * 3600.0
+
+
+LEFT = "robot left the session"
 
 
 def is_open(home: Home, at: float) -> bool:
@@ -133,6 +141,7 @@ class Scheduler:
                 and r.home_id in homes
                 and r.last_heartbeat is not None
                 and (not self.require_consent or allows(homes[r.home_id], COLLECT))
+                and not self._declining(db, r)
             ]
             # The homes with the least data first: diversity is what reduces the dataset's bias.
             candidates.sort(key=lambda r: (per_home.get(r.home_id, 0), r.robot_id))
@@ -212,8 +221,28 @@ class Scheduler:
         ):
             return "battery low"
         if robot.session_id is None and robot.state in ("idle", "charging") and now > s.starts_at + 60:
-            return "robot left the session"
+            return LEFT
         return None
+
+    def _declining(self, db: Session, robot: Robot) -> bool:
+        """Whether `robot` left its latest sessions without a grasp too recently to be offered one."""
+        recent = db.scalars(
+            select(CollectionSession)
+            .where(CollectionSession.robot_id == robot.robot_id, CollectionSession.status == "ended")
+            .order_by(CollectionSession.created_at.desc())
+            .limit(8)
+        ).all()
+        ids = [s.session_id for s in recent]
+        worked = set(db.scalars(select(Episode.session_id).where(Episode.session_id.in_(ids)).distinct()))
+        streak = 0
+        for s in recent:
+            if s.end_reason != LEFT or s.session_id in worked:
+                break
+            streak += 1
+        if streak == 0:
+            return False
+        wait = min(self.config.decline_backoff_s * 2 ** (streak - 1), self.config.decline_backoff_max_s)
+        return robot.last_heartbeat < recent[0].starts_at + wait
 
     def _battery_lasts(self, robot: Robot, seconds: float, floor: float) -> bool:
         if robot.battery_base is None or robot.battery_computer is None:

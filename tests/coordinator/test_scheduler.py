@@ -6,7 +6,7 @@ import datetime as dt
 import uuid
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 
 from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
 from fleet.protocol import CommandKind
@@ -187,3 +187,34 @@ def test_no_session_without_valid_consent_and_a_withdrawal_ends_the_running_one(
     assert Scheduler(sessions).tick() == []
     # A lab that keeps no consent records plans sessions anywhere.
     assert len(Scheduler(sessions, require_consent=False).tick()) == 4
+
+
+def test_a_robot_that_keeps_leaving_its_sessions_is_offered_fewer(tmp_path: Path) -> None:
+    """An agent at its own --max-episodes leaves every session at once: it is offered the next
+    only after a back-off that doubles, not every round (before: a new session every 2 s)."""
+    sessions = _store(tmp_path)
+    _add(sessions, homes={"h1": None}, robots={"r1": ("h1", 1.0)})
+    config = SchedulerConfig(decline_backoff_s=600.0)
+    scheduler = Scheduler(sessions, config)
+
+    def at(t: float) -> list[tuple[str, CommandKind]]:
+        with sessions.begin() as db:  # its heartbeat: idle, in no session
+            r = db.get(Robot, "r1")
+            r.last_heartbeat, r.session_id, r.state = TEN_AM + t, None, "idle"
+        return _kinds(scheduler.tick())
+
+    assert at(0) == [("r1", CommandKind.START_SESSION)]
+    assert at(61) == [("r1", CommandKind.STOP_SESSION)]  # it left the session without a grasp
+    assert at(62) == [] and at(599) == []
+    assert at(600) == [("r1", CommandKind.START_SESSION)]
+    assert at(661) == [("r1", CommandKind.STOP_SESSION)]
+    assert at(1500) == []  # twice as long now: 1,200 s after the last one started
+    assert at(1800) == [("r1", CommandKind.START_SESSION)]
+    # A session with a grasp in it ends the streak: the next is offered at once.
+    with sessions.begin() as db:
+        current = db.scalars(select(CollectionSession).where(CollectionSession.status == "active")).one()
+    _episodes(sessions, "h1", 1, session_id=current.session_id, robot_id="r1")
+    assert at(1861) == [("r1", CommandKind.STOP_SESSION)]
+    assert at(1862) == [("r1", CommandKind.START_SESSION)]
+    with sessions.begin() as db:
+        assert db.scalar(select(func.count()).select_from(CollectionSession)) == 4
