@@ -75,20 +75,30 @@ def robot(
     from fleet.protocol import ProtocolError
     from fleet.protocol.session import CredentialsError
     from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.leases import LeaseKeeper
     from fleet.store.schema import Robot
 
     try:
         bundle = _ca(data_dir, folder).issue("robot", robot_id)
     except (CredentialsError, ProtocolError) as exc:
         _fail(exc)
+    new_store = db is None and not (data_dir / "fleet.db").exists()
     engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
-    with session_factory(engine).begin() as s:
+    sessions = session_factory(engine)
+    with sessions.begin() as s:
         if s.get(Robot, robot_id) is None:
             s.add(Robot(robot_id=robot_id, first_seen=time.time()))
+    running = LeaseKeeper(sessions, "control", "fleet-credentials").holder_now() is not None
     engine.dispose()
-    typer.echo(
-        f"credentials for robot {robot_id} in {bundle}; registered (restart the coordinator to admit it)"
-    )
+    if new_store:
+        where = f"registered in a new store in {data_dir} (which a coordinator on it admits)"
+    elif running:
+        where = (
+            "registered; restart the running coordinator to admit it (its access control is built at start)"
+        )
+    else:
+        where = "registered; the coordinator admits it when it starts"
+    typer.echo(f"credentials for robot {robot_id} in {bundle}; {where}")
     typer.echo(
         f"on the robot: fleet agent --robot-id {robot_id} "
         f"--credentials {bundle} --connect tls/<coordinator>:7447"

@@ -323,3 +323,35 @@ def test_a_plain_endpoint_with_credentials_is_one_line_of_error(tmp_path: Path) 
         and "every endpoint must be tls/" in result.stderr
         and "Traceback" not in result.stderr
     ), result.stderr
+
+
+def test_issuing_a_robot_says_what_admits_it(tmp_path: Path) -> None:
+    """A new store, a store with no coordinator running, one with a coordinator holding the
+    control lease: `fleet credentials robot` says which it is, not always "restart"."""
+    import subprocess
+    import sys
+
+    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.leases import LeaseKeeper
+
+    data = tmp_path / "d"
+    FleetCA(data / "credentials").init([])
+
+    def issue(robot_id: str) -> str:
+        result = subprocess.run(
+            [sys.executable, "-m", "fleet", "credentials", "robot", robot_id, "--data-dir", str(data)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert result.returncode == 0, result.stderr
+        return result.stdout
+
+    assert "registered in a new store" in issue("r1")
+    assert "the coordinator admits it when it starts" in issue("r2")
+    engine = open_engine(sqlite_url(data / "fleet.db"))
+    lease = LeaseKeeper(session_factory(engine), "control", "a-coordinator", ttl_s=60.0)
+    assert lease.acquire()
+    assert "restart the running coordinator" in issue("r3")
+    lease.release()
+    engine.dispose()
