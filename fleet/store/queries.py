@@ -29,7 +29,7 @@ class HomeRow:
     home_id: str
     episodes: int
     success_rate: float
-    robots: int
+    robots: int  # registered in the home and in service (as `fleet homes list` counts them)
 
 
 @dataclass(frozen=True)
@@ -59,20 +59,23 @@ def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -
             for r in db.scalars(select(Robot).order_by(Robot.robot_id))
         ]
         per_home = {
-            home: (n, succ or 0, nrob)
-            for home, n, succ, nrob in db.execute(
-                select(
-                    Episode.home_id,
-                    func.count(),
-                    func.sum(case((Episode.success, 1), else_=0)),
-                    func.count(func.distinct(Episode.robot_id)),
-                ).group_by(Episode.home_id)
+            home: (n, succ or 0)
+            for home, n, succ in db.execute(
+                select(Episode.home_id, func.count(), func.sum(case((Episode.success, 1), else_=0))).group_by(
+                    Episode.home_id
+                )
             ).all()
         }
+        # The robots registered in each home and in service, as `fleet homes list` counts them.
+        registered = dict(
+            db.execute(
+                select(Robot.home_id, func.count()).where(Robot.status == "active").group_by(Robot.home_id)
+            ).all()
+        )
         homes = []
         for h in db.scalars(select(Home).order_by(Home.home_id)):
-            n, succ, nrob = per_home.get(h.home_id, (0, 0, 0))
-            homes.append(HomeRow(h.home_id, n, succ / n if n else 0.0, nrob))
+            n, succ = per_home.get(h.home_id, (0, 0))
+            homes.append(HomeRow(h.home_id, n, succ / n if n else 0.0, registered.get(h.home_id, 0)))
         recent = list(
             db.scalars(
                 select(CollectionSession).order_by(CollectionSession.created_at.desc()).limit(recent_sessions)

@@ -24,6 +24,7 @@ from fleet.protocol import Ack, AckStatus, Keys, decode, encode
 from fleet.protocol.session import zenoh_config
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.episodes import EpisodeStore
 from fleet.store.export import records
 from fleet.store.schema import CollectionSession, Episode, ForgetRecord, Home, Robot
 from learner.config import ModelConfig
@@ -347,3 +348,31 @@ def test_the_admin_commands(tmp_path: Path) -> None:
     assert registry.apply(
         registry_sessions, fleet_file.parse('[[homes]]\nid = "h2"'), dry_run=True
     ) and "h2" not in _run("homes", "list", *args)
+
+
+def test_status_and_homes_list_count_a_homes_robots_alike(tmp_path: Path) -> None:
+    """Robots per home: the registered robots in service, in `fleet status` as in `fleet homes
+    list` (status counted the robots that ever collected there, and the two disagreed)."""
+    from fleet.store.queries import fleet_overview
+
+    engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
+    sessions = session_factory(engine)
+    registry.apply(sessions, registry.simulated_fleet({f"r{i}": "home-a" for i in range(1, 5)}))
+    EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
+        [make_episode("r1", home_id="home-a", seed=1), make_episode("r3", home_id="home-a", seed=3)]
+    )
+    with sessions.begin() as db:
+        db.get(Robot, "r3").status = "retired"
+    overview = {h.home_id: h.robots for h in fleet_overview(sessions).homes}
+    engine.dispose()
+    listed = subprocess.run(
+        [sys.executable, "-m", "fleet", "homes", "list", "--data-dir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"COLUMNS": "200", "PATH": ""},
+        check=True,
+    ).stdout
+    row = next(line for line in listed.splitlines() if "home-a" in line)
+    # r1 collected, r2 and r4 not yet, r3 collected and was retired: three in service.
+    assert overview == {"home-a": 3} and " 3 " in row.split("│")[6], row
