@@ -95,6 +95,18 @@ def apply(sessions: sessionmaker[Session], spec: FleetSpec, *, dry_run: bool = F
     return changes
 
 
+def withdrawn_consents(sessions: sessionmaker[Session], spec: FleetSpec) -> list[tuple[str, float]]:
+    """(home, when) for each home whose consent the file declares but the store holds withdrawn:
+    re-applying the same consent record does not undo a withdrawal, so the user must be told."""
+    with sessions() as db:
+        out = []
+        for h in spec.homes:
+            row = db.get(Home, h.id)
+            if h.consent is not None and row is not None and row.consent_withdrawn_at is not None:
+                out.append((h.id, row.consent_withdrawn_at))
+    return out
+
+
 def remove_home(sessions: sessionmaker[Session], home_id: str) -> None:
     """Delete a home's record; refused while it still has episodes or robots (forget it first)."""
     with sessions.begin() as db:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 from pathlib import Path
 from typing import Annotated
 
@@ -36,8 +37,15 @@ def apply(
     fresh = dry_run and db is None and not (data_dir / "fleet.db").exists()
     with store(data_dir, "sqlite://" if fresh else db) as sessions:
         changes = registry.apply(sessions, spec, dry_run=dry_run)
+        withdrawn = registry.withdrawn_consents(sessions, spec)
     for change in changes:
         typer.echo(("would be " if dry_run else "") + str(change))
+    for home_id, when in withdrawn:
+        typer.echo(
+            f"note: home {home_id}'s consent was withdrawn on "
+            f"{dt.datetime.fromtimestamp(when, dt.UTC):%Y-%m-%d %H:%M} UTC and stays withdrawn: the file's "
+            "consent is the same record; a new consent needs a new `at`"
+        )
     typer.echo(
         f"{len(changes)} change{'s' if len(changes) != 1 else ''}"
         + (" (dry run)" if dry_run else "")

@@ -106,7 +106,9 @@ def test_applying_a_fleet_file_is_idempotent_and_a_change_is_applied_as_the_diff
     assert "0 changes" in _run("apply", str(_fleet(tmp_path, changed)), "--data-dir", str(data))
     # A withdrawal stands when the file that recorded the consent is applied again.
     _run("homes", "edit", "home-a", "--withdraw-consent", "--data-dir", str(data))
-    assert "0 changes" in _run("apply", str(_fleet(tmp_path, changed)), "--data-dir", str(data))
+    again = _run("apply", str(_fleet(tmp_path, changed)), "--data-dir", str(data))
+    assert "0 changes" in again and "home home-a's consent was withdrawn" in again, again
+    assert "home-b's consent" not in again
     with sessions() as db:
         assert db.get(Home, "home-a").consent_withdrawn_at is not None
     # The simulator reads the same file, with its own keys.
