@@ -290,8 +290,11 @@ def forget(
     from fleet.admin.registry import AdminError
     from fleet.store.blobs import BlobStore
 
-    if not yes:
-        typer.confirm(f"Delete every episode and image of home {home_id}? This cannot be undone", abort=True)
+    if not yes and not typer.confirm(
+        f"Delete every episode and image of home {home_id}? This cannot be undone"
+    ):
+        typer.echo("nothing deleted")
+        raise typer.Exit(1)
     blobs = BlobStore(data_dir / "blobs")
     with store(data_dir, db) as sessions:
         try:
@@ -310,10 +313,9 @@ def forget(
             fg=typer.colors.YELLOW,
         )
         typer.secho(
-            (
-                "if one of them is the current model, "
-                "retrain and promote a new one (`fleet train`, `fleet models promote`)"
-            ),
+            "if one of them is the current model, a coordinator with retraining on trains its replacement "
+            "without this home at once; without retraining: `fleet train`, then `fleet models register "
+            "MANIFEST --promote`",
             fg=typer.colors.YELLOW,
         )
 

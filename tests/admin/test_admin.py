@@ -378,3 +378,22 @@ def test_status_and_homes_list_count_a_homes_robots_alike(tmp_path: Path) -> Non
     row = next(line for line in listed.splitlines() if "home-a" in line)
     # r1 collected, r2 and r4 not yet, r3 collected and was retired: three in service.
     assert overview == {"home-a": 3} and " 3 " in row.split("│")[6], row
+
+
+def test_answering_no_to_forget_deletes_nothing_and_says_so(tmp_path: Path) -> None:
+    engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
+    registry.apply(session_factory(engine), registry.simulated_fleet({"r1": "home-a"}))
+    EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
+        [make_episode("r1", home_id="home-a", seed=1)]
+    )
+    no = subprocess.run(
+        [sys.executable, "-m", "fleet", "homes", "forget", "home-a", "--data-dir", str(tmp_path)],
+        input="n\n",
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert no.returncode == 1 and "nothing deleted" in no.stdout and "Aborted" not in no.stdout + no.stderr
+    with session_factory(engine)() as db:
+        assert db.scalar(select(func.count()).select_from(Episode)) == 1
+    engine.dispose()
