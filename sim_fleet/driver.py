@@ -2,8 +2,9 @@
 
 Options (all optional): home {id, kind, novel_objects}, bias {offset_m, scale, rotation_deg,
 jitter_m, drift_m_per_hour, step_after_grasps, step_offset_m}, battery {base_hours,
-computer_hours, base_per_grasp, charge_hours}, seed, clock_speed, image_size, patch_spacing_px;
-or fleet_file + nothing else, to take the robot's entry from a fleet TOML file.
+computer_hours, base_per_grasp, charge_hours}, seed, clock_speed, clock_start, image_size,
+patch_spacing_px; or fleet_file (and any of the others, which override the file's entry), to take
+the robot's entry from a fleet TOML file.
 """
 
 from __future__ import annotations
@@ -18,8 +19,29 @@ from sim_fleet.config import load_fleet
 from sim_fleet.homes import make_home
 from sim_fleet.robot import SimRobot, SimRobotConfig
 
+# What `--driver-options` may hold for this driver (`fleet agent --help` lists the same; a test ties them).
+OPTIONS = frozenset(
+    {
+        "home",
+        "bias",
+        "battery",
+        "seed",
+        "clock_speed",
+        "clock_start",
+        "image_size",
+        "patch_spacing_px",
+        "fleet_file",
+    }
+)
+
 
 def make_robot(robot_id: str, options: dict[str, Any]) -> SimRobot:
+    unknown = sorted(set(options) - OPTIONS)
+    if unknown:
+        raise ValueError(
+            f"robot {robot_id}: unknown sim driver option{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(map(repr, unknown))} (known: {', '.join(sorted(OPTIONS))})"
+        )
     if "fleet_file" in options:
         options = load_fleet(Path(options["fleet_file"])).to_options(robot_id) | {
             k: v for k, v in options.items() if k != "fleet_file"

@@ -21,7 +21,16 @@ def agent(
         str,
         typer.Option(help="Robot driver: a registered name (fleet.robots entry point) or module:callable."),
     ] = "sim",
-    driver_options: Annotated[str, typer.Option(help="JSON object of options for the driver.")] = "{}",
+    driver_options: Annotated[
+        str,
+        typer.Option(
+            help="JSON object of options for the driver. For `--driver sim`: home {id, kind, novel_objects}, "
+            "bias {offset_m, scale, rotation_deg, jitter_m, drift_m_per_hour, step_after_grasps, "
+            "step_offset_m}, battery {base_hours, computer_hours, base_per_grasp, charge_hours}, seed, "
+            "clock_speed (fleet-clock seconds per wall second), clock_start, image_size, "
+            "patch_spacing_px; or fleet_file, a fleet TOML file to take the robot's entry from."
+        ),
+    ] = "{}",
     outbox: Annotated[
         Path | None, typer.Option(help="Outbox file (default agent-data/<robot-id>/outbox.db).")
     ] = None,

@@ -81,3 +81,22 @@ def test_a_bias_drifts_with_hours_and_steps_after_a_bump() -> None:
         assert np.allclose(landed[0], landed[2], atol=0.5) and np.linalg.norm(landed[3] - landed[2]) > 2.0
     finally:
         robot.close()
+
+
+def test_the_sim_drivers_options_are_checked_and_listed_by_the_agents_help() -> None:
+    import re
+
+    from sim_fleet.driver import OPTIONS, make_robot
+
+    with pytest.raises(ValueError, match="'clockspeed'"):
+        make_robot("r1", {"clockspeed": 60.0})
+    help_text = subprocess.run(
+        [sys.executable, "-m", "fleet", "agent", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"COLUMNS": "300", "PATH": ""},
+        check=True,
+    ).stdout
+    flat = re.sub(r"[│\s]+", " ", help_text)
+    assert all(key in flat for key in OPTIONS), sorted(k for k in OPTIONS if k not in flat)
