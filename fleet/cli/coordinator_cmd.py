@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.coordinator.canary import CanaryConfig  # light: its defaults are the flags' defaults
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
 app = typer.Typer(help="Run the coordinator.", no_args_is_help=True)
@@ -44,7 +45,13 @@ def up(
     schedule: Annotated[
         bool, typer.Option(help="Plan collection sessions (otherwise agents collect only with --collect).")
     ] = False,
-    session_s: Annotated[float, typer.Option(help="Length of a session, in fleet-clock seconds.")] = 1800.0,
+    session_s: Annotated[
+        float,
+        typer.Option(
+            help="Length of a session, in fleet-clock seconds: the robots' own clock (their heartbeats' "
+            "time), which a simulator runs faster than the wall clock (`--clock-speed`, 60 by default)."
+        ),
+    ] = 1800.0,
     target_grasps: Annotated[
         int, typer.Option(help="Grasps per session (more in homes with less data).")
     ] = 60,
@@ -80,6 +87,22 @@ def up(
             )
         ),
     ] = 200,
+    canary: Annotated[
+        float,
+        typer.Option(
+            help=(
+                "Share of the robots a model that passed the offline gate goes to first; it reaches the "
+                "rest only once it is shown better live (docs/operations.md). 0: straight to the fleet."
+            )
+        ),
+    ] = CanaryConfig.share,
+    canary_min_grasps: Annotated[
+        int, typer.Option(help="Candidate grasps on the canaries before the first look, and between looks.")
+    ] = CanaryConfig.min_grasps,
+    canary_max_grasps: Annotated[
+        int,
+        typer.Option(help="Candidate grasps by which it must have been shown better, or it is rolled back."),
+    ] = CanaryConfig.max_grasps,
     credentials: Annotated[
         Path | None,
         typer.Option(
@@ -179,6 +202,7 @@ def up(
             if schedule
             else None,
             retrain=retrain,
+            canary=CanaryConfig(share=canary, min_grasps=canary_min_grasps, max_grasps=canary_max_grasps),
             credentials=credentials,
             episode_rate=episode_rate,
             roles=frozenset(r.strip() for r in roles.split(",") if r.strip()),
