@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
+import sys
 import threading
 
+from rich.console import Console
 from rich.logging import RichHandler
 
 
@@ -31,3 +34,10 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
     return stop
+
+
+def make_console() -> Console:
+    """A console for the CLI's tables: under a log file, a pipe or CI (no terminal, no COLUMNS),
+    rich would cut every table at 80 columns; there it gets room for a plain, readable report."""
+    wide = not sys.stdout.isatty() and "COLUMNS" not in os.environ
+    return Console(width=160 if wide else None)

@@ -18,16 +18,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.common import make_console
 
 if TYPE_CHECKING:  # every `fleet` command loads this module; only these two need pyarrow and SQL
     from fleet.store.hf_export import HfExport
     from fleet.store.lerobot_export import LeRobotExport
 
-console = Console()
+console = make_console()
 RequireConsent = Annotated[
     bool,
     typer.Option(
@@ -138,8 +138,8 @@ def _hf_summary(result: HfExport) -> str:
 
 def _lerobot_summary(result: LeRobotExport) -> str:
     return (
-        f"exported {result.episodes} episodes of {len(result.homes)} homes to {result.out} as a LeRobotDataset "
-        f"(v3.0): {len(result.files)} data files; dataset card {result.out / 'README.md'}"
+        f"exported {result.episodes} episodes of {len(result.homes)} homes to {result.out} as a "
+        f"LeRobotDataset (v3.0): {len(result.files)} data files; dataset card {result.out / 'README.md'}"
     )
 
 

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
+
+from fleet.cli.common import make_console
 
 
 def demo(
@@ -50,7 +50,7 @@ def demo(
 
     setup_logging(False)
     # Under a log file or CI, rich would cut every table at 80 columns: give it room instead.
-    console = Console(width=None if sys.stdout.isatty() else 160)
+    console = make_console()
     config = DemoConfig(
         trainings=trainings,
         retrain_after=retrain_after,

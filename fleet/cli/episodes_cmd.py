@@ -19,17 +19,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.common import make_console
 
 if TYPE_CHECKING:  # every `fleet` command loads this module; only these need SQL
     from fleet.store.curation import Change
     from fleet.store.schema import Episode
 
 app = typer.Typer(help="Find, inspect, flag and relabel grasp episodes.", no_args_is_help=True)
-console = Console()
+console = make_console()
 EpisodeId = Annotated[str, typer.Argument(help="An episode id, or its first characters.")]
 EpisodeIds = Annotated[list[str], typer.Argument(help="Episode ids, or their first characters.")]
 Reason = Annotated[str, typer.Option(help="Why (recorded with the change).")]

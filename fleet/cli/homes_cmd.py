@@ -15,15 +15,15 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.common import make_console
 
 app = typer.Typer(
     help="Register homes, their opening hours and their owners' consent; forget a home.", no_args_is_help=True
 )
-console = Console()
+console = make_console()
 HomeId = Annotated[str, typer.Argument(help="The home's id.")]
 Name = Annotated[str | None, typer.Option(help="A name for people.")]
 Timezone = Annotated[

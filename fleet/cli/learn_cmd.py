@@ -11,15 +11,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+
+from fleet.cli.common import make_console
 
 if TYPE_CHECKING:  # torch and the learner load only when a command needs them
     from learner.data import EpisodeRecord
     from learner.evaluate import Evaluation
 
-console = Console()
+console = make_console()
 
 
 def _source(

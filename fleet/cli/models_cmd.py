@@ -11,8 +11,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
+
+from fleet.cli.common import make_console
 
 app = typer.Typer(help="List, register, promote and roll back models.", no_args_is_help=True)
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
@@ -29,7 +30,12 @@ def _registry(data_dir: Path, db: str | None):
 @app.command("list")
 def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
     """Every model: version, status, episodes used, held-out AUC and log-loss beside the base rate's
-    and the then-current model's, and why it was promoted or not."""
+    and the then-current model's, why it was promoted or not, and its canary: where it ran, what was
+    decided, live success of each group and each difference with its interval."""
+    from fleet.coordinator.canary_rollout import summaries
+
+    registry = _registry(data_dir, db)
+    canaries = summaries(registry.sessions)
     table = Table(title="Models")
     for col in (
         "version",
@@ -41,9 +47,10 @@ def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
         "base rate's",
         "current's then",
         "note",
+        "canary",
     ):
         table.add_column(col)
-    for m in _registry(data_dir, db).list():
+    for m in registry.list():
         auc, lo, hi, loss, base, then = (
             m.metrics.get(k)
             for k in (
@@ -65,8 +72,9 @@ def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
             _f(base),
             _f(then),
             m.taint_note if m.tainted else m.note,
+            canaries.get(m.version, "waiting for its canary" if m.status == "canary" else "-"),
         )
-    Console().print(table)
+    make_console().print(table)
 
 
 def _f(x: float | None) -> str:

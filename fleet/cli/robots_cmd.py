@@ -8,13 +8,13 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.common import make_console
 
 app = typer.Typer(help="Register robots, assign them to homes, retire them.", no_args_is_help=True)
-console = Console()
+console = make_console()
 RobotId = Annotated[str, typer.Argument(help="The robot's id.")]
 
 

@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.cli.common import make_console, setup_logging, stop_on_signals
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
 if TYPE_CHECKING:
@@ -79,7 +78,7 @@ def up(
     except (ValueError, KeyError, TypeError) as exc:  # a fleet file the simulator cannot read: say where
         raise typer.BadParameter(str(exc), param_hint="--config") from None
     stop = stop_on_signals()
-    console = Console()
+    console = make_console()
     with LocalFleet(run_dir, connect or listen) as local:
         if connect is None:
             if config is None:  # a fleet made from flags: its simulated owners consent

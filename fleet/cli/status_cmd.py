@@ -7,8 +7,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
+
+from fleet.cli.common import make_console
 
 
 def status(
@@ -46,7 +47,7 @@ def status(
         tainted = tainted_current(session_factory(engine))
     finally:
         engine.dispose()
-    console = Console()
+    console = make_console()
     robots = Table(title="Robots")
     for col in (
         "robot",
