@@ -87,6 +87,14 @@ def up(
             )
         ),
     ] = 200,
+    recalibrate_every: Annotated[
+        int,
+        typer.Option(
+            help="Recalibrate a robot the model knows on its latest --calibrate-after grasps each time it "
+            "has made this many more (a camera that sags, a gripper that wears); the result is promoted "
+            "only if it predicts the robot's newest, held-out grasps better. 0: never."
+        ),
+    ] = 0,
     canary: Annotated[
         float,
         typer.Option(
@@ -179,6 +187,7 @@ def up(
             margin=margin,
             train_args=shlex.split(train_args),
             calibrate_after=calibrate_after or None,
+            recalibrate_every=recalibrate_every,
         )
     listen_http = DEFAULT_LISTEN if metrics_listen is None else metrics_listen.strip()
     listen_http = None if listen_http in ("", "off") else listen_http

@@ -44,7 +44,7 @@ class Calibrator:
         *,
         after: int = 200,
         recalibrate_every: int = 0,
-        every_s: float = 30.0,
+        every_s: float = 10.0,
         require_consent: bool = True,
         on_event: Callable[[str, dict], None] = lambda kind, data: None,
         fence: Fence | None = None,

@@ -36,11 +36,14 @@ class RetrainConfig:
     after_episodes: int | None = 500
     # No training before the store holds this many episodes.
     min_episodes: int = 200
-    # A new model must beat the current one's held-out accuracy by this much to be promoted.
+    # A new model's held-out log-loss must be below the current one's by this much to be promoted.
     margin: float = 0.0
     # Calibrate a robot the current model does not know into it once it has made this many
     # grasps (fleet/coordinator/calibrating.py); None: only by hand (`fleet robots calibrate`).
     calibrate_after: int | None = 200
+    # Recalibrate a robot the model knows each time it has made this many more grasps (a drifting
+    # one), promoted only if it predicts its newest grasps better; 0: never.
+    recalibrate_every: int = 0
     # Extra arguments for `fleet train` (epochs, backbone, held-out homes...).
     train_args: list[str] = field(default_factory=lambda: ["--stage1-epochs", "5", "--stage2-epochs", "25"])
 
@@ -57,8 +60,11 @@ class Retrainer:
         require_consent: bool = True,
         on_event: Callable[[str, dict], None] = lambda kind, data: None,
         fence: Fence | None = None,
+        canary: bool = False,
     ) -> None:
         self.sessions = sessions
+        # A model that passes the gate goes to a canary first instead of the whole fleet.
+        self.canary = canary
         # The trainer lease's check: a verdict is recorded only while this process holds it.
         self.fence = fence
         self.require_consent = require_consent
@@ -163,19 +169,21 @@ class Retrainer:
             self.on_event("training_failed", {"version": version, "exit": proc.returncode})
             return
         self.registry.register(manifest)
-        verdict = self.registry.judge(version, self.config.margin, fence=self.fence)
+        verdict = self.registry.judge(version, self.config.margin, fence=self.fence, canary=self.canary)
         self.verdicts.append((version, verdict))
         metrics = json.loads(manifest.read_text()).get("metrics", {})
+        outcome = "promoted" if verdict.promoted else "to a canary" if verdict.canary else "not promoted"
         log.info(
-            "training %s finished in %.0fs: %s; %s",
+            "training %s finished in %.0fs: %s; %s: %s",
             version,
             took,
             {k: round(v, 3) for k, v in metrics.items() if "/" not in k},
-            "promoted" if verdict.promoted else "not promoted: " + verdict.reason,
+            outcome,
+            verdict.reason,
         )
         self.on_event("training_finished", {"version": version, "seconds": took, "metrics": metrics})
         self.on_event(
-            "model_promoted" if verdict.promoted else "model_rejected",
+            "model_promoted" if verdict.promoted else "model_canary" if verdict.canary else "model_rejected",
             {"version": version, "reason": verdict.reason},
         )
 

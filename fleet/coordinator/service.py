@@ -23,6 +23,8 @@ from sqlalchemy import select
 from fleet.admin.forget import apply_retention, tainted_current
 from fleet.coordinator.alerts import AlertNotifier, Seen
 from fleet.coordinator.calibrating import Calibrator
+from fleet.coordinator.canary import CanaryConfig
+from fleet.coordinator.canary_rollout import CanaryRollout
 from fleet.coordinator.figures import FiguresCache
 from fleet.coordinator.health_http import HealthServer
 from fleet.coordinator.ingest import IngestPipeline
@@ -71,6 +73,8 @@ class CoordinatorConfig:
     scheduler: SchedulerConfig | None = None
     # Retrain and promote models (None: only by hand, with `fleet train` and `fleet models`).
     retrain: RetrainConfig | None = None
+    # Gate-passing models to a share of the robots first (canary.py; share 0: straight to the fleet).
+    canary: CanaryConfig = field(default_factory=CanaryConfig)
     # Seconds between rounds of scheduling, retraining checks and model pushes.
     tick_s: float = 1.0
     # The fleet's credentials folder (`fleet credentials init`): the router then accepts only
@@ -178,6 +182,14 @@ class Coordinator:
         )
         self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
         self.models = ModelServer(self.sessions, self.keys, self.registry)
+        # Always there: a canary started under another --canary goes on to its decision.
+        self.canary = CanaryRollout(
+            self.sessions,
+            self.registry,
+            c.canary,
+            on_event=self.publish_event,
+            fence=lambda db: self.leases["control"].fence(db),
+        )
         self.scheduler = (
             Scheduler(
                 self.sessions,
@@ -194,6 +206,7 @@ class Coordinator:
                 self.registry,
                 c.data_dir,
                 after=c.retrain.calibrate_after,
+                recalibrate_every=c.retrain.recalibrate_every,
                 require_consent=c.require_consent,
                 on_event=self.publish_event,
                 fence=lambda db: self.leases["trainer"].fence(db),
@@ -211,6 +224,7 @@ class Coordinator:
                 require_consent=c.require_consent,
                 on_event=self.publish_event,
                 fence=lambda db: self.leases["trainer"].fence(db),
+                canary=c.canary.share > 0,
             )
             if c.retrain
             else None
@@ -390,11 +404,13 @@ class Coordinator:
             if self.scheduler is not None:
                 for action in self.scheduler.tick():
                     self.send(action.command)
+            self.canary.tick()
             self.models.tick(self.session)
             self._housekeeping()
         if "trainer" in self.holds and self.retrainer is not None:
             self.retrainer.tick()
-            if self.calibrator is not None and not self.retrainer.running:
+            # A calibration promoted during a canary would change the model it is judged against.
+            if self.calibrator is not None and not self.retrainer.running and not self.canary.pending():
                 self.calibrator.tick()
 
     def _housekeeping(self, every_s: float = 3600.0) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -126,7 +127,9 @@ def _as_episodes(records: list, blobs: Path, start: float) -> list:
 
 
 @pytest.mark.slow
-def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_better(tmp_path: Path) -> None:
+def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_better(
+    tmp_path: Path, endpoint: str
+) -> None:
     """Recalibration (a drifting robot) holds its newest grasps out of the fit: a fit that does
     not predict them better than the current model is not even registered."""
     from fleet.calibration import calibrate_robot
@@ -169,3 +172,27 @@ def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_bet
     assert fresh.better and fresh.version is not None, fresh.check_logloss
     assert fresh.version in [m.version for m in models.list()] and fresh.report.shift_px[0] > 4.0
     engine.dispose()
+
+    # The coordinator does the same by itself: 50 more grasps of r9 after it started, and it
+    # recalibrates r9 on its latest 100 and promotes the result, which predicts them better.
+    config = CoordinatorConfig(
+        data_dir=tmp_path,
+        listen=[endpoint],
+        tick_s=0.2,
+        retrain=RetrainConfig(
+            after_episodes=10_000, min_episodes=10_000, calibrate_after=100, recalibrate_every=50
+        ),
+    )
+    with Coordinator(config) as coordinator:
+        time.sleep(1.0)  # its first round counts r9's grasps so far
+        engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
+        EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
+            _as_episodes(grasps(50, (8, 0), 4), tmp_path / "r9-4" / "blobs", 4000.0)
+        )
+        engine.dispose()
+        current = wait_for(
+            lambda: (m := coordinator.registry.current()) is not None and "newest grasps" in m.note and m,
+            90,
+            "r9 recalibrated by the coordinator",
+        )
+    assert "r9 calibrated on 80 episodes" in current.note, current.note
