@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint bench clean postgres prometheus
+.PHONY: demo test lint bench clean postgres prometheus lerobot-check
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -45,6 +45,21 @@ test: $(STAMP) postgres prometheus lint
 
 bench: $(STAMP)
 	$(PY) bench/ingest.py
+
+# The check of `fleet export --format lerobot` with the real `lerobot` package (docs/lerobot.md).
+# lerobot 0.6 needs Python >= 3.12 and torch < 2.12, so it gets an environment of its own (built
+# once; the install pulls torch from the registry, a few minutes). Not part of `make test`.
+LEROBOT_VENV := .venv-lerobot
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed-stamp
+
+$(LEROBOT_STAMP):
+	test -x $(LEROBOT_VENV)/bin/python || PYENV_VERSION=3.12.1 python3.12 -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(LEROBOT_VENV)/bin/python -m pip install 'lerobot[dataset]>=0.6,<0.7'
+	touch $(LEROBOT_STAMP)
+
+lerobot-check: $(STAMP) $(LEROBOT_STAMP)
+	$(PY) bench/lerobot_check.py --lerobot-python $(LEROBOT_VENV)/bin/python
 
 clean:
 	rm -rf $(VENV) fleet-data .pytest_cache

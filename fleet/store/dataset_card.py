@@ -27,6 +27,7 @@ class Layout:
     header: str
     files: str  # what the data files are, after their count ("Parquet shards under `data/`")
     usage: tuple[str, ...]  # Python that loads it, THIS_FOLDER for the export's folder
+    labels: str  # which columns hold the curator's label and the robot's
 
 
 HF = Layout(
@@ -47,6 +48,7 @@ configs:
         "import pyarrow.parquet as pq",
         'table = pq.read_table("THIS_FOLDER/data")   # or pyarrow alone: image = {bytes: PNG, path}',
     ),
+    labels="`success` is the curator's label, `original_success` the robot's",
 )
 
 
@@ -104,7 +106,7 @@ def render(
         *_counts("home", _sum(s.homes for s in shards)),
         "## Consent and curation",
         "",
-        *_provenance(p, shards),
+        *_provenance(p, shards, layout),
     ]
     return "\n".join(lines) + "\n"
 
@@ -145,7 +147,7 @@ def _counts(kind: str, counts: Counter[str]) -> list[str]:
     ]
 
 
-def _provenance(p: Provenance, shards: Sequence[Shard]) -> list[str]:
+def _provenance(p: Provenance, shards: Sequence[Shard], layout: Layout) -> list[str]:
     rule = (
         "Only homes whose owner's consent, on record in the fleet's store, covered training when the "
         "export ran (consent given, in scope `train`, started, not expired, not withdrawn)."
@@ -169,8 +171,7 @@ def _provenance(p: Provenance, shards: Sequence[Shard]) -> list[str]:
         *excluded,
         "",
         curation,
-        f"Episodes relabelled by a curator: {relabelled:,} (`success` is the curator's label, "
-        "`original_success` the robot's).",
+        f"Episodes relabelled by a curator: {relabelled:,} ({layout.labels}).",
     ]
 
 

@@ -6,7 +6,7 @@
 Each grasp episode is a LeRobot episode of one frame: `observation.image` (the scene, the PNG the
 store holds), `action` (the grasp pixel u, v and the gripper angle in degrees, float32),
 `next.success` (the label), LeRobot's `timestamp`, `frame_index`, `episode_index`, `index` and
-`task_index`, and the fleet's own columns (FLEET). The files, as lerobot's own writer lays them
+`task_index`, and the fleet's own columns (FLEET, CURATION). The files, as lerobot's own writer lays them
 out (read from lerobot 0.6.1's datasets/ package, and checked against a dataset it wrote):
 
     OUT/data/chunk-000/file-000.parquet            frames; the next file once one passes
@@ -67,11 +67,17 @@ FLEET = {
     "session_id": "the collection session (empty: outside one)",
     "model_version": "the model that chose the grasp (empty: chosen at random)",
 }
+# Curation, as the HF export shows it, but never null (for the same reason).
+CURATION = {
+    "robot_success": "the robot's own label (`next.success` is a curator's where relabelled)",
+    "flagged": "flagged by a curator (exported only with --include-flagged)",
+}
 WHAT = {
     IMAGE: "the scene, RGB PNG as the robot sent it",
     "action": "the commanded grasp: pixel column u, pixel row v, gripper angle in degrees",
     "next.success": "the label: the robot's, or a curator's where relabelled",
     **FLEET,
+    **CURATION,
     "timestamp": "seconds into the episode: 0 (an episode is one frame)",
     "frame_index": "the frame in its episode: 0",
     "episode_index": "the episode, numbered in the order the store received them",
@@ -95,8 +101,10 @@ configs:
         "import pyarrow.parquet as pq",
         'table = pq.read_table("THIS_FOLDER/data")   # or pyarrow alone: observation.image = {bytes, path}',
     ),
+    labels="`next.success` is the curator's label, `robot_success` the robot's",
 )
-_ARROW = {"bool": pa.bool_(), "int64": pa.int64(), "float32": pa.float64()}  # how lerobot keeps min, max
+# The Arrow type of an episode's min and max of a feature, as lerobot writes them (float32 as double).
+_EXTREME_TYPES = {"bool": pa.bool_(), "int64": pa.int64(), "float32": pa.float64()}
 _LEVELS = np.arange(256)
 
 
@@ -119,6 +127,7 @@ def features(height: int, width: int) -> dict[str, dict]:
         "action": value("float32", 3, ["u", "v", "theta_deg"]),
         "next.success": value("bool"),
         **{name: value("string") for name in FLEET},
+        **{name: value("bool") for name in CURATION},
         "timestamp": value("float32"),
         **{name: value("int64") for name in ("frame_index", "episode_index", "index", "task_index")},
     }
@@ -141,6 +150,7 @@ def export_lerobot(
     """
     out = Path(out)
     _clear(out)
+    homes = selected_homes(sessions, selection)
     condition = usable(sessions, selection, in_order=True)
     feats = features(*_image_shape(sessions, condition))
     data = _Files(out, DATA_PATH, _data_schema(feats), file_size_mb, chunks_size)
@@ -153,7 +163,6 @@ def export_lerobot(
         name: _feature_stats(data.paths, name, ft["dtype"]) for name, ft in feats.items() if _numeric(ft)
     }
     _write_json(out / "meta/stats.json", {**stats, IMAGE: _pixel_stats(pixels, total)})
-    homes = selected_homes(sessions, selection)
     card = {name: (_type(ft), WHAT[name]) for name, ft in feats.items()}
     write_card(out, card, files, provenance(sessions, selection, homes), LEROBOT)
     _write_json(out / "meta/info.json", _info(feats, total, file_size_mb, chunks_size))
@@ -220,9 +229,13 @@ def _frame(r: RowMapping, blobs: BlobStore, index: int, shape: list[int]) -> tup
     png = image_bytes(blobs, r["image_sha256"], r["episode_id"])
     frame = {
         IMAGE: {"bytes": png, "path": None},
-        "action": [float(np.float32(r[name])) for name in ("u", "v", "theta_deg")],  # as stored
+        "action": [
+            float(np.float32(r[name])) for name in ("u", "v", "theta_deg")
+        ],  # float32, as the file holds it
         "next.success": bool(r["success"]),
         **{name: r[name] or "" for name in FLEET},
+        "robot_success": bool(r["success"] if r["original_success"] is None else r["original_success"]),
+        "flagged": bool(r["flagged"]),
         "timestamp": 0.0,
         "frame_index": 0,
         "episode_index": index,
@@ -286,22 +299,27 @@ def _pixel_stats(histogram: np.ndarray, frames: int) -> dict[str, list]:
     n = histogram.sum(axis=1)
     mean = histogram @ _LEVELS / n
     seen = histogram > 0
-    cumulative = histogram.cumsum(axis=1)
-    stats = {
-        "min": seen.argmax(axis=1),
-        "max": 255 - seen[:, ::-1].argmax(axis=1),
-        "mean": mean,
-        "std": np.sqrt(np.maximum(histogram @ _LEVELS**2 / n - mean**2, 0.0)),
-    } | {q: [np.searchsorted(cumulative[c], p * n[c]) for c in range(3)] for q, p in QUANTILES.items()}
-    shaped = {k: (np.asarray(v, np.float64) / 255).reshape(3, 1, 1).tolist() for k, v in stats.items()}
-    return shaped | {"count": [frames]}
+    # A quantile's level: the first whose cumulative count reaches p n (numpy's "inverted_cdf").
+    targets = np.outer(n, list(QUANTILES.values()))  # (3, quantiles)
+    quantiles = (histogram.cumsum(axis=1)[:, None, :] < targets[:, :, None]).sum(axis=2)
+    stats = np.vstack(
+        [
+            seen.argmax(axis=1),
+            255 - seen[:, ::-1].argmax(axis=1),
+            mean,
+            np.sqrt(np.maximum(histogram @ _LEVELS**2 / n - mean**2, 0.0)),
+            quantiles.T,
+        ]
+    )
+    shaped = (stats / 255).reshape(len(stats), 3, 1, 1).tolist()
+    return dict(zip(("min", "max", "mean", "std", *QUANTILES), shaped, strict=True)) | {"count": [frames]}
 
 
 def _feature_stats(files: list[Path], name: str, dtype: str) -> dict[str, list]:
     """A numeric feature's stats over the whole dataset, read back from the data files in two passes
-    (memory: a row group and a histogram): moments and range, then a histogram of that range for
-    the quantiles, to within (max - min) / BINS. lerobot averages the quantiles of its episodes
-    instead, which for episodes of one frame gives every quantile the mean."""
+    (memory: a batch of the column and a histogram): moments and range, then a histogram of that
+    range for the quantiles, to within half of (max - min) / BINS. lerobot averages the quantiles of
+    its episodes instead, which for episodes of one frame gives every quantile the mean."""
     count, total, squares, low, high = 0, 0.0, 0.0, np.inf, -np.inf
     for x in _columns(files, name):
         count, total, squares = count + len(x), total + x.sum(0), squares + (x**2).sum(0)
@@ -309,7 +327,7 @@ def _feature_stats(files: list[Path], name: str, dtype: str) -> dict[str, list]:
     histograms = np.zeros((len(low), BINS))
     for x in _columns(files, name):
         for d in range(len(low)):
-            histograms[d] += np.histogram(x[:, d], bins=BINS, range=(low[d], max(high[d], low[d] + 1e-9)))[0]
+            histograms[d] += np.histogram(x[:, d], bins=BINS, range=(low[d], high[d]))[0]
     mean = total / count
     return {
         "min": _typed(low, dtype),
@@ -321,7 +339,7 @@ def _feature_stats(files: list[Path], name: str, dtype: str) -> dict[str, list]:
 
 
 def _columns(files: list[Path], name: str) -> Iterator[np.ndarray]:
-    """The column `name` of the data files, a row group at a time, as float64 (rows, dims)."""
+    """The column `name` of the data files, in batches, as float64 (rows, dims)."""
     for path in files:
         for batch in pq.ParquetFile(path).iter_batches(columns=[name]):
             column = batch.column(0)
@@ -338,15 +356,9 @@ def _typed(values: np.ndarray, dtype: str) -> list:
 
 
 def _quantiles(histograms: np.ndarray, low: np.ndarray, high: np.ndarray, target: float) -> list[float]:
-    """Where the cumulative count reaches `target` in each dimension, linear within its bin."""
-    out = []
-    for d, histogram in enumerate(histograms):
-        cumulative = histogram.cumsum()
-        b = min(int(np.searchsorted(cumulative, target)), BINS - 1)
-        before = cumulative[b - 1] if b else 0.0
-        within = (target - before) / histogram[b] if histogram[b] else 0.0
-        out.append(float(low[d] + (b + min(within, 1.0)) * (high[d] - low[d]) / BINS))
-    return out
+    """In each dimension, the middle of the bin where the cumulative count reaches `target`."""
+    bins = [min(int(np.searchsorted(h.cumsum(), target)), BINS - 1) for h in histograms]
+    return [float(lo + (b + 0.5) * (hi - lo) / BINS) for b, lo, hi in zip(bins, low, high, strict=True)]
 
 
 def _numeric(ft: dict) -> bool:
@@ -388,7 +400,7 @@ def _episodes_schema(feats: dict[str, dict]) -> pa.Schema:
         if ft["dtype"] == "image":
             values = extremes = pa.list_(pa.list_(pa.list_(pa.float64())))
         elif _numeric(ft):
-            values, extremes = pa.list_(pa.float64()), pa.list_(_ARROW[ft["dtype"]])
+            values, extremes = pa.list_(pa.float64()), pa.list_(_EXTREME_TYPES[ft["dtype"]])
         else:
             continue
         types = {
@@ -457,13 +469,13 @@ class _Files:
 
 
 def _write_tasks(out: Path) -> None:
-    """meta/tasks.parquet as lerobot writes it (pandas, the task as the index: lerobot reads the task
-    of a frame as `tasks.iloc[task_index].name`)."""
+    """meta/tasks.parquet as lerobot writes it: pandas' with the task as its index (lerobot names a
+    frame's task `tasks.iloc[task_index].name`), the types fixed (pandas 3 would write large_string)."""
     import pandas as pd
 
-    pd.DataFrame({"task_index": [0]}, index=pd.Index([TASK], name="task")).to_parquet(
-        out / "meta/tasks.parquet"
-    )
+    tasks = pd.DataFrame({"task_index": [0]}, index=pd.Index([TASK], name="task"))
+    schema = pa.schema([("task_index", pa.int64()), ("task", pa.string())])
+    pq.write_table(pa.Table.from_pandas(tasks, schema=schema), out / "meta/tasks.parquet")
 
 
 def _info(feats: dict[str, dict], episodes: int, file_size_mb: int, chunks_size: int) -> dict:

@@ -139,6 +139,7 @@ def test_the_lerobot_export_writes_the_v3_layout(store: Store, tmp_path: Path) -
         grasp = episode.grasp
         assert row["action"] == np.float32([grasp.u, grasp.v, grasp.theta_deg]).tolist()
         assert row["next.success"] is (episode.success or episode.episode_id == a[2].episode_id)
+        assert row["robot_success"] is episode.success and row["flagged"] is False
         assert (row["robot_id"], row["home_id"]) == (episode.robot_id, "home-a")
         assert (row["session_id"], row["model_version"]) == (
             episode.session_id or "",
@@ -163,6 +164,7 @@ def test_the_lerobot_export_writes_the_v3_layout(store: Store, tmp_path: Path) -
     assert pq.read_table(out / "meta/tasks.parquet").to_pylist() == [{"task_index": 0, "task": TASK}]
 
     card = (out / "README.md").read_text()
+    assert "relabelled by a curator: 1 (`next.success` is the curator's label, `robot_success`" in card
     assert "7 grasp attempts" in card and "1 LeRobotDataset v3.0 data files" in card
     assert "| `action` | float32[3] (u, v, theta_deg) |" in card and "LeRobotDataset(" in card
     assert "`home-b`: home home-b's consent does not cover 'train'" in card
@@ -181,11 +183,11 @@ def test_the_stats_are_those_of_the_data(store: Store, tmp_path: Path) -> None:
     assert action["count"] == [20] and action["min"] == actions.min(0).tolist()
     assert action["max"] == actions.max(0).tolist()
     assert np.allclose(action["mean"], actions.mean(0)) and np.allclose(action["std"], actions.std(0))
-    # Within a histogram bin of the k-th smallest value, k = ceil(p n) (numpy's inverted_cdf).
+    # The middle of the histogram bin of the k-th smallest value, k = ceil(p n) (numpy's inverted_cdf).
     width = (actions.max(0) - actions.min(0)) / BINS
     for q, p in (("q01", 0.01), ("q50", 0.5), ("q99", 0.99)):
         exact = np.quantile(actions, p, axis=0, method="inverted_cdf")
-        assert np.all(np.abs(np.array(action[q]) - exact) <= width + 1e-9), q
+        assert np.all(np.abs(np.array(action[q]) - exact) <= width / 2 + 1e-9), q
     success = stats["next.success"]
     assert (success["min"], success["max"]) == ([False], [True])  # bools, as lerobot keeps them
     assert np.isclose(success["mean"][0], np.mean([r["next.success"] for r in data]))
@@ -252,6 +254,16 @@ def test_an_export_replaces_its_own_and_refuses_other_folders(store: Store, tmp_
         with pytest.raises(ExportError, match="empty folder"):
             export_lerobot(sessions, blobs, folder, Selection(require_consent=False))
     assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+
+
+def test_flagged_episodes_are_exported_marked_only_when_asked_for(store: Store, tmp_path: Path) -> None:
+    a = _episodes(4)
+    store.ingest.store_batch(a)
+    curation.flag(store.sessions, [a[1].episode_id], by="ana", reason="blurred")
+    out = tmp_path / "lerobot"
+    assert export_lerobot(store.sessions, store.blobs, out, Selection(include_flagged=True)).episodes == 4
+    assert {r["episode_id"] for r in _data(out) if r["flagged"]} == {a[1].episode_id}
+    assert "Flagged episodes are included (1), marked in `flagged`." in (out / "README.md").read_text()
 
 
 def test_images_of_two_sizes_are_refused(store: Store, tmp_path: Path) -> None:
