@@ -124,6 +124,7 @@ class Agent:
             epsilon=config.epsilon,
             correct_execution=config.correct_execution,
             verifier=verifier,
+            robot_id=config.robot_id,
         )
         self._next_policy: GraspPolicy | None = None
         self._policy_lock = threading.Lock()

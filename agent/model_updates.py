@@ -9,6 +9,11 @@ Each served model carries its promotion record (number, kind, signature). The ag
 number of the last record it accepted (`promotion.json` in its model folder, so a restart keeps
 it) and refuses any record numbered below it: a replayed old model is a downgrade. A rollback is a
 new promotion, with a higher number, and is taken.
+
+A canary record (kind "canary") authorizes a model that passed the offline gate for the robots it
+names alone: taken only by a robot whose id is in its list, its signature covering the list. It
+is numbered from the same counter, so the same rule refuses it once the canary is decided and a
+later record was taken.
 """
 
 from __future__ import annotations
@@ -41,8 +46,11 @@ class ModelUpdater:
         epsilon: float = 0.2,
         correct_execution: bool = True,
         verifier: ModelVerifier | None = None,
+        robot_id: str | None = None,
     ) -> None:
         self.link = link
+        # Which robot this is: a canary record is taken only by a robot it names (None: none is).
+        self.robot_id = robot_id
         # None: models are accepted unsigned (a fleet without credentials, on loopback).
         self.verifier = verifier
         self.folder = Path(folder)
@@ -149,12 +157,22 @@ class ModelUpdater:
             return f"the reply is for model {m.version}"
         if m.promotion_seq is None or m.promotion_kind is None:
             return "it carries no promotion record"
+        canary = m.promotion_kind == "canary"
+        if canary and self.robot_id not in (m.canary_robots or ()):
+            return (
+                f"its canary record is for {', '.join(m.canary_robots or ()) or 'no robot'}, not this robot"
+            )
         if self.verifier is not None:
             try:
                 self.verifier.verify(m.signature, version, m.sha256, model.learner_manifest)
-                self.verifier.verify_promotion(
-                    m.promotion_signature, version, m.sha256, m.promotion_seq, m.promotion_kind
-                )
+                if canary:
+                    self.verifier.verify_canary(
+                        m.promotion_signature, version, m.sha256, m.promotion_seq, m.canary_robots
+                    )
+                else:
+                    self.verifier.verify_promotion(
+                        m.promotion_signature, version, m.sha256, m.promotion_seq, m.promotion_kind
+                    )
             except SignatureError as exc:
                 return str(exc)
         if m.promotion_seq < self.accepted_seq:

@@ -2,26 +2,30 @@
 
 What `fleet demo` (and `make demo`) runs on the embedded defaults: a coordinator with scheduling
 and retraining on, four robots with different biases in three homes; each model is judged on
-held-out grasps of those homes, and the closing table (the CLI's) measures the last one live in a
-home of novel objects that training never saw. It runs until
-`trainings` models have been trained and the last promoted one has been used for
-`episodes_per_model` grasps per robot, then prints what happened. The simulated robots are given
-by the CLI command (the one place of `fleet` that knows the simulator).
+held-out grasps of those homes, a model that would replace a current one runs on a canary first
+(half the robots) and reaches the rest only once shown better live there, and the closing table
+(the CLI's) measures the last one live in a home of novel objects that training never saw. It
+runs until `trainings` models have been trained, no model is in canary, and the last promoted one
+has been used for `episodes_per_model` grasps per robot, then prints what happened. The
+simulated robots are given by the CLI command (the one place of `fleet` that knows the simulator).
 """
 
 from __future__ import annotations
 
+import json
+import shlex
 import shutil
 import sqlite3
 import time
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 
+from fleet.coordinator.canary import describe, figures_from_json
 from fleet.supervisor import LocalFleet
 
 
@@ -39,8 +43,12 @@ class DemoConfig:
     # how it does in a home it never saw is the closing table's question (home-eval, live).
     train_args: str = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-share 0.2"
     clock_speed: float = 60.0
-    # Wall-clock limit of the whole demo.
-    max_minutes: float = 14.0
+    # A model that passes the gate against a current one goes first to half the robots (2 of 4),
+    # judged at 40, 80 and 120 of their grasps on it: with two canaries at the demo's ~1 grasp/s
+    # each, a look every ~20 s and a decision within about a minute.
+    canary_args: str = "--canary 0.5 --canary-min-grasps 40 --canary-max-grasps 120"
+    # Wall-clock limit of the whole demo (a run took 13.7 minutes before the canary stage).
+    max_minutes: float = 15.0
     # Also serve the live viewer (`fleet viewer --serve`) on this machine.
     viewer: bool = False
 
@@ -54,6 +62,8 @@ class Snapshot:
         tuple
     ]  # version, status, episodes used, AUC, its interval (lo, hi), log-loss, the base rate's, note
     total: int
+    # version, against, status, robots (JSON), figures (JSON), reason: each canary, in start order
+    canaries: list[tuple] = field(default_factory=list)
 
 
 def snapshot(db: Path) -> Snapshot:
@@ -78,10 +88,14 @@ def snapshot(db: Path) -> Snapshot:
             models = con.execute(
                 f"SELECT version, status, episodes_used, {fields}, note FROM models ORDER BY created_at"
             ).fetchall()
+            canaries = con.execute(
+                "SELECT version, base_version, status, robots, figures, reason "
+                "FROM canaries ORDER BY started_at"
+            ).fetchall()
         except sqlite3.OperationalError:
             return Snapshot({}, [], 0)
     per = {(r, m): (n, s or 0) for r, m, n, s in rows}
-    return Snapshot(per, models, sum(n for n, _ in per.values()))
+    return Snapshot(per, models, sum(n for n, _ in per.values()), canaries)
 
 
 def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
@@ -125,7 +139,24 @@ def render(snap: Snapshot, robots: list[str], elapsed: float) -> Group:
             "-" if base is None else f"{base:.4f}",
             note,
         )
-    return Group(models, live)
+    return Group(models, *([canary_table(snap.canaries)] if snap.canaries else []), live)
+
+
+def canary_table(canaries: list[tuple]) -> Table:
+    """Each canary: where it ran, its live figures with their intervals, and what was decided."""
+    table = Table(title="Canaries: a model that passed the gate, on a share of the robots first")
+    for col in ("model", "against", "robots", "status", "figures (intervals at each look's level)", "reason"):
+        table.add_column(col)
+    for version, base, status, robots, figures, reason in canaries:
+        table.add_row(
+            version,
+            base,
+            ", ".join(json.loads(robots)),
+            status.replace("_", " "),
+            describe(figures_from_json(json.loads(figures))) if figures else "-",
+            reason,
+        )
+    return table
 
 
 def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | None = None) -> Snapshot:
@@ -150,6 +181,7 @@ def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | Non
                 str(config.retrain_after),
                 "--train-args",
                 config.train_args,
+                *shlex.split(config.canary_args),
             ],
         )
         if config.viewer:
@@ -175,7 +207,7 @@ def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | Non
 
 
 def _done(snap: Snapshot, config: DemoConfig, robots: list[str]) -> bool:
-    if len(snap.models) < config.trainings:
+    if len(snap.models) < config.trainings or any(m[1] == "canary" for m in snap.models):
         return False
     promoted = [m[0] for m in snap.models if m[1] == "promoted"]
     if not promoted:

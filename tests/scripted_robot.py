@@ -5,6 +5,7 @@ It lives under tests/ because the product's robots are real drivers or the simul
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -20,8 +21,12 @@ class ScriptedRobot(Robot):
         size: int = 64,
         seed: int = 0,
         drain_per_grasp: float = 0.0,
+        success_rate: float | Callable[[], float] = 0.3,
     ) -> None:
         self.robot_id = robot_id
+        # A grasp's chance of success; a callable is asked at each grasp (a test makes it depend on
+        # the model its agent runs).
+        self.success_rate = success_rate
         self.home_id = home_id
         self.size = size
         self.rng = np.random.default_rng(seed)
@@ -37,7 +42,8 @@ class ScriptedRobot(Robot):
     def grasp(self, u: float, v: float, theta_deg: float) -> GraspResult:
         self.grasps += 1
         self.level = max(0.0, self.level - self.drain)
-        return GraspResult(success=bool(self.rng.random() < 0.3), world_xyz=(u / 100, v / 100, 0.0))
+        rate = self.success_rate() if callable(self.success_rate) else self.success_rate
+        return GraspResult(success=bool(self.rng.random() < rate), world_xyz=(u / 100, v / 100, 0.0))
 
     def battery(self) -> BatteryLevels:
         return BatteryLevels(self.level, self.level)

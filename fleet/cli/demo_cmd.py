@@ -27,7 +27,7 @@ def demo(
     ] = None,
     max_minutes: Annotated[
         float, typer.Option(help="Stop after this many minutes whatever happened.")
-    ] = 14.0,
+    ] = 15.0,
     seed: Annotated[int, typer.Option(help="Seed of the fleet.")] = 0,
     data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = Path(
         "fleet-data/demo"

@@ -22,6 +22,7 @@ from pathlib import Path
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.coordinator.canary_rollout import CanaryState, read_canary
 from fleet.coordinator.scheduler import is_open
 from fleet.store.consent import COLLECT, allows
 from fleet.store.schema import CollectionSession, Episode, Home, Model, Robot
@@ -93,6 +94,8 @@ class FleetFigures:
     # Wall clock of the newest stored episode; 0.0 when none was ever stored.
     last_received_at: float
     blobs: BlobFigures
+    # The running canary, or else the latest decided one (None before the first).
+    canary: CanaryState | None = None
 
 
 def read_robots_and_episodes(db: Session) -> tuple[list[RobotFigures], dict[tuple, tuple[int, int]]]:
@@ -217,8 +220,9 @@ def read_figures(
         )
         models = read_models(db)
         last = db.scalar(select(func.max(Episode.received_at))) or 0.0
+        canary = read_canary(db)
     return FleetFigures(
-        now, time.monotonic() - started, robots, homes, live, by_state, models, float(last), blobs
+        now, time.monotonic() - started, robots, homes, live, by_state, models, float(last), blobs, canary
     )
 
 

@@ -183,6 +183,7 @@ def fleet_metrics(f: FleetFigures) -> Iterator[Metric]:
         sessions.add_metric([state], f.sessions.get(state, 0))
     yield sessions
     yield from _models(f)
+    yield from _canary(f)
     yield _gauge(
         "fleet_episodes_last_received_timestamp_seconds",
         "When the newest stored episode arrived (0: none yet).",
@@ -279,10 +280,10 @@ def _models(f: FleetFigures) -> Iterator[Metric]:
     m = f.models
     by_status = GaugeMetricFamily(
         "fleet_models",
-        "Models in the registry by status (candidate, promoted, rejected, retired).",
+        "Models in the registry by status (candidate, canary, promoted, rejected, retired).",
         labels=["status"],
     )
-    for status in sorted(set(m.by_status) | {"candidate", "promoted", "rejected", "retired"}):
+    for status in sorted(set(m.by_status) | {"candidate", "canary", "promoted", "rejected", "retired"}):
         by_status.add_metric([status], m.by_status.get(status, 0))
     yield by_status
     yield CounterMetricFamily(
@@ -302,6 +303,69 @@ def _models(f: FleetFigures) -> Iterator[Metric]:
             at,
             version=version,
         )
+
+
+def _canary(f: FleetFigures) -> Iterator[Metric]:
+    """The running canary's figures, or else the last decided one's (canary.py, canary_rollout.py)."""
+    c = f.canary
+    yield _gauge(
+        "fleet_canary_active", "1 while a canary runs.", 1 if c is not None and c.status == "running" else 0
+    )
+    counts = GaugeMetricFamily(
+        "fleet_canaries", "Canaries by status (running, promoted, rolled_back).", labels=["status"]
+    )
+    for status in ("running", "promoted", "rolled_back"):
+        counts.add_metric([status], c.by_status.get(status, 0) if c is not None else 0)
+    yield counts
+    if c is None:
+        return
+    yield _gauge(
+        "fleet_canary_info",
+        "The running or latest canary: its model, the model it is judged against, its status.",
+        1,
+        version=c.version,
+        base=c.base_version,
+        status=c.status,
+    )
+    if c.figures is None:
+        return
+    grasps = GaugeMetricFamily(
+        "fleet_canary_grasps",
+        "Grasps the canary is judged on: the canaries on the candidate (candidate), the same robots on the "
+        "current model before (same_robots; weighted to the candidate's robots, effective size), the other "
+        "robots on it meanwhile (others).",
+        labels=["group"],
+    )
+    success = GaugeMetricFamily(
+        "fleet_canary_success_ratio", "Share of those grasps that succeeded.", labels=["group"]
+    )
+    groups = {
+        "candidate": c.figures.candidate,
+        "same_robots": c.figures.same_robots,
+        "others": c.figures.others,
+    }
+    for group, tally in groups.items():
+        if tally is not None:
+            grasps.add_metric([group], tally.trials)
+            if tally.rate is not None:
+                success.add_metric([group], tally.rate)
+    yield from (grasps, success)
+    bounds = {
+        "fleet_canary_difference": ("The candidate's success rate minus the reference's.", "difference"),
+        "fleet_canary_difference_lower": ("Lower bound of that difference at the look's level.", "lower"),
+        "fleet_canary_difference_upper": ("Upper bound of that difference at the look's level.", "upper"),
+    }
+    for name, (documentation, attr) in bounds.items():
+        family = GaugeMetricFamily(name, documentation, labels=["versus"])
+        for comparison in c.figures.comparisons:
+            if comparison.difference is not None:
+                family.add_metric([comparison.versus], getattr(comparison, attr))
+        yield family
+    yield _gauge("fleet_canary_looks_taken", "Looks the canary's sequential test has taken.", c.figures.look)
+    yield _gauge("fleet_canary_looks", "Looks the canary's sequential test takes at most.", c.figures.looks)
+    yield _gauge(
+        "fleet_canary_level", "One-sided level of each look's tests (alpha / looks).", c.figures.level
+    )
 
 
 def _gauge(name: str, documentation: str, value: float, **labels: str) -> GaugeMetricFamily:

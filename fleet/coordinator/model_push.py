@@ -1,12 +1,14 @@
 """Serving model weights to agents and telling them when a new one is promoted.
 
 `models/current` answers with the promoted model's manifest; `models/<version>` with the manifest
-and the weight file, for the promoted model only: a rejected, retired or tainted model is never
-served, and each served manifest carries its signed promotion record, so an agent can refuse to
-go back to an older one (a replay). Weight files are read on a worker thread, not in Zenoh's
-callback. Pushing is level-triggered: every few seconds, any online robot whose heartbeat reports
-another version is told (again) that the current model is available, so an agent that was offline
-or missed the message catches up when it returns.
+and the weight file, for the promoted model and a running canary's model only: a rejected, retired
+or tainted model is never served, and each served manifest carries its signed promotion record, so
+an agent can refuse to go back to an older one (a replay); a canary's record names its robots, and
+any other robot refuses it (fleet/protocol/signing.py). Weight files are read on a worker thread,
+not in Zenoh's callback. Pushing is level-triggered: every few seconds, any online robot whose
+heartbeat reports another version than its own (the canary's model for a canary robot, the current
+model for every other) is told (again) that it is available, so an agent that was offline or
+missed the message catches up when it returns.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import zenoh
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.coordinator.canary_rollout import running_canary
 from fleet.coordinator.registry import ModelRegistry
 from fleet.protocol import Command, CommandKind, Keys, ModelFile, ModelManifest, encode
 from fleet.protocol.keys import CURRENT
@@ -29,7 +32,7 @@ from fleet.store.schema import Model, Robot
 log = logging.getLogger("fleet.models")
 
 
-def wire_manifest(row: Model) -> ModelManifest:
+def wire_manifest(row: Model, canary_robots: list[str] | None = None) -> ModelManifest:
     m = row.manifest
     dataset = {k: v for k, v in m.get("dataset", {}).items() if k != "curves"}
     return ModelManifest(
@@ -45,6 +48,7 @@ def wire_manifest(row: Model) -> ModelManifest:
         promotion_seq=row.promotion_seq,
         promotion_kind=row.promotion_kind,
         promotion_signature=row.promotion_signature,
+        canary_robots=list(canary_robots) if canary_robots is not None else None,
     )
 
 
@@ -81,18 +85,21 @@ class ModelServer:
             if version == CURRENT:
                 query.reply(query.key_expr, encode(wire_manifest(current)))
                 return
-            if version != current.version:
+            canary = running_canary(self.sessions)
+            if canary is not None and version == canary.version:
+                row = self.registry.get(version)
+                manifest = wire_manifest(row, list(canary.robots))
+            elif version == current.version:
+                row, manifest = current, wire_manifest(current)
+            else:
                 why = f"model {version} is not the promoted one ({current.version}); only that is served"
                 query.reply_err(why.encode())
                 return
-            row = current
             path = Path(row.path)
             weights = (path.parent / row.manifest["weights"]).read_bytes()
             query.reply(
                 query.key_expr,
-                encode(
-                    ModelFile(manifest=wire_manifest(row), learner_manifest=path.read_text(), weights=weights)
-                ),
+                encode(ModelFile(manifest=manifest, learner_manifest=path.read_text(), weights=weights)),
             )
         except Exception as exc:  # a broken file must not kill the queryable
             log.exception("serving model %s failed", version)
@@ -101,19 +108,21 @@ class ModelServer:
             query.drop()
 
     def tick(self, session: zenoh.Session, now: float | None = None) -> None:
-        """Tell every online robot on another version that the current model is available."""
+        """Tell every online robot on another version than its own that its model is available."""
         current = self.registry.current()
         if current is None:
             return
+        canary = running_canary(self.sessions)
         now = now or time.monotonic()
         with self.sessions() as db:
             robots = [
                 (r.robot_id, r.model_version) for r in db.scalars(select(Robot).where(Robot.online.is_(True)))
             ]
         for robot_id, version in robots:
-            if version == current.version:
+            wanted = canary.version if canary is not None and robot_id in canary.robots else current.version
+            if version == wanted:
                 continue
-            key = (robot_id, current.version)
+            key = (robot_id, wanted)
             if now - self._last_push.get(key, -1e9) < self.repush_s:
                 continue
             self._last_push[key] = now
@@ -122,13 +131,10 @@ class ModelServer:
                 robot_id=robot_id,
                 kind=CommandKind.MODEL_AVAILABLE,
                 time=time.time(),
-                model_version=current.version,
+                model_version=wanted,
             )
             session.put(self.keys.commands(robot_id), encode(command))
             self.pushes += 1
             log.info(
-                "told %s that model %s is available (it runs %s)",
-                robot_id,
-                current.version,
-                version or "no model",
+                "told %s that model %s is available (it runs %s)", robot_id, wanted, version or "no model"
             )

@@ -6,7 +6,8 @@ episodes by `margin`: its held-out log-loss must be lower by at least that much.
 than accuracy: with success rates of 20-40%, models that differ in how well they rank grasps often
 tie on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback`
 are also what an operator runs (`fleet models promote|rollback`); the coordinator notices the
-change and pushes the weights.
+change and pushes the weights. With a canary (`--canary SHARE`), a model that passes goes to a share
+of the robots first and is promoted only once it has proved itself live there (canary_rollout.py).
 A model trained on a home that was since forgotten is tainted: it is never promoted again, and
 while it is the current one, any model trained without that home that beats a constant replaces
 it (until one does, it stays current and `fleet status` warns of it; `fleet models rollback`
@@ -72,6 +73,17 @@ class RegistryError(LookupError):
 class Verdict:
     promoted: bool
     reason: str
+    # Passed the gate, and goes to a canary first (fleet/coordinator/canary_rollout.py).
+    canary: bool = False
+    # A replacement the fleet needs at once (the current model is tainted or no longer loads): no canary.
+    urgent: bool = False
+
+
+def next_promotion_seq(db: Session) -> int:
+    """The next number of the fleet's promotion records (promotions, rollbacks, canary records); call
+    it first in the transaction that takes it: the numbers are taken one at a time."""
+    lock_for_writing(db, exclusive=True)
+    return (db.scalar(select(func.max(Model.promotion_seq))) or 0) + 1
 
 
 class ModelRegistry:
@@ -135,18 +147,25 @@ class ModelRegistry:
         with self.sessions() as db:
             return list(db.scalars(select(Model).order_by(Model.created_at)))
 
-    def judge(self, version: str, margin: float, fence: Fence | None = None) -> Verdict:
+    def judge(
+        self, version: str, margin: float, fence: Fence | None = None, *, canary: bool = False
+    ) -> Verdict:
         """Promote the candidate if it beats a constant and the current model; reject it otherwise.
 
         Every candidate, the first one and any replacement included, must first beat the
         base-rate predictor on its held-out episodes (`constant_gate`). Then it replaces a
         tainted or outdated current model outright; otherwise its log-loss must be below the
-        current model's on the same episodes by `margin`. `fence` (the trainer lease's) runs in
-        the transaction that records the verdict: a trainer that lost its lease records nothing.
+        current model's on the same episodes by `margin`. With `canary`, a model that passes and
+        would replace a current one in good standing goes to a canary first (status "canary").
+        `fence` (the trainer lease's) runs in the transaction that records the verdict: a trainer
+        that lost its lease records nothing.
         """
         candidate = self.get(version)
         current = self.current()
         verdict = self._verdict(candidate, current, margin)
+        if verdict.promoted and canary and current is not None and not verdict.urgent:
+            self._set_status(version, "canary", f"passed the offline gate: {verdict.reason}", fence)
+            return Verdict(False, verdict.reason, canary=True)
         if verdict.promoted:
             self.promote(version, note=verdict.reason, fence=fence)
         else:
@@ -165,7 +184,7 @@ class ModelRegistry:
         if current is None:
             return Verdict(True, f"first model; {figures}")
         if current.tainted:  # a forgotten home's data must leave service, whatever it scored
-            return Verdict(True, f"replaces {current.version} ({current.taint_note}); {figures}")
+            return Verdict(True, f"replaces {current.version} ({current.taint_note}); {figures}", urgent=True)
         if m.get("baseline_outdated"):
             return Verdict(
                 True,
@@ -173,6 +192,7 @@ class ModelRegistry:
                     f"replaces {current.version} "
                     f"(its weights are in a format this Fleet no longer loads); {figures}"
                 ),
+                urgent=True,
             )
         mine, theirs = m.get(GATE_METRIC), m.get(f"baseline_{GATE_METRIC}")
         if mine is None or theirs is None:
@@ -190,7 +210,7 @@ class ModelRegistry:
         """Make `version` current, under the next promotion number (signed where we hold the key;
         otherwise the coordinator signs the record when it first serves it)."""
         with self.sessions.begin() as db:
-            lock_for_writing(db, exclusive=True)  # promotion numbers are taken one at a time
+            seq = next_promotion_seq(db)
             row = db.get(Model, version)
             if row is None:
                 raise RegistryError(f"no model {version!r}")
@@ -203,7 +223,7 @@ class ModelRegistry:
             row.status = "promoted"
             row.promoted_at = time.time()
             row.note = note
-            row.promotion_seq = (db.scalar(select(func.max(Model.promotion_seq))) or 0) + 1
+            row.promotion_seq = seq
             row.promotion_kind = kind
             row.promotion_signature = (
                 self.signer.sign_promotion(version, row.sha256, row.promotion_seq, kind)

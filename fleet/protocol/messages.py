@@ -229,7 +229,7 @@ class ModelManifest(Message):
     promotion_kind: Literal["promote", "rollback", "canary"] | None = None
     promotion_signature: str | None = None
     # The robots a canary record is for (kind "canary" only).
-    canary_robots: tuple[Id, ...] | None = None
+    canary_robots: list[Id] | None = None
 
 
 class ModelFile(Message):

@@ -124,7 +124,7 @@ class ModelVerifier:
     def verify_canary(
         self, signature: str | None, version: str, weights_sha256: str, seq: int, robots: Sequence[str]
     ) -> None:
-        """Return if the canary record's signature is valid for these robots; raise SignatureError otherwise."""
+        """Return if the canary record's signature is valid for these robots; raise SignatureError if not."""
         if not signature:
             raise SignatureError(f"the canary record of model {version} is not signed")
         try:

@@ -24,6 +24,11 @@ SUCCESS_WINDOW = 20
 GRASP_HALF_LENGTH = 10.0  # pixels: half the drawn jaw stroke
 GRASP_HALF_WIDTH = 4.0
 GREEN, RED = (40, 200, 60), (220, 40, 40)
+CANARY_EVENTS = {
+    "canary_started": "canary",
+    "canary_promoted": "promoted",
+    "canary_rolled_back": "rolled back",
+}
 
 # (rgb image, robot id) -> (commanded points (N, 2), predicted executed offsets (N, 2))
 CorrectionField = Callable[[np.ndarray, str], tuple[np.ndarray, np.ndarray]]
@@ -181,3 +186,9 @@ class FleetBridge:
                     self.rec.log(f"fleet/models/{name}", rr.Scalars(float(metrics[name])))
         if ev.kind == "model_promoted":
             self.rec.log("fleet/models/promoted", rr.TextLog(f"promoted {data.get('version')}", level="INFO"))
+        if ev.kind in CANARY_EVENTS:
+            # The decision with its figures and intervals (the event's summary, canary.describe).
+            text = f"{CANARY_EVENTS[ev.kind]} {data.get('version')} against {data.get('base')}: "
+            text += str(data.get("summary") or ", ".join(data.get("robots") or []))
+            level = "WARN" if ev.kind == "canary_rolled_back" else "INFO"
+            self.rec.log("fleet/models/canary", rr.TextLog(text, level=level))

@@ -8,6 +8,7 @@ robots/<id>/nmn/predicted       the NMN's correction field (the paper's figure 4
 robots/<id>/nmn/true            the simulator's true executed offsets, beside it
 fleet/homes/<home>/episodes     episodes per home
 fleet/models/*                  held-out accuracy and training loss per model
+fleet/models/canary             canaries: started, promoted, rolled back, with their figures
 fleet/events                    promotions, trainings, sessions
 """
 
@@ -41,7 +42,9 @@ def blueprint(robot_ids: Sequence[str]) -> rrb.Blueprint:
     fleet = rrb.Vertical(
         rrb.TimeSeriesView(origin="fleet/homes", name="episodes per home"),
         rrb.TimeSeriesView(origin="fleet/models", name="models: held-out accuracy, loss"),
+        rrb.TextLogView(origin="fleet/models/canary", name="canary decisions"),
         rrb.TextLogView(origin="fleet/events", name="events"),
+        row_shares=[2, 2, 1, 2],
     )
     return rrb.Blueprint(
         rrb.Horizontal(*columns, fleet, column_shares=[3] * len(columns) + [2]), collapse_panels=True
