@@ -36,8 +36,14 @@ log = logging.getLogger("fleet.protocol")
 
 
 def encode(message: Message) -> bytes:
-    """The msgpack bytes of a message (field `schema` included)."""
-    return msgpack.packb(message.model_dump(mode="python", by_alias=True), use_bin_type=True)
+    """The msgpack bytes of a message (field `schema` included).
+
+    A field whose value is None is left out (every such field defaults to None): a receiver of
+    an older version, which refuses fields it does not know, still reads every message that does
+    not use a field added since (a model manifest outside a canary, say)."""
+    return msgpack.packb(
+        message.model_dump(mode="python", by_alias=True, exclude_none=True), use_bin_type=True
+    )
 
 
 def decode(kind: type[M], payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> M:

@@ -139,3 +139,14 @@ def test_keys_build_and_parse() -> None:
         keys.robot_id_of("fleet/other/robots/r7/heartbeat")
     with pytest.raises(ProtocolError):
         keys.episodes("r*")
+
+
+def test_fields_left_at_none_are_not_sent_so_older_receivers_still_read_the_message() -> None:
+    """An older agent refuses fields it does not know: a model manifest outside a canary must not
+    carry `canary_robots` (nor any other new optional field) at all."""
+    plain = ModelManifest(version="v1", sha256="0" * 64, size_bytes=1, created_at=1.0, backbone="small")
+    raw = msgpack.unpackb(encode(plain))
+    assert not {"canary_robots", "promotion_seq", "signature"} & set(raw)
+    assert decode(ModelManifest, encode(plain)) == plain
+    canary = plain.model_copy(update={"canary_robots": ["r1"]})
+    assert msgpack.unpackb(encode(canary))["canary_robots"] == ["r1"]
