@@ -25,6 +25,7 @@ from fleet.coordinator.alerts import AlertNotifier, Seen
 from fleet.coordinator.calibrating import Calibrator
 from fleet.coordinator.canary import CanaryConfig
 from fleet.coordinator.canary_rollout import CanaryRollout
+from fleet.coordinator.curation_feed import CurationFeed
 from fleet.coordinator.figures import FiguresCache
 from fleet.coordinator.health_http import HealthServer
 from fleet.coordinator.ingest import IngestPipeline
@@ -190,6 +191,7 @@ class Coordinator:
             on_event=self.publish_event,
             fence=lambda db: self.leases["control"].fence(db),
         )
+        self.curation = CurationFeed(self.sessions, self.publish_event)
         self.scheduler = (
             Scheduler(
                 self.sessions,
@@ -405,6 +407,7 @@ class Coordinator:
                 for action in self.scheduler.tick():
                     self.send(action.command)
             self.canary.tick()
+            self.curation.tick()
             self.models.tick(self.session)
             self._housekeeping()
         if "trainer" in self.holds and self.retrainer is not None:

@@ -64,6 +64,7 @@ class FleetBridge:
             lambda: collections.deque(maxlen=200)
         )
         self._last_rgb: dict[str, np.ndarray] = {}
+        self._flagged: dict[str, set[str]] = {}  # robot -> its episodes flagged now
 
     # -- raw Zenoh payloads -------------------------------------------------------------------
     def heartbeat_payload(self, key: str, payload: bytes) -> None:
@@ -186,6 +187,29 @@ class FleetBridge:
                     self.rec.log(f"fleet/models/{name}", rr.Scalars(float(metrics[name])))
         if ev.kind == "model_promoted":
             self.rec.log("fleet/models/promoted", rr.TextLog(f"promoted {data.get('version')}", level="INFO"))
+        if ev.kind == "episode_curated" and data.get("robot"):
+            # Flagged episodes leave training and exports: mark them on the robot, apart from the rest.
+            robot = str(data["robot"])
+            action, episode = data.get("action"), data.get("episode")
+            what = {"flag": "FLAGGED", "unflag": "unflagged", "relabel": "relabelled"}.get(action, action)
+            label = (
+                ""
+                if data.get("success_after") is None
+                else f" as {'success' if data['success_after'] else 'failure'}"
+            )
+            self.rec.log(
+                robot_path(robot, "curation"),
+                rr.TextLog(
+                    f"{what} episode {episode}{label}: {data.get('reason')} ({data.get('by')})",
+                    level="WARN" if action == "flag" else "INFO",
+                ),
+            )
+            flagged = self._flagged.setdefault(robot, set())
+            if action == "flag":
+                flagged.add(episode)
+            elif action == "unflag":
+                flagged.discard(episode)
+            self.rec.log(robot_path(robot, "flagged_episodes"), rr.Scalars(float(len(flagged))))
         if ev.kind in CANARY_EVENTS:
             # The decision with its figures and intervals (the event's summary, canary.describe).
             text = f"{CANARY_EVENTS[ev.kind]} {data.get('version')} against {data.get('base')}: "
