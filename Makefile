@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test lint bench clean postgres prometheus lerobot-check
+.PHONY: demo test test-fast lint bench clean postgres prometheus lerobot-check
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -42,6 +42,10 @@ lint: $(STAMP)
 
 test: $(STAMP) postgres prometheus lint
 	$(PY) -m pytest -q
+
+# The tests not marked slow (every test over 30 s is): a quick check while editing, not a substitute.
+test-fast: $(STAMP) lint
+	$(PY) -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(PY) bench/ingest.py
