@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import cv2
@@ -108,7 +109,7 @@ def draw_reliability(
     for k, (name, (p, y)) in enumerate(curves.items()):
         colour = COLOURS[k % len(COLOURS)]
         pts = [(to_px(mp, rate), c) for mp, rate, c in reliability(p, y)]
-        for (a, _), (b, _) in zip(pts, pts[1:], strict=True):
+        for (a, _), (b, _) in itertools.pairwise(pts):
             cv2.line(img, a, b, colour, 2)
         for pt, c in pts:
             cv2.circle(img, pt, max(2, int(np.sqrt(c) / 2)), colour, -1)

@@ -102,7 +102,8 @@ def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped
             60,
             "the calibrated model",
         )
-    assert "r9 calibrated on 25 episodes" in current.note and load(Path(current.path))[
+    # Fitted on the first four fifths of its 25 grasps; the newest fifth measures the fit.
+    assert "r9 calibrated on 20 episodes" in current.note and load(Path(current.path))[
         0
     ].config.robot_ids == ["r1", "r9"]
 

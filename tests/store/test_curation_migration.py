@@ -16,6 +16,7 @@ from fleet.store import curation, schema_version
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory
 from fleet.store.episodes import EpisodeStore
+from fleet.store.errors import SchemaOutdated
 from fleet.store.schema import Base, Episode
 
 
@@ -49,7 +50,7 @@ def test_curation_survives_the_upgrade_and_the_schema_matches_the_models(
     store_url: str, tmp_path: Path
 ) -> None:
     _store_at_0004(store_url)
-    with pytest.raises(schema_version.SchemaOutdated):
+    with pytest.raises(SchemaOutdated):
         open_engine(store_url)
     engine = open_engine(store_url, create=False)
     assert schema_version.upgrade(engine) == ("0004", schema_version.head())
@@ -107,6 +108,9 @@ def test_the_downgrade_keeps_curated_labels_and_refuses_to_drop_imported_episode
                 success=True,
             )
         )
+    # One revision at a time, as an operator would: pysqlite emits no BEGIN before DDL, so on
+    # SQLite a later revision's refusal cannot undo an earlier one's dropped table.
+    _migrate(engine, "0005")
     with pytest.raises(RuntimeError, match="1 imported episodes"):
         _migrate(engine, "0004")
     with sessions.begin() as db:
