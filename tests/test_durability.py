@@ -9,6 +9,7 @@ import signal
 import sqlite3
 from pathlib import Path
 
+import pytest
 import sqlalchemy as sa
 from conftest import Processes, wait_for
 
@@ -81,6 +82,7 @@ def _agent(
     )
 
 
+@pytest.mark.slow
 def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(
     procs: Processes, tmp_path: Path, endpoint: str, store_url: str
 ) -> None:

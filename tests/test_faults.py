@@ -63,6 +63,7 @@ def _exactly_once(db: Path, expected: int) -> None:
     assert _count(db, "SELECT COUNT(DISTINCT episode_id) FROM episodes") == expected
 
 
+@pytest.mark.slow
 def test_router_down_for_a_while_agents_keep_collecting_then_drain(procs: Processes, tmp_path: Path) -> None:
     db = tmp_path / "coord" / "fleet.db"
     router_ep = f"tcp/127.0.0.1:{free_port()}"
@@ -169,6 +170,7 @@ def test_agent_killed_mid_session_resumes_it_and_nothing_is_lost(
     assert _count(db, f"SELECT COUNT(*) FROM episodes WHERE session_id = '{session_id}'") == target
 
 
+@pytest.mark.slow
 def test_coordinator_killed_during_a_model_promotion(procs: Processes, tmp_path: Path, endpoint: str) -> None:
     from fleet.coordinator.registry import ModelRegistry
     from fleet.store.database import open_engine, session_factory, sqlite_url

@@ -10,6 +10,7 @@ import signal
 import subprocess
 from pathlib import Path
 
+import pytest
 import sqlalchemy as sa
 import zenoh
 from conftest import Processes, free_port, wait_for
@@ -102,6 +103,7 @@ def test_agents_on_a_home_router_reach_a_coordinator_on_the_central_one(
     )
 
 
+@pytest.mark.slow
 def test_two_ingest_workers_on_postgresql_one_killed_mid_stream(
     procs: Processes, tmp_path: Path, postgres
 ) -> None:

@@ -17,8 +17,10 @@ from episodes import make_episode
 from sqlalchemy import func, select
 
 from fleet.admin import fleet_file, registry
+from fleet.admin.errors import FleetFileError
 from fleet.admin.forget import apply_retention
-from fleet.coordinator.registry import ModelRegistry, RegistryError
+from fleet.coordinator.errors import RegistryError
+from fleet.coordinator.registry import ModelRegistry
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Keys, decode, encode
 from fleet.protocol.session import zenoh_config
@@ -127,7 +129,7 @@ def test_applying_a_fleet_file_is_idempotent_and_a_change_is_applied_as_the_diff
     ],
 )
 def test_a_bad_fleet_file_is_refused_with_the_reason(bad: str, why: str) -> None:
-    with pytest.raises(fleet_file.FleetFileError, match=why):
+    with pytest.raises(FleetFileError, match=why):
         fleet_file.parse(bad)
 
 
@@ -317,6 +319,7 @@ def test_retention_deletes_old_episodes_and_only_those(tmp_path: Path, endpoint:
     assert sum(h == "home-b" for h in left.values()) == 4, "home-b keeps everything: no retention there"
 
 
+@pytest.mark.slow
 def test_the_admin_commands(tmp_path: Path) -> None:
     data = tmp_path / "coord"
     args = ["--data-dir", str(data)]

@@ -31,6 +31,7 @@ def _fleet(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "fleet", *args], capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_a_new_robot_is_calibrated_into_the_current_model(tmp_path: Path) -> None:
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)

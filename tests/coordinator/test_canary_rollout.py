@@ -18,7 +18,8 @@ from fleet.coordinator.registry import ModelRegistry
 from fleet.protocol.signing import ModelSigner, ModelVerifier
 from fleet.security.credentials import FleetCA
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.leases import LeaseKeeper, LeaseLost
+from fleet.store.errors import LeaseLost
+from fleet.store.leases import LeaseKeeper
 from fleet.store.schema import Canary, Episode, Model, Robot
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp

@@ -14,7 +14,8 @@ from sqlalchemy import select
 from synthetic import make_dataset
 
 from agent.agent import Agent, AgentConfig
-from fleet.coordinator.registry import ModelRegistry, RegistryError
+from fleet.coordinator.errors import RegistryError
+from fleet.coordinator.registry import ModelRegistry
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.schema import Robot
@@ -59,6 +60,7 @@ def test_a_worse_model_is_not_promoted_and_rollback_restores(tmp_path: Path) -> 
         registry.promote("nope")
 
 
+@pytest.mark.slow
 def test_after_an_upgrade_a_current_model_of_an_older_weight_format_is_replaced(tmp_path: Path) -> None:
     registry = ModelRegistry(session_factory(open_engine(sqlite_url(tmp_path / "fleet.db"))))
     old = _model(tmp_path, "v1", 0.30)

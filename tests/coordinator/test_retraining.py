@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import pytest
 from conftest import wait_for
 from scripted_robot import ScriptedRobot
 
@@ -14,6 +15,7 @@ from fleet.coordinator.retraining import RetrainConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 
 
+@pytest.mark.slow
 def test_ingest_keeps_acknowledging_while_a_training_runs(tmp_path: Path, endpoint: str) -> None:
     retrain = RetrainConfig(
         after_episodes=60,

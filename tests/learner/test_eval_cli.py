@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from synthetic import make_dataset
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,6 +29,7 @@ def _fleet(tmp_path: Path, *args: str) -> str:
     return result.stdout
 
 
+@pytest.mark.slow
 def test_eval_on_what_training_held_out_per_robot(tmp_path: Path) -> None:
     data = tmp_path / "data"
     make_dataset(data, n=300, seed=1)

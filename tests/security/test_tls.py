@@ -24,7 +24,8 @@ from agent.agent import Agent, AgentConfig
 from agent.link import AgentLink
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Command, CommandKind, Keys, decode, encode
-from fleet.protocol.session import CredentialsError, TlsFiles, zenoh_config
+from fleet.protocol.errors import CredentialsError
+from fleet.protocol.session import TlsFiles, zenoh_config
 from fleet.security.credentials import FleetCA
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.schema import Episode, Model, Robot

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from fleet.admin import fleet_file
+from fleet.admin.errors import FleetFileError
 from sim_fleet.bias import RobotBias
 from sim_fleet.clock import SimClock
 from sim_fleet.homes import make_home
@@ -35,7 +36,7 @@ def test_the_simulator_and_apply_know_the_same_bias_keys() -> None:
 def test_an_unknown_bias_key_is_refused_by_name_by_sim_and_apply(tmp_path: Path) -> None:
     path = tmp_path / "fleet.toml"
     path.write_text(FILE)
-    with pytest.raises(fleet_file.FleetFileError, match="unknown bias key 'wobble'"):
+    with pytest.raises(FleetFileError, match="unknown bias key 'wobble'"):
         fleet_file.parse(FILE)
     for command in (
         ["apply", str(path), "--dry-run", "--data-dir", str(tmp_path / "d")],

@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store import schema_version
 from fleet.store.database import open_engine, session_factory
+from fleet.store.errors import SchemaOutdated
 from fleet.store.schema import Base, Canary, Model
 
 
@@ -73,7 +74,7 @@ def _canary(sessions: sessionmaker[Session]) -> None:
 
 def test_the_upgrade_keeps_the_models_and_a_canary_survives_a_reopening(store_url: str) -> None:
     _store_at_0005(store_url)
-    with pytest.raises(schema_version.SchemaOutdated):
+    with pytest.raises(SchemaOutdated):
         open_engine(store_url)
     engine = open_engine(store_url, create=False)
     assert schema_version.upgrade(engine) == ("0005", schema_version.head())

@@ -19,6 +19,7 @@ from fleet.store import curation
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
+from fleet.store.errors import CurationError
 from fleet.store.export import records
 from fleet.store.queries import EpisodeFilter, find_episodes
 from fleet.store.schema import CurationEvent, Episode, Home
@@ -90,14 +91,14 @@ def test_flags_and_relabels_change_what_training_sees_and_are_recorded(
 def test_a_bad_id_or_no_reason_changes_nothing(tmp_path: Path) -> None:
     engine, sessions, blobs, eps = _stored(sqlite_url(tmp_path / "fleet.db"), tmp_path)
     good = eps[0].episode_id
-    with pytest.raises(curation.CurationError) as refused:
+    with pytest.raises(CurationError) as refused:
         curation.flag(sessions, [good, "ffffffff-no-such-episode"], by="ana", reason="typo")
     assert refused.value.unknown == ("ffffffff-no-such-episode",)
     # The test episodes' ids share their first characters: a short start names several.
-    with pytest.raises(curation.CurationError) as ambiguous:
+    with pytest.raises(CurationError) as ambiguous:
         curation.relabel(sessions, good[:8], True, by="ana", reason="ambiguous")
     assert ambiguous.value.ambiguous == (good[:8],)
-    with pytest.raises(curation.CurationError, match="reason"):
+    with pytest.raises(CurationError, match="reason"):
         curation.flag(sessions, [good], by="ana", reason="  ")
     with sessions() as db:
         assert not db.scalars(select(Episode).where(Episode.flagged)).all()

@@ -31,8 +31,9 @@ from fleet.store import curation
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory
 from fleet.store.episodes import EpisodeStore
+from fleet.store.errors import ExportError
 from fleet.store.export import Selection, export_folder
-from fleet.store.hf_export import FIELDS, ExportError, export_hf
+from fleet.store.hf_export import FIELDS, export_hf
 from fleet.store.schema import Episode, Home
 from learner.data import read_records
 

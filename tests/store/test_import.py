@@ -25,9 +25,10 @@ from fleet.store import curation
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
+from fleet.store.errors import ImportSourceError
 from fleet.store.export import Selection, export_folder, records
 from fleet.store.hf_export import export_hf
-from fleet.store.importer import ImportSourceError, import_export
+from fleet.store.importer import import_export
 from fleet.store.schema import CurationEvent, Episode, Home, Robot
 
 COLLECT_AND_TRAIN = ["collect", "train"]

@@ -7,7 +7,8 @@ import time
 import pytest
 
 from fleet.store.database import open_engine, session_factory
-from fleet.store.leases import LeaseKeeper, LeaseLost
+from fleet.store.errors import LeaseLost
+from fleet.store.leases import LeaseKeeper
 from fleet.store.schema import Home
 
 

@@ -29,7 +29,8 @@ from fleet.store import curation
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory
 from fleet.store.episodes import EpisodeStore
-from fleet.store.hf_export import ExportError, export_hf
+from fleet.store.errors import ExportError
+from fleet.store.hf_export import export_hf
 from fleet.store.lerobot_export import BINS, FLEET, TASK, export_lerobot, features
 from fleet.store.schema import Home
 from fleet.store.selection import Selection

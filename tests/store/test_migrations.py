@@ -11,6 +11,7 @@ from alembic import command
 
 from fleet.store import schema_version
 from fleet.store.database import open_engine
+from fleet.store.errors import SchemaOutdated
 
 
 def _store_at_first_revision(url: str, versioned: bool) -> None:
@@ -56,7 +57,7 @@ def _store_at_first_revision(url: str, versioned: bool) -> None:
 @pytest.mark.parametrize("versioned", [True, False], ids=["stamped", "pre-migrations"])
 def test_upgrade_keeps_the_data_and_adds_the_new_schema(store_url: str, versioned: bool) -> None:
     _store_at_first_revision(store_url, versioned)
-    with pytest.raises(schema_version.SchemaOutdated, match="fleet db upgrade"):
+    with pytest.raises(SchemaOutdated, match="fleet db upgrade"):
         open_engine(store_url)
     out = subprocess.run(
         [sys.executable, "-m", "fleet", "db", "upgrade", "--db", store_url],
