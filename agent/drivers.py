@@ -11,13 +11,10 @@ from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any
 
+from agent.errors import DriverNotFound
 from agent.robot import Robot
 
 Driver = Callable[[str, dict[str, Any]], Robot]
-
-
-class DriverNotFound(LookupError):
-    pass
 
 
 def load_driver(name: str) -> Driver:

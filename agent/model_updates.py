@@ -28,7 +28,8 @@ from pathlib import Path
 from agent.learned_policy import LearnedPolicy
 from agent.link import AgentLink
 from fleet.protocol import ModelFile, ModelManifest, ProtocolError, decode
-from fleet.protocol.signing import ModelVerifier, SignatureError
+from fleet.protocol.errors import SignatureError
+from fleet.protocol.signing import ModelVerifier
 from learner.weights import save_received
 
 log = logging.getLogger("fleet.agent.models")

@@ -161,9 +161,11 @@ def canary_table(canaries: list[tuple]) -> Table:
 
 def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | None = None) -> Snapshot:
     """Run the demo with `robots`: robot id -> options of the `sim` driver (home, bias, battery)."""
+    from fleet.store.database import store_file
+
     console = console or Console()
     shutil.rmtree(config.data_dir, ignore_errors=True)
-    db = config.data_dir / "fleet.db"
+    db = store_file(config.data_dir)
     start = time.time()
     with LocalFleet(config.data_dir / "run", config.endpoint) as local:
         local.register(

@@ -48,9 +48,9 @@ class LocalFleet:
     def register(self, data_dir: Path, robots: dict[str, str]) -> None:
         """Register simulated robots (id -> home) and their homes, with the simulated owners' consent."""
         from fleet.admin.registry import apply, simulated_fleet
-        from fleet.store.database import open_engine, session_factory, sqlite_url
+        from fleet.store.database import open_engine, session_factory, store_url
 
-        engine = open_engine(sqlite_url(Path(data_dir) / "fleet.db"))
+        engine = open_engine(store_url(data_dir))
         try:
             apply(session_factory(engine), simulated_fleet(robots))
         finally:

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
+from fleet.admin.errors import FleetFileError
 from fleet.protocol.errors import ProtocolError
 from fleet.protocol.keys import check_id
 
@@ -58,10 +59,6 @@ _DAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 _HOURS = re.compile(
     r"^(?P<days>daily|[a-z]{3}(?:-[a-z]{3})?)\s+(?P<start>\d{1,2}:\d{2})-(?P<end>\d{1,2}:\d{2})$"
 )
-
-
-class FleetFileError(ValueError):
-    pass
 
 
 @dataclass(frozen=True)

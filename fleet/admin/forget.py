@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from sqlalchemy import ColumnElement, delete, or_, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.admin.registry import AdminError
+from fleet.admin.errors import AdminError
 from fleet.store.blobs import BlobStore
 from fleet.store.database import lock_for_writing
 from fleet.store.schema import CollectionSession, CurationEvent, Episode, ForgetRecord, Home, Model

@@ -13,12 +13,9 @@ from dataclasses import dataclass
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.admin.errors import AdminError
 from fleet.admin.fleet_file import Consent, FleetSpec, HomeSpec, RobotSpec
 from fleet.store.schema import Episode, Home, Robot
-
-
-class AdminError(ValueError):
-    pass
 
 
 @dataclass(frozen=True)

@@ -9,14 +9,14 @@ from typing import Annotated
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.cli.options import Connect, FleetId
+from fleet.protocol import DEFAULT_FLEET_ID
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
 
 def agent(
     robot_id: Annotated[str, typer.Option(help="This robot's id.")],
-    connect: Annotated[
-        list[str] | None, typer.Option(help="Router endpoint to connect to (repeatable).")
-    ] = None,
+    connect: Connect = None,
     driver: Annotated[
         str,
         typer.Option(help="Robot driver: a registered name (fleet.robots entry point) or module:callable."),
@@ -34,7 +34,7 @@ def agent(
     outbox: Annotated[
         Path | None, typer.Option(help="Outbox file (default agent-data/<robot-id>/outbox.db).")
     ] = None,
-    fleet_id: Annotated[str, typer.Option(help="Fleet id.")] = "default",
+    fleet_id: FleetId = DEFAULT_FLEET_ID,
     collect: Annotated[
         bool, typer.Option(help="Collect at once, without waiting for a session from the coordinator.")
     ] = False,

@@ -8,7 +8,8 @@ from typing import Annotated
 
 import typer
 
-from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.admin_common import fail
+from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, has_store, store
 
 
 def apply(
@@ -21,20 +22,21 @@ def apply(
             )
         ),
     ],
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
     dry_run: Annotated[bool, typer.Option(help="Show what would change, change nothing.")] = False,
 ) -> None:
     """Apply a fleet file idempotently: only what differs from the store is written."""
     from fleet.admin import fleet_file, registry
+    from fleet.admin.errors import FleetFileError
 
     try:
         spec = fleet_file.load(file)
-    except (OSError, fleet_file.FleetFileError) as exc:
+    except (OSError, FleetFileError) as exc:
         fail(f"{file}: {exc}")
     # A dry run against a store that does not exist yet compares with an empty one, in memory,
     # rather than create the database it was asked not to touch.
-    fresh = dry_run and db is None and not (data_dir / "fleet.db").exists()
+    fresh = dry_run and not has_store(data_dir, db)
     with store(data_dir, "sqlite://" if fresh else db) as sessions:
         changes = registry.apply(sessions, spec, dry_run=dry_run)
         withdrawn = registry.withdrawn_consents(sessions, spec)

@@ -9,7 +9,9 @@ from typing import Annotated
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.cli.options import DEFAULT_DATA_DIR, Db, FleetId
 from fleet.coordinator.canary import CanaryConfig  # light: its defaults are the flags' defaults
+from fleet.protocol import DEFAULT_FLEET_ID
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
 app = typer.Typer(help="Run the coordinator.", no_args_is_help=True)
@@ -28,10 +30,8 @@ def _shard(text: str):
 def up(
     data_dir: Annotated[
         Path, typer.Option(help="Folder for the SQLite file, the blob store and the models.")
-    ] = Path("fleet-data"),
-    db: Annotated[
-        str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")
-    ] = None,
+    ] = DEFAULT_DATA_DIR,
+    db: Db = None,
     listen: Annotated[
         list[str] | None, typer.Option(help="Endpoint for the embedded router to listen on (repeatable).")
     ] = None,
@@ -39,9 +39,7 @@ def up(
         list[str] | None,
         typer.Option(help="Join existing Zenoh routers instead of embedding one (repeatable)."),
     ] = None,
-    fleet_id: Annotated[
-        str, typer.Option(help="Fleet id: all keys live under fleet/<fleet-id>/.")
-    ] = "default",
+    fleet_id: FleetId = DEFAULT_FLEET_ID,
     schedule: Annotated[
         bool, typer.Option(help="Plan collection sessions (otherwise agents collect only with --collect).")
     ] = False,
@@ -171,11 +169,13 @@ def up(
     """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT
     or SIGTERM."""
     from fleet.coordinator.alerts import check_urls
+    from fleet.coordinator.errors import WorkerDied
     from fleet.coordinator.health_http import DEFAULT_LISTEN, parse_listen
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
-    from fleet.coordinator.service import CoordinatorConfig, WorkerDied, run_coordinator
-    from fleet.protocol.session import DEFAULT_TLS_ENDPOINT, CredentialsError
+    from fleet.coordinator.service import CoordinatorConfig, run_coordinator
+    from fleet.protocol.errors import CredentialsError
+    from fleet.protocol.session import DEFAULT_TLS_ENDPOINT
 
     setup_logging(verbose)
     retrain = None

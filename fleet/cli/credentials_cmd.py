@@ -17,11 +17,13 @@ from typing import Annotated
 
 import typer
 
+from fleet.cli.admin_common import fail
+from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, has_store, store
+
 app = typer.Typer(
     help="Create the fleet CA and issue credentials to robots, viewers and home routers.",
     no_args_is_help=True,
 )
-DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
 CredDir = Annotated[
     Path | None, typer.Option("--dir", help="Credentials folder (default: <data-dir>/credentials).")
 ]
@@ -31,11 +33,6 @@ def _ca(data_dir: Path, folder: Path | None):
     from fleet.security.credentials import FleetCA
 
     return FleetCA(folder or data_dir / "credentials")
-
-
-def _fail(exc: Exception) -> None:
-    typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(1)
 
 
 @app.command("init")
@@ -49,17 +46,17 @@ def init(
             )
         ),
     ] = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     folder: CredDir = None,
 ) -> None:
     """Create the fleet CA, the coordinator's certificate and the model-signing key."""
-    from fleet.protocol.session import CredentialsError
+    from fleet.protocol.errors import CredentialsError
 
     ca = _ca(data_dir, folder)
     try:
         ca.init(host or [])
     except CredentialsError as exc:
-        _fail(exc)
+        fail(str(exc))
     typer.echo(f"fleet CA, coordinator certificate and model-signing key in {ca.root}")
     typer.echo(f"next: fleet coordinator up --credentials {ca.root} --listen tls/<address>:7447")
 
@@ -67,29 +64,25 @@ def init(
 @app.command("robot")
 def robot(
     robot_id: Annotated[str, typer.Argument(help="The robot's id (its certificate's Common Name).")],
-    data_dir: DataDir = Path("fleet-data"),
-    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
+    data_dir: DataDir = DEFAULT_DATA_DIR,
+    db: Db = None,
     folder: CredDir = None,
 ) -> None:
     """Issue a robot's bundle and register the robot, so the router's access control admits it."""
-    from fleet.protocol import ProtocolError
-    from fleet.protocol.session import CredentialsError
-    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.protocol.errors import CredentialsError, ProtocolError
     from fleet.store.leases import LeaseKeeper
     from fleet.store.schema import Robot
 
     try:
         bundle = _ca(data_dir, folder).issue("robot", robot_id)
     except (CredentialsError, ProtocolError) as exc:
-        _fail(exc)
-    new_store = db is None and not (data_dir / "fleet.db").exists()
-    engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
-    sessions = session_factory(engine)
-    with sessions.begin() as s:
-        if s.get(Robot, robot_id) is None:
-            s.add(Robot(robot_id=robot_id, first_seen=time.time()))
-    running = LeaseKeeper(sessions, "control", "fleet-credentials").holder_now() is not None
-    engine.dispose()
+        fail(str(exc))
+    new_store = not has_store(data_dir, db)
+    with store(data_dir, db) as sessions:
+        with sessions.begin() as s:
+            if s.get(Robot, robot_id) is None:
+                s.add(Robot(robot_id=robot_id, first_seen=time.time()))
+        running = LeaseKeeper(sessions, "control", "fleet-credentials").holder_now() is not None
     if new_store:
         where = f"registered in a new store in {data_dir} (which a coordinator on it admits)"
     elif running:
@@ -110,17 +103,16 @@ def viewer(
     name: Annotated[
         str, typer.Argument(help="A name for this viewer (its certificate's Common Name is viewer-NAME).")
     ],
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     folder: CredDir = None,
 ) -> None:
     """Issue a read-only viewer's bundle (it may subscribe and read models, never publish)."""
-    from fleet.protocol import ProtocolError
-    from fleet.protocol.session import CredentialsError
+    from fleet.protocol.errors import CredentialsError, ProtocolError
 
     try:
         bundle = _ca(data_dir, folder).issue("viewer", name)
     except (CredentialsError, ProtocolError) as exc:
-        _fail(exc)
+        fail(str(exc))
     typer.echo(f"credentials for viewer {name} in {bundle} (restart the coordinator to admit it)")
 
 
@@ -134,18 +126,17 @@ def router(
         list[str] | None,
         typer.Option(help="A name or address the home's robots reach the router at (repeatable)."),
     ] = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     folder: CredDir = None,
 ) -> None:
     """Issue a home router's bundle: it admits that home's robots, and the central router admits it
     for their traffic only."""
-    from fleet.protocol import ProtocolError
-    from fleet.protocol.session import CredentialsError
+    from fleet.protocol.errors import CredentialsError, ProtocolError
 
     try:
         bundle = _ca(data_dir, folder).issue("router", home, hosts=host or [])
     except (CredentialsError, ProtocolError) as exc:
-        _fail(exc)
+        fail(str(exc))
     typer.echo(
         f"credentials for the router of {home} in {bundle} (restart the coordinator to admit it); "
         "the bundle holds no CA or signing key"

@@ -20,8 +20,9 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.admin_common import fail
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, store
 
 if TYPE_CHECKING:  # every `fleet` command loads this module; only these two need pyarrow and SQL
     from fleet.store.hf_export import HfExport
@@ -68,7 +69,7 @@ def export(
             )
         ),
     ] = Format.folder,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
     home: Annotated[list[str] | None, typer.Option(help="Only these homes (repeatable).")] = None,
     include_flagged: Annotated[
@@ -82,7 +83,8 @@ def export(
 ) -> None:
     """Export the store's episodes (by the same consent rules as training, flagged ones left out)."""
     from fleet.store.blobs import BlobStore
-    from fleet.store.hf_export import ExportError, export_hf
+    from fleet.store.errors import ExportError
+    from fleet.store.hf_export import export_hf
     from fleet.store.selection import Selection, count
 
     selection = Selection(
@@ -145,7 +147,7 @@ def _lerobot_summary(result: LeRobotExport) -> str:
 
 def import_folder(
     folder: Annotated[Path, typer.Argument(help="A Fleet export: a folder export or an HF one.")],
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
     require_consent: Annotated[
         bool,
@@ -161,7 +163,8 @@ def import_folder(
     """Merge a Fleet export into the store: episodes dedupe by id, images by hash; this store's
     consent rules apply."""
     from fleet.store.blobs import BlobStore
-    from fleet.store.importer import ImportSourceError, import_export, size
+    from fleet.store.errors import ImportSourceError
+    from fleet.store.importer import import_export, size
 
     try:
         total = size(folder)

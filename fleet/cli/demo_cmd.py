@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, store
 
 
 def demo(
@@ -29,8 +30,8 @@ def demo(
         float, typer.Option(help="Stop after this many minutes whatever happened.")
     ] = 15.0,
     seed: Annotated[int, typer.Option(help="Seed of the fleet.")] = 0,
-    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = Path(
-        "fleet-data/demo"
+    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = (
+        DEFAULT_DATA_DIR / "demo"
     ),
     viewer: Annotated[
         bool, typer.Option(help="Also serve the live Rerun viewer at http://127.0.0.1:9090.")
@@ -79,16 +80,12 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
     from fleet.coordinator.registry import ModelRegistry
     from fleet.experiments.live import live_success, model_chooser, random_chooser, untrained_policy
     from fleet.experiments.stats import fmt
-    from fleet.store.database import open_engine, session_factory, sqlite_url
     from learner.inference import GraspPolicy, correctable_robots
     from learner.weights import load
     from sim_fleet.homes import make_home
 
-    engine = open_engine(sqlite_url(data_dir / "fleet.db"))
-    try:
-        current = ModelRegistry(session_factory(engine)).current()
-    finally:
-        engine.dispose()
+    with store(data_dir, None) as sessions:
+        current = ModelRegistry(sessions).current()
     table = Table(
         title="What the learning adds: live success on fresh scenes of home-eval (novel objects, never "
         f"trained on), {trials} grasps per cell"

@@ -21,8 +21,9 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.table import Table
 
-from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.admin_common import fail
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, store
 
 if TYPE_CHECKING:  # every `fleet` command loads this module; only these need SQL
     from fleet.store.curation import Change
@@ -60,11 +61,12 @@ def list_episodes(
         bool | None, typer.Option("--flagged/--not-flagged", help="Only flagged ones, or only the others.")
     ] = None,
     limit: Annotated[int, typer.Option(min=1, help="Show at most this many (the newest).")] = 50,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """The newest episodes that match, with their labels and flags."""
-    from fleet.admin.fleet_file import FleetFileError, parse_time
+    from fleet.admin.errors import FleetFileError
+    from fleet.admin.fleet_file import parse_time
     from fleet.store.queries import EpisodeFilter, find_episodes
 
     try:
@@ -99,19 +101,20 @@ def show(
     image: Annotated[
         Path | None, typer.Option(help="Where to save the image (default: episode-<id>.png here).")
     ] = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Every field of one episode and its curation history; the image is saved to a file."""
     from fleet.store import curation
     from fleet.store.blobs import BlobStore
+    from fleet.store.errors import CurationError
     from fleet.store.schema import Episode
 
     with store(data_dir, db) as sessions:
         with sessions() as s:
             try:
                 (full_id,) = curation.resolve(s, [episode_id])
-            except curation.CurationError as exc:
+            except CurationError as exc:
                 fail(str(exc))
             e = s.get(Episode, full_id)
         changes = curation.history(sessions, full_id)
@@ -173,7 +176,7 @@ def flag(
     episode_ids: EpisodeIds,
     reason: Reason,
     by: By = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Flag episodes: out of training, evaluation and exports from now on."""
@@ -187,7 +190,7 @@ def unflag(
     episode_ids: EpisodeIds,
     reason: Reason,
     by: By = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Take the flag off episodes: they count again."""
@@ -207,7 +210,7 @@ def _report(
     same: str,
 ) -> None:
     """Apply `change` (flag or unflag) and say what became of each episode."""
-    from fleet.store.curation import CurationError
+    from fleet.store.errors import CurationError
 
     with store(data_dir, db) as sessions:
         try:
@@ -224,16 +227,17 @@ def relabel(
     success: Annotated[bool, typer.Option("--success/--failure", help="The right label.")],
     reason: Reason,
     by: By = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Correct an episode's label; the robot's own is kept beside it."""
     from fleet.store import curation
+    from fleet.store.errors import CurationError
 
     with store(data_dir, db) as sessions:
         try:
             c = curation.relabel(sessions, episode_id, success, by=by or getpass.getuser(), reason=reason)
-        except curation.CurationError as exc:
+        except CurationError as exc:
             fail(str(exc))
     label = "success" if success else "failure"
     typer.echo(f"{c.episode_id}: {'relabelled ' + label if c.changed else 'already labelled ' + label}")

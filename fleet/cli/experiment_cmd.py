@@ -9,6 +9,8 @@ from typing import Annotated
 
 import typer
 
+from fleet.cli.options import DEFAULT_DATA_DIR
+
 app = typer.Typer(help="Experiments on the simulated fleet.", no_args_is_help=True)
 
 
@@ -41,7 +43,7 @@ def paper(
     out: Annotated[Path, typer.Option(help="Folder for results.md and its figures.")] = Path("docs"),
     work_dir: Annotated[
         Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")
-    ] = Path("fleet-data/experiment"),
+    ] = DEFAULT_DATA_DIR / "experiment",
     endpoint: Annotated[
         str, typer.Option(help="Router endpoint of the experiment's coordinator.")
     ] = "tcp/127.0.0.1:7457",
@@ -112,7 +114,7 @@ def noise(
     ] = Path("docs"),
     work_dir: Annotated[
         Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")
-    ] = Path("fleet-data/noise"),
+    ] = DEFAULT_DATA_DIR / "noise",
     endpoint: Annotated[
         str, typer.Option(help="Router endpoint of the experiment's coordinator.")
     ] = "tcp/127.0.0.1:7467",

@@ -11,14 +11,14 @@ from __future__ import annotations
 import datetime as dt
 import getpass
 import time
-from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.table import Table
 
-from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.admin_common import fail
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, store
 
 app = typer.Typer(
     help="Register homes, their opening hours and their owners' consent; forget a home.", no_args_is_help=True
@@ -46,7 +46,8 @@ ConsentExpires = Annotated[str | None, typer.Option(help="When consent ends (ISO
 
 
 def _when(text: str | None, default: float | None) -> float | None:
-    from fleet.admin.fleet_file import FleetFileError, parse_time
+    from fleet.admin.errors import FleetFileError
+    from fleet.admin.fleet_file import parse_time
 
     if text is None:
         return default
@@ -72,11 +73,12 @@ def add(
     consent_at: ConsentAt = None,
     consent_scope: ConsentScope = None,
     consent_expires: ConsentExpires = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Register a home (with its owner's consent, or none yet: then nothing is collected there)."""
     from fleet.admin import fleet_file, registry
+    from fleet.admin.errors import FleetFileError
     from fleet.store.schema import Home
 
     try:
@@ -100,7 +102,7 @@ def add(
             retention_days=retention_days,
             consent=consent,
         )
-    except fleet_file.FleetFileError as exc:
+    except FleetFileError as exc:
         fail(str(exc))
     with store(data_dir, db) as sessions, sessions.begin() as s:
         if s.get(Home, home_id) is not None:
@@ -130,11 +132,12 @@ def edit(
     always_open: Annotated[
         bool, typer.Option(help="Clear the opening hours (collection at any time).")
     ] = False,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Change what is given; leave the rest as it is."""
     from fleet.admin import fleet_file
+    from fleet.admin.errors import FleetFileError
     from fleet.store.schema import Home
 
     with store(data_dir, db) as sessions, sessions.begin() as s:
@@ -173,13 +176,13 @@ def edit(
                 ) = c.by, c.at, list(c.scope), c.expires, None
             if withdraw_consent:
                 home.consent_withdrawn_at = time.time()
-        except fleet_file.FleetFileError as exc:
+        except FleetFileError as exc:
             fail(str(exc))
     typer.echo(f"home {home_id} updated" + (" (consent withdrawn)" if withdraw_consent else ""))
 
 
 @app.command("list")
-def list_homes(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def list_homes(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Every home: consent, opening hours, robots and episodes."""
     from sqlalchemy import func, select
 
@@ -213,7 +216,7 @@ def list_homes(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
 
 
 @app.command("show")
-def show(home_id: HomeId, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def show(home_id: HomeId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """One home in full: consent record, hours, robots, episodes, and what was forgotten."""
     from sqlalchemy import func, select
 
@@ -264,9 +267,10 @@ def show(home_id: HomeId, data_dir: DataDir = Path("fleet-data"), db: Db = None)
 
 
 @app.command("remove")
-def remove(home_id: HomeId, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def remove(home_id: HomeId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Delete a home's record (only once it has no episodes and no active robots)."""
-    from fleet.admin.registry import AdminError, remove_home
+    from fleet.admin.errors import AdminError
+    from fleet.admin.registry import remove_home
 
     with store(data_dir, db) as sessions:
         try:
@@ -282,12 +286,12 @@ def forget(
     by: Annotated[str | None, typer.Option(help="Who asks (recorded; default: your user name).")] = None,
     note: Annotated[str, typer.Option(help="Why, for the record.")] = "",
     yes: Annotated[bool, typer.Option("--yes", help="Do not ask for confirmation.")] = False,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Withdraw the home's consent and delete every episode and image from it; taint models trained on it."""
+    from fleet.admin.errors import AdminError
     from fleet.admin.forget import forget_home
-    from fleet.admin.registry import AdminError
     from fleet.store.blobs import BlobStore
 
     if not yes and not typer.confirm(
@@ -321,7 +325,7 @@ def forget(
 
 
 @app.command("retention")
-def retention(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def retention(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Delete now what every home's retention period says is too old (the coordinator does this hourly)."""
     from fleet.admin.forget import apply_retention
     from fleet.store.blobs import BlobStore

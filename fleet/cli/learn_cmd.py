@@ -15,6 +15,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, has_store, store
 
 if TYPE_CHECKING:  # torch and the learner load only when a command needs them
     from learner.data import EpisodeRecord
@@ -31,28 +32,25 @@ def _source(
 
     if folder is not None:
         return read_records(folder), folder / "blobs"
-    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.database import store_file
     from fleet.store.export import records
 
-    if db is None and not (data_dir / "fleet.db").exists():
-        raise typer.BadParameter(f"no store at {data_dir / 'fleet.db'}; give --data-dir or --folder")
-    engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
-    try:
-        return list(records(session_factory(engine), require_consent=require_consent)), data_dir / "blobs"
-    finally:
-        engine.dispose()
+    if not has_store(data_dir, db):
+        raise typer.BadParameter(f"no store at {store_file(data_dir)}; give --data-dir or --folder")
+    with store(data_dir, db) as sessions:
+        return list(records(sessions, require_consent=require_consent)), data_dir / "blobs"
 
 
 def train(
     data_dir: Annotated[
         Path, typer.Option(help="The coordinator's data folder (its store is the dataset).")
-    ] = Path("fleet-data"),
+    ] = DEFAULT_DATA_DIR,
     folder: Annotated[
         Path | None, typer.Option(help="A folder export to train on instead of the store.")
     ] = None,
-    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
-    out: Annotated[Path, typer.Option(help="Folder for the weight file and its manifest.")] = Path(
-        "fleet-data/models"
+    db: Db = None,
+    out: Annotated[Path, typer.Option(help="Folder for the weight file and its manifest.")] = (
+        DEFAULT_DATA_DIR / "models"
     ),
     held_out_home: Annotated[
         list[str] | None,
@@ -226,11 +224,11 @@ def scores_table(title: str, e: Evaluation, *, nmn: bool = True) -> Table:
 
 def eval_cmd(
     model: Annotated[Path, typer.Argument(help="A model manifest (.json).")],
-    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     folder: Annotated[
         Path | None, typer.Option(help="A folder export to evaluate on instead of the store.")
     ] = None,
-    db: Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")] = None,
+    db: Db = None,
     home: Annotated[list[str] | None, typer.Option(help="Evaluate only on these homes (repeatable).")] = None,
     held_out: Annotated[
         bool,

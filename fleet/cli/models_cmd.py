@@ -7,35 +7,41 @@ weights to the agents.
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
 
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, Credentials, DataDir, Db, store
+
+if TYPE_CHECKING:
+    from fleet.coordinator.registry import ModelRegistry
 
 app = typer.Typer(help="List, register, promote and roll back models.", no_args_is_help=True)
-DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
-Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the store.")]
 
 
-def _registry(data_dir: Path, db: str | None):
+@contextmanager
+def _registry(data_dir: Path, db: str | None) -> Iterator[ModelRegistry]:
     from fleet.coordinator.registry import ModelRegistry
-    from fleet.store.database import open_engine, session_factory, sqlite_url
 
-    return ModelRegistry(session_factory(open_engine(db or sqlite_url(data_dir / "fleet.db"))))
+    with store(data_dir, db) as sessions:
+        yield ModelRegistry(sessions)
 
 
 @app.command("list")
-def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def list_models(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Every model: version, status, episodes used, held-out AUC and log-loss beside the base rate's
     and the then-current model's, why it was promoted or not, and its canary: where it ran, what was
     decided, live success of each group and each difference with its interval."""
     from fleet.coordinator.canary_rollout import summaries
 
-    registry = _registry(data_dir, db)
-    canaries = summaries(registry.sessions)
+    with _registry(data_dir, db) as registry:
+        canaries = summaries(registry.sessions)
+        models = registry.list()
     table = Table(title="Models")
     for col in (
         "version",
@@ -50,7 +56,7 @@ def list_models(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
         "canary",
     ):
         table.add_column(col)
-    for m in registry.list():
+    for m in models:
         auc, lo, hi, loss, base, then = (
             m.metrics.get(k)
             for k in (
@@ -89,20 +95,16 @@ def register(
     promote: Annotated[
         bool, typer.Option(help="Also make it the current model, whatever its metrics.")
     ] = False,
-    credentials: Annotated[
-        Path | None,
-        typer.Option(
-            help="The fleet's credentials folder, to sign it (needed where agents verify signatures)."
-        ),
-    ] = None,
-    data_dir: DataDir = Path("fleet-data"),
+    credentials: Credentials = None,
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Add a model trained outside the coordinator (`fleet train`) to the registry as a candidate."""
     import json
 
-    from fleet.coordinator.registry import ModelRegistry, RegistryError
-    from fleet.protocol.session import CredentialsError
+    from fleet.coordinator.errors import RegistryError
+    from fleet.coordinator.registry import ModelRegistry
+    from fleet.protocol.errors import CredentialsError
     from fleet.security.credentials import Security
     from learner.errors import LearnerError
     from learner.weights import load
@@ -113,8 +115,6 @@ def register(
         version = json.loads(manifest.read_text())["version"]
     except (CredentialsError, LearnerError, KeyError, ValueError) as exc:
         raise typer.BadParameter(str(exc), param_hint="MANIFEST") from None
-    from fleet.cli.admin_common import store
-
     with store(data_dir, db) as sessions:
         registry = ModelRegistry(sessions, signer=signer)
         try:
@@ -131,14 +131,15 @@ def register(
 @app.command("promote")
 def promote(
     version: Annotated[str, typer.Argument(help="The model to make current.")],
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Make VERSION the current model, whatever its metrics."""
-    from fleet.coordinator.registry import RegistryError
+    from fleet.coordinator.errors import RegistryError
 
     try:
-        _registry(data_dir, db).promote(version, note="promoted by command")
+        with _registry(data_dir, db) as registry:
+            registry.promote(version, note="promoted by command")
     except RegistryError as exc:
         raise typer.BadParameter(str(exc)) from None
     typer.echo(f"{version} is now the current model")
@@ -149,14 +150,15 @@ def rollback(
     version: Annotated[
         str | None, typer.Argument(help="The model to go back to (default: the one before the current).")
     ] = None,
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Go back to an earlier model."""
-    from fleet.coordinator.registry import RegistryError
+    from fleet.coordinator.errors import RegistryError
 
     try:
-        back = _registry(data_dir, db).rollback(version)
+        with _registry(data_dir, db) as registry:
+            back = registry.rollback(version)
     except RegistryError as exc:
         raise typer.BadParameter(str(exc)) from None
     typer.echo(f"rolled back to {back}")

@@ -4,14 +4,14 @@ noise model."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.table import Table
 
-from fleet.cli.admin_common import DataDir, Db, fail, store
+from fleet.cli.admin_common import fail
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, Credentials, DataDir, Db, store
 
 app = typer.Typer(help="Register robots, assign them to homes, retire them.", no_args_is_help=True)
 console = make_console()
@@ -27,18 +27,19 @@ def add(
     hardware: Annotated[
         str, typer.Option(help="What it is made of, e.g. 'LoCoBot base, Dobot arm, NUC'.")
     ] = "",
-    data_dir: DataDir = Path("fleet-data"),
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Register a robot (or move it to another home and describe it, if it is known)."""
     from fleet.admin import fleet_file, registry
+    from fleet.admin.errors import FleetFileError
     from fleet.store.schema import Home
 
     try:
         spec = fleet_file.RobotSpec(
             id=fleet_file.valid_id(robot_id, "robot id"), home=home, hardware=hardware
         )
-    except fleet_file.FleetFileError as exc:
+    except FleetFileError as exc:
         fail(str(exc))
     with store(data_dir, db) as sessions, sessions.begin() as s:
         if home is not None and s.get(Home, home) is None:
@@ -48,7 +49,7 @@ def add(
 
 
 @app.command("retire")
-def retire(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def retire(robot_id: RobotId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Take a robot out of service: no more sessions, and the router's access control drops it at the
     next start."""
     from fleet.store.schema import Robot
@@ -62,7 +63,7 @@ def retire(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = N
 
 
 @app.command("list")
-def list_robots(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def list_robots(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Every robot: status, home, hardware, online, episodes."""
     from sqlalchemy import func, select
 
@@ -87,7 +88,7 @@ def list_robots(data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
 
 
 @app.command("show")
-def show(robot_id: RobotId, data_dir: DataDir = Path("fleet-data"), db: Db = None) -> None:
+def show(robot_id: RobotId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """One robot in full."""
     from sqlalchemy import func, select
 
@@ -125,23 +126,16 @@ def calibrate(
         bool,
         typer.Option(help="Promote the calibrated model (the coordinator then pushes it to the robots)."),
     ] = True,
-    credentials: Annotated[
-        Path | None,
-        typer.Option(
-            help=(
-                "The fleet's credentials folder, "
-                "to sign the new model (needed where agents verify signatures)."
-            )
-        ),
-    ] = None,
-    data_dir: DataDir = Path("fleet-data"),
+    credentials: Credentials = None,
+    data_dir: DataDir = DEFAULT_DATA_DIR,
     db: Db = None,
 ) -> None:
     """Fit one robot's noise parameters into the current model (the rest frozen), in seconds: a new
     robot, or one whose error drifted."""
     from fleet.calibration import calibrate_robot
-    from fleet.coordinator.registry import ModelRegistry, RegistryError
-    from fleet.protocol.session import CredentialsError
+    from fleet.coordinator.errors import RegistryError
+    from fleet.coordinator.registry import ModelRegistry
+    from fleet.protocol.errors import CredentialsError
     from fleet.security.credentials import Security
 
     try:

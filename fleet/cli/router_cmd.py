@@ -8,17 +8,20 @@ from typing import Annotated
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.cli.options import DEFAULT_DATA_DIR, Db, has_store, store
+from fleet.protocol import DEFAULT_FLEET_ID
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
 app = typer.Typer(help="Run a Zenoh router (for machines without zenohd).", no_args_is_help=True)
 
-
+# The router's own flags, shared by `up` and `config`, which must take the same ones. For a router
+# --connect and --credentials mean other things than for a client (options.py), so they have their own.
 Listen = Annotated[list[str] | None, typer.Option(help="Endpoint to listen on (repeatable).")]
-Connect = Annotated[
+Uplink = Annotated[
     list[str] | None, typer.Option(help="Another router to connect to, e.g. the central one (repeatable).")
 ]
-FleetId = Annotated[str, typer.Option(help="Fleet id (for the access control's keys).")]
-Credentials = Annotated[
+AclFleetId = Annotated[str, typer.Option(help="Fleet id (for the access control's keys).")]
+RouterCredentials = Annotated[
     Path | None,
     typer.Option(
         help=(
@@ -40,8 +43,9 @@ Robots = Annotated[
         ),
     ),
 ]
-DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder (for its robot registry).")]
-Db = Annotated[str | None, typer.Option(help="SQLAlchemy URL of the coordinator's store.")]
+RegistryDataDir = Annotated[
+    Path, typer.Option(help="The coordinator's data folder (for its robot registry).")
+]
 
 
 def _config(
@@ -57,23 +61,19 @@ def _config(
     from fleet.router import home_router_config, registered_robots, robots_by_home, router_config
     from fleet.security.acl import ROUTER_PREFIX
     from fleet.security.credentials import FleetCA, Security, common_name_of
-    from fleet.store.database import open_engine, session_factory, sqlite_url
 
     keys, listen, connect = Keys(fleet_id), listen or [DEFAULT_ENDPOINT], connect or []
     if credentials is None:
         return router_config(keys, listen, connect, None, [])
-    has_store = db is not None or (data_dir / "fleet.db").exists()
+    stored = has_store(data_dir, db)
 
     def registry(read):
-        engine = open_engine(db or sqlite_url(data_dir / "fleet.db"))
-        try:
-            return read(session_factory(engine))
-        finally:
-            engine.dispose()
+        with store(data_dir, db) as sessions:
+            return read(sessions)
 
     if not FleetCA(credentials).exists():  # a home router's own bundle
         home = common_name_of(credentials).removeprefix(ROUTER_PREFIX)
-        robots = robot or (registry(robots_by_home).get(home, []) if has_store else [])
+        robots = robot or (registry(robots_by_home).get(home, []) if stored else [])
         if not robots:
             raise typer.BadParameter(
                 (
@@ -92,10 +92,10 @@ def _config(
 @app.command("up")
 def up(
     listen: Listen = None,
-    connect: Connect = None,
-    fleet_id: FleetId = "default",
-    credentials: Credentials = None,
-    data_dir: DataDir = Path("fleet-data"),
+    connect: Uplink = None,
+    fleet_id: AclFleetId = DEFAULT_FLEET_ID,
+    credentials: RouterCredentials = None,
+    data_dir: RegistryDataDir = DEFAULT_DATA_DIR,
     db: Db = None,
     robot: Robots = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
@@ -117,10 +117,10 @@ def up(
 @app.command("config")
 def config(
     listen: Listen = None,
-    connect: Connect = None,
-    fleet_id: FleetId = "default",
-    credentials: Credentials = None,
-    data_dir: DataDir = Path("fleet-data"),
+    connect: Uplink = None,
+    fleet_id: AclFleetId = DEFAULT_FLEET_ID,
+    credentials: RouterCredentials = None,
+    data_dir: RegistryDataDir = DEFAULT_DATA_DIR,
     db: Db = None,
     robot: Robots = None,
 ) -> None:

@@ -20,6 +20,7 @@ from rich.live import Live
 from rich.table import Table
 
 from fleet.cli.common import make_console, setup_logging, stop_on_signals
+from fleet.cli.options import DEFAULT_DATA_DIR, store
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
 if TYPE_CHECKING:
@@ -47,12 +48,12 @@ def up(
     listen: Annotated[
         str, typer.Option(help="Endpoint of the coordinator this command starts.")
     ] = DEFAULT_ENDPOINT,
-    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (when it starts one).")] = Path(
-        "fleet-data"
-    ),
+    data_dir: Annotated[
+        Path, typer.Option(help="Coordinator data folder (when it starts one).")
+    ] = DEFAULT_DATA_DIR,
     run_dir: Annotated[
         Path, typer.Option(help="Folder for the processes' logs and the agents' outboxes.")
-    ] = Path("fleet-data/run"),
+    ] = DEFAULT_DATA_DIR / "run",
     clock_speed: Annotated[float, typer.Option(help="Simulated seconds per wall second.")] = 60.0,
     image_size: Annotated[int, typer.Option(help="Camera image side in pixels.")] = 128,
     retrain_after: Annotated[
@@ -69,6 +70,7 @@ def up(
     command starts retrains as episodes arrive (--retrain-after; 0 turns it off), and the robots
     swap each promoted model in. The fleet clock runs --clock-speed times faster than the wall
     clock (its hours are what batteries, opening hours and drift count in)."""
+    from fleet.store.database import store_file
     from fleet.supervisor import LocalFleet
     from sim_fleet.config import load_fleet, make_fleet
 
@@ -98,7 +100,7 @@ def up(
                 extra,
             )
         console.print(f"{len(fleet.robots)} robots in {len(fleet.homes)} homes; logs in {run_dir}")
-        db = data_dir / "fleet.db" if connect is None else None
+        db = store_file(data_dir) if connect is None else None
         with Live(_table(fleet, db, local), console=console, refresh_per_second=1) as live:
             while not stop.wait(1.0):
                 live.update(_table(fleet, db, local))
@@ -113,13 +115,9 @@ def up(
 
 def _apply_file(path: Path, data_dir: Path) -> None:
     from fleet.admin import fleet_file, registry
-    from fleet.store.database import open_engine, session_factory, sqlite_url
 
-    engine = open_engine(sqlite_url(data_dir / "fleet.db"))
-    try:
-        registry.apply(session_factory(engine), fleet_file.load(path))
-    finally:
-        engine.dispose()
+    with store(data_dir, None) as sessions:
+        registry.apply(sessions, fleet_file.load(path))
 
 
 def _table(fleet, db: Path | None, local) -> Table:

@@ -10,13 +10,12 @@ import typer
 from rich.table import Table
 
 from fleet.cli.common import make_console
+from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, ViewerCredentials, has_store, store
 
 
 def status(
-    data_dir: Annotated[Path, typer.Option(help="The coordinator's data folder.")] = Path("fleet-data"),
-    db: Annotated[
-        str | None, typer.Option(help="SQLAlchemy URL of the store (default: SQLite in --data-dir).")
-    ] = None,
+    data_dir: DataDir = DEFAULT_DATA_DIR,
+    db: Db = None,
     connect: Annotated[
         str | None,
         typer.Option(
@@ -26,27 +25,21 @@ def status(
             )
         ),
     ] = None,
-    credentials: Annotated[
-        Path | None, typer.Option(help="A viewer's credentials bundle, for a TLS endpoint.")
-    ] = None,
+    credentials: ViewerCredentials = None,
 ) -> None:
     """Show robots (online, battery, home, state, episodes, model), homes and sessions; with
     --connect, the coordinator's health."""
     from fleet.admin.forget import tainted_current
-    from fleet.store.database import open_engine, session_factory, sqlite_url
+    from fleet.store.database import store_file
     from fleet.store.queries import fleet_overview
 
-    url = db or sqlite_url(data_dir / "fleet.db")
-    if db is None and not (data_dir / "fleet.db").exists():
+    if not has_store(data_dir, db):
         raise typer.BadParameter(
-            f"no database at {data_dir / 'fleet.db'}; is the coordinator's --data-dir elsewhere?"
+            f"no database at {store_file(data_dir)}; is the coordinator's --data-dir elsewhere?"
         )
-    engine = open_engine(url)
-    try:
-        overview = fleet_overview(session_factory(engine))
-        tainted = tainted_current(session_factory(engine))
-    finally:
-        engine.dispose()
+    with store(data_dir, db) as sessions:
+        overview = fleet_overview(sessions)
+        tainted = tainted_current(sessions)
     console = make_console()
     robots = Table(title="Robots")
     for col in (

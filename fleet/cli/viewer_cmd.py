@@ -20,14 +20,14 @@ from typing import Annotated
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.cli.options import Connect, FleetId, ViewerCredentials
+from fleet.protocol import DEFAULT_FLEET_ID
 from fleet.protocol.session import DEFAULT_ENDPOINT, TlsFiles
 
 
 def viewer(
-    connect: Annotated[
-        list[str] | None, typer.Option(help="Zenoh router endpoint of the fleet (repeatable).")
-    ] = None,
-    fleet_id: Annotated[str, typer.Option(help="Fleet id.")] = "default",
+    connect: Connect = None,
+    fleet_id: FleetId = DEFAULT_FLEET_ID,
     spawn: Annotated[bool, typer.Option(help="Spawn a native Rerun viewer.")] = False,
     serve: Annotated[bool, typer.Option(help="Serve the web viewer (gRPC + web on this machine).")] = False,
     web_port: Annotated[int, typer.Option(help="Web viewer port (--serve).")] = 9090,
@@ -45,12 +45,7 @@ def viewer(
     duration: Annotated[
         float | None, typer.Option(help="Stop after this many seconds (default: until Ctrl-C).")
     ] = None,
-    credentials: Annotated[
-        Path | None,
-        typer.Option(
-            help="A viewer's credentials bundle (`fleet credentials viewer NAME`), for a fleet behind TLS."
-        ),
-    ] = None,
+    credentials: ViewerCredentials = None,
 ) -> None:
     """Show the fleet live: cameras with grasps, batteries, success, state, models, NMN fields."""
     import rerun as rr

@@ -26,6 +26,7 @@ from pathlib import Path
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.coordinator.errors import RegistryError
 from fleet.protocol.signing import ModelSigner
 from fleet.store.database import lock_for_writing
 from fleet.store.schema import ForgetRecord, Model
@@ -63,10 +64,6 @@ def describe(metrics: dict[str, float]) -> str:
         f"{metrics.get('heldout_auc_hi', float('nan')):.3f}] "
         f"on {int(metrics.get('heldout_n', 0))}"
     )
-
-
-class RegistryError(LookupError):
-    pass
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ from fleet.coordinator.calibrating import Calibrator
 from fleet.coordinator.canary import CanaryConfig
 from fleet.coordinator.canary_rollout import CanaryRollout
 from fleet.coordinator.curation_feed import CurationFeed
+from fleet.coordinator.errors import WorkerDied
 from fleet.coordinator.figures import FiguresCache
 from fleet.coordinator.health_http import HealthServer
 from fleet.coordinator.ingest import IngestPipeline
@@ -43,9 +44,10 @@ from fleet.protocol.session import DEFAULT_ENDPOINT, zenoh_config
 from fleet.router import registered_robots, robots_by_home, router_config
 from fleet.security.credentials import Security
 from fleet.store.blobs import BlobStore
-from fleet.store.database import open_engine, session_factory, sqlite_url
+from fleet.store.database import open_engine, session_factory, store_url
 from fleet.store.episodes import EpisodeStore
-from fleet.store.leases import LeaseKeeper, LeaseLost
+from fleet.store.errors import LeaseLost
+from fleet.store.leases import LeaseKeeper
 from fleet.store.orphans import collect_orphan_blobs
 from fleet.store.schema import Rejection
 
@@ -124,7 +126,7 @@ class CoordinatorConfig:
 
     @property
     def database_url(self) -> str:
-        return self.db_url or sqlite_url(self.data_dir / "fleet.db")
+        return store_url(self.data_dir, self.db_url)
 
     @property
     def blob_dir(self) -> Path:
@@ -518,10 +520,6 @@ def _plain(data: dict) -> dict:
         k: (v if isinstance(v, (str, int, float, bool, type(None), list, dict)) else str(v))
         for k, v in data.items()
     }
-
-
-class WorkerDied(RuntimeError):
-    """A worker thread of the coordinator died: the process stops so that its supervisor restarts it."""
 
 
 def run_coordinator(

@@ -13,13 +13,11 @@ from typing import Any
 
 import zenoh
 
+from fleet.protocol.errors import CredentialsError
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # The default where credentials make every link TLS.
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
-
-
-class CredentialsError(ValueError):
-    pass
 
 
 @dataclass(frozen=True)

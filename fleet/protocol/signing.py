@@ -31,13 +31,11 @@ from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric import ed25519
 
+from fleet.protocol.errors import SignatureError
+
 _DOMAIN = b"fleet.model-signature/1"
 _PROMOTION = b"fleet.model-promotion/1"
 _CANARY = b"fleet.model-canary/1"
-
-
-class SignatureError(ValueError):
-    pass
 
 
 def signed_bytes(version: str, weights_sha256: str, learner_manifest: str) -> bytes:

@@ -28,8 +28,9 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec, ed25519
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from fleet.protocol.errors import CredentialsError
 from fleet.protocol.keys import check_id
-from fleet.protocol.session import CredentialsError, TlsFiles
+from fleet.protocol.session import TlsFiles
 from fleet.protocol.signing import ModelSigner
 from fleet.security.acl import COORDINATOR_CN, ROUTER_PREFIX, VIEWER_PREFIX
 

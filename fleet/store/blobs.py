@@ -16,9 +16,7 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-
-class BlobStoreError(OSError):
-    """The blob store could not write (disk full, permissions); nothing was acknowledged."""
+from fleet.store.errors import BlobStoreError
 
 
 class BlobStore:

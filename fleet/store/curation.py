@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.store.errors import CurationError
 from fleet.store.schema import CurationEvent, Episode
 
 FLAG = "flag"
@@ -26,15 +27,6 @@ UNFLAG = "unflag"
 RELABEL = "relabel"
 # An id given by its start must be at least this long: shorter ones match too much by accident.
 MIN_PREFIX = 6
-
-
-class CurationError(ValueError):
-    """A change refused before anything was written: ids unknown or ambiguous, or no reason."""
-
-    def __init__(self, message: str, *, unknown: Sequence[str] = (), ambiguous: Sequence[str] = ()) -> None:
-        super().__init__(message)
-        self.unknown = tuple(unknown)
-        self.ambiguous = tuple(ambiguous)
 
 
 @dataclass(frozen=True)

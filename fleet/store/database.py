@@ -19,9 +19,23 @@ from sqlalchemy.pool import ConnectionPoolEntry
 
 from fleet.store import schema_version
 
+# The store's SQLite file in a coordinator's data folder (--data-dir), where no URL (--db) names
+# another database: every process that is given the same folder finds the same store.
+STORE_FILE = "fleet.db"
+
 
 def sqlite_url(path: Path) -> str:
     return f"sqlite:///{path}"
+
+
+def store_file(data_dir: Path) -> Path:
+    """The SQLite file of the store in `data_dir`."""
+    return Path(data_dir) / STORE_FILE
+
+
+def store_url(data_dir: Path, db: str | None = None) -> str:
+    """The store's URL: `db` where one is given, otherwise SQLite in `data_dir`."""
+    return db or sqlite_url(store_file(data_dir))
 
 
 def open_engine(url: str, *, create: bool = True) -> Engine:

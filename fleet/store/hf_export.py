@@ -37,6 +37,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from fleet.store import curation
 from fleet.store.blobs import BlobStore
 from fleet.store.dataset_card import Provenance, write_card
+from fleet.store.errors import ExportError
 from fleet.store.schema import Episode
 from fleet.store.selection import ORDER, Selection, count, excluded_homes, selected_homes, usable
 
@@ -78,10 +79,6 @@ FIELDS: dict[str, tuple[object, str]] = {
         "9 candidate patches that is (null on real robots)",
     ),
 }
-
-
-class ExportError(RuntimeError):
-    """The export cannot be written here (a folder that holds something else, a missing image)."""
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from fleet.store.blobs import BlobStore
 from fleet.store.consent import COLLECT, consent_problem
 from fleet.store.curation import FLAG, RELABEL
 from fleet.store.database import insert_ignoring_existing, lock_for_writing
+from fleet.store.errors import ImportSourceError
 from fleet.store.hf_export import FIELDS
 from fleet.store.schema import CurationEvent, Episode, Home, Robot
 from fleet.store.selection import lab_problem
@@ -42,10 +43,6 @@ if TYPE_CHECKING:
 FOLDER, HF = "folder", "hf"
 # The episodes table's columns an HF export carries (all of them; ground truth apart, a struct there).
 EPISODE_COLUMNS = tuple(name for name in FIELDS if name in Episode.__table__.c and name != "ground_truth")
-
-
-class ImportSourceError(ValueError):
-    """The folder holds no Fleet export (neither episodes.jsonl nor data/*.parquet of Fleet's)."""
 
 
 @dataclass

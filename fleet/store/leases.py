@@ -18,11 +18,8 @@ from sqlalchemy import case, delete, func, literal, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
+from fleet.store.errors import LeaseLost
 from fleet.store.schema import Lease
-
-
-class LeaseLost(RuntimeError):
-    """This process no longer holds the lease it acts under; its write was not made."""
 
 
 def database_now(db: Session) -> float:

@@ -40,7 +40,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store.blobs import BlobStore
 from fleet.store.dataset_card import Layout, write_card
-from fleet.store.hf_export import EPISODES, ExportError, Shard, ShardStats, image_bytes, pages, provenance
+from fleet.store.errors import ExportError
+from fleet.store.hf_export import EPISODES, Shard, ShardStats, image_bytes, pages, provenance
 from fleet.store.selection import Selection, selected_homes, usable
 
 FORMAT = "fleet-lerobot/1"

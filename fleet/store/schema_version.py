@@ -17,14 +17,11 @@ from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, inspect
 from sqlalchemy.exc import DBAPIError
 
+from fleet.store.errors import SchemaOutdated
 from fleet.store.schema import Base
 
 MIGRATIONS = Path(__file__).with_name("migrations")
 FIRST = "0001"
-
-
-class SchemaOutdated(RuntimeError):
-    pass
 
 
 def _config(connection: Connection) -> Config:
