@@ -29,7 +29,6 @@ import cv2
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from fleet.store.database import open_engine, sqlite_url  # noqa: E402
 from fleet.store.schema import Episode, Home  # noqa: E402

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import inspect
 import subprocess
 import sys
@@ -34,12 +35,11 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import psutil
 import zenoh
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.agent import AgentConfig
 from agent.link import AgentLink
@@ -178,8 +178,7 @@ def scale_out(args: argparse.Namespace, payloads: list[tuple[str, bytes]], size_
     counts = [int(x) for x in args.ingest_workers.split(",")]
     server = None
     if args.postgresql and args.db is None:
-        sys.path.insert(0, str(REPO / "tests"))
-        from pg_server import PostgresServer
+        PostgresServer = _test_helper("pg_server").PostgresServer
 
         server = PostgresServer(int(free_endpoint().rsplit(":", 1)[1]))
     print(
@@ -360,3 +359,11 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def _test_helper(name: str) -> ModuleType:
+    """A helper module of the test suite (tests/NAME.py), which is not an installed package."""
+    spec = importlib.util.spec_from_file_location(name, REPO / "tests" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

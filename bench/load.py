@@ -29,11 +29,9 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from ingest import free_endpoint, peak_rss_mb, wait_ready
 
 from agent.link import AgentLink
-from bench.ingest import free_endpoint, peak_rss_mb, wait_ready
 from fleet.protocol import AckStatus, Battery, Episode, Grasp, Keys, encode
 from fleet.protocol.messages import encode_png
 from fleet.protocol.session import zenoh_config

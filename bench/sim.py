@@ -14,16 +14,11 @@ state, on fresh scenes of novel objects (the ceiling a learned policy is measure
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 import pybullet as p
-
-# bench/learner.py would shadow the learner package: the repository goes first on the path.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.policy import RandomGraspPolicy
 from sim_fleet import camera, world
