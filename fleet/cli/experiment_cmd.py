@@ -80,7 +80,7 @@ def paper(
     except ValueError:
         raise typer.BadParameter(f"comma-separated integers, not {seeds!r}", param_hint="--seeds") from None
     setup_logging(False)
-    command = "fleet " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = _command_line()
     config = PaperConfig.at_scale(
         scale,
         episodes=episodes,
@@ -135,9 +135,14 @@ def noise(
         out=out,
         work_dir=work_dir,
         endpoint=endpoint,
-        command="fleet " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        command=_command_line(),
     )
     results = run_noise(config, progress=lambda msg: typer.echo(msg))
     out.mkdir(parents=True, exist_ok=True)
     write_section(out / "results.md", results)
     typer.echo(f"wrote the noise section of {out / 'results.md'}")
+
+
+def _command_line() -> str:
+    """The command as the user typed it, for the report to say how to regenerate it."""
+    return "fleet " + " ".join(shlex.quote(a) for a in sys.argv[1:])
