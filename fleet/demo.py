@@ -194,7 +194,11 @@ def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | Non
         for robot_id, options in robots.items():
             local.start_agent(robot_id, "sim", options | {"clock_start": start})
         names = list(robots)
-        with Live(render(snapshot(db), names, 0), console=console, refresh_per_second=0.5) as live:
+        # Transient: the closing report prints the final tables once (a log file got them twice).
+        live_view = Live(
+            render(snapshot(db), names, 0), console=console, refresh_per_second=0.5, transient=True
+        )
+        with live_view as live:
             while True:
                 time.sleep(2.0)
                 snap = snapshot(db)
