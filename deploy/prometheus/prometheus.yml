@@ -6,7 +6,7 @@ global:
   evaluation_interval: 15s
 
 rule_files:
-  - fleet-alerts.yml   # `fleet coordinator alert-rules` writes it
+  - fleet-alert-rules.yml   # `fleet coordinator alert-rules` writes it
 
 scrape_configs:
   # Every coordinator process (`--metrics-listen`; 127.0.0.1:9464 by default). Each exports its

@@ -235,7 +235,7 @@ def up(
 
 @app.command("alert-rules")
 def alert_rules() -> None:
-    """Print the Prometheus rules file of the fleet's alerts (deploy/prometheus/fleet-alerts.yml)."""
+    """Print the Prometheus rules file of the fleet's alerts (deploy/prometheus/fleet-alert-rules.yml)."""
     from fleet.coordinator.alerts import rules_file
 
     typer.echo(rules_file(), nl=False)

@@ -1,6 +1,6 @@
 """The fleet's alerts, declared once: as Prometheus rules, and evaluated here for fleets without one.
 
-    fleet coordinator alert-rules > deploy/prometheus/fleet-alerts.yml   # the rules file
+    fleet coordinator alert-rules > deploy/prometheus/fleet-alert-rules.yml   # the rules file
     fleet coordinator up --alert-url 'mailto://...' --alert-url 'json://host:port'   # apprise URLs
 
 Each rule carries its PromQL over the metrics of metrics.py, how long it must hold (`for`), and

@@ -30,7 +30,7 @@ from fleet.coordinator.figures import (
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.database import open_engine, session_factory, sqlite_url
 
-RULES_FILE = REPO / "deploy" / "prometheus" / "fleet-alerts.yml"
+RULES_FILE = REPO / "deploy" / "prometheus" / "fleet-alert-rules.yml"
 PROMTOOL = shutil.which("promtool")
 needs_promtool = pytest.mark.skipif(
     PROMTOOL is None, reason="promtool is not installed (make test installs it: apt-get install prometheus)"

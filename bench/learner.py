@@ -1,7 +1,7 @@
 """Learner speed: training and scene inference for both backbones, each beside the slower way.
 
-    .venv/bin/python bench/training.py                       # about a minute
-    .venv/bin/python bench/training.py --resnet-patch 224 --steps 20 --episodes 4000
+    .venv/bin/python bench/learner.py                       # about a minute
+    .venv/bin/python bench/learner.py --resnet-patch 224 --steps 20 --episodes 4000
 
 For each backbone it prints, in the same run:
   stage-2 samples/s while the NMN warms up on precomputed GPN scores, against the joint step that
@@ -20,6 +20,7 @@ import argparse
 import hashlib
 import resource
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,7 +29,10 @@ import cv2
 import numpy as np
 import torch
 
-# This script's own name would shadow the learner package: the repository goes first on the path.
+# Run as `python bench/learner.py`, this file's folder comes first on the path, and the file's own
+# name would hide the learner package it measures: that one entry goes, the installed packages stay.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, to_batch
 from learner.inference import GraspPolicy
