@@ -1,0 +1,1 @@
+prometheus/fleet-alert-rules.yml
