@@ -29,9 +29,12 @@ import cv2
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+# bench/learner.py's name would hide the learner package from every script of this folder, which
+# Python puts first on the path: that one entry goes, the installed packages stay.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from fleet.store.database import open_engine, sqlite_url  # noqa: E402
-from fleet.store.schema import Episode, Home  # noqa: E402
+from fleet.store.database import open_engine, sqlite_url
+from fleet.store.schema import Episode, Home
 
 HOMES, ROBOTS = 4, 8
 # Runs `fleet` with the given arguments, then reports its own peak resident memory on stderr.

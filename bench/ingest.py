@@ -41,6 +41,10 @@ import numpy as np
 import psutil
 import zenoh
 
+# bench/learner.py's name would hide the learner package from every script of this folder, which
+# Python puts first on the path: that one entry goes, the installed packages stay.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
 from agent.agent import AgentConfig
 from agent.link import AgentLink
 from fleet.coordinator.ingest import IngestPipeline

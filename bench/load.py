@@ -17,6 +17,7 @@ with the status query's slowest answer during the flood: ingest and status must 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sqlite3
 import subprocess
@@ -26,15 +27,31 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import zenoh
-from ingest import free_endpoint, peak_rss_mb, wait_ready
+
+# bench/learner.py's name would hide the learner package from every script of this folder, which
+# Python puts first on the path: that one entry goes, the installed packages stay.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from agent.link import AgentLink
 from fleet.protocol import AckStatus, Battery, Episode, Grasp, Keys, encode
 from fleet.protocol.messages import encode_png
 from fleet.protocol.session import zenoh_config
+
+
+def _sibling(name: str) -> ModuleType:
+    """A script of this folder as a module (the folder itself is off the path, see above)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_ingest = _sibling("ingest")
+free_endpoint, peak_rss_mb, wait_ready = _ingest.free_endpoint, _ingest.peak_rss_mb, _ingest.wait_ready
 
 
 def _episode(robot_id: str, rng: np.random.Generator) -> tuple[str, bytes]:

@@ -14,11 +14,17 @@ state, on fresh scenes of novel objects (the ceiling a learned policy is measure
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
+
+# bench/learner.py's name would hide the learner package from every script of this folder, which
+# Python puts first on the path: that one entry goes, the installed packages stay.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from agent.policy import RandomGraspPolicy
 from sim_fleet import camera, world
