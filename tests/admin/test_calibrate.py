@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -186,7 +185,8 @@ def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_bet
         ),
     )
     with Coordinator(config) as coordinator:
-        time.sleep(1.0)  # its first round counts r9's grasps so far
+        # Its first round counts r9's grasps so far; the next 50 are the ones that make it due.
+        wait_for(lambda: "r9" in coordinator.calibrator._grasps_at_fit, 30, "r9's grasps counted")
         engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
         EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
             _as_episodes(grasps(50, (8, 0), 4), tmp_path / "r9-4" / "blobs", 4000.0)

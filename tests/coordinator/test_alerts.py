@@ -294,7 +294,8 @@ def test_a_rule_fires_after_its_duration_once_then_resolves(receiver: _Receiver)
     )
     notifier.evaluate()
     assert receiver.posts == []  # holding, but not yet for 0.5 s
-    time.sleep(0.6)
+    # Once the condition has held for 0.5 s it fires, and more rounds send it no second time.
+    wait_for(lambda: (notifier.evaluate(), receiver.posts)[1], 5, "the alert firing after its for:")
     for _ in range(3):
         notifier.evaluate()
     assert receiver.titles() == ["[FIRING] TestNotReady"]
