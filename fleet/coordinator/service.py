@@ -6,6 +6,7 @@ queryable, tracks presence and heartbeats, and keeps state in the database and b
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import logging
@@ -16,6 +17,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zenoh
 from sqlalchemy import select
@@ -50,6 +52,10 @@ from fleet.store.errors import LeaseLost
 from fleet.store.leases import LeaseKeeper
 from fleet.store.orphans import collect_orphan_blobs
 from fleet.store.schema import Rejection
+
+if TYPE_CHECKING:
+    from sqlalchemy import Engine
+    from sqlalchemy.orm import Session, sessionmaker
 
 log = logging.getLogger("fleet.coordinator")
 
@@ -140,33 +146,112 @@ class State(enum.Enum):
 
 
 class Coordinator:
-    """Owns the Zenoh session, the database engine and the worker threads; use as a context manager."""
+    """Owns the Zenoh session, the database engine and the worker threads; use as a context manager.
+
+    The parts below exist from `open()` on: each holds the store or the network, so building them
+    is opening them. `open()` registers each resource's release as it takes it, so a failure part
+    way (a taken port, a store refused, Zenoh unable to listen) releases what was taken, and
+    `close()` releases everything in the reverse order.
+    """
+
+    engine: Engine
+    db: sessionmaker[Session]  # the store's sessions (a collection session is a row in it)
+    zenoh: zenoh.Session
+    blobs: BlobStore
+    figures: FiguresCache
+    store_probe: StoreProbe
+    ingest: IngestPipeline
+    presence: PresenceTracker
+    registry: ModelRegistry
+    models: ModelServer
+    canary: CanaryRollout
+    curation: CurationFeed
+    scheduler: Scheduler | None
+    calibrator: Calibrator | None
+    retrainer: Retrainer | None
+    leases: dict[str, LeaseKeeper]
 
     def __init__(self, config: CoordinatorConfig) -> None:
         self.config = config
         self.keys = Keys(config.fleet_id)
         self.decoder = Decoder()
         self.state = State.UNOPENED
-        self._declared: list = []
         self.http: HealthServer | None = None
         self.alerts: AlertNotifier | None = None
+        self.holds: set[str] = set()  # the leases this process holds now
+        self._declared: list = []
+        self._stored_publishers: dict[str, zenoh.Publisher] = {}
+        self._rejections_at_open: dict[str, int] = {}
+        self._stop = threading.Event()
+        self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
+        self._leases_renewed_at = time.monotonic()
+        self._last_housekeeping = -float("inf")
+        self._resources = contextlib.ExitStack()
 
     def open(self) -> Coordinator:
         if self.state is not State.UNOPENED:
             raise RuntimeError(f"coordinator is {self.state.value}")
+        try:
+            self._open()
+        except BaseException:
+            self._resources.close()
+            self.state = State.CLOSED
+            raise
+        self.state = State.OPEN
         c = self.config
+        log.info(
+            "coordinator up: fleet %s, %s, db %s",
+            c.fleet_id,
+            "joining " + ",".join(c.connect) if c.connect else "router on " + ",".join(c.listen),
+            c.database_url,
+        )
+        return self
+
+    def _open(self) -> None:
+        c, release = self.config, self._resources.callback
         # Credentials first: a wrong folder or a plain endpoint fails before anything is opened.
         security = Security.load(c.credentials) if c.credentials else None
         if security is not None:
             security.check_endpoints(c.listen_endpoints + c.connect)
         self.http = self._bind_http()
+        if self.http is not None:
+            release(self.http.close)
         self.engine = open_engine(c.database_url)
-        self.sessions = session_factory(self.engine)
-        with self.sessions() as db:
+        release(self.engine.dispose)
+        self.db = session_factory(self.engine)
+        with self.db() as db:
             self._rejections_at_open = {r.reason: r.count for r in db.scalars(select(Rejection))}
         self.blobs = BlobStore(c.blob_dir)
-        self.figures = FiguresCache(self.sessions, c.blob_dir, ttl_s=c.figures_ttl_s)
-        self.store_probe = StoreProbe(self.sessions, c.blob_dir)
+        release(self.blobs.close)
+        self._build_parts(security)
+        self._renew_leases()
+        release(self._release_leases)
+        self.zenoh = zenoh.open(self._zenoh_config(security))
+        release(self.zenoh.close)
+        release(self._undeclare_publishers)
+        release(self.models.close)
+        for worker in (self.ingest, self.presence, self.store_probe):
+            worker.start()
+            release(worker.stop)
+        self._declared = self._declare()
+        release(self._undeclare)
+        if self.retrainer is not None:
+            release(self.retrainer.stop)
+        release(self.save_rejections)
+        self._control.start()
+        release(self._stop_control)
+        if self.http is not None:
+            self.http.start()
+        if c.alert_urls:
+            self.alerts = AlertNotifier(c.alert_urls, self.seen, every_s=c.alert_every_s)
+            self.alerts.start()
+            release(self.alerts.stop)
+
+    def _build_parts(self, security: Security | None) -> None:
+        """The workers on the store, none started yet."""
+        c = self.config
+        self.figures = FiguresCache(self.db, c.blob_dir, ttl_s=c.figures_ttl_s)
+        self.store_probe = StoreProbe(self.db, c.blob_dir)
         self.ingest = IngestPipeline(
             EpisodeStore(self.engine, self.blobs, require_consent=c.require_consent),
             self.keys,
@@ -177,26 +262,26 @@ class Coordinator:
             on_stored=self._publish_stored,
         )
         self.presence = PresenceTracker(
-            self.sessions,
+            self.db,
             self.keys,
             self.decoder,
             rate_limit=RateLimiter(c.heartbeat_rate, 2 * c.heartbeat_rate),
             require_consent=c.require_consent,
         )
-        self.registry = ModelRegistry(self.sessions, signer=security.signer if security else None)
-        self.models = ModelServer(self.sessions, self.keys, self.registry)
+        self.registry = ModelRegistry(self.db, signer=security.signer if security else None)
+        self.models = ModelServer(self.db, self.keys, self.registry)
         # Always there: a canary started under another --canary goes on to its decision.
         self.canary = CanaryRollout(
-            self.sessions,
+            self.db,
             self.registry,
             c.canary,
             on_event=self.publish_event,
             fence=lambda db: self.leases["control"].fence(db),
         )
-        self.curation = CurationFeed(self.sessions, self.publish_event)
+        self.curation = CurationFeed(self.db, self.publish_event)
         self.scheduler = (
             Scheduler(
-                self.sessions,
+                self.db,
                 c.scheduler,
                 require_consent=c.require_consent,
                 fence=lambda db: self.leases["control"].fence(db),
@@ -206,7 +291,7 @@ class Coordinator:
         )
         self.calibrator = (
             Calibrator(
-                self.sessions,
+                self.db,
                 self.registry,
                 c.data_dir,
                 after=c.retrain.calibrate_after,
@@ -220,7 +305,7 @@ class Coordinator:
         )
         self.retrainer = (
             Retrainer(
-                self.sessions,
+                self.db,
                 self.registry,
                 c.data_dir,
                 c.database_url,
@@ -238,51 +323,29 @@ class Coordinator:
         wanted = [
             role for role in LEASED if role in c.roles and (role != "trainer" or self.retrainer is not None)
         ]
-        self.leases = {role: LeaseKeeper(self.sessions, role, holder, c.lease_s) for role in wanted}
-        self.holds: set[str] = set()
-        self._leases_renewed_at = time.monotonic()
-        self._renew_leases()
-        self.session = zenoh.open(self._zenoh_config(security))
-        self.ingest.start()
-        self.presence.start()
-        self.store_probe.start()
-        s = self.session
-        self._declared = [
+        self.leases = {role: LeaseKeeper(self.db, role, holder, c.lease_s) for role in wanted}
+
+    def _declare(self) -> list:
+        """The queryables and subscribers this process serves, by its roles."""
+        c, z = self.config, self.zenoh
+        return [
             # complete: each delivery goes to one ingest worker, not to all of them (shards.py).
             *(
-                s.declare_queryable(key, self.ingest.offer, complete=True)
+                z.declare_queryable(key, self.ingest.offer, complete=True)
                 for key in (c.shard.complete_keys(self.keys) if "ingest" in c.roles else [])
             ),
             *(
-                [s.declare_queryable(self.keys.all_robots("episodes"), self._orphaned_delivery)]
+                [z.declare_queryable(self.keys.all_robots("episodes"), self._orphaned_delivery)]
                 if "ingest" in c.roles and c.shard.count > 1
                 else []
             ),
-            s.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
-            s.liveliness().declare_subscriber(
+            z.declare_subscriber(self.keys.all_robots("heartbeat"), self.presence.on_heartbeat),
+            z.liveliness().declare_subscriber(
                 self.keys.all_robots("alive"), self.presence.on_liveliness, history=True
             ),
-            s.declare_queryable(self.keys.all_models, self.models.on_query),
-            s.declare_queryable(self.keys.coordinator_status, self._status_query),
+            z.declare_queryable(self.keys.all_models, self.models.on_query),
+            z.declare_queryable(self.keys.coordinator_status, self._status_query),
         ]
-        self._stored_publishers: dict[str, zenoh.Publisher] = {}
-        self._stop = threading.Event()
-        self._last_housekeeping = -float("inf")
-        self._control = threading.Thread(target=self._control_loop, name="fleet-control", daemon=True)
-        self._control.start()
-        self.state = State.OPEN
-        if self.http is not None:
-            self.http.start()
-        if c.alert_urls:
-            self.alerts = AlertNotifier(c.alert_urls, self.seen, every_s=c.alert_every_s)
-            self.alerts.start()
-        log.info(
-            "coordinator up: fleet %s, %s, db %s",
-            c.fleet_id,
-            "joining " + ",".join(c.connect) if c.connect else "router on " + ",".join(c.listen),
-            c.database_url,
-        )
-        return self
 
     def _bind_http(self) -> HealthServer | None:
         c = self.config
@@ -304,38 +367,35 @@ class Coordinator:
             return zenoh_config(
                 "peer", connect=c.connect, listen=c.listen_endpoints, tls=security.tls if security else None
             )
-        robot_ids = registered_robots(self.sessions) if security is not None else []
-        homes = robots_by_home(self.sessions) if security is not None else {}
+        robot_ids = registered_robots(self.db) if security is not None else []
+        homes = robots_by_home(self.db) if security is not None else {}
         return router_config(self.keys, c.listen_endpoints, [], security, robot_ids, homes)
 
-    def close(self) -> None:
-        if self.state is not State.OPEN:
-            self.state = State.CLOSED
-            return
+    def _stop_control(self) -> None:
         self._stop.set()
-        if self.http is not None:
-            self.http.close()
-        if self.alerts is not None:
-            self.alerts.stop()
         self._control.join(timeout=10)
-        self.save_rejections()
+
+    def _release_leases(self) -> None:
         for role in self.holds:
             self.leases[role].release()
-        if self.retrainer is not None:
-            self.retrainer.stop()
-        # Inputs first, then the workers (which answer what they hold), then the outputs they use.
+
+    def _undeclare(self) -> None:
+        """Inputs first, before the workers that answer what they hold stop."""
         for entity in self._declared:
             entity.undeclare()
-        self.ingest.stop()
-        self.presence.stop()
-        self.store_probe.stop()
-        self.models.close()
-        self.state = State.CLOSED
+
+    def _undeclare_publishers(self) -> None:
         for publisher in self._stored_publishers.values():
             publisher.undeclare()
-        self.session.close()
-        self.blobs.close()
-        self.engine.dispose()
+
+    def close(self) -> None:
+        """Stop taking work, then release what `open()` took, newest first."""
+        was_open, self.state = self.state is State.OPEN, State.CLOSED
+        if was_open:
+            self._stop.set()
+            if self.http is not None:
+                self.http.close()  # first: no scrape reads a store being closed
+            self._resources.close()
 
     def __enter__(self) -> Coordinator:
         return self.open()
@@ -349,7 +409,7 @@ class Coordinator:
             return
         publisher = self._stored_publishers.get(robot_id)
         if publisher is None:
-            publisher = self._stored_publishers[robot_id] = self.session.declare_publisher(
+            publisher = self._stored_publishers[robot_id] = self.zenoh.declare_publisher(
                 self.keys.stored(robot_id)
             )
         if publisher.matching_status.matching:
@@ -375,7 +435,7 @@ class Coordinator:
         counts = self.decoder.rejected.snapshot()
         if not counts:
             return
-        with self.sessions.begin() as db:
+        with self.db.begin() as db:
             for reason, n in counts.items():
                 row = db.get(Rejection, reason) or Rejection(reason=reason, count=0)
                 row.count = self._rejections_at_open.get(reason, 0) + n
@@ -410,7 +470,7 @@ class Coordinator:
                     self.send(action.command)
             self.canary.tick()
             self.curation.tick()
-            self.models.tick(self.session)
+            self.models.tick(self.zenoh)
             self._housekeeping()
         if "trainer" in self.holds and self.retrainer is not None:
             self.retrainer.tick()
@@ -424,14 +484,14 @@ class Coordinator:
         if now - self._last_housekeeping < every_s:
             return
         self._last_housekeeping = now
-        for home_id, done in apply_retention(self.sessions, self.blobs).items():
+        for home_id, done in apply_retention(self.db, self.blobs).items():
             log.info(
                 "retention: %d episodes of home %s deleted (%d images)", done.episodes, home_id, done.blobs
             )
-        orphans = collect_orphan_blobs(self.sessions, self.blobs)
+        orphans = collect_orphan_blobs(self.db, self.blobs)
         if orphans:
             log.info("deleted %d image files that no episode names (left by an interrupted ingest)", orphans)
-        tainted = tainted_current(self.sessions)
+        tainted = tainted_current(self.db)
         if tainted is not None:
             log.warning(
                 "the current model %s is tainted (%s): a replacement trained without that home is needed",
@@ -440,7 +500,7 @@ class Coordinator:
             )
 
     def send(self, command: Command) -> None:
-        self.session.put(self.keys.commands(command.robot_id), encode(command))
+        self.zenoh.put(self.keys.commands(command.robot_id), encode(command))
         if command.kind in (CommandKind.START_SESSION, CommandKind.STOP_SESSION, CommandKind.CHARGE):
             self.publish_event(
                 "session",
@@ -453,7 +513,7 @@ class Coordinator:
             )
 
     def publish_event(self, kind: str, data: dict) -> None:
-        self.session.put(self.keys.event(kind), encode(Event(kind=kind, time=time.time(), data=_plain(data))))
+        self.zenoh.put(self.keys.event(kind), encode(Event(kind=kind, time=time.time(), data=_plain(data))))
 
     def problems(self) -> list[str]:
         """What keeps this coordinator from doing its work: dead or stuck workers, a store that takes
@@ -467,7 +527,7 @@ class Coordinator:
             + self.presence.problems()
             + control
             + self.store_probe.problems()
-            + router_problems(self.session, self.config.connect)
+            + router_problems(self.zenoh, self.config.connect)
             + lease_problems(sorted(self.leases), renewed_ago, self.config.lease_s)
             + (self.alerts.worker.problems() if self.alerts is not None else [])
         )

@@ -166,7 +166,7 @@ def test_episodes_from_a_home_without_consent_are_refused_with_the_reason(
             and withdrawn.reason == "no_consent: home home-b withdrew consent"
         )
         assert c.decoder.rejected.snapshot()["no_consent"] == 3
-        with c.sessions() as db:
+        with c.db() as db:
             assert db.scalar(select(func.count()).select_from(Episode)) == 1
 
 

@@ -57,7 +57,7 @@ def test_max_episodes_caps_a_session_the_scheduler_starts(
             stop.set()
             thread.join(timeout=30)
         assert not thread.is_alive()
-        with c.sessions() as db:
+        with c.db() as db:
             scheduled = list(db.scalars(select(CollectionSession.target_grasps)))
             stored = db.scalar(select(func.count()).select_from(Episode))
         assert scheduled and all(target == 50 for target in scheduled)

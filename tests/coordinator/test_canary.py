@@ -58,11 +58,11 @@ class LiveFleet:
     events: list[Event] = field(default_factory=list)
 
     def versions(self) -> dict[str, str | None]:
-        with self.coordinator.sessions() as db:
+        with self.coordinator.db() as db:
             return {r.robot_id: r.model_version for r in db.scalars(select(Robot))}
 
     def grasps(self, version: str, robots: list[str]) -> int:
-        with self.coordinator.sessions() as db:
+        with self.coordinator.db() as db:
             return db.scalar(
                 select(func.count()).where(Episode.model_version == version, Episode.robot_id.in_(robots))
             )
@@ -181,7 +181,7 @@ def test_a_better_model_reaches_the_canaries_first_then_the_whole_fleet(live: Li
     v2 = live.coordinator.registry.current()
     assert v2.version == "v2" and v2.note.startswith(f"canary on {', '.join(canaries)}")
     others = [r for r in HOMES if r not in canaries]
-    with live.coordinator.sessions() as db:
+    with live.coordinator.db() as db:
         first = db.scalar(
             select(func.min(Episode.received_at)).where(
                 Episode.model_version == "v2", Episode.robot_id.in_(others)

@@ -116,7 +116,7 @@ def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(
                 start(a)
 
             def versions() -> dict[str, str | None]:
-                with c.sessions() as db:
+                with c.db() as db:
                     return {r.robot_id: r.model_version for r in db.scalars(select(Robot))}
 
             wait_for(lambda: len(versions()) == 2, 20, "both agents' heartbeats")

@@ -153,7 +153,7 @@ def test_a_scrape_shows_what_was_sent_and_what_the_store_holds(tmp_path: Path, e
             wait_for(lambda: agent.acknowledged == 3, 30, "the agent's three episodes acknowledged")
 
             def robots_recorded() -> bool:
-                with coordinator.sessions() as db:
+                with coordinator.db() as db:
                     rows = {r.robot_id: r for r in db.scalars(select(Robot))}
                 return (
                     rows["r1"].online

@@ -202,7 +202,7 @@ def test_generated_traffic_keeps_the_store_exact(
         expected = AckStatus.DUPLICATE if episode.episode_id in _sent else AckStatus.STORED
         assert ack.status is expected, (ack, episode.episode_id)
         _sent.setdefault(episode.episode_id, ack.status)
-    with coordinator.sessions() as db:
+    with coordinator.db() as db:
         stored = set(db.scalars(select(EpisodeRow.episode_id)))
     assert set(_sent) <= stored
     assert coordinator.presence.errors == 0

@@ -250,7 +250,7 @@ def test_a_robot_cannot_move_itself_to_another_home(tmp_path: Path, endpoint: st
         )
         assert decode(Ack, reply.ok.payload.to_bytes()).status is AckStatus.STORED
         wait_for(lambda: coordinator.presence.heartbeats >= 3, 5, "the heartbeats to be written")
-        with coordinator.sessions() as db:
+        with coordinator.db() as db:
             assert db.get(Robot, "r2").home_id == "home-2"
         assert (
             coordinator.decoder.rejected.snapshot().get("wrong_home", 0) >= 4

@@ -30,7 +30,7 @@ def _coordinator(tmp_path: Path, endpoint: str, store_url: str) -> Coordinator:
 
 
 def _episode_count(c: Coordinator) -> int:
-    with c.sessions() as db:
+    with c.db() as db:
         return db.scalar(select(func.count()).select_from(Episode))
 
 
@@ -70,7 +70,7 @@ def test_several_agents_all_episodes_arrive_once(tmp_path: Path, endpoint: str, 
         assert [a.acknowledged for a in agents] == [25] * 4
         assert _episode_count(c) == 100
         assert c.stats()["stored"] == 100
-        with c.sessions() as db:
+        with c.db() as db:
             per_robot = dict(
                 db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all()
             )
@@ -84,12 +84,12 @@ def test_heartbeats_and_presence_are_stored(tmp_path: Path, endpoint: str, store
         _run_agents(tmp_path, endpoint, n_agents=2, per_agent=5, interval_s=0.1)
 
         def robots_offline() -> bool:
-            with c.sessions() as db:
+            with c.db() as db:
                 robots = list(db.scalars(select(Robot)))
                 return len(robots) == 2 and not any(r.online for r in robots)
 
         wait_for(robots_offline, 10, "both robots offline after their agents exit")
-        with c.sessions() as db:
+        with c.db() as db:
             r0 = db.get(Robot, "r0")
             assert r0.home_id == "home-0" and r0.battery_base == 1.0 and r0.state == "offline"
             assert db.scalar(select(func.count()).select_from(BatteryReading)) > 0

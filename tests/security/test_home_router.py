@@ -81,7 +81,7 @@ def test_a_home_router_carries_its_homes_robots_and_nothing_else(tmp_path: Path)
         # The home router's own credentials, used directly against the central router, as an
         # attacker who took the home router would.
         heard: list[str] = []
-        spy = coordinator.session.declare_subscriber(
+        spy = coordinator.zenoh.declare_subscriber(
             KEYS.all_robots("commands"), lambda s: heard.append(str(s.key_expr))
         )
         stolen = zenoh.open(
@@ -119,5 +119,5 @@ def test_a_home_router_carries_its_homes_robots_and_nothing_else(tmp_path: Path)
         finally:
             stolen.close()
             spy.undeclare()
-        with coordinator.sessions() as db:
+        with coordinator.db() as db:
             assert db.get(Robot, "r2").last_seen is None

@@ -83,7 +83,7 @@ def _heard_by_the_coordinator(c: Coordinator) -> Iterator[set[str]]:
     """The keys of heartbeats and commands that reach the coordinator's own session (the router's)."""
     heard: set[str] = set()
     subs = [
-        c.session.declare_subscriber(KEYS.all_robots(leaf), lambda s: heard.add(str(s.key_expr)))
+        c.zenoh.declare_subscriber(KEYS.all_robots(leaf), lambda s: heard.add(str(s.key_expr)))
         for leaf in ("heartbeat", "commands")
     ]
     try:
@@ -94,7 +94,7 @@ def _heard_by_the_coordinator(c: Coordinator) -> Iterator[set[str]]:
 
 
 def _stored(c: Coordinator, robot: str | None = None) -> int:
-    with c.sessions() as db:
+    with c.db() as db:
         q = select(func.count()).select_from(Episode)
         return db.scalar(q if robot is None else q.where(Episode.robot_id == robot))
 
@@ -262,7 +262,7 @@ def test_a_tampered_model_is_refused_and_the_agent_keeps_its_model(
         data = bytearray(weights.read_bytes())
         data[-1] ^= 0xFF
         weights.write_bytes(bytes(data))
-        with c.sessions.begin() as db:
+        with c.db.begin() as db:
             db.get(Model, "v2").sha256 = hashlib.sha256(bytes(data)).hexdigest()
         failures = agent.models.failures
         # Refused and done (a model that loaded would be handed over before the fetch ends).
@@ -283,7 +283,7 @@ def test_a_robot_cannot_declare_another_robots_presence(fleet) -> None:
     wait_for(lambda: "control" in c.holds, 10, "the control lease")
 
     def online(robot: str) -> bool:
-        with c.sessions() as db:
+        with c.db() as db:
             return bool(db.get(Robot, robot).online)
 
     with _session(ca, "robot", "r1", endpoint) as r1:
