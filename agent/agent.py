@@ -36,6 +36,7 @@ from fleet.protocol import (
     GroundTruth,
     Heartbeat,
     Keys,
+    Refusal,
     RobotState,
     encode,
 )
@@ -49,28 +50,31 @@ log = logging.getLogger("fleet.agent")
 
 @dataclass(kw_only=True)
 class AgentConfig:
+    # This robot's id.
     robot_id: str
     fleet_id: str = DEFAULT_FLEET_ID
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
-    # The durable outbox; default: agent-data/<robot-id>/outbox.db.
+    # The durable outbox file; default: agent-data/<robot-id>/outbox.db.
     outbox_path: Path | None = None
     heartbeat_s: float = 1.0
     # How long to wait for an ack before trying again later.
     ack_timeout_s: float = 5.0
     # Episodes in flight at once while the outbox has a backlog (1: one at a time).
     delivery_window: int = 8
-    # Collect from the start, without waiting for the coordinator's start_session command.
+    # Collect at once, without waiting for a session (the coordinator's start_session command).
     collect: bool = False
-    # Stop collecting after this many grasps, whoever started the session (None: no limit).
+    # Stop collecting after this many grasps, also within sessions the coordinator starts (default:
+    # no limit).
     max_episodes: int | None = None
-    # Exit once max_episodes are collected and every one is acknowledged.
+    # Exit once `--max-episodes` grasps are collected and every one is acknowledged.
     exit_when_done: bool = False
-    # A credentials bundle (`fleet credentials robot ID`): TLS with this robot's certificate, and
-    # the fleet's public key, without which no model is loaded. None: plain links, unsigned models.
+    # This robot's credentials bundle (`fleet credentials robot ID`): mutual TLS with this robot's
+    # certificate, and the fleet's public key, so that only signed models are loaded. Without one:
+    # plain links, unsigned models.
     credentials: Path | None = None
     # Below this charge (base or computer) the agent stops and docks: no robot is driven flat.
     min_battery: float = 0.1
-    # Pause between grasps (wall-clock seconds).
+    # Seconds to wait between grasps (wall clock).
     grasp_interval_s: float = 0.0
     # Share of grasps a learned policy picks among its top few instead of the best (exploration).
     epsilon: float = 0.2
@@ -80,7 +84,8 @@ class AgentConfig:
     correct_execution: bool = True
     # In --collect mode, a robot that docked on low battery starts again at this charge.
     resume_battery: float = 0.9
-    # HOST:PORT to serve this agent's own metrics on (agent/metrics.py); None: not served.
+    # HOST:PORT to serve this agent's own metrics on, for Prometheus (agent/metrics.py); default:
+    # not served.
     metrics_listen: str | None = None
 
     @property
@@ -394,7 +399,7 @@ class Agent:
                 elif answer.status is AckStatus.REJECTED:
                     log.error("episode %s refused by the coordinator: %s", episode_id, answer.reason)
                     self.outbox.refused(
-                        episode_id, answer.reason, keep_payload=not answer.reason.startswith("no_consent")
+                        episode_id, answer.reason, keep_payload=answer.refusal is not Refusal.NO_CONSENT
                     )
                 else:
                     self.outbox.acknowledged(episode_id)

@@ -33,7 +33,7 @@ import zenoh
 
 from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.workers import Worker
-from fleet.protocol import Ack, AckStatus, Decoder, Episode, Keys, ProtocolError, encode
+from fleet.protocol import Ack, AckStatus, Decoder, Episode, Keys, ProtocolError, Refusal, encode
 from fleet.store.episodes import EpisodeStore
 
 log = logging.getLogger("fleet.ingest")
@@ -216,14 +216,14 @@ class IngestPipeline:
                 continue
             except Exception as exc:  # a decoder bug must cost one query, never the thread
                 log.exception("decoding a delivery failed")
-                self.decoder.rejected.add("internal_error")
-                self.stats.tally(refused=["internal_error"])
+                self.decoder.rejected.add(Refusal.INTERNAL_ERROR)
+                self.stats.tally(refused=[Refusal.INTERNAL_ERROR])
                 self._reply(
                     q,
                     Ack(
                         episode_id="",
                         status=AckStatus.REJECTED,
-                        reason=f"internal_error: {type(exc).__name__}",
+                        reason=Refusal.INTERNAL_ERROR.explain(type(exc).__name__),
                     ),
                 )
                 continue
@@ -279,23 +279,23 @@ class IngestPipeline:
                 _answer(q, lambda q=q: q.reply_err(message))
             return
         self.stats.add(
-            stored=sum(s is AckStatus.STORED for s, _ in statuses),
-            duplicates=sum(s is AckStatus.DUPLICATE for s, _ in statuses),
+            stored=sum(v.status is AckStatus.STORED for v in statuses),
+            duplicates=sum(v.status is AckStatus.DUPLICATE for v in statuses),
         )
         stored = [
             (e.robot_id, q.payload)
-            for (q, e), (status, _) in zip(valid, statuses, strict=True)
-            if status is AckStatus.STORED
+            for (q, e), verdict in zip(valid, statuses, strict=True)
+            if verdict.status is AckStatus.STORED
         ]
         self.stats.tally(
             stored_by=[robot_id for robot_id, _ in stored],
-            refused=[reason.split(":", 1)[0] for status, reason in statuses if status is AckStatus.REJECTED],
+            refused=[v.refusal for v in statuses if v.refusal is not None],
         )
-        for (q, episode), (status, reason) in zip(valid, statuses, strict=True):
-            if status is AckStatus.REJECTED:
-                self.decoder.rejected.add(reason.split(":", 1)[0])
-                log.warning("episode %s refused: %s", episode.episode_id, reason)
-            self._reply(q, Ack(episode_id=episode.episode_id, status=status, reason=reason))
+        for (q, episode), verdict in zip(valid, statuses, strict=True):
+            if verdict.refusal is not None:
+                self.decoder.rejected.add(verdict.refusal)
+                log.warning("episode %s refused: %s", episode.episode_id, verdict.reason)
+            self._reply(q, Ack(episode_id=episode.episode_id, status=verdict.status, reason=verdict.reason))
         if self.on_stored is not None:
             for robot_id, payload in stored:
                 self.on_stored(robot_id, payload)
@@ -310,8 +310,8 @@ class IngestPipeline:
             self.decoder.rejected.add(exc.reason)
             raise
         if q.payload is None:
-            self.decoder.rejected.add("empty")
-            raise ProtocolError("empty", "query carries no payload")
+            self.decoder.rejected.add(Refusal.EMPTY)
+            raise ProtocolError(Refusal.EMPTY, "query carries no payload")
         return self.decoder.decode(Episode, q.payload.to_bytes(), key_robot_id=key_robot)
 
     def _reply(self, q: zenoh.Query, ack: Ack) -> None:

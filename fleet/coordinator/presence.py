@@ -29,7 +29,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.workers import Worker
-from fleet.protocol import Decoder, Heartbeat, Keys, ProtocolError
+from fleet.protocol import Decoder, Heartbeat, Keys, ProtocolError, Refusal
 from fleet.store.database import insert_ignoring_existing
 from fleet.store.schema import BatteryReading, Home, Robot
 
@@ -243,7 +243,7 @@ class PresenceTracker:
         if robot.home_id == home_id:
             return
         if robot.home_id is not None:
-            self.decoder.rejected.add("wrong_home")
+            self.decoder.rejected.add(Refusal.WRONG_HOME)
             if robot.robot_id not in self._warned:
                 self._warned.add(robot.robot_id)
                 log.warning(

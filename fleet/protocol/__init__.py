@@ -22,6 +22,7 @@ from fleet.protocol.messages import (
     ModelManifest,
     RobotState,
 )
+from fleet.protocol.refusals import Refusal
 
 __all__ = [
     "Ack",
@@ -40,6 +41,7 @@ __all__ = [
     "ModelFile",
     "ModelManifest",
     "ProtocolError",
+    "Refusal",
     "RejectCounter",
     "RobotState",
     "decode",

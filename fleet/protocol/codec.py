@@ -20,6 +20,7 @@ import pydantic
 
 from fleet.protocol.errors import ProtocolError
 from fleet.protocol.messages import Message
+from fleet.protocol.refusals import Refusal
 
 M = TypeVar("M", bound=Message)
 
@@ -49,7 +50,7 @@ def encode(message: Message) -> bytes:
 def decode(kind: type[M], payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> M:
     """Parse and validate `payload` as a `kind` message, or raise ProtocolError saying why."""
     if len(payload) > max_bytes:
-        raise ProtocolError("oversized", f"{len(payload)} bytes > limit {max_bytes}")
+        raise ProtocolError(Refusal.OVERSIZED, f"{len(payload)} bytes > limit {max_bytes}")
     try:
         data = msgpack.unpackb(
             payload,
@@ -63,12 +64,12 @@ def decode(kind: type[M], payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES)
             max_ext_len=0,
         )
     except Exception as exc:  # msgpack raises several unrelated types for corrupt or oversized input
-        raise ProtocolError("not_msgpack", str(exc)[:200]) from None
+        raise ProtocolError(Refusal.NOT_MSGPACK, str(exc)[:200]) from None
     if not isinstance(data, dict):
-        raise ProtocolError("not_a_map", f"top level is {type(data).__name__}")
+        raise ProtocolError(Refusal.NOT_A_MAP, f"top level is {type(data).__name__}")
     _check_structure(data)
     if data.get("schema") != kind.SCHEMA:
-        raise ProtocolError("bad_schema", f"expected {kind.SCHEMA!r}, got {data.get('schema')!r}")
+        raise ProtocolError(Refusal.BAD_SCHEMA, f"expected {kind.SCHEMA!r}, got {data.get('schema')!r}")
     _lists_to_tuples(data)
     try:
         return kind.model_validate(data)
@@ -87,10 +88,10 @@ def _check_structure(data: dict) -> None:
             continue
         if isinstance(value, int):
             if not -MAX_INT <= value <= MAX_INT:
-                raise ProtocolError("out_of_range", f"integer {value} beyond +/-2**53")
+                raise ProtocolError(Refusal.OUT_OF_RANGE, f"integer {value} beyond +/-2**53")
         elif isinstance(value, (dict, list)):
             if depth > MAX_DEPTH:
-                raise ProtocolError("too_deep", f"nested deeper than {MAX_DEPTH}")
+                raise ProtocolError(Refusal.TOO_DEEP, f"nested deeper than {MAX_DEPTH}")
             stack.extend((v, depth + 1) for v in (value.values() if isinstance(value, dict) else value))
 
 
@@ -103,23 +104,23 @@ def _lists_to_tuples(data: dict) -> None:
             _lists_to_tuples(value)
 
 
-def _reason_of(error: dict) -> str:
+def _reason_of(error: dict) -> Refusal:
     kind = error["type"]
     if kind == "missing":
-        return "missing_field"
+        return Refusal.MISSING_FIELD
     if kind == "extra_forbidden":
-        return "unknown_field"
+        return Refusal.UNKNOWN_FIELD
     if kind == "finite_number":
-        return "not_finite"
+        return Refusal.NOT_FINITE
     if kind in {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}:
-        return "out_of_range"
+        return Refusal.OUT_OF_RANGE
     if kind == "value_error":
         # Validators raise ProtocolError with their reason; pydantic keeps the exception itself.
         cause = error.get("ctx", {}).get("error")
-        return cause.reason if isinstance(cause, ProtocolError) else "invalid_value"
+        return cause.reason if isinstance(cause, ProtocolError) else Refusal.INVALID_VALUE
     if kind.endswith("_type") or kind.endswith("_parsing") or kind == "literal_error":
-        return "wrong_type"
-    return "invalid_value"
+        return Refusal.WRONG_TYPE
+    return Refusal.INVALID_VALUE
 
 
 class RejectCounter:
@@ -129,9 +130,9 @@ class RejectCounter:
         self._lock = threading.Lock()
         self._counts: collections.Counter[str] = collections.Counter()
 
-    def add(self, reason: str) -> None:
+    def add(self, reason: Refusal) -> None:
         with self._lock:
-            self._counts[reason] += 1
+            self._counts[str(reason)] += 1
 
     def snapshot(self) -> dict[str, int]:
         with self._lock:
@@ -182,7 +183,7 @@ class Decoder:
             robot_id = getattr(message, "robot_id", None)
             if key_robot_id is not None and robot_id is not None and robot_id != key_robot_id:
                 raise ProtocolError(
-                    "robot_mismatch", f"payload robot {robot_id!r} on key of {key_robot_id!r}"
+                    Refusal.ROBOT_MISMATCH, f"payload robot {robot_id!r} on key of {key_robot_id!r}"
                 )
             return message
         except ProtocolError as exc:

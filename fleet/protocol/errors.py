@@ -1,8 +1,8 @@
 """Errors of the wire protocol (the whole tree: fleet/errors.py).
 
 WireError                          the wire protocol's base
-├── ProtocolError [ValueError]     a message that must be refused; `.reason` is a short, stable code
-│                                  (counted per code) and `.detail` the human explanation (logged)
+├── ProtocolError [ValueError]     a message that must be refused; `.reason` is its Refusal, a stable
+│                                  code (counted per code), and `.detail` the human explanation (logged)
 ├── SignatureError [ValueError]    a model's signature, or its promotion or canary record, does not
 │                                  verify, or a signing key is not an ed25519 key (fleet/protocol/signing.py)
 └── CredentialsError [ValueError]  credentials that cannot serve: a bundle that lacks a file, no fleet
@@ -15,6 +15,7 @@ process before it starts; an `except ProtocolError` around a decode must not cat
 """
 
 from fleet.errors import FleetError
+from fleet.protocol.refusals import Refusal
 
 
 class WireError(FleetError):
@@ -24,8 +25,8 @@ class WireError(FleetError):
 class ProtocolError(WireError, ValueError):
     """A message that does not follow the protocol. Receivers refuse it and carry on."""
 
-    def __init__(self, reason: str, detail: str = "") -> None:
-        super().__init__(f"{reason}: {detail}" if detail else reason)
+    def __init__(self, reason: Refusal, detail: str = "") -> None:
+        super().__init__(reason.explain(detail))
         self.reason = reason
         self.detail = detail
 

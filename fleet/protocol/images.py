@@ -11,6 +11,7 @@ from __future__ import annotations
 import struct
 
 from fleet.protocol.errors import ProtocolError
+from fleet.protocol.refusals import Refusal
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # IHDR colour types: 0 greyscale, 2 RGB.
@@ -18,15 +19,15 @@ _FORMATS = {"image": (2, 8, "8-bit RGB"), "depth": (0, 16, "16-bit greyscale")}
 
 
 def check_png_header(data: bytes, width: int, height: int, what: str) -> None:
-    """Raise ProtocolError("bad_image") unless `data` is a PNG of `width` x `height` in the format of `what`
+    """Raise ProtocolError(BAD_IMAGE) unless `data` is a PNG of `width` x `height` in the format of `what`
     ("image": 8-bit RGB; "depth": 16-bit greyscale)."""
     if len(data) < 33 or data[:8] != PNG_SIGNATURE or data[12:16] != b"IHDR":
-        raise ProtocolError("bad_image", f"{what} is not a PNG")
+        raise ProtocolError(Refusal.BAD_IMAGE, f"{what} is not a PNG")
     w, h, bit_depth, colour_type = struct.unpack(">IIBB", data[16:26])
     if (w, h) != (width, height):
-        raise ProtocolError("bad_image", f"{what} declares {w}x{h}, the episode says {width}x{height}")
+        raise ProtocolError(Refusal.BAD_IMAGE, f"{what} declares {w}x{h}, the episode says {width}x{height}")
     want_type, want_depth, name = _FORMATS[what]
     if (colour_type, bit_depth) != (want_type, want_depth):
         raise ProtocolError(
-            "bad_image", f"{what} must be {name} PNG (colour type {colour_type}, bit depth {bit_depth})"
+            Refusal.BAD_IMAGE, f"{what} must be {name} PNG (colour type {colour_type}, bit depth {bit_depth})"
         )

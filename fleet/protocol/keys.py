@@ -18,6 +18,7 @@ import re
 from dataclasses import dataclass
 
 from fleet.protocol.errors import ProtocolError
+from fleet.protocol.refusals import Refusal
 
 DEFAULT_FLEET_ID = "default"
 CURRENT = "current"
@@ -31,7 +32,7 @@ def check_id(value: str, what: str = "id") -> str:
     """Return `value` if it is a valid id (robot, home, fleet, session, model version, command);
     raise ProtocolError otherwise. One rule for every id-like field of the protocol."""
     if not isinstance(value, str) or not _ID.fullmatch(value):
-        raise ProtocolError("bad_id", f"{what} {value!r} must match {_ID.pattern}")
+        raise ProtocolError(Refusal.BAD_ID, f"{what} {value!r} must match {_ID.pattern}")
     return value
 
 
@@ -68,7 +69,7 @@ class Keys:
 
     def model(self, version: str) -> str:
         if version == CURRENT:
-            raise ProtocolError("bad_id", f"{CURRENT!r} is reserved for the current model")
+            raise ProtocolError(Refusal.BAD_ID, f"{CURRENT!r} is reserved for the current model")
         return f"{self.prefix}/models/{check_id(version, 'model version')}"
 
     @property
@@ -100,5 +101,5 @@ class Keys:
         """The robot id in a `robots/<id>/...` key; ProtocolError for any other key."""
         parts = str(key).split("/")
         if len(parts) < 5 or parts[:2] != ["fleet", self.fleet_id] or parts[2] != "robots":
-            raise ProtocolError("bad_key", f"{key!r} is not a robot key of fleet {self.fleet_id!r}")
+            raise ProtocolError(Refusal.BAD_KEY, f"{key!r} is not a robot key of fleet {self.fleet_id!r}")
         return check_id(parts[3], "robot id")

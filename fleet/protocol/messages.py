@@ -19,6 +19,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validat
 from fleet.protocol.errors import ProtocolError
 from fleet.protocol.images import check_png_header
 from fleet.protocol.keys import check_id
+from fleet.protocol.refusals import Refusal, refusal_of
 
 # Angle bins of the grasp (the paper: 18 bins, 10 degrees apart, -90 to +80).
 N_ANGLE_BINS = 18
@@ -129,7 +130,8 @@ class Episode(Message):
         w, h = self.image_width, self.image_height
         if not (0 <= self.grasp.u < w and 0 <= self.grasp.v < h):
             raise ProtocolError(
-                "out_of_range", f"grasp pixel ({self.grasp.u}, {self.grasp.v}) outside the {w}x{h} image"
+                Refusal.OUT_OF_RANGE,
+                f"grasp pixel ({self.grasp.u}, {self.grasp.v}) outside the {w}x{h} image",
             )
         # The header first: a small file may declare a huge image, and decoding it would cost
         # seconds and hundreds of megabytes before its size could be refused.
@@ -139,13 +141,14 @@ class Episode(Message):
         rgb = decode_png(self.image_png, cv2.IMREAD_UNCHANGED)
         if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
             raise ProtocolError(
-                "bad_image", f"image decodes to {rgb.shape} {rgb.dtype}, expected {(h, w, 3)} uint8"
+                Refusal.BAD_IMAGE, f"image decodes to {rgb.shape} {rgb.dtype}, expected {(h, w, 3)} uint8"
             )
         if self.depth_png is not None:
             depth = decode_png(self.depth_png, cv2.IMREAD_UNCHANGED)
             if depth.shape != (h, w) or depth.dtype != np.uint16:
                 raise ProtocolError(
-                    "bad_image", f"depth decodes to {depth.shape} {depth.dtype}, expected {(h, w)} uint16"
+                    Refusal.BAD_IMAGE,
+                    f"depth decodes to {depth.shape} {depth.dtype}, expected {(h, w)} uint16",
                 )
         return self
 
@@ -157,7 +160,7 @@ class Episode(Message):
 def decode_png(data: bytes, flags: int) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
     if image is None:
-        raise ProtocolError("bad_image", "image does not decode")
+        raise ProtocolError(Refusal.BAD_IMAGE, "image does not decode")
     return image
 
 
@@ -185,6 +188,11 @@ class Ack(Message):
     episode_id: str
     status: AckStatus = Field(strict=False)
     reason: str = ""
+
+    @property
+    def refusal(self) -> Refusal | None:
+        """Why the episode was refused (None: it was not, or for a code this version does not know)."""
+        return refusal_of(self.reason) if self.status is AckStatus.REJECTED else None
 
 
 class CommandKind(enum.StrEnum):

@@ -11,18 +11,37 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from typing import NamedTuple
 
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.dialects import postgresql, sqlite
 
 from fleet.protocol import AckStatus
 from fleet.protocol import Episode as EpisodeMessage
+from fleet.protocol.refusals import Refusal
 from fleet.store.blobs import BlobStore
 from fleet.store.consent import COLLECT, consent_problem
 from fleet.store.database import lock_for_writing
 from fleet.store.schema import Episode, Home, Robot
 
 EPISODES = Episode.__table__
+
+
+class Verdict(NamedTuple):
+    """What the store decided for one episode: the ack's status and, when it refused it, why."""
+
+    status: AckStatus
+    refusal: Refusal | None = None
+    detail: str = ""
+
+    @classmethod
+    def refused(cls, refusal: Refusal, detail: str) -> Verdict:
+        return cls(AckStatus.REJECTED, refusal, detail)
+
+    @property
+    def reason(self) -> str:
+        """The ack's reason text (docs/wire.md): empty unless refused."""
+        return self.refusal.explain(self.detail) if self.refusal is not None else ""
 
 
 class EpisodeStore:
@@ -40,12 +59,12 @@ class EpisodeStore:
         self._known_homes: set[str] = set()
         self._known_robots: set[str] = set()
 
-    def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[tuple[AckStatus, str]]:
-        """Store what is new in `episodes`; return (STORED, DUPLICATE or REJECTED, reason) for each.
+    def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[Verdict]:
+        """Store what is new in `episodes`; return a Verdict for each.
 
         If the database refuses the batch, its episodes are stored one by one: one robot's bad
         field must not fail everyone's batch. An episode refused on its own while others store is
-        at fault, and is REJECTED with the database's reason ("store_refused: ..."). If every one
+        at fault, and is refused as STORE_REFUSED with the database's reason. If every one
         fails alone, the database itself is failing: that raises, and nothing is acknowledged. A
         failing blob disk (OSError) raises at once: no episode is at fault.
         """
@@ -56,7 +75,7 @@ class EpisodeStore:
         except Exception:
             if len(episodes) <= 1:
                 raise
-        statuses: list[tuple[AckStatus, str]] = []
+        statuses: list[Verdict] = []
         errors: list[Exception] = []
         for episode in episodes:
             try:
@@ -65,17 +84,13 @@ class EpisodeStore:
                 raise
             except Exception as exc:
                 errors.append(exc)
-                statuses.append(
-                    (
-                        AckStatus.REJECTED,
-                        f"store_refused: {type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}",
-                    )
-                )
+                first_line = (str(exc).splitlines() or [""])[0][:200]
+                statuses.append(Verdict.refused(Refusal.STORE_REFUSED, f"{type(exc).__name__}: {first_line}"))
         if len(errors) == len(episodes):
             raise errors[0]
         return statuses
 
-    def _store(self, episodes: Sequence[EpisodeMessage]) -> list[tuple[AckStatus, str]]:
+    def _store(self, episodes: Sequence[EpisodeMessage]) -> list[Verdict]:
         """One transaction for the batch.
 
         Returns only after the transaction has committed; raises (with nothing of this batch
@@ -97,26 +112,24 @@ class EpisodeStore:
                     )
                 ).all()
             )
-            statuses: list[tuple[AckStatus, str]] = []
+            statuses: list[Verdict] = []
             new: dict[str, EpisodeMessage] = {}
             for message in episodes:
                 registered = homes_of.get(message.robot_id)
                 if message.episode_id in known or message.episode_id in new:
-                    statuses.append((AckStatus.DUPLICATE, ""))
+                    statuses.append(Verdict(AckStatus.DUPLICATE))
                 elif registered is not None and registered != message.home_id:
                     statuses.append(
-                        (
-                            AckStatus.REJECTED,
-                            (
-                                f"wrong_home: robot {message.robot_id} is registered "
-                                f"in home {registered}, not {message.home_id}"
-                            ),
+                        Verdict.refused(
+                            Refusal.WRONG_HOME,
+                            f"robot {message.robot_id} is registered in home {registered}, "
+                            f"not {message.home_id}",
                         )
                     )
                 elif message.home_id in refused:
-                    statuses.append((AckStatus.REJECTED, f"no_consent: {refused[message.home_id]}"))
+                    statuses.append(Verdict.refused(Refusal.NO_CONSENT, refused[message.home_id]))
                 else:
-                    statuses.append((AckStatus.STORED, ""))
+                    statuses.append(Verdict(AckStatus.STORED))
                     new[message.episode_id] = message
             if new:
                 # Blobs first: a row is committed only once the images it names are on disk.

@@ -19,10 +19,10 @@ from sqlalchemy.orm import Session, sessionmaker
 from fleet.admin import registry
 from fleet.admin.forget import forget_home
 from fleet.coordinator.registry import ModelRegistry
-from fleet.protocol import AckStatus
+from fleet.protocol import AckStatus, Refusal
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.episodes import EpisodeStore
+from fleet.store.episodes import EpisodeStore, Verdict
 from fleet.store.orphans import collect_orphan_blobs
 from fleet.store.schema import Episode
 from learner.config import ModelConfig
@@ -62,12 +62,11 @@ def test_forgetting_a_home_never_deletes_an_image_another_homes_new_episode_uses
     engine, sessions = _fleet(store_url)
     plain = BlobStore(tmp_path / "blobs")
     first = make_episode("ra", home_id="home-a", seed=1)
-    assert EpisodeStore(engine, plain, require_consent=True).store_batch([first]) == [(AckStatus.STORED, "")]
+    stored = Verdict(AckStatus.STORED)
+    assert EpisodeStore(engine, plain, require_consent=True).store_batch([first]) == [stored]
     racing = ForgetAfterPut(tmp_path / "blobs", lambda: forget_home(sessions, plain, "home-a", by="test"))
     same_image = make_episode("rb", home_id="home-b", seed=1, episode_id=new_id())
-    assert EpisodeStore(engine, racing, require_consent=True).store_batch([same_image]) == [
-        (AckStatus.STORED, "")
-    ]
+    assert EpisodeStore(engine, racing, require_consent=True).store_batch([same_image]) == [stored]
     racing.thread.join(timeout=30)
     with sessions() as db:
         [sha] = db.scalars(select(Episode.image_sha256).where(Episode.home_id == "home-b"))
@@ -88,10 +87,10 @@ def test_no_episode_of_a_home_slips_in_while_it_is_forgotten(tmp_path: Path, sto
         left = db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == "home-b"))
     assert left == 0, "an episode committed around the forget must be forgotten too"
     # And after the forget, the home's episodes are refused.
-    [(status, reason)] = EpisodeStore(engine, plain, require_consent=True).store_batch(
+    [verdict] = EpisodeStore(engine, plain, require_consent=True).store_batch(
         [make_episode("rb", home_id="home-b", seed=3)]
     )
-    assert status is AckStatus.REJECTED and "withdrew consent" in reason
+    assert verdict.refusal is Refusal.NO_CONSENT and "withdrew consent" in verdict.reason
     engine.dispose()
 
 

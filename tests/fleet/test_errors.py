@@ -21,6 +21,7 @@ from fleet.admin.errors import AdminError, FleetFileError
 from fleet.coordinator.errors import CoordinatorError, RegistryError, WorkerDied
 from fleet.errors import FleetError
 from fleet.protocol.errors import CredentialsError, ProtocolError, SignatureError, WireError
+from fleet.protocol.refusals import Refusal
 from fleet.store.errors import (
     BlobStoreError,
     CurationError,
@@ -38,7 +39,7 @@ PACKAGES = ("fleet", "agent", "learner", "sim_fleet")
 # Each error as the code raises it, with the standard-library base an `except` written before the
 # tree relies on (`except ValueError` around a fleet file, `except LookupError` around a driver).
 OLD_BASES = [
-    (ProtocolError("bad_id", "robot id 'a b'"), ValueError),
+    (ProtocolError(Refusal.BAD_ID, "robot id 'a b'"), ValueError),
     (SignatureError("model v1 is not signed"), ValueError),
     (CredentialsError("credentials bundle b lacks b/ca.pem"), ValueError),
     (BlobStoreError(28, "cannot store blob 0123abcd: No space left on device"), OSError),
@@ -76,7 +77,7 @@ def test_the_errors_keep_their_fields() -> None:
         "No space left on device",
         "[Errno 28] No space left on device",
     )
-    refused = ProtocolError("bad_id", "robot id 'a b'")
+    refused = ProtocolError(Refusal.BAD_ID, "robot id 'a b'")
     assert (refused.reason, refused.detail, str(refused)) == (
         "bad_id",
         "robot id 'a b'",

@@ -27,7 +27,18 @@ from sqlalchemy import select
 from fleet.admin import registry
 from fleet.coordinator.presence import PresenceTracker
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
-from fleet.protocol import Ack, AckStatus, Decoder, Episode, Heartbeat, Keys, ProtocolError, decode, encode
+from fleet.protocol import (
+    Ack,
+    AckStatus,
+    Decoder,
+    Episode,
+    Heartbeat,
+    Keys,
+    ProtocolError,
+    Refusal,
+    decode,
+    encode,
+)
 from fleet.protocol.messages import encode_png
 from fleet.protocol.session import zenoh_config
 from fleet.store.blobs import BlobStore
@@ -197,13 +208,14 @@ def test_one_bad_episode_does_not_fail_the_others_in_its_batch(tmp_path: Path) -
         **(make_episode("r9", seed=9).__dict__ | {"episode_id": new_id(), "image_width": 2**70})
     )
     statuses = store.store_batch([good[0], bad, good[1], good[2]])
-    assert [s for s, _ in statuses] == [
+    assert [v.status for v in statuses] == [
         AckStatus.STORED,
         AckStatus.REJECTED,
         AckStatus.STORED,
         AckStatus.STORED,
     ]
-    assert statuses[1][1].startswith("store_refused: OverflowError")
+    assert statuses[1].refusal is Refusal.STORE_REFUSED
+    assert statuses[1].reason.startswith("store_refused: OverflowError")
     engine.dispose()
 
 

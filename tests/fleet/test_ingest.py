@@ -14,7 +14,7 @@ from sqlalchemy import func, select
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
-from fleet.protocol import Ack, AckStatus, Keys, decode, encode
+from fleet.protocol import Ack, AckStatus, Keys, Refusal, decode, encode
 from fleet.protocol.session import zenoh_config
 from fleet.store.database import open_engine, session_factory
 from fleet.store.queries import fleet_overview
@@ -138,7 +138,7 @@ def test_bad_input_is_refused_with_reason_while_valid_traffic_continues(
         collector.start()
         for reason, (key, payload) in bad.items():
             ack = _query(s, key, payload)
-            assert ack.status is AckStatus.REJECTED and ack.reason.startswith(reason), ack
+            assert ack.refusal is Refusal(reason) and ack.reason.startswith(f"{reason}: "), ack
         s.put(keys.heartbeat("r9"), b"garbage")
         collector.join(timeout=60)
         assert _query(s, keys.episodes("r9"), good).status is AckStatus.STORED

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import msgpack
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from fleet.protocol import (
     Keys,
     ModelManifest,
     ProtocolError,
+    Refusal,
     decode,
     encode,
 )
@@ -150,3 +153,22 @@ def test_fields_left_at_none_are_not_sent_so_older_receivers_still_read_the_mess
     assert decode(ModelManifest, encode(plain)) == plain
     canary = plain.model_copy(update={"canary_robots": ["r1"]})
     assert msgpack.unpackb(encode(canary))["canary_robots"] == ["r1"]
+
+
+@pytest.mark.parametrize("refusal", list(Refusal))
+def test_a_refusal_survives_the_wire_as_its_code(refusal: Refusal) -> None:
+    """Every code of docs/wire.md goes out as the reason's text and comes back as the same Refusal."""
+    ack = Ack(episode_id="e", status=AckStatus.REJECTED, reason=refusal.explain("why: in detail"))
+    back = decode(Ack, encode(ack))
+    assert back.refusal is refusal and back.reason == f"{refusal.value}: why: in detail"
+
+
+def test_an_ack_that_is_no_refusal_has_none() -> None:
+    assert Ack(episode_id="e", status=AckStatus.STORED).refusal is None
+    # A code a newer coordinator sends that this version does not know.
+    assert Ack(episode_id="e", status=AckStatus.REJECTED, reason="quota: over the limit").refusal is None
+
+
+def test_every_refusal_code_is_documented() -> None:
+    wire = (Path(__file__).resolve().parents[2] / "docs" / "wire.md").read_text()
+    assert [r.value for r in Refusal if f"`{r.value}`" not in wire] == []
