@@ -12,9 +12,10 @@ BACKBONES = ("small", "resnet18")
 
 @dataclass(kw_only=True)
 class ModelConfig:
-    # "small": a fast fully convolutional CNN for CPU-scale fleets; "resnet18": the paper's.
+    # small (a fast fully convolutional CNN, for CPU-scale fleets) or resnet18 (the paper's).
     backbone: str = "small"
-    # Side of the grasp patch in pixels; None: the backbone's own (small: 32; ResNet-18: 224, the paper's).
+    # Side of the grasp patch in pixels; default: the backbone's own (small 32, resnet18 224, the
+    # paper's).
     patch_size: int | None = None
     # Pixels between the centres of neighbouring candidate patches.
     spacing: int = 8
@@ -30,7 +31,7 @@ class ModelConfig:
     nmn_hidden: tuple[int, int] = (256, 128)
     # Share of training samples whose robot id is hidden, so the zero one-hot learns the shared prior.
     robot_dropout: float = 0.1
-    # A local file of ImageNet weights for ResNet-18 (nothing is downloaded).
+    # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 
     def __post_init__(self) -> None:

@@ -29,9 +29,11 @@ Progress = Callable[[str, int, int, float, float], None]
 
 @dataclass(kw_only=True)
 class TrainConfig:
-    # The paper: 5 epochs of GPN alone, then 25 of GPN and NMN together.
+    # Epochs of GPN alone (the paper: 5).
     stage1_epochs: int = 5
+    # Epochs of GPN and NMN jointly (the paper: 25).
     stage2_epochs: int = 25
+    # Samples per optimizer step (under torchrun, the global batch: each rank takes its share).
     batch_size: int = 64
     lr: float = 1e-3
     # Stage 2 learning rate of the GPN, relative to `lr`. Lower, so that the GPN stays close to
@@ -46,15 +48,19 @@ class TrainConfig:
     # that learn fast saturate the softmax on it before each robot's own error is found.
     stage2_nmn_shared_lr_scale: float = 0.1
     stage2_nmn_robot_lr_scale: float = 50.0
-    # Augmentations of the patches (learner/augment.py), both stages: the grasp turned by 180
-    # degrees (the same grasp) and colour jitter.
+    # Augmentation of the patches in both stages (learner/augment.py): patches turned by 180
+    # degrees (the same grasp).
     turn: bool = True
+    # Augmentation: colour jitter of the patches.
     colour: bool = True
-    # Threads that decode images into the crop cache (each image is decoded once per run).
+    # Twice this many threads (at least one) decode the images into the crop cache, each image
+    # once per run.
     workers: int = 2
+    # Seed of the initial weights, the order of the samples and the augmentation.
     seed: int = 0
+    # cpu, or cuda (one GPU per process under torchrun).
     device: str = "cpu"
-    # Patch-Grasp: train the GPN alone for stage1 + stage2 epochs, no NMN.
+    # Train the Patch-Grasp baseline instead: the GPN alone for stage1 + stage2 epochs, no NMN.
     patch_only: bool = False
 
 

@@ -52,6 +52,7 @@ class FleetConfig:
     homes: tuple[HomeConfig, ...]
     robots: tuple[RobotConfig, ...]
     seed: int = 0
+    # Simulated seconds per wall second: how much faster than the wall clock the fleet clock runs.
     clock_speed: float = 60.0
 
     def __post_init__(self) -> None:

@@ -26,6 +26,7 @@ OBSERVE_SECONDS = 5.0
 
 @dataclass(frozen=True, kw_only=True)
 class SimRobotConfig:
+    # Camera image side in pixels.
     image_size: int = 128
     # Spacing of the 9 candidate patches in pixels; the ground-truth patch index uses it.
     patch_spacing_px: float = 8.0

@@ -2,19 +2,44 @@
 
 from __future__ import annotations
 
-import shlex
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
+from fleet.cli.config_options import SHELL_WORDS, ZERO_IS_NONE, ConfigOptions, Flag, with_configs
 from fleet.cli.options import DEFAULT_DATA_DIR, Db, FleetId
-from fleet.coordinator.canary import CanaryConfig  # light: its defaults are the flags' defaults
 from fleet.protocol import DEFAULT_FLEET_ID
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
+if TYPE_CHECKING:  # SQLAlchemy loads only when the coordinator starts
+    from fleet.coordinator.canary import CanaryConfig
+    from fleet.coordinator.retraining import RetrainConfig
+    from fleet.coordinator.scheduler import SchedulerConfig
+
 app = typer.Typer(help="Run the coordinator.", no_args_is_help=True)
+
+# The settings of the scheduler, the retrainer and the canary, each option from its field.
+SCHEDULER = ConfigOptions(
+    "fleet.coordinator.scheduler:SchedulerConfig", "session_s", "target_grasps", "max_active", "min_battery"
+)
+RETRAIN = ConfigOptions(
+    "fleet.coordinator.retraining:RetrainConfig",
+    Flag("after_episodes", "--retrain-after", ZERO_IS_NONE),
+    Flag("every_s", "--retrain-every"),
+    Flag("min_episodes", "--retrain-min"),
+    "margin",
+    Flag("calibrate_after", convert=ZERO_IS_NONE),
+    "recalibrate_every",
+    Flag("train_args", convert=SHELL_WORDS),
+)
+CANARY = ConfigOptions(
+    "fleet.coordinator.canary:CanaryConfig",
+    Flag("share", "--canary"),
+    Flag("min_grasps", "--canary-min-grasps"),
+    Flag("max_grasps", "--canary-max-grasps"),
+)
 
 
 def _shard(text: str):
@@ -27,7 +52,9 @@ def _shard(text: str):
 
 
 @app.command("up")
+@with_configs(scheduler=SCHEDULER, retrain=RETRAIN, canary=CANARY)
 def up(
+    *,
     data_dir: Annotated[
         Path, typer.Option(help="Folder for the SQLite file, the blob store and the models.")
     ] = DEFAULT_DATA_DIR,
@@ -43,72 +70,9 @@ def up(
     schedule: Annotated[
         bool, typer.Option(help="Plan collection sessions (otherwise agents collect only with --collect).")
     ] = False,
-    session_s: Annotated[
-        float,
-        typer.Option(
-            help="Length of a session, in fleet-clock seconds: the robots' own clock (their heartbeats' "
-            "time), which a simulator runs faster than the wall clock (`--clock-speed`, 60 by default)."
-        ),
-    ] = 1800.0,
-    target_grasps: Annotated[
-        int, typer.Option(help="Grasps per session (more in homes with less data).")
-    ] = 60,
-    max_active: Annotated[int, typer.Option(help="Sessions running at once at most.")] = 100,
-    min_battery: Annotated[
-        float, typer.Option(help="No battery may be planned to fall below this share.")
-    ] = 0.2,
-    retrain_after: Annotated[
-        int | None, typer.Option(help="Retrain when this many new episodes arrived (0: never on data).")
-    ] = 500,
-    retrain_every: Annotated[
-        float | None, typer.Option(help="Also retrain every this many seconds when there is new data.")
-    ] = None,
-    retrain_min: Annotated[
-        int, typer.Option(help="No training before the store holds this many episodes.")
-    ] = 200,
-    margin: Annotated[
-        float,
-        typer.Option(
-            help=(
-                "How much lower a new model's held-out log-loss "
-                "must be than the current one's to be promoted."
-            )
-        ),
-    ] = 0.0,
-    calibrate_after: Annotated[
-        int,
-        typer.Option(
-            help=(
-                "Calibrate a robot the current model does not know into it once it has made "
-                "this many grasps (seconds; the rest of the model frozen); 0: never. "
-                "Needs retraining on."
-            )
-        ),
-    ] = 200,
-    recalibrate_every: Annotated[
-        int,
-        typer.Option(
-            help="Recalibrate a robot the model knows on its latest --calibrate-after grasps each time it "
-            "has made this many more (a camera that sags, a gripper that wears); the result is promoted "
-            "only if it predicts the robot's newest, held-out grasps better. 0: never."
-        ),
-    ] = 0,
-    canary: Annotated[
-        float,
-        typer.Option(
-            help=(
-                "Share of the robots a model that passed the offline gate goes to first; it reaches the "
-                "rest only once it is shown better live (docs/operations.md). 0: straight to the fleet."
-            )
-        ),
-    ] = CanaryConfig.share,
-    canary_min_grasps: Annotated[
-        int, typer.Option(help="Candidate grasps on the canaries before the first look, and between looks.")
-    ] = CanaryConfig.min_grasps,
-    canary_max_grasps: Annotated[
-        int,
-        typer.Option(help="Candidate grasps by which it must have been shown better, or it is rolled back."),
-    ] = CanaryConfig.max_grasps,
+    scheduler: SchedulerConfig,
+    retrain: RetrainConfig,
+    canary: CanaryConfig,
     credentials: Annotated[
         Path | None,
         typer.Option(
@@ -148,9 +112,6 @@ def up(
             )
         ),
     ] = "ingest,control,trainer",
-    train_args: Annotated[
-        str, typer.Option(help="Extra arguments for each `fleet train` run.")
-    ] = "--stage1-epochs 5 --stage2-epochs 25",
     metrics_listen: Annotated[
         str | None,
         typer.Option(
@@ -171,24 +132,11 @@ def up(
     from fleet.coordinator.alerts import check_urls
     from fleet.coordinator.errors import WorkerDied
     from fleet.coordinator.health_http import DEFAULT_LISTEN, parse_listen
-    from fleet.coordinator.retraining import RetrainConfig
-    from fleet.coordinator.scheduler import SchedulerConfig
     from fleet.coordinator.service import CoordinatorConfig, run_coordinator
     from fleet.protocol.errors import CredentialsError
     from fleet.protocol.session import DEFAULT_TLS_ENDPOINT
 
     setup_logging(verbose)
-    retrain = None
-    if retrain_after or retrain_every:
-        retrain = RetrainConfig(
-            every_s=retrain_every,
-            after_episodes=retrain_after or None,
-            min_episodes=retrain_min,
-            margin=margin,
-            train_args=shlex.split(train_args),
-            calibrate_after=calibrate_after or None,
-            recalibrate_every=recalibrate_every,
-        )
     listen_http = DEFAULT_LISTEN if metrics_listen is None else metrics_listen.strip()
     listen_http = None if listen_http in ("", "off") else listen_http
     try:
@@ -202,16 +150,10 @@ def up(
             fleet_id=fleet_id,
             listen=listen or [DEFAULT_TLS_ENDPOINT if credentials and not connect else DEFAULT_ENDPOINT],
             connect=connect or [],
-            scheduler=SchedulerConfig(
-                session_s=session_s,
-                target_grasps=target_grasps,
-                max_active=max_active,
-                min_battery=min_battery,
-            )
-            if schedule
-            else None,
-            retrain=retrain,
-            canary=CanaryConfig(share=canary, min_grasps=canary_min_grasps, max_grasps=canary_max_grasps),
+            scheduler=scheduler if schedule else None,
+            # Retraining is on while it has a trigger: `--retrain-after 0` without --retrain-every is off.
+            retrain=retrain if retrain.after_episodes or retrain.every_s else None,
+            canary=canary,
             credentials=credentials,
             episode_rate=episode_rate,
             roles=frozenset(r.strip() for r in roles.split(",") if r.strip()),

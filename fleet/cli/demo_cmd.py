@@ -3,39 +3,37 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from fleet.cli.common import make_console
-from fleet.cli.options import DEFAULT_DATA_DIR, store
+from fleet.cli.config_options import ConfigOptions, with_configs
+from fleet.cli.options import store
+
+if TYPE_CHECKING:
+    from fleet.demo import DemoConfig
+
+# The demo's own settings, each option from its field.
+DEMO = ConfigOptions(
+    "fleet.demo:DemoConfig",
+    "trainings",
+    "retrain_after",
+    "episodes_per_model",
+    "train_args",
+    "max_minutes",
+    "data_dir",
+    "viewer",
+)
 
 
+@with_configs(config=DEMO)
 def demo(
+    *,
     robots: Annotated[int, typer.Option(help="Simulated robots in the training homes.")] = 4,
     homes: Annotated[int, typer.Option(help="Training homes they collect in.")] = 3,
-    trainings: Annotated[int, typer.Option(help="Models to train before the demo ends.")] = 3,
-    retrain_after: Annotated[int, typer.Option(help="Retrain after this many new episodes.")] = 500,
-    episodes_per_model: Annotated[
-        int, typer.Option(help="Grasps per robot with the last promoted model.")
-    ] = 60,
-    train_args: Annotated[
-        str | None,
-        typer.Option(
-            help="Arguments for each `fleet train` run (default: 4 + 10 epochs, a fifth of the episodes "
-            "held out for the gate)."
-        ),
-    ] = None,
-    max_minutes: Annotated[
-        float, typer.Option(help="Stop after this many minutes whatever happened.")
-    ] = 15.0,
     seed: Annotated[int, typer.Option(help="Seed of the fleet.")] = 0,
-    data_dir: Annotated[Path, typer.Option(help="Coordinator data folder (wiped first).")] = (
-        DEFAULT_DATA_DIR / "demo"
-    ),
-    viewer: Annotated[
-        bool, typer.Option(help="Also serve the live Rerun viewer at http://127.0.0.1:9090.")
-    ] = False,
+    config: DemoConfig,
     live_trials: Annotated[
         int,
         typer.Option(
@@ -46,28 +44,19 @@ def demo(
 ) -> None:
     """Run the closed loop: collect, retrain, promote, push, and show live success per model."""
     from fleet.cli.common import setup_logging
-    from fleet.demo import DemoConfig, render, run_demo
+    from fleet.demo import render, run_demo
     from sim_fleet.config import make_fleet
 
     setup_logging(False)
     # Under a log file or CI, rich would cut every table at 80 columns: give it room instead.
     console = make_console()
-    config = DemoConfig(
-        trainings=trainings,
-        retrain_after=retrain_after,
-        episodes_per_model=episodes_per_model,
-        train_args=train_args or DemoConfig.train_args,
-        max_minutes=max_minutes,
-        data_dir=data_dir,
-        viewer=viewer,
-    )
     fleet = make_fleet(robots, homes, seed, clock_speed=config.clock_speed)
     snap = run_demo(config, {r.id: fleet.to_options(r.id) for r in fleet.robots}, console)
     console.print(render(snap, [r.id for r in fleet.robots], 0))
-    console.print(_learning_table(data_dir, fleet, trials=live_trials, seed=seed))
+    console.print(_learning_table(config.data_dir, fleet, trials=live_trials, seed=seed))
     console.print(
-        f"logs and data in {data_dir}; `fleet status --data-dir {data_dir}` and "
-        f"`fleet models list --data-dir {data_dir}` show more"
+        f"logs and data in {config.data_dir}; `fleet status --data-dir {config.data_dir}` and "
+        f"`fleet models list --data-dir {config.data_dir}` show more"
     )
 
 

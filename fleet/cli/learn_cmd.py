@@ -15,13 +15,38 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from fleet.cli.common import make_console
+from fleet.cli.config_options import PATH_TEXT, ConfigOptions, Flag, with_configs
 from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, has_store, store
 
 if TYPE_CHECKING:  # torch and the learner load only when a command needs them
+    from learner.config import ModelConfig
     from learner.data import EpisodeRecord
     from learner.evaluate import Evaluation
+    from learner.train import TrainConfig
 
 console = make_console()
+
+# `fleet train`'s model and training settings, each option from its field.
+MODEL = ConfigOptions(
+    "learner.config:ModelConfig",
+    "backbone",
+    "patch_size",
+    "spacing",
+    "grid",
+    Flag("pretrained_path", "--pretrained", PATH_TEXT),
+)
+TRAINING = ConfigOptions(
+    "learner.train:TrainConfig",
+    "stage1_epochs",
+    "stage2_epochs",
+    "batch_size",
+    "workers",
+    "patch_only",
+    "seed",
+    "turn",
+    "colour",
+    "device",
+)
 
 
 def _source(
@@ -41,7 +66,9 @@ def _source(
         return list(records(sessions, require_consent=require_consent)), data_dir / "blobs"
 
 
+@with_configs(model_config=MODEL, train_config=TRAINING)
 def train(
+    *,
     data_dir: Annotated[
         Path, typer.Option(help="The coordinator's data folder (its store is the dataset).")
     ] = DEFAULT_DATA_DIR,
@@ -66,27 +93,8 @@ def train(
             help="Share of the episodes held out for evaluation (stable by episode id) when no home is.",
         ),
     ] = 0.1,
-    backbone: Annotated[str, typer.Option(help="small (fast, CPU) or resnet18 (the paper's).")] = "small",
-    patch_size: Annotated[
-        int | None,
-        typer.Option(help="Patch side in pixels; default: the backbone's (small: 32, resnet18: 224)."),
-    ] = None,
-    spacing: Annotated[int, typer.Option(help="Pixels between candidate patch centres.")] = 8,
-    grid: Annotated[
-        int,
-        typer.Option(
-            help="Side of the candidate grid (odd): 3, the paper's 9 patches; 5 with --spacing 4 for errors "
-            "below 8 pixels."
-        ),
-    ] = 3,
-    pretrained: Annotated[
-        Path | None, typer.Option(help="ImageNet ResNet-18 weights (.safetensors) from a local file.")
-    ] = None,
-    stage1_epochs: Annotated[int, typer.Option(help="Epochs of GPN alone (the paper: 5).")] = 5,
-    stage2_epochs: Annotated[int, typer.Option(help="Epochs of GPN and NMN jointly (the paper: 25).")] = 25,
-    batch_size: Annotated[int, typer.Option()] = 64,
-    workers: Annotated[int, typer.Option(help="Data-loading processes.")] = 2,
-    patch_only: Annotated[bool, typer.Option(help="Train the Patch-Grasp baseline instead.")] = False,
+    model_config: ModelConfig,
+    train_config: TrainConfig,
     version: Annotated[str | None, typer.Option(help="Model version (default: from the time).")] = None,
     baseline: Annotated[
         Path | None,
@@ -94,12 +102,6 @@ def train(
             help="A model manifest to evaluate on the same held-out episodes, for the promotion gate."
         ),
     ] = None,
-    seed: Annotated[int, typer.Option()] = 0,
-    turn: Annotated[
-        bool, typer.Option(help="Augmentation: patches turned by 180 degrees (the same grasp).")
-    ] = True,
-    colour: Annotated[bool, typer.Option(help="Colour jitter of the patches.")] = True,
-    device: Annotated[str, typer.Option(help="cpu, or cuda (one GPU per process under torchrun).")] = "cpu",
     require_consent: Annotated[
         bool,
         typer.Option(
@@ -116,10 +118,8 @@ def train(
     """
     from fleet.training import split_for_training, train_model
     from learner import distributed
-    from learner.config import ModelConfig
-    from learner.train import TrainConfig
 
-    if distributed.init_from_env(device) and not distributed.is_main():
+    if distributed.init_from_env(train_config.device) and not distributed.is_main():
         console.quiet = True
 
     records, blob_root = _source(data_dir, folder, db, require_consent)
@@ -127,24 +127,6 @@ def train(
     console.print(
         f"{len(train_set)} episodes to train on, {len(eval_set)} held out, "
         f"from {len({r.home_id for r in records})} homes"
-    )
-    model_config = ModelConfig(
-        backbone=backbone,
-        patch_size=patch_size,
-        spacing=spacing,
-        grid=grid,
-        pretrained_path=str(pretrained) if pretrained else None,
-    )
-    train_config = TrainConfig(
-        stage1_epochs=stage1_epochs,
-        stage2_epochs=stage2_epochs,
-        batch_size=batch_size,
-        workers=workers,
-        patch_only=patch_only,
-        seed=seed,
-        turn=turn,
-        colour=colour,
-        device=device,
     )
     with Progress(
         TextColumn("{task.description}"),

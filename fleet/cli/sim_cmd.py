@@ -20,6 +20,7 @@ from rich.live import Live
 from rich.table import Table
 
 from fleet.cli.common import make_console, setup_logging, stop_on_signals
+from fleet.cli.config_options import Flag, field_option, with_configs
 from fleet.cli.options import DEFAULT_DATA_DIR, store
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
@@ -28,9 +29,19 @@ if TYPE_CHECKING:
 
 app = typer.Typer(help="Run a simulated fleet.", no_args_is_help=True)
 
+# Settings of the simulator's fleet and robots that `fleet sim up` passes on, each from its field.
+CLOCK_SPEED = field_option("sim_fleet.config:FleetConfig", "clock_speed")
+IMAGE_SIZE = field_option("sim_fleet.robot:SimRobotConfig", "image_size")
+# The coordinator it starts takes it as its own --retrain-after (0: never).
+RETRAIN_AFTER = field_option(
+    "fleet.coordinator.retraining:RetrainConfig", Flag("after_episodes", "--retrain-after")
+)
+
 
 @app.command("up")
+@with_configs(clock_speed=CLOCK_SPEED, image_size=IMAGE_SIZE, retrain_after=RETRAIN_AFTER)
 def up(
+    *,
     robots: Annotated[int, typer.Option(help="Number of simulated robots (one agent process each).")] = 3,
     homes: Annotated[int, typer.Option(help="Number of homes the robots are spread over.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of the fleet: homes, biases and grasps.")] = 0,
@@ -54,15 +65,9 @@ def up(
     run_dir: Annotated[
         Path, typer.Option(help="Folder for the processes' logs and the agents' outboxes.")
     ] = DEFAULT_DATA_DIR / "run",
-    clock_speed: Annotated[float, typer.Option(help="Simulated seconds per wall second.")] = 60.0,
-    image_size: Annotated[int, typer.Option(help="Camera image side in pixels.")] = 128,
-    retrain_after: Annotated[
-        int,
-        typer.Option(
-            help="The coordinator it starts retrains after this many new episodes, promotes a model "
-            "that passes the gate and pushes it to the robots, which then grasp with it; 0: never."
-        ),
-    ] = 500,
+    clock_speed: float,
+    image_size: int,
+    retrain_after: int,
 ) -> None:
     """Start a coordinator (unless --connect) and one agent process per simulated robot.
 

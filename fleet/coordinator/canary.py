@@ -38,8 +38,9 @@ OTHERS = "others"
 @dataclass(kw_only=True)
 class CanaryConfig:
     # Share of the robots a model that passed the offline gate goes to first (at least one robot of
-    # each kind the current model's noise network knows and does not, where there are others left
-    # on the current model); 0: no canary, such a model is promoted fleet-wide at once.
+    # each kind the current model's noise network knows and does not, where others are left on the
+    # current model); it reaches the rest only once it is shown better live (docs/operations.md).
+    # 0: no canary, straight to the fleet.
     share: float = 0.0
     # Candidate grasps on the canaries before the first look, and between two looks.
     min_grasps: int = 60

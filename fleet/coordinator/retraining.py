@@ -30,21 +30,24 @@ log = logging.getLogger("fleet.retraining")
 
 @dataclass(kw_only=True)
 class RetrainConfig:
-    # Retrain every this many seconds (wall clock), if there is new data; None: not on a schedule.
+    # Also retrain every this many seconds (wall clock) when there is new data; None: not on a schedule.
     every_s: float | None = None
-    # Retrain once this many episodes arrived since the last training started; None: not on data.
+    # Retrain when this many new episodes arrived since the last training started; None (0 on the
+    # command line): never on data.
     after_episodes: int | None = 500
     # No training before the store holds this many episodes.
     min_episodes: int = 200
-    # A new model's held-out log-loss must be below the current one's by this much to be promoted.
+    # How much lower a new model's held-out log-loss must be than the current one's to be promoted.
     margin: float = 0.0
-    # Calibrate a robot the current model does not know into it once it has made this many
-    # grasps (fleet/coordinator/calibrating.py); None: only by hand (`fleet robots calibrate`).
+    # Calibrate a robot the current model does not know into it once it has made this many grasps
+    # (seconds, the rest of the model frozen; fleet/coordinator/calibrating.py); None (0 on the
+    # command line): only by hand, with `fleet robots calibrate`. Needs retraining on.
     calibrate_after: int | None = 200
-    # Recalibrate a robot the model knows each time it has made this many more grasps (a drifting
-    # one), promoted only if it predicts its newest grasps better; 0: never.
+    # Recalibrate a robot the model knows on its latest `--calibrate-after` grasps each time it has
+    # made this many more (a camera that sags, a gripper that wears); the result is promoted only if
+    # it predicts the robot's newest, held-out grasps better. 0: never.
     recalibrate_every: int = 0
-    # Extra arguments for `fleet train` (epochs, backbone, held-out homes...).
+    # Extra arguments for each `fleet train` run (epochs, backbone, held-out homes...).
     train_args: list[str] = field(default_factory=lambda: ["--stage1-epochs", "5", "--stage2-epochs", "25"])
 
 

@@ -33,12 +33,15 @@ log = logging.getLogger("fleet.scheduler")
 
 @dataclass(kw_only=True)
 class SchedulerConfig:
-    # Sessions running at once (a fleet may have fewer operators or less bandwidth than robots).
+    # Sessions running at once at most (a fleet may have fewer operators or less bandwidth than robots).
     max_active: int = 100
-    # Length of a session and its target number of grasps.
+    # Length of a session, in fleet-clock seconds: the robots' own clock (their heartbeats' time),
+    # which a simulator runs faster than the wall clock (`--clock-speed`, 60 by default).
     session_s: float = 1800.0
+    # Grasps per session (more in homes with less data).
     target_grasps: int = 60
-    # A session is not started, and a running one is ended, if a battery would fall below this.
+    # No battery may be planned to fall below this share: a session is not started, and a running
+    # one is ended, if a battery would.
     min_battery: float = 0.2
     # Drain per hour of collecting, to predict the batteries at the session's end (the paper:
     # the base lasts 1.5 h, the laptop 3 h).
