@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shlex
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from fleet.cli.config_options import ConfigOptions, with_configs
 from fleet.cli.options import DEFAULT_DATA_DIR
+
+if TYPE_CHECKING:  # torch and the simulator load only when an experiment runs
+    from fleet.experiments.noise import NoiseConfig
 
 app = typer.Typer(help="Experiments on the simulated fleet.", no_args_is_help=True)
 
@@ -100,47 +105,37 @@ def paper(
         run_paper(config, progress=lambda msg: typer.echo(msg))
 
 
+# The noise experiment's settings, each option from its NoiseConfig field.
+NOISE = ConfigOptions(
+    "fleet.experiments.noise:NoiseConfig",
+    "episodes_per_robot",
+    "trials",
+    "seed",
+    "stage1_epochs",
+    "stage2_epochs",
+    "oracle_k",
+    "out",
+    "work_dir",
+    "endpoint",
+)
+
+
 @app.command("noise")
-def noise(
-    episodes_per_robot: Annotated[
-        int, typer.Option(help="Grasps each of the ten robots collects (a fifth held out).")
-    ] = 360,
-    trials: Annotated[int, typer.Option(help="Live grasp trials per policy and robot.")] = 50,
-    seed: Annotated[int, typer.Option(help="Seed of homes, collection, training and trials.")] = 0,
-    stage1_epochs: Annotated[int, typer.Option(help="Epochs of GPN alone.")] = 4,
-    stage2_epochs: Annotated[int, typer.Option(help="Epochs of GPN and NMN together.")] = 10,
-    out: Annotated[
-        Path, typer.Option(help="Folder whose results.md gets (or has replaced) the noise section.")
-    ] = Path("docs"),
-    work_dir: Annotated[
-        Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")
-    ] = DEFAULT_DATA_DIR / "noise",
-    endpoint: Annotated[
-        str, typer.Option(help="Router endpoint of the experiment's coordinator.")
-    ] = "tcp/127.0.0.1:7467",
-) -> None:
+@with_configs(config=NOISE)
+def noise(*, config: NoiseConfig) -> None:
     """Robots whose errors go beyond the paper's (below and beyond the candidate spacing, rotation,
     scale, drift, a new robot): the NMN's shift error per robot on two candidate grids, live success
-    with and without correction, a new robot's calibration curve and a drifting robot over time."""
+    with and without correction beside the random policy, the untrained network, the depth heuristic
+    and the oracle, a new robot's calibration curve and a drifting robot over time."""
     from fleet.cli.common import setup_logging
-    from fleet.experiments.noise import NoiseConfig, run_noise, write_section
+    from fleet.experiments.noise import run_noise, write_section
 
     setup_logging(False)
-    config = NoiseConfig(
-        episodes_per_robot=episodes_per_robot,
-        trials=trials,
-        seed=seed,
-        stage1_epochs=stage1_epochs,
-        stage2_epochs=stage2_epochs,
-        out=out,
-        work_dir=work_dir,
-        endpoint=endpoint,
-        command=_command_line(),
-    )
+    config = dataclasses.replace(config, command=_command_line())
     results = run_noise(config, progress=lambda msg: typer.echo(msg))
-    out.mkdir(parents=True, exist_ok=True)
-    write_section(out / "results.md", results)
-    typer.echo(f"wrote the noise section of {out / 'results.md'}")
+    config.out.mkdir(parents=True, exist_ok=True)
+    write_section(config.out / "results.md", results)
+    typer.echo(f"wrote the noise section of {config.out / 'results.md'}")
 
 
 def _command_line() -> str:

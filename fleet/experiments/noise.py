@@ -25,7 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from fleet.experiments.collection import Job, collect_through_fleet, store_records
-from fleet.experiments.live import live_success, model_chooser
+from fleet.experiments.live import (
+    depth_chooser,
+    live_success,
+    model_chooser,
+    oracle_chooser,
+    random_chooser,
+    untrained_policy,
+)
 from fleet.experiments.stats import fmt, wilson
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
@@ -81,41 +88,59 @@ HOMES = ("home-1", "home-2", "home-3")
 HOME_OF = {rid: HOMES[i % len(HOMES)] for i, rid in enumerate(ROBOTS)}
 HOME_OF[NEWCOMER[0]] = HOME_OF["on-grid"]
 GRIDS = {"3x3, 8 px (the paper's)": (3, 8), "5x5, 5 px": (5, 5)}
+# The run-time correction's two rules: held-out evidence (the default), and the NMN's confidence.
+SUPPORTED = "corrected where held-out evidence supports it"
+CONFIDENT = "corrected where P(commanded patch) < 0.5"
+# The policies without learning every learned one is set beside (fleet/experiments/live.py).
+RANDOM, UNTRAINED, DEPTH, ORACLE = "random policy", "untrained network", "depth heuristic", "oracle"
+BASELINES = (RANDOM, UNTRAINED, DEPTH, ORACLE)
+BEGIN, END = "<!-- fleet experiment noise: begin -->", "<!-- fleet experiment noise: end -->"
 
 
 @dataclass(kw_only=True)
 class NoiseConfig:
-    # Grasps each robot collects (a fifth held out of training and of calibration).
+    # Grasps each of the ten robots collects (a fifth held out of training and of calibration).
     episodes_per_robot: int = 360
+    # Live grasp trials per policy and robot.
     trials: int = 50
+    # Seed of homes, collection, training and trials.
     seed: int = 0
+    # Epochs of the GPN alone.
     stage1_epochs: int = 4
+    # Epochs of the GPN and the NMN together.
     stage2_epochs: int = 10
+    # Random grasps the oracle tries per scene in saved physics states before executing the best.
+    oracle_k: int = 10
     # The newcomer's calibration curve: its first N grasps.
     calibration_sizes: tuple[int, ...] = (25, 50, 100, 200)
     # The drifting robot's life in this many windows, each recalibrated on the one before.
     drift_windows: int = 4
     held_out_share: float = 0.2
+    # Folder whose results.md gets (or has replaced) the noise section.
     out: Path = Path("docs")
+    # Folder for the experiment's store and logs (wiped first).
     work_dir: Path = Path("fleet-data/noise")
+    # Router endpoint of the experiment's coordinator.
     endpoint: str = "tcp/127.0.0.1:7467"
     command: str = "fleet experiment noise"
 
 
 @dataclass
-class RobotRow:
+class RobotFigures:
     robot: str
     what: str
     recovery: dict[str, NoiseRecovery]  # grid -> NMN recovery on its held-out grasps
     # grid -> held-out log-loss minus that of "no error" (below zero: correcting it is supported)
     evidence: dict[str, Interval] = field(default_factory=dict)
     live: dict[str, tuple[int, int]] = field(default_factory=dict)  # policy -> (successes, trials)
+    # What a policy without learning reaches on the same scenes: random, untrained, depth, oracle.
+    baselines: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 @dataclass
 class NoiseResults:
     config: NoiseConfig
-    rows: list[RobotRow]
+    rows: list[RobotFigures]
     robust_vs_patch: Interval  # biased robots' held-out log-loss, Robust minus Patch (paper grid)
     biased_n: int
     calibration: list[tuple[int, float, tuple[float, float]]]  # N grasps -> shift error px, predicted shift
@@ -188,7 +213,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         evaluations[paper_grid].labels[biased],
     )
     rows = [
-        RobotRow(
+        RobotFigures(
             rid,
             what,
             {name: e.recovery[rid] for name, e in evaluations.items()},
@@ -211,7 +236,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     after = evaluate(calibrated, calib_test, blobs)
     newcomer_rec = after.recovery[NEWCOMER[0]]
     rows.append(
-        RobotRow(
+        RobotFigures(
             NEWCOMER[0],
             NEWCOMER[1],
             {paper_grid: newcomer_rec},
@@ -224,9 +249,19 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
 
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     live_models = {paper_grid: models[paper_grid], "5x5, 5 px": models["5x5, 5 px"]}
+    untrained = untrained_policy(config.seed, sorted(ROBOTS))
     for row in rows:
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
         home = make_home(HOME_OF[row.robot], config.seed + 1)
+        s = config.seed
+        baselines = {
+            RANDOM: random_chooser(s),
+            UNTRAINED: model_chooser(untrained),
+            DEPTH: depth_chooser(s),
+            ORACLE: oracle_chooser(s, config.oracle_k),
+        }
+        for key, choose in baselines.items():
+            row.baselines[key] = live_success(choose, row.robot, [home], bias, config.trials, s)
         for name, model in live_models.items():
             if row.robot == NEWCOMER[0]:
                 if name != paper_grid:
@@ -278,11 +313,6 @@ def _follow_drift(
         label = f"grasps {i * size + 1}-{i * size + len(window)}"
         out.append((label, fixed.true_shift_px, fixed.shift_error_px, recent.shift_error_px))
     return out
-
-
-SUPPORTED = "corrected where held-out evidence supports it"
-CONFIDENT = "corrected where P(commanded patch) < 0.5"
-BEGIN, END = "<!-- fleet experiment noise: begin -->", "<!-- fleet experiment noise: end -->"
 
 
 def write_section(path: Path, r: NoiseResults) -> None:
@@ -338,13 +368,20 @@ def section(r: NoiseResults) -> list[str]:
     ]
     policies = list(dict.fromkeys(k for row in r.rows for k in row.live))
     lines += [
-        "| robot | " + " | ".join(policies) + " |",
-        "| --- | " + " | ".join("---" for _ in policies) + " |",
+        "Beside each robot's learned policies, on the same scenes: the random policy (the "
+        "data-collection policy), the same inference pipeline with an untrained network, the depth "
+        f"heuristic and the simulator's oracle (the best of {c.oracle_k} random grasps tried in saved "
+        "physics states): what the learning adds is the distance to the untrained network, and the "
+        "oracle is the ceiling.",
+        "",
+        "| robot | " + " | ".join([*BASELINES, *policies]) + " |",
+        "| --- | " + " | ".join("---" for _ in [*BASELINES, *policies]) + " |",
     ]
     for row in r.rows:
+        figures = row.baselines | row.live
         lines.append(
             f"| {row.robot} | "
-            + " | ".join(fmt(*row.live[p]) if p in row.live else "-" for p in policies)
+            + " | ".join(fmt(*figures[p]) if p in figures else "-" for p in [*BASELINES, *policies])
             + " |"
         )
     lines += ["", _harm(r), ""]

@@ -7,13 +7,14 @@ from pathlib import Path
 
 from fleet.experiments import report
 from fleet.experiments.noise import (
+    BASELINES,
     BEGIN,
     END,
     NEWCOMER,
     SUPPORTED,
     NoiseConfig,
     NoiseResults,
-    RobotRow,
+    RobotFigures,
     write_section,
 )
 from learner.evaluate import NoiseRecovery
@@ -25,9 +26,11 @@ def _results(shift: float) -> NoiseResults:
     grid = "3x3, 8 px (the paper's)"
     live = {grid: (20, 50), f"{grid}, {SUPPORTED}": (30, 50)}
     evidence = {grid: Interval(-0.05, -0.08, -0.02)}
+    # The baselines as distinct counts, so that each can be found in its own column.
+    baselines = {name: (10 + i, 50) for i, name in enumerate(BASELINES)}
     rows = [
-        RobotRow("on-grid", "offset", {grid: rec}, evidence, live=dict(live)),
-        RobotRow(NEWCOMER[0], NEWCOMER[1], {grid: rec}, evidence, live=dict(live)),
+        RobotFigures("on-grid", "offset", {grid: rec}, evidence, live=dict(live), baselines=baselines),
+        RobotFigures(NEWCOMER[0], NEWCOMER[1], {grid: rec}, evidence, live=dict(live)),
     ]
     return NoiseResults(
         NoiseConfig(),
@@ -54,3 +57,20 @@ def test_the_section_is_replaced_not_repeated_and_survives_the_paper_page(tmp_pa
     assert text.startswith("# The paper's experiments") and "drifting robot" in text.lower()
     # The paper experiment rewrites the page and keeps what the noise experiment wrote.
     assert report._kept_sections(page).strip() == text[text.index(BEGIN) : text.index(END) + len(END)]
+
+
+def test_the_live_table_sets_each_robot_beside_the_policies_without_learning(tmp_path: Path) -> None:
+    page = tmp_path / "results.md"
+    write_section(page, _results(6.0))
+    lines = page.read_text().splitlines()
+    header = next(line for line in lines if line.startswith("| robot | random policy"))
+    columns = [c.strip() for c in header.strip("|").split("|")]
+    assert columns[1:5] == list(BASELINES) and columns[5] == "3x3, 8 px (the paper's)"
+    cells = [
+        c.strip()
+        for c in next(line for line in lines if line.startswith("| on-grid | 20.0%")).strip("|").split("|")
+    ]
+    # random, untrained, depth, oracle: 10, 11, 12, 13 of 50; then the learned policy's 20 of 50.
+    assert [c.split("%")[0] for c in cells[1:6]] == ["20.0", "22.0", "24.0", "26.0", "40.0"]
+    newcomer = next(line for line in lines if line.startswith(f"| {NEWCOMER[0]} | -"))
+    assert newcomer.count("| - ") == 4  # no baselines measured for it here: shown as missing, not zero
