@@ -1,28 +1,38 @@
-"""Export throughput and memory: synthetic episodes in a temporary store, exported as HF Parquet.
+"""Export throughput and memory: synthetic episodes in a temporary store, exported as HF Parquet
+and as a LeRobotDataset.
 
-    .venv/bin/python bench/export.py                      # default: 4,000 episodes, 64x64 images
-    .venv/bin/python bench/export.py --episodes 100000    # the scale the streaming is for
+    .venv/bin/python bench/export.py                      # default: 4,000 episodes, 64x64 images, both
+    .venv/bin/python bench/export.py --episodes 100000 --format lerobot   # the scale streaming is for
 
 It builds the store directly (rows through SQLAlchemy Core, image files written without fsync:
 the build is not what is measured), a quarter of the episodes first, and measures:
   hf       `fleet export OUT --format hf` in a process of its own, on the quarter and then on
            the whole store, with that process's peak resident memory each time: a streaming
            export holds a row group, so the two figures should match whatever the store's size;
-  folder   `fleet export OUT` (episodes.jsonl and image copies) on the whole store;
+  folder   (with hf) `fleet export OUT` (episodes.jsonl and image copies) on the whole store;
+  lerobot  `fleet export OUT --format lerobot` the same way, on the quarter and on the whole store;
+           then once more, killed (SIGKILL: nothing closes its files) once half of the whole
+           run's data files are recorded complete, and run again to resume: the two runs' times
+           beside the whole run's, and whether the resumed export's files are byte for byte the
+           whole run's (a store whose images fill one data file, under 100 MB, has nothing to
+           resume: about 8,000 episodes or more at 64x64);
   floor    reading the same image files and nothing else, the I/O no export avoids;
-  imports  the time and peak memory of a process that only imports what `fleet export --format hf`
-           does (its start-up).
+  imports  the time and peak memory of a process that only imports what each export does (its
+           start-up).
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import json
+import re
 import subprocess
 import sys
 import tempfile
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -34,6 +44,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from fleet.store.database import open_engine, sqlite_url
+from fleet.store.export_state import STATE
 from fleet.store.schema import Episode, Home
 
 HOMES, ROBOTS = 4, 8
@@ -51,9 +62,14 @@ print(f"peak_rss_kb={resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}", file=
 """
 IMPORTS_ONLY = """
 import resource
-import fleet.cli, fleet.store.hf_export, datasets, pyarrow.parquet
-print(f"peak_rss_kb={resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}")
+import fleet.cli, {modules}
+print(f"peak_rss_kb={{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}}")
 """
+# What each export's process imports besides fleet.cli.
+MODULES = {
+    "hf": "fleet.store.hf_export, datasets, pyarrow.parquet",
+    "lerobot": "fleet.store.lerobot_export, datasets, pyarrow.parquet, cv2, pandas",
+}
 
 
 def build(root: Path, first: int, n: int, side: int) -> int:
@@ -114,23 +130,72 @@ def _row(i: int, sha: str, side: int, rng: np.random.Generator) -> dict:
     }
 
 
-def fleet_export(data: Path, out: Path, *args: str) -> tuple[float, float]:
-    """(seconds, peak RSS in MB) of `fleet export` in its own process."""
+@dataclass(frozen=True)
+class Run:
+    """One `fleet export` process: its seconds, its peak RSS in MB, what it printed."""
+
+    seconds: float
+    rss: float
+    stdout: str
+
+
+def fleet_export(data: Path, out: Path, *args: str) -> Run:
+    """`fleet export` in its own process."""
     t0 = time.perf_counter()
-    result = subprocess.run(
-        [sys.executable, "-c", CHILD, "export", str(out), "--data-dir", str(data), *args],
-        capture_output=True,
-        text=True,
-        check=True,
-        cwd=REPO,
-    )
+    result = subprocess.run(_command(data, out, *args), capture_output=True, text=True, check=True, cwd=REPO)
     seconds = time.perf_counter() - t0
-    return seconds, _peak_mb(result.stderr)
+    return Run(seconds, _peak_mb(result.stderr), result.stdout)
+
+
+def _command(data: Path, out: Path, *args: str) -> list[str]:
+    return [sys.executable, "-c", CHILD, "export", str(out), "--data-dir", str(data), *args]
 
 
 def _peak_mb(text: str) -> float:
     (line,) = [x for x in text.splitlines() if x.startswith("peak_rss_kb=")]
     return int(line.split("=")[1]) / 1024
+
+
+@dataclass(frozen=True)
+class Resumed:
+    killed: float  # seconds the interrupted run ran
+    parts: int  # data files it had recorded complete
+    run: Run  # the run that resumed
+    kept: int  # the data files that run says it kept
+
+
+def interrupted_then_resumed(data: Path, out: Path, parts: int, *args: str) -> Resumed:
+    """`fleet export --format lerobot`, killed once its state file records `parts` data files
+    complete, then run again."""
+    t0 = time.perf_counter()
+    child = subprocess.Popen(
+        _command(data, out, "--format", "lerobot", *args),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=REPO,
+    )
+    while _recorded(out) < parts:
+        if child.poll() is not None:
+            raise RuntimeError(f"the export ended (exit {child.returncode}) before it could be interrupted")
+        time.sleep(0.05)
+    child.kill()
+    child.wait()
+    killed, recorded = time.perf_counter() - t0, _recorded(out)
+    run = fleet_export(data, out, "--format", "lerobot", *args)
+    kept = re.search(r"(\d+) kept from the earlier run", run.stdout)
+    return Resumed(killed, recorded, run, int(kept.group(1)) if kept else 0)
+
+
+def _recorded(out: Path) -> int:
+    """The data files the state file of the LeRobot export in `out` records complete."""
+    state = out / STATE
+    return len(json.loads(state.read_text()).get("parts", [])) if state.exists() else 0
+
+
+def _digests(out: Path) -> dict[str, str]:
+    """sha256 of every file of a LeRobot export's data and episodes folders (hidden ones too)."""
+    paths = [p for folder in ("data", "meta/episodes") for p in sorted((out / folder).glob("*/*"))]
+    return {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in paths}
 
 
 def read_floor(data: Path) -> float:
@@ -142,50 +207,97 @@ def read_floor(data: Path) -> float:
     return time.perf_counter() - t0
 
 
+def imports(format: str) -> tuple[float, float]:
+    """(seconds, peak RSS in MB) of a process that only imports what the export `format` does."""
+    t0 = time.perf_counter()
+    only = subprocess.run(
+        [sys.executable, "-c", IMPORTS_ONLY.format(modules=MODULES[format])],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return time.perf_counter() - t0, _peak_mb(only.stdout)
+
+
+def _parquet_mb(folder: Path) -> float:
+    return sum(p.stat().st_size for p in folder.rglob("*.parquet")) / 1e6
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--episodes", type=int, default=4000)
     parser.add_argument("--side", type=int, default=64, help="image side in pixels (noise: incompressible)")
-    parser.add_argument("--shard-size", type=int, default=5000)
+    parser.add_argument("--format", choices=("hf", "lerobot", "both"), default="both")
+    parser.add_argument("--shard-size", type=int, default=5000, help="hf")
     parser.add_argument("--row-group-size", type=int, default=256)
     args = parser.parse_args()
-    quarter = args.episodes // 4
-    shards = ("--shard-size", str(args.shard_size), "--row-group-size", str(args.row_group_size))
+    formats = ("hf", "lerobot") if args.format == "both" else (args.format,)
+    n, quarter = args.episodes, args.episodes // 4
+    options = {
+        "hf": (
+            "--format",
+            "hf",
+            "--shard-size",
+            str(args.shard_size),
+            "--row-group-size",
+            str(args.row_group_size),
+        ),
+        "lerobot": ("--format", "lerobot", "--row-group-size", str(args.row_group_size)),
+    }
     with tempfile.TemporaryDirectory(prefix="fleet-bench-export-") as tmp:
-        data = Path(tmp) / "coord"
+        data, root = Path(tmp) / "coord", Path(tmp)
         t0 = time.perf_counter()
         size = build(data, 0, quarter, args.side)
-        t_small, rss_small = fleet_export(data, Path(tmp) / "hf-quarter", "--format", "hf", *shards)
-        size += build(data, quarter, args.episodes - quarter, args.side)
-        built = time.perf_counter() - t0 - t_small
-        t_hf, rss_hf = fleet_export(data, Path(tmp) / "hf", "--format", "hf", *shards)
-        t_folder, rss_folder = fleet_export(data, Path(tmp) / "folder")
-        floor = read_floor(data)
-        t_start = time.perf_counter()
-        only = subprocess.run(
-            [sys.executable, "-c", IMPORTS_ONLY], capture_output=True, text=True, check=True
+        small = {f: fleet_export(data, root / f"{f}-quarter", *options[f]) for f in formats}
+        size += build(data, quarter, n - quarter, args.side)
+        built = time.perf_counter() - t0 - sum(r.seconds for r in small.values())
+        whole = {f: fleet_export(data, root / f, *options[f]) for f in formats}
+        print(
+            f"{n} episodes, {args.side}x{args.side} images ({size / n / 1000:.1f} KB each), "
+            f"built in {built:.0f} s"
         )
-        start_up, imports = time.perf_counter() - t_start, _peak_mb(only.stdout)
-        parquet = sum(p.stat().st_size for p in (Path(tmp) / "hf" / "data").glob("*.parquet"))
-    n, mb = args.episodes, size / 1e6
-    print(
-        f"{n} episodes, {args.side}x{args.side} images ({size / n / 1000:.1f} KB each), "
-        f"built in {built:.0f} s"
-    )
-    print(
-        f"hf       {n / t_hf:8.0f} episodes/s  {mb / t_hf:6.1f} MB/s  (`fleet export --format hf`, "
-        f"process start included; {parquet / 1e6:.0f} MB of Parquet; "
-        f"{n / (t_hf - start_up):.0f} episodes/s after the {start_up:.1f} s of imports)"
-    )
-    print(
-        f"folder   {n / t_folder:8.0f} episodes/s  {mb / t_folder:6.1f} MB/s  (`fleet export`, image copies)"
-    )
-    print(f"floor    {n / floor:8.0f} episodes/s  {mb / floor:6.1f} MB/s  (reading the image files alone)")
-    print(
-        f"hf peak RSS: {rss_small:.0f} MB exporting {quarter} episodes, {rss_hf:.0f} MB exporting {n}; "
-        f"folder {rss_folder:.0f} MB; the imports alone {imports:.0f} MB"
+        mb = size / 1e6
+        for f in formats:
+            start_up, rss_imports = imports(f)
+            t = whole[f].seconds
+            print(
+                f"{f:8} {n / t:8.0f} episodes/s  {mb / t:6.1f} MB/s  (`fleet export --format {f}`, process "
+                f"start included; {_parquet_mb(root / f / 'data'):.0f} MB of Parquet; "
+                f"{n / (t - start_up):.0f} episodes/s after the {start_up:.1f} s of imports)"
+            )
+            print(
+                f"{f} peak RSS: {small[f].rss:.0f} MB exporting {quarter} episodes, {whole[f].rss:.0f} MB "
+                f"exporting {n}; the imports alone {rss_imports:.0f} MB"
+            )
+        if "hf" in formats:
+            folder = fleet_export(data, root / "folder")
+            print(
+                f"folder   {n / folder.seconds:8.0f} episodes/s  {mb / folder.seconds:6.1f} MB/s  "
+                f"(`fleet export`, image copies; peak RSS {folder.rss:.0f} MB)"
+            )
+        if "lerobot" in formats:
+            print(_resume_line(data, root, whole["lerobot"].seconds, options["lerobot"][2:]))
+        floor = read_floor(data)
+        print(
+            f"floor    {n / floor:8.0f} episodes/s  {mb / floor:6.1f} MB/s  (reading the image files alone)"
+        )
+
+
+def _resume_line(data: Path, root: Path, whole: float, options: tuple[str, ...]) -> str:
+    """The LeRobot export killed half-way and resumed, against the whole run in `root`/lerobot."""
+    parts = _recorded(root / "lerobot")
+    if parts < 2:
+        return f"lerobot resume: not measured, the store fills {parts} data file (nothing to resume)"
+    out = root / "lerobot-resumed"
+    r = interrupted_then_resumed(data, out, parts // 2, *options)
+    same = _digests(out) == _digests(root / "lerobot")
+    return (
+        f"lerobot resume: killed after {r.killed:.1f} s with {r.parts} of {parts} data files complete; "
+        f"the run that resumed kept {r.kept} and took {r.run.seconds:.1f} s (peak RSS {r.run.rss:.0f} MB): "
+        f"{r.killed + r.run.seconds:.1f} s in all against {whole:.1f} s for a whole run; its files "
+        f"{'are' if same else 'are NOT'} byte for byte the whole run's"
     )
 
 

@@ -5,13 +5,15 @@
 
 lerobot 0.6 needs Python >= 3.12 and torch < 2.12, so it cannot share the project's virtualenv, and
 this script runs twice. In the project's venv it builds a store of synthetic episodes (two homes,
-one without consent to train), exports it twice (with `fleet export OUT --format lerobot` in a
-process of its own; and with small data files, so that they roll over into a second chunk), and
-writes what each frame must hold to expected.json. Then it runs itself in lerobot's venv with
---load, offline: LeRobotDataset(repo_id, root=OUT) loads each export, every frame is checked
-against expected.json, a DataLoader batches it, lerobot's split_dataset splits it (which reads
-the episodes' stats), and its files are compared with those lerobot writes itself for the same
-features. It prints what it checked; docs/lerobot.md holds a run. Not part of `make test`.
+one without consent to train), exports it three times (with `fleet export OUT --format lerobot` in
+a process of its own; with small data files, so that they roll over into a second chunk; and the
+same again, interrupted a row group into its second part, then run again to resume), and writes
+what each frame must hold to expected.json. Then it runs itself in lerobot's venv with --load,
+offline: LeRobotDataset(repo_id, root=OUT) loads each export, every frame is checked against
+expected.json, the resumed export is compared with the uninterrupted one frame for frame, a
+DataLoader batches it, lerobot's split_dataset splits it (which reads the episodes' stats), and
+its files are compared with those lerobot writes itself for the same features. It prints what it
+checked; docs/lerobot.md holds a run. Not part of `make test`.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ H, W = 96, 128  # not square: a swapped height and width would show
 # (no consent to train)
 EPISODES, REFUSED = 80, 6
 REPO_ID = "fleet/grasps"
+SMALL_FILES = {"row_group_size": 8, "file_size_mb": 1, "chunks_size": 2}
 
 
 def main() -> None:
@@ -45,9 +48,12 @@ def main() -> None:
     parser.add_argument("--lerobot-python", type=Path, help="the Python of lerobot's venv (.venv-lerobot)")
     parser.add_argument("--load", nargs="+", type=Path, help="(in lerobot's venv) the exports to check")
     parser.add_argument("--expected", type=Path, help="(in lerobot's venv) what the frames must hold")
+    parser.add_argument(
+        "--resumed", type=Path, help="(in lerobot's venv) the last --load export, interrupted then resumed"
+    )
     args = parser.parse_args()
     if args.load:
-        check_with_lerobot(args.load, json.loads(args.expected.read_text()))
+        check_with_lerobot(args.load, args.resumed, json.loads(args.expected.read_text()))
     else:
         sys.exit(export_and_check(args.lerobot_python or REPO / ".venv-lerobot/bin/python"))
 
@@ -59,18 +65,18 @@ def export_and_check(lerobot_python: Path) -> int:
     with tempfile.TemporaryDirectory(prefix="lerobot-check-") as tmp:
         root = Path(tmp)
         expected = build_store(root / "coord")
-        cli, small = root / "export-cli", root / "export-small-files"
+        cli, small, resumed = root / "export-cli", root / "export-small-files", root / "export-resumed"
         command = [sys.executable, "-m", "fleet", "export", str(cli), "--format", "lerobot"]
         done = subprocess.run([*command, "--data-dir", str(root / "coord")], capture_output=True, text=True)
         print(f"$ fleet export {cli.name} --format lerobot --data-dir coord\n{done.stdout.strip()}")
         if done.returncode:
             print(done.stderr)
             return done.returncode
-        export_small_files(root / "coord", small)
+        export_small_files(root / "coord", small, resumed)
         (root / "expected.json").write_text(json.dumps(expected))
         env = dict(os.environ, HF_HOME=str(root / "hf"), HF_HUB_OFFLINE="1", TQDM_DISABLE="1")
-        load = [str(lerobot_python), __file__, "--load", str(cli), str(small), "--expected"]
-        return subprocess.run([*load, str(root / "expected.json")], env=env).returncode
+        load = [str(lerobot_python), __file__, "--load", str(cli), str(small), "--resumed", str(resumed)]
+        return subprocess.run([*load, "--expected", str(root / "expected.json")], env=env).returncode
 
 
 def build_store(data: Path) -> dict:
@@ -149,19 +155,40 @@ def build_store(data: Path) -> dict:
     }
 
 
-def export_small_files(data: Path, out: Path) -> None:
-    """The same export in data files of 1 MB, two to a chunk: three files, two chunk folders."""
+class Interrupted(Exception):
+    """Raised from an export's progress callback, as Ctrl-C would stop it."""
+
+
+def export_small_files(data: Path, out: Path, resumed: Path) -> None:
+    """The same export in data files of 1 MB, two to a chunk: three files, two chunk folders; and
+    again into `resumed`, interrupted a row group into its second part, then run again."""
     from fleet.store.blobs import BlobStore
     from fleet.store.database import open_engine, session_factory, sqlite_url
     from fleet.store.lerobot_export import export_lerobot
     from fleet.store.selection import Selection
 
     engine = open_engine(sqlite_url(data / "fleet.db"))
-    blobs = BlobStore(data / "blobs")
-    result = export_lerobot(
-        session_factory(engine), blobs, out, Selection(), row_group_size=8, file_size_mb=1, chunks_size=2
-    )
+    sessions, blobs = session_factory(engine), BlobStore(data / "blobs")
+    result = export_lerobot(sessions, blobs, out, Selection(), **SMALL_FILES)
     print(f"export_lerobot({out.name}, file_size_mb=1, chunks_size=2): {[s.file for s in result.files]}")
+    stop = result.files[0].rows + SMALL_FILES["row_group_size"]
+    seen = [0]
+
+    def progress(n: int) -> None:
+        seen[0] += n
+        if seen[0] >= stop:
+            raise Interrupted
+
+    try:
+        export_lerobot(sessions, blobs, resumed, Selection(), progress=progress, **SMALL_FILES)
+    except Interrupted:
+        pass
+    again = export_lerobot(sessions, blobs, resumed, Selection(), **SMALL_FILES)
+    assert (again.resumed, again.restarted) == (1, None), (again.resumed, again.restarted)
+    print(
+        f"export_lerobot({resumed.name}, the same): interrupted after {stop} episodes, then run again: "
+        f"{again.resumed} part kept, {len(again.files)} data files in all"
+    )
     blobs.close()
     engine.dispose()
 
@@ -169,7 +196,7 @@ def export_small_files(data: Path, out: Path) -> None:
 # ---- In lerobot's venv: load, check, compare. ----
 
 
-def check_with_lerobot(outs: list[Path], expected: dict) -> None:
+def check_with_lerobot(outs: list[Path], resumed: Path, expected: dict) -> None:
     import importlib.metadata
     import logging
 
@@ -185,6 +212,9 @@ def check_with_lerobot(outs: list[Path], expected: dict) -> None:
     for out in outs:
         dataset = LeRobotDataset(REPO_ID, root=out)
         check_frames(dataset, expected, out.name)
+    again = LeRobotDataset(REPO_ID, root=resumed)
+    check_frames(again, expected, resumed.name)
+    check_same(dataset, again, f"{resumed.name} and {outs[-1].name}")
     check_batches(dataset, expected)
     check_one_episode(outs[-1], expected)
     check_split(dataset, expected, outs[-1].parent / "split")
@@ -228,6 +258,33 @@ def check_frames(dataset: LeRobotDataset, expected: dict, name: str) -> None:
         "grasp (u, v, theta_deg) sent, next.success the label (the curator's where relabelled, "
         "robot_success the robot's), robot/home/session/model, indices, task; neither home-b's nor the "
         "flagged one"
+    )
+
+
+def check_same(dataset: LeRobotDataset, other: LeRobotDataset, names: str) -> None:
+    """The two datasets hold the same frames (every feature, the decoded image included), the same
+    episodes' metadata (as lerobot's reader loads meta/episodes, their stats included) and the same
+    stats."""
+    import numpy as np
+    import torch
+    from lerobot.datasets.io_utils import load_nested_dataset
+
+    assert len(dataset) == len(other), (len(dataset), len(other))
+    for i in range(len(dataset)):
+        a, b = dataset[i], other[i]
+        assert a.keys() == b.keys(), (i, a.keys() ^ b.keys())
+        for key, value in a.items():
+            same = torch.equal(value, b[key]) if isinstance(value, torch.Tensor) else value == b[key]
+            assert same, f"frame {i}: {key} differs"
+    episodes = [load_nested_dataset(Path(d.root) / "meta/episodes").to_list() for d in (dataset, other)]
+    assert episodes[0] == episodes[1], "meta/episodes differ"  # with the episodes' stats, which meta drops
+    assert dataset.meta.stats.keys() == other.meta.stats.keys()
+    for name, stats in dataset.meta.stats.items():
+        assert stats.keys() == other.meta.stats[name].keys(), name
+        assert all(np.array_equal(v, other.meta.stats[name][k]) for k, v in stats.items()), name
+    print(
+        f"{names}: the same {len(dataset)} frames, every feature (the decoded image too), the same "
+        "episodes' metadata (meta/episodes, stats included) and the same meta.stats"
     )
 
 

@@ -6,8 +6,7 @@
     fleet import hf-out/ --data-dir other-site # merge an export into another store (idempotent)
 
 Both stream (memory does not grow with the store) and resume: run again after an interruption,
-an export keeps what it completed (fleet/store/hf_export.py) and an import skips what it stored;
-a LeRobot export, whose indices number the whole dataset, is written whole again instead.
+an export keeps what it completed (fleet/store/export_state.py) and an import skips what it stored.
 """
 
 from __future__ import annotations
@@ -130,19 +129,24 @@ def export(
 
 
 def _hf_summary(result: HfExport) -> str:
-    kept = f", {result.resumed} kept from the earlier run" if result.resumed else ""
-    restarted = f" (started over: {result.restarted})" if result.restarted else ""
     return (
         f"exported {result.episodes} episodes of {len(result.homes)} homes to {result.out}: "
-        f"{len(result.shards)} shards{kept}{restarted}; dataset card {result.out / 'README.md'}"
+        f"{len(result.shards)} shards{_resumption(result)}; dataset card {result.out / 'README.md'}"
     )
 
 
 def _lerobot_summary(result: LeRobotExport) -> str:
     return (
         f"exported {result.episodes} episodes of {len(result.homes)} homes to {result.out} as a "
-        f"LeRobotDataset (v3.0): {len(result.files)} data files; dataset card {result.out / 'README.md'}"
+        f"LeRobotDataset (v3.0): {len(result.files)} data files{_resumption(result)}; "
+        f"dataset card {result.out / 'README.md'}"
     )
+
+
+def _resumption(result: HfExport | LeRobotExport) -> str:
+    """What an export kept of an earlier run's, or why it threw that away."""
+    kept = f", {result.resumed} kept from the earlier run" if result.resumed else ""
+    return kept + (f" (started over: {result.restarted})" if result.restarted else "")
 
 
 def import_folder(

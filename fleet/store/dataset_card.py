@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from fleet.store.hf_export import Shard
+    from fleet.store.export_state import Shard
 
 
 @dataclass(frozen=True)

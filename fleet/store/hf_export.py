@@ -16,34 +16,29 @@ Memory holds one row group: episodes are read from the store a row group at a ti
 and renamed when complete, and only then recorded, so an interrupted export resumes after its
 last complete shard; run again on a finished export, it adds the episodes stored since. It starts
 over when what the written shards hold may no longer be right: the selection, the homes whose
-consent allows them, any curation change, or the count of episodes they cover has moved.
+consent allows them, any curation change, or the count of episodes they cover has moved. The
+state file and those checks are the LeRobot export's too (fleet/store/export_state.py).
 """
 
 from __future__ import annotations
 
 import functools
-import json
-import os
-from collections import Counter
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
-from sqlalchemy import ColumnElement, RowMapping, func, select, tuple_
+from sqlalchemy import ColumnElement, RowMapping
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.store import curation
 from fleet.store.blobs import BlobStore
 from fleet.store.dataset_card import Provenance, write_card
 from fleet.store.errors import ExportError
-from fleet.store.schema import Episode
-from fleet.store.selection import ORDER, Selection, count, excluded_homes, selected_homes, usable
+from fleet.store.export_state import EPISODES, Shard, ShardStats, StateFile, hidden, pages, plan, publish
+from fleet.store.selection import Selection, count, excluded_homes, selected_homes, usable
 
 FORMAT = "fleet-hf/1"
-STATE = ".fleet-export.json"
-EPISODES = Episode.__table__
 
 # Every column: (datasets feature, as `datasets.Features.from_dict` reads it; what it is).
 _F64, _I32, _STR, _BOOL = ({"dtype": t, "_type": "Value"} for t in ("float64", "int32", "string", "bool"))
@@ -79,20 +74,6 @@ FIELDS: dict[str, tuple[object, str]] = {
         "9 candidate patches that is (null on real robots)",
     ),
 }
-
-
-@dataclass(frozen=True)
-class Shard:
-    """A complete shard, as the state file records it."""
-
-    file: str
-    rows: int
-    last: tuple[float, str]  # ORDER key of its last episode
-    robots: dict[str, int]
-    homes: dict[str, int]
-    successes: int
-    relabelled: int
-    flagged: int
 
 
 @dataclass(frozen=True)
@@ -134,19 +115,9 @@ def export_hf(
     out = Path(out)
     (out / "data").mkdir(parents=True, exist_ok=True)
     homes = selected_homes(sessions, selection)
-    # As the state file will hold it (JSON: tuples become lists), to compare with an earlier run's.
-    plan = json.loads(
-        json.dumps(
-            {
-                "format": FORMAT,
-                "selection": asdict(selection),
-                "homes": homes,
-                "curation": curation.last_change(sessions),
-            }
-        )
-    )
+    state = StateFile(out, plan(FORMAT, sessions, selection, homes), Shard)
     condition = usable(sessions, selection, in_order=True)
-    shards, restarted = _resumable(sessions, out, plan, condition)
+    shards, restarted = _resumable(sessions, state, condition)
     resumed = len(shards)
     if progress is not None and shards:
         progress(sum(s.rows for s in shards))
@@ -154,8 +125,8 @@ def export_hf(
     rows = pages(sessions, condition, after, row_group_size)
     for shard in _write_shards(out, rows, blobs, len(shards), shard_size, progress):
         shards.append(shard)
-        _save_state(out, plan, shards)
-    _save_state(out, plan, shards)
+        state.save(shards)
+    state.save(shards)
     write_card(out, FIELDS, shards, provenance(sessions, selection, homes))
     return HfExport(out, shards, resumed, restarted, homes)
 
@@ -175,74 +146,19 @@ def provenance(sessions: sessionmaker[Session], selection: Selection, homes: lis
 
 
 def _resumable(
-    sessions: sessionmaker[Session], out: Path, plan: dict, condition: ColumnElement[bool]
+    sessions: sessionmaker[Session], state: StateFile[Shard], condition: ColumnElement[bool]
 ) -> tuple[list[Shard], str | None]:
-    """The complete shards of an earlier run that are still right, and why none are if so."""
-    state_path = out / STATE
-    if not state_path.exists():
-        if any((out / "data").glob("*.parquet")):
-            raise ExportError(f"{out / 'data'} holds Parquet files of something else: choose an empty folder")
-        return [], None
-    state = json.loads(state_path.read_text())
-    shards = [Shard(**{**s, "last": tuple(s["last"])}) for s in state["shards"]]
-    why = _changed(sessions, out, state, plan, shards, condition)
-    if why is None:
-        return shards, None
-    for f in (out / "data").glob("*.parquet"):
-        f.unlink()
-    state_path.unlink()
-    return [], why
-
-
-def _changed(
-    sessions: sessionmaker[Session],
-    out: Path,
-    state: dict,
-    plan: dict,
-    shards: list[Shard],
-    condition: ColumnElement[bool],
-) -> str | None:
-    if state.get("format") != FORMAT or state.get("selection") != plan["selection"]:
-        return "the earlier export was of another selection"
-    if state["homes"] != plan["homes"]:
-        return "the homes whose consent allows export changed"
-    if state["curation"] != plan["curation"]:
-        return "episodes were flagged, unflagged or relabelled since"
-    if any(not (out / s.file).exists() for s in shards):
-        return "a shard of the earlier export is missing"
-    if shards:
-        with sessions() as db:
-            covered = db.scalar(
-                select(func.count()).select_from(EPISODES).where(condition, ~_after(shards[-1].last))
-            )
-        if covered != sum(s.rows for s in shards):
-            return "episodes the written shards cover were added or deleted since"
-    return None
-
-
-def _after(key: tuple[float, str]) -> ColumnElement[bool]:
-    """Episodes after `key` in ORDER (a row-value comparison: a range of ORDER's index)."""
-    return tuple_(*ORDER) > tuple_(*key)
-
-
-def pages(
-    sessions: sessionmaker[Session],
-    condition: ColumnElement[bool],
-    after: tuple[float, str] | None,
-    size: int,
-) -> Iterator[list[RowMapping]]:
-    """The selected episodes after `after`, `size` at a time, each page a short read of its own
-    (no transaction stays open for the whole export)."""
-    while True:
-        query = select(EPISODES).where(condition)
-        if after is not None:
-            query = query.where(_after(after))
-        with sessions() as db:
-            rows = db.execute(query.order_by(*ORDER).limit(size)).mappings().all()
-        if not rows:
-            return
-        yield rows
-        after = (rows[-1]["received_at"], rows[-1]["episode_id"])
+    """The complete shards of an earlier run that are still right, and why none are if so (then
+    removed)."""
+    out = state.out
+    if not state.path.exists() and any((out / "data").glob("*.parquet")):
+        raise ExportError(f"{out / 'data'} holds Parquet files of something else: choose an empty folder")
+    shards, why = state.kept(sessions, condition)
+    if why is not None:
+        for f in (out / "data").glob("*.parquet"):
+            f.unlink()
+        state.path.unlink()
+    return shards, why
 
 
 def _write_shards(
@@ -262,7 +178,7 @@ def _write_shards(
             while pending:
                 take, pending = pending[: shard_size - stats.rows], pending[shard_size - stats.rows :]
                 if writer is None:
-                    writer = pq.ParquetWriter(_partial(out, index), arrow_schema())
+                    writer = pq.ParquetWriter(hidden(out / _name(index)), arrow_schema())
                 writer.write_table(
                     pa.Table.from_pylist([_row(r, blobs) for r in take], schema=arrow_schema())
                 )
@@ -280,48 +196,15 @@ def _write_shards(
             writer.close()
 
 
-class ShardStats:
-    """What a shard holds, counted as it is written (for the dataset card)."""
-
-    def __init__(self) -> None:
-        self.rows = self.successes = self.relabelled = self.flagged = 0
-        self.robots: Counter[str] = Counter()
-        self.homes: Counter[str] = Counter()
-        self.last: tuple[float, str] | None = None
-
-    def add(self, rows: list[RowMapping]) -> None:
-        self.rows += len(rows)
-        for r in rows:
-            self.robots[r["robot_id"]] += 1
-            self.homes[r["home_id"]] += 1
-            self.successes += bool(r["success"])
-            self.relabelled += r["original_success"] is not None
-            self.flagged += bool(r["flagged"])
-        self.last = (rows[-1]["received_at"], rows[-1]["episode_id"])
-
-    def shard(self, file: str) -> Shard:
-        return Shard(
-            file,
-            self.rows,
-            self.last,
-            dict(self.robots),
-            dict(self.homes),
-            self.successes,
-            self.relabelled,
-            self.flagged,
-        )
-
-
 def _finish(out: Path, index: int, writer: pq.ParquetWriter, stats: ShardStats) -> Shard:
     writer.close()
-    name = f"data/train-{index:05d}.parquet"
-    os.replace(_partial(out, index), out / name)
+    name = _name(index)
+    publish(out / name)
     return stats.shard(name)
 
 
-def _partial(out: Path, index: int) -> Path:
-    # Hidden: `datasets` skips files whose name starts with a dot.
-    return out / "data" / f".train-{index:05d}.parquet.partial"
+def _name(index: int) -> str:
+    return f"data/train-{index:05d}.parquet"
 
 
 def _row(r: Mapping, blobs: BlobStore) -> dict:
@@ -346,10 +229,3 @@ def image_bytes(blobs: BlobStore, sha256: str, episode_id: str) -> bytes:
         raise ExportError(
             f"episode {episode_id}: image {sha256[:12]} is missing from the blob store"
         ) from None
-
-
-def _save_state(out: Path, plan: dict, shards: list[Shard]) -> None:
-    """Write the state file whole or not at all (written aside, then renamed)."""
-    partial = out / f"{STATE}.partial"
-    partial.write_text(json.dumps({**plan, "shards": [asdict(s) for s in shards]}, indent=1))
-    os.replace(partial, out / STATE)

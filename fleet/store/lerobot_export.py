@@ -6,21 +6,38 @@
 Each grasp episode is a LeRobot episode of one frame: `observation.image` (the scene, the PNG the
 store holds), `action` (the grasp pixel u, v and the gripper angle in degrees, float32),
 `next.success` (the label), LeRobot's `timestamp`, `frame_index`, `episode_index`, `index` and
-`task_index`, and the fleet's own columns (FLEET, CURATION). The files, as lerobot's own writer lays them
-out (read from lerobot 0.6.1's datasets/ package, and checked against a dataset it wrote):
+`task_index`, and the fleet's own columns (FLEET, CURATION). The files, as lerobot's own writer lays
+them out (read from lerobot 0.6.1's datasets/ package, and checked against a dataset it wrote), but
+for one episodes file to each data file:
 
     OUT/data/chunk-000/file-000.parquet            frames; the next file once one passes
                                                    `file_size_mb`, the next chunk after `chunks_size`
-    OUT/meta/episodes/chunk-000/file-000.parquet   one row per episode: its file, frames, stats
+    OUT/meta/episodes/chunk-000/file-000.parquet   one row per episode of the data file of the same
+                                                   chunk and file: its file, frames, stats
     OUT/meta/tasks.parquet                         the one task (TASK)
     OUT/meta/stats.json                            each feature's min, max, mean, std, count, quantiles
     OUT/meta/info.json                             features, fps, counts, path templates: written last,
                                                    so an interrupted export does not load
     OUT/README.md                                  the dataset card (fleet/store/dataset_card.py)
+    OUT/.fleet-export.json                         the parts complete so far, for resuming
 
 Memory holds one row group: the store is paged as the HF export pages it (fleet/store/hf_export.py),
-and the stats need only a histogram each. LeRobot's indices number the whole dataset, so an export
-is written whole each time: run again, it replaces the LeRobot export it wrote in OUT before.
+and the stats need only a histogram each. The export is written in parts: a data file and the
+episodes file of the same chunk and file index, begun together and ended together once the data
+file passes `file_size_mb` (lerobot reads every episodes file and finds each episode's frames by
+its `data/` indices, so it does not mind one episodes file per data file). A part is written under
+hidden names, renamed when complete, and only then recorded in the state file, with its episodes'
+count, the last one's ORDER key, what it holds (for the card) and its images' summed histogram
+(for meta/stats.json's image stats, without decoding them again): fleet/store/export_state.py,
+which the HF export shares. LeRobot's indices number the whole dataset, in ORDER, new episodes
+last; so an interrupted export resumes after its last complete part, numbering on from the
+episodes the kept parts hold, and run again on a finished export it adds the episodes stored
+since, in parts of their own. It starts over, and says why, when the selection, the homes whose
+consent allows them, any curation change, the image shape, `file_size_mb` or `chunks_size`, or
+the count of episodes the kept parts cover has changed. meta/info.json is removed when a run
+begins and written last, so an interrupted export never loads as complete; meta/stats.json (read
+back from the data files' numeric columns, and the parts' histograms), the task and the card are
+written again at the end of every run.
 """
 
 from __future__ import annotations
@@ -30,6 +47,7 @@ import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -41,11 +59,22 @@ from sqlalchemy.orm import Session, sessionmaker
 from fleet.store.blobs import BlobStore
 from fleet.store.dataset_card import Layout, write_card
 from fleet.store.errors import ExportError
-from fleet.store.hf_export import EPISODES, Shard, ShardStats, image_bytes, pages, provenance
+from fleet.store.export_state import (
+    EPISODES,
+    STATE,
+    Shard,
+    ShardStats,
+    StateFile,
+    hidden,
+    pages,
+    plan,
+    publish,
+)
+from fleet.store.hf_export import image_bytes, provenance
 from fleet.store.selection import Selection, selected_homes, usable
 
-FORMAT = "fleet-lerobot/1"
-STATE = ".fleet-export.json"  # marks OUT as a LeRobot export of ours, which a new one may replace
+# Also marks OUT as a LeRobot export of ours (of any version), which a new one may resume or replace.
+FORMAT = "fleet-lerobot/2"
 CODEBASE_VERSION = "v3.0"
 # An episode is one frame, so no frame period exists; 1 keeps timestamp = frame_index / fps.
 FPS = 1
@@ -109,12 +138,39 @@ _EXTREME_TYPES = {"bool": pa.bool_(), "int64": pa.int64(), "float32": pa.float64
 _LEVELS = np.arange(256)
 
 
+# Why an earlier run's parts are thrown away when these settings changed (beside export_state's).
+RESTART = {
+    "shape": "the images are not of the size the earlier export declared",
+    "file_size_mb": "the earlier export's data files were rolled at another size",
+    "chunks_size": "the earlier export put another number of files in each chunk",
+}
+
+
+@dataclass(frozen=True)
+class Part(Shard):
+    """A complete part, as the state file records it: `file` its data file, `episodes` the
+    episodes file of the same chunk and file index."""
+
+    KIND: ClassVar[str] = "part"
+
+    episodes: str
+    pixels: list[list[int]]  # (3, 256): its images' histogram of each RGB channel, summed
+
+    def files(self) -> tuple[str, ...]:
+        return (self.file, self.episodes)
+
+
 @dataclass(frozen=True)
 class LeRobotExport:
     out: Path
-    episodes: int
-    files: list[Shard]  # the data files, with what each holds
+    files: list[Part]  # the parts (data files), with what each holds
+    resumed: int  # parts kept from an earlier run
+    restarted: str | None  # why the parts of an earlier run were thrown away
     homes: list[str]  # the homes consent allowed
+
+    @property
+    def episodes(self) -> int:
+        return sum(p.rows for p in self.files)
 
 
 def features(height: int, width: int) -> dict[str, dict]:
@@ -145,84 +201,176 @@ def export_lerobot(
     chunks_size: int = CHUNKS_SIZE,
     progress: Callable[[int], None] | None = None,
 ) -> LeRobotExport:
-    """Write the LeRobotDataset of `selection` in `out` (replacing one written there before).
+    """Write (or resume, or extend) the LeRobotDataset of `selection` in `out`; returns what is there.
 
-    `progress(n)` is told each row group as it is written.
+    `progress(n)` is told the episodes of the parts kept from an earlier run first, then each row
+    group as it is written.
     """
     out = Path(out)
-    _clear(out)
+    _refuse_others(out)
     homes = selected_homes(sessions, selection)
     condition = usable(sessions, selection, in_order=True)
-    feats = features(*_image_shape(sessions, condition))
-    data = _Files(out, DATA_PATH, _data_schema(feats), file_size_mb, chunks_size)
-    meta = _Files(out, EPISODES_PATH, _episodes_schema(feats), file_size_mb, chunks_size)
-    with data, meta:
-        rows = pages(sessions, condition, None, row_group_size)
-        total, pixels, files = _write_episodes(rows, blobs, feats, data, meta, progress)
-    _write_tasks(out)
-    stats = {
-        name: _feature_stats(data.paths, name, ft["dtype"]) for name, ft in feats.items() if _numeric(ft)
-    }
-    _write_json(out / "meta/stats.json", {**stats, IMAGE: _pixel_stats(pixels, total)})
-    card = {name: (_type(ft), WHAT[name]) for name, ft in feats.items()}
-    write_card(out, card, files, provenance(sessions, selection, homes), LEROBOT)
-    _write_json(out / "meta/info.json", _info(feats, total, file_size_mb, chunks_size))
-    return LeRobotExport(out, total, files, homes)
-
-
-def _clear(out: Path) -> None:
-    """Make `out` ready for an export: empty, or holding a LeRobot export of ours (then removed)."""
-    state = out / STATE
-    if out.exists() and any(out.iterdir()):
-        if not state.exists() or json.loads(state.read_text()).get("format") != FORMAT:
-            raise ExportError(f"{out} holds something else: choose an empty folder")
-        for name in ("data", "meta"):
-            shutil.rmtree(out / name, ignore_errors=True)
+    shape = _image_shape(sessions, condition)  # before anything is touched: a refusal keeps the export
+    settings = {"shape": shape, "file_size_mb": file_size_mb, "chunks_size": chunks_size}
+    state = StateFile(out, plan(FORMAT, sessions, selection, homes, **settings), Part)
+    (out / "meta/info.json").unlink(missing_ok=True)
+    parts, restarted = _resumable(sessions, state, condition)
+    if shape is None:
+        raise ExportError("no episodes to export: a LeRobotDataset needs one at least")
     out.mkdir(parents=True, exist_ok=True)
-    state.write_text(json.dumps({"format": FORMAT}))
+    state.save(parts)  # marks the folder as ours before the first part is begun
+    resumed, total = len(parts), sum(p.rows for p in parts)
+    if progress is not None and parts:
+        progress(total)
+    feats = features(*shape)
+    rows = pages(sessions, condition, parts[-1].last if parts else None, row_group_size)
+    first = (len(parts), total)
+    for part in _write_parts(out, rows, blobs, feats, first, file_size_mb * 1024**2, chunks_size, progress):
+        parts.append(part)
+        state.save(parts)
+    _finish(out, feats, parts)
+    write_card(
+        out,
+        {name: (_type(ft), WHAT[name]) for name, ft in feats.items()},
+        parts,
+        provenance(sessions, selection, homes),
+        LEROBOT,
+    )
+    _write_json(out / "meta/info.json", _info(feats, sum(p.rows for p in parts), file_size_mb, chunks_size))
+    return LeRobotExport(out, parts, resumed, restarted, homes)
 
 
-def _image_shape(sessions: sessionmaker[Session], condition: ColumnElement[bool]) -> tuple[int, int]:
-    """(height, width) of every selected image: a LeRobotDataset declares one shape per camera."""
+def _refuse_others(out: Path) -> None:
+    """Refuse a folder that is neither empty nor a LeRobot export of ours."""
+    if not out.exists() or not any(out.iterdir()):
+        return
+    state = out / STATE
+    if not state.exists() or not json.loads(state.read_text()).get("format", "").startswith("fleet-lerobot/"):
+        raise ExportError(f"{out} holds something else: choose an empty folder")
+
+
+def _resumable(
+    sessions: sessionmaker[Session], state: StateFile[Part], condition: ColumnElement[bool]
+) -> tuple[list[Part], str | None]:
+    """The complete parts of an earlier run that are still right, and why none are if so (the
+    earlier export then removed); any file no kept part holds is removed too (a part renamed but
+    not yet recorded, or half written), so that lerobot never reads it."""
+    parts, why = state.kept(sessions, condition, RESTART)
+    if why is not None:
+        for name in ("data", "meta"):
+            shutil.rmtree(state.out / name, ignore_errors=True)
+        state.path.unlink()
+    kept = {state.out / f for p in parts for f in p.files()}
+    for folder in ("data", "meta/episodes"):
+        for path in (state.out / folder).glob("*/*"):
+            if path not in kept:
+                path.unlink()
+    return parts, why
+
+
+def _image_shape(sessions: sessionmaker[Session], condition: ColumnElement[bool]) -> list[int] | None:
+    """[height, width] of every selected image (a LeRobotDataset declares one shape per camera);
+    None when there are none."""
     query = select(EPISODES.c.image_height, EPISODES.c.image_width).where(condition).distinct().limit(2)
     with sessions() as db:
         sizes = db.execute(query).all()
-    if not sizes:
-        raise ExportError("no episodes to export: a LeRobotDataset needs one at least")
     if len(sizes) > 1:
         (h1, w1), (h2, w2) = sizes
         raise ExportError(
             f"the images are of more than one size ({w1}x{h1}, {w2}x{h2}): a LeRobotDataset has one "
             "image shape; export the homes of each size apart (--home)"
         )
-    return sizes[0][0], sizes[0][1]
+    return [sizes[0][0], sizes[0][1]] if sizes else None
 
 
-def _write_episodes(
+def _write_parts(
+    out: Path,
     rows: Iterator[list[RowMapping]],
     blobs: BlobStore,
     feats: dict[str, dict],
-    data: _Files,
-    meta: _Files,
+    first: tuple[int, int],
+    limit: int,
+    chunks_size: int,
     progress: Callable[[int], None] | None,
-) -> tuple[int, np.ndarray, list[Shard]]:
-    """Each page of `rows` as a row group of data and of episodes; returns how many were written,
-    their pixel histogram and what each data file holds."""
-    index, pixels, files = 0, np.zeros((3, 256), np.int64), {}
-    for page in rows:
+) -> Iterator[Part]:
+    """Parts `first` (its number, and the index of its first episode), then the next, ... of the
+    episodes in `rows`, each yielded once complete on disk. Part k is chunk k // `chunks_size`, file
+    k % `chunks_size`, as lerobot's writer numbers its files; it ends once its data file has passed
+    `limit` bytes."""
+    number, index = first
+    schemas = (_data_schema(feats), _episodes_schema(feats))
+    part = None
+    try:
+        for page in rows:
+            if part is None:
+                part = _Part(out, divmod(number, chunks_size), schemas)
+            part.write(page, blobs, feats, index)
+            index += len(page)
+            if progress is not None:
+                progress(len(page))
+            if part.size() >= limit:
+                yield part.finish()
+                part, number = None, number + 1
+        if part is not None:
+            yield part.finish()
+            part = None
+    finally:
+        if part is not None:  # interrupted: its hidden files stay until the next run removes them
+            part.close()
+
+
+class _Part:
+    """A part being written: its data and episodes files under hidden names, a row group of each per
+    page, and what they hold so far."""
+
+    def __init__(self, out: Path, where: tuple[int, int], schemas: tuple[pa.Schema, pa.Schema]) -> None:
+        self.chunk, self.file = where
+        self.names = tuple(
+            t.format(chunk_index=self.chunk, file_index=self.file) for t in (DATA_PATH, EPISODES_PATH)
+        )
+        self.paths = tuple(out / name for name in self.names)
+        self.writers: list[pq.ParquetWriter] = []
+        for path, schema in zip(self.paths, schemas, strict=True):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.writers.append(pq.ParquetWriter(hidden(path), schema))
+        self.stats = ShardStats()
+        self.pixels = np.zeros((3, 256), np.int64)
+
+    def write(self, page: list[RowMapping], blobs: BlobStore, feats: dict[str, dict], index: int) -> None:
         frames, episodes = [], []
-        for r in page:
-            frame, histogram = _frame(r, blobs, index, feats[IMAGE]["shape"])
-            episodes.append(_episode(frame, histogram, feats, data, meta))
+        for i, r in enumerate(page, index):
+            frame, histogram = _frame(r, blobs, i, feats[IMAGE]["shape"])
+            episodes.append(_episode(frame, histogram, feats, self.chunk, self.file))
             frames.append(frame)
-            pixels += histogram
-            index += 1
-        files.setdefault(data.path, ShardStats()).add(page)
-        data.write(frames)
-        meta.write(episodes)
-        if progress is not None:
-            progress(len(page))
-    return index, pixels, [stats.shard(name) for name, stats in files.items()]
+            self.pixels += histogram
+        for writer, rows in zip(self.writers, (frames, episodes), strict=True):
+            writer.write_table(pa.Table.from_pylist(rows, schema=writer.schema))
+        self.stats.add(page)
+
+    def size(self) -> int:
+        """Bytes of its data file so far."""
+        return hidden(self.paths[0]).stat().st_size
+
+    def finish(self) -> Part:
+        self.close()
+        for path in self.paths:
+            publish(path)
+        data, episodes = self.names
+        return Part(**vars(self.stats.shard(data)), episodes=episodes, pixels=self.pixels.tolist())
+
+    def close(self) -> None:
+        for writer in self.writers:
+            writer.close()
+
+
+def _finish(out: Path, feats: dict[str, dict], parts: list[Part]) -> None:
+    """What the whole dataset holds, once all parts are there: the task and the stats (the
+    numeric features' read back from the data files, the images' from the parts' histograms)."""
+    _write_tasks(out)
+    files = [out / p.file for p in parts]
+    stats = {name: _feature_stats(files, name, ft["dtype"]) for name, ft in feats.items() if _numeric(ft)}
+    pixels = np.sum([p.pixels for p in parts], axis=0)
+    _write_json(out / "meta/stats.json", {**stats, IMAGE: _pixel_stats(pixels, sum(p.rows for p in parts))})
 
 
 def _frame(r: RowMapping, blobs: BlobStore, index: int, shape: list[int]) -> tuple[dict, np.ndarray]:
@@ -257,9 +405,10 @@ def _histogram(png: bytes, shape: list[int], episode_id: str) -> np.ndarray:
     return np.stack([np.bincount(image[..., c].ravel(), minlength=256) for c in (2, 1, 0)])  # BGR
 
 
-def _episode(frame: dict, histogram: np.ndarray, feats: dict[str, dict], data: _Files, meta: _Files) -> dict:
-    """The episode's row of meta/episodes, as lerobot's writer fills it: where its frame is, and
-    each feature's stats over its one frame."""
+def _episode(frame: dict, histogram: np.ndarray, feats: dict[str, dict], chunk: int, file: int) -> dict:
+    """The episode's row of meta/episodes, as lerobot's writer fills it: where its frame is (the data
+    file of the same chunk and file as this episodes file), and each feature's stats over its one
+    frame."""
     index = frame["index"]
     stats = {}
     for name, ft in feats.items():
@@ -271,13 +420,13 @@ def _episode(frame: dict, histogram: np.ndarray, feats: dict[str, dict], data: _
         "episode_index": index,
         "tasks": [TASK],
         "length": 1,
-        "data/chunk_index": data.chunk,
-        "data/file_index": data.file,
+        "data/chunk_index": chunk,
+        "data/file_index": file,
         "dataset_from_index": index,
         "dataset_to_index": index + 1,
         **stats,
-        "meta/episodes/chunk_index": meta.chunk,
-        "meta/episodes/file_index": meta.file,
+        "meta/episodes/chunk_index": chunk,
+        "meta/episodes/file_index": file,
     }
 
 
@@ -426,47 +575,6 @@ def _episodes_schema(feats: dict[str, dict]) -> pa.Schema:
             ("meta/episodes/file_index", pa.int64()),
         ]
     )
-
-
-class _Files:
-    """Parquet files at `template`'s chunk-{chunk_index}/file-{file_index}, rolled as lerobot's
-    writer rolls them: the next file once one has passed `size_mb`, the next chunk folder after
-    `chunks_size` files. `chunk` and `file` name where the next `write` goes."""
-
-    def __init__(self, out: Path, template: str, schema: pa.Schema, size_mb: int, chunks_size: int) -> None:
-        self.out, self.template, self.schema = out, template, schema
-        self.limit, self.chunks_size = size_mb * 1024**2, chunks_size
-        self.chunk = self.file = 0
-        self.paths: list[Path] = []
-        self._writer: pq.ParquetWriter | None = None
-
-    @property
-    def path(self) -> str:
-        return self.template.format(chunk_index=self.chunk, file_index=self.file)
-
-    def write(self, rows: list[dict]) -> None:
-        path = self.out / self.path
-        if self._writer is None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = pq.ParquetWriter(path, self.schema)
-            self.paths.append(path)
-        self._writer.write_table(pa.Table.from_pylist(rows, schema=self.schema))
-        if path.stat().st_size >= self.limit:
-            self.close()
-            self.chunk, self.file = (
-                (self.chunk + 1, 0) if self.file == self.chunks_size - 1 else (self.chunk, self.file + 1)
-            )
-
-    def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
-
-    def __enter__(self) -> _Files:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def _write_tasks(out: Path) -> None:

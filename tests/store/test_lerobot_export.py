@@ -2,25 +2,29 @@
 
 The layout must be lerobot 0.6's v3.0 (info.json, episodes and tasks metadata, stats); every frame
 must hold its episode's image (the same pixels), grasp and label; the stats must be those of the
-data; what consent or a curator left out must not be there. `make lerobot-check` loads the same
-export with the real lerobot (bench/lerobot_check.py, docs/lerobot.md): it needs Python 3.12.
+data; what consent or a curator left out must not be there; an interrupted export must keep its
+complete parts and finish into the same dataset as an export never interrupted. `make
+lerobot-check` loads the same export with the real lerobot (bench/lerobot_check.py,
+docs/lerobot.md): it needs Python 3.12.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NamedTuple
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from episodes import make_episode
-from sqlalchemy import Engine
+from sqlalchemy import Engine, delete, tuple_
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.protocol import Grasp
@@ -30,8 +34,10 @@ from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory
 from fleet.store.episodes import EpisodeStore
 from fleet.store.errors import ExportError
+from fleet.store.export_state import STATE, publish
 from fleet.store.hf_export import export_hf
 from fleet.store.lerobot_export import BINS, FLEET, TASK, export_lerobot, features
+from fleet.store.schema import Episode as StoredEpisode
 from fleet.store.schema import Home
 from fleet.store.selection import Selection
 
@@ -288,3 +294,172 @@ def test_the_export_command_writes_a_lerobot_dataset(store: Store, store_url: st
         f"exported 5 episodes of 1 homes to {out} as a LeRobotDataset (v3.0): 1 data files;" in result.stdout
     )
     assert len(_data(out)) == 5 and set(FLEET) <= set(_data(out)[0])
+
+    again = subprocess.run(
+        [*command, "--data-dir", str(tmp_path / "coord"), "--db", store_url],
+        capture_output=True,
+        text=True,
+        env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"},
+    )
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "(v3.0): 1 data files, 1 kept from the earlier run;" in again.stdout
+
+
+class Interrupted(Exception):
+    pass
+
+
+def _stop_after(limit: int) -> Callable[[int], None]:
+    """A progress callback that interrupts the export once `limit` episodes are written."""
+    seen = [0]
+
+    def progress(n: int) -> None:
+        seen[0] += n
+        if seen[0] >= limit:
+            raise Interrupted
+
+    return progress
+
+
+# Noise PNGs of 256x256 are about 190 KB: parts of 1 MB hold six episodes of rows groups of two,
+# two parts to a chunk.
+BIG, SMALL_FILES = 256, dict(row_group_size=2, file_size_mb=1, chunks_size=2)
+LOCATION = ["data/chunk_index", "data/file_index", "meta/episodes/chunk_index", "meta/episodes/file_index"]
+
+
+def _table(out: Path, folder: str) -> pa.Table:
+    """The Parquet files of `folder` (data, meta/episodes) that lerobot reads, in its order: its
+    own glob, which no hidden partial file matches."""
+    return pa.concat_tables(pq.read_table(p) for p in sorted((out / folder).glob("*/*.parquet")))
+
+
+def _files(out: Path) -> dict[str, tuple[int, int, bytes]]:
+    """Every file of the data and episodes folders, hidden ones too: inode, mtime and bytes."""
+    paths = [p for folder in ("data", "meta/episodes") for p in (out / folder).glob("*/*")]
+    return {str(p.relative_to(out)): (p.stat().st_ino, p.stat().st_mtime_ns, p.read_bytes()) for p in paths}
+
+
+def _json(out: Path, name: str) -> dict:
+    return json.loads((out / name).read_text())
+
+
+def _card(out: Path) -> str:
+    """The dataset card less the minute it was written."""
+    return re.sub(r" on \d{4}-\d\d-\d\d \d\d:\d\d UTC", "", (out / "README.md").read_text())
+
+
+def test_an_interrupted_export_resumes_into_the_same_dataset(store: Store, tmp_path: Path) -> None:
+    sessions, blobs = store.sessions, store.blobs
+    store.ingest.store_batch(_episodes(14, h=BIG, w=BIG))
+    whole = export_lerobot(sessions, blobs, tmp_path / "whole", Selection(), **SMALL_FILES)
+    assert len(whole.files) == 3  # the last one in the second chunk
+    out, first = tmp_path / "lerobot", whole.files[0].rows
+    with pytest.raises(Interrupted):  # a row group into the second part
+        export_lerobot(sessions, blobs, out, Selection(), progress=_stop_after(first + 2), **SMALL_FILES)
+    complete = ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet"]
+    assert [p["file"] for p in _json(out, STATE)["parts"]] == complete[:1]
+    half = ["data/chunk-000/.file-001.parquet.partial", "meta/episodes/chunk-000/.file-001.parquet.partial"]
+    before = _files(out)
+    assert sorted(before) == sorted(complete + half)
+    # The half-written part is never read, and the export does not load without its info.json.
+    assert pq.read_table(out / "data").num_rows == _table(out, "data").num_rows == first
+    assert _table(out, "meta/episodes").num_rows == first and not (out / "meta/info.json").exists()
+
+    done = export_lerobot(sessions, blobs, out, Selection(), **SMALL_FILES)
+    assert (done.resumed, done.restarted, done.episodes) == (1, None, 14)
+    after = _files(out)
+    assert {name: after[name] for name in complete} == {name: before[name] for name in complete}
+    assert sorted(after) == sorted(_files(whole.out))  # the same parts, and no hidden file left
+    for folder in ("data", "meta/episodes"):
+        assert _table(out, folder).equals(_table(whole.out, folder), check_metadata=True), folder
+    for name in ("meta/info.json", "meta/stats.json"):
+        assert _json(out, name) == _json(whole.out, name), name
+    assert pq.read_table(out / "meta/tasks.parquet").equals(pq.read_table(whole.out / "meta/tasks.parquet"))
+    assert _card(out) == _card(whole.out) and done.files == whole.files
+
+
+def test_a_finished_export_run_again_adds_the_episodes_stored_since(store: Store, tmp_path: Path) -> None:
+    sessions, blobs = store.sessions, store.blobs
+    store.ingest.store_batch(_episodes(5))
+    out = tmp_path / "lerobot"
+    export_lerobot(sessions, blobs, out, Selection())
+    earlier = _files(out)
+    new = _episodes(3, first=5)
+    store.ingest.store_batch(new)
+    told: list[int] = []
+    grown = export_lerobot(sessions, blobs, out, Selection(), progress=told.append)
+    assert (grown.resumed, grown.restarted, grown.episodes, told) == (1, None, 8, [5, 3])
+    assert _files(out).items() >= earlier.items()
+    assert [p.file for p in grown.files] == [
+        "data/chunk-000/file-000.parquet",
+        "data/chunk-000/file-001.parquet",
+    ]
+    data = _table(out, "data").to_pylist()
+    assert [r["index"] for r in data] == [r["episode_index"] for r in data] == list(range(8))
+    assert {r["episode_id"] for r in data[5:]} == {e.episode_id for e in new}
+    episodes = _table(out, "meta/episodes").to_pylist()
+    assert [(e["episode_index"], e["dataset_from_index"], e["data/file_index"]) for e in episodes] == [
+        (i, i, int(i >= 5)) for i in range(8)
+    ]
+    assert all(e["meta/episodes/file_index"] == e["data/file_index"] for e in episodes)
+    assert _json(out, "meta/info.json")["total_episodes"] == 8
+
+    # The same dataset as the eight exported at once, but for where each episode's frame lies.
+    whole = export_lerobot(sessions, blobs, tmp_path / "whole", Selection())
+    assert _table(out, "data").equals(_table(whole.out, "data"))
+    assert (
+        _table(out, "meta/episodes")
+        .drop_columns(LOCATION)
+        .equals(_table(whole.out, "meta/episodes").drop_columns(LOCATION))
+    )
+    stats, whole_stats = _json(out, "meta/stats.json"), _json(whole.out, "meta/stats.json")
+    assert stats.keys() == whole_stats.keys() and stats["index"]["count"] == [8]
+    assert stats["observation.image"] == whole_stats["observation.image"]  # summed histograms: exact
+    for name in stats.keys() - {"observation.image"}:
+        for stat, value in stats[name].items():
+            assert np.allclose(value, whole_stats[name][stat]), (name, stat)
+
+
+def test_a_change_that_makes_the_parts_wrong_starts_the_export_over(store: Store, tmp_path: Path) -> None:
+    sessions, blobs = store.sessions, store.blobs
+    a = _episodes(6)
+    store.ingest.store_batch(a)
+    out = tmp_path / "lerobot"
+    export_lerobot(sessions, blobs, out, Selection())
+    curation.flag(sessions, [a[2].episode_id], by="ana", reason="blurred")
+    redone = export_lerobot(sessions, blobs, out, Selection())
+    assert (redone.resumed, redone.episodes) == (0, 5) and "flagged" in redone.restarted
+    data = _data(out)
+    assert a[2].episode_id not in {r["episode_id"] for r in data}
+    assert [r["index"] for r in data] == list(range(5))
+
+    resized = export_lerobot(sessions, blobs, out, Selection(), file_size_mb=1)
+    assert resized.resumed == 0 and "another size" in resized.restarted and len(_data(out)) == 5
+    same = export_lerobot(sessions, blobs, out, Selection(), file_size_mb=1)
+    assert (same.resumed, same.restarted) == (1, None)
+
+
+def test_files_no_recorded_part_holds_are_removed(store: Store, tmp_path: Path) -> None:
+    sessions, blobs = store.sessions, store.blobs
+    store.ingest.store_batch(_episodes(14, h=BIG, w=BIG))
+    out = tmp_path / "lerobot"
+    with pytest.raises(Interrupted):
+        export_lerobot(sessions, blobs, out, Selection(), progress=_stop_after(8), **SMALL_FILES)
+    # As if the run had died between renaming the second part and recording it ...
+    for name in ("data/chunk-000/file-001.parquet", "meta/episodes/chunk-000/file-001.parquet"):
+        publish(out / name)
+    # ... and the episodes after the first part had gone since: nothing would write over it.
+    (kept,) = _json(out, STATE)["parts"]
+    with sessions.begin() as db:
+        db.execute(
+            delete(StoredEpisode).where(
+                tuple_(StoredEpisode.received_at, StoredEpisode.episode_id) > tuple_(*kept["last"])
+            )
+        )
+    done = export_lerobot(sessions, blobs, out, Selection(), **SMALL_FILES)
+    assert (done.resumed, done.episodes) == (1, kept["rows"])
+    assert sorted(_files(out)) == [
+        "data/chunk-000/file-000.parquet",
+        "meta/episodes/chunk-000/file-000.parquet",
+    ]
+    assert _table(out, "data").num_rows == _json(out, "meta/info.json")["total_episodes"] == kept["rows"]
