@@ -62,12 +62,20 @@ def demo(
 
 def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table:  # noqa: ANN001, F821 (FleetConfig; rich Table)
     """What the learning adds, apart from what the pipeline adds: on the same fresh scenes of the
-    held-out home, the random policy, the inference pipeline with an untrained network, and the
-    promoted model (as is, and with its NMN's execution correction), for an accurate and a biased robot."""
+    held-out home, the random policy, the inference pipeline with an untrained network, the depth
+    heuristic, the simulator's oracle (the ceiling), and the promoted model (as is, and with its NMN's
+    execution correction), for an accurate and a biased robot."""
     from rich.table import Table
 
     from fleet.coordinator.registry import ModelRegistry
-    from fleet.experiments.live import live_success, model_chooser, random_chooser, untrained_policy
+    from fleet.experiments.live import (
+        depth_chooser,
+        live_success,
+        model_chooser,
+        oracle_chooser,
+        random_chooser,
+        untrained_policy,
+    )
     from fleet.experiments.stats import fmt
     from learner.inference import GraspPolicy, correctable_robots
     from learner.weights import load
@@ -90,6 +98,8 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
         "untrained network, same pipeline": lambda: model_chooser(
             untrained_policy(seed, [r.id for r in fleet.robots])
         ),
+        "depth heuristic (centroid and axis)": lambda: depth_chooser(seed),
+        "simulator oracle (best of 10 tried in saved states): the ceiling": lambda: oracle_chooser(seed),
     }
     if current is not None:
         model, manifest = load(Path(current.path))
