@@ -361,13 +361,14 @@ def main() -> None:
     print(f"coordinator peak RSS: {rss1:.0f} MB after {half} episodes, {rss2:.0f} MB after {len(payloads)}")
 
 
-if __name__ == "__main__":
-    main()
-
-
 def _test_helper(name: str) -> ModuleType:
-    """A helper module of the test suite (tests/NAME.py), which is not an installed package."""
-    spec = importlib.util.spec_from_file_location(name, REPO / "tests" / f"{name}.py")
+    """A helper module of the test suite (tests/support/NAME.py), loaded by its path: the tests'
+    support package is not installed."""
+    spec = importlib.util.spec_from_file_location(name, REPO / "tests" / "support" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+if __name__ == "__main__":
+    main()

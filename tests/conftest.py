@@ -1,26 +1,16 @@
-"""Shared fixtures: a free loopback port per test, data folders, and process helpers."""
+"""The tests' fixtures: a PostgreSQL server for the run, a store URL per backend, a free endpoint
+per test, and `fleet` subprocesses stopped when their test ends. The helpers they use live in the
+support package (tests/support/), which is what tests import: never this file."""
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from pg_server import PostgresServer, binaries
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from support.pg_server import PostgresServer, binaries
+from support.ports import free_port
+from support.processes import Processes
 
 
 @pytest.fixture(scope="session")
@@ -47,54 +37,6 @@ def store_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
 def endpoint() -> str:
     """A Zenoh endpoint on loopback that no other test uses."""
     return f"tcp/127.0.0.1:{free_port()}"
-
-
-def wait_for(condition: Callable[[], object], timeout: float, what: str, interval: float = 0.05) -> object:
-    """Poll `condition` until it is truthy; fail the test with `what` after `timeout` seconds."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout}s waiting for {what}")
-
-
-class Processes:
-    """Starts `fleet` subprocesses and makes sure each is gone when the test ends."""
-
-    def __init__(self, logs: Path) -> None:
-        self.logs = logs
-        self.running: list[subprocess.Popen] = []
-
-    @staticmethod
-    def command(*args: str) -> list[str]:
-        """The command line of `fleet ARGS` (for a short command the test waits for)."""
-        return [sys.executable, "-m", "fleet", *args]
-
-    def fleet(self, name: str, *args: str) -> subprocess.Popen:
-        env = dict(os.environ, PYTHONPATH=str(REPO / "tests"), PYTHONUNBUFFERED="1")
-        log = open(self.logs / f"{name}.log", "ab")
-        proc = subprocess.Popen(
-            self.command(*args), stdout=log, stderr=subprocess.STDOUT, env=env, cwd=self.logs
-        )
-        log.close()
-        self.running.append(proc)
-        return proc
-
-    def log_of(self, name: str) -> str:
-        return (self.logs / f"{name}.log").read_text(errors="replace")
-
-    def stop_all(self) -> None:
-        for proc in self.running:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc in self.running:
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
 
 
 @pytest.fixture

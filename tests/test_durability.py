@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
-from conftest import Processes, wait_for
+from support.processes import Processes
+from support.waiting import wait_for
 
-DRIVER = "scripted_robot:make_robot"
+DRIVER = "support.scripted_robot:make_robot"
 
 
 def _count(url: str, sql: str = "SELECT COUNT(*) FROM episodes") -> int:

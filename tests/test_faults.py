@@ -14,9 +14,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import Processes, free_port, wait_for
+from support.ports import free_port
+from support.processes import Processes
+from support.waiting import wait_for
 
-DRIVER = "scripted_robot:make_robot"
+DRIVER = "support.scripted_robot:make_robot"
 # How long the router stays down (the issue asks for 30 s; FLEET_TEST_OUTAGE_S shortens it locally).
 OUTAGE_S = float(os.environ.get("FLEET_TEST_OUTAGE_S", "30"))
 

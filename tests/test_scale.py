@@ -13,12 +13,14 @@ from pathlib import Path
 import pytest
 import sqlalchemy as sa
 import zenoh
-from conftest import Processes, free_port, wait_for
+from support.ports import free_port
+from support.processes import Processes
+from support.waiting import wait_for
 
 from fleet.protocol import Keys
 from fleet.protocol.session import zenoh_config
 
-DRIVER = "scripted_robot:make_robot"
+DRIVER = "support.scripted_robot:make_robot"
 
 
 def _scalar(url: str, sql: str) -> object:

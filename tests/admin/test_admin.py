@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from episodes import make_episode
 from sqlalchemy import func, select
+from support.episodes import make_episode
 
 from fleet.admin import fleet_file, registry
 from fleet.admin.errors import FleetFileError

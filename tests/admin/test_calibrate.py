@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import wait_for
-from episodes import make_episode
-from synthetic import make_dataset
+from support.episodes import make_episode
+from support.synthetic import make_dataset
+from support.waiting import wait_for
 
 from fleet.admin import registry
 from fleet.coordinator.registry import ModelRegistry
@@ -109,7 +109,7 @@ def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped
 
 
 def _as_episodes(records: list, blobs: Path, start: float) -> list:
-    """Synthetic learner records (tests/synthetic.py) as wire episodes of robot r9, in time order."""
+    """Synthetic learner records (tests/support/synthetic.py) as wire episodes of robot r9, in time order."""
     from fleet.protocol import Grasp
     from learner.angles import angle_of_bin
 

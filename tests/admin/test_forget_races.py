@@ -12,9 +12,9 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from episodes import make_episode, new_id
 from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session, sessionmaker
+from support.episodes import make_episode, new_id
 
 from fleet.admin import registry
 from fleet.admin.forget import forget_home

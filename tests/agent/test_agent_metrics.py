@@ -5,9 +5,10 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from conftest import free_port, wait_for
-from metrics_scrape import scrape, value
-from scripted_robot import ScriptedRobot
+from support.metrics_scrape import scrape, value
+from support.ports import free_port
+from support.scripted_robot import ScriptedRobot
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig

@@ -8,9 +8,9 @@ import threading
 from pathlib import Path
 
 import pytest
-from conftest import wait_for
-from scripted_robot import ScriptedRobot
 from sqlalchemy import func, select
+from support.scripted_robot import ScriptedRobot
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.scheduler import SchedulerConfig

@@ -15,7 +15,9 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
-from conftest import REPO, free_port, wait_for
+from support.ports import free_port
+from support.processes import REPO
+from support.waiting import wait_for
 
 from fleet.admin import registry
 from fleet.admin.fleet_file import Consent, FleetSpec, HomeSpec

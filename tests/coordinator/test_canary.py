@@ -16,11 +16,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import wait_for
 from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
-from scripted_robot import ScriptedRobot
 from sqlalchemy import func, select
+from support.scripted_robot import ScriptedRobot
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.canary import CanaryConfig

@@ -1,4 +1,4 @@
-"""The canary's state machine on a real store (SQLite; PostgreSQL too where tests/pg_server.py can
+"""The canary's state machine on a real store (SQLite; PostgreSQL too where tests/support/pg_server.py can
 run one): what the gate sends to a canary, how a canary starts (its robots, its signed record),
 goes on after a restart, promotes or rolls back, is fenced by the control lease, and ends when its
 model or the current one changes by other hands; and the demo's report of it."""

@@ -8,10 +8,10 @@ import threading
 from pathlib import Path
 
 import pytest
-from conftest import wait_for
-from scripted_robot import ScriptedRobot
 from sqlalchemy import select
-from synthetic import make_dataset
+from support.scripted_robot import ScriptedRobot
+from support.synthetic import make_dataset
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.errors import RegistryError

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import free_port
 from sqlalchemy import select
+from support.ports import free_port
 
 from fleet.coordinator.service import Coordinator, CoordinatorConfig, State
 from fleet.protocol.session import zenoh_config

@@ -19,7 +19,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from conftest import REPO, Processes, free_port, wait_for
+from support.ports import free_port
+from support.processes import REPO, Processes
+from support.waiting import wait_for
 
 from fleet.admin import registry
 from fleet.coordinator.alerts import RULES, rules_file
@@ -113,7 +115,7 @@ def _agent(procs: Processes, tmp_path: Path, endpoint: str, robot: str) -> subpr
         "--connect",
         endpoint,
         "--driver",
-        "scripted_robot:make_robot",
+        "support.scripted_robot:make_robot",
         "--driver-options",
         json.dumps({"home_id": "home-a"}),
         "--outbox",

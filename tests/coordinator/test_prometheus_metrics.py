@@ -16,11 +16,13 @@ import time
 from pathlib import Path
 
 import zenoh
-from conftest import REPO, free_port, wait_for
-from episodes import make_episode, make_heartbeat
-from metrics_scrape import get_json, scrape, value
-from scripted_robot import ScriptedRobot
 from sqlalchemy import select
+from support.episodes import make_episode, make_heartbeat
+from support.metrics_scrape import get_json, scrape, value
+from support.ports import free_port
+from support.processes import REPO
+from support.scripted_robot import ScriptedRobot
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.admin import registry

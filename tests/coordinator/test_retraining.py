@@ -7,8 +7,8 @@ import threading
 from pathlib import Path
 
 import pytest
-from conftest import wait_for
-from scripted_robot import ScriptedRobot
+from support.scripted_robot import ScriptedRobot
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.retraining import RetrainConfig

@@ -11,7 +11,7 @@ import dataclasses
 from pathlib import Path
 
 import pytest
-from conftest import free_port
+from support.ports import free_port
 
 from fleet.experiments.paper import PaperConfig, paper_results
 from fleet.experiments.report import write_report

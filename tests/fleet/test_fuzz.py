@@ -8,11 +8,11 @@ from collections.abc import Iterator
 import msgpack
 import pytest
 import zenoh
-from conftest import free_port
-from episodes import make_episode, make_heartbeat
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sqlalchemy import select
+from support.episodes import make_episode, make_heartbeat
+from support.ports import free_port
 
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import (

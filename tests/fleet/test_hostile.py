@@ -20,9 +20,9 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
-from conftest import wait_for
-from episodes import make_episode, make_heartbeat, new_id
 from sqlalchemy import select
+from support.episodes import make_episode, make_heartbeat, new_id
+from support.waiting import wait_for
 
 from fleet.admin import registry
 from fleet.coordinator.presence import PresenceTracker

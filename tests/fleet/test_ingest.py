@@ -7,10 +7,10 @@ from pathlib import Path
 
 import msgpack
 import zenoh
-from conftest import wait_for
-from episodes import make_episode
-from scripted_robot import ScriptedRobot
 from sqlalchemy import func, select
+from support.episodes import make_episode
+from support.scripted_robot import ScriptedRobot
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig

@@ -7,7 +7,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from episodes import make_episode, make_heartbeat
+from support.episodes import make_episode, make_heartbeat
 
 from fleet.protocol import (
     Ack,

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from synthetic import make_dataset
+from support.synthetic import make_dataset
 
 from learner.config import ModelConfig
 from learner.errors import LearnerError

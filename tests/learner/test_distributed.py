@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synthetic import make_dataset
+from support.synthetic import make_dataset
 
 REPO = Path(__file__).resolve().parents[2]
 

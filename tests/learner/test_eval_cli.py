@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from synthetic import make_dataset
+from support.synthetic import make_dataset
 
 REPO = Path(__file__).resolve().parents[2]
 

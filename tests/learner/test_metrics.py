@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from sqlalchemy.orm import Session, sessionmaker
-from synthetic import make_dataset
+from support.synthetic import make_dataset
 
 from fleet.coordinator.registry import ModelRegistry, constant_gate
 from fleet.store.database import open_engine, session_factory, sqlite_url

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from synthetic import SHIFTS, make_dataset
+from support.synthetic import SHIFTS, make_dataset
 
 from learner.angles import angle_of_bin, bin_of_angle
 from learner.augment import turn_half

@@ -11,8 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import zenoh
-from conftest import free_port, wait_for
-from episodes import make_episode, make_heartbeat
+from support.episodes import make_episode, make_heartbeat
+from support.ports import free_port
+from support.waiting import wait_for
 
 from agent.link import AgentLink
 from fleet.coordinator.service import Coordinator, CoordinatorConfig

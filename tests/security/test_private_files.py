@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from episodes import make_episode
+from support.episodes import make_episode
 
 from agent.outbox import Outbox
 from fleet.coordinator.service import Coordinator, CoordinatorConfig

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import free_port, wait_for
-from episodes import make_episode, make_heartbeat
-from scripted_robot import ScriptedRobot
 from sqlalchemy import func, select
+from support.episodes import make_episode, make_heartbeat
+from support.ports import free_port
+from support.scripted_robot import ScriptedRobot
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from agent.link import AgentLink

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Processes
+from support.processes import Processes
 
 from sim_fleet.battery import Battery, BatterySpec
 from sim_fleet.bias import RobotBias, candidate_offsets, patch_index

@@ -10,9 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from episodes import make_episode
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
+from support.episodes import make_episode
 
 from fleet.admin.forget import forget_home
 from fleet.store import curation

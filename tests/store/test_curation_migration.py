@@ -10,7 +10,7 @@ import sqlalchemy as sa
 from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from episodes import make_episode
+from support.episodes import make_episode
 
 from fleet.store import curation, schema_version
 from fleet.store.blobs import BlobStore

@@ -20,10 +20,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from episodes import make_episode
 from PIL import Image
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, sessionmaker
+from support.episodes import make_episode
 
 from fleet.protocol import Grasp
 from fleet.protocol.messages import GroundTruth, decode_png, encode_png

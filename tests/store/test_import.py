@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from episodes import make_episode
 from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session, sessionmaker
+from support.episodes import make_episode
 
 from fleet.protocol import Grasp
 from fleet.protocol.messages import GroundTruth, encode_png

@@ -23,9 +23,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from episodes import make_episode
 from sqlalchemy import Engine, delete, tuple_
 from sqlalchemy.orm import Session, sessionmaker
+from support.episodes import make_episode
 
 from fleet.protocol import Grasp
 from fleet.protocol.messages import Episode, decode_png, encode_png

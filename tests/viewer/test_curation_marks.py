@@ -8,9 +8,9 @@ from pathlib import Path
 
 import rerun as rr
 import zenoh
-from conftest import wait_for
-from episodes import make_episode
 from rerun.chunk import RrdReader
+from support.episodes import make_episode
+from support.waiting import wait_for
 
 from fleet.admin import registry
 from fleet.coordinator.service import Coordinator, CoordinatorConfig

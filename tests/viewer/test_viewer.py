@@ -8,8 +8,8 @@ from pathlib import Path
 
 import rerun as rr
 import zenoh
-from conftest import wait_for
 from rerun.chunk import RrdReader
+from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig

@@ -60,5 +60,6 @@ class ScriptedRobot(Robot):
 
 
 def make_robot(robot_id: str, options: dict[str, Any]) -> ScriptedRobot:
-    """The driver entry used by `fleet agent --driver scripted_robot:make_robot`."""
+    """The driver entry used by `fleet agent --driver support.scripted_robot:make_robot` (with
+    tests/ on the path)."""
     return ScriptedRobot(robot_id, **options)
