@@ -17,9 +17,15 @@ The fields are read from the dataclass's source (ast, tokenize), not from the cl
 live beside torch or SQLAlchemy (learner/train.py, fleet/coordinator/retraining.py), which every
 `fleet` command, a robot's agent included, would otherwise load to list its options (the whole CLI
 loads in half a second; torch alone takes two). So a derived field's annotation may use only the
-types a command line parses (`_TYPES`), and its default must be a literal, `Path("...")` or
-`field(default_factory=lambda: <literal>)`; anything else is refused when the CLI loads. The class
-itself is imported when the command runs, to build the config.
+types a command line parses (`_TYPES`), and its default must be a literal, `Path("...")`,
+`field(default_factory=lambda: <literal>)` or `field(default_factory=list)`; anything else is
+refused when the CLI loads. The class itself is imported when the command runs, to build the config.
+
+A field whose value has another form on the command line (`--shard 1/4` for a Shard) takes a
+`Convert`: its type need not be one a command line parses, and its default_factory may be a class
+the module imports from another (`field(default_factory=Shard)`), which is then imported from there
+when the CLI loads, so it must be as light as the CLI (shards.py is). A value a converter or the
+config refuses (a ValueError) is the user's bad parameter.
 
 tyro would derive such options too, but from the imported class, and as an argparse parser of its
 own rather than options of a typer command: the `fleet` CLI is typer throughout.
@@ -112,6 +118,7 @@ class _SourceField:
     annotation: ast.expr
     value: ast.expr | None
     help: str | None
+    module: str
 
 
 def _comments(text: str) -> dict[int, tuple[str, bool]]:
@@ -139,23 +146,50 @@ def _help(node: ast.AnnAssign, comments: Mapping[int, tuple[str, bool]]) -> str 
 
 
 @functools.cache
-def source_fields(source: str) -> dict[str, _SourceField]:
-    """The annotated fields of class `module:Class`, read from the module's source without running it."""
-    module, _, class_name = source.partition(":")
+def _source(module: str) -> tuple[str, ast.Module]:
+    """A module's text and syntax tree, read from its file without running it."""
     spec = importlib.util.find_spec(module)
     if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
         raise LookupError(f"no source file for module {module}")
     with tokenize.open(spec.origin) as source_file:  # in the encoding the file declares
         text = source_file.read()
-    found = [n for n in ast.parse(text).body if isinstance(n, ast.ClassDef) and n.name == class_name]
+    return text, ast.parse(text)
+
+
+@functools.cache
+def source_fields(source: str) -> dict[str, _SourceField]:
+    """The annotated fields of class `module:Class`, read from the module's source without running it."""
+    module, _, class_name = source.partition(":")
+    text, tree = _source(module)
+    found = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == class_name]
     if not found:
         raise LookupError(f"no class {class_name} in {module}")
     comments = _comments(text)
     return {
-        node.target.id: _SourceField(node.annotation, node.value, _help(node, comments))
+        node.target.id: _SourceField(node.annotation, node.value, _help(node, comments), module)
         for node in found[0].body
         if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
     }
+
+
+def _imported_from(module: str, name: str) -> str | None:
+    """The module that `module` imports `name` from at its top level (`from M import name`), if any."""
+    for node in _source(module)[1].body:
+        if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            if any((alias.asname or alias.name) == name for alias in node.names):
+                return node.module
+    return None
+
+
+def _factory(name: str, module: str) -> Callable[[], Any]:
+    """A default_factory the source names: a command-line type (`list`), or a class the module
+    imports from another (`Shard`), imported from there: it loads with the CLI, so it must be light."""
+    if name in _TYPES:
+        return _TYPES[name]
+    origin = _imported_from(module, name)
+    if origin is None:
+        raise TypeError(f"its default_factory {name} is not imported from another module")
+    return getattr(importlib.import_module(origin), name)
 
 
 def _type(node: ast.expr) -> Any:
@@ -185,7 +219,7 @@ def _literal(node: ast.expr) -> Any:
         raise TypeError(f"its default {ast.unparse(node)} is not a literal") from None
 
 
-def _default(node: ast.expr | None) -> Any:
+def _default(node: ast.expr | None, module: str) -> Any:
     """The field's default (or what its default_factory makes); `inspect.Parameter.empty` if none."""
     match node:
         case None | ast.Call(func=ast.Name(id="field"), keywords=[]):
@@ -197,7 +231,20 @@ def _default(node: ast.expr | None) -> Any:
             keywords=[ast.keyword(arg="default_factory", value=ast.Lambda(body=body))],
         ):
             return _literal(body)
+        case ast.Call(
+            func=ast.Name(id="field"),
+            keywords=[ast.keyword(arg="default_factory", value=ast.Name(id=name))],
+        ):
+            return _factory(name, module)()
     return _literal(node)
+
+
+def _declared(source: str, name: str) -> _SourceField:
+    """Field `name` of class `source` as its source declares it."""
+    declared = source_fields(source).get(name)
+    if declared is None:
+        raise LookupError(f"{source}.{name}: no such field")
+    return declared
 
 
 class ConfigOptions:
@@ -214,17 +261,14 @@ class ConfigOptions:
 
     def _parameter(self, flag: Flag) -> inspect.Parameter:
         where = f"{self.source}.{flag.field}"
-        declared = source_fields(self.source).get(flag.field)
-        if declared is None:
-            raise LookupError(f"{where}: no such field")
+        declared = _declared(self.source, flag.field)
         try:
-            cli_type, default = _type(declared.annotation), _default(declared.value)
+            cli_type = flag.convert.cli_type if flag.convert else _type(declared.annotation)
+            default = _default(declared.value, declared.module)
         except TypeError as exc:
             raise TypeError(f"{where}: {exc}, so no option can be made of it") from None
-        if flag.convert is not None:
-            cli_type = flag.convert.cli_type
-            if default is not inspect.Parameter.empty:
-                default = flag.convert.to_cli(default)
+        if flag.convert is not None and default is not inspect.Parameter.empty:
+            default = flag.convert.to_cli(default)
         return inspect.Parameter(
             flag.param,
             inspect.Parameter.KEYWORD_ONLY,
@@ -234,18 +278,25 @@ class ConfigOptions:
 
     def build(self, values: Mapping[str, Any]) -> Any:
         """The config of the options' values (the command-line values converted back to the
-        fields'); a config that refuses them (its __post_init__) is the user's bad parameter."""
-        fields = {
-            f.field: f.convert.to_field(values[f.param]) if f.convert else values[f.param] for f in self.flags
-        }
-        if self.value:
-            return next(iter(fields.values()))
+        fields'); a value its converter cannot read (`--shard 1-4`) or the config refuses (its
+        __post_init__) is the user's bad parameter."""
         module, _, class_name = self.source.partition(":")
-        config_class = getattr(importlib.import_module(module), class_name)
+        config_class = None if self.value else getattr(importlib.import_module(module), class_name)
         try:
-            return config_class(**fields)
+            fields = {
+                f.field: f.convert.to_field(values[f.param]) if f.convert else values[f.param]
+                for f in self.flags
+            }
+            return next(iter(fields.values())) if config_class is None else config_class(**fields)
         except ValueError as exc:
             raise typer.BadParameter(str(exc)) from None
+
+
+def field_default(source: str, name: str) -> Any:
+    """A field's default read from its class's source, for a constant that commands beyond the
+    class's own share (options.py's DEFAULT_DATA_DIR is CoordinatorConfig's data_dir)."""
+    declared = _declared(source, name)
+    return _default(declared.value, declared.module)
 
 
 def field_option(source: str, flag: str | Flag) -> ConfigOptions:

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import dataclasses
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from fleet.cli.common import setup_logging, stop_on_signals
-from fleet.cli.config_options import SHELL_WORDS, ZERO_IS_NONE, ConfigOptions, Flag, with_configs
-from fleet.cli.options import DEFAULT_DATA_DIR, Db, FleetId
+from fleet.cli.config_options import SHELL_WORDS, ZERO_IS_NONE, ConfigOptions, Convert, Flag, with_configs
+from fleet.cli.options import Db, FleetId
+from fleet.coordinator.shards import Shard
 from fleet.protocol import DEFAULT_FLEET_ID
 from fleet.protocol.session import DEFAULT_ENDPOINT
 
@@ -17,9 +18,31 @@ if TYPE_CHECKING:  # SQLAlchemy loads only when the coordinator starts
     from fleet.coordinator.canary import CanaryConfig
     from fleet.coordinator.retraining import RetrainConfig
     from fleet.coordinator.scheduler import SchedulerConfig
+    from fleet.coordinator.service import CoordinatorConfig
 
 app = typer.Typer(help="Run the coordinator.", no_args_is_help=True)
 
+
+def _shard_text(shard: Shard) -> str:
+    """A shard as `--shard` takes it, the way Shard.parse reads it back."""
+    return f"{shard.index}/{shard.count}"
+
+
+# `--shard 1/4`: ingest worker 1 of 4.
+SHARD = Convert(str, Shard.parse, _shard_text)
+
+# The coordinator's own settings, each option from its field; `up` declares the rest: --db and
+# --fleet-id as every command does (options.py), and those whose command line differs from the field.
+COORDINATOR = ConfigOptions(
+    "fleet.coordinator.service:CoordinatorConfig",
+    "data_dir",
+    "connect",
+    "credentials",
+    "episode_rate",
+    "require_consent",
+    Flag("shard", convert=SHARD),
+    Flag("alert_urls", "--alert-url"),
+)
 # The settings of the scheduler, the retrainer and the canary, each option from its field.
 SCHEDULER = ConfigOptions(
     "fleet.coordinator.scheduler:SchedulerConfig", "session_s", "target_grasps", "max_active", "min_battery"
@@ -42,29 +65,15 @@ CANARY = ConfigOptions(
 )
 
 
-def _shard(text: str):
-    from fleet.coordinator.shards import Shard
-
-    try:
-        return Shard.parse(text)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc)) from exc
-
-
 @app.command("up")
-@with_configs(scheduler=SCHEDULER, retrain=RETRAIN, canary=CANARY)
+@with_configs(coordinator=COORDINATOR, scheduler=SCHEDULER, retrain=RETRAIN, canary=CANARY)
 def up(
     *,
-    data_dir: Annotated[
-        Path, typer.Option(help="Folder for the SQLite file, the blob store and the models.")
-    ] = DEFAULT_DATA_DIR,
+    coordinator: CoordinatorConfig,
     db: Db = None,
+    # By hand: without the flag the endpoint is TLS or plain as --credentials and --connect say.
     listen: Annotated[
         list[str] | None, typer.Option(help="Endpoint for the embedded router to listen on (repeatable).")
-    ] = None,
-    connect: Annotated[
-        list[str] | None,
-        typer.Option(help="Join existing Zenoh routers instead of embedding one (repeatable)."),
     ] = None,
     fleet_id: FleetId = DEFAULT_FLEET_ID,
     schedule: Annotated[
@@ -73,36 +82,7 @@ def up(
     scheduler: SchedulerConfig,
     retrain: RetrainConfig,
     canary: CanaryConfig,
-    credentials: Annotated[
-        Path | None,
-        typer.Option(
-            help=(
-                "Credentials folder (`fleet credentials init`): TLS-only links, "
-                "access control from the robot registry, signed models."
-            )
-        ),
-    ] = None,
-    episode_rate: Annotated[
-        float, typer.Option(help="Episodes per second one robot may deliver (sustained).")
-    ] = 20.0,
-    require_consent: Annotated[
-        bool,
-        typer.Option(
-            help=(
-                "Store episodes only from registered homes whose owner consents now "
-                "(fleet homes, fleet apply); --no-require-consent for a lab."
-            )
-        ),
-    ] = True,
-    shard: Annotated[
-        str,
-        typer.Option(
-            help=(
-                "i/N: this is ingest worker i of N; it serves the robots whose id ends in its share "
-                "of characters first, and any robot whose worker is down."
-            )
-        ),
-    ] = "0/1",
+    # By hand: the field's default, ROLES, is a set service.py builds, and a set has no order to print.
     roles: Annotated[
         str,
         typer.Option(
@@ -112,6 +92,7 @@ def up(
             )
         ),
     ] = "ingest,control,trainer",
+    # By hand: no flag is a default port given up if taken (metrics_listen_optional); '' or off: none.
     metrics_listen: Annotated[
         str | None,
         typer.Option(
@@ -121,10 +102,6 @@ def up(
             )
         ),
     ] = None,
-    alert_url: Annotated[
-        list[str] | None,
-        typer.Option(help="Send the alerts (alerts.py) to this apprise URL, e.g. mailto://... (repeatable)."),
-    ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Start the coordinator: router, ingest, presence, scheduling, retraining; runs until SIGINT
@@ -132,7 +109,7 @@ def up(
     from fleet.coordinator.alerts import check_urls
     from fleet.coordinator.errors import WorkerDied
     from fleet.coordinator.health_http import DEFAULT_LISTEN, parse_listen
-    from fleet.coordinator.service import CoordinatorConfig, run_coordinator
+    from fleet.coordinator.service import run_coordinator
     from fleet.protocol.errors import CredentialsError
     from fleet.protocol.session import DEFAULT_TLS_ENDPOINT
 
@@ -142,26 +119,21 @@ def up(
     try:
         if listen_http is not None:
             parse_listen(listen_http)
-        check_urls(alert_url or [])
-        config = CoordinatorConfig(
-            # With credentials every link is TLS, so the default endpoint is too.
-            data_dir=data_dir,
+        check_urls(coordinator.alert_urls)
+        tls = coordinator.credentials is not None and not coordinator.connect
+        config = dataclasses.replace(
+            coordinator,
             db_url=db,
             fleet_id=fleet_id,
-            listen=listen or [DEFAULT_TLS_ENDPOINT if credentials and not connect else DEFAULT_ENDPOINT],
-            connect=connect or [],
+            # With credentials every link is TLS, so the default endpoint is too.
+            listen=listen or [DEFAULT_TLS_ENDPOINT if tls else DEFAULT_ENDPOINT],
             scheduler=scheduler if schedule else None,
             # Retraining is on while it has a trigger: `--retrain-after 0` without --retrain-every is off.
             retrain=retrain if retrain.after_episodes or retrain.every_s else None,
             canary=canary,
-            credentials=credentials,
-            episode_rate=episode_rate,
             roles=frozenset(r.strip() for r in roles.split(",") if r.strip()),
-            shard=_shard(shard),
-            require_consent=require_consent,
             metrics_listen=listen_http,
             metrics_listen_optional=metrics_listen is None,
-            alert_urls=alert_url or [],
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc

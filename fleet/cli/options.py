@@ -6,8 +6,9 @@ written in each command drifts apart. A command takes
     data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None
 
 and opens the store with `with store(data_dir, db) as sessions:`. A command whose help must say more
-(`fleet coordinator up` creates the folder; `fleet train` reads its store as the dataset) declares
-its own text, and still takes its default from here.
+(`fleet train` reads its store as the dataset) declares its own text, and still takes its default
+from here; `fleet coordinator up`, which makes the folder, takes both from CoordinatorConfig's
+data_dir, the field this default is read from.
 """
 
 from __future__ import annotations
@@ -19,13 +20,15 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from fleet.cli.config_options import field_default
+
 if TYPE_CHECKING:  # every `fleet` command loads this module; only those that open the store need SQL
     from sqlalchemy import Engine
     from sqlalchemy.orm import Session, sessionmaker
 
-# Relative to where a command runs: `fleet coordinator up` and then `fleet status` in one folder
-# find the same store without a flag.
-DEFAULT_DATA_DIR = Path("fleet-data")
+# The folder the coordinator makes its store in by default, relative to where a command runs:
+# `fleet coordinator up` and then `fleet status` in one folder find the same store without a flag.
+DEFAULT_DATA_DIR: Path = field_default("fleet.coordinator.service:CoordinatorConfig", "data_dir")
 
 DataDir = Annotated[Path, typer.Option(help="The coordinator's data folder.")]
 Db = Annotated[

@@ -65,14 +65,16 @@ LEASED = ("control", "trainer")
 
 @dataclass(kw_only=True)
 class CoordinatorConfig:
-    # Folder for the default SQLite file and the blob store.
+    # Folder for the default SQLite file, the blob store and the models; made if it does not exist.
     data_dir: Path = Path("fleet-data")
-    # Any SQLAlchemy URL; default: SQLite at <data_dir>/fleet.db.
+    # SQLAlchemy URL of the store, e.g. postgresql+psycopg://fleet@db/fleet; None: SQLite at
+    # <data_dir>/fleet.db.
     db_url: str | None = None
+    # Fleet id: all keys live under fleet/<fleet-id>/.
     fleet_id: str = DEFAULT_FLEET_ID
     # Endpoints the embedded router listens on (loopback only by default).
     listen: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
-    # Existing routers to join instead of embedding one.
+    # Join existing Zenoh routers instead of embedding one (repeatable).
     connect: list[str] = field(default_factory=list)
     # Bounded ingest queue: past it, episode queries are answered "busy".
     ingest_queue_max: int = 2048
@@ -86,15 +88,16 @@ class CoordinatorConfig:
     canary: CanaryConfig = field(default_factory=CanaryConfig)
     # Seconds between rounds of scheduling, retraining checks and model pushes.
     tick_s: float = 1.0
-    # The fleet's credentials folder (`fleet credentials init`): the router then accepts only
-    # mutually authenticated TLS links, applies access control generated from the robot
-    # registry, and every registered model is signed. None: plain links (loopback use).
+    # Credentials folder (`fleet credentials init`): the router accepts only mutually authenticated
+    # TLS links, with access control from the robot registry, and every registered model is signed.
+    # Without one: plain links (loopback use).
     credentials: Path | None = None
-    # Store episodes only from registered homes whose owner consents to collection now
-    # (`fleet homes`, `fleet apply`). False: a lab whose homes need no consent record.
+    # Store episodes only from registered homes whose owner consents to collection now (`fleet homes`,
+    # `fleet apply`); --no-require-consent for a lab whose homes need no consent record.
     require_consent: bool = True
-    # Episodes per second per robot, sustained and in a burst (an outbox draining after a cut).
+    # Episodes per second one robot may deliver (sustained).
     episode_rate: float = 20.0
+    # Episodes one robot may deliver at once above that rate (an outbox draining after a cut).
     episode_burst: float = 200.0
     # Heartbeats per second per robot (they are sent at ~1 Hz).
     heartbeat_rate: float = 5.0
@@ -104,7 +107,8 @@ class CoordinatorConfig:
     roles: frozenset[str] = ROLES
     # A leader that has not renewed its lease for this long is replaced.
     lease_s: float = 5.0
-    # Which robots' deliveries this ingest worker serves first (shards.py): i of N workers.
+    # i/N: this is ingest worker i of N (shards.py); it serves the robots whose id ends in its share of
+    # characters first, and any robot whose worker is down.
     shard: Shard = field(default_factory=Shard)
     # HOST:PORT of /metrics, /healthz and /readyz (health_http.py); None: not served.
     metrics_listen: str | None = None
@@ -113,7 +117,8 @@ class CoordinatorConfig:
     metrics_listen_optional: bool = False
     # Seconds the store's figures for /metrics and the alerts are reused (figures.py).
     figures_ttl_s: float = 5.0
-    # Apprise URLs the alerts are sent to (alerts.py); empty: none are sent from here.
+    # Send the alerts (alerts.py) to this apprise URL, e.g. mailto://... (repeatable); without one,
+    # none are sent from here.
     alert_urls: list[str] = field(default_factory=list)
     # Seconds between evaluations of the alert rules.
     alert_every_s: float = 15.0

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -21,11 +22,14 @@ from fleet.cli.config_options import (
     SHELL_WORDS,
     ZERO_IS_NONE,
     ConfigOptions,
+    Convert,
     Flag,
+    field_default,
     field_option,
     source_fields,
     with_configs,
 )
+from fleet.cli.options import DEFAULT_DATA_DIR
 
 runner = CliRunner()
 
@@ -50,16 +54,30 @@ class Knobs:
     loud: bool = False
     # Where they go.
     where: Path = Path("here/there")
+    # Tags to put on them (repeatable).
+    tags: list[str] = field(default_factory=list)
+    # Their share of the box, as a fraction.
+    part: Fraction = field(default_factory=Fraction)
 
     def __post_init__(self) -> None:
         if self.ratio > 1:
             raise ValueError(f"a share is at most 1, not {self.ratio}")
 
 
+def _tally() -> list[int]:
+    return [1]
+
+
 @dataclass
 class Computed:
     third: float = 1 / 3
     table: dict[str, int] = field(default_factory=dict)
+    tally: list[int] = field(default_factory=_tally)
+    part: Fraction = field(default_factory=Fraction)
+
+
+# `--part 1/3`: a fraction written as Fraction reads and writes it.
+FRACTION = Convert(str, Fraction, str)
 
 
 KNOBS = ConfigOptions(
@@ -72,6 +90,8 @@ KNOBS = ConfigOptions(
     Flag("limit", "--max-widgets", ZERO_IS_NONE),
     "loud",
     "where",
+    "tags",
+    Flag("part", convert=FRACTION),
 )
 
 
@@ -115,6 +135,8 @@ def test_each_option_has_its_fields_default_and_comment_and_the_flag_its_name() 
     assert params["--where"].default == defaults["where"]
     assert params["--words"].default == "-a 'b c'"  # as one shell string
     assert params["--max-widgets"].default == 10
+    assert params["--tags"].default == [] and params["--tags"].multiple
+    assert params["--part"].default == "0"  # Fraction(), imported from fractions, written by the Convert
     assert params["--name"].required
     assert params["--loud"].secondary_opts == ["--no-loud"]
     assert params["--count"].help == "How many widgets to make, counted twice."
@@ -129,6 +151,8 @@ def test_each_option_has_its_fields_default_and_comment_and_the_flag_its_name() 
         "--max-widgets",
         "--loud",
         "--where",
+        "--tags",
+        "--part",
     }
 
 
@@ -136,9 +160,11 @@ def test_the_command_is_handed_the_config_its_flags_make() -> None:
     seen: list[Any] = []
     small = _app(KNOBS, seen)
     args = ["--name", "n", "--count", "7", "--words", "-x 'y z'", "--max-widgets", "0", "--loud", "--verbose"]
+    args += ["--tags", "red", "--tags", "big", "--part", "1/3"]
     result = runner.invoke(small, args)
     assert result.exit_code == 0, result.output
-    assert seen == [(True, Knobs(name="n", count=7, words=["-x", "y z"], limit=None, loud=True))]
+    expected = Knobs(name="n", count=7, words=["-x", "y z"], limit=None, loud=True, tags=["red", "big"])
+    assert seen == [(True, dataclasses.replace(expected, part=Fraction(1, 3)))]
     assert runner.invoke(small, ["--name", "n"]).exit_code == 0
     assert seen[-1] == (False, Knobs(name="n"))
 
@@ -146,6 +172,11 @@ def test_the_command_is_handed_the_config_its_flags_make() -> None:
 def test_a_config_that_refuses_its_values_is_a_bad_parameter() -> None:
     result = runner.invoke(_app(KNOBS, []), ["--name", "n", "--ratio", "2"])
     assert result.exit_code == 2 and "a share is at most 1, not 2.0" in result.output
+
+
+def test_a_value_its_converter_cannot_read_is_a_bad_parameter() -> None:
+    result = runner.invoke(_app(KNOBS, []), ["--name", "n", "--part", "a third"])
+    assert result.exit_code == 2 and "Invalid literal for Fraction: 'a third'" in result.output
 
 
 def test_a_single_fields_option_hands_over_its_value() -> None:
@@ -167,6 +198,20 @@ def test_a_field_no_option_can_be_made_of_is_refused_by_name() -> None:
         ConfigOptions(f"{__name__}:Computed", "table")
     with pytest.raises(LookupError, match="Knobs.colour: no such field"):
         ConfigOptions(f"{__name__}:Knobs", "colour")
+    # A factory the module defines itself would mean running the module to call it.
+    with pytest.raises(TypeError, match="Computed.tally: its default_factory _tally is not imported"):
+        ConfigOptions(f"{__name__}:Computed", "tally")
+    # An imported factory is called, but its value needs a Convert to a command-line form.
+    with pytest.raises(TypeError, match="Computed.part: Fraction is not a command-line type"):
+        ConfigOptions(f"{__name__}:Computed", "part")
+
+
+def test_the_shared_data_folder_is_the_one_the_coordinator_makes() -> None:
+    """Every command's default --data-dir is read from CoordinatorConfig, where coordinator up's is."""
+    from fleet.coordinator.service import CoordinatorConfig
+
+    assert field_default(f"{__name__}:Knobs", "where") == Path("here/there")
+    assert DEFAULT_DATA_DIR == CoordinatorConfig().data_dir
 
 
 def test_a_command_needs_the_parameter_its_options_replace_and_unique_names() -> None:
@@ -182,7 +227,12 @@ def test_a_command_needs_the_parameter_its_options_replace_and_unique_names() ->
 
 # Every command whose settings are a dataclass: its options derived from it, by parameter.
 DERIVED = {
-    ("coordinator", "up"): [coordinator_cmd.SCHEDULER, coordinator_cmd.RETRAIN, coordinator_cmd.CANARY],
+    ("coordinator", "up"): [
+        coordinator_cmd.COORDINATOR,
+        coordinator_cmd.SCHEDULER,
+        coordinator_cmd.RETRAIN,
+        coordinator_cmd.CANARY,
+    ],
     ("train",): [learn_cmd.MODEL, learn_cmd.TRAINING],
     ("demo",): [demo_cmd.DEMO],
     ("agent",): [agent_cmd.AGENT],
@@ -292,6 +342,51 @@ def test_coordinator_up_builds_the_scheduler_retrainer_and_canary_from_its_flags
     assert seen[-1].retrain == RetrainConfig() and seen[-1].canary == CanaryConfig()
     refused = runner.invoke(app, [*base, "--canary", "2"])
     assert refused.exit_code == 2 and "canary share must be between 0 and 1" in refused.output
+
+
+def test_coordinator_up_builds_its_coordinator_config_from_its_flags(
+    monkeypatch: pytest.MonkeyPatch, quiet: None
+) -> None:
+    seen: list[Any] = []
+    monkeypatch.setattr("fleet.coordinator.service.run_coordinator", lambda config, stop: seen.append(config))
+    from fleet.coordinator.health_http import DEFAULT_LISTEN
+    from fleet.coordinator.retraining import RetrainConfig
+    from fleet.coordinator.service import CoordinatorConfig
+    from fleet.coordinator.shards import Shard
+    from fleet.protocol.session import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT
+
+    # Without flags: the fields' defaults, but for the retrainer and the metrics port the CLI turns on.
+    assert runner.invoke(app, ["coordinator", "up"]).exit_code == 0
+    assert seen[-1] == CoordinatorConfig(
+        retrain=RetrainConfig(), metrics_listen=DEFAULT_LISTEN, metrics_listen_optional=True
+    )
+    args = ["--data-dir", "d", "--db", "sqlite:///x.db", "--fleet-id", "f2", "--credentials", "creds"]
+    args += ["--episode-rate", "5", "--no-require-consent", "--shard", "1/4", "--roles", "ingest, control"]
+    args += ["--alert-url", "json://127.0.0.1:9", "--metrics-listen", "127.0.0.1:19464"]
+    result = runner.invoke(app, ["coordinator", "up", *args])
+    assert result.exit_code == 0, result.output
+    assert seen[-1] == CoordinatorConfig(
+        data_dir=Path("d"),
+        db_url="sqlite:///x.db",
+        fleet_id="f2",
+        listen=[DEFAULT_TLS_ENDPOINT],  # with credentials every link is TLS
+        retrain=RetrainConfig(),
+        credentials=Path("creds"),
+        episode_rate=5.0,
+        require_consent=False,
+        shard=Shard(1, 4),
+        roles=frozenset({"ingest", "control"}),
+        metrics_listen="127.0.0.1:19464",
+        alert_urls=["json://127.0.0.1:9"],
+    )
+    # Joining routers it embeds none, so the default endpoint stays the plain one it does not open.
+    joining = ["--credentials", "c", "--connect", "tls/10.0.0.5:7447", "--connect", "tls/10.0.0.6:7447"]
+    assert runner.invoke(app, ["coordinator", "up", *joining]).exit_code == 0
+    assert seen[-1].connect == ["tls/10.0.0.5:7447", "tls/10.0.0.6:7447"]
+    assert seen[-1].listen == [DEFAULT_ENDPOINT] and seen[-1].listen_endpoints == []
+    for shard, why in [("1-4", "shard must be written i/N"), ("4/4", "the index must be in 0..3")]:
+        refused = runner.invoke(app, ["coordinator", "up", "--shard", shard])
+        assert refused.exit_code == 2 and why in refused.output
 
 
 def test_train_hands_its_model_and_training_configs_to_the_training(
