@@ -6,8 +6,7 @@ from pathlib import Path
 
 from agent.policy import GraspChoice
 from agent.robot import Observation
-from learner.inference import GraspPolicy as ModelPolicy
-from learner.inference import correctable_robots
+from learner.inference import GraspPlanner, correctable_robots
 from learner.weights import load
 
 
@@ -32,7 +31,7 @@ class LearnedPolicy:
         model, manifest = load(manifest_path, expected_sha256=expected_sha256)
         self.version: str | None = manifest["version"]
         self.correct_execution = correct_execution
-        self.inner = ModelPolicy(
+        self.inner = GraspPlanner(
             model,
             version=self.version,
             epsilon=epsilon,

@@ -45,7 +45,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 from fleet.store.database import open_engine, sqlite_url
 from fleet.store.export_state import STATE
-from fleet.store.schema import Episode, Home
+from fleet.store.schema import EpisodeRow, Home
 
 HOMES, ROBOTS = 4, 8
 # Runs `fleet` with the given arguments, then reports its own peak resident memory on stderr.
@@ -93,7 +93,7 @@ def build(root: Path, first: int, n: int, side: int) -> int:
                 path.write_bytes(png)
                 total += len(png)
                 rows.append(_row(i, sha, side, rng))
-            db.execute(Episode.__table__.insert(), rows)
+            db.execute(EpisodeRow.__table__.insert(), rows)
     engine.dispose()
     return total
 

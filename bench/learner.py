@@ -35,7 +35,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, to_batch
-from learner.inference import GraspPolicy
+from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp, marginalize
 from learner.patches import canonical_patch
 from learner.train import TrainConfig, adam, train
@@ -96,7 +96,7 @@ def training_rates(
 def inference_times(config: ModelConfig, repeats: int) -> tuple[float, float, int]:
     """Seconds per scene batched and one patch at a time, and the patches scored."""
     model = RobustGrasp(config).eval()
-    policy = GraspPolicy(model, grid_step=4)
+    policy = GraspPlanner(model, grid_step=4)
     rgb = np.random.default_rng(0).integers(0, 256, (128, 128, 3), dtype=np.uint8)
     boxes = [(40.0, 40.0, 80.0, 80.0)]  # a 40-pixel object: about 100 points x 18 angles
     policy.score(rgb, boxes)

@@ -13,7 +13,7 @@ from pathlib import Path
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.errors import RegistryError
-from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.store.export import records
 from fleet.versions import new_version
 from learner.calibrate import Calibration, calibrate

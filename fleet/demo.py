@@ -12,10 +12,8 @@ simulated robots are given by the CLI command (the one place of `fleet` that kno
 
 from __future__ import annotations
 
-import json
 import shlex
 import shutil
-import sqlite3
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -24,8 +22,12 @@ from pathlib import Path
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.canary import describe, figures_from_json
+from fleet.store.database import open_engine, session_factory, store_url
+from fleet.store.queries import canaries_by_age, grasps_by_robot_and_model, models_by_age
 from fleet.supervisor import LocalFleet
 
 
@@ -65,39 +67,34 @@ class Snapshot:
         tuple
     ]  # version, status, episodes used, AUC, its interval (lo, hi), log-loss, the base rate's, note
     total: int
-    # version, against, status, robots (JSON), figures (JSON), reason: each canary, in start order
+    # version, against, status, robots, figures, reason: each canary, in start order
     canaries: list[tuple] = field(default_factory=list)
 
 
-def snapshot(db: Path) -> Snapshot:
-    if not db.exists():
+# A model's figures the models table shows, from its manifest's metrics.
+_MODEL_FIGURES = (
+    "heldout_auc",
+    "heldout_auc_lo",
+    "heldout_auc_hi",
+    "heldout_logloss",
+    "heldout_base_logloss",
+)
+
+
+def snapshot(sessions: sessionmaker[Session]) -> Snapshot:
+    """What the store holds now; empty while the coordinator has not yet made its schema."""
+    try:
+        per = grasps_by_robot_and_model(sessions)
+        models = [
+            (m.version, m.status, m.episodes_used, *(m.metrics.get(k) for k in _MODEL_FIGURES), m.note)
+            for m in models_by_age(sessions)
+        ]
+        canaries = [
+            (c.version, c.base_version, c.status, c.robots, c.figures, c.reason)
+            for c in canaries_by_age(sessions)
+        ]
+    except OperationalError:
         return Snapshot({}, [], 0)
-    with sqlite3.connect(db, timeout=10) as con:
-        try:
-            rows = con.execute(
-                "SELECT robot_id, COALESCE(model_version, 'random'), COUNT(*), SUM(success) "
-                "FROM episodes GROUP BY 1, 2"
-            ).fetchall()
-            fields = ", ".join(
-                f"json_extract(metrics, '$.{k}')"
-                for k in (
-                    "heldout_auc",
-                    "heldout_auc_lo",
-                    "heldout_auc_hi",
-                    "heldout_logloss",
-                    "heldout_base_logloss",
-                )
-            )
-            models = con.execute(
-                f"SELECT version, status, episodes_used, {fields}, note FROM models ORDER BY created_at"
-            ).fetchall()
-            canaries = con.execute(
-                "SELECT version, base_version, status, robots, figures, reason "
-                "FROM canaries ORDER BY started_at"
-            ).fetchall()
-        except sqlite3.OperationalError:
-            return Snapshot({}, [], 0)
-    per = {(r, m): (n, s or 0) for r, m, n, s in rows}
     return Snapshot(per, models, sum(n for n, _ in per.values()), canaries)
 
 
@@ -154,9 +151,9 @@ def canary_table(canaries: list[tuple]) -> Table:
         table.add_row(
             version,
             base,
-            ", ".join(json.loads(robots)),
+            ", ".join(robots),
             status.replace("_", " "),
-            describe(figures_from_json(json.loads(figures))) if figures else "-",
+            describe(figures_from_json(figures)) if figures else "-",
             reason,
         )
     return table
@@ -164,11 +161,19 @@ def canary_table(canaries: list[tuple]) -> Table:
 
 def run_demo(config: DemoConfig, robots: dict[str, dict], console: Console | None = None) -> Snapshot:
     """Run the demo with `robots`: robot id -> options of the `sim` driver (home, bias, battery)."""
-    from fleet.store.database import store_file
-
     console = console or Console()
     shutil.rmtree(config.data_dir, ignore_errors=True)
-    db = store_file(config.data_dir)
+    # Read-only here: the coordinator makes the schema; until it has, a snapshot is empty.
+    engine = open_engine(store_url(config.data_dir, None), create=False)
+    try:
+        return _run(config, robots, console, session_factory(engine))
+    finally:
+        engine.dispose()
+
+
+def _run(
+    config: DemoConfig, robots: dict[str, dict], console: Console, db: sessionmaker[Session]
+) -> Snapshot:
     start = time.time()
     with LocalFleet(config.data_dir / "run", config.endpoint) as local:
         local.register(

@@ -23,7 +23,7 @@ from fleet.protocol import Keys
 from fleet.protocol.session import TlsFiles, zenoh_config
 from fleet.security.acl import access_control
 from fleet.security.credentials import Security, common_name_of
-from fleet.store.schema import Robot
+from fleet.store.schema import RobotRow
 
 log = logging.getLogger("fleet.router")
 
@@ -32,7 +32,9 @@ def registered_robots(sessions: sessionmaker[Session]) -> list[str]:
     """The active robots of the registry (retired ones are not admitted)."""
     with sessions() as db:
         return list(
-            db.scalars(select(Robot.robot_id).where(Robot.status == "active").order_by(Robot.robot_id))
+            db.scalars(
+                select(RobotRow.robot_id).where(RobotRow.status == "active").order_by(RobotRow.robot_id)
+            )
         )
 
 
@@ -41,9 +43,9 @@ def robots_by_home(sessions: sessionmaker[Session]) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
     with sessions() as db:
         for robot_id, home_id in db.execute(
-            select(Robot.robot_id, Robot.home_id)
-            .where(Robot.status == "active", Robot.home_id.is_not(None))
-            .order_by(Robot.robot_id)
+            select(RobotRow.robot_id, RobotRow.home_id)
+            .where(RobotRow.status == "active", RobotRow.home_id.is_not(None))
+            .order_by(RobotRow.robot_id)
         ):
             out.setdefault(home_id, []).append(robot_id)
     return out

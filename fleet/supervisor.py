@@ -47,7 +47,7 @@ class LocalFleet:
 
     def register(self, data_dir: Path, robots: dict[str, str]) -> None:
         """Register simulated robots (id -> home) and their homes, with the simulated owners' consent."""
-        from fleet.admin.registry import apply, simulated_fleet
+        from fleet.admin.roster import apply, simulated_fleet
         from fleet.store.database import open_engine, session_factory, store_url
 
         engine = open_engine(store_url(data_dir))

@@ -52,7 +52,11 @@ def grid_points(width: int, height: int, step: float, boxes: Sequence[Box] = ())
     return np.array(sorted(points), float).reshape(-1, 2)
 
 
-class GraspPolicy:
+class GraspPlanner:
+    """Chooses the best-scoring grasp in an image with a trained model: the learner's half of a
+    grasp policy. The agent's `GraspPolicy` (agent/policy.py) is what an agent calls;
+    agent/learned_policy.py adapts a planner to it, and the experiments call a planner directly."""
+
     def __init__(
         self,
         model: RobustGrasp,

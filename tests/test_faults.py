@@ -174,7 +174,7 @@ def test_agent_killed_mid_session_resumes_it_and_nothing_is_lost(
 
 @pytest.mark.slow
 def test_coordinator_killed_during_a_model_promotion(procs: Processes, tmp_path: Path, endpoint: str) -> None:
-    from fleet.coordinator.registry import ModelRegistry
+    from fleet.coordinator.model_registry import ModelRegistry
     from fleet.store.database import open_engine, session_factory, sqlite_url
     from learner.config import ModelConfig
     from learner.networks import RobustGrasp

@@ -2,7 +2,7 @@
 
 AdminError [ValueError]           administration's base, and raised itself where a change to the
 │                                 registry of homes is refused: no such home, a home that still
-│                                 has episodes or active robots (fleet/admin/registry.py, forget.py)
+│                                 has episodes or active robots (fleet/admin/roster.py, forget.py)
 └── FleetFileError [ValueError]   a fleet file (TOML) or a time that cannot be read: the message says
                                   which home, robot or key (fleet/admin/fleet_file.py)
 """

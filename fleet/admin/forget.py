@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from fleet.admin.errors import AdminError
 from fleet.store.blobs import BlobStore
 from fleet.store.database import lock_for_writing
-from fleet.store.schema import CollectionSession, CurationEvent, Episode, ForgetRecord, Home, Model
+from fleet.store.schema import CollectionSession, CurationEvent, EpisodeRow, ForgetRecord, Home, Model
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ def forget_home(
         if home is None:
             raise AdminError(f"no home {home_id!r}")
         home.consent_withdrawn_at = home.consent_withdrawn_at or now
-        doomed = _delete_episodes(db, Episode.home_id == home_id)
+        doomed = _delete_episodes(db, EpisodeRow.home_id == home_id)
         db.execute(delete(CollectionSession).where(CollectionSession.home_id == home_id))
         tainted = _taint_models(
             db, home_id, f"trained on home {home_id}, forgotten {time.strftime('%Y-%m-%d', time.gmtime(now))}"
@@ -84,7 +84,7 @@ def apply_retention(
             lock_for_writing(db, exclusive=True)
             db.get(Home, home_id, with_for_update=True)
             cutoff = now - days * 86400
-            doomed = _delete_episodes(db, (Episode.home_id == home_id) & (Episode.received_at < cutoff))
+            doomed = _delete_episodes(db, (EpisodeRow.home_id == home_id) & (EpisodeRow.received_at < cutoff))
             if not doomed.count:
                 continue
             orphans = _unreferenced(db, doomed)
@@ -115,13 +115,15 @@ class _Doomed:
 
 
 def _delete_episodes(db: Session, condition: ColumnElement[bool]) -> _Doomed:
-    rows = db.execute(select(Episode.image_sha256, Episode.depth_sha256).where(condition)).all()
+    rows = db.execute(select(EpisodeRow.image_sha256, EpisodeRow.depth_sha256).where(condition)).all()
     shas = frozenset(s for row in rows for s in row if s)
     # Curators' notes on these episodes go with them.
     db.execute(
-        delete(CurationEvent).where(CurationEvent.episode_id.in_(select(Episode.episode_id).where(condition)))
+        delete(CurationEvent).where(
+            CurationEvent.episode_id.in_(select(EpisodeRow.episode_id).where(condition))
+        )
     )
-    db.execute(delete(Episode).where(condition))
+    db.execute(delete(EpisodeRow).where(condition))
     return _Doomed(len(rows), shas)
 
 
@@ -133,8 +135,8 @@ def _unreferenced(db: Session, doomed: _Doomed) -> list[str]:
     still = set()
     for i in range(0, len(shas), 500):
         chunk = shas[i : i + 500]
-        still |= set(db.scalars(select(Episode.image_sha256).where(Episode.image_sha256.in_(chunk))))
-        still |= set(db.scalars(select(Episode.depth_sha256).where(Episode.depth_sha256.in_(chunk))))
+        still |= set(db.scalars(select(EpisodeRow.image_sha256).where(EpisodeRow.image_sha256.in_(chunk))))
+        still |= set(db.scalars(select(EpisodeRow.depth_sha256).where(EpisodeRow.depth_sha256.in_(chunk))))
     return [s for s in shas if s not in still]
 
 

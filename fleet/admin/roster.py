@@ -1,4 +1,5 @@
-"""Homes and robots in the coordinator's store: add, edit, retire, and apply a fleet file.
+"""The fleet's roster: homes and robots in the coordinator's store: add, edit, retire, and apply a
+fleet file.
 
 Applying a fleet file is idempotent: each home and robot in the file is compared with the store,
 and only what differs is written; applying the same file again changes nothing. Homes and robots
@@ -15,7 +16,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.admin.errors import AdminError
 from fleet.admin.fleet_file import Consent, FleetSpec, HomeSpec, RobotSpec
-from fleet.store.schema import Episode, Home, Robot
+from fleet.store.schema import EpisodeRow, Home, RobotRow
 
 
 @dataclass(frozen=True)
@@ -72,9 +73,9 @@ def upsert_home(db: Session, spec: HomeSpec, now: float) -> Change | None:
 
 def upsert_robot(db: Session, spec: RobotSpec, now: float) -> Change | None:
     values = robot_values(spec)
-    row = db.get(Robot, spec.id)
+    row = db.get(RobotRow, spec.id)
     if row is None:
-        db.add(Robot(robot_id=spec.id, first_seen=now, **values))
+        db.add(RobotRow(robot_id=spec.id, first_seen=now, **values))
         return Change("robot", spec.id, "added")
     changed = _update(row, values)
     return Change("robot", spec.id, "changed", changed) if changed else None
@@ -110,14 +111,18 @@ def remove_home(sessions: sessionmaker[Session], home_id: str) -> None:
         home = db.get(Home, home_id)
         if home is None:
             raise AdminError(f"no home {home_id!r}")
-        episodes = db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == home_id))
+        episodes = db.scalar(
+            select(func.count()).select_from(EpisodeRow).where(EpisodeRow.home_id == home_id)
+        )
         if episodes:
             raise AdminError(
                 f"home {home_id} still has {episodes} episodes: "
                 f"`fleet homes forget {home_id}` deletes them first"
             )
         robots = list(
-            db.scalars(select(Robot.robot_id).where(Robot.home_id == home_id, Robot.status == "active"))
+            db.scalars(
+                select(RobotRow.robot_id).where(RobotRow.home_id == home_id, RobotRow.status == "active")
+            )
         )
         if robots:
             raise AdminError(

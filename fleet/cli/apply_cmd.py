@@ -27,7 +27,7 @@ def apply(
     dry_run: Annotated[bool, typer.Option(help="Show what would change, change nothing.")] = False,
 ) -> None:
     """Apply a fleet file idempotently: only what differs from the store is written."""
-    from fleet.admin import fleet_file, registry
+    from fleet.admin import fleet_file, roster
     from fleet.admin.errors import FleetFileError
 
     try:
@@ -38,8 +38,8 @@ def apply(
     # rather than create the database it was asked not to touch.
     fresh = dry_run and not has_store(data_dir, db)
     with store(data_dir, "sqlite://" if fresh else db) as sessions:
-        changes = registry.apply(sessions, spec, dry_run=dry_run)
-        withdrawn = registry.withdrawn_consents(sessions, spec)
+        changes = roster.apply(sessions, spec, dry_run=dry_run)
+        withdrawn = roster.withdrawn_consents(sessions, spec)
     for change in changes:
         typer.echo(("would be " if dry_run else "") + str(change))
     for home_id, when in withdrawn:

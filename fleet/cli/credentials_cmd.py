@@ -71,7 +71,7 @@ def robot(
     """Issue a robot's bundle and register the robot, so the router's access control admits it."""
     from fleet.protocol.errors import CredentialsError, ProtocolError
     from fleet.store.leases import LeaseKeeper
-    from fleet.store.schema import Robot
+    from fleet.store.schema import RobotRow
 
     try:
         bundle = _ca(data_dir, folder).issue("robot", robot_id)
@@ -80,8 +80,8 @@ def robot(
     new_store = not has_store(data_dir, db)
     with store(data_dir, db) as sessions:
         with sessions.begin() as s:
-            if s.get(Robot, robot_id) is None:
-                s.add(Robot(robot_id=robot_id, first_seen=time.time()))
+            if s.get(RobotRow, robot_id) is None:
+                s.add(RobotRow(robot_id=robot_id, first_seen=time.time()))
         running = LeaseKeeper(sessions, "control", "fleet-credentials").holder_now() is not None
     if new_store:
         where = f"registered in a new store in {data_dir} (which a coordinator on it admits)"

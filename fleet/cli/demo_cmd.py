@@ -67,7 +67,7 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
     execution correction), for an accurate and a biased robot."""
     from rich.table import Table
 
-    from fleet.coordinator.registry import ModelRegistry
+    from fleet.coordinator.model_registry import ModelRegistry
     from fleet.experiments.live import (
         depth_chooser,
         live_success,
@@ -77,7 +77,7 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
         untrained_policy,
     )
     from fleet.experiments.stats import fmt
-    from learner.inference import GraspPolicy, correctable_robots
+    from learner.inference import GraspPlanner, correctable_robots
     from learner.weights import load
     from sim_fleet.homes import make_home
 
@@ -104,9 +104,9 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
     if current is not None:
         model, manifest = load(Path(current.path))
         supported = correctable_robots(manifest.get("metrics", {}))
-        policies[f"promoted model {current.version}"] = lambda: model_chooser(GraspPolicy(model, seed=seed))
+        policies[f"promoted model {current.version}"] = lambda: model_chooser(GraspPlanner(model, seed=seed))
         policies[f"promoted model {current.version}, NMN-corrected where supported"] = lambda: model_chooser(
-            GraspPolicy(model, seed=seed, correct_robots=supported), correct=True
+            GraspPlanner(model, seed=seed, correct_robots=supported), correct=True
         )
     home = make_home("home-eval", fleet.seed, novel_objects=True)
     for name, make in policies.items():

@@ -27,7 +27,7 @@ from fleet.cli.options import DEFAULT_DATA_DIR, DataDir, Db, store
 
 if TYPE_CHECKING:  # every `fleet` command loads this module; only these need SQL
     from fleet.store.curation import Change
-    from fleet.store.schema import Episode
+    from fleet.store.schema import EpisodeRow
 
 app = typer.Typer(help="Find, inspect, flag and relabel grasp episodes.", no_args_is_help=True)
 console = make_console()
@@ -108,7 +108,7 @@ def show(
     from fleet.store import curation
     from fleet.store.blobs import BlobStore
     from fleet.store.errors import CurationError
-    from fleet.store.schema import Episode
+    from fleet.store.schema import EpisodeRow
 
     with store(data_dir, db) as sessions:
         with sessions() as s:
@@ -116,7 +116,7 @@ def show(
                 (full_id,) = curation.resolve(s, [episode_id])
             except CurationError as exc:
                 fail(str(exc))
-            e = s.get(Episode, full_id)
+            e = s.get(EpisodeRow, full_id)
         changes = curation.history(sessions, full_id)
     target = image or Path(f"episode-{full_id}.png")
     blobs = BlobStore(data_dir / "blobs")
@@ -139,7 +139,7 @@ def show(
         console.print(f"  {_when(c.at)}  {c.action}{labels} by {c.by}: {c.reason}", highlight=False)
 
 
-def _fields(e: Episode) -> list[tuple[str, str]]:
+def _fields(e: EpisodeRow) -> list[tuple[str, str]]:
     truth = e.ground_truth
     return [
         ("episode", e.episode_id),

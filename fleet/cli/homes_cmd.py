@@ -77,7 +77,7 @@ def add(
     db: Db = None,
 ) -> None:
     """Register a home (with its owner's consent, or none yet: then nothing is collected there)."""
-    from fleet.admin import fleet_file, registry
+    from fleet.admin import fleet_file, roster
     from fleet.admin.errors import FleetFileError
     from fleet.store.schema import Home
 
@@ -107,7 +107,7 @@ def add(
     with store(data_dir, db) as sessions, sessions.begin() as s:
         if s.get(Home, home_id) is not None:
             fail(f"home {home_id} exists: use `fleet homes edit`")
-        registry.upsert_home(s, spec, time.time())
+        roster.upsert_home(s, spec, time.time())
     typer.echo(
         f"home {home_id} added"
         + ("" if consent else " (no consent on record: nothing will be collected there)")
@@ -188,16 +188,20 @@ def list_homes(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
 
     from fleet.admin.fleet_file import format_hours
     from fleet.store.consent import COLLECT, consent_problem
-    from fleet.store.schema import Episode, Home, Robot
+    from fleet.store.schema import EpisodeRow, Home, RobotRow
 
     table = Table(title="Homes")
     for col in ("home", "name", "consent", "hours", "time zone", "robots", "episodes", "retention"):
         table.add_column(col)
     with store(data_dir, db) as sessions, sessions() as s:
-        episodes = dict(s.execute(select(Episode.home_id, func.count()).group_by(Episode.home_id)).all())
+        episodes = dict(
+            s.execute(select(EpisodeRow.home_id, func.count()).group_by(EpisodeRow.home_id)).all()
+        )
         robots = dict(
             s.execute(
-                select(Robot.home_id, func.count()).where(Robot.status == "active").group_by(Robot.home_id)
+                select(RobotRow.home_id, func.count())
+                .where(RobotRow.status == "active")
+                .group_by(RobotRow.home_id)
             ).all()
         )
         for h in s.scalars(select(Home).order_by(Home.home_id)):
@@ -223,15 +227,15 @@ def show(home_id: HomeId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -
     from fleet.admin.fleet_file import format_hours
     from fleet.admin.forget import history
     from fleet.store.consent import COLLECT, TRAIN, consent_problem
-    from fleet.store.schema import Episode, Home, Robot
+    from fleet.store.schema import EpisodeRow, Home, RobotRow
 
     with store(data_dir, db) as sessions:
         with sessions() as s:
             h = s.get(Home, home_id)
             if h is None:
                 fail(f"no home {home_id!r}")
-            n = s.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == home_id))
-            robots = [r.robot_id for r in s.scalars(select(Robot).where(Robot.home_id == home_id))]
+            n = s.scalar(select(func.count()).select_from(EpisodeRow).where(EpisodeRow.home_id == home_id))
+            robots = [r.robot_id for r in s.scalars(select(RobotRow).where(RobotRow.home_id == home_id))]
         records = history(sessions, [home_id])
     table = Table(show_header=False, title=f"home {h.home_id}")
     rows = [
@@ -270,7 +274,7 @@ def show(home_id: HomeId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -
 def remove(home_id: HomeId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Delete a home's record (only once it has no episodes and no active robots)."""
     from fleet.admin.errors import AdminError
-    from fleet.admin.registry import remove_home
+    from fleet.admin.roster import remove_home
 
     with store(data_dir, db) as sessions:
         try:

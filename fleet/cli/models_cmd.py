@@ -19,14 +19,14 @@ from fleet.cli.common import make_console
 from fleet.cli.options import DEFAULT_DATA_DIR, Credentials, DataDir, Db, store
 
 if TYPE_CHECKING:
-    from fleet.coordinator.registry import ModelRegistry
+    from fleet.coordinator.model_registry import ModelRegistry
 
 app = typer.Typer(help="List, register, promote and roll back models.", no_args_is_help=True)
 
 
 @contextmanager
 def _registry(data_dir: Path, db: str | None) -> Iterator[ModelRegistry]:
-    from fleet.coordinator.registry import ModelRegistry
+    from fleet.coordinator.model_registry import ModelRegistry
 
     with store(data_dir, db) as sessions:
         yield ModelRegistry(sessions)
@@ -103,7 +103,7 @@ def register(
     import json
 
     from fleet.coordinator.errors import RegistryError
-    from fleet.coordinator.registry import ModelRegistry
+    from fleet.coordinator.model_registry import ModelRegistry
     from fleet.protocol.errors import CredentialsError
     from fleet.security.credentials import Security
     from learner.errors import LearnerError

@@ -31,7 +31,7 @@ def add(
     db: Db = None,
 ) -> None:
     """Register a robot (or move it to another home and describe it, if it is known)."""
-    from fleet.admin import fleet_file, registry
+    from fleet.admin import fleet_file, roster
     from fleet.admin.errors import FleetFileError
     from fleet.store.schema import Home
 
@@ -44,7 +44,7 @@ def add(
     with store(data_dir, db) as sessions, sessions.begin() as s:
         if home is not None and s.get(Home, home) is None:
             fail(f"no home {home!r}: `fleet homes add {home}` first")
-        change = registry.upsert_robot(s, spec, time.time())
+        change = roster.upsert_robot(s, spec, time.time())
     typer.echo(str(change) if change else f"robot {robot_id}: unchanged")
 
 
@@ -52,10 +52,10 @@ def add(
 def retire(robot_id: RobotId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Take a robot out of service: no more sessions, and the router's access control drops it at the
     next start."""
-    from fleet.store.schema import Robot
+    from fleet.store.schema import RobotRow
 
     with store(data_dir, db) as sessions, sessions.begin() as s:
-        robot = s.get(Robot, robot_id)
+        robot = s.get(RobotRow, robot_id)
         if robot is None:
             fail(f"no robot {robot_id!r}")
         robot.status = "retired"
@@ -67,14 +67,16 @@ def list_robots(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     """Every robot: status, home, hardware, online, episodes."""
     from sqlalchemy import func, select
 
-    from fleet.store.schema import Episode, Robot
+    from fleet.store.schema import EpisodeRow, RobotRow
 
     table = Table(title="Robots")
     for col in ("robot", "status", "home", "hardware", "online", "episodes", "model"):
         table.add_column(col)
     with store(data_dir, db) as sessions, sessions() as s:
-        counts = dict(s.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all())
-        for r in s.scalars(select(Robot).order_by(Robot.robot_id)):
+        counts = dict(
+            s.execute(select(EpisodeRow.robot_id, func.count()).group_by(EpisodeRow.robot_id)).all()
+        )
+        for r in s.scalars(select(RobotRow).order_by(RobotRow.robot_id)):
             table.add_row(
                 r.robot_id,
                 r.status,
@@ -92,13 +94,13 @@ def show(robot_id: RobotId, data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None)
     """One robot in full."""
     from sqlalchemy import func, select
 
-    from fleet.store.schema import Episode, Robot
+    from fleet.store.schema import EpisodeRow, RobotRow
 
     with store(data_dir, db) as sessions, sessions() as s:
-        r = s.get(Robot, robot_id)
+        r = s.get(RobotRow, robot_id)
         if r is None:
             fail(f"no robot {robot_id!r}")
-        n = s.scalar(select(func.count()).select_from(Episode).where(Episode.robot_id == robot_id))
+        n = s.scalar(select(func.count()).select_from(EpisodeRow).where(EpisodeRow.robot_id == robot_id))
     table = Table(show_header=False, title=f"robot {robot_id}")
     for k, v in (
         ("status", r.status),
@@ -134,7 +136,7 @@ def calibrate(
     robot, or one whose error drifted."""
     from fleet.calibration import calibrate_robot
     from fleet.coordinator.errors import RegistryError
-    from fleet.coordinator.registry import ModelRegistry
+    from fleet.coordinator.model_registry import ModelRegistry
     from fleet.protocol.errors import CredentialsError
     from fleet.security.credentials import Security
 

@@ -119,10 +119,10 @@ def up(
 
 
 def _apply_file(path: Path, data_dir: Path) -> None:
-    from fleet.admin import fleet_file, registry
+    from fleet.admin import fleet_file, roster
 
     with store(data_dir, None) as sessions:
-        registry.apply(sessions, fleet_file.load(path))
+        roster.apply(sessions, fleet_file.load(path))
 
 
 def _table(fleet, db: Path | None, local) -> Table:

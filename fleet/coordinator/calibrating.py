@@ -26,8 +26,8 @@ from typing import TYPE_CHECKING
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.coordinator.registry import Fence, ModelRegistry
-from fleet.store.schema import Episode
+from fleet.coordinator.model_registry import Fence, ModelRegistry
+from fleet.store.schema import EpisodeRow
 
 if TYPE_CHECKING:  # the learner (and torch, 400 MB) is imported only when a robot is calibrated
     from fleet.calibration import Calibrated
@@ -83,7 +83,7 @@ class Calibrator:
             return
         known = set(current.manifest.get("config", {}).get("robot_ids", []))
         with self.sessions() as db:
-            counts = db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all()
+            counts = db.execute(select(EpisodeRow.robot_id, func.count()).group_by(EpisodeRow.robot_id)).all()
         due = sorted(
             r
             for r, n in counts

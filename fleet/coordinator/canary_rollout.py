@@ -51,8 +51,8 @@ from fleet.coordinator.canary import (
     pooled,
     weighted_history,
 )
-from fleet.coordinator.registry import Fence, ModelRegistry, next_promotion_seq
-from fleet.store.schema import Canary, Episode, Model, Robot
+from fleet.coordinator.model_registry import Fence, ModelRegistry, next_promotion_seq
+from fleet.store.schema import Canary, EpisodeRow, Model, RobotRow
 
 log = logging.getLogger("fleet.canary")
 
@@ -179,13 +179,15 @@ class CanaryRollout:
         with self.sessions() as db:
             robots = {
                 r.robot_id: r.home_id or ""
-                for r in db.scalars(select(Robot).where(Robot.status == "active", Robot.online.is_(True)))
+                for r in db.scalars(
+                    select(RobotRow).where(RobotRow.status == "active", RobotRow.online.is_(True))
+                )
             }
             grasped = set(
                 db.scalars(
-                    select(Episode.robot_id)
-                    .where(Episode.model_version == current.version, Episode.robot_id.in_(robots))
-                    .group_by(Episode.robot_id)
+                    select(EpisodeRow.robot_id)
+                    .where(EpisodeRow.model_version == current.version, EpisodeRow.robot_id.in_(robots))
+                    .group_by(EpisodeRow.robot_id)
                 )
             )
         return [Eligible(r, home, r in known) for r, home in sorted(robots.items()) if r in grasped]
@@ -287,8 +289,8 @@ class CanaryRollout:
             return bool(
                 db.scalar(
                     select(func.count())
-                    .select_from(Robot)
-                    .where(Robot.robot_id.in_(robots), Robot.status == "active")
+                    .select_from(RobotRow)
+                    .where(RobotRow.robot_id.in_(robots), RobotRow.status == "active")
                 )
             )
 
@@ -304,33 +306,33 @@ def read_tallies(db: Session, row: Canary) -> tuple[dict[str, Tally], dict[str, 
     """Per canary robot, its grasps on the candidate and on the current model; the other robots' on the
     current model since the canary started (None when no active robot is left outside it). Flagged
     episodes are left out, as they are of every evaluation."""
-    wins = func.sum(case((Episode.success, 1), else_=0))
-    counted = Episode.flagged.is_(False)
+    wins = func.sum(case((EpisodeRow.success, 1), else_=0))
+    counted = EpisodeRow.flagged.is_(False)
     candidate: dict[str, Tally] = {}
     history: dict[str, Tally] = {}
     for robot, version, n, s in db.execute(
-        select(Episode.robot_id, Episode.model_version, func.count(), wins)
+        select(EpisodeRow.robot_id, EpisodeRow.model_version, func.count(), wins)
         .where(
             counted,
-            Episode.robot_id.in_(row.robots),
-            Episode.model_version.in_([row.version, row.base_version]),
+            EpisodeRow.robot_id.in_(row.robots),
+            EpisodeRow.model_version.in_([row.version, row.base_version]),
         )
-        .group_by(Episode.robot_id, Episode.model_version)
+        .group_by(EpisodeRow.robot_id, EpisodeRow.model_version)
     ):
         (candidate if version == row.version else history)[robot] = Tally(int(s or 0), n)
     outside = db.scalar(
         select(func.count())
-        .select_from(Robot)
-        .where(Robot.status == "active", Robot.robot_id.not_in(row.robots))
+        .select_from(RobotRow)
+        .where(RobotRow.status == "active", RobotRow.robot_id.not_in(row.robots))
     )
     if not outside:
         return candidate, history, None
     n, s = db.execute(
         select(func.count(), wins).where(
             counted,
-            Episode.robot_id.not_in(row.robots),
-            Episode.model_version == row.base_version,
-            Episode.received_at >= row.started_at,
+            EpisodeRow.robot_id.not_in(row.robots),
+            EpisodeRow.model_version == row.base_version,
+            EpisodeRow.received_at >= row.started_at,
         )
     ).one()
     return candidate, history, Tally(int(s or 0), n)

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.store.schema import CurationEvent, Episode
+from fleet.store.schema import CurationEvent, EpisodeRow
 
 EVENT = "episode_curated"
 
@@ -40,8 +40,8 @@ class CurationFeed:
         self._next = time.monotonic() + self.every_s
         with self.sessions() as db:
             rows = db.execute(
-                select(CurationEvent, Episode.robot_id)
-                .join(Episode, Episode.episode_id == CurationEvent.episode_id, isouter=True)
+                select(CurationEvent, EpisodeRow.robot_id)
+                .join(EpisodeRow, EpisodeRow.episode_id == CurationEvent.episode_id, isouter=True)
                 .where(CurationEvent.id > self._seen)
                 .order_by(CurationEvent.id)
                 .limit(self.batch)

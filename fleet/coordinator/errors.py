@@ -3,7 +3,7 @@
 CoordinatorError                   the coordinator's base
 ├── RegistryError [LookupError]    no such model, a tainted one to promote, no earlier one to roll
 │                                  back to, none current or too few episodes to calibrate a robot
-│                                  into (fleet/coordinator/registry.py, fleet/calibration.py)
+│                                  into (fleet/coordinator/model_registry.py, fleet/calibration.py)
 └── WorkerDied [RuntimeError]      a worker thread died: the process stops, with a non-zero exit, so
                                    that its supervisor restarts it (fleet/coordinator/service.py)
 

@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from fleet.coordinator.canary_rollout import CanaryState, read_canary
 from fleet.coordinator.scheduler import is_open
 from fleet.store.consent import COLLECT, allows
-from fleet.store.schema import CollectionSession, Episode, Home, Model, Robot
+from fleet.store.schema import CollectionSession, EpisodeRow, Home, Model, RobotRow
 
 # Live success is exported for the models of the last few promotions only (and the random
 # policy), so that its label set stays bounded however many models a fleet has trained.
@@ -104,12 +104,12 @@ def read_robots_and_episodes(db: Session) -> tuple[list[RobotFigures], dict[tupl
         (robot, home, model): (n, int(wins or 0))
         for robot, home, model, n, wins in db.execute(
             select(
-                Episode.robot_id,
-                Episode.home_id,
-                Episode.model_version,
+                EpisodeRow.robot_id,
+                EpisodeRow.home_id,
+                EpisodeRow.model_version,
                 func.count(),
-                func.sum(case((Episode.success, 1), else_=0)),
-            ).group_by(Episode.robot_id, Episode.home_id, Episode.model_version)
+                func.sum(case((EpisodeRow.success, 1), else_=0)),
+            ).group_by(EpisodeRow.robot_id, EpisodeRow.home_id, EpisodeRow.model_version)
         )
     }
     per_robot: dict[str, int] = {}
@@ -128,7 +128,7 @@ def read_robots_and_episodes(db: Session) -> tuple[list[RobotFigures], dict[tupl
             r.model_version,
             r.last_seen,
         )
-        for r in db.scalars(select(Robot).where(Robot.status == "active").order_by(Robot.robot_id))
+        for r in db.scalars(select(RobotRow).where(RobotRow.status == "active").order_by(RobotRow.robot_id))
     ]
     return robots, grouped
 
@@ -219,7 +219,7 @@ def read_figures(
             ).all()
         )
         models = read_models(db)
-        last = db.scalar(select(func.max(Episode.received_at))) or 0.0
+        last = db.scalar(select(func.max(EpisodeRow.received_at))) or 0.0
         canary = read_canary(db)
     return FleetFigures(
         now, time.monotonic() - started, robots, homes, live, by_state, models, float(last), blobs, canary

@@ -24,10 +24,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.canary_rollout import running_canary
-from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.protocol import Command, CommandKind, Keys, ModelFile, ModelManifest, encode
 from fleet.protocol.keys import CURRENT
-from fleet.store.schema import Model, Robot
+from fleet.store.schema import Model, RobotRow
 
 log = logging.getLogger("fleet.models")
 
@@ -116,7 +116,8 @@ class ModelServer:
         now = now or time.monotonic()
         with self.sessions() as db:
             robots = [
-                (r.robot_id, r.model_version) for r in db.scalars(select(Robot).where(Robot.online.is_(True)))
+                (r.robot_id, r.model_version)
+                for r in db.scalars(select(RobotRow).where(RobotRow.online.is_(True)))
             ]
         for robot_id, version in robots:
             wanted = canary.version if canary is not None and robot_id in canary.robots else current.version

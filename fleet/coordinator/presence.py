@@ -31,7 +31,7 @@ from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.workers import Worker
 from fleet.protocol import Decoder, Heartbeat, Keys, ProtocolError, Refusal
 from fleet.store.database import insert_ignoring_existing
-from fleet.store.schema import BatteryReading, Home, Robot
+from fleet.store.schema import BatteryReading, Home, RobotRow
 
 log = logging.getLogger("fleet.presence")
 
@@ -194,14 +194,17 @@ class PresenceTracker:
         beats = [item for item in batch if isinstance(item, Heartbeat)]
         with self.sessions.begin() as db:
             ids = sorted({item.robot_id for item in batch})
-            robots = {r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(ids)))}
+            robots = {r.robot_id: r for r in db.scalars(select(RobotRow).where(RobotRow.robot_id.in_(ids)))}
             missing = [robot_id for robot_id in ids if robot_id not in robots]
             if missing:  # ingest may create the same robots at this moment: theirs or ours, one row
                 insert_ignoring_existing(
-                    db, Robot.__table__, [_new_robot_row(robot_id, now) for robot_id in missing], "robot_id"
+                    db,
+                    RobotRow.__table__,
+                    [_new_robot_row(robot_id, now) for robot_id in missing],
+                    "robot_id",
                 )
                 robots |= {
-                    r.robot_id: r for r in db.scalars(select(Robot).where(Robot.robot_id.in_(missing)))
+                    r.robot_id: r for r in db.scalars(select(RobotRow).where(RobotRow.robot_id.in_(missing)))
                 }
             for item in batch:
                 robot = robots[item.robot_id]
@@ -238,7 +241,7 @@ class PresenceTracker:
                 )
         self._count("heartbeats", len(beats))
 
-    def _claim_home(self, db: Session, robot: Robot, home_id: str, now: float) -> None:
+    def _claim_home(self, db: Session, robot: RobotRow, home_id: str, now: float) -> None:
         """What a heartbeat's home may change: a lab robot's first home, never a recorded one."""
         if robot.home_id == home_id:
             return
@@ -263,6 +266,6 @@ class PresenceTracker:
     def _mark_all_offline(self) -> None:
         """After a restart nothing is known to be online until its token is seen again."""
         with self.sessions.begin() as db:
-            for robot in db.scalars(select(Robot).where(Robot.online.is_(True))):
+            for robot in db.scalars(select(RobotRow).where(RobotRow.online.is_(True))):
                 robot.online = False
                 robot.state = "offline"

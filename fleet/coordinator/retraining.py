@@ -21,8 +21,8 @@ from pathlib import Path
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.coordinator.registry import Fence, ModelRegistry, Verdict
-from fleet.store.schema import Episode
+from fleet.coordinator.model_registry import Fence, ModelRegistry, Verdict
+from fleet.store.schema import EpisodeRow
 from fleet.versions import new_version
 
 log = logging.getLogger("fleet.retraining")
@@ -198,7 +198,7 @@ class Retrainer:
 
     def _episode_count(self) -> int:
         with self.sessions() as db:
-            return db.scalar(select(func.count()).select_from(Episode))
+            return db.scalar(select(func.count()).select_from(EpisodeRow))
 
     def _episodes_at_last_training(self) -> int:
         models = self.registry.list()

@@ -26,7 +26,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.protocol import Command, CommandKind
 from fleet.store.consent import COLLECT, allows
-from fleet.store.schema import CollectionSession, Episode, Home, Robot
+from fleet.store.schema import CollectionSession, EpisodeRow, Home, RobotRow
 
 log = logging.getLogger("fleet.scheduler")
 
@@ -118,9 +118,11 @@ class Scheduler:
         actions: list[Action] = []
         c = self.config
         with self.sessions.begin() as db:
-            robots = {r.robot_id: r for r in db.scalars(select(Robot))}
+            robots = {r.robot_id: r for r in db.scalars(select(RobotRow))}
             homes = {h.home_id: h for h in db.scalars(select(Home))}
-            per_home = dict(db.execute(select(Episode.home_id, func.count()).group_by(Episode.home_id)).all())
+            per_home = dict(
+                db.execute(select(EpisodeRow.home_id, func.count()).group_by(EpisodeRow.home_id)).all()
+            )
             active = list(db.scalars(select(CollectionSession).where(CollectionSession.status == "active")))
             for s in active:
                 robot = robots.get(s.robot_id)
@@ -201,16 +203,18 @@ class Scheduler:
             if s is None or s.status != "active":
                 return None
             s.status, s.end_reason = "ended", reason
-            return self._command(s.robot_id, CommandKind.STOP_SESSION, s, db.get(Robot, s.robot_id))
+            return self._command(s.robot_id, CommandKind.STOP_SESSION, s, db.get(RobotRow, s.robot_id))
 
     def _end_reason(
-        self, db: Session, s: CollectionSession, robot: Robot | None, home: Home | None
+        self, db: Session, s: CollectionSession, robot: RobotRow | None, home: Home | None
     ) -> str | None:
         if self.require_consent and not allows(home, COLLECT):
             return "consent withdrawn"
         if robot is not None and robot.status != "active":
             return "robot retired"
-        done = db.scalar(select(func.count()).select_from(Episode).where(Episode.session_id == s.session_id))
+        done = db.scalar(
+            select(func.count()).select_from(EpisodeRow).where(EpisodeRow.session_id == s.session_id)
+        )
         if done >= s.target_grasps:
             return "target reached"
         if robot is None or robot.last_heartbeat is None:
@@ -227,7 +231,7 @@ class Scheduler:
             return LEFT
         return None
 
-    def _declining(self, db: Session, robot: Robot) -> bool:
+    def _declining(self, db: Session, robot: RobotRow) -> bool:
         """Whether `robot` left its latest sessions without a grasp too recently to be offered one."""
         recent = db.scalars(
             select(CollectionSession)
@@ -236,7 +240,9 @@ class Scheduler:
             .limit(8)
         ).all()
         ids = [s.session_id for s in recent]
-        worked = set(db.scalars(select(Episode.session_id).where(Episode.session_id.in_(ids)).distinct()))
+        worked = set(
+            db.scalars(select(EpisodeRow.session_id).where(EpisodeRow.session_id.in_(ids)).distinct())
+        )
         streak = 0
         for s in recent:
             if s.end_reason != LEFT or s.session_id in worked:
@@ -247,7 +253,7 @@ class Scheduler:
         wait = min(self.config.decline_backoff_s * 2 ** (streak - 1), self.config.decline_backoff_max_s)
         return robot.last_heartbeat < recent[0].starts_at + wait
 
-    def _battery_lasts(self, robot: Robot, seconds: float, floor: float) -> bool:
+    def _battery_lasts(self, robot: RobotRow, seconds: float, floor: float) -> bool:
         if robot.battery_base is None or robot.battery_computer is None:
             return False
         hours = seconds / 3600
@@ -258,7 +264,7 @@ class Scheduler:
 
     @staticmethod
     def _command(
-        robot_id: str, kind: CommandKind, s: CollectionSession | None, robot: Robot | None
+        robot_id: str, kind: CommandKind, s: CollectionSession | None, robot: RobotRow | None
     ) -> Action:
         now = robot.last_heartbeat if robot is not None and robot.last_heartbeat is not None else 0.0
         return Action(

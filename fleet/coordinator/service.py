@@ -35,9 +35,9 @@ from fleet.coordinator.ingest import IngestPipeline
 from fleet.coordinator.limits import RateLimiter
 from fleet.coordinator.metrics import registry_for
 from fleet.coordinator.model_push import ModelServer
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.coordinator.presence import PresenceTracker
 from fleet.coordinator.readiness import StoreProbe, lease_problems, router_problems
-from fleet.coordinator.registry import ModelRegistry
 from fleet.coordinator.retraining import RetrainConfig, Retrainer
 from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
 from fleet.coordinator.shards import Shard

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from learner.data import EpisodeRecord, load_rgb
-from learner.inference import GraspPolicy
+from learner.inference import GraspPlanner
 from learner.metrics import reliability
 from learner.networks import RobustGrasp
 
@@ -17,7 +17,7 @@ from learner.networks import RobustGrasp
 def draw_fields(model: RobustGrasp, test: list[EpisodeRecord], blobs: Path, out: Path) -> None:
     """Per robot, predicted corrections (blue) beside true offsets (orange), both x2."""
     panels = []
-    policy = GraspPolicy(model)
+    policy = GraspPlanner(model)
     for robot in sorted({r.robot_id for r in test}):
         mine = [r for r in test if r.robot_id == robot and r.executed_u is not None]
         if not mine:

@@ -18,7 +18,7 @@ from agent.policy import RandomGraspPolicy
 from agent.robot import Observation
 from fleet.experiments.depth_baseline import depth_grasp, noisy_depth
 from learner.config import ModelConfig
-from learner.inference import GraspPolicy
+from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
 from sim_fleet.bias import RobotBias
 from sim_fleet.homes import HomeSpec
@@ -28,7 +28,7 @@ from sim_fleet.robot import SimRobot, SimRobotConfig
 Chooser = Callable[[Observation, SimRobot], tuple[float, float, float]]
 
 
-def model_chooser(policy: GraspPolicy, correct: bool = False) -> Chooser:
+def model_chooser(policy: GraspPlanner, correct: bool = False) -> Chooser:
     def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
         g = policy.choose(obs.rgb, obs.objects, robot_id=robot.robot_id, correct_for_robot=correct)
         return g.u, g.v, g.theta_deg
@@ -36,10 +36,10 @@ def model_chooser(policy: GraspPolicy, correct: bool = False) -> Chooser:
     return choose
 
 
-def untrained_policy(seed: int, robot_ids: list[str] | None = None) -> GraspPolicy:
+def untrained_policy(seed: int, robot_ids: list[str] | None = None) -> GraspPlanner:
     """The inference pipeline with a randomly initialised network: the learning ablated."""
     torch.manual_seed(seed)
-    return GraspPolicy(RobustGrasp(ModelConfig(robot_ids=list(robot_ids or []))), seed=seed)
+    return GraspPlanner(RobustGrasp(ModelConfig(robot_ids=list(robot_ids or []))), seed=seed)
 
 
 def random_chooser(seed: int) -> Chooser:

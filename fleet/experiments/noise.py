@@ -38,7 +38,7 @@ from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
 from learner.evaluate import Evaluation, NoiseRecovery, evaluate
-from learner.inference import GraspPolicy
+from learner.inference import GraspPlanner
 from learner.metrics import Interval, paired_logloss_difference
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig, train
@@ -272,7 +272,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             if name == paper_grid:  # the rule before evidence: the NMN's own confidence
                 policies[f"{name}, {CONFIDENT}"] = (None, True)
             for key, (correct_robots, correct) in policies.items():
-                policy = GraspPolicy(model, seed=config.seed, correct_robots=correct_robots)
+                policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots)
                 row.live[key] = live_success(
                     model_chooser(policy, correct=correct),
                     row.robot,

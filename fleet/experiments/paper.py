@@ -35,10 +35,11 @@ from fleet.experiments.live import (
     untrained_policy,
 )
 from fleet.experiments.report import Results, write_report
+from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
 from learner.evaluate import evaluate
-from learner.inference import GraspPolicy
+from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
@@ -114,6 +115,9 @@ class PaperConfig:
     lab_robots: int = 1
     # Random grasps the oracle tries per scene in saved physics states before executing the best.
     oracle_k: int = 10
+    # A robot new to the model is calibrated on its first this many grasps (the coordinator's
+    # --calibrate-after) before its other grasps are judged (table 1e); at most half of its grasps.
+    calibrate_after: int = 200
     out: Path = Path("docs")
     work_dir: Path = Path("fleet-data/experiment")
     endpoint: str = "tcp/127.0.0.1:7457"
@@ -279,6 +283,8 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     res.unseen_robots = unseen_robots(fleet)
     for name, model in models.items():
         res.gpn_executed[name] = evaluate(model, exec_unseen, blobs, patch_only=True)
+    say("calibrating the unseen robots on their first grasps...")
+    _calibrated_unseen(res, models, unseen, blobs, config)
 
     say("learnability: a GPN trained on the true executed patch...")
     # The held-out share is by hash, so a dataset can fall a little short of `episodes`: its
@@ -321,11 +327,11 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]
     biased = next(r for r in fleet.robots if not r.bias.accurate)
 
-    def policy(name: str) -> GraspPolicy:
+    def policy(name: str) -> GraspPlanner:
         """The model as the agents run it: correcting only the robots its Home held-out grasps
         support correcting."""
         evidence = res.table1[(name, "Home")].evidence
-        return GraspPolicy(
+        return GraspPlanner(
             models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
         )
 
@@ -398,6 +404,39 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     )
     res.timings["total"] = time.time() - t0
     return res
+
+
+def _calibrated_unseen(
+    res: Results,
+    models: dict[str, RobustGrasp],
+    unseen: list[EpisodeRecord],
+    blobs: Path,
+    config: PaperConfig,
+) -> None:
+    """Table 1e: what a fleet does with a robot its model never saw. Each unseen robot's first
+    grasps (in time) calibrate its own noise parameters, the rest of the model frozen
+    (learner/calibrate.py, as the coordinator does after --calibrate-after grasps); the model is
+    then judged on the robots' later grasps, beside the same model as trained and Patch-Grasp on
+    those very grasps."""
+    per_robot: dict[str, list[EpisodeRecord]] = {}
+    for r in sorted(unseen, key=lambda r: (r.robot_id, r.time)):
+        per_robot.setdefault(r.robot_id, []).append(r)
+    k = min([config.calibrate_after] + [len(rs) // 2 for rs in per_robot.values()])
+    if k < 1:
+        return
+    later = [r for rs in per_robot.values() for r in rs[k:]]
+    res.calibrate_after, res.unseen_later = k, later
+    for name, model in models.items():
+        if name == "Untrained network":
+            continue
+        patch_only = name.startswith("Patch")
+        res.calibrated[(name, "as trained")] = evaluate(model, later, blobs, patch_only=patch_only)
+        if patch_only:
+            continue
+        calibrated = model
+        for rid, rs in per_robot.items():
+            calibrated, _ = calibrate(calibrated, rid, rs[:k], blobs, seed=config.seed)
+        res.calibrated[(name, "calibrated")] = evaluate(calibrated, later, blobs)
 
 
 def _rate(rs: list[EpisodeRecord]) -> float:

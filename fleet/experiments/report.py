@@ -39,6 +39,11 @@ class Results:
     home_curve: dict[int, tuple[int, int, Evaluation]] = field(
         default_factory=dict
     )  # homes -> (robots, episodes, unseen)
+    # Table 1e: (model, "as trained" or "calibrated") on the unseen robots' grasps after the first
+    # `calibrate_after` of each, which calibrated it.
+    calibrated: dict[tuple[str, str], Evaluation] = field(default_factory=dict)
+    calibrate_after: int = 0
+    unseen_later: list = field(default_factory=list)
     biased_robot: str = ""
     table2: dict[str, tuple[int, int]] = field(default_factory=dict)
     table3: dict[str, tuple[int, int]] = field(default_factory=dict)
@@ -158,7 +163,16 @@ def write_report(path: Path, r: Results) -> None:
                 "probability per decile bin (the diagonal is perfect calibration)."
             ),
         ]
-    L += _unseen(r) + _learnability(r) + _curves(r) + _live(r) + _nmn(r) + _robust_vs_patch(r) + _verdicts(r)
+    L += (
+        _unseen(r)
+        + _calibrated(r)
+        + _learnability(r)
+        + _curves(r)
+        + _live(r)
+        + _nmn(r)
+        + _robust_vs_patch(r)
+        + _verdicts(r)
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n" + _kept_sections(path))
 
@@ -186,9 +200,7 @@ def _bias(b: RobotBias) -> str:
 
 def unseen_by_robot(r: Results, model: str, robot: str) -> Scores:
     """A model's table 1 predictions on the unseen homes, restricted to one robot's episodes."""
-    e = r.table1[(model, UNSEEN)]
-    rows = np.array([rec.robot_id == robot for rec in r.tests[UNSEEN]], dtype=bool)
-    return metrics.score(e.probabilities[rows], e.labels[rows])
+    return _restricted(r.table1[(model, UNSEEN)], r.tests[UNSEEN], robot)
 
 
 def _unseen(r: Results) -> list[str]:
@@ -229,6 +241,41 @@ def _unseen(r: Results) -> list[str]:
             + " |"
         )
     return L
+
+
+def _calibrated(r: Results) -> list[str]:
+    if not r.calibrated:
+        return []
+    robots = list(r.unseen_robots)
+    L = [
+        "",
+        "## Table 1e: the unseen homes after each new robot was calibrated on its first "
+        f"{r.calibrate_after} grasps",
+        "",
+        "What a fleet does with a robot its model never saw (the coordinator's `--calibrate-after`): the "
+        "robot's own noise parameters fitted on its first grasps, the rest of the model frozen "
+        "(learner/calibrate.py). Every row is judged on the same later grasps of the unseen robots. "
+        "AUC [95%]; log-loss minus the base rate's.",
+        "",
+        "| model / trained on | "
+        + " | ".join(f"{rid} ({_bias(r.unseen_robots[rid])})" for rid in robots)
+        + " | both |",
+        "| --- | " + " | ".join("---" for _ in robots) + " | --- |",
+    ]
+    for (model, how), e in r.calibrated.items():
+        cells = [_restricted(e, r.unseen_later, rid) for rid in robots] + [e.scores]
+        L.append(
+            f"| {model}, {how} | "
+            + " | ".join(f"{iv(s.auc)}; {signed(s.logloss_gain)} (n={s.n:,})" for s in cells)
+            + " |"
+        )
+    return L
+
+
+def _restricted(e: Evaluation, records: list, robot: str) -> Scores:
+    """An evaluation's scores on one robot's episodes of the `records` it was made on."""
+    rows = np.array([rec.robot_id == robot for rec in records], dtype=bool)
+    return metrics.score(e.probabilities[rows], e.labels[rows])
 
 
 def _learnability(r: Results) -> list[str]:

@@ -20,7 +20,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store.errors import CurationError
-from fleet.store.schema import CurationEvent, Episode
+from fleet.store.schema import CurationEvent, EpisodeRow
 
 FLAG = "flag"
 UNFLAG = "unflag"
@@ -58,11 +58,11 @@ def resolve(db: Session, ids: Sequence[str]) -> list[str]:
 
 def _matches(db: Session, given: str) -> list[str]:
     """The episode `given` names (a full id), else up to two whose id starts with it."""
-    if db.get(Episode, given) is not None:
+    if db.get(EpisodeRow, given) is not None:
         return [given]
     if len(given) < MIN_PREFIX:
         return []
-    query = select(Episode.episode_id).where(Episode.episode_id.startswith(given, autoescape=True))
+    query = select(EpisodeRow.episode_id).where(EpisodeRow.episode_id.startswith(given, autoescape=True))
     return list(db.scalars(query.limit(2)))
 
 
@@ -85,7 +85,7 @@ def _set_flag(
     now = time.time()
     with sessions.begin() as db:
         for episode_id in dict.fromkeys(resolve(db, ids)):
-            episode = db.get(Episode, episode_id, with_for_update=True)
+            episode = db.get(EpisodeRow, episode_id, with_for_update=True)
             changed = episode.flagged != value
             if changed:
                 episode.flagged = value
@@ -101,7 +101,7 @@ def relabel(
     _require_reason(reason)
     with sessions.begin() as db:
         (episode_id,) = resolve(db, [episode_id])
-        episode = db.get(Episode, episode_id, with_for_update=True)
+        episode = db.get(EpisodeRow, episode_id, with_for_update=True)
         before = episode.success
         if before == success:
             return Change(episode_id, RELABEL, False)

@@ -22,9 +22,9 @@ from fleet.protocol.refusals import Refusal
 from fleet.store.blobs import BlobStore
 from fleet.store.consent import COLLECT, consent_problem
 from fleet.store.database import lock_for_writing
-from fleet.store.schema import Episode, Home, Robot
+from fleet.store.schema import EpisodeRow, Home, RobotRow
 
-EPISODES = Episode.__table__
+EPISODES = EpisodeRow.__table__
 
 
 class Verdict(NamedTuple):
@@ -55,7 +55,7 @@ class EpisodeStore:
         # statement for every batch, so SQLAlchemy compiles it once.
         self._insert_episodes = insert(EPISODES).on_conflict_do_nothing(index_elements=["episode_id"])
         self._insert_home = insert(Home.__table__).on_conflict_do_nothing(index_elements=["home_id"])
-        self._insert_robot = insert(Robot.__table__).on_conflict_do_nothing(index_elements=["robot_id"])
+        self._insert_robot = insert(RobotRow.__table__).on_conflict_do_nothing(index_elements=["robot_id"])
         self._known_homes: set[str] = set()
         self._known_robots: set[str] = set()
 
@@ -107,8 +107,8 @@ class EpisodeStore:
             refused = self._without_consent(db, {e.home_id for e in episodes}) if self.require_consent else {}
             homes_of = dict(
                 db.execute(
-                    select(Robot.robot_id, Robot.home_id).where(
-                        Robot.robot_id.in_({e.robot_id for e in episodes}), Robot.home_id.is_not(None)
+                    select(RobotRow.robot_id, RobotRow.home_id).where(
+                        RobotRow.robot_id.in_({e.robot_id for e in episodes}), RobotRow.home_id.is_not(None)
                     )
                 ).all()
             )
@@ -178,8 +178,8 @@ class EpisodeStore:
             # A robot first seen through its liveliness token has no home yet.
             for robot_id, home_id in robots.items():
                 db.execute(
-                    Robot.__table__.update()
-                    .where(Robot.robot_id == robot_id, Robot.home_id.is_(None))
+                    RobotRow.__table__.update()
+                    .where(RobotRow.robot_id == robot_id, RobotRow.home_id.is_(None))
                     .values(home_id=home_id)
                 )
         self._known_homes |= homes

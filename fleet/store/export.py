@@ -18,7 +18,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store.blobs import BlobStore
-from fleet.store.schema import Episode
+from fleet.store.schema import EpisodeRow
 from fleet.store.selection import ORDER, Selection, usable
 from learner.data import EpisodeRecord, write_records
 
@@ -46,7 +46,7 @@ def records(
 def _records(
     sessions: sessionmaker[Session], selection: Selection, batch: int = 5000
 ) -> Iterator[EpisodeRecord]:
-    query = select(Episode).where(usable(sessions, selection)).order_by(*ORDER)
+    query = select(EpisodeRow).where(usable(sessions, selection)).order_by(*ORDER)
     with sessions() as db:
         for row in db.scalars(query.execution_options(yield_per=batch)):
             truth = row.ground_truth or {}

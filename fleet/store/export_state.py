@@ -24,11 +24,11 @@ from sqlalchemy import ColumnElement, RowMapping, func, select, tuple_
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store import curation
-from fleet.store.schema import Episode
+from fleet.store.schema import EpisodeRow
 from fleet.store.selection import ORDER, Selection
 
 STATE = ".fleet-export.json"
-EPISODES = Episode.__table__
+EPISODES = EpisodeRow.__table__
 
 # Why the units of an earlier run are thrown away when the plan's entry of that name changed.
 CHANGED = {

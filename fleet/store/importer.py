@@ -34,7 +34,7 @@ from fleet.store.curation import FLAG, RELABEL
 from fleet.store.database import insert_ignoring_existing, lock_for_writing
 from fleet.store.errors import ImportSourceError
 from fleet.store.hf_export import FIELDS
-from fleet.store.schema import CurationEvent, Episode, Home, Robot
+from fleet.store.schema import CurationEvent, EpisodeRow, Home, RobotRow
 from fleet.store.selection import lab_problem
 
 if TYPE_CHECKING:
@@ -42,7 +42,7 @@ if TYPE_CHECKING:
 
 FOLDER, HF = "folder", "hf"
 # The episodes table's columns an HF export carries (all of them; ground truth apart, a struct there).
-EPISODE_COLUMNS = tuple(name for name in FIELDS if name in Episode.__table__.c and name != "ground_truth")
+EPISODE_COLUMNS = tuple(name for name in FIELDS if name in EpisodeRow.__table__.c and name != "ground_truth")
 
 
 @dataclass
@@ -188,7 +188,7 @@ def _store(
     with sessions.begin() as db:
         lock_for_writing(db, exclusive=False)
         ids = [i.row["episode_id"] for i in sound]
-        known = set(db.scalars(select(Episode.episode_id).where(Episode.episode_id.in_(ids))))
+        known = set(db.scalars(select(EpisodeRow.episode_id).where(EpisodeRow.episode_id.in_(ids))))
         refused = _refusals(db, {i.row["home_id"] for i in sound}, require_consent)
         new: dict[str, Incoming] = {}
         for item in sound:
@@ -205,7 +205,7 @@ def _store(
         fresh = list(new.values())
         blobs.put_many([i.image for i in fresh] + [i.depth for i in fresh if i.depth is not None])
         _register(db, fresh)
-        insert_ignoring_existing(db, Episode.__table__, [i.row for i in fresh], "episode_id")
+        insert_ignoring_existing(db, EpisodeRow.__table__, [i.row for i in fresh], "episode_id")
         db.add_all(_curation_records(fresh, by, note))
         report.stored += len(fresh)
 
@@ -251,7 +251,7 @@ def _register(db: Session, items: list[Incoming]) -> None:
     )
     robots = {i.row["robot_id"]: i.row["home_id"] for i in items}
     rows = [{"robot_id": r, "home_id": h, "first_seen": now} for r, h in robots.items()]
-    insert_ignoring_existing(db, Robot.__table__, rows, "robot_id")
+    insert_ignoring_existing(db, RobotRow.__table__, rows, "robot_id")
 
 
 def _curation_records(items: list[Incoming], by: str, note: str) -> list[CurationEvent]:

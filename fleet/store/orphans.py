@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store.blobs import BlobStore
 from fleet.store.database import lock_for_writing
-from fleet.store.schema import Episode
+from fleet.store.schema import EpisodeRow
 
 CHUNK = 500
 
@@ -37,8 +37,10 @@ def collect_orphan_blobs(
         chunk = candidates[i : i + CHUNK]
         with sessions.begin() as db:
             lock_for_writing(db, exclusive=True)
-            named = set(db.scalars(select(Episode.image_sha256).where(Episode.image_sha256.in_(chunk))))
-            named |= set(db.scalars(select(Episode.depth_sha256).where(Episode.depth_sha256.in_(chunk))))
+            named = set(db.scalars(select(EpisodeRow.image_sha256).where(EpisodeRow.image_sha256.in_(chunk))))
+            named |= set(
+                db.scalars(select(EpisodeRow.depth_sha256).where(EpisodeRow.depth_sha256.in_(chunk)))
+            )
             for sha in chunk:
                 if sha not in named and blobs.delete(sha):
                     deleted += 1

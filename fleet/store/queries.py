@@ -7,11 +7,11 @@ from dataclasses import dataclass
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from fleet.store.schema import CollectionSession, Episode, Home, Rejection, Robot
+from fleet.store.schema import Canary, CollectionSession, EpisodeRow, Home, Model, Rejection, RobotRow
 
 
 @dataclass(frozen=True)
-class RobotRow:
+class RobotStatus:
     robot_id: str
     online: bool
     state: str
@@ -34,7 +34,7 @@ class HomeRow:
 
 @dataclass(frozen=True)
 class Overview:
-    robots: list[RobotRow]
+    robots: list[RobotStatus]
     homes: list[HomeRow]
     sessions: list[CollectionSession]
     rejections: dict[str, int]
@@ -42,9 +42,11 @@ class Overview:
 
 def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -> Overview:
     with sessions() as db:
-        per_robot = dict(db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all())
+        per_robot = dict(
+            db.execute(select(EpisodeRow.robot_id, func.count()).group_by(EpisodeRow.robot_id)).all()
+        )
         robots = [
-            RobotRow(
+            RobotStatus(
                 r.robot_id,
                 r.online,
                 r.state,
@@ -56,20 +58,22 @@ def fleet_overview(sessions: sessionmaker[Session], recent_sessions: int = 20) -
                 r.model_version,
                 r.last_seen,
             )
-            for r in db.scalars(select(Robot).order_by(Robot.robot_id))
+            for r in db.scalars(select(RobotRow).order_by(RobotRow.robot_id))
         ]
         per_home = {
             home: (n, succ or 0)
             for home, n, succ in db.execute(
-                select(Episode.home_id, func.count(), func.sum(case((Episode.success, 1), else_=0))).group_by(
-                    Episode.home_id
-                )
+                select(
+                    EpisodeRow.home_id, func.count(), func.sum(case((EpisodeRow.success, 1), else_=0))
+                ).group_by(EpisodeRow.home_id)
             ).all()
         }
         # The robots registered in each home and in service, as `fleet homes list` counts them.
         registered = dict(
             db.execute(
-                select(Robot.home_id, func.count()).where(Robot.status == "active").group_by(Robot.home_id)
+                select(RobotRow.home_id, func.count())
+                .where(RobotRow.status == "active")
+                .group_by(RobotRow.home_id)
             ).all()
         )
         homes = []
@@ -99,22 +103,49 @@ class EpisodeFilter:
 
 def find_episodes(
     sessions: sessionmaker[Session], where: EpisodeFilter, limit: int = 50
-) -> tuple[int, list[Episode]]:
+) -> tuple[int, list[EpisodeRow]]:
     """(how many match, the newest `limit` of them): a curator's view of the store."""
     conditions = [
         column == value
         for column, value in (
-            (Episode.robot_id, where.robot_id),
-            (Episode.home_id, where.home_id),
-            (Episode.session_id, where.session_id),
-            (Episode.success, where.success),
-            (Episode.flagged, where.flagged),
+            (EpisodeRow.robot_id, where.robot_id),
+            (EpisodeRow.home_id, where.home_id),
+            (EpisodeRow.session_id, where.session_id),
+            (EpisodeRow.success, where.success),
+            (EpisodeRow.flagged, where.flagged),
         )
         if value is not None
     ]
     if where.since is not None:
-        conditions.append(Episode.received_at >= where.since)
+        conditions.append(EpisodeRow.received_at >= where.since)
     with sessions() as db:
-        total = db.scalar(select(func.count()).select_from(Episode).where(*conditions))
-        newest = select(Episode).where(*conditions).order_by(Episode.received_at.desc(), Episode.episode_id)
+        total = db.scalar(select(func.count()).select_from(EpisodeRow).where(*conditions))
+        newest = (
+            select(EpisodeRow)
+            .where(*conditions)
+            .order_by(EpisodeRow.received_at.desc(), EpisodeRow.episode_id)
+        )
         return total, list(db.scalars(newest.limit(limit)))
+
+
+def grasps_by_robot_and_model(sessions: sessionmaker[Session]) -> dict[tuple[str, str], tuple[int, int]]:
+    """(robot, the model that chose the grasp or "random") -> (grasps, successes)."""
+    successes = func.sum(case((EpisodeRow.success, 1), else_=0))
+    query = select(EpisodeRow.robot_id, EpisodeRow.model_version, func.count(), successes).group_by(
+        EpisodeRow.robot_id, EpisodeRow.model_version
+    )
+    with sessions() as db:
+        rows = db.execute(query).all()
+    return {(robot, model or "random"): (n, s or 0) for robot, model, n, s in rows}
+
+
+def models_by_age(sessions: sessionmaker[Session]) -> list[Model]:
+    """Every model, the oldest first (read: the rows are detached from their session)."""
+    with sessions() as db:
+        return list(db.scalars(select(Model).order_by(Model.created_at)))
+
+
+def canaries_by_age(sessions: sessionmaker[Session]) -> list[Canary]:
+    """Every canary, in the order they started (read: the rows are detached from their session)."""
+    with sessions() as db:
+        return list(db.scalars(select(Canary).order_by(Canary.started_at)))

@@ -34,7 +34,7 @@ class Home(Base):
     retention_days: Mapped[float | None] = mapped_column(Float, nullable=True)
 
 
-class Robot(Base):
+class RobotRow(Base):
     __tablename__ = "robots"
     robot_id: Mapped[str] = mapped_column(String(64), primary_key=True)
     home_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
@@ -67,7 +67,7 @@ class CollectionSession(Base):
     created_at: Mapped[float] = mapped_column(Float)
 
 
-class Episode(Base):
+class EpisodeRow(Base):
     __tablename__ = "episodes"
     episode_id: Mapped[str] = mapped_column(String(36), primary_key=True)
     robot_id: Mapped[str] = mapped_column(String(64))

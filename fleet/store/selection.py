@@ -16,7 +16,7 @@ from sqlalchemy import ColumnElement, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store.consent import TRAIN, consent_problem
-from fleet.store.schema import Episode, Home
+from fleet.store.schema import EpisodeRow, Home
 
 
 def trainable_homes(sessions: sessionmaker[Session], require_consent: bool = True) -> list[str]:
@@ -54,7 +54,7 @@ def lab_problem(home: Home, now: float) -> str | None:
 
 
 # The order exports stream episodes in: stable, and new episodes come last.
-ORDER = (Episode.received_at, Episode.episode_id)
+ORDER = (EpisodeRow.received_at, EpisodeRow.episode_id)
 
 
 @dataclass(frozen=True)
@@ -87,16 +87,16 @@ def usable(
     page of 256 at 20,000 episodes, growing with the store, against 1 ms walking the index).
     """
     homes = selected_homes(sessions, selection)
-    home = func.coalesce(Episode.home_id, "") if in_order else Episode.home_id
+    home = func.coalesce(EpisodeRow.home_id, "") if in_order else EpisodeRow.home_id
     condition = home.in_(homes)
     if selection.robots is not None:
-        condition &= Episode.robot_id.in_(list(selection.robots))
+        condition &= EpisodeRow.robot_id.in_(list(selection.robots))
     if not selection.include_flagged:
-        condition &= Episode.flagged.is_(False)
+        condition &= EpisodeRow.flagged.is_(False)
     return condition
 
 
 def count(sessions: sessionmaker[Session], selection: Selection) -> int:
     """How many episodes `selection` holds now (for a progress bar)."""
     with sessions() as db:
-        return db.scalar(select(func.count()).select_from(Episode).where(usable(sessions, selection)))
+        return db.scalar(select(func.count()).select_from(EpisodeRow).where(usable(sessions, selection)))

@@ -87,7 +87,7 @@ class ViewerService:
 
     def _load_current_model(self) -> None:
         """Fetch the promoted model over Zenoh; then draw every robot's NMN field with it."""
-        from learner.inference import GraspPolicy
+        from learner.inference import GraspPlanner
         from learner.weights import load, save_received
 
         try:
@@ -103,7 +103,7 @@ class ViewerService:
                 Path(self._model_dir.name), version, model_file.learner_manifest, model_file.weights
             )
             model, _ = load(path, expected_sha256=model_file.manifest.sha256)
-            self._policy = GraspPolicy(model, version=version)
+            self._policy = GraspPlanner(model, version=version)
             log.info("viewer drawing NMN fields of model %s", version)
             for robot in list(self.bridge.robots):
                 self._locked(self.bridge.log_correction, robot)

@@ -16,11 +16,11 @@ import zenoh
 from sqlalchemy import func, select
 from support.episodes import make_episode
 
-from fleet.admin import fleet_file, registry
+from fleet.admin import fleet_file, roster
 from fleet.admin.errors import FleetFileError
 from fleet.admin.forget import apply_retention
 from fleet.coordinator.errors import RegistryError
-from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Ack, AckStatus, Keys, decode, encode
 from fleet.protocol.session import zenoh_config
@@ -28,7 +28,7 @@ from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
 from fleet.store.export import records
-from fleet.store.schema import CollectionSession, Episode, ForgetRecord, Home, Robot
+from fleet.store.schema import CollectionSession, EpisodeRow, ForgetRecord, Home, RobotRow
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
 from learner.weights import save
@@ -103,7 +103,7 @@ def test_applying_a_fleet_file_is_idempotent_and_a_change_is_applied_as_the_diff
             and a.timezone == "Europe/Paris"
             and a.consent_by == "A. Owner"
         )
-        assert db.get(Robot, "r1").hardware == "LoCoBot v2" and db.get(Robot, "r2").home_id == "home-b"
+        assert db.get(RobotRow, "r1").hardware == "LoCoBot v2" and db.get(RobotRow, "r2").home_id == "home-b"
         assert db.get(Home, "home-c").consent_at is None
     assert "0 changes" in _run("apply", str(_fleet(tmp_path, changed)), "--data-dir", str(data))
     # A withdrawal stands when the file that recorded the consent is applied again.
@@ -167,7 +167,7 @@ def test_episodes_from_a_home_without_consent_are_refused_with_the_reason(
         )
         assert c.decoder.rejected.snapshot()["no_consent"] == 3
         with c.db() as db:
-            assert db.scalar(select(func.count()).select_from(Episode)) == 1
+            assert db.scalar(select(func.count()).select_from(EpisodeRow)) == 1
 
 
 def _store_some(data: Path, endpoint: str, per_home: int) -> None:
@@ -201,8 +201,12 @@ def test_forgetting_a_home_removes_its_blobs_and_rows_and_the_next_training_excl
             )
         )
     with sessions() as db:
-        blobs_a = {e.image_sha256 for e in db.scalars(select(Episode).where(Episode.home_id == "home-a"))}
-        blobs_b = {e.image_sha256 for e in db.scalars(select(Episode).where(Episode.home_id == "home-b"))}
+        blobs_a = {
+            e.image_sha256 for e in db.scalars(select(EpisodeRow).where(EpisodeRow.home_id == "home-a"))
+        }
+        blobs_b = {
+            e.image_sha256 for e in db.scalars(select(EpisodeRow).where(EpisodeRow.home_id == "home-b"))
+        }
     store = BlobStore(data / "blobs")
     assert len(blobs_a) == 6 and all(store.has(s) for s in blobs_a | blobs_b)
     # A model trained on both homes, promoted; one trained on home-b only.
@@ -256,8 +260,12 @@ def test_forgetting_a_home_removes_its_blobs_and_rows_and_the_next_training_excl
     assert not any(store.has(s) for s in blobs_a), "every image of the home is gone from disk"
     assert all(store.has(s) for s in blobs_b), "the other home's images are intact"
     with sessions() as db:
-        assert db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == "home-a")) == 0
-        assert db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == "home-b")) == 6
+        assert (
+            db.scalar(select(func.count()).select_from(EpisodeRow).where(EpisodeRow.home_id == "home-a")) == 0
+        )
+        assert (
+            db.scalar(select(func.count()).select_from(EpisodeRow).where(EpisodeRow.home_id == "home-b")) == 6
+        )
         assert db.get(CollectionSession, "s-a") is None
         [record] = list(db.scalars(select(ForgetRecord)))
         assert (
@@ -302,7 +310,9 @@ def test_retention_deletes_old_episodes_and_only_those(tmp_path: Path, endpoint:
     with sessions.begin() as db:
         for e in list(
             db.scalars(
-                select(Episode).where(Episode.home_id.in_(["home-a", "home-b"])).order_by(Episode.episode_id)
+                select(EpisodeRow)
+                .where(EpisodeRow.home_id.in_(["home-a", "home-b"]))
+                .order_by(EpisodeRow.episode_id)
             )
         )[::2]:
             e.received_at = time.time() - 40 * 86400  # received 40 days ago
@@ -312,7 +322,7 @@ def test_retention_deletes_old_episodes_and_only_those(tmp_path: Path, endpoint:
     old_a = [(i, s) for i, h, s in old_ids if h == "home-a"]
     assert set(done) == {"home-a"} and done["home-a"].episodes == len(old_a) > 0
     with sessions() as db:
-        left = {e.episode_id: e.home_id for e in db.scalars(select(Episode))}
+        left = {e.episode_id: e.home_id for e in db.scalars(select(EpisodeRow))}
     assert not any(i in left for i, _ in old_a), "home-a's old episodes are gone"
     assert not any(store.has(s) for _, s in old_a)
     assert sum(h == "home-a" for h in left.values()) == 4 - len(old_a), "home-a's recent ones stay"
@@ -350,7 +360,7 @@ def test_the_admin_commands(tmp_path: Path) -> None:
     _run("homes", "remove", "h1", *args)
     assert "h1" not in _run("homes", "list", *args)
     registry_sessions = session_factory(open_engine(sqlite_url(data / "fleet.db")))
-    assert registry.apply(
+    assert roster.apply(
         registry_sessions, fleet_file.parse('[[homes]]\nid = "h2"'), dry_run=True
     ) and "h2" not in _run("homes", "list", *args)
 
@@ -362,12 +372,12 @@ def test_status_and_homes_list_count_a_homes_robots_alike(tmp_path: Path) -> Non
 
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)
-    registry.apply(sessions, registry.simulated_fleet({f"r{i}": "home-a" for i in range(1, 5)}))
+    roster.apply(sessions, roster.simulated_fleet({f"r{i}": "home-a" for i in range(1, 5)}))
     EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
         [make_episode("r1", home_id="home-a", seed=1), make_episode("r3", home_id="home-a", seed=3)]
     )
     with sessions.begin() as db:
-        db.get(Robot, "r3").status = "retired"
+        db.get(RobotRow, "r3").status = "retired"
     overview = {h.home_id: h.robots for h in fleet_overview(sessions).homes}
     engine.dispose()
     listed = subprocess.run(
@@ -385,7 +395,7 @@ def test_status_and_homes_list_count_a_homes_robots_alike(tmp_path: Path) -> Non
 
 def test_answering_no_to_forget_deletes_nothing_and_says_so(tmp_path: Path) -> None:
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
-    registry.apply(session_factory(engine), registry.simulated_fleet({"r1": "home-a"}))
+    roster.apply(session_factory(engine), roster.simulated_fleet({"r1": "home-a"}))
     EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
         [make_episode("r1", home_id="home-a", seed=1)]
     )
@@ -398,5 +408,5 @@ def test_answering_no_to_forget_deletes_nothing_and_says_so(tmp_path: Path) -> N
     )
     assert no.returncode == 1 and "nothing deleted" in no.stdout and "Aborted" not in no.stdout + no.stderr
     with session_factory(engine)() as db:
-        assert db.scalar(select(func.count()).select_from(Episode)) == 1
+        assert db.scalar(select(func.count()).select_from(EpisodeRow)) == 1
     engine.dispose()

@@ -14,8 +14,8 @@ from support.episodes import make_episode
 from support.synthetic import make_dataset
 from support.waiting import wait_for
 
-from fleet.admin import registry
-from fleet.coordinator.registry import ModelRegistry
+from fleet.admin import roster
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.coordinator.retraining import RetrainConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.blobs import BlobStore
@@ -34,7 +34,7 @@ def _fleet(*args: str) -> subprocess.CompletedProcess:
 def test_a_new_robot_is_calibrated_into_the_current_model(tmp_path: Path) -> None:
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)
-    registry.apply(sessions, registry.simulated_fleet({"r1": "home-a", "r9": "home-b"}))
+    roster.apply(sessions, roster.simulated_fleet({"r1": "home-a", "r9": "home-b"}))
     store = EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True)
     store.store_batch([make_episode("r9", home_id="home-b", seed=i, success=i % 3 == 0) for i in range(40)])
     models = ModelRegistry(sessions)
@@ -74,7 +74,7 @@ def test_the_coordinator_calibrates_a_robot_it_does_not_know_once_it_has_grasped
 ) -> None:
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)
-    registry.apply(sessions, registry.simulated_fleet({"r1": "home-a", "r9": "home-b"}))
+    roster.apply(sessions, roster.simulated_fleet({"r1": "home-a", "r9": "home-b"}))
     EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(
         [make_episode("r9", home_id="home-b", seed=i) for i in range(30)]
     )
@@ -148,7 +148,7 @@ def test_a_known_robot_is_recalibrated_only_if_it_predicts_its_newest_grasps_bet
     )
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)
-    registry.apply(sessions, registry.simulated_fleet({"r9": "home-b"}))
+    roster.apply(sessions, roster.simulated_fleet({"r9": "home-b"}))
     store = EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True)
     models = ModelRegistry(sessions)
     models.register(save(model, tmp_path / "models", "v1", dataset={}))

@@ -16,15 +16,15 @@ from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session, sessionmaker
 from support.episodes import make_episode, new_id
 
-from fleet.admin import registry
+from fleet.admin import roster
 from fleet.admin.forget import forget_home
-from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.protocol import AckStatus, Refusal
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore, Verdict
 from fleet.store.orphans import collect_orphan_blobs
-from fleet.store.schema import Episode
+from fleet.store.schema import EpisodeRow
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
 from learner.weights import save
@@ -52,7 +52,7 @@ class ForgetAfterPut(BlobStore):
 def _fleet(url: str) -> tuple[Engine, sessionmaker[Session]]:
     engine = open_engine(url)
     sessions = session_factory(engine)
-    registry.apply(sessions, registry.simulated_fleet({"ra": "home-a", "rb": "home-b"}))
+    roster.apply(sessions, roster.simulated_fleet({"ra": "home-a", "rb": "home-b"}))
     return engine, sessions
 
 
@@ -69,8 +69,10 @@ def test_forgetting_a_home_never_deletes_an_image_another_homes_new_episode_uses
     assert EpisodeStore(engine, racing, require_consent=True).store_batch([same_image]) == [stored]
     racing.thread.join(timeout=30)
     with sessions() as db:
-        [sha] = db.scalars(select(Episode.image_sha256).where(Episode.home_id == "home-b"))
-        assert db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == "home-a")) == 0
+        [sha] = db.scalars(select(EpisodeRow.image_sha256).where(EpisodeRow.home_id == "home-b"))
+        assert (
+            db.scalar(select(func.count()).select_from(EpisodeRow).where(EpisodeRow.home_id == "home-a")) == 0
+        )
     assert plain.has(sha), "home-b's stored episode must keep its image"
     engine.dispose()
 
@@ -84,7 +86,7 @@ def test_no_episode_of_a_home_slips_in_while_it_is_forgotten(tmp_path: Path, sto
     )
     racing.thread.join(timeout=30)
     with sessions() as db:
-        left = db.scalar(select(func.count()).select_from(Episode).where(Episode.home_id == "home-b"))
+        left = db.scalar(select(func.count()).select_from(EpisodeRow).where(EpisodeRow.home_id == "home-b"))
     assert left == 0, "an episode committed around the forget must be forgotten too"
     # And after the forget, the home's episodes are refused.
     [verdict] = EpisodeStore(engine, plain, require_consent=True).store_batch(

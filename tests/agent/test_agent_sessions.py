@@ -15,7 +15,7 @@ from support.waiting import wait_for
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.scheduler import SchedulerConfig
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
-from fleet.store.schema import CollectionSession, Episode
+from fleet.store.schema import CollectionSession, EpisodeRow
 
 
 def test_max_episodes_caps_a_session_the_scheduler_starts(
@@ -60,7 +60,7 @@ def test_max_episodes_caps_a_session_the_scheduler_starts(
         assert not thread.is_alive()
         with c.db() as db:
             scheduled = list(db.scalars(select(CollectionSession.target_grasps)))
-            stored = db.scalar(select(func.count()).select_from(Episode))
+            stored = db.scalar(select(func.count()).select_from(EpisodeRow))
         assert scheduled and all(target == 50 for target in scheduled)
         assert (robot.grasps, agent.collected, stored) == (4, 4, 4)
 

@@ -19,7 +19,7 @@ from support.ports import free_port
 from support.processes import REPO
 from support.waiting import wait_for
 
-from fleet.admin import registry
+from fleet.admin import roster
 from fleet.admin.fleet_file import Consent, FleetSpec, HomeSpec
 from fleet.coordinator.alerts import RULES, AlertNotifier, Rule, Seen, rules_file
 from fleet.coordinator.figures import (
@@ -319,7 +319,7 @@ def test_a_coordinator_sends_an_alert_through_apprise_once_then_resolved(
 
     def consent_until(expires: float) -> None:
         home = HomeSpec(id="home-1", consent=Consent(by="owner", at=now - 10, expires=expires))
-        registry.apply(sessions, FleetSpec(homes=(home,)))
+        roster.apply(sessions, FleetSpec(homes=(home,)))
 
     consent_until(now + 3 * 86400)
     config = CoordinatorConfig(

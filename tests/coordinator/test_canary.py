@@ -28,7 +28,7 @@ from fleet.coordinator.metrics import registry_for
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Event, Keys, decode
 from fleet.protocol.session import zenoh_config
-from fleet.store.schema import Episode, Robot
+from fleet.store.schema import EpisodeRow, RobotRow
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
 from learner.weights import save
@@ -59,12 +59,14 @@ class LiveFleet:
 
     def versions(self) -> dict[str, str | None]:
         with self.coordinator.db() as db:
-            return {r.robot_id: r.model_version for r in db.scalars(select(Robot))}
+            return {r.robot_id: r.model_version for r in db.scalars(select(RobotRow))}
 
     def grasps(self, version: str, robots: list[str]) -> int:
         with self.coordinator.db() as db:
             return db.scalar(
-                select(func.count()).where(Episode.model_version == version, Episode.robot_id.in_(robots))
+                select(func.count()).where(
+                    EpisodeRow.model_version == version, EpisodeRow.robot_id.in_(robots)
+                )
             )
 
     def event(self, kind: str) -> Event | None:
@@ -183,8 +185,8 @@ def test_a_better_model_reaches_the_canaries_first_then_the_whole_fleet(live: Li
     others = [r for r in HOMES if r not in canaries]
     with live.coordinator.db() as db:
         first = db.scalar(
-            select(func.min(Episode.received_at)).where(
-                Episode.model_version == "v2", Episode.robot_id.in_(others)
+            select(func.min(EpisodeRow.received_at)).where(
+                EpisodeRow.model_version == "v2", EpisodeRow.robot_id.in_(others)
             )
         )
     assert first is None or first > v2.promoted_at, "no other robot grasped with v2 before its promotion"

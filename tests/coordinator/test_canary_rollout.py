@@ -14,13 +14,13 @@ from sqlalchemy import select
 
 from fleet.coordinator.canary import CanaryConfig
 from fleet.coordinator.canary_rollout import CanaryRollout, read_canary
-from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.protocol.signing import ModelSigner, ModelVerifier
 from fleet.security.credentials import FleetCA
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.errors import LeaseLost
 from fleet.store.leases import LeaseKeeper
-from fleet.store.schema import Canary, Episode, Model, Robot
+from fleet.store.schema import Canary, EpisodeRow, Model, RobotRow
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
 from learner.weights import save
@@ -55,7 +55,9 @@ class Fleet:
         self.events: list[tuple[str, dict]] = []
         with self.sessions.begin() as db:
             for robot, home in ROBOTS.items():
-                db.add(Robot(robot_id=robot, home_id=home, online=True, state="collecting", first_seen=0.0))
+                db.add(
+                    RobotRow(robot_id=robot, home_id=home, online=True, state="collecting", first_seen=0.0)
+                )
         self.registry.register(_model(tmp_path / "models", "v1"))
         assert self.registry.judge("v1", 0.0, canary=True).promoted, "the first model: no canary"
         for robot in ROBOTS:
@@ -71,7 +73,7 @@ class Fleet:
         with self.sessions.begin() as db:
             for i in range(n):
                 db.add(
-                    Episode(
+                    EpisodeRow(
                         episode_id=str(uuid.uuid4()),
                         robot_id=robot,
                         home_id=ROBOTS[robot],
@@ -232,7 +234,7 @@ def test_the_demo_waits_for_a_canary_and_reports_its_decision(tmp_path: Path) ->
     fleet = Fleet(tmp_path)
     fleet.registry.judge("v2", 0.0, canary=True)
     config = DemoConfig(trainings=2, episodes_per_model=10)
-    assert not _done(snapshot(tmp_path / "fleet.db"), config, list(ROBOTS)), "v2 is in canary"
+    assert not _done(snapshot(fleet.sessions), config, list(ROBOTS)), "v2 is in canary"
     rollout = fleet.rollout()
     rollout.tick()
     for r in fleet.canary().robots:
@@ -240,7 +242,7 @@ def test_the_demo_waits_for_a_canary_and_reports_its_decision(tmp_path: Path) ->
     for r in ROBOTS:
         fleet.grasps(r, "v1", 20, 6)
     rollout.tick()
-    snap = snapshot(tmp_path / "fleet.db")
+    snap = snapshot(fleet.sessions)
     assert [(c[0], c[2]) for c in snap.canaries] == [("v2", "promoted")]
     console = Console(record=True, width=400)
     console.print(render(snap, list(ROBOTS), 0))
@@ -248,5 +250,5 @@ def test_the_demo_waits_for_a_canary_and_reports_its_decision(tmp_path: Path) ->
     assert "Canaries" in text and "candidate 90.0% of 40" in text and "points [" in text
     for r in ROBOTS:  # the whole fleet on v2 now
         fleet.grasps(r, "v2", 10, 5)
-    assert _done(snapshot(tmp_path / "fleet.db"), config, list(ROBOTS))
+    assert _done(snapshot(fleet.sessions), config, list(ROBOTS))
     fleet.engine.dispose()

@@ -15,10 +15,10 @@ from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
 from fleet.coordinator.errors import RegistryError
-from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.schema import Robot
+from fleet.store.schema import RobotRow
 from fleet.training import train_model
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
@@ -117,7 +117,7 @@ def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(
 
             def versions() -> dict[str, str | None]:
                 with c.db() as db:
-                    return {r.robot_id: r.model_version for r in db.scalars(select(Robot))}
+                    return {r.robot_id: r.model_version for r in db.scalars(select(RobotRow))}
 
             wait_for(lambda: len(versions()) == 2, 20, "both agents' heartbeats")
             c.registry.register(_model(tmp_path / "models", "v1", 0.5))

@@ -23,7 +23,7 @@ from support.ports import free_port
 from support.processes import REPO, Processes
 from support.waiting import wait_for
 
-from fleet.admin import registry
+from fleet.admin import roster
 from fleet.coordinator.alerts import RULES, rules_file
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.store.database import open_engine, session_factory, sqlite_url
@@ -128,7 +128,7 @@ def test_prometheus_fires_the_offline_alert_when_an_agent_dies_and_resolves_it(
 ) -> None:
     data = tmp_path / "coord"
     engine = open_engine(sqlite_url(data / "fleet.db"))
-    registry.apply(session_factory(engine), registry.simulated_fleet({"r1": "home-a", "r2": "home-a"}))
+    roster.apply(session_factory(engine), roster.simulated_fleet({"r1": "home-a", "r2": "home-a"}))
     engine.dispose()
     target = f"127.0.0.1:{free_port()}"
     config = CoordinatorConfig(data_dir=data, listen=[endpoint], metrics_listen=target, figures_ttl_s=0.5)

@@ -25,7 +25,7 @@ from support.scripted_robot import ScriptedRobot
 from support.waiting import wait_for
 
 from agent.agent import Agent, AgentConfig
-from fleet.admin import registry
+from fleet.admin import roster
 from fleet.admin.fleet_file import Consent, FleetSpec, HomeSpec, RobotSpec
 from fleet.coordinator.alerts import RULES
 from fleet.coordinator.health_http import probe
@@ -36,7 +36,7 @@ from fleet.protocol import AckStatus, Battery, Keys, RobotState, decode, encode
 from fleet.protocol.messages import Ack
 from fleet.protocol.session import zenoh_config
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.schema import CollectionSession, Model, Robot
+from fleet.store.schema import CollectionSession, Model, RobotRow
 
 KEYS = Keys()
 UUID = re.compile(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
@@ -53,7 +53,7 @@ def _seed(data: Path, now: float) -> None:
     engine = open_engine(sqlite_url(data / "fleet.db"))
     sessions = session_factory(engine)
     consent = Consent(by="owner", at=now - 10, expires=now + 3 * 86400)
-    registry.apply(
+    roster.apply(
         sessions,
         FleetSpec(
             homes=(
@@ -156,7 +156,7 @@ def test_a_scrape_shows_what_was_sent_and_what_the_store_holds(tmp_path: Path, e
 
             def robots_recorded() -> bool:
                 with coordinator.db() as db:
-                    rows = {r.robot_id: r for r in db.scalars(select(Robot))}
+                    rows = {r.robot_id: r for r in db.scalars(select(RobotRow))}
                 return (
                     rows["r1"].online
                     and rows["r1"].pending_episodes == 0

@@ -11,7 +11,7 @@ from sqlalchemy import func, select
 from fleet.coordinator.scheduler import Scheduler, SchedulerConfig
 from fleet.protocol import CommandKind
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.schema import CollectionSession, Episode, Home, Robot
+from fleet.store.schema import CollectionSession, EpisodeRow, Home, RobotRow
 
 TEN_AM = dt.datetime(2026, 12, 14, 10, 0, tzinfo=dt.UTC).timestamp()  # a Monday
 
@@ -38,7 +38,7 @@ def _add(
             )
         for robot_id, (home_id, battery) in robots.items():
             db.add(
-                Robot(
+                RobotRow(
                     robot_id=robot_id,
                     home_id=home_id,
                     online=True,
@@ -55,7 +55,7 @@ def _episodes(sessions, home_id: str, n: int, session_id: str | None = None, rob
     with sessions.begin() as db:
         for _ in range(n):
             db.add(
-                Episode(
+                EpisodeRow(
                     episode_id=str(uuid.uuid4()),
                     robot_id=robot_id,
                     home_id=home_id,
@@ -87,7 +87,7 @@ def test_session_ends_when_the_battery_runs_low_and_the_robot_is_sent_to_charge(
     scheduler = Scheduler(sessions, SchedulerConfig(min_battery=0.2))
     assert _kinds(scheduler.tick()) == [("r1", CommandKind.START_SESSION)]
     with sessions.begin() as db:
-        robot = db.get(Robot, "r1")
+        robot = db.get(RobotRow, "r1")
         robot.battery_base, robot.session_id, robot.state = 0.15, "whatever", "collecting"
     actions = scheduler.tick()
     assert _kinds(actions) == [("r1", CommandKind.CHARGE)]
@@ -126,7 +126,7 @@ def test_a_session_ends_at_the_homes_closing_time(tmp_path: Path) -> None:
     (start,) = scheduler.tick()
     assert start.command.ends_at == TEN_AM + 15 * 60
     with sessions.begin() as db:
-        db.get(Robot, "r1").last_heartbeat = TEN_AM + 16 * 60
+        db.get(RobotRow, "r1").last_heartbeat = TEN_AM + 16 * 60
     assert _kinds(scheduler.tick()) == [("r1", CommandKind.STOP_SESSION)]
 
 
@@ -199,7 +199,7 @@ def test_a_robot_that_keeps_leaving_its_sessions_is_offered_fewer(tmp_path: Path
 
     def at(t: float) -> list[tuple[str, CommandKind]]:
         with sessions.begin() as db:  # its heartbeat: idle, in no session
-            r = db.get(Robot, "r1")
+            r = db.get(RobotRow, "r1")
             r.last_heartbeat, r.session_id, r.state = TEN_AM + t, None, "idle"
         return _kinds(scheduler.tick())
 

@@ -18,6 +18,17 @@ from fleet.experiments.report import write_report
 from fleet.experiments.seeds import LEARNED, RANDOM, write_summary
 
 
+def _first_grasps(res: object) -> set[str]:
+    """The episodes each unseen robot was calibrated on: its first `calibrate_after`, in time."""
+    first: set[str] = set()
+    for robot in res.unseen_robots:
+        mine = sorted(
+            (r for r in res.tests["Unseen homes, novel objects"] if r.robot_id == robot), key=lambda r: r.time
+        )
+        first |= {r.episode_id for r in mine[: res.calibrate_after]}
+    return first
+
+
 @pytest.mark.slow
 def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     config = PaperConfig(
@@ -40,6 +51,7 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
         "Table 1b",
         "Table 1c",
         "Table 1d",
+        "Table 1e",
         "Is the simulator learnable",
         "Learning curves",
         "Table 2",
@@ -67,6 +79,15 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     for figure in ("results-nmn-field.png", "results-reliability.png"):
         assert (tmp_path / "docs" / figure).stat().st_size > 1000
     assert "| u1 (accurate) | u2 (offset" in report and "GPN alone, executed patches" in report
+    # Table 1e: each unseen robot calibrated on its first grasps, all judged on the same later ones.
+    assert "| Robust-Grasp / Home, calibrated |" in report and "| Patch-Grasp / Home, as trained |" in report
+    later = {r.episode_id for r in res.unseen_later}
+    assert res.calibrate_after >= 1 and later and not later & _first_grasps(res)
+    trained, calibrated = (
+        res.calibrated[("Robust-Grasp / Home", how)] for how in ("as trained", "calibrated")
+    )
+    assert trained.n == calibrated.n == len(later)
+    assert (trained.probabilities != calibrated.probabilities).any(), "calibration changed nothing"
 
     # Over seeds, a direction is reproduced only if it holds in every seed.
     def seed(k: int, learned: tuple[int, int]) -> object:

@@ -31,7 +31,7 @@ from fleet.protocol import (
     encode,
 )
 from fleet.protocol.session import zenoh_config
-from fleet.store.schema import Episode as EpisodeRow
+from fleet.store.schema import EpisodeRow
 
 KINDS = [Episode, Heartbeat, Command, Ack, ModelManifest, ModelFile, Event]
 VALID_EPISODE = msgpack.unpackb(encode(make_episode()))

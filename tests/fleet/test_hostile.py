@@ -24,7 +24,7 @@ from sqlalchemy import select
 from support.episodes import make_episode, make_heartbeat, new_id
 from support.waiting import wait_for
 
-from fleet.admin import registry
+from fleet.admin import roster
 from fleet.coordinator.presence import PresenceTracker
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import (
@@ -44,7 +44,7 @@ from fleet.protocol.session import zenoh_config
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.store.episodes import EpisodeStore
-from fleet.store.schema import Robot
+from fleet.store.schema import RobotRow
 
 VALID = msgpack.unpackb(encode(make_episode()))
 
@@ -225,7 +225,7 @@ def test_one_bad_heartbeat_does_not_fail_the_others_in_its_batch(tmp_path: Path)
     bad = Heartbeat.model_construct(**(make_heartbeat("r2").__dict__ | {"pending_episodes": 2**70}))
     tracker.write([make_heartbeat("r1"), bad, make_heartbeat("r3")])
     with session_factory(engine)() as db:
-        assert sorted(db.scalars(select(Robot.robot_id))) == ["r1", "r3"]
+        assert sorted(db.scalars(select(RobotRow.robot_id))) == ["r1", "r3"]
     assert (tracker.heartbeats, tracker.errors) == (2, 1)
     engine.dispose()
 
@@ -235,7 +235,7 @@ def test_a_robot_cannot_move_itself_to_another_home(tmp_path: Path, endpoint: st
     its heartbeats leave it in home-2."""
     data = tmp_path / "coord"
     engine = open_engine(sqlite_url(data / "fleet.db"))
-    registry.apply(session_factory(engine), registry.simulated_fleet({"r1": "home-1", "r2": "home-2"}))
+    roster.apply(session_factory(engine), roster.simulated_fleet({"r1": "home-1", "r2": "home-2"}))
     engine.dispose()
     with (
         Coordinator(CoordinatorConfig(data_dir=data, listen=[endpoint])) as coordinator,
@@ -263,7 +263,7 @@ def test_a_robot_cannot_move_itself_to_another_home(tmp_path: Path, endpoint: st
         assert decode(Ack, reply.ok.payload.to_bytes()).status is AckStatus.STORED
         wait_for(lambda: coordinator.presence.heartbeats >= 3, 5, "the heartbeats to be written")
         with coordinator.db() as db:
-            assert db.get(Robot, "r2").home_id == "home-2"
+            assert db.get(RobotRow, "r2").home_id == "home-2"
         assert (
             coordinator.decoder.rejected.snapshot().get("wrong_home", 0) >= 4
         )  # one episode, three heartbeats

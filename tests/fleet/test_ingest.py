@@ -18,7 +18,7 @@ from fleet.protocol import Ack, AckStatus, Keys, Refusal, decode, encode
 from fleet.protocol.session import zenoh_config
 from fleet.store.database import open_engine, session_factory
 from fleet.store.queries import fleet_overview
-from fleet.store.schema import BatteryReading, Episode, Robot
+from fleet.store.schema import BatteryReading, EpisodeRow, RobotRow
 
 
 def _coordinator(tmp_path: Path, endpoint: str, store_url: str) -> Coordinator:
@@ -31,7 +31,7 @@ def _coordinator(tmp_path: Path, endpoint: str, store_url: str) -> Coordinator:
 
 def _episode_count(c: Coordinator) -> int:
     with c.db() as db:
-        return db.scalar(select(func.count()).select_from(Episode))
+        return db.scalar(select(func.count()).select_from(EpisodeRow))
 
 
 def _run_agents(
@@ -72,9 +72,9 @@ def test_several_agents_all_episodes_arrive_once(tmp_path: Path, endpoint: str, 
         assert c.stats()["stored"] == 100
         with c.db() as db:
             per_robot = dict(
-                db.execute(select(Episode.robot_id, func.count()).group_by(Episode.robot_id)).all()
+                db.execute(select(EpisodeRow.robot_id, func.count()).group_by(EpisodeRow.robot_id)).all()
             )
-            blobs = list(db.scalars(select(Episode.image_sha256)))
+            blobs = list(db.scalars(select(EpisodeRow.image_sha256)))
         assert per_robot == {f"r{i}": 25 for i in range(4)}
         assert all(c.blobs.has(sha) for sha in blobs)
 
@@ -85,12 +85,12 @@ def test_heartbeats_and_presence_are_stored(tmp_path: Path, endpoint: str, store
 
         def robots_offline() -> bool:
             with c.db() as db:
-                robots = list(db.scalars(select(Robot)))
+                robots = list(db.scalars(select(RobotRow)))
                 return len(robots) == 2 and not any(r.online for r in robots)
 
         wait_for(robots_offline, 10, "both robots offline after their agents exit")
         with c.db() as db:
-            r0 = db.get(Robot, "r0")
+            r0 = db.get(RobotRow, "r0")
             assert r0.home_id == "home-0" and r0.battery_base == 1.0 and r0.state == "offline"
             assert db.scalar(select(func.count()).select_from(BatteryReading)) > 0
 

@@ -14,7 +14,7 @@ import torch
 from sqlalchemy.orm import Session, sessionmaker
 from support.synthetic import make_dataset
 
-from fleet.coordinator.registry import ModelRegistry, constant_gate
+from fleet.coordinator.model_registry import ModelRegistry, constant_gate
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.training import train_model
 from learner import metrics

@@ -18,7 +18,7 @@ from learner.config import ModelConfig
 from learner.data import CropCache, split
 from learner.errors import LearnerError, OutdatedWeightsError, WeightsError
 from learner.evaluate import evaluate
-from learner.inference import GraspPolicy
+from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp, marginalize
 from learner.patches import candidate_offsets, candidate_patches, canonical_patch
 from learner.train import TrainConfig, robot_onehot, stage2_loss, train
@@ -179,7 +179,7 @@ def test_nmn_learns_each_robots_shift_on_synthetic_data(tmp_path: Path) -> None:
     # Run-time correction, doing no harm: a shifted robot is moved against its shift; an accurate
     # one, and one the NMN does not know (the shared prior), are left where they are told.
     policy, centres, scene = (
-        GraspPolicy(model),
+        GraspPlanner(model),
         np.array([[32.0, 32.0], [20.0, 40.0]]),
         np.full((64, 64, 3), 40, np.uint8),
     )
@@ -228,7 +228,7 @@ def test_unseen_robot_gets_the_shared_prior_and_inference_works(tmp_path: Path) 
     assert model.robot_onehot(["never-seen"]).sum() == 0
     result = evaluate(model, records, tmp_path / "blobs")
     assert result.n == 8
-    policy = GraspPolicy(model, epsilon=0.0)
+    policy = GraspPlanner(model, epsilon=0.0)
     rgb = np.zeros((64, 64, 3), np.uint8)
     grasp = policy.choose(rgb, objects=[(10, 10, 30, 30)], robot_id="never-seen", correct_for_robot=True)
     assert 0 <= grasp.u < 64 and 0 <= grasp.v < 64 and 0 <= grasp.angle_bin < 18

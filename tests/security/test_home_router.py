@@ -22,7 +22,7 @@ from fleet.protocol.session import TlsFiles, zenoh_config
 from fleet.router import home_router_config
 from fleet.security.credentials import FleetCA
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.schema import Robot
+from fleet.store.schema import RobotRow
 
 KEYS = Keys()
 
@@ -34,8 +34,8 @@ def test_a_home_router_carries_its_homes_robots_and_nothing_else(tmp_path: Path)
     with session_factory(engine).begin() as db:
         db.add_all(
             [
-                Robot(robot_id="r1", home_id="home-1", first_seen=0.0),
-                Robot(robot_id="r2", home_id="home-2", first_seen=0.0),
+                RobotRow(robot_id="r1", home_id="home-1", first_seen=0.0),
+                RobotRow(robot_id="r2", home_id="home-2", first_seen=0.0),
             ]
         )
     engine.dispose()
@@ -121,4 +121,4 @@ def test_a_home_router_carries_its_homes_robots_and_nothing_else(tmp_path: Path)
             stolen.close()
             spy.undeclare()
         with coordinator.db() as db:
-            assert db.get(Robot, "r2").last_seen is None
+            assert db.get(RobotRow, "r2").last_seen is None

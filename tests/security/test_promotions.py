@@ -14,7 +14,7 @@ import zenoh
 
 from agent.model_updates import ModelUpdater
 from fleet.coordinator.model_push import wire_manifest
-from fleet.coordinator.registry import ModelRegistry
+from fleet.coordinator.model_registry import ModelRegistry
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Keys, ModelFile, ModelManifest, decode
 from fleet.protocol.session import zenoh_config

@@ -29,7 +29,7 @@ from fleet.protocol.errors import CredentialsError
 from fleet.protocol.session import TlsFiles, zenoh_config
 from fleet.security.credentials import FleetCA
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.schema import Episode, Model, Robot
+from fleet.store.schema import EpisodeRow, Model, RobotRow
 from learner.config import ModelConfig
 from learner.networks import RobustGrasp
 from learner.weights import save
@@ -43,7 +43,7 @@ def fleet(tmp_path: Path) -> Iterator[tuple[Coordinator, FleetCA, str]]:
     ca.init(["127.0.0.1", "localhost"])
     engine = open_engine(sqlite_url(tmp_path / "coord" / "fleet.db"))
     with session_factory(engine).begin() as db:
-        db.add_all([Robot(robot_id=r, first_seen=0.0) for r in ("r1", "r2")])
+        db.add_all([RobotRow(robot_id=r, first_seen=0.0) for r in ("r1", "r2")])
     engine.dispose()
     for robot in ("r1", "r2", "r3"):  # r3 holds a valid certificate but is not registered
         ca.issue("robot", robot)
@@ -96,8 +96,8 @@ def _heard_by_the_coordinator(c: Coordinator) -> Iterator[set[str]]:
 
 def _stored(c: Coordinator, robot: str | None = None) -> int:
     with c.db() as db:
-        q = select(func.count()).select_from(Episode)
-        return db.scalar(q if robot is None else q.where(Episode.robot_id == robot))
+        q = select(func.count()).select_from(EpisodeRow)
+        return db.scalar(q if robot is None else q.where(EpisodeRow.robot_id == robot))
 
 
 def test_only_a_robot_with_valid_registered_credentials_gets_in(fleet, tmp_path: Path) -> None:
@@ -285,7 +285,7 @@ def test_a_robot_cannot_declare_another_robots_presence(fleet) -> None:
 
     def online(robot: str) -> bool:
         with c.db() as db:
-            return bool(db.get(Robot, robot).online)
+            return bool(db.get(RobotRow, robot).online)
 
     with _session(ca, "robot", "r1", endpoint) as r1:
         spoof = r1.liveliness().declare_token(KEYS.alive("r2"))

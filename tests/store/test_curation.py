@@ -22,7 +22,7 @@ from fleet.store.episodes import EpisodeStore
 from fleet.store.errors import CurationError
 from fleet.store.export import records
 from fleet.store.queries import EpisodeFilter, find_episodes
-from fleet.store.schema import CurationEvent, Episode, Home
+from fleet.store.schema import CurationEvent, EpisodeRow, Home
 
 
 def _home(
@@ -80,7 +80,7 @@ def test_flags_and_relabels_change_what_training_sees_and_are_recorded(
     trained = {r.episode_id: r.success for r in records(sessions)}
     assert trained[ids[2]] is True and trained[ids[3]] is False
     with sessions() as db:
-        relabelled = db.get(Episode, ids[2])
+        relabelled = db.get(EpisodeRow, ids[2])
         assert relabelled.success is True and relabelled.original_success is False  # the robot's, kept
     log = [(e.by, e.success_before, e.success_after) for e in curation.history(sessions, ids[2])]
     assert log == [("ana", False, True), ("ben", True, False), ("ana", False, True)]
@@ -101,7 +101,7 @@ def test_a_bad_id_or_no_reason_changes_nothing(tmp_path: Path) -> None:
     with pytest.raises(CurationError, match="reason"):
         curation.flag(sessions, [good], by="ana", reason="  ")
     with sessions() as db:
-        assert not db.scalars(select(Episode).where(Episode.flagged)).all()
+        assert not db.scalars(select(EpisodeRow).where(EpisodeRow.flagged)).all()
         assert not db.scalars(select(CurationEvent)).all()
     # A unique start is enough.
     (change,) = curation.flag(sessions, [good[:30]], by="ana", reason="by its start")
@@ -131,7 +131,7 @@ def test_forgetting_a_home_deletes_its_curation_records(tmp_path: Path) -> None:
     curation.flag(sessions, [eps[0].episode_id], by="ana", reason="owner's face in view")
     forget_home(sessions, blobs, "home-a", by="operator")
     with sessions() as db:
-        assert not db.scalars(select(CurationEvent)).all() and not db.scalars(select(Episode)).all()
+        assert not db.scalars(select(CurationEvent)).all() and not db.scalars(select(EpisodeRow)).all()
     blobs.close()
     engine.dispose()
 

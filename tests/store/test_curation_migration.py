@@ -17,7 +17,7 @@ from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory
 from fleet.store.episodes import EpisodeStore
 from fleet.store.errors import SchemaOutdated
-from fleet.store.schema import Base, Episode
+from fleet.store.schema import Base, EpisodeRow
 
 
 def _store_at_0004(url: str) -> None:
@@ -60,7 +60,7 @@ def test_curation_survives_the_upgrade_and_the_schema_matches_the_models(
     engine = open_engine(store_url)  # at head now: accepted
     sessions = session_factory(engine)
     with sessions() as db:
-        old = db.get(Episode, "e1")
+        old = db.get(EpisodeRow, "e1")
         assert (old.flagged, old.original_success, old.theta_deg, old.success) == (False, None, 5.0, False)
     curation.relabel(sessions, "e1", True, by="ana", reason="held")
     curation.flag(sessions, ["e1"], by="ana", reason="blurred")
@@ -69,13 +69,13 @@ def test_curation_survives_the_upgrade_and_the_schema_matches_the_models(
     fresh = make_episode()
     EpisodeStore(engine, blobs).store_batch([fresh])
     with sessions() as db:
-        assert db.get(Episode, fresh.episode_id).flagged is False
+        assert db.get(EpisodeRow, fresh.episode_id).flagged is False
     engine.dispose()
 
     engine = open_engine(store_url)
     reopened = session_factory(engine)
     with reopened() as db:
-        e1 = db.get(Episode, "e1")
+        e1 = db.get(EpisodeRow, "e1")
         assert (e1.success, e1.original_success, e1.flagged) == (True, False, True)
     assert [(e.action, e.reason) for e in curation.history(reopened, "e1")] == [
         ("relabel", "held"),
@@ -93,7 +93,7 @@ def test_the_downgrade_keeps_curated_labels_and_refuses_to_drop_imported_episode
     curation.relabel(sessions, "e1", True, by="ana", reason="held")
     with sessions.begin() as db:  # an episode imported from a folder export: no batteries, no angle
         db.add(
-            Episode(
+            EpisodeRow(
                 episode_id="e2",
                 robot_id="r1",
                 home_id="h1",
@@ -114,7 +114,7 @@ def test_the_downgrade_keeps_curated_labels_and_refuses_to_drop_imported_episode
     with pytest.raises(RuntimeError, match="1 imported episodes"):
         _migrate(engine, "0004")
     with sessions.begin() as db:
-        db.delete(db.get(Episode, "e2"))
+        db.delete(db.get(EpisodeRow, "e2"))
     _migrate(engine, "0004")
     with engine.connect() as c:
         assert c.execute(sa.text("SELECT episode_id, success FROM episodes")).all() == [("e1", True)]

@@ -34,7 +34,7 @@ from fleet.store.episodes import EpisodeStore
 from fleet.store.errors import ExportError
 from fleet.store.export import Selection, export_folder
 from fleet.store.hf_export import FIELDS, export_hf
-from fleet.store.schema import Episode, Home
+from fleet.store.schema import EpisodeRow, Home
 from learner.data import read_records
 
 
@@ -101,9 +101,9 @@ def _pixels(png: bytes) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if image.ndim == 3 else image
 
 
-def _rows(sessions: sessionmaker[Session]) -> dict[str, Episode]:
+def _rows(sessions: sessionmaker[Session]) -> dict[str, EpisodeRow]:
     with sessions() as db:
-        return {e.episode_id: e for e in db.scalars(select(Episode))}
+        return {e.episode_id: e for e in db.scalars(select(EpisodeRow))}
 
 
 def test_the_hf_export_loads_with_datasets_and_with_pyarrow_alone(store: Store, tmp_path: Path) -> None:

@@ -29,7 +29,7 @@ from fleet.store.errors import ImportSourceError
 from fleet.store.export import Selection, export_folder, records
 from fleet.store.hf_export import export_hf
 from fleet.store.importer import import_export
-from fleet.store.schema import CurationEvent, Episode, Home, Robot
+from fleet.store.schema import CurationEvent, EpisodeRow, Home, RobotRow
 
 COLLECT_AND_TRAIN = ["collect", "train"]
 
@@ -60,15 +60,15 @@ class Site:
 
     def rows(self) -> dict[str, dict]:
         with self.sessions() as db:
-            return {e.episode_id: _fields(e) for e in db.scalars(select(Episode))}
+            return {e.episode_id: _fields(e) for e in db.scalars(select(EpisodeRow))}
 
     def close(self) -> None:
         self.blobs.close()
         self.engine.dispose()
 
 
-def _fields(e: Episode) -> dict:
-    return {c.name: getattr(e, c.name) for c in Episode.__table__.columns}
+def _fields(e: EpisodeRow) -> dict:
+    return {c.name: getattr(e, c.name) for c in EpisodeRow.__table__.columns}
 
 
 @pytest.fixture
@@ -123,7 +123,7 @@ def test_an_hf_export_merges_into_a_store_by_its_consent_once(
         assert row == a_rows[episode_id]  # every field, the curator's label and the robot's included
     assert len(_blob_files(site)) == len(home_a) - 1 + 3  # the twins share a blob; 3 depth images
     with site.sessions() as db:
-        assert {r.robot_id for r in db.scalars(select(Robot))} == {"r0", "r1"}
+        assert {r.robot_id for r in db.scalars(select(RobotRow))} == {"r0", "r1"}
         (event,) = db.scalars(select(CurationEvent))
         assert (event.action, event.by, event.success_before, event.success_after) == (
             "relabel",
@@ -150,7 +150,7 @@ def test_a_folder_export_imports_into_a_lab_and_trains_the_same(source: Site, tm
     assert report.reasons["home-b"] == "home home-b withdrew consent"
     with lab.sessions() as db:
         assert db.get(Home, "home-a") is not None  # registered, as ingest registers a lab's homes
-        imported = db.scalars(select(Episode)).first()
+        imported = db.scalars(select(EpisodeRow)).first()
         # What a folder export does not carry is unknown, not made up.
         assert (imported.battery_base, imported.theta_deg, imported.base_pose, imported.session_id) == (
             None,
@@ -212,7 +212,7 @@ def test_episodes_flagged_there_arrive_flagged_and_on_record(source: Site, tmp_p
         import_export(lab.sessions, lab.blobs, tmp_path / "hf", by="ben", require_consent=False).stored == 9
     )
     with lab.sessions() as db:
-        assert db.get(Episode, episode_id).flagged is True
+        assert db.get(EpisodeRow, episode_id).flagged is True
         events = {(e.episode_id, e.action, e.by) for e in db.scalars(select(CurationEvent))}
     assert (episode_id, "flag", "ben") in events and len(events) == 2  # and the relabel
     assert episode_id not in {r.episode_id for r in records(lab.sessions, require_consent=False)}

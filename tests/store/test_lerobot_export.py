@@ -37,8 +37,7 @@ from fleet.store.errors import ExportError
 from fleet.store.export_state import STATE, publish
 from fleet.store.hf_export import export_hf
 from fleet.store.lerobot_export import BINS, FLEET, TASK, export_lerobot, features
-from fleet.store.schema import Episode as StoredEpisode
-from fleet.store.schema import Home
+from fleet.store.schema import EpisodeRow, Home
 from fleet.store.selection import Selection
 
 H, W = 32, 48  # not square: a swapped height and width would show
@@ -452,8 +451,8 @@ def test_files_no_recorded_part_holds_are_removed(store: Store, tmp_path: Path) 
     (kept,) = _json(out, STATE)["parts"]
     with sessions.begin() as db:
         db.execute(
-            delete(StoredEpisode).where(
-                tuple_(StoredEpisode.received_at, StoredEpisode.episode_id) > tuple_(*kept["last"])
+            delete(EpisodeRow).where(
+                tuple_(EpisodeRow.received_at, EpisodeRow.episode_id) > tuple_(*kept["last"])
             )
         )
     done = export_lerobot(sessions, blobs, out, Selection(), **SMALL_FILES)

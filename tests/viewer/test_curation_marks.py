@@ -12,7 +12,7 @@ from rerun.chunk import RrdReader
 from support.episodes import make_episode
 from support.waiting import wait_for
 
-from fleet.admin import registry
+from fleet.admin import roster
 from fleet.coordinator.service import Coordinator, CoordinatorConfig
 from fleet.protocol import Event, Keys, decode
 from fleet.protocol.session import zenoh_config
@@ -26,7 +26,7 @@ from fleet.viewer.bridge import FleetBridge
 def test_a_flag_reaches_the_viewer_as_a_mark_on_the_robot(tmp_path: Path, endpoint: str) -> None:
     engine = open_engine(sqlite_url(tmp_path / "fleet.db"))
     sessions = session_factory(engine)
-    registry.apply(sessions, registry.simulated_fleet({"r1": "home-a"}))
+    roster.apply(sessions, roster.simulated_fleet({"r1": "home-a"}))
     episodes = [make_episode("r1", home_id="home-a", seed=i) for i in range(3)]
     EpisodeStore(engine, BlobStore(tmp_path / "blobs"), require_consent=True).store_batch(episodes)
     old, flagged, relabelled = (e.episode_id for e in episodes)
