@@ -69,6 +69,7 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
 
     from fleet.coordinator.model_registry import ModelRegistry
     from fleet.experiments.live import (
+        ORACLE_K,
         depth_chooser,
         live_success,
         model_chooser,
@@ -99,7 +100,9 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
             untrained_policy(seed, [r.id for r in fleet.robots])
         ),
         "depth heuristic (centroid and axis)": lambda: depth_chooser(seed),
-        "simulator oracle (best of 10 tried in saved states): the ceiling": lambda: oracle_chooser(seed),
+        f"simulator oracle (best of {ORACLE_K} tried in saved states): the ceiling": lambda: oracle_chooser(
+            seed
+        ),
     }
     if current is not None:
         model, manifest = load(Path(current.path))

@@ -99,6 +99,7 @@ class HealthServer:
         self._thread = threading.Thread(
             target=self._server.serve_forever, kwargs={"poll_interval": 0.2}, name="fleet-http", daemon=True
         )
+        self._closed = False
 
     @property
     def url(self) -> str:
@@ -110,6 +111,10 @@ class HealthServer:
         log.info("metrics on %s/metrics, probes on /healthz and /readyz", self.url)
 
     def close(self) -> None:
+        """Stop serving and free the port; a second call does nothing."""
+        if self._closed:
+            return
+        self._closed = True
         if self._thread.is_alive():
             self._server.shutdown()
         self._server.server_close()

@@ -229,12 +229,13 @@ class Coordinator:
         self.blobs = BlobStore(c.blob_dir)
         release(self.blobs.close)
         self._build_parts(security)
+        release(self._release_leases)  # before taking them: one taken and the next failing is released
         self._renew_leases()
-        release(self._release_leases)
         self.zenoh = zenoh.open(self._zenoh_config(security))
         release(self.zenoh.close)
         release(self._undeclare_publishers)
         release(self.models.close)
+        release(self.save_rejections)  # once the workers have stopped counting, the store still open
         for worker in (self.ingest, self.presence, self.store_probe):
             worker.start()
             release(worker.stop)
@@ -242,7 +243,8 @@ class Coordinator:
         release(self._undeclare)
         if self.retrainer is not None:
             release(self.retrainer.stop)
-        release(self.save_rejections)
+        # The leases go as soon as this process stops deciding, so a standby takes over at once.
+        release(self._release_leases)
         self._control.start()
         release(self._stop_control)
         if self.http is not None:
@@ -381,8 +383,9 @@ class Coordinator:
         self._control.join(timeout=10)
 
     def _release_leases(self) -> None:
-        for role in self.holds:
+        for role in sorted(self.holds):
             self.leases[role].release()
+        self.holds.clear()
 
     def _undeclare(self) -> None:
         """Inputs first, before the workers that answer what they hold stop."""
@@ -557,8 +560,10 @@ class Coordinator:
         )
 
     def stats(self) -> dict[str, object]:
-        s = self.ingest.stats
         problems = self.problems()
+        if self.state is not State.OPEN:
+            return {"healthy": False, "problems": problems}
+        s = self.ingest.stats
         return {
             "healthy": not problems,
             "problems": problems,

@@ -63,7 +63,11 @@ def depth_chooser(seed: int) -> Chooser:
     return choose
 
 
-def oracle_chooser(seed: int, k: int = 10) -> Chooser:
+# Random grasps the oracle tries per scene before executing the best.
+ORACLE_K = 10
+
+
+def oracle_chooser(seed: int, k: int = ORACLE_K) -> Chooser:
     """The best of `k` random grasps, each tried first in a saved physics state (the ceiling)."""
     policy = RandomGraspPolicy([seed, 13])
 

@@ -2,7 +2,7 @@
 
 A refused episode's ack carries its reason as text, `CODE: detail` (docs/wire.md lists the codes),
 so that a person reading a log sees why. Programs do not read the text: the coordinator refuses
-with a `Refusal` (a ProtocolError's `reason`, a Verdict of the store), and the agent reads the
+with a `Refusal` (a ProtocolError's `reason`, an Outcome of the store), and the agent reads the
 ack's `refusal`, which `refusal_of` parses from the text here, the one place that does.
 """
 
@@ -28,7 +28,7 @@ class Refusal(enum.StrEnum):
     BAD_KEY = "bad_key"
     EMPTY = "empty"
     ROBOT_MISMATCH = "robot_mismatch"
-    NO_CONSENT = "no_consent"  # the agent keeps the episode: consent may be given later
+    NO_CONSENT = "no_consent"  # the agent keeps the refusal's record but drops the image
     WRONG_HOME = "wrong_home"
     STORE_REFUSED = "store_refused"
     INTERNAL_ERROR = "internal_error"

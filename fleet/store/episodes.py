@@ -27,7 +27,7 @@ from fleet.store.schema import EpisodeRow, Home, RobotRow
 EPISODES = EpisodeRow.__table__
 
 
-class Verdict(NamedTuple):
+class Outcome(NamedTuple):
     """What the store decided for one episode: the ack's status and, when it refused it, why."""
 
     status: AckStatus
@@ -35,7 +35,7 @@ class Verdict(NamedTuple):
     detail: str = ""
 
     @classmethod
-    def refused(cls, refusal: Refusal, detail: str) -> Verdict:
+    def refused(cls, refusal: Refusal, detail: str) -> Outcome:
         return cls(AckStatus.REJECTED, refusal, detail)
 
     @property
@@ -59,8 +59,8 @@ class EpisodeStore:
         self._known_homes: set[str] = set()
         self._known_robots: set[str] = set()
 
-    def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[Verdict]:
-        """Store what is new in `episodes`; return a Verdict for each.
+    def store_batch(self, episodes: Sequence[EpisodeMessage]) -> list[Outcome]:
+        """Store what is new in `episodes`; return an Outcome for each.
 
         If the database refuses the batch, its episodes are stored one by one: one robot's bad
         field must not fail everyone's batch. An episode refused on its own while others store is
@@ -75,7 +75,7 @@ class EpisodeStore:
         except Exception:
             if len(episodes) <= 1:
                 raise
-        statuses: list[Verdict] = []
+        statuses: list[Outcome] = []
         errors: list[Exception] = []
         for episode in episodes:
             try:
@@ -85,12 +85,12 @@ class EpisodeStore:
             except Exception as exc:
                 errors.append(exc)
                 first_line = (str(exc).splitlines() or [""])[0][:200]
-                statuses.append(Verdict.refused(Refusal.STORE_REFUSED, f"{type(exc).__name__}: {first_line}"))
+                statuses.append(Outcome.refused(Refusal.STORE_REFUSED, f"{type(exc).__name__}: {first_line}"))
         if len(errors) == len(episodes):
             raise errors[0]
         return statuses
 
-    def _store(self, episodes: Sequence[EpisodeMessage]) -> list[Verdict]:
+    def _store(self, episodes: Sequence[EpisodeMessage]) -> list[Outcome]:
         """One transaction for the batch.
 
         Returns only after the transaction has committed; raises (with nothing of this batch
@@ -112,24 +112,24 @@ class EpisodeStore:
                     )
                 ).all()
             )
-            statuses: list[Verdict] = []
+            statuses: list[Outcome] = []
             new: dict[str, EpisodeMessage] = {}
             for message in episodes:
                 registered = homes_of.get(message.robot_id)
                 if message.episode_id in known or message.episode_id in new:
-                    statuses.append(Verdict(AckStatus.DUPLICATE))
+                    statuses.append(Outcome(AckStatus.DUPLICATE))
                 elif registered is not None and registered != message.home_id:
                     statuses.append(
-                        Verdict.refused(
+                        Outcome.refused(
                             Refusal.WRONG_HOME,
                             f"robot {message.robot_id} is registered in home {registered}, "
                             f"not {message.home_id}",
                         )
                     )
                 elif message.home_id in refused:
-                    statuses.append(Verdict.refused(Refusal.NO_CONSENT, refused[message.home_id]))
+                    statuses.append(Outcome.refused(Refusal.NO_CONSENT, refused[message.home_id]))
                 else:
-                    statuses.append(Verdict(AckStatus.STORED))
+                    statuses.append(Outcome(AckStatus.STORED))
                     new[message.episode_id] = message
             if new:
                 # Blobs first: a row is committed only once the images it names are on disk.

@@ -137,7 +137,10 @@ class StateFile(Generic[U]):
         restart throws away."""
         if not self.path.exists():
             return [], None
-        state = json.loads(self.path.read_text())
+        try:
+            state = json.loads(self.path.read_text())
+        except ValueError:
+            return [], "the earlier export's state file is unreadable"
         why = {**CHANGED, **(reasons or {})}
         for key, value in self.plan.items():
             if state.get(key) != value:
@@ -155,11 +158,17 @@ class StateFile(Generic[U]):
         return units, None
 
     def save(self, units: list[U]) -> None:
-        """Write the state file whole or not at all (written aside, then renamed)."""
-        partial = self.out / f"{STATE}.partial"
-        state = {**self.plan, f"{self.unit.KIND}s": [asdict(u) for u in units]}
-        partial.write_text(json.dumps(state, indent=1))
-        os.replace(partial, self.path)
+        """Write the state file whole or not at all."""
+        write_whole(
+            self.path, json.dumps({**self.plan, f"{self.unit.KIND}s": [asdict(u) for u in units]}, indent=1)
+        )
+
+    def earlier_homes(self) -> list[str]:
+        """The homes whose episodes an earlier run here may hold (none: no readable state)."""
+        try:
+            return list(json.loads(self.path.read_text()).get("homes", []))
+        except (OSError, ValueError):
+            return []
 
 
 def after(key: tuple[float, str]) -> ColumnElement[bool]:
@@ -195,5 +204,25 @@ def hidden(path: Path) -> Path:
 
 
 def publish(path: Path) -> None:
-    """Give a complete file its real name (atomic: a reader sees all of it or none)."""
+    """Give a complete file its real name (atomic: a reader sees all of it or none), durably: its
+    bytes reach the disk before the name does, and the name before the unit is recorded."""
+    _fsync(hidden(path))
     os.replace(hidden(path), path)
+    _fsync(path.parent)
+
+
+def write_whole(path: Path, text: str) -> None:
+    """Write `path` whole or not at all, durably (written aside, then renamed)."""
+    aside = path.with_name(f".{path.name}.partial")
+    aside.write_text(text)
+    _fsync(aside)
+    os.replace(aside, path)
+    _fsync(path.parent)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

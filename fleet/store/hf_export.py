@@ -118,6 +118,7 @@ def export_hf(
     state = StateFile(out, plan(FORMAT, sessions, selection, homes), Shard)
     condition = usable(sessions, selection, in_order=True)
     shards, restarted = _resumable(sessions, state, condition)
+    state.save(shards)  # marks the folder as ours before the first shard is published
     resumed = len(shards)
     if progress is not None and shards:
         progress(sum(s.rows for s in shards))

@@ -69,9 +69,10 @@ from fleet.store.export_state import (
     pages,
     plan,
     publish,
+    write_whole,
 )
 from fleet.store.hf_export import image_bytes, provenance
-from fleet.store.selection import Selection, selected_homes, usable
+from fleet.store.selection import Selection, selected_homes, trainable_homes, usable
 
 # Also marks OUT as a LeRobot export of ours (of any version), which a new one may resume or replace.
 FORMAT = "fleet-lerobot/2"
@@ -213,10 +214,10 @@ def export_lerobot(
     shape = _image_shape(sessions, condition)  # before anything is touched: a refusal keeps the export
     settings = {"shape": shape, "file_size_mb": file_size_mb, "chunks_size": chunks_size}
     state = StateFile(out, plan(FORMAT, sessions, selection, homes, **settings), Part)
+    if shape is None:
+        _refuse_empty(sessions, state, selection)
     (out / "meta/info.json").unlink(missing_ok=True)
     parts, restarted = _resumable(sessions, state, condition)
-    if shape is None:
-        raise ExportError("no episodes to export: a LeRobotDataset needs one at least")
     out.mkdir(parents=True, exist_ok=True)
     state.save(parts)  # marks the folder as ours before the first part is begun
     resumed, total = len(parts), sum(p.rows for p in parts)
@@ -266,6 +267,27 @@ def _resumable(
             if path not in kept:
                 path.unlink()
     return parts, why
+
+
+def _refuse_empty(sessions: sessionmaker[Session], state: StateFile[Part], selection: Selection) -> None:
+    """Refuse an export of no episodes. What an earlier run exported here is left as it was (a
+    selection mistyped must not cost it), unless it holds a home whose episodes may no longer leave
+    the store: then it goes, and the folder stays marked as ours for the next run."""
+    allowed = set(trainable_homes(sessions, selection.require_consent))
+    gone = sorted(set(state.earlier_homes()) - allowed)
+    if not gone:
+        raise ExportError(
+            "no episodes to export: a LeRobotDataset needs one at least "
+            f"(what was exported in {state.out} before is left as it was)"
+        )
+    for name in ("data", "meta"):
+        shutil.rmtree(state.out / name, ignore_errors=True)
+    (state.out / "README.md").unlink(missing_ok=True)
+    state.save([])
+    raise ExportError(
+        f"no episodes to export; the earlier export in {state.out} was removed: the episodes of "
+        f"{', '.join(gone)} may no longer leave the store"
+    )
 
 
 def _image_shape(sessions: sessionmaker[Session], condition: ColumnElement[bool]) -> list[int] | None:
@@ -606,4 +628,4 @@ def _info(feats: dict[str, dict], episodes: int, file_size_mb: int, chunks_size:
 
 
 def _write_json(path: Path, value: dict) -> None:
-    path.write_text(json.dumps(value, indent=4))
+    write_whole(path, json.dumps(value, indent=4))

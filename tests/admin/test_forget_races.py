@@ -22,7 +22,7 @@ from fleet.coordinator.model_registry import ModelRegistry
 from fleet.protocol import AckStatus, Refusal
 from fleet.store.blobs import BlobStore
 from fleet.store.database import open_engine, session_factory, sqlite_url
-from fleet.store.episodes import EpisodeStore, Verdict
+from fleet.store.episodes import EpisodeStore, Outcome
 from fleet.store.orphans import collect_orphan_blobs
 from fleet.store.schema import EpisodeRow
 from learner.config import ModelConfig
@@ -62,7 +62,7 @@ def test_forgetting_a_home_never_deletes_an_image_another_homes_new_episode_uses
     engine, sessions = _fleet(store_url)
     plain = BlobStore(tmp_path / "blobs")
     first = make_episode("ra", home_id="home-a", seed=1)
-    stored = Verdict(AckStatus.STORED)
+    stored = Outcome(AckStatus.STORED)
     assert EpisodeStore(engine, plain, require_consent=True).store_batch([first]) == [stored]
     racing = ForgetAfterPut(tmp_path / "blobs", lambda: forget_home(sessions, plain, "home-a", by="test"))
     same_image = make_episode("rb", home_id="home-b", seed=1, episode_id=new_id())

@@ -53,6 +53,7 @@ def test_a_failed_open_releases_the_port_the_leases_and_the_store(tmp_path: Path
 def test_close_before_open_and_twice_is_harmless(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     unopened = Coordinator(_config(tmp_path / "a", endpoint, free_port()))
+    assert unopened.stats() == {"healthy": False, "problems": ["coordinator is unopened"]}
     unopened.close()
     assert unopened.state is State.CLOSED
     with pytest.raises(RuntimeError, match="closed"):

@@ -247,11 +247,19 @@ def test_an_export_replaces_its_own_and_refuses_other_folders(store: Store, tmp_
     assert a[0].episode_id not in {r["episode_id"] for r in _data(out)} and len(_data(out)) == 4
     assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 4
 
+    # A selection of nothing (a mistyped home) is refused and costs the earlier export nothing.
+    with pytest.raises(ExportError, match="left as it was"):
+        export_lerobot(sessions, blobs, out, Selection(homes=("home-typo",)))
+    assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 4 and len(_data(out)) == 4
+
     with sessions.begin() as db:  # consent withdrawn: the earlier export goes, and nothing replaces it
         db.get(Home, "home-a").consent_withdrawn_at = 1.0
-    with pytest.raises(ExportError, match="no episodes"):
+    with pytest.raises(ExportError, match="removed: the episodes of home-a may no longer leave"):
         export_lerobot(sessions, blobs, out, Selection())
-    assert not (out / "data").exists() and not (out / "meta").exists()
+    assert not (out / "data").exists() and not (out / "meta").exists() and not (out / "README.md").exists()
+    with sessions.begin() as db:  # the folder is still ours: consent given again, it exports there
+        db.get(Home, "home-a").consent_withdrawn_at = None
+    assert export_lerobot(sessions, blobs, out, Selection()).episodes == 4
 
     export_hf(sessions, blobs, tmp_path / "hf", Selection(require_consent=False))
     (tmp_path / "other").mkdir()
