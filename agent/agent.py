@@ -66,7 +66,7 @@ class AgentConfig:
     # Stop collecting after this many grasps, also within sessions the coordinator starts (default:
     # no limit).
     max_episodes: int | None = None
-    # Exit once `--max-episodes` grasps are collected and every one is acknowledged.
+    # Exit once `max_episodes` grasps are collected and every one is acknowledged.
     exit_when_done: bool = False
     # This robot's credentials bundle (`fleet credentials robot ID`): mutual TLS with this robot's
     # certificate, and the fleet's public key, so that only signed models are loaded. Without one:

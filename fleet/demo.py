@@ -42,17 +42,16 @@ class DemoConfig:
     retrain_after: int = 500
     # Grasps per robot with the last promoted model before the demo ends.
     episodes_per_model: int = 60
-    # Arguments for each `fleet train` run: 4 + 10 epochs, and the gate judges each model on a fifth
-    # of the episodes (stable by id) of the homes it serves; how it does in a home it never saw is
-    # the closing table's question (home-eval, live).
+    # Arguments for each `fleet train` run. The gate judges each model on a fifth of the episodes
+    # (stable by id) of the homes it serves; how it does in a home it never saw is the closing
+    # table's question (home-eval, live).
     train_args: str = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-share 0.2"
     clock_speed: float = 60.0
     # A model that passes the gate against a current one goes first to half the robots (2 of 4),
     # judged at 40, 80 and 120 of their grasps on it: with two canaries at the demo's ~1 grasp/s
     # each, a look every ~20 s and a decision within about a minute.
     canary_args: str = "--canary 0.5 --canary-min-grasps 40 --canary-max-grasps 120"
-    # Stop after this many minutes (wall clock) whatever happened; a run took 13.7 minutes before
-    # the canary stage.
+    # Stop after this many minutes (wall clock) whatever happened.
     max_minutes: float = 15.0
     # Also serve the live Rerun viewer (`fleet viewer --serve`) at http://127.0.0.1:9090.
     viewer: bool = False

@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 
 # The names a derived field's annotation may use: the types typer parses from a command line.
 _TYPES: dict[str, Any] = {
@@ -99,11 +100,15 @@ PATH_TEXT = Convert(Path | None, _text_or_none, _path_or_none)
 @dataclass(frozen=True)
 class Flag:
     """A field's option where its flag is not the field's name with dashes (`name`, e.g.
-    "--retrain-after"), or where the command-line value is not the field's own (`convert`)."""
+    "--retrain-after"), where the command-line value is not the field's own (`convert`), or where
+    its help must say more or other than the field's comment (`help`)."""
 
     field: str
     name: str | None = None
     convert: Convert | None = None
+    # The option's own help, where the command line needs other words than the field's comment
+    # (a value the user types, not the one the field holds; no source paths).
+    help: str | None = None
 
     @property
     def param(self) -> str:
@@ -142,7 +147,16 @@ def _help(node: ast.AnnAssign, comments: Mapping[int, tuple[str, bool]]) -> str 
     if above:
         return " ".join(above)
     text, alone = comments.get(node.end_lineno or node.lineno, ("", True))
-    return None if alone else text
+    return None if alone or text.startswith(_PRAGMAS) else text
+
+
+# Comments for tools, not people: never a help text.
+_PRAGMAS = ("noqa", "type:", "pragma", "fmt:")
+
+
+def _plain(help: str | None) -> str | None:
+    """A help text shown as written: typer renders rich markup, which would swallow `[...]`."""
+    return None if help is None else escape(help)
 
 
 @functools.cache
@@ -273,7 +287,7 @@ class ConfigOptions:
             flag.param,
             inspect.Parameter.KEYWORD_ONLY,
             default=default,
-            annotation=Annotated[cli_type, typer.Option(help=declared.help)],
+            annotation=Annotated[cli_type, typer.Option(help=_plain(flag.help or declared.help))],
         )
 
     def build(self, values: Mapping[str, Any]) -> Any:

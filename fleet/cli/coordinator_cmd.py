@@ -49,11 +49,27 @@ SCHEDULER = ConfigOptions(
 )
 RETRAIN = ConfigOptions(
     "fleet.coordinator.retraining:RetrainConfig",
-    Flag("after_episodes", "--retrain-after", ZERO_IS_NONE),
-    Flag("every_s", "--retrain-every"),
+    Flag(
+        "after_episodes",
+        "--retrain-after",
+        ZERO_IS_NONE,
+        help="Retrain when this many new episodes arrived since the last training started; 0: never on data.",
+    ),
+    Flag(
+        "every_s",
+        "--retrain-every",
+        help="Also retrain every this many seconds (wall clock) when there is new data (default: not on a "
+        "schedule).",
+    ),
     Flag("min_episodes", "--retrain-min"),
     "margin",
-    Flag("calibrate_after", convert=ZERO_IS_NONE),
+    Flag(
+        "calibrate_after",
+        convert=ZERO_IS_NONE,
+        help="Calibrate a robot the current model does not know into it once it has made this many grasps "
+        "(seconds, the rest of the model frozen); 0: only by hand, with `fleet robots calibrate`. Needs "
+        "retraining on.",
+    ),
     "recalibrate_every",
     Flag("train_args", convert=SHELL_WORDS),
 )

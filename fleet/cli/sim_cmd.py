@@ -34,7 +34,13 @@ CLOCK_SPEED = field_option("sim_fleet.config:FleetConfig", "clock_speed")
 IMAGE_SIZE = field_option("sim_fleet.robot:SimRobotConfig", "image_size")
 # The coordinator it starts takes it as its own --retrain-after (0: never).
 RETRAIN_AFTER = field_option(
-    "fleet.coordinator.retraining:RetrainConfig", Flag("after_episodes", "--retrain-after")
+    "fleet.coordinator.retraining:RetrainConfig",
+    Flag(
+        "after_episodes",
+        "--retrain-after",
+        help="The coordinator retrains (and pushes a promoted model to the robots) when this many new "
+        "episodes arrived; 0: no retraining during collection.",
+    ),
 )
 
 

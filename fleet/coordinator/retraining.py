@@ -32,16 +32,15 @@ log = logging.getLogger("fleet.retraining")
 class RetrainConfig:
     # Also retrain every this many seconds (wall clock) when there is new data; None: not on a schedule.
     every_s: float | None = None
-    # Retrain when this many new episodes arrived since the last training started; None (0 on the
-    # command line): never on data.
+    # Retrain when this many new episodes arrived since the last training started; None: never on data.
     after_episodes: int | None = 500
     # No training before the store holds this many episodes.
     min_episodes: int = 200
     # How much lower a new model's held-out log-loss must be than the current one's to be promoted.
     margin: float = 0.0
     # Calibrate a robot the current model does not know into it once it has made this many grasps
-    # (seconds, the rest of the model frozen; fleet/coordinator/calibrating.py); None (0 on the
-    # command line): only by hand, with `fleet robots calibrate`. Needs retraining on.
+    # (seconds, the rest of the model frozen; fleet/coordinator/calibrating.py); None: only by hand,
+    # with `fleet robots calibrate`. Needs retraining on.
     calibrate_after: int | None = 200
     # Recalibrate a robot the model knows on its latest `--calibrate-after` grasps each time it has
     # made this many more (a camera that sags, a gripper that wears); the result is promoted only if

@@ -107,7 +107,7 @@ class CoordinatorConfig:
     roles: frozenset[str] = ROLES
     # A leader that has not renewed its lease for this long is replaced.
     lease_s: float = 5.0
-    # i/N: this is ingest worker i of N (shards.py); it serves the robots whose id ends in its share of
+    # i/N: this is ingest worker i of N; it serves the robots whose id ends in its share of
     # characters first, and any robot whose worker is down.
     shard: Shard = field(default_factory=Shard)
     # HOST:PORT of /metrics, /healthz and /readyz (health_http.py); None: not served.

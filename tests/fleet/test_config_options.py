@@ -4,6 +4,7 @@ value; the real commands keep the flags they had."""
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import subprocess
 import sys
@@ -262,7 +263,10 @@ def test_each_derived_option_has_its_fields_default_and_comment(path: tuple[str,
                 assert param.required, flag
             else:
                 assert param.default == (flag.convert.to_cli(default) if flag.convert else default), flag
-            assert param.help and param.help == source_fields(options.source)[flag.field].help, flag
+            # The field's comment, unless the flag words it for the command line.
+            assert param.help and param.help == (
+                flag.help or source_fields(options.source)[flag.field].help
+            ), flag
 
 
 # The flags each command had before its options were derived, and must keep.
@@ -498,3 +502,16 @@ def test_sim_up_passes_its_clock_image_and_retraining_flags_on(
     assert result.exit_code == 0, result.output
     assert started["coordinator"] == ["--retrain-after", "0"]
     assert started["r1"]["clock_speed"] == 30.0 and started["r1"]["image_size"] == 64
+
+
+def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
+    from fleet.cli.config_options import _help, _plain
+
+    assert (
+        _plain("a share in [0, 1], not [bold]markup[/bold]")
+        == r"a share in [0, 1], not \[bold]markup\[/bold]"
+    )
+    tree = ast.parse("class C:\n    x: int = 1  # noqa: E501\n    y: int = 2  # the y\n")
+    comments = {2: ("noqa: E501", False), 3: ("the y", False)}
+    x, y = tree.body[0].body
+    assert (_help(x, comments), _help(y, comments)) == (None, "the y")
