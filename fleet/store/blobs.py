@@ -54,7 +54,7 @@ class BlobStore:
         target = self.path(digest)
         if not target.parent.exists():
             target.parent.mkdir(mode=0o700, exist_ok=True)
-            _fsync_dir(self.root)  # the new folder's entry, durable before any blob in it counts
+            fsync(self.root)  # the new folder's entry, durable before any blob in it counts
         # Unique per writer: PIDs repeat across containers (every one's first process is 1).
         tmp = target.with_name(f".{digest}.{uuid.uuid4().hex}.tmp")
         try:
@@ -64,7 +64,7 @@ class BlobStore:
                 os.fsync(f.fileno())
             os.replace(tmp, target)
             # The folder too, in the same task: concurrent fsyncs share the journal's commits.
-            _fsync_dir(target.parent)
+            fsync(target.parent)
         except OSError as exc:
             tmp.unlink(missing_ok=True)
             raise BlobStoreError(exc.errno, f"cannot store blob {digest[:12]}: {exc.strerror}") from exc
@@ -95,7 +95,8 @@ class BlobStore:
         self._pool.shutdown(wait=True)
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync(path: Path) -> None:
+    """Flush a file's or a folder's entry to the disk (a folder: the names in it)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)

@@ -24,6 +24,7 @@ from sqlalchemy import ColumnElement, RowMapping, func, select, tuple_
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.store import curation
+from fleet.store.blobs import fsync
 from fleet.store.schema import EpisodeRow
 from fleet.store.selection import ORDER, Selection
 
@@ -206,23 +207,15 @@ def hidden(path: Path) -> Path:
 def publish(path: Path) -> None:
     """Give a complete file its real name (atomic: a reader sees all of it or none), durably: its
     bytes reach the disk before the name does, and the name before the unit is recorded."""
-    _fsync(hidden(path))
+    fsync(hidden(path))
     os.replace(hidden(path), path)
-    _fsync(path.parent)
+    fsync(path.parent)
 
 
 def write_whole(path: Path, text: str) -> None:
     """Write `path` whole or not at all, durably (written aside, then renamed)."""
     aside = path.with_name(f".{path.name}.partial")
     aside.write_text(text)
-    _fsync(aside)
+    fsync(aside)
     os.replace(aside, path)
-    _fsync(path.parent)
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    fsync(path.parent)

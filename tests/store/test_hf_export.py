@@ -10,7 +10,7 @@ import hashlib
 import subprocess
 import sys
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import NamedTuple
 
@@ -24,6 +24,7 @@ from PIL import Image
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, sessionmaker
 from support.episodes import make_episode
+from support.interrupting import Interrupted, stop_after
 
 from fleet.protocol import Grasp
 from fleet.protocol.messages import GroundTruth, decode_png, encode_png
@@ -165,22 +166,6 @@ def test_flagged_episodes_leave_every_export_unless_asked_for(store: Store, tmp_
     assert "Flagged episodes are included (1)" in (tmp_path / "all" / "README.md").read_text()
 
 
-class Interrupted(Exception):
-    pass
-
-
-def _stop_after(limit: int) -> Callable[[int], None]:
-    """A progress callback that interrupts the export once `limit` episodes are written."""
-    seen = [0]
-
-    def progress(n: int) -> None:
-        seen[0] += n
-        if seen[0] >= limit:
-            raise Interrupted
-
-    return progress
-
-
 def _files(out: Path) -> dict[str, tuple[int, int]]:
     return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "data").glob("*.parquet")}
 
@@ -191,7 +176,7 @@ def test_an_interrupted_export_resumes_after_its_complete_shards(store: Store, t
     ingest.store_batch(a)
     out = tmp_path / "hf"
     with pytest.raises(Interrupted):
-        export_hf(sessions, blobs, out, Selection(), shard_size=3, row_group_size=1, progress=_stop_after(7))
+        export_hf(sessions, blobs, out, Selection(), shard_size=3, row_group_size=1, progress=stop_after(7))
     before = _files(out)
     assert sorted(before) == ["train-00000.parquet", "train-00001.parquet"]  # the third was half written
 

@@ -14,7 +14,7 @@ import json
 import re
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import NamedTuple
 
@@ -26,6 +26,7 @@ import pytest
 from sqlalchemy import Engine, delete, tuple_
 from sqlalchemy.orm import Session, sessionmaker
 from support.episodes import make_episode
+from support.interrupting import Interrupted, stop_after
 
 from fleet.protocol import Grasp
 from fleet.protocol.messages import Episode, decode_png, encode_png
@@ -312,22 +313,6 @@ def test_the_export_command_writes_a_lerobot_dataset(store: Store, store_url: st
     assert "(v3.0): 1 data files, 1 kept from the earlier run;" in again.stdout
 
 
-class Interrupted(Exception):
-    pass
-
-
-def _stop_after(limit: int) -> Callable[[int], None]:
-    """A progress callback that interrupts the export once `limit` episodes are written."""
-    seen = [0]
-
-    def progress(n: int) -> None:
-        seen[0] += n
-        if seen[0] >= limit:
-            raise Interrupted
-
-    return progress
-
-
 # Noise PNGs of 256x256 are about 190 KB: parts of 1 MB hold six episodes of rows groups of two,
 # two parts to a chunk.
 BIG, SMALL_FILES = 256, dict(row_group_size=2, file_size_mb=1, chunks_size=2)
@@ -362,7 +347,7 @@ def test_an_interrupted_export_resumes_into_the_same_dataset(store: Store, tmp_p
     assert len(whole.files) == 3  # the last one in the second chunk
     out, first = tmp_path / "lerobot", whole.files[0].rows
     with pytest.raises(Interrupted):  # a row group into the second part
-        export_lerobot(sessions, blobs, out, Selection(), progress=_stop_after(first + 2), **SMALL_FILES)
+        export_lerobot(sessions, blobs, out, Selection(), progress=stop_after(first + 2), **SMALL_FILES)
     complete = ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet"]
     assert [p["file"] for p in _json(out, STATE)["parts"]] == complete[:1]
     half = ["data/chunk-000/.file-001.parquet.partial", "meta/episodes/chunk-000/.file-001.parquet.partial"]
@@ -451,7 +436,7 @@ def test_files_no_recorded_part_holds_are_removed(store: Store, tmp_path: Path) 
     store.ingest.store_batch(_episodes(14, h=BIG, w=BIG))
     out = tmp_path / "lerobot"
     with pytest.raises(Interrupted):
-        export_lerobot(sessions, blobs, out, Selection(), progress=_stop_after(8), **SMALL_FILES)
+        export_lerobot(sessions, blobs, out, Selection(), progress=stop_after(8), **SMALL_FILES)
     # As if the run had died between renaming the second part and recording it ...
     for name in ("data/chunk-000/file-001.parquet", "meta/episodes/chunk-000/file-001.parquet"):
         publish(out / name)

@@ -3,6 +3,7 @@ imports from conftest.py, which holds the fixtures alone.
 
     ports           a free loopback port per test
     waiting         poll a condition with a deadline, instead of sleeping a fixed time
+    interrupting    an export interrupted part way, from its progress callback
     processes       `fleet` subprocesses that are gone when the test ends
     episodes        wire episodes made to order
     scripted_robot  a robot driver without physics (`fleet agent --driver support.scripted_robot:make_robot`)
