@@ -484,6 +484,15 @@ def _verdicts(r: Results) -> list[str]:
             f"AUC {iv(g.auc)} ({'met' if g.auc.lo >= 0.80 else 'not met'}); "
             f"log-loss {100 * ggain:.1f}% below the base rate's ({'met' if ggain >= 0.15 else 'not met'})."
         )
+    calibrated = r.calibrated.get(("Robust-Grasp / Home", "calibrated"))
+    if calibrated is not None:
+        c = calibrated.scores
+        L.append(
+            f"- The same after calibrating each unseen robot on its first {r.calibrate_after} grasps "
+            f"(table 1e, on their later grasps): AUC {iv(c.auc)} "
+            f"({'met' if c.auc.lo >= 0.80 else 'not met'}); log-loss "
+            f"{100 * (1 - c.logloss / c.base_logloss):.1f}% below the base rate's."
+        )
     for table, name in ((r.table2, "biased robot"), (r.table3, "accurate robot")):
         learned = table["Robust-Grasp trained on Home"]
         rnd = table["Random policy (the data-collection policy)"]

@@ -81,6 +81,9 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     assert "| u1 (accurate) | u2 (offset" in report and "GPN alone, executed patches" in report
     # Table 1e: each unseen robot calibrated on its first grasps, all judged on the same later ones.
     assert "| Robust-Grasp / Home, calibrated |" in report and "| Patch-Grasp / Home, as trained |" in report
+    assert (
+        f"- The same after calibrating each unseen robot on its first {res.calibrate_after} grasps" in report
+    )
     later = {r.episode_id for r in res.unseen_later}
     assert res.calibrate_after >= 1 and later and not later & _first_grasps(res)
     trained, calibrated = (
