@@ -43,9 +43,10 @@ lint: $(STAMP)
 test: $(STAMP) postgres prometheus lint
 	$(PY) -m pytest -q
 
-# The tests not marked slow (every test over 30 s is): a quick check while editing, not a substitute.
+# The tests not marked slow (every test over 5 s is), two at a time (pytest-xdist; each test has
+# its own ports and folders): a quick check while editing, not a substitute for `make test`.
 test-fast: $(STAMP) lint
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" -n 2
 
 bench: $(STAMP)
 	$(PY) bench/ingest.py

@@ -103,6 +103,7 @@ def test_coordinator_killed_and_restarted_mid_stream_loses_nothing(
     assert all(_outbox(tmp_path / f"r{i}" / "outbox.db") == 0 for i in range(3))
 
 
+@pytest.mark.slow
 def test_agent_killed_with_unacknowledged_episodes_redelivers_on_restart(
     procs: Processes, tmp_path: Path, endpoint: str, store_url: str
 ) -> None:

@@ -121,6 +121,7 @@ def test_router_down_for_a_while_agents_keep_collecting_then_drain(procs: Proces
     assert all(_pending(tmp_path / f"r{i}" / "outbox.db") == 0 for i in range(2))
 
 
+@pytest.mark.slow
 def test_agent_killed_mid_session_resumes_it_and_nothing_is_lost(
     procs: Processes, tmp_path: Path, endpoint: str
 ) -> None:
@@ -269,6 +270,7 @@ def _mount_tmpfs(path: Path, size: str) -> None:
         pytest.skip(f"cannot mount a small tmpfs here: {result.stderr.strip()}")
 
 
+@pytest.mark.slow
 def test_blob_disk_full_gives_a_clear_error_and_loses_nothing(
     procs: Processes, tmp_path: Path, endpoint: str
 ) -> None:

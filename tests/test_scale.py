@@ -73,6 +73,7 @@ def _agent(
     )
 
 
+@pytest.mark.slow
 def test_agents_on_a_home_router_reach_a_coordinator_on_the_central_one(
     procs: Processes, tmp_path: Path
 ) -> None:

@@ -83,6 +83,7 @@ def _run(*args: str) -> str:
     return result.stdout
 
 
+@pytest.mark.slow
 def test_applying_a_fleet_file_is_idempotent_and_a_change_is_applied_as_the_diff(tmp_path: Path) -> None:
     data = tmp_path / "coord"
     first = _run("apply", str(_fleet(tmp_path)), "--data-dir", str(data))
@@ -180,6 +181,7 @@ def _store_some(data: Path, endpoint: str, per_home: int) -> None:
             assert _deliver(client, "r2", "home-b", 200 + i).status is AckStatus.STORED
 
 
+@pytest.mark.slow
 def test_forgetting_a_home_removes_its_blobs_and_rows_and_the_next_training_excludes_it(
     tmp_path: Path, endpoint: str
 ) -> None:

@@ -94,6 +94,7 @@ def _agent(tmp_path: Path, endpoint: str, robot_id: str) -> Agent:
     return Agent(config, ScriptedRobot(robot_id))
 
 
+@pytest.mark.slow
 def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(
     tmp_path: Path, endpoint: str
 ) -> None:
@@ -140,6 +141,7 @@ def test_promotion_reaches_every_online_agent_and_an_offline_one_catches_up(
             t.join(timeout=30)
 
 
+@pytest.mark.slow
 def test_a_model_trained_outside_the_coordinator_is_registered_then_promoted(tmp_path: Path) -> None:
     """`fleet train` writes a manifest; `fleet models register` adds it; a tampered one is refused."""
     import subprocess

@@ -27,6 +27,7 @@ from fleet.protocol import (
     ModelFile,
     ModelManifest,
     ProtocolError,
+    Refusal,
     decode,
     encode,
 )
@@ -71,6 +72,7 @@ def test_random_bytes(payload: bytes, kind: type) -> None:
     _refused_or_valid(kind, payload)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(values, st.sampled_from(KINDS))
 def test_random_msgpack_values(value: object, kind: type) -> None:
@@ -106,6 +108,7 @@ def test_mutated_episodes(path: list[str], value: object, delete: bool) -> None:
     _refused_or_valid(Episode, msgpack.packb(_mutate(VALID_EPISODE, path, value, delete), use_bin_type=True))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.sampled_from(_paths(VALID_HEARTBEAT)), values, st.booleans())
 def test_mutated_heartbeats(path: list[str], value: object, delete: bool) -> None:
@@ -143,6 +146,7 @@ malformed_episodes = st.one_of(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
+@pytest.mark.slow
 @given(malformed_episodes)
 def test_ingest_answers_every_malformed_delivery_with_a_reason(
     live_ingest: tuple[Coordinator, zenoh.Session], payload: bytes
@@ -155,7 +159,11 @@ def test_ingest_answers_every_malformed_delivery_with_a_reason(
 
 
 def test_ingest_still_stores_after_the_fuzzing(live_ingest: tuple[Coordinator, zenoh.Session]) -> None:
+    """After whatever the fuzzing sent (here at least one delivery that is not msgpack, so that the
+    test stands alone, whichever tests ran before it), a valid episode is still stored."""
     coordinator, client = live_ingest
+    [refused] = list(client.get(Keys().episodes("r1"), payload=b"\x00\xc1\xc1", timeout=10.0))
+    assert decode(Ack, refused.ok.payload.to_bytes()).refusal is Refusal.NOT_MSGPACK
     [reply] = list(
         client.get(Keys().episodes("r1"), payload=encode(make_episode("r1", seed=12345)), timeout=10.0)
     )

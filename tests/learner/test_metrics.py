@@ -10,6 +10,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from sqlalchemy.orm import Session, sessionmaker
 from support.synthetic import make_dataset
@@ -62,6 +63,7 @@ def _registry(tmp_path: Path) -> ModelRegistry:
     return ModelRegistry(sessions)
 
 
+@pytest.mark.slow
 def test_a_constant_and_a_shuffled_label_model_fail_the_gate_and_a_learnt_one_passes(tmp_path: Path) -> None:
     train_records = make_dataset(tmp_path / "train", 900, seed=0, robots=ACCURATE)
     test_records = make_dataset(tmp_path / "test", 400, seed=1, robots=ACCURATE)

@@ -159,6 +159,7 @@ def test_fleet_file_round_trip(tmp_path: Path) -> None:
     assert made.robots[0].bias.accurate and not any(r.bias.accurate for r in made.robots[1:])
 
 
+@pytest.mark.slow
 def test_fleet_of_three_in_two_homes_delivers_to_the_coordinator(
     procs: Processes, tmp_path: Path, endpoint: str
 ) -> None:

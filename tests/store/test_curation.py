@@ -148,6 +148,7 @@ def _fleet(*args: str, cwd: Path, ok: bool = True) -> subprocess.CompletedProces
     return result
 
 
+@pytest.mark.slow
 def test_the_episodes_commands(tmp_path: Path) -> None:
     data = tmp_path / "coord"
     engine, sessions, blobs, eps = _stored(sqlite_url(data / "fleet.db"), data, n=3)

@@ -219,6 +219,7 @@ def test_an_export_refuses_a_folder_of_other_parquet_files(store: Store, tmp_pat
     assert pq.read_table(theirs).to_pylist() == [{"x": 1}]
 
 
+@pytest.mark.slow
 def test_the_export_command_writes_and_resumes(store: Store, store_url: str, tmp_path: Path) -> None:
     store.ingest.store_batch(_episodes(5) + _episodes(2, home_id="home-b", first_seed=10))
     data = tmp_path / "coord"

@@ -287,6 +287,7 @@ def test_images_of_two_sizes_are_refused(store: Store, tmp_path: Path) -> None:
         export_lerobot(store.sessions, store.blobs, tmp_path / "lerobot", Selection())
 
 
+@pytest.mark.slow
 def test_the_export_command_writes_a_lerobot_dataset(store: Store, store_url: str, tmp_path: Path) -> None:
     store.ingest.store_batch(_episodes(5))
     out = tmp_path / "lerobot"
