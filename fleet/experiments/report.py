@@ -200,7 +200,7 @@ def _bias(b: RobotBias) -> str:
 
 def unseen_by_robot(r: Results, model: str, robot: str) -> Scores:
     """A model's table 1 predictions on the unseen homes, restricted to one robot's episodes."""
-    return _restricted(r.table1[(model, UNSEEN)], r.tests[UNSEEN], robot)
+    return restricted(r.table1[(model, UNSEEN)], r.tests[UNSEEN], [robot])
 
 
 def _unseen(r: Results) -> list[str]:
@@ -263,7 +263,7 @@ def _calibrated(r: Results) -> list[str]:
         "| --- | " + " | ".join("---" for _ in robots) + " | --- |",
     ]
     for (model, how), e in r.calibrated.items():
-        cells = [_restricted(e, r.unseen_later, rid) for rid in robots] + [e.scores]
+        cells = [restricted(e, r.unseen_later, [rid]) for rid in robots] + [e.scores]
         L.append(
             f"| {model}, {how} | "
             + " | ".join(f"{iv(s.auc)}; {signed(s.logloss_gain)} (n={s.n:,})" for s in cells)
@@ -272,9 +272,9 @@ def _calibrated(r: Results) -> list[str]:
     return L
 
 
-def _restricted(e: Evaluation, records: list, robot: str) -> Scores:
-    """An evaluation's scores on one robot's episodes of the `records` it was made on."""
-    rows = np.array([rec.robot_id == robot for rec in records], dtype=bool)
+def restricted(e: Evaluation, records: list, robots: list[str]) -> Scores:
+    """An evaluation's scores on the given robots' episodes of the `records` it was made on."""
+    rows = np.array([rec.robot_id in robots for rec in records], dtype=bool)
     return metrics.score(e.probabilities[rows], e.labels[rows])
 
 

@@ -15,7 +15,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.experiments.paper import PaperConfig, paper_results
-from fleet.experiments.report import UNSEEN, Results, iv, robust_minus_patch, signed, write_report
+from fleet.experiments.report import (
+    UNSEEN,
+    Results,
+    iv,
+    restricted,
+    robust_minus_patch,
+    signed,
+    write_report,
+)
 from fleet.experiments.stats import fmt, wilson
 from sim_fleet.bias import RobotBias
 
@@ -57,6 +65,23 @@ def _gpn_executed(r: Results) -> tuple[str, bool]:
 def _robust_beats_patch(r: Results) -> tuple[str, bool]:
     d = robust_minus_patch(r)
     return signed(d), d.hi < 0
+
+
+def _calibration_lifts(biased_only: bool) -> Callable[[Results], tuple[str, bool]]:
+    """Table 1e: Robust-Grasp (Home) calibrated on each unseen robot's first grasps against the
+    same model as trained, on the robots' later grasps (the biased ones alone, or all)."""
+
+    def measure(r: Results) -> tuple[str, bool]:
+        before, after = (r.calibrated.get((ROBUST_HOME, how)) for how in ("as trained", "calibrated"))
+        if before is None or after is None:
+            return "not run", False
+        robots = [rid for rid, b in r.unseen_robots.items() if not (biased_only and b.accurate)]
+        if not robots:
+            return "no biased unseen robot", False
+        a, b = (restricted(e, r.unseen_later, robots).auc for e in (before, after))
+        return f"{iv(a)} -> {iv(b)}", b.lo > a.hi
+
+    return measure
 
 
 def _home_beats_lab(r: Results) -> tuple[str, bool]:
@@ -106,6 +131,16 @@ DIRECTIONS = [
         _home_beats_lab,
     ),
     Direction("NMN well-defined top-1 >= 80% for every biased Home robot", _nmn_top1),
+    Direction(
+        (
+            "Calibrating each unseen robot on its first grasps (table 1e) raises Robust-Grasp (Home)'s "
+            "AUC on the biased one's later grasps (intervals apart)"
+        ),
+        _calibration_lifts(biased_only=True),
+    ),
+    Direction(
+        "... and on both unseen robots' later grasps (intervals apart)", _calibration_lifts(biased_only=False)
+    ),
     Direction(
         "Live, accurate robot: Robust-Grasp (Home) above the random policy", _live("table3", LEARNED, RANDOM)
     ),

@@ -110,3 +110,10 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
             line for line in (tmp_path / "seeds.md").read_text().splitlines() if line.startswith(claim)
         )
         assert row.endswith(verdict), row
+    # Table 1e's direction reads the calibrated and as-trained models on the same later grasps.
+    calibration_row = next(
+        line
+        for line in (tmp_path / "seeds.md").read_text().splitlines()
+        if line.startswith("| Calibrating each unseen robot")
+    )
+    assert calibration_row.count(" -> ") == 2, calibration_row
