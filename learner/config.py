@@ -8,6 +8,7 @@ from typing import Any
 from learner.errors import LearnerError
 
 BACKBONES = ("small", "resnet18")
+NOISE_HEADS = ("grid", "gaussian")
 
 
 @dataclass(kw_only=True)
@@ -22,6 +23,10 @@ class ModelConfig:
     # Side of the grid of candidate patches (odd): 3, the paper's 9 candidates; 5 (with spacing 4)
     # resolves errors below the paper's spacing, or (with spacing 8) reaches beyond one spacing.
     grid: int = 3
+    # The noise network's distribution of a robot's execution offset: grid (the paper's, a free
+    # weight per candidate) or gaussian (a continuous 2-D offset, its mean and spread, integrated
+    # over the candidates as quadrature nodes, so that its mean can fall between them).
+    noise: str = "grid"
     # Side the whole scene is resized to for the noise network: it tells the NMN about the
     # setting and camera pose, not fine detail, and its encoder is work that stage 2 cannot share.
     scene_size: int = 32
@@ -37,6 +42,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
             raise LearnerError(f"backbone must be one of {BACKBONES}, not {self.backbone!r}")
+        if self.noise not in NOISE_HEADS:
+            raise LearnerError(f"noise must be one of {NOISE_HEADS}, not {self.noise!r}")
         if self.patch_size is None:
             self.patch_size = 32 if self.backbone == "small" else 224
         if self.spacing < 1:

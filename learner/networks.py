@@ -1,6 +1,11 @@
 """GPN, NMN and Robust-Grasp (GPN marginalized over the candidate patches with NMN's weights).
 
 P(g | I_P, theta, R) = sum_k P(g | patch_k, theta) * P(z = k | R)
+
+The NMN's P(z = k | R) is either the paper's free weight per candidate, or (`noise="gaussian"`)
+a continuous 2-D offset distribution, N(mu, sigma^2 I) with mu and sigma from the network,
+discretized on the candidate centres as quadrature nodes: three numbers per grasp instead of one
+per candidate, and a mean offset that can lie between the centres.
 """
 
 from __future__ import annotations
@@ -12,8 +17,16 @@ from torch import nn
 
 from learner.backbones import make_backbone
 from learner.config import ModelConfig
+from learner.patches import candidate_offsets
 
 SCENE_DIM = 64
+# The Gaussian noise head's smallest spread, in units of the candidate spacing. The narrower a
+# discretized Gaussian, the more its mean snaps to the nearest node (at 0.4 spacings it is off by
+# at most 0.085 of a spacing); the wider, the more weight an offset near the grid's edge puts on
+# inner nodes, which pushes the fitted mean outwards (seen at 0.5: a 6-px error fitted at 7.6 px
+# on a 5x5 grid 4 px apart). It starts a little wider than this.
+MIN_SIGMA = 0.4
+START_SIGMA = 0.6
 
 
 class GraspPredictionNetwork(nn.Module):
@@ -37,8 +50,8 @@ class GraspPredictionNetwork(nn.Module):
 
 
 class NoiseModelNetwork(nn.Module):
-    """Whole-scene feature + one-hot robot id + raw grasp pixel -> 3 FC layers -> softmax over
-    the candidates."""
+    """Whole-scene feature + one-hot robot id + raw grasp pixel -> 3 FC layers -> a distribution
+    over the candidates: a softmax (the paper's), or a Gaussian offset discretized on them."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -47,24 +60,32 @@ class NoiseModelNetwork(nn.Module):
         self.scene = _scene_encoder(config)
         d = SCENE_DIM if config.backbone == "small" else 512
         h1, h2 = config.nmn_hidden
+        # Grid: a logit per candidate. Gaussian: the offset's mean (u, v, in spacings) and spread.
+        outputs = config.candidates if config.noise == "grid" else 3
         self.fc = nn.Sequential(
             nn.Linear(d + self.n_robots + 2, h1),
             nn.ReLU(inplace=True),
             nn.Linear(h1, h2),
             nn.ReLU(inplace=True),
-            nn.Linear(h2, config.candidates),
+            nn.Linear(h2, outputs),
         )
-        # The one-hot also reaches the logits directly: a robot's own error is learnt as fast as
+        # The one-hot also reaches the outputs directly: a robot's own error is learnt as fast as
         # what all robots share, so the softmax does not saturate on the shared compromise first.
-        self.robot_skip = nn.Linear(max(self.n_robots, 1), config.candidates, bias=False)
+        self.robot_skip = nn.Linear(max(self.n_robots, 1), outputs, bias=False)
         self.scene_norm = nn.LayerNorm(d)
-        # Start from a prior that favours the commanded patch (a robot is roughly calibrated,
-        # P(z = 0) = 0.5) and spreads the rest evenly; the robot's own logits start at zero.
+        nodes = candidate_offsets(1.0, config.grid)  # the candidate centres, in spacings
+        self.register_buffer("nodes", torch.tensor(nodes, dtype=torch.float32), persistent=False)
+        # Start from a prior that favours the commanded patch (a robot is roughly calibrated):
+        # on the grid P(z = 0) = 0.5 and the rest even; the Gaussian centred on it, at
+        # START_SIGMA. The robot's own outputs start at zero.
         for layer in (self.fc[-1], self.robot_skip):
             nn.init.zeros_(layer.weight)
         with torch.no_grad():
             self.fc[-1].bias.zero_()
-            self.fc[-1].bias[0] = math.log(config.candidates - 1.0)
+            if config.noise == "grid":
+                self.fc[-1].bias[0] = math.log(config.candidates - 1.0)
+            else:
+                self.fc[-1].bias[2] = math.log(math.expm1(START_SIGMA - MIN_SIGMA))
 
     def forward(
         self, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor
@@ -72,7 +93,17 @@ class NoiseModelNetwork(nn.Module):
         """Log-probabilities (B, K) of the candidate patch the grasp was really executed in."""
         x = torch.cat([self.scene_norm(self.scene(scenes)), robot_onehot, pixel_uv], dim=1)
         skip = self.robot_skip(robot_onehot) if self.n_robots else 0.0
-        return torch.log_softmax(self.fc(x) + skip, dim=1)
+        out = self.fc(x) + skip
+        if self.config.noise == "grid":
+            return torch.log_softmax(out, dim=1)
+        return gaussian_log_weights(out[:, :2], MIN_SIGMA + nn.functional.softplus(out[:, 2]), self.nodes)
+
+
+def gaussian_log_weights(mean: torch.Tensor, sigma: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
+    """log P(z = k): N(mean, sigma^2 I) at each node, normalised over the nodes (the quadrature of
+    the marginal over a continuous offset). (B, 2), (B,), (K, 2) -> (B, K)."""
+    squared = ((nodes[None] - mean[:, None]) ** 2).sum(dim=2)
+    return torch.log_softmax(-squared / (2 * sigma[:, None] ** 2), dim=1)
 
 
 def _scene_encoder(config: ModelConfig) -> nn.Module:

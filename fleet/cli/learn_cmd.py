@@ -33,6 +33,7 @@ MODEL = ConfigOptions(
     "patch_size",
     "spacing",
     "grid",
+    "noise",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

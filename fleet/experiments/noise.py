@@ -4,12 +4,13 @@ The paper's noise model weighs 9 candidate patches 8 pixels apart, one distribut
 id. Real cheap robots also miss by less than that spacing, by more than it, by a rotation or a
 scale of their calibration, and drift over their life; and new robots join. One fleet of such
 robots collects through agents and the coordinator; Robust-Grasp is trained on its grid of 3x3
-candidates 8 px apart (the paper's) and on a 5x5 grid 5 px apart (finer, and wider: +-10 px), and
-Patch-Grasp beside them. For each robot, on its held-out grasps: the NMN's predicted mean shift
-against the true one (simulator ground truth), and live success with and without the NMN's
-correction. A robot that training never saw is calibrated on its first 25 to 200 grasps alone
-(learner/calibrate.py) and its shift error is followed; a drifting robot is followed over its
-life, with and without recalibrating it on its most recent grasps.
+candidates 8 px apart (the paper's), on a 5x5 grid 5 px apart (finer, and wider: +-10 px), and with
+a continuous Gaussian offset integrated over a 5x5 grid of nodes 4 px apart (its mean can lie
+between them), and Patch-Grasp beside them. For each robot, on its held-out grasps: the NMN's
+predicted mean shift against the true one (simulator ground truth), and live success with and
+without the NMN's correction. A robot that training never saw is calibrated on its first 25 to
+200 grasps alone (learner/calibrate.py) and its shift error is followed; a drifting robot is
+followed over its life, with and without recalibrating it on its most recent grasps.
 """
 
 from __future__ import annotations
@@ -87,7 +88,12 @@ HOMES = ("home-1", "home-2", "home-3")
 # Robots take the homes in turn; the newcomer shares on-grid's, so their live figures compare.
 HOME_OF = {rid: HOMES[i % len(HOMES)] for i, rid in enumerate(ROBOTS)}
 HOME_OF[NEWCOMER[0]] = HOME_OF["on-grid"]
-GRIDS = {"3x3, 8 px (the paper's)": (3, 8), "5x5, 5 px": (5, 5)}
+# The noise models compared: their ModelConfig settings. The first is the paper's.
+NOISE_MODELS: dict[str, dict[str, int | str]] = {
+    "3x3, 8 px (the paper's)": {"grid": 3, "spacing": 8},
+    "5x5, 5 px": {"grid": 5, "spacing": 5},
+    "Gaussian on 5x5 nodes, 4 px": {"grid": 5, "spacing": 4, "noise": "gaussian"},
+}
 # The run-time correction's two rules: held-out evidence (the default), and the NMN's confidence.
 SUPPORTED = "corrected where held-out evidence supports it"
 CONFIDENT = "corrected where P(commanded patch) < 0.5"
@@ -129,8 +135,8 @@ class NoiseConfig:
 class RobotFigures:
     robot: str
     what: str
-    recovery: dict[str, NoiseRecovery]  # grid -> NMN recovery on its held-out grasps
-    # grid -> held-out log-loss minus that of "no error" (below zero: correcting it is supported)
+    recovery: dict[str, NoiseRecovery]  # noise model -> NMN recovery on its held-out grasps
+    # noise model -> held-out log-loss minus that of "no error" (below zero: correcting it is supported)
     evidence: dict[str, Interval] = field(default_factory=dict)
     live: dict[str, tuple[int, int]] = field(default_factory=dict)  # policy -> (successes, trials)
     # What a policy without learning reaches on the same scenes: random, untrained, depth, oracle.
@@ -143,7 +149,8 @@ class NoiseResults:
     rows: list[RobotFigures]
     robust_vs_patch: Interval  # biased robots' held-out log-loss, Robust minus Patch (paper grid)
     biased_n: int
-    calibration: list[tuple[int, float, tuple[float, float]]]  # N grasps -> shift error px, predicted shift
+    # noise model -> the newcomer's curve: (its first N grasps, shift error px, predicted shift)
+    calibration: dict[str, list[tuple[int, float, tuple[float, float]]]]
     newcomer_true_px: tuple[float, float]
     drift: list[
         tuple[str, tuple[float, float], float, float]
@@ -187,11 +194,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     test_set = [r for r in recs if r.robot_id != NEWCOMER[0] and _held_out(r, config.held_out_share)]
     newcomer = sorted((r for r in recs if r.robot_id == NEWCOMER[0]), key=lambda r: r.time)
 
-    def fit(grid: tuple[int, int] | None, patch_only: bool = False) -> RobustGrasp:
-        side, spacing = grid or (3, 8)
-        name = "Patch-Grasp" if patch_only else f"Robust-Grasp ({side}x{side}, {spacing} px)"
+    def fit(name: str, settings: dict[str, int | str], patch_only: bool = False) -> RobustGrasp:
         say(f"training {name} on {len(train_set)} episodes...")
-        config_ = ModelConfig(grid=side, spacing=spacing, robot_ids=sorted({r.robot_id for r in train_set}))
+        config_ = ModelConfig(**settings, robot_ids=sorted({r.robot_id for r in train_set}))
         tc = TrainConfig(
             stage1_epochs=config.stage1_epochs,
             stage2_epochs=config.stage2_epochs,
@@ -201,10 +206,10 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         )
         return train(train_set, blobs, config_, tc)[0]
 
-    models = {name: fit(grid) for name, grid in GRIDS.items()}
-    patch = fit(None, patch_only=True)
+    models = {name: fit(f"Robust-Grasp ({name})", settings) for name, settings in NOISE_MODELS.items()}
+    patch = fit("Patch-Grasp", {}, patch_only=True)
     evaluations: dict[str, Evaluation] = {name: evaluate(m, test_set, blobs) for name, m in models.items()}
-    paper_grid = next(iter(GRIDS))
+    paper_grid = next(iter(NOISE_MODELS))
     biased = np.array([ROBOTS[r.robot_id][0] != "accurate" for r in test_set])
     patch_eval = evaluate(patch, test_set, blobs, patch_only=True)
     robust_vs_patch = paired_logloss_difference(
@@ -225,30 +230,26 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     say("calibrating the newcomer on its first grasps...")
     calib_test = [r for r in newcomer if _held_out(r, config.held_out_share)]
     calib_pool = [r for r in newcomer if not _held_out(r, config.held_out_share)]
-    calibration, calibrated = [], models[paper_grid]
     sizes = sorted({min(n, len(calib_pool)) for n in config.calibration_sizes})
-    for n in sizes:
-        calibrated, report = calibrate(
-            models[paper_grid], NEWCOMER[0], calib_pool[:n], blobs, seed=config.seed
-        )
-        rec = evaluate(calibrated, calib_test, blobs).recovery[NEWCOMER[0]]
-        calibration.append((n, rec.shift_error_px, rec.predicted_shift_px))
-    after = evaluate(calibrated, calib_test, blobs)
-    newcomer_rec = after.recovery[NEWCOMER[0]]
-    rows.append(
-        RobotFigures(
-            NEWCOMER[0],
-            NEWCOMER[1],
-            {paper_grid: newcomer_rec},
-            {paper_grid: after.evidence[NEWCOMER[0]]} if NEWCOMER[0] in after.evidence else {},
-        )
-    )
+    calibration: dict[str, list[tuple[int, float, tuple[float, float]]]] = {}
+    calibrated: dict[str, RobustGrasp] = {}  # noise model -> calibrated on the newcomer's most grasps
+    newcomer_row = RobotFigures(NEWCOMER[0], NEWCOMER[1], {})
+    for name, model in models.items():
+        calibration[name] = []
+        for n in sizes:
+            calibrated[name], _ = calibrate(model, NEWCOMER[0], calib_pool[:n], blobs, seed=config.seed)
+            rec = evaluate(calibrated[name], calib_test, blobs).recovery[NEWCOMER[0]]
+            calibration[name].append((n, rec.shift_error_px, rec.predicted_shift_px))
+        after = evaluate(calibrated[name], calib_test, blobs)
+        newcomer_row.recovery[name] = after.recovery[NEWCOMER[0]]
+        if NEWCOMER[0] in after.evidence:
+            newcomer_row.evidence[name] = after.evidence[NEWCOMER[0]]
+    rows.append(newcomer_row)
 
     say("following the drifting robot over its life...")
     drift = _follow_drift(models[paper_grid], [r for r in recs if r.robot_id == "drifting"], blobs, config)
 
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
-    live_models = {paper_grid: models[paper_grid], "5x5, 5 px": models["5x5, 5 px"]}
     untrained = untrained_policy(config.seed, sorted(ROBOTS))
     for row in rows:
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
@@ -262,11 +263,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         }
         for key, choose in baselines.items():
             row.baselines[key] = live_success(choose, row.robot, [home], bias, config.trials, s)
-        for name, model in live_models.items():
+        for name, model in models.items():
             if row.robot == NEWCOMER[0]:
-                if name != paper_grid:
-                    continue
-                model = calibrated
+                model = calibrated[name]
             supported = {row.robot} if name in row.evidence and row.evidence[name].hi < 0 else set()
             policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
             if name == paper_grid:  # the rule before evidence: the NMN's own confidence
@@ -287,7 +286,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         robust_vs_patch,
         int(biased.sum()),
         calibration,
-        newcomer_rec.true_shift_px,
+        newcomer_row.recovery[paper_grid].true_shift_px,
         drift,
         len(recs),
         (time.time() - t0) / 60,
@@ -325,7 +324,7 @@ def write_section(path: Path, r: NoiseResults) -> None:
 
 def section(r: NoiseResults) -> list[str]:
     c = r.config
-    grids = list(GRIDS)
+    grids = list(NOISE_MODELS)
     lines = [
         BEGIN,
         "## Beyond the paper's noise model: small, large, rotated, scaled, drifting and new robots",
@@ -338,7 +337,7 @@ def section(r: NoiseResults) -> list[str]:
         "where it was commanded (simulator ground truth), the predicted one the mean of the NMN's "
         "expected offset on the same grasps. Live trials are fresh scenes of the robot's own home.",
         "",
-        "### Predicted against true mean shift, per robot and candidate grid",
+        "### Predicted against true mean shift, per robot and noise model",
         "",
         "The evidence column is what decides run-time correction: the robot's held-out log-loss under "
         "Robust-Grasp minus that of the same GPN taking the robot's error as none, with its 95% bootstrap "
@@ -361,7 +360,8 @@ def section(r: NoiseResults) -> list[str]:
         lines.append(f"| {row.robot} | {row.what} | {_px(first.true_shift_px)} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        f"(The newcomer's row is after calibration on its first {r.calibration[-1][0]} grasps, paper grid.)",
+        "(The newcomer's row is after calibration on its first "
+        f"{next(iter(r.calibration.values()))[-1][0]} grasps.)",
         "",
         "### Live success with and without the NMN's correction [95% Wilson interval]",
         "",
@@ -391,11 +391,16 @@ def section(r: NoiseResults) -> list[str]:
         f"True mean shift of the newcomer: {r.newcomer_true_px[0]:+.1f}, {r.newcomer_true_px[1]:+.1f} px "
         "(on its held-out grasps). Target: within 1.5 px after 200 grasps.",
         "",
-        "| its grasps used | predicted shift (px) | error (px) |",
-        "| --- | --- | --- |",
+        "| its grasps used | "
+        + " | ".join(f"{g}: predicted shift (px), error" for g in r.calibration)
+        + " |",
+        "| --- | " + " | ".join("---" for _ in r.calibration) + " |",
     ]
-    for n, err, pred in r.calibration:
-        lines.append(f"| {n} | {pred[0]:+.1f}, {pred[1]:+.1f} | {err:.1f} |")
+    curves = list(r.calibration.values())
+    for i, (n, _, _) in enumerate(curves[0]):
+        lines.append(
+            f"| {n} | " + " | ".join(f"{_px(curve[i][2])}; {curve[i][1]:.1f} px" for curve in curves) + " |"
+        )
     on_grid = next(row for row in r.rows if row.robot == "on-grid")
     new = next(row for row in r.rows if row.robot == NEWCOMER[0])
     key = f"{grids[0]}, {SUPPORTED}"

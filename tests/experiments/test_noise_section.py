@@ -37,7 +37,7 @@ def _results(shift: float) -> NoiseResults:
         rows,
         Interval(-0.05, -0.08, -0.02),
         120,
-        [(25, 3.0, (5.0, 0.0)), (200, 0.8, (7.2, 0.0))],
+        {grid: [(25, 3.0, (5.0, 0.0)), (200, 0.8, (7.2, 0.0))]},
         (8.0, 0.0),
         [("grasps 1-90", (0.0, 1.0), 1.0, 1.0)],
         3600,
@@ -54,6 +54,7 @@ def test_the_section_is_replaced_not_repeated_and_survives_the_paper_page(tmp_pa
     assert text.count(BEGIN) == 1 and text.count(END) == 1
     assert "+7.5, +0.0; 0.5 px" in text and "+6.0, +0.0" not in text
     assert "-0.050 [-0.080, -0.020]" in text and "No robot's live success fell" in text
+    assert "| 200 | +7.2, +0.0; 0.8 px |" in text  # the newcomer's calibration curve
     assert text.startswith("# The paper's experiments") and "drifting robot" in text.lower()
     # The paper experiment rewrites the page and keeps what the noise experiment wrote.
     assert report._kept_sections(page).strip() == text[text.index(BEGIN) : text.index(END) + len(END)]
