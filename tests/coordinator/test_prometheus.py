@@ -137,7 +137,9 @@ def test_prometheus_fires_the_offline_alert_when_an_agent_dies_and_resolves_it(
         agents = {robot: _agent(procs, tmp_path, endpoint, robot) for robot in ("r1", "r2")}
         wait_for(lambda: prom.value("sum(fleet_robot_online)") == 2, 45, "both robots online in Prometheus")
         assert prom.value('up{job="fleet-coordinator"}') == 1
-        assert prom.alerts(OFFLINE.name) == []
+        # Both were offline before their agents started, so a rule evaluated then may still show the
+        # alert pending; the next evaluation with both online clears it.
+        wait_for(lambda: prom.alerts(OFFLINE.name) == [], 15, "no offline alert with both robots online")
 
         agents["r1"].send_signal(signal.SIGKILL)
         agents["r1"].wait()
