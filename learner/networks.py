@@ -30,7 +30,15 @@ START_SIGMA = 0.6
 
 
 class GraspPredictionNetwork(nn.Module):
-    """A backbone on the canonical patch of a grasp (learner/patches.py); one logit of success."""
+    """A backbone on the canonical patch of a grasp (learner/patches.py); one logit of success.
+
+    A patch turned by 180 degrees is the same grasp (the jaws closing from the other side).
+    Training shows the network half its patches turned (learner/augment.py); judging, it scores
+    a grasp by the mean logit of its patch both ways, so that the two views of one grasp cannot
+    disagree. Measured on the unseen homes of `fleet experiment paper --scale medium` (seed 0, a GPN
+    on the executed patches of 5,946 episodes, three training seeds): held-out AUC 0.787, 0.796,
+    0.778 one way and 0.799, 0.807, 0.793 both ways (docs/learning.md, section 12).
+    """
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -40,7 +48,12 @@ class GraspPredictionNetwork(nn.Module):
         self.head = nn.Sequential(nn.Linear(d, 256), nn.ReLU(inplace=True), nn.Linear(256, 1))
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        """(B, 3, P, P) -> (B,) logits."""
+        """(B, 3, P, P) -> (B,) logits; in eval mode, the mean over the patch and its half turn."""
+        if self.training:
+            return self._logit(patches)
+        return 0.5 * (self._logit(patches) + self._logit(torch.flip(patches, dims=(-2, -1))))
+
+    def _logit(self, patches: torch.Tensor) -> torch.Tensor:
         return self.head(self.backbone(patches.contiguous(memory_format=torch.channels_last))).squeeze(1)
 
     def candidates(self, patches: torch.Tensor) -> torch.Tensor:

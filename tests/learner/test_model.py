@@ -141,6 +141,26 @@ def test_the_half_turn_augmentation_is_the_grasp_at_the_opposite_angle() -> None
     )
 
 
+def test_the_gpn_judges_a_grasp_the_same_from_either_side() -> None:
+    """In eval mode the GPN scores a grasp by its patch both ways round, so a patch and its half
+    turn (the canonical patches of theta and theta + 180, the test above) get one score, while
+    one way round they differ."""
+    from learner.data import to_batch
+
+    torch.manual_seed(0)
+    gpn = RobustGrasp(ModelConfig()).gpn.eval()
+    with torch.no_grad():
+        gpn.head[-1].weight.mul_(100.0)  # an untrained network is nearly symmetric already
+    image = np.random.default_rng(1).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    patch = canonical_patch(image, 30.5, 33.5, 30.0, 32)
+    pair = to_batch(np.stack([patch, patch[::-1, ::-1]]))
+    with torch.no_grad():
+        one_way, both = gpn._logit(pair), gpn(pair)
+    assert abs(float(one_way[0] - one_way[1])) > 0.01
+    assert abs(float(both[0] - both[1])) < 1e-4
+    assert torch.allclose(both, one_way.mean().expand(2), atol=1e-5)
+
+
 def test_split_keeps_held_out_homes_unseen() -> None:
     from learner.data import EpisodeRecord
 
