@@ -8,7 +8,8 @@ For each backbone it prints, in the same run:
       scores all 9 candidate patches through the GPN (what the warm-up would cost without the
       precompute), and the ratio;
   scene inference: every (point, angle) on a 4-pixel grid over a detected object, 18 angles, in
-      batches of canonical patches, against one patch at a time;
+      batches of canonical patches, against one patch at a time; and the GPN judging each patch
+      both ways round (the patch and its half turn), against one way round;
 and, for the small backbone, end-to-end stage-1 and stage-2 throughput with images streamed from
 PNG files on disk, the time a retraining on 28,000 episodes would take at those rates (5 + 25
 epochs, the paper's schedule, half of stage 2 as the NMN's warm-up), and the peak memory.
@@ -112,6 +113,31 @@ def inference_times(config: ModelConfig, repeats: int) -> tuple[float, float, in
     return batched, one_by_one, len(centres) * 18
 
 
+def both_ways_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
+    """Seconds for one scene's canonical patches through the GPN one way round (as training
+    sees them) and both ways (as it judges: the patch and its half turn, learner/networks.py)."""
+    gpn = RobustGrasp(config).gpn.eval()
+    rgb = np.random.default_rng(0).integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    patches = to_batch(
+        np.stack(
+            [
+                canonical_patch(rgb, u, u, -90.0 + 10 * b, config.patch_size)
+                for u in range(40, 80, 4)
+                for b in range(18)
+            ]
+        )
+    )
+    times = {}
+    with torch.no_grad():
+        for name, run in (("one way", gpn.one_way), ("both ways", gpn)):
+            run(patches)
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                run(patches)
+            times[name] = (time.perf_counter() - t0) / repeats
+    return times["one way"], times["both ways"]
+
+
 def write_episodes(folder: Path, n: int, size: int = 128) -> list[EpisodeRecord]:
     rng = np.random.default_rng(0)
     records = []
@@ -182,6 +208,11 @@ def main() -> None:
             print(
                 f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, "
                 f"{1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}"
+            )
+            one, both = both_ways_cost(config, repeats=5)
+            print(
+                f"{name:14s} GPN on 180 patches: {1000 * one:7.1f} ms one way round, "
+                f"{1000 * both:7.1f} ms both ways (as it judges), ratio {both / one:.1f}"
             )
 
     with tempfile.TemporaryDirectory(prefix="fleet-bench-learner-") as tmp:

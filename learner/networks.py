@@ -50,10 +50,11 @@ class GraspPredictionNetwork(nn.Module):
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
         """(B, 3, P, P) -> (B,) logits; in eval mode, the mean over the patch and its half turn."""
         if self.training:
-            return self._logit(patches)
-        return 0.5 * (self._logit(patches) + self._logit(torch.flip(patches, dims=(-2, -1))))
+            return self.one_way(patches)
+        return 0.5 * (self.one_way(patches) + self.one_way(torch.flip(patches, dims=(-2, -1))))
 
-    def _logit(self, patches: torch.Tensor) -> torch.Tensor:
+    def one_way(self, patches: torch.Tensor) -> torch.Tensor:
+        """(B, 3, P, P) -> (B,) logits of the patches as they are, as training sees them."""
         return self.head(self.backbone(patches.contiguous(memory_format=torch.channels_last))).squeeze(1)
 
     def candidates(self, patches: torch.Tensor) -> torch.Tensor:

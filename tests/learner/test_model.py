@@ -155,7 +155,7 @@ def test_the_gpn_judges_a_grasp_the_same_from_either_side() -> None:
     patch = canonical_patch(image, 30.5, 33.5, 30.0, 32)
     pair = to_batch(np.stack([patch, patch[::-1, ::-1]]))
     with torch.no_grad():
-        one_way, both = gpn._logit(pair), gpn(pair)
+        one_way, both = gpn.one_way(pair), gpn(pair)
     assert abs(float(one_way[0] - one_way[1])) > 0.01
     assert abs(float(both[0] - both[1])) < 1e-4
     assert torch.allclose(both, one_way.mean().expand(2), atol=1e-5)
