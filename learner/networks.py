@@ -33,11 +33,12 @@ class GraspPredictionNetwork(nn.Module):
     """A backbone on the canonical patch of a grasp (learner/patches.py); one logit of success.
 
     A patch turned by 180 degrees is the same grasp (the jaws closing from the other side).
-    Training shows the network half its patches turned (learner/augment.py); judging, it scores
-    a grasp by the mean logit of its patch both ways, so that the two views of one grasp cannot
-    disagree. Measured on the unseen homes of `fleet experiment paper --scale medium` (seed 0, a GPN
-    on the executed patches of 5,946 episodes, three training seeds): held-out AUC 0.787, 0.796,
-    0.778 one way and 0.799, 0.807, 0.793 both ways (docs/learning.md, section 12).
+    Training shows the network half its patches turned (learner/augment.py); in eval mode
+    (judging, and the scores training holds fixed: the NMN's warm-up, calibration) it scores a
+    grasp by the mean logit of its patch both ways, so that the two views of one grasp cannot
+    disagree. Measured on the unseen homes of `fleet experiment paper --scale medium` (seed 0, a
+    GPN on the executed patches of 5,946 episodes, three training seeds): held-out AUC 0.787,
+    0.796, 0.778 one way and 0.799, 0.807, 0.793 both ways (docs/learning.md, section 12).
     """
 
     def __init__(self, config: ModelConfig) -> None:
