@@ -42,6 +42,10 @@ class LearnedPolicy:
 
     def choose(self, observation: Observation, robot_id: str) -> GraspChoice:
         g = self.inner.choose(
-            observation.rgb, observation.objects, robot_id=robot_id, correct_for_robot=self.correct_execution
+            observation.rgb,
+            observation.objects,
+            robot_id=robot_id,
+            correct_for_robot=self.correct_execution,
+            depth=observation.depth,
         )
         return GraspChoice(g.u, g.v, g.angle_bin, g.probability)

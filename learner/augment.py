@@ -24,11 +24,15 @@ def turn_half(patches: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def jitter_colour(images: torch.Tensor, rng: np.random.Generator, strength: float = 0.3) -> torch.Tensor:
-    """(B, ..., 3, H, W) in [-0.5, 0.5]: per sample, channels shuffled, then gain, contrast and brightness.
+    """(B, ..., C, H, W) in [-0.5, 0.5]: per sample, the colour channels (the first 3) shuffled,
+    then gain, contrast and brightness; a depth channel (the 4th) is left as it is.
 
     Shuffling the channels keeps every edge and shading an object has while making its colour
     (and the floor's) no clue to the outcome. All patches of one sample get the same change.
     """
+    if images.shape[-3] > 3:
+        colour = jitter_colour(images[..., :3, :, :].contiguous(), rng, strength)
+        return torch.cat([colour, images[..., 3:, :, :]], dim=-3)
     b = images.shape[0]
     x = images.reshape(b, -1, 3, *images.shape[-2:]) + 0.5  # (B, K, 3, H, W)
     perm = torch.from_numpy(np.stack([rng.permutation(3) for _ in range(b)]))

@@ -34,7 +34,7 @@ class SmallCNN(nn.Module):
     out_dim = 128
     widths = (24, 48, 64)
 
-    def __init__(self, patch_size: int = 32) -> None:
+    def __init__(self, patch_size: int = 32, channels: int = 3) -> None:
         super().__init__()
         side = patch_size
         for _ in self.widths:
@@ -42,7 +42,7 @@ class SmallCNN(nn.Module):
         if side < 1:
             raise ValueError(f"the small backbone needs a patch side of at least 22, not {patch_size}")
         layers: list[nn.Module] = []
-        cin = 3
+        cin = channels
         for cout in self.widths:
             layers += _block(cin, cout)
             cin = cout
@@ -53,17 +53,27 @@ class SmallCNN(nn.Module):
 
 
 class ResNet18(nn.Module):
-    """torchvision's ResNet-18 trunk (512-d), ImageNet weights from a local file if given."""
+    """torchvision's ResNet-18 trunk (512-d), ImageNet weights from a local file if given.
+
+    With a depth channel, the first convolution gets a fourth input whose weights start at zero:
+    pretrained RGB features are kept as they are, and the depth channel is learnt from there.
+    """
 
     out_dim = 512
 
-    def __init__(self, pretrained_path: str | None = None) -> None:
+    def __init__(self, pretrained_path: str | None = None, channels: int = 3) -> None:
         super().__init__()
         from torchvision.models import resnet18
 
         net = resnet18(weights=None)
         if pretrained_path:
             _load_local_weights(net, Path(pretrained_path))
+        if channels != 3:
+            rgb = net.conv1.weight.data
+            net.conv1 = nn.Conv2d(channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+            with torch.no_grad():
+                net.conv1.weight.zero_()
+                net.conv1.weight[:, :3] = rgb
         self.trunk = nn.Sequential(*list(net.children())[:-2])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -84,7 +94,9 @@ def _load_local_weights(net: nn.Module, path: Path) -> None:
         )
 
 
-def make_backbone(name: str, patch_size: int, pretrained_path: str | None = None) -> nn.Module:
+def make_backbone(
+    name: str, patch_size: int, pretrained_path: str | None = None, channels: int = 3
+) -> nn.Module:
     if name == "small":
-        return SmallCNN(patch_size)
-    return ResNet18(pretrained_path)
+        return SmallCNN(patch_size, channels)
+    return ResNet18(pretrained_path, channels)

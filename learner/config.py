@@ -36,6 +36,10 @@ class ModelConfig:
     nmn_hidden: tuple[int, int] = (256, 128)
     # Share of training samples whose robot id is hidden, so the zero one-hot learns the shared prior.
     robot_dropout: float = 0.1
+    # Judge a grasp by the depth image too (a fourth patch channel, learner/patches.py), not by
+    # RGB alone as the paper does. The robots' RGB-D cameras are noisy in sunlit homes, and the
+    # simulator's depth is noisy the same way; training and inference see the same sensor.
+    depth: bool = False
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 
@@ -53,6 +57,11 @@ class ModelConfig:
         if self.backbone == "small" and self.patch_size < 24:
             raise LearnerError("the small backbone needs patches of at least 24 pixels")
         self.nmn_hidden = tuple(self.nmn_hidden)
+
+    @property
+    def channels(self) -> int:
+        """Channels of a grasp patch: RGB, and depth when the model judges by it."""
+        return 4 if self.depth else 3
 
     @property
     def candidates(self) -> int:

@@ -40,6 +40,8 @@ class EpisodeRecord:
     true_patch: int | None = None
     executed_u: float | None = None
     executed_v: float | None = None
+    # The depth image (16-bit PNG, millimetres), where the robot sent one.
+    depth_sha256: str | None = None
 
 
 def write_records(path: Path, records: Iterable[EpisodeRecord]) -> int:
@@ -86,6 +88,15 @@ def load_rgb(blob_root: Path, sha256: str) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def load_depth(blob_root: Path, sha256: str) -> np.ndarray:
+    """HxW float32 metres from the 16-bit millimetre PNG an episode carries."""
+    path = image_path(blob_root, sha256)
+    mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if mm is None or mm.dtype != np.uint16 or mm.ndim != 2:
+        raise DatasetError(f"depth image {sha256[:12]} missing or not a 16-bit PNG at {path}")
+    return mm.astype(np.float32) / 1000.0
+
+
 def to_tensor(image: np.ndarray) -> torch.Tensor:
     """HxWx3 uint8 -> 3xHxW float in [-0.5, 0.5]."""
     return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0).sub_(0.5)
@@ -118,7 +129,7 @@ class CropCache:
             folder / "patches.npy",
             mode="w+",
             dtype=np.uint8,
-            shape=(max(n, 1), config.candidates, size, size, 3),
+            shape=(max(n, 1), config.candidates, size, size, config.channels),
         )
         self.scenes = np.lib.format.open_memmap(
             folder / "scenes.npy",
@@ -136,12 +147,20 @@ class CropCache:
         self.true_patch = np.array(
             [-1 if r.true_patch is None else r.true_patch for r in self.records], np.int64
         )
+        if config.depth:
+            lacking = [r.episode_id for r in self.records if r.depth_sha256 is None]
+            if lacking:
+                raise DatasetError(
+                    f"{len(lacking)} of {n} episodes have no depth image (e.g. {lacking[0]}), "
+                    "and this model judges grasps by depth: train it on RGB-D episodes, or without depth"
+                )
 
         def fill(i: int) -> None:
             r = self.records[i]
             rgb = load_rgb(blob_root, r.image_sha256)
+            depth = load_depth(blob_root, r.depth_sha256) if config.depth and r.depth_sha256 else None
             self.patches[i] = candidate_patches(
-                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing, config.grid
+                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing, config.grid, depth
             )
             self.scenes[i] = cv2.resize(
                 rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA
@@ -164,7 +183,7 @@ class CropCache:
         colour: bool = False,
         rng: np.random.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Rows as tensors, with "patches" (B, 9, 3, P, P) of all candidates, or (B, 3, P, P) of
+        """Rows as tensors, with "patches" (B, 9, C, P, P) of all candidates, or (B, C, P, P) of
         the commanded one (`patches="commanded"`), or none; optionally augmented (learner/augment.py)."""
         rows = np.sort(rows)  # memmap reads in file order
         out: dict[str, torch.Tensor] = {}
@@ -188,7 +207,7 @@ class CropCache:
 
 
 def to_batch(images: np.ndarray) -> torch.Tensor:
-    """(..., H, W, 3) uint8 -> (..., 3, H, W) float in [-0.5, 0.5], channels-last in memory.
+    """(..., H, W, C) uint8 -> (..., C, H, W) float in [-0.5, 0.5], channels-last in memory.
 
     Channels-last is the layout the CPU convolutions run fastest on (1.6x here), and it is what
     the HWC images already are, so the permute copies nothing.

@@ -17,8 +17,9 @@ import torch
 
 from learner.angles import N_BINS, angle_of_bin
 from learner.data import to_batch, to_tensor
+from learner.errors import LearnerError
 from learner.networks import RobustGrasp
-from learner.patches import candidate_offsets, canonical_patch
+from learner.patches import candidate_offsets, grasp_patch
 
 Box = tuple[float, float, float, float]
 BATCH = 2048
@@ -79,16 +80,22 @@ class GraspPlanner:
         self.rng = np.random.default_rng(seed)
 
     @torch.no_grad()
-    def score(self, rgb: np.ndarray, boxes: Sequence[Box] = ()) -> tuple[np.ndarray, np.ndarray]:
+    def score(
+        self, rgb: np.ndarray, boxes: Sequence[Box] = (), depth: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each
-        angle bin."""
+        angle bin. `depth` (HxW metres) is needed by a model that judges by depth."""
+        if not self.model.config.depth:
+            depth = None
+        elif depth is None:
+            raise LearnerError("this model judges grasps by depth too; the observation has no depth image")
         h, w = rgb.shape[:2]
         # No detector: a coarse grid over everything (every point costs 18 patches through the GPN).
         step = self.grid_step if boxes else 4 * self.grid_step
         centres = grid_points(w, h, step, boxes)
         size = self.model.config.patch_size
         patches = np.stack(
-            [canonical_patch(rgb, u, v, angle_of_bin(b), size) for u, v in centres for b in range(N_BINS)]
+            [grasp_patch(rgb, depth, u, v, angle_of_bin(b), size) for u, v in centres for b in range(N_BINS)]
         )
         logits = torch.cat(
             [self.model.gpn(to_batch(patches[i : i + BATCH])) for i in range(0, len(patches), BATCH)]
@@ -101,8 +108,9 @@ class GraspPlanner:
         objects: Sequence[Box] = (),
         robot_id: str | None = None,
         correct_for_robot: bool = False,
+        depth: np.ndarray | None = None,
     ) -> Grasp:
-        centres, scores = self.score(rgb, objects)
+        centres, scores = self.score(rgb, objects, depth)
         if correct_for_robot and robot_id is not None:
             centres = centres - self.correction(rgb, centres, robot_id)
         flat = np.argsort(scores.ravel())[::-1]

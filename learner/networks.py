@@ -44,22 +44,24 @@ class GraspPredictionNetwork(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.backbone = make_backbone(config.backbone, config.patch_size, config.pretrained_path)
+        self.backbone = make_backbone(
+            config.backbone, config.patch_size, config.pretrained_path, config.channels
+        )
         d = self.backbone.out_dim
         self.head = nn.Sequential(nn.Linear(d, 256), nn.ReLU(inplace=True), nn.Linear(256, 1))
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        """(B, 3, P, P) -> (B,) logits; in eval mode, the mean over the patch and its half turn."""
+        """(B, C, P, P) -> (B,) logits; in eval mode, the mean over the patch and its half turn."""
         if self.training:
             return self.one_way(patches)
         return 0.5 * (self.one_way(patches) + self.one_way(torch.flip(patches, dims=(-2, -1))))
 
     def one_way(self, patches: torch.Tensor) -> torch.Tensor:
-        """(B, 3, P, P) -> (B,) logits of the patches as they are, as training sees them."""
+        """(B, C, P, P) -> (B,) logits of the patches as they are, as training sees them."""
         return self.head(self.backbone(patches.contiguous(memory_format=torch.channels_last))).squeeze(1)
 
     def candidates(self, patches: torch.Tensor) -> torch.Tensor:
-        """(B, K, 3, P, P) canonical patches of the K candidates -> (B, K) logits, in one batch."""
+        """(B, K, C, P, P) canonical patches of the K candidates -> (B, K) logits, in one batch."""
         b, k = patches.shape[:2]
         return self.forward(patches.reshape(b * k, *patches.shape[2:])).view(b, k)
 

@@ -14,6 +14,14 @@ candidate is turned by the grasp's angle about its own centre. The grid is in th
 the robot's error is. A finer or wider grid (5x5) expresses errors below one spacing, or beyond
 it, that the paper's cannot.
 
+A model may also judge the grasp by depth (`ModelConfig.depth`): its patch then has a fourth
+channel, the depth image cut the same way and coded as millimetres nearer the camera than the
+patch's own centre (`depth_code`). Relative to the grasp point, so that what the channel says is
+the shape around the grasp (an edge the jaws would meet, an object narrower than the opening), not
+how far the camera is. (Measured on an accurate robot's 6,000 grasps in four homes, held-out AUC in
+two unseen homes of novel objects: 0.756 from RGB, 0.845 from RGB and a noisy depth image;
+docs/learning.md, section 13.)
+
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
 """
@@ -77,13 +85,49 @@ def canonical_patch(image: np.ndarray, u: float, v: float, theta_deg: float, siz
     )
 
 
-def candidate_patches(
-    image: np.ndarray, u: float, v: float, theta_deg: float, size: int, spacing: float, side: int = 3
+# The depth code: millimetres nearer the camera than the patch's centre, this value at the centre.
+DEPTH_ZERO = 128
+# Half the side of the window at the patch's centre whose median depth is the reference (a single
+# pixel would carry the sensor's noise into the whole patch).
+DEPTH_REFERENCE_HALF = 2
+
+
+def depth_code(depth_patch: np.ndarray) -> np.ndarray:
+    """A canonical depth patch (P, P, metres) as uint8: DEPTH_ZERO plus the millimetres each pixel is
+    nearer the camera than the patch's centre, clipped to one byte (12.7 cm either way)."""
+    c, h = depth_patch.shape[0] // 2, DEPTH_REFERENCE_HALF
+    reference = float(np.median(depth_patch[c - h : c + h + 1, c - h : c + h + 1]))
+    mm = np.round((reference - depth_patch) * 1000.0) + DEPTH_ZERO
+    return np.clip(mm, 0, 255).astype(np.uint8)
+
+
+def grasp_patch(
+    rgb: np.ndarray, depth: np.ndarray | None, u: float, v: float, theta_deg: float, size: int
 ) -> np.ndarray:
-    """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order."""
+    """(size, size, 3) canonical RGB patch of a grasp, or (size, size, 4) with its depth code when
+    `depth` (HxW metres) is given."""
+    patch = canonical_patch(rgb, u, v, theta_deg, size)
+    if depth is None:
+        return patch
+    coded = depth_code(canonical_patch(np.asarray(depth, np.float32), u, v, theta_deg, size))
+    return np.concatenate([patch, coded[..., None]], axis=2)
+
+
+def candidate_patches(
+    image: np.ndarray,
+    u: float,
+    v: float,
+    theta_deg: float,
+    size: int,
+    spacing: float,
+    side: int = 3,
+    depth: np.ndarray | None = None,
+) -> np.ndarray:
+    """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order
+    (C = 4, with each candidate's own depth code, when `depth` is given)."""
     return np.stack(
         [
-            canonical_patch(image, u + du, v + dv, theta_deg, size)
+            grasp_patch(image, depth, u + du, v + dv, theta_deg, size)
             for du, dv in candidate_offsets(spacing, side)
         ]
     )

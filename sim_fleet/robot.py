@@ -16,6 +16,7 @@ from agent.robot import BatteryLevels, GraspResult, Observation, Robot
 from sim_fleet.battery import Battery, BatterySpec
 from sim_fleet.bias import RobotBias, patch_index
 from sim_fleet.clock import SimClock
+from sim_fleet.depth_noise import DROPOUT, SIGMA_M, noisy_depth
 from sim_fleet.homes import HomeSpec
 from sim_fleet.world import World
 
@@ -32,6 +33,10 @@ class SimRobotConfig:
     patch_spacing_px: float = 8.0
     # A new scene (base moved, objects re-scattered) every this many grasps.
     scene_every: int = 2
+    # The depth sensor's noise (sim_fleet/depth_noise.py): per-pixel sigma (metres) and the share
+    # of pixels missing; 0 and 0 for the renderer's exact depth.
+    depth_noise_m: float = SIGMA_M
+    depth_dropout: float = DROPOUT
     seed: int = 0
 
 
@@ -57,6 +62,8 @@ class SimRobot(Robot):
             home, seed=int(np.random.default_rng(seed).integers(2**31)), image_size=self.config.image_size
         )
         self.rng = np.random.default_rng(seed + [1])
+        # The depth sensor's own stream: its noise does not change the grasps' jitter.
+        self.depth_rng = np.random.default_rng(seed + [2])
         self._grasps_in_scene = self.config.scene_every  # force a new scene first
         # What a drifting bias depends on: operating hours (fleet clock) and grasps made.
         self._started_at = self.clock.now()
@@ -68,6 +75,8 @@ class SimRobot(Robot):
             self.world.new_scene()
             self._grasps_in_scene = 0
         rgb, depth, boxes = self.world.render()
+        if self.config.depth_noise_m > 0 or self.config.depth_dropout > 0:
+            depth = noisy_depth(depth, self.depth_rng, self.config.depth_noise_m, self.config.depth_dropout)
         self.clock.advance(OBSERVE_SECONDS)
         self.last_observation = Observation(
             rgb=rgb, depth=depth, objects=boxes, base_pose=self.world.base_pose

@@ -38,6 +38,16 @@ def paper(
         int | None, typer.Option(help="Live grasp trials per policy and robot; default: the scale's.")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of fleets, homes, training and trials.")] = 0,
+    depth: Annotated[
+        bool,
+        typer.Option(
+            "--depth/--rgb",
+            help=(
+                "Models judge grasps by RGB and the robots' noisy depth images, "
+                "or by RGB alone (the paper's)."
+            ),
+        ),
+    ] = False,
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -91,6 +101,7 @@ def paper(
         episodes=episodes,
         trials=trials,
         seed=seed,
+        depth=depth,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

@@ -34,6 +34,7 @@ MODEL = ConfigOptions(
     "spacing",
     "grid",
     "noise",
+    "depth",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

@@ -1,18 +1,10 @@
 """A non-learned grasp from depth (the paper's DexNet stand-in): the object's centroid and
-principal axis in a depth image made noisy the way a cheap sensor in a sunny home is."""
+principal axis in the robot's depth image, as noisy as a cheap sensor in a sunny home makes it
+(sim_fleet/depth_noise.py)."""
 
 from __future__ import annotations
 
 import numpy as np
-
-
-def noisy_depth(
-    depth: np.ndarray, rng: np.random.Generator, sigma_m: float = 0.006, dropout: float = 0.08
-) -> np.ndarray:
-    """Gaussian noise plus missing pixels (read as far away), as sunlight does to an RGB-D camera."""
-    noisy = depth + rng.normal(0, sigma_m, depth.shape)
-    noisy[rng.random(depth.shape) < dropout] = depth.max()
-    return noisy
 
 
 def depth_grasp(depth: np.ndarray, box: tuple[float, float, float, float]) -> tuple[float, float, float]:

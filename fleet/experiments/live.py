@@ -16,7 +16,7 @@ import torch
 
 from agent.policy import RandomGraspPolicy
 from agent.robot import Observation
-from fleet.experiments.depth_baseline import depth_grasp, noisy_depth
+from fleet.experiments.depth_baseline import depth_grasp
 from learner.config import ModelConfig
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
@@ -30,16 +30,19 @@ Chooser = Callable[[Observation, SimRobot], tuple[float, float, float]]
 
 def model_chooser(policy: GraspPlanner, correct: bool = False) -> Chooser:
     def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
-        g = policy.choose(obs.rgb, obs.objects, robot_id=robot.robot_id, correct_for_robot=correct)
+        g = policy.choose(
+            obs.rgb, obs.objects, robot_id=robot.robot_id, correct_for_robot=correct, depth=obs.depth
+        )
         return g.u, g.v, g.theta_deg
 
     return choose
 
 
-def untrained_policy(seed: int, robot_ids: list[str] | None = None) -> GraspPlanner:
-    """The inference pipeline with a randomly initialised network: the learning ablated."""
+def untrained_policy(seed: int, robot_ids: list[str] | None = None, depth: bool = False) -> GraspPlanner:
+    """The inference pipeline with a randomly initialised network: the learning ablated (with the
+    same inputs as the learned model it stands beside)."""
     torch.manual_seed(seed)
-    return GraspPlanner(RobustGrasp(ModelConfig(robot_ids=list(robot_ids or []))), seed=seed)
+    return GraspPlanner(RobustGrasp(ModelConfig(robot_ids=list(robot_ids or []), depth=depth)), seed=seed)
 
 
 def random_chooser(seed: int) -> Chooser:
@@ -58,7 +61,7 @@ def depth_chooser(seed: int) -> Chooser:
     def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
         h, w = obs.rgb.shape[:2]
         box = obs.objects[rng.integers(len(obs.objects))] if obs.objects else (0, 0, w, h)
-        return depth_grasp(noisy_depth(obs.depth, rng), box)
+        return depth_grasp(obs.depth, box)
 
     return choose
 

@@ -105,6 +105,9 @@ class PaperConfig:
     home_counts: tuple[int, ...] = (1, 3)
     # Also train Patch-Grasp and Robust-Grasp at each curve size on the noisy patches.
     model_curve: bool = True
+    # Every model judges grasps by the depth image too, not by RGB alone as the paper's do
+    # (ModelConfig.depth); the untrained network beside them gets the same inputs.
+    depth: bool = False
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of collecting.
     reuse_store: bool = False
     # The Home fleet: robots (the first `accurate_robots` calibrated, the rest biased) in homes.
@@ -250,7 +253,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         model = train(
             data,
             blobs,
-            ModelConfig(robot_ids=sorted({r.robot_id for r in data})),
+            ModelConfig(robot_ids=sorted({r.robot_id for r in data}), depth=config.depth),
             TrainConfig(
                 stage1_epochs=config.stage1_epochs,
                 stage2_epochs=config.stage2_epochs,
@@ -271,7 +274,9 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     ):
         models[name] = fit(data, name.startswith("Patch"), name)
     torch.manual_seed(config.seed)
-    models["Untrained network"] = RobustGrasp(ModelConfig(robot_ids=sorted({r.robot_id for r in home_train})))
+    models["Untrained network"] = RobustGrasp(
+        ModelConfig(robot_ids=sorted({r.robot_id for r in home_train}), depth=config.depth)
+    )
     say("evaluating on the held-out sets...")
     for name, model in models.items():
         for test_name, test in res.tests.items():
@@ -335,7 +340,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
         )
 
-    untrained = untrained_policy(config.seed, sorted(res.biases))
+    untrained = untrained_policy(config.seed, sorted(res.biases), depth=config.depth)
     trials, s = config.trials, config.seed
 
     def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:

@@ -78,6 +78,11 @@ def write_report(path: Path, r: Results) -> None:
             "the coordinator and its store, with random grasps."
         ),
         (
+            "Every model judges a grasp by its RGB patch and the robot's noisy depth image (`--depth`)."
+            if c.depth
+            else "Every model judges a grasp by its RGB patch alone, as the paper's do."
+        ),
+        (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."
         ),

@@ -65,6 +65,7 @@ def _records(
                 true_patch=truth.get("patch_index"),
                 executed_u=truth.get("executed_u"),
                 executed_v=truth.get("executed_v"),
+                depth_sha256=row.depth_sha256,
             )
 
 
@@ -88,7 +89,8 @@ def export_folder(
 
     def copying() -> Iterator[EpisodeRecord]:
         for r in _records(sessions, selection):
-            _copy_blob(blobs.path(r.image_sha256), out / "blobs" / r.image_sha256[:2] / r.image_sha256)
+            for sha in filter(None, (r.image_sha256, r.depth_sha256)):
+                _copy_blob(blobs.path(sha), out / "blobs" / sha[:2] / sha)
             if progress is not None:
                 progress(1)
             yield r

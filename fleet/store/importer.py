@@ -162,6 +162,7 @@ def _from_record(r: EpisodeRecord, blob_root: Path, now: float) -> Incoming:
         "time": r.time,
         "received_at": now,
         "image_sha256": r.image_sha256,
+        "depth_sha256": r.depth_sha256,
         "image_width": r.image_width,
         "image_height": r.image_height,
         "u": r.u,
@@ -171,7 +172,12 @@ def _from_record(r: EpisodeRecord, blob_root: Path, now: float) -> Incoming:
         "flagged": False,
         "ground_truth": truth,
     }
-    return Incoming(row, image.read_bytes() if image.exists() else None)
+    depth = blob_root / r.depth_sha256[:2] / r.depth_sha256 if r.depth_sha256 else None
+    return Incoming(
+        row,
+        image.read_bytes() if image.exists() else None,
+        depth.read_bytes() if depth is not None and depth.exists() else None,
+    )
 
 
 def _store(

@@ -30,6 +30,7 @@ from fleet.store.export import Selection, export_folder, records
 from fleet.store.hf_export import export_hf
 from fleet.store.importer import import_export
 from fleet.store.schema import CurationEvent, EpisodeRow, Home, RobotRow
+from learner.data import load_depth
 
 COLLECT_AND_TRAIN = ["collect", "train"]
 
@@ -163,6 +164,11 @@ def test_a_folder_export_imports_into_a_lab_and_trains_the_same(source: Site, tm
     ours = sorted(records(lab.sessions, require_consent=False), key=by_id)
     theirs = sorted(records(source.sessions, homes=["home-a"]), key=by_id)
     assert len(ours) == 7 and ours == theirs
+    # Depth images travel with their episodes, for a model that judges grasps by depth.
+    with_depth = [r for r in ours if r.depth_sha256 is not None]
+    assert len(with_depth) == 3
+    for r in with_depth:
+        assert load_depth(lab.root / "blobs", r.depth_sha256).shape == (64, 64)
     lab.close()
 
 

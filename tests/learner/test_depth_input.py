@@ -1,0 +1,131 @@
+"""A model that judges grasps by depth: the depth code, the fourth channel from blob to planner,
+and a world whose outcomes only the depth image shows."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from learner.augment import jitter_colour
+from learner.config import ModelConfig
+from learner.data import EpisodeRecord
+from learner.errors import DatasetError, LearnerError
+from learner.evaluate import evaluate
+from learner.inference import GraspPlanner
+from learner.networks import RobustGrasp
+from learner.patches import DEPTH_ZERO, depth_code, grasp_patch
+from learner.train import TrainConfig, train
+
+SIZE = 64
+FLOOR_M = 0.80
+
+
+def test_the_depth_code_is_millimetres_nearer_than_the_grasp_point() -> None:
+    depth = np.full((SIZE, SIZE), FLOOR_M, np.float32)
+    depth[24:40, 24:40] = FLOOR_M - 0.030  # a block 3 cm high under the grasp point
+    patch = grasp_patch(np.zeros((SIZE, SIZE, 3), np.uint8), depth, 32, 32, 0.0, 32)
+    assert patch.shape == (32, 32, 4)
+    assert patch[16, 16, 3] == DEPTH_ZERO  # the block's top, where the grasp is
+    assert patch[0, 0, 3] == DEPTH_ZERO - 30  # the floor, 30 mm farther
+    # Beside the block the reference is the floor: the block reads 30 mm nearer.
+    beside = depth_code(np.full((9, 9), FLOOR_M, np.float32) - np.pad(np.full((3, 3), 0.03), 3))
+    assert beside[0, 0] == DEPTH_ZERO and beside[4, 4] == DEPTH_ZERO + 30
+
+
+def test_colour_jitter_leaves_the_depth_channel_as_it_is() -> None:
+    rng = np.random.default_rng(0)
+    x = torch.rand(8, 9, 4, 16, 16) - 0.5
+    y = jitter_colour(x.clone(), rng)
+    assert torch.equal(y[:, :, 3], x[:, :, 3])
+    assert not torch.allclose(y[:, :, :3], x[:, :, :3])
+
+
+def _put(blobs: Path, data: bytes) -> str:
+    sha = hashlib.sha256(data).hexdigest()
+    path = blobs / sha[:2] / sha
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return sha
+
+
+def _bar_scene(rng: np.random.Generator, phi: float) -> tuple[np.ndarray, np.ndarray]:
+    """RGB noise that shows nothing, and a depth image with a 4 cm high bar along angle phi
+    (degrees, from +u towards +v) through the centre, 8 px wide, 40 px long."""
+    rgb = rng.integers(60, 120, (SIZE, SIZE, 3), dtype=np.uint8)
+    depth = np.full((SIZE, SIZE), FLOOR_M, np.float32)
+    c, s = np.cos(np.radians(phi)), np.sin(np.radians(phi))
+    corners = np.array([[-20, -4], [20, -4], [20, 4], [-20, 4]], float)
+    pts = corners @ np.array([[c, s], [-s, c]]) + SIZE / 2
+    cv2.fillConvexPoly(depth, np.round(pts).astype(np.int32), FLOOR_M - 0.04)
+    return rgb, depth
+
+
+def _bar_world(folder: Path, n: int, seed: int) -> list[EpisodeRecord]:
+    """Grasps at the bar's centre: a grasp closing across the bar (within 30 degrees of its
+    normal) holds it, one along it slips. Only the depth image shows the bar."""
+    rng = np.random.default_rng(seed)
+    blobs = folder / "blobs"
+    records = []
+    for i in range(n):
+        phi = float(rng.uniform(-90, 90))
+        rgb, depth = _bar_scene(rng, phi)
+        image = _put(blobs, cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes())
+        mm = np.round(depth * 1000).astype(np.uint16)
+        depth_sha = _put(blobs, cv2.imencode(".png", mm)[1].tobytes())
+        angle_bin = int(rng.integers(18))
+        theta = -90.0 + 10.0 * angle_bin
+        off = abs((theta - (phi + 90.0) + 90.0) % 180.0 - 90.0)
+        u, v = SIZE / 2 + rng.uniform(-2, 2), SIZE / 2 + rng.uniform(-2, 2)
+        records.append(
+            EpisodeRecord(
+                f"d{seed}-{i:05d}",
+                "r0",
+                "home-d",
+                image,
+                SIZE,
+                SIZE,
+                u,
+                v,
+                angle_bin,
+                off < 30,
+                depth_sha256=depth_sha,
+            )
+        )
+    return records
+
+
+@pytest.mark.slow
+def test_a_depth_model_learns_what_only_the_depth_image_shows(tmp_path: Path) -> None:
+    train_set = _bar_world(tmp_path, 900, seed=0)
+    test_set = _bar_world(tmp_path, 300, seed=1)
+    blobs = tmp_path / "blobs"
+    config = TrainConfig(stage1_epochs=6, stage2_epochs=0, patch_only=True, workers=0, seed=0)
+    aucs = {}
+    for depth in (False, True):
+        model = train(train_set, blobs, ModelConfig(robot_ids=["r0"], depth=depth), config)[0]
+        aucs[depth] = evaluate(model, test_set, blobs, patch_only=True).scores.auc
+    assert aucs[False].value < 0.62, aucs  # RGB shows nothing of the bar
+    assert aucs[True].lo > 0.8, aucs
+
+    # The planner, given the depth image, closes across a bar it never saw.
+    planner = GraspPlanner(model)
+    rgb, depth_m = _bar_scene(np.random.default_rng(5), 30.0)
+    grasp = planner.choose(rgb, [(20, 20, 44, 44)], depth=depth_m)
+    assert abs((grasp.theta_deg - 120.0 + 90.0) % 180.0 - 90.0) < 30, grasp
+    with pytest.raises(LearnerError, match="depth"):
+        planner.choose(rgb, [(20, 20, 44, 44)])
+
+
+def test_a_depth_model_refuses_episodes_without_depth(tmp_path: Path) -> None:
+    records = [
+        EpisodeRecord("e1", "r0", "h", "0" * 64, SIZE, SIZE, 30.0, 30.0, 3, True),
+    ]
+    config = TrainConfig(stage1_epochs=1, stage2_epochs=0, patch_only=True, workers=0)
+    with pytest.raises(DatasetError, match="no depth image"):
+        train(records, tmp_path, ModelConfig(robot_ids=["r0"], depth=True), config)
+    assert RobustGrasp(ModelConfig(depth=True)).gpn.backbone.body[0].in_channels == 4
