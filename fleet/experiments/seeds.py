@@ -105,6 +105,28 @@ def _nmn_top1(r: Results) -> tuple[str, bool]:
     ].well_defined_top1 >= 0.8
 
 
+def _target(r: Results) -> tuple[str, bool]:
+    """The live target on the accurate robot: at least twice the random policy's success and the
+    depth heuristic's plus 10 points, each with intervals apart, and at least 70% of the oracle's."""
+    t = r.table3
+    oracle = next(v for k, v in t.items() if k.startswith("Simulator oracle"))
+    learned, random_, depth = (t[k][0] / t[k][1] for k in (LEARNED, RANDOM, DEPTH))
+    lo = wilson(*t[LEARNED])[0]
+    share = learned / max(oracle[0] / oracle[1], 1e-9)
+    holds = (
+        learned >= 2 * random_
+        and lo > wilson(*t[RANDOM])[1]
+        and learned >= depth + 0.10
+        and lo > wilson(*t[DEPTH])[1]
+        and share >= 0.7
+    )
+    figure = (
+        f"{fmt(*t[LEARNED])}: {learned / max(random_, 1e-9):.1f}x random, "
+        f"{100 * (learned - depth):+.0f} points over depth, {100 * share:.0f}% of the oracle"
+    )
+    return figure, holds
+
+
 RANDOM = "Random policy (the data-collection policy)"
 UNTRAINED = "Untrained network, same inference pipeline"
 DEPTH = "Depth heuristic (centroid and axis, noisy depth)"
@@ -149,6 +171,13 @@ DIRECTIONS = [
         _live("table3", LEARNED, UNTRAINED),
     ),
     Direction("Live, accurate robot: above the depth heuristic", _live("table3", LEARNED, DEPTH)),
+    Direction(
+        (
+            "Live, accurate robot: the target (>= 2x random and >= depth + 10 points, "
+            "intervals apart; >= 70% of the oracle)"
+        ),
+        _target,
+    ),
     Direction(
         "Live, biased robot: Robust-Grasp (Home) above the random policy", _live("table2", LEARNED, RANDOM)
     ),

@@ -15,7 +15,7 @@ from support.ports import free_port
 
 from fleet.experiments.paper import PaperConfig, paper_results
 from fleet.experiments.report import write_report
-from fleet.experiments.seeds import LEARNED, RANDOM, write_summary
+from fleet.experiments.seeds import DEPTH, LEARNED, RANDOM, write_summary
 
 
 def _first_grasps(res: object) -> set[str]:
@@ -93,19 +93,25 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     assert (trained.probabilities != calibrated.probabilities).any(), "calibration changed nothing"
 
     # Over seeds, a direction is reproduced only if it holds in every seed.
-    def seed(k: int, learned: tuple[int, int]) -> object:
+    def seed(k: int, learned: tuple[int, int], depth: tuple[int, int] = (70, 100)) -> object:
         return dataclasses.replace(
             res,
             config=dataclasses.replace(config, seed=k),
-            table3=res.table3 | {LEARNED: learned, RANDOM: (10, 100)},
+            table3=res.table3 | {LEARNED: learned, RANDOM: (10, 100), DEPTH: depth},
         )
 
     claim = "| Live, accurate robot: Robust-Grasp (Home) above the random policy |"
-    for seeds, verdict in (
-        ([seed(0, (90, 100)), seed(1, (80, 100))], "| yes |"),
-        ([seed(0, (90, 100)), seed(1, (15, 100))], "| no |"),
+    target = "| Live, accurate robot: the target"
+    for seeds, verdict, target_verdict in (
+        ([seed(0, (90, 100)), seed(1, (90, 100))], "| yes |", "| yes |"),
+        ([seed(0, (90, 100)), seed(1, (90, 100), depth=(85, 100))], "| yes |", "| no |"),
+        ([seed(0, (90, 100)), seed(1, (15, 100))], "| no |", "| no |"),
     ):
         write_summary(tmp_path / "seeds.md", seeds, "test")
+        row = next(
+            line for line in (tmp_path / "seeds.md").read_text().splitlines() if line.startswith(target)
+        )
+        assert row.endswith(target_verdict), row
         row = next(
             line for line in (tmp_path / "seeds.md").read_text().splitlines() if line.startswith(claim)
         )
