@@ -18,6 +18,7 @@ epochs, the paper's schedule, half of stage 2 as the NMN's warm-up), and the pea
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import resource
 import statistics
@@ -111,6 +112,25 @@ def inference_times(config: ModelConfig, repeats: int) -> tuple[float, float, in
             model.gpn(to_batch(canonical_patch(rgb, u, v, -90.0 + 10 * b, config.patch_size)[None]))
     one_by_one = time.perf_counter() - t0
     return batched, one_by_one, len(centres) * 18
+
+
+@torch.no_grad()
+def depth_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
+    """Seconds to score one scene (cut every canonical patch and judge it) from RGB, and from RGB
+    and depth (a fourth channel: the depth image cut the same way and coded, learner/patches.py)."""
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    depth = rng.uniform(0.7, 0.9, (128, 128)).astype(np.float32)
+    boxes = [(40.0, 40.0, 80.0, 80.0)]
+    times = []
+    for with_depth in (False, True):
+        policy = GraspPlanner(RobustGrasp(dataclasses.replace(config, depth=with_depth)).eval())
+        policy.score(rgb, boxes, depth)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            policy.score(rgb, boxes, depth)
+        times.append((time.perf_counter() - t0) / repeats)
+    return times[0], times[1]
 
 
 def both_ways_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
@@ -208,6 +228,11 @@ def main() -> None:
             print(
                 f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, "
                 f"{1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}"
+            )
+            rgb_only, rgbd = depth_cost(config, repeats=3)
+            print(
+                f"{name:14s} scene scoring: {1000 * rgb_only:7.1f} ms from RGB, "
+                f"{1000 * rgbd:7.1f} ms from RGB and depth, ratio {rgbd / rgb_only:.2f}"
             )
             one, both = both_ways_cost(config, repeats=5)
             print(
