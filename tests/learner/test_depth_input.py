@@ -129,3 +129,20 @@ def test_a_depth_model_refuses_episodes_without_depth(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no depth image"):
         train(records, tmp_path, ModelConfig(robot_ids=["r0"], depth=True), config)
     assert RobustGrasp(ModelConfig(depth=True)).gpn.backbone.body[0].in_channels == 4
+
+
+def test_the_resnet_takes_the_depth_channel_with_its_rgb_weights_kept() -> None:
+    torch.manual_seed(0)
+    rgb = RobustGrasp(ModelConfig(backbone="resnet18", patch_size=64)).gpn.eval()
+    torch.manual_seed(0)
+    rgbd = RobustGrasp(ModelConfig(backbone="resnet18", patch_size=64, depth=True)).gpn.eval()
+    rgbd.load_state_dict(
+        {
+            k: v if v.shape == rgbd.state_dict()[k].shape else rgbd.state_dict()[k]
+            for k, v in rgb.state_dict().items()
+        }
+    )
+    x = torch.rand(2, 4, 64, 64) - 0.5
+    with torch.no_grad():
+        # The depth channel's weights start at zero: the RGB features are what they were.
+        assert torch.allclose(rgbd(x), rgb(x[:, :3]), atol=1e-5)
