@@ -18,9 +18,9 @@ A model may also judge the grasp by depth (`ModelConfig.depth`): its patch then 
 channel, the depth image cut the same way and coded as millimetres nearer the camera than the
 patch's own centre (`depth_code`). Relative to the grasp point, so that what the channel says is
 the shape around the grasp (an edge the jaws would meet, an object narrower than the opening), not
-how far the camera is. (Measured on an accurate robot's 6,000 grasps in four homes, held-out AUC in
-two unseen homes of novel objects: 0.756 from RGB, 0.845 from RGB and a noisy depth image;
-docs/learning.md, section 13.)
+how far the camera is. (Measured in `fleet experiment paper --scale medium`, seed 0: a GPN trained on
+the executed patches of 5,967 Home grasps ranks the unseen homes' novel objects at AUC 0.799 from
+RGB and 0.887 from RGB and the robots' noisy depth; docs/learning.md, section 13.)
 
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
