@@ -46,6 +46,9 @@ class DemoConfig:
     # (stable by id) of the homes it serves; how it does in a home it never saw is the closing
     # table's question (home-eval, live).
     train_args: str = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-share 0.2"
+    # Models judge grasps by the robots' depth images too (`fleet train --depth`), not by RGB
+    # alone as the paper's do (docs/learning.md, section 13).
+    depth: bool = True
     clock_speed: float = 60.0
     # A model that passes the gate against a current one goes first to half the robots (2 of 4),
     # judged at 40, 80 and 120 of their grasps on it: with two canaries at the demo's ~1 grasp/s
@@ -189,7 +192,7 @@ def _run(
                 "--retrain-min",
                 str(config.retrain_after),
                 "--train-args",
-                config.train_args,
+                f"{config.train_args} --depth" if config.depth else config.train_args,
                 *shlex.split(config.canary_args),
             ],
         )

@@ -21,6 +21,7 @@ DEMO = ConfigOptions(
     "retrain_after",
     "episodes_per_model",
     "train_args",
+    "depth",
     "max_minutes",
     "data_dir",
     "viewer",
@@ -53,18 +54,19 @@ def demo(
     fleet = make_fleet(robots, homes, seed, clock_speed=config.clock_speed)
     snap = run_demo(config, {r.id: fleet.to_options(r.id) for r in fleet.robots}, console)
     console.print(render(snap, [r.id for r in fleet.robots], 0))
-    console.print(_learning_table(config.data_dir, fleet, trials=live_trials, seed=seed))
+    console.print(_learning_table(config, fleet, trials=live_trials, seed=seed))
     console.print(
         f"logs and data in {config.data_dir}; `fleet status --data-dir {config.data_dir}` and "
         f"`fleet models list --data-dir {config.data_dir}` show more"
     )
 
 
-def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table:  # noqa: ANN001, F821 (FleetConfig; rich Table)
+def _learning_table(config: DemoConfig, fleet, *, trials: int, seed: int) -> Table:  # noqa: ANN001, F821 (FleetConfig; rich Table)
     """What the learning adds, apart from what the pipeline adds: on the same fresh scenes of the
     held-out home, the random policy, the inference pipeline with an untrained network, the depth
     heuristic, the simulator's oracle (the ceiling), and the promoted model (as is, and with its NMN's
-    execution correction), for an accurate and a biased robot."""
+    execution correction), for an accurate and a biased robot. The untrained network has the
+    promoted model's inputs (RGB, or RGB and depth)."""
     from rich.table import Table
 
     from fleet.coordinator.model_registry import ModelRegistry
@@ -82,8 +84,10 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
     from learner.weights import load
     from sim_fleet.homes import make_home
 
-    with store(data_dir, None) as sessions:
+    with store(config.data_dir, None) as sessions:
         current = ModelRegistry(sessions).current()
+    model, manifest = load(Path(current.path)) if current is not None else (None, {})
+    depth = model.config.depth if model is not None else config.depth
     table = Table(
         title="What the learning adds: live success on fresh scenes of home-eval (novel objects, never "
         f"trained on), {trials} grasps per cell"
@@ -97,7 +101,7 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
     policies = {
         "random policy": lambda: random_chooser(seed),
         "untrained network, same pipeline": lambda: model_chooser(
-            untrained_policy(seed, [r.id for r in fleet.robots])
+            untrained_policy(seed, [r.id for r in fleet.robots], depth=depth)
         ),
         "depth heuristic (centroid and axis)": lambda: depth_chooser(seed),
         f"simulator oracle (best of {ORACLE_K} tried in saved states): the ceiling": lambda: oracle_chooser(
@@ -105,7 +109,6 @@ def _learning_table(data_dir: Path, fleet, *, trials: int, seed: int) -> Table: 
         ),
     }
     if current is not None:
-        model, manifest = load(Path(current.path))
         supported = correctable_robots(manifest.get("metrics", {}))
         policies[f"promoted model {current.version}"] = lambda: model_chooser(GraspPlanner(model, seed=seed))
         policies[f"promoted model {current.version}, NMN-corrected where supported"] = lambda: model_chooser(
