@@ -93,7 +93,7 @@ DEPTH_REFERENCE_HALF = 2
 
 
 def depth_code(depth_patch: np.ndarray) -> np.ndarray:
-    """A canonical depth patch (P, P, metres) as uint8: DEPTH_ZERO plus the millimetres each pixel is
+    """A canonical depth patch (P, P; metres) as uint8: DEPTH_ZERO plus the millimetres each pixel is
     nearer the camera than the patch's centre, clipped to one byte (12.7 cm either way)."""
     c, h = depth_patch.shape[0] // 2, DEPTH_REFERENCE_HALF
     reference = float(np.median(depth_patch[c - h : c + h + 1, c - h : c + h + 1]))
