@@ -20,7 +20,7 @@ from learner import augment
 from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.errors import DatasetError
-from learner.patches import candidate_patches
+from learner.patches import candidate_patches, height_above_floor
 
 
 @dataclass(frozen=True)
@@ -158,9 +158,13 @@ class CropCache:
         def fill(i: int) -> None:
             r = self.records[i]
             rgb = load_rgb(blob_root, r.image_sha256)
-            depth = load_depth(blob_root, r.depth_sha256) if config.depth and r.depth_sha256 else None
+            heights = (
+                height_above_floor(load_depth(blob_root, r.depth_sha256))
+                if config.depth and r.depth_sha256
+                else None
+            )
             self.patches[i] = candidate_patches(
-                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing, config.grid, depth
+                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing, config.grid, heights
             )
             self.scenes[i] = cv2.resize(
                 rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA

@@ -16,11 +16,12 @@ it, that the paper's cannot.
 
 A model may also judge the grasp by depth (`ModelConfig.depth`): its patch then has a fourth
 channel, the depth image cut the same way and coded as millimetres nearer the camera than the
-patch's own centre (`depth_code`). Relative to the grasp point, so that what the channel says is
-the shape around the grasp (an edge the jaws would meet, an object narrower than the opening), not
-how far the camera is. (Measured in `fleet experiment paper --scale medium`, seed 0: a GPN trained on
-the executed patches of 5,967 Home grasps ranks the unseen homes' novel objects at AUC 0.799 from
-RGB and 0.887 from RGB and the robots' noisy depth; docs/learning.md, section 13.)
+floor under each pixel (`height_above_floor`, `depth_code`), so that what the channel says is what
+stands on the floor around the grasp (an edge the jaws would meet, an object narrower than the
+opening), not how far the camera is or how it is tilted. (Measured in `fleet experiment paper
+--scale medium`, seed 0: a GPN trained on the executed patches of 5,967 Home grasps ranks the
+unseen homes' novel objects at AUC 0.799 from RGB and 0.887 from RGB and the robots' noisy depth;
+docs/learning.md, sections 13 and 14.)
 
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
@@ -85,31 +86,65 @@ def canonical_patch(image: np.ndarray, u: float, v: float, theta_deg: float, siz
     )
 
 
-# The depth code: millimetres nearer the camera than the patch's centre, this value at the centre.
-DEPTH_ZERO = 128
-# Half the side of the window at the patch's centre whose median depth is the reference (a single
-# pixel would carry the sensor's noise into the whole patch).
-DEPTH_REFERENCE_HALF = 2
+# The depth code: millimetres nearer the camera than the floor, the floor at this value (so that
+# 64 mm below it, where the sensor's missing pixels read, and 191 mm above fit in a byte).
+DEPTH_ZERO = 64
+# Pixels within this distance of the floor plane (metres) are the floor when the plane is refitted.
+FLOOR_BAND_M = 0.015
 
 
-def depth_code(depth_patch: np.ndarray) -> np.ndarray:
-    """A canonical depth patch (P, P; metres) as uint8: DEPTH_ZERO plus the millimetres each pixel is
-    nearer the camera than the patch's centre, clipped to one byte (12.7 cm either way)."""
-    c, h = depth_patch.shape[0] // 2, DEPTH_REFERENCE_HALF
-    reference = float(np.median(depth_patch[c - h : c + h + 1, c - h : c + h + 1]))
-    mm = np.round((reference - depth_patch) * 1000.0) + DEPTH_ZERO
-    return np.clip(mm, 0, 255).astype(np.uint8)
+def height_above_floor(depth: np.ndarray) -> np.ndarray:
+    """HxW metres each pixel of a depth image (metres along the optical axis) lies nearer the
+    camera than the floor plane at that pixel.
+
+    Why not relative to the grasp point: a camera tilted towards the floor sees the floor recede
+    towards the top of the image, so a patch's depth relative to its own centre shows where the
+    image's top lies however the patch is turned, and a GPN trained on a fleet whose robots mostly
+    miss one way learnt to expect the object on that side of the grasp: in seed 0 of the medium
+    experiment it judged an accurate robot's held-out grasps better 8 px up from where they were
+    made than where they were, and the NMN gave that robot an error it does not have
+    (docs/learning.md, section 14). Relative to the floor, the tilt is gone.
+
+    A pinhole camera sees a plane with an inverse depth affine in the pixel coordinates. The floor
+    fills most of each row and column, so the plane is first fitted to the row and the column
+    medians, then three times to the pixels within FLOOR_BAND_M of it (objects stand above it; the
+    sensor's missing pixels read as far, below it).
+    """
+    z = np.asarray(depth, np.float64)
+    h, w = z.shape
+    inverse = 1.0 / np.maximum(z, 1e-3)
+    rows, cols = np.arange(h), np.arange(w)
+    b, c = np.polyfit(rows, np.median(inverse, axis=1), 1)
+    a, c_u = np.polyfit(cols, np.median(inverse - (b * rows[:, None] + c), axis=0), 1)
+    plane = np.array([a, b, c + c_u])
+    vv, uu = np.mgrid[0:h, 0:w]
+    design = np.stack([uu.ravel(), vv.ravel(), np.ones(h * w)], axis=1)
+    flat = inverse.ravel()
+    for _ in range(3):
+        nearer_m = (flat - design @ plane) * z.ravel() ** 2  # to first order in the distance
+        floor = np.abs(nearer_m) < FLOOR_BAND_M
+        if floor.sum() < 3:
+            break
+        plane = np.linalg.lstsq(design[floor], flat[floor], rcond=None)[0]
+    floor_z = 1.0 / np.maximum(design @ plane, 1e-6)
+    return (floor_z - z.ravel()).reshape(h, w).astype(np.float32)
+
+
+def depth_code(heights: np.ndarray) -> np.ndarray:
+    """A canonical patch of heights above the floor (P, P; metres) as uint8: DEPTH_ZERO plus
+    millimetres, clipped to one byte."""
+    return np.clip(np.round(heights * 1000.0) + DEPTH_ZERO, 0, 255).astype(np.uint8)
 
 
 def grasp_patch(
-    rgb: np.ndarray, depth: np.ndarray | None, u: float, v: float, theta_deg: float, size: int
+    rgb: np.ndarray, heights: np.ndarray | None, u: float, v: float, theta_deg: float, size: int
 ) -> np.ndarray:
     """(size, size, 3) canonical RGB patch of a grasp, or (size, size, 4) with its depth code when
-    `depth` (HxW metres) is given."""
+    the image's `heights` above the floor (`height_above_floor`, HxW metres) are given."""
     patch = canonical_patch(rgb, u, v, theta_deg, size)
-    if depth is None:
+    if heights is None:
         return patch
-    coded = depth_code(canonical_patch(np.asarray(depth, np.float32), u, v, theta_deg, size))
+    coded = depth_code(canonical_patch(np.asarray(heights, np.float32), u, v, theta_deg, size))
     return np.concatenate([patch, coded[..., None]], axis=2)
 
 
@@ -121,13 +156,13 @@ def candidate_patches(
     size: int,
     spacing: float,
     side: int = 3,
-    depth: np.ndarray | None = None,
+    heights: np.ndarray | None = None,
 ) -> np.ndarray:
     """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order
-    (C = 4, with each candidate's own depth code, when `depth` is given)."""
+    (C = 4, with the depth code, when the image's `heights` above the floor are given)."""
     return np.stack(
         [
-            grasp_patch(image, depth, u + du, v + dv, theta_deg, size)
+            grasp_patch(image, heights, u + du, v + dv, theta_deg, size)
             for du, dv in candidate_offsets(spacing, side)
         ]
     )

@@ -67,7 +67,8 @@ def paper(
         typer.Option(
             help=(
                 "Train and evaluate on the store an earlier run of the same scale "
-                "and seed collected in --work-dir, instead of collecting again."
+                "and seed collected in --work-dir, instead of collecting again "
+                "(a seed with no store there is collected)."
             )
         ),
     ] = False,

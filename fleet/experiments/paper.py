@@ -108,7 +108,8 @@ class PaperConfig:
     # Every model judges grasps by the depth image too, not by RGB alone as the paper's do
     # (ModelConfig.depth); the untrained network beside them gets the same inputs.
     depth: bool = False
-    # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of collecting.
+    # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
+    # collecting; where there is none, collect.
     reuse_store: bool = False
     # The Home fleet: robots (the first `accurate_robots` calibrated, the rest biased) in homes.
     home_robots: int = 4
@@ -176,10 +177,10 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
     """Run the fleets for the datasets through agents and a coordinator; return the store's records."""
     data = config.work_dir / "store"
     if config.reuse_store:
-        if not (data / "fleet.db").exists():
-            raise RuntimeError(f"--reuse-store: no store at {data}; run once without it")
-        progress(f"  reusing the {stored(data):,} episodes stored in {data}")
-        return store_records(data)
+        if (data / "fleet.db").exists():
+            progress(f"  reusing the {stored(data):,} episodes stored in {data}")
+            return store_records(data)
+        progress(f"  no store at {data} to reuse: collecting")
     shutil.rmtree(config.work_dir, ignore_errors=True)
     home_fleet = make_fleet(
         config.home_robots, config.homes, config.seed, accurate=config.accurate_robots, clock_speed=60.0

@@ -105,6 +105,35 @@ def _nmn_top1(r: Results) -> tuple[str, bool]:
     ].well_defined_top1 >= 0.8
 
 
+def _nmn_shift(r: Results) -> tuple[str, bool]:
+    """The issue's NMN target: every biased Home robot's predicted mean shift within 1.5 px of its
+    true mean shift, on its held-out grasps."""
+    recovery = r.table1[(ROBUST_HOME, "Home")].recovery
+    biased = {k: v for k, v in recovery.items() if not r.biases.get(k, RobotBias()).accurate}
+    if not biased:
+        return "no biased robot", False
+    worst = max(biased, key=lambda k: biased[k].shift_error_px)
+    return f"largest {biased[worst].shift_error_px:.1f} px ({worst})", biased[worst].shift_error_px <= 1.5
+
+
+def _no_harm(r: Results) -> tuple[str, bool]:
+    """Do no harm: no Home robot's live success with correction falls below the interval of its
+    success without. The figure is the robot whose success correction changed most for the worse."""
+    if not r.correction:
+        return "not run", False
+
+    def change(rid: str) -> float:
+        (s0, n0), (s1, n1) = r.correction[rid]
+        return s1 / n1 - s0 / n0
+
+    worst = min(r.correction, key=change)
+    without, with_ = r.correction[worst]
+    harmed = [
+        rid for rid, (before, after) in r.correction.items() if after[0] / after[1] < wilson(*before)[0]
+    ]
+    return f"{worst}: {fmt(*without)} -> {fmt(*with_)}", not harmed
+
+
 def _target(r: Results) -> tuple[str, bool]:
     """The live target on the accurate robot: at least twice the random policy's success and the
     depth heuristic's plus 10 points, each with intervals apart, and at least 70% of the oracle's."""
@@ -131,6 +160,7 @@ RANDOM = "Random policy (the data-collection policy)"
 UNTRAINED = "Untrained network, same inference pipeline"
 DEPTH = "Depth heuristic (centroid and axis, noisy depth)"
 LEARNED = "Robust-Grasp trained on Home"
+CORRECTED = "Robust-Grasp trained on Home, execution corrected by its NMN"
 
 DIRECTIONS = [
     Direction(
@@ -153,6 +183,9 @@ DIRECTIONS = [
         _home_beats_lab,
     ),
     Direction("NMN well-defined top-1 >= 80% for every biased Home robot", _nmn_top1),
+    Direction(
+        "NMN predicted mean shift within 1.5 px of the true one for every biased Home robot", _nmn_shift
+    ),
     Direction(
         (
             "Calibrating each unseen robot on its first grasps (table 1e) raises Robust-Grasp (Home)'s "
@@ -187,7 +220,18 @@ DIRECTIONS = [
     ),
     Direction(
         "Live, biased robot: the NMN's correction above no correction",
-        _live("table2", "Robust-Grasp trained on Home, execution corrected by its NMN", LEARNED),
+        _live("table2", CORRECTED, LEARNED),
+    ),
+    Direction(
+        (
+            "Live, biased robot: Robust-Grasp (Home) as the agents run it (correcting where its held-out "
+            "evidence supports) above Patch-Grasp (Home), which has no noise model to correct with"
+        ),
+        _live("table2", CORRECTED, "Patch-Grasp trained on Home"),
+    ),
+    Direction(
+        "Do no harm: no Home robot's live success with correction below the interval of its success without",
+        _no_harm,
     ),
 ]
 

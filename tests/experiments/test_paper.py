@@ -123,3 +123,16 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
         if line.startswith("| Calibrating each unseen robot")
     )
     assert calibration_row.count(" -> ") == 2, calibration_row
+    # Do no harm: one robot that correction makes worse than its interval fails the direction.
+    harmless = {"r1": ((40, 50), (41, 50)), "r3": ((10, 50), (45, 50))}
+    harmful = harmless | {"r1": ((40, 50), (25, 50))}
+    for corrections, verdict in (((harmless, harmless), "| yes |"), ((harmless, harmful), "| no |")):
+        write_summary(
+            tmp_path / "seeds.md", [dataclasses.replace(res, correction=c) for c in corrections], "test"
+        )
+        row = next(
+            line
+            for line in (tmp_path / "seeds.md").read_text().splitlines()
+            if line.startswith("| Do no harm")
+        )
+        assert row.endswith(verdict) and "r1: 80.0%" in row, row

@@ -18,23 +18,35 @@ from learner.errors import DatasetError, LearnerError
 from learner.evaluate import evaluate
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-from learner.patches import DEPTH_ZERO, depth_code, grasp_patch
+from learner.patches import DEPTH_ZERO, depth_code, grasp_patch, height_above_floor
 from learner.train import TrainConfig, train
 
 SIZE = 64
 FLOOR_M = 0.80
 
 
-def test_the_depth_code_is_millimetres_nearer_than_the_grasp_point() -> None:
-    depth = np.full((SIZE, SIZE), FLOOR_M, np.float32)
-    depth[24:40, 24:40] = FLOOR_M - 0.030  # a block 3 cm high under the grasp point
-    patch = grasp_patch(np.zeros((SIZE, SIZE, 3), np.uint8), depth, 32, 32, 0.0, 32)
+def test_the_depth_code_is_millimetres_above_the_floor_however_the_camera_is_tilted() -> None:
+    # A floor seen by a tilted camera: 0.70 m away at the bottom row, 0.95 m at the top (its
+    # inverse depth affine in v, as a pinhole camera sees a plane), a sensor's noise and missing
+    # pixels (read as far), and a block 3 cm high on it under the grasp point.
+    rng = np.random.default_rng(0)
+    rows = np.arange(SIZE, dtype=np.float64)[:, None]
+    floor = 1.0 / (1 / 0.95 + (1 / 0.70 - 1 / 0.95) * rows / (SIZE - 1)) * np.ones((1, SIZE))
+    depth = floor.copy()
+    depth[24:40, 24:40] -= 0.030
+    noisy = (depth + rng.normal(0, 0.004, depth.shape)).astype(np.float32)
+    noisy[rng.random(depth.shape) < 0.08] = depth.max()
+    heights = height_above_floor(noisy)
+    assert abs(float(np.median(heights[depth == floor]))) < 0.001
+    assert abs(float(np.median(heights[24:40, 24:40])) - 0.030) < 0.002
+    patch = grasp_patch(np.zeros((SIZE, SIZE, 3), np.uint8), height_above_floor(depth), 32, 32, 0.0, 32)
     assert patch.shape == (32, 32, 4)
-    assert patch[16, 16, 3] == DEPTH_ZERO  # the block's top, where the grasp is
-    assert patch[0, 0, 3] == DEPTH_ZERO - 30  # the floor, 30 mm farther
-    # Beside the block the reference is the floor: the block reads 30 mm nearer.
-    beside = depth_code(np.full((9, 9), FLOOR_M, np.float32) - np.pad(np.full((3, 3), 0.03), 3))
-    assert beside[0, 0] == DEPTH_ZERO and beside[4, 4] == DEPTH_ZERO + 30
+    assert abs(int(patch[16, 16, 3]) - (DEPTH_ZERO + 30)) <= 1  # the block's top
+    assert abs(int(patch[0, 0, 3]) - DEPTH_ZERO) <= 1 and abs(int(patch[31, 0, 3]) - DEPTH_ZERO) <= 1
+    # Relative to its own centre, as the code was, the floor read 14 mm apart across this patch:
+    # a patch showed which way the image's top lay, however it was turned.
+    assert float(floor[8, 0] - floor[40, 0]) > 0.012
+    assert depth_code(np.array([[-1.0, 0.0, 1.0]]))[0].tolist() == [0, DEPTH_ZERO, 255]
 
 
 def test_colour_jitter_leaves_the_depth_channel_as_it_is() -> None:
