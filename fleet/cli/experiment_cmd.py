@@ -126,6 +126,7 @@ NOISE = ConfigOptions(
     "stage1_epochs",
     "stage2_epochs",
     "oracle_k",
+    "depth",
     "out",
     "work_dir",
     "endpoint",

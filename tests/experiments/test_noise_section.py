@@ -21,7 +21,7 @@ from learner.evaluate import NoiseRecovery
 from learner.metrics import Interval
 
 
-def _results(shift: float) -> NoiseResults:
+def _results(shift: float, depth: bool = False) -> NoiseResults:
     rec = NoiseRecovery(100, 0.9, 80, 0.95, (shift, 0.0), (8.0, 0.0), (0.1,) * 9)
     grid = "3x3, 8 px (the paper's)"
     live = {grid: (20, 50), f"{grid}, {SUPPORTED}": (30, 50)}
@@ -33,7 +33,7 @@ def _results(shift: float) -> NoiseResults:
         RobotFigures(NEWCOMER[0], NEWCOMER[1], {grid: rec}, evidence, live=dict(live)),
     ]
     return NoiseResults(
-        NoiseConfig(),
+        NoiseConfig(depth=depth),
         rows,
         Interval(-0.05, -0.08, -0.02),
         120,
@@ -75,3 +75,9 @@ def test_the_live_table_sets_each_robot_beside_the_policies_without_learning(tmp
     assert [c.split("%")[0] for c in cells[1:6]] == ["20.0", "22.0", "24.0", "26.0", "40.0"]
     newcomer = next(line for line in lines if line.startswith(f"| {NEWCOMER[0]} | -"))
     assert newcomer.count("| - ") == 4  # no baselines measured for it here: shown as missing, not zero
+
+
+def test_the_section_says_what_the_models_judged_grasps_by(tmp_path: Path) -> None:
+    for depth, words in ((False, "models judge RGB alone"), (True, "models judge RGB and the noisy depth")):
+        write_section(tmp_path / "results.md", _results(6.0, depth))
+        assert words in (tmp_path / "results.md").read_text()
