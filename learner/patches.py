@@ -15,13 +15,13 @@ the robot's error is. A finer or wider grid (5x5) expresses errors below one spa
 it, that the paper's cannot.
 
 A model may also judge the grasp by depth (`ModelConfig.depth`): its patch then has a fourth
-channel, the depth image cut the same way and coded as millimetres nearer the camera than the
-floor under each pixel (`height_above_floor`, `depth_code`), so that what the channel says is what
-stands on the floor around the grasp (an edge the jaws would meet, an object narrower than the
-opening), not how far the camera is or how it is tilted. (Measured in `fleet experiment paper
---scale medium`, seed 0: a GPN trained on the executed patches of 5,967 Home grasps ranks the
-unseen homes' novel objects at AUC 0.799 from RGB and 0.887 from RGB and the robots' noisy depth;
-docs/learning.md, sections 13 and 14.)
+channel, the depth image cut the same way and coded as the height above the floor under each
+pixel (`height_above_floor`, `depth_code`), so that what the channel says is what stands on the
+floor around the grasp (an edge the jaws would meet, an object narrower than the opening), not how
+far the camera is or how it is tilted. (Measured in `fleet experiment paper --scale medium`, seed
+0, with the depth coded relative to the grasp point as it first was: a GPN trained on the executed
+patches of 5,967 Home grasps ranks the unseen homes' novel objects at AUC 0.799 from RGB and 0.887
+from RGB and the robots' noisy depth; docs/learning.md, sections 13 and 14.)
 
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
@@ -86,61 +86,88 @@ def canonical_patch(image: np.ndarray, u: float, v: float, theta_deg: float, siz
     )
 
 
-# The depth code: millimetres nearer the camera than the floor, the floor at this value (so that
-# 64 mm below it, where the sensor's missing pixels read, and 191 mm above fit in a byte).
-DEPTH_ZERO = 64
-# Pixels within this distance of the floor plane (metres) are the floor when the plane is refitted.
-FLOOR_BAND_M = 0.015
+# The depth code: the height above the floor in thousandths of the camera's own height above it
+# (millimetres, for a camera a metre up), the floor reading this value; 0: no reading (a missing
+# pixel, or one below the floor, where nothing real lies).
+DEPTH_ZERO = 16
+# Pixels within this share of their floor distance of the floor plane are the floor when the plane
+# is refitted (15 mm at a metre); one farther below it is a missing reading.
+FLOOR_BAND = 0.015
+# The percentile of a row's inverse depths the floor is first taken at (see `_floor_plane`).
+FLOOR_PERCENTILE = 25
 
 
 def height_above_floor(depth: np.ndarray) -> np.ndarray:
-    """HxW metres each pixel of a depth image (metres along the optical axis) lies nearer the
-    camera than the floor plane at that pixel.
+    """HxW: each pixel's height above the floor as a share of the camera's height above it, from
+    a depth image (metres along the optical axis); NaN where there is no reading.
 
     Why not relative to the grasp point: a camera tilted towards the floor sees the floor recede
     towards the top of the image, so a patch's depth relative to its own centre shows where the
     image's top lies however the patch is turned, and a GPN trained on a fleet whose robots mostly
-    miss one way learnt to expect the object on that side of the grasp: in seed 0 of the medium
-    experiment it judged an accurate robot's held-out grasps better 8 px up from where they were
-    made than where they were, and the NMN gave that robot an error it does not have
-    (docs/learning.md, section 14). Relative to the floor, the tilt is gone.
-
-    A pinhole camera sees a plane with an inverse depth affine in the pixel coordinates. The floor
-    fills most of each row and column, so the plane is first fitted to the row and the column
-    medians, then three times to the pixels within FLOOR_BAND_M of it (objects stand above it; the
-    sensor's missing pixels read as far, below it).
+    miss one way learnt to expect the object on that side of the grasp (docs/learning.md, section
+    14). Relative to the floor, the tilt is gone: a point at height h on the ray to a floor point
+    at depth z_floor lies at depth z_floor (1 - h / H), H the camera's height, so 1 - z / z_floor
+    is h / H wherever in the image it is.
     """
     z = np.asarray(depth, np.float64)
-    h, w = z.shape
-    inverse = 1.0 / np.maximum(z, 1e-3)
-    rows, cols = np.arange(h), np.arange(w)
-    b, c = np.polyfit(rows, np.median(inverse, axis=1), 1)
-    a, c_u = np.polyfit(cols, np.median(inverse - (b * rows[:, None] + c), axis=0), 1)
+    valid = np.isfinite(z) & (z > 0)  # drivers report a missing pixel as 0 or NaN
+    inverse = np.full(z.shape, np.nan)
+    inverse[valid] = 1.0 / z[valid]
+    floor = _floor_plane(inverse)
+    if floor is None:
+        return np.full(z.shape, np.nan, np.float32)  # too few readings to find a floor in
+    share = 1.0 - z * floor
+    share[~valid | (share < -FLOOR_BAND)] = np.nan
+    return share.astype(np.float32)
+
+
+def _floor_plane(inverse: np.ndarray) -> np.ndarray | None:
+    """HxW inverse depth of the floor, from an image's inverse depths (NaN where missing); None
+    where fewer than two rows or columns have readings in most of their pixels.
+
+    A pinhole camera sees a plane with an inverse depth affine in the pixel coordinates. Objects
+    stand above the floor, nearer (a larger inverse depth), and a sensor's missing pixels may read
+    as far, below it. So the plane is first fitted to a low percentile of each row's and then each
+    column's inverse depths, which stays on the floor while objects and missing pixels cover up to
+    three quarters of a row (rows and columns mostly missing are left out), then three times to the
+    pixels within FLOOR_BAND of it.
+    """
+    h, w = inverse.shape
+    seen = np.isfinite(inverse)
+    rows, cols = np.flatnonzero(seen.mean(axis=1) > 0.5), np.flatnonzero(seen.mean(axis=0) > 0.5)
+    if len(rows) < 2 or len(cols) < 2:
+        return None
+    # A missing pixel counts as nearer than the floor here (np.percentile is vectorised where
+    # np.nanpercentile loops), so the low percentile stays on the floor.
+    near = np.where(seen, inverse, np.inf)
+    b, c = np.polyfit(rows, np.percentile(near[rows], FLOOR_PERCENTILE, axis=1), 1)
+    level = near - (b * np.arange(h)[:, None] + c)
+    a, c_u = np.polyfit(cols, np.percentile(level[:, cols], FLOOR_PERCENTILE, axis=0), 1)
     plane = np.array([a, b, c + c_u])
     vv, uu = np.mgrid[0:h, 0:w]
     design = np.stack([uu.ravel(), vv.ravel(), np.ones(h * w)], axis=1)
     flat = inverse.ravel()
     for _ in range(3):
-        nearer_m = (flat - design @ plane) * z.ravel() ** 2  # to first order in the distance
-        floor = np.abs(nearer_m) < FLOOR_BAND_M
+        with np.errstate(invalid="ignore"):  # NaN, a missing pixel, is never the floor
+            floor = np.abs(flat / (design @ plane) - 1.0) < FLOOR_BAND
         if floor.sum() < 3:
             break
         plane = np.linalg.lstsq(design[floor], flat[floor], rcond=None)[0]
-    floor_z = 1.0 / np.maximum(design @ plane, 1e-6)
-    return (floor_z - z.ravel()).reshape(h, w).astype(np.float32)
+    return (design @ plane).reshape(h, w)
 
 
 def depth_code(heights: np.ndarray) -> np.ndarray:
-    """A canonical patch of heights above the floor (P, P; metres) as uint8: DEPTH_ZERO plus
-    millimetres, clipped to one byte."""
-    return np.clip(np.round(heights * 1000.0) + DEPTH_ZERO, 0, 255).astype(np.uint8)
+    """A canonical patch of heights above the floor (P, P; shares of the camera's height, NaN for
+    no reading) as uint8: DEPTH_ZERO plus thousandths, clipped to one byte; 0 for no reading."""
+    code = np.clip(np.round(np.nan_to_num(heights, nan=-1.0) * 1000.0) + DEPTH_ZERO, 0, 255)
+    return code.astype(np.uint8)
 
 
 def grasp_patch(
     rgb: np.ndarray, heights: np.ndarray | None, u: float, v: float, theta_deg: float, size: int
 ) -> np.ndarray:
     """(size, size, 3) canonical RGB patch of a grasp, or (size, size, 4) with its depth code when
-    the image's `heights` above the floor (`height_above_floor`, HxW metres) are given."""
+    the image's `heights` above the floor (`height_above_floor`) are given."""
     patch = canonical_patch(rgb, u, v, theta_deg, size)
     if heights is None:
         return patch

@@ -22,8 +22,11 @@ from learner.networks import RobustGrasp
 
 # /2: the small backbone normalizes after pooling and takes any patch side, and the NMN's scene
 # encoder starts with a 4x4 stem. Files of /1 do not fit these layers: they are refused (retrain).
-FORMAT = "robust-grasp/3"
+# /4: a depth model's fourth channel is the height above the floor, no longer the depth relative to
+# the grasp point (learner/patches.py). An RGB model of /3 sees what it always saw, and loads.
+FORMAT = "robust-grasp/4"
 _FAMILY, _VERSION = FORMAT.split("/")
+_RGB_ONLY = "robust-grasp/3"
 
 
 def sha256_of(path: Path) -> str:
@@ -70,6 +73,8 @@ def save(
 def read_manifest(path: Path) -> dict[str, Any]:
     manifest = json.loads(Path(path).read_text())
     found = str(manifest.get("format"))
+    if found == _RGB_ONLY and not manifest.get("config", {}).get("depth"):
+        return manifest
     if found != FORMAT:
         family, _, version = found.partition("/")
         if family == _FAMILY and version.isdigit() and int(version) < int(_VERSION):

@@ -18,35 +18,71 @@ from learner.errors import DatasetError, LearnerError
 from learner.evaluate import evaluate
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-from learner.patches import DEPTH_ZERO, depth_code, grasp_patch, height_above_floor
+from learner.patches import DEPTH_ZERO, depth_code, height_above_floor
 from learner.train import TrainConfig, train
+from sim_fleet.depth_noise import noisy_depth
 
 SIZE = 64
 FLOOR_M = 0.80
 
 
-def test_the_depth_code_is_millimetres_above_the_floor_however_the_camera_is_tilted() -> None:
-    # A floor seen by a tilted camera: 0.70 m away at the bottom row, 0.95 m at the top (its
-    # inverse depth affine in v, as a pinhole camera sees a plane), a sensor's noise and missing
-    # pixels (read as far), and a block 3 cm high on it under the grasp point.
-    rng = np.random.default_rng(0)
+def _tilted_floor(camera_height: float = 0.9) -> np.ndarray:
+    """Depth (metres along the axis) of a floor seen by a camera `camera_height` up, tilted so the
+    floor recedes from 0.70 m at the bottom row to 0.95 m at the top: its inverse depth is affine in
+    v, as a pinhole camera sees a plane."""
     rows = np.arange(SIZE, dtype=np.float64)[:, None]
-    floor = 1.0 / (1 / 0.95 + (1 / 0.70 - 1 / 0.95) * rows / (SIZE - 1)) * np.ones((1, SIZE))
+    return 1.0 / (1 / 0.95 + (1 / 0.70 - 1 / 0.95) * rows / (SIZE - 1)) * np.ones((1, SIZE))
+
+
+def _with_block(floor: np.ndarray, rows: slice, cols: slice, height: float, camera_height: float = 0.9):
+    """A block `height` m high: its top on each pixel's ray lies at z_floor (1 - h / H)."""
     depth = floor.copy()
-    depth[24:40, 24:40] -= 0.030
-    noisy = (depth + rng.normal(0, 0.004, depth.shape)).astype(np.float32)
-    noisy[rng.random(depth.shape) < 0.08] = depth.max()
-    heights = height_above_floor(noisy)
-    assert abs(float(np.median(heights[depth == floor]))) < 0.001
-    assert abs(float(np.median(heights[24:40, 24:40])) - 0.030) < 0.002
-    patch = grasp_patch(np.zeros((SIZE, SIZE, 3), np.uint8), height_above_floor(depth), 32, 32, 0.0, 32)
-    assert patch.shape == (32, 32, 4)
-    assert abs(int(patch[16, 16, 3]) - (DEPTH_ZERO + 30)) <= 1  # the block's top
-    assert abs(int(patch[0, 0, 3]) - DEPTH_ZERO) <= 1 and abs(int(patch[31, 0, 3]) - DEPTH_ZERO) <= 1
-    # Relative to its own centre, as the code was, the floor read 14 mm apart across this patch:
-    # a patch showed which way the image's top lay, however it was turned.
-    assert float(floor[8, 0] - floor[40, 0]) > 0.012
-    assert depth_code(np.array([[-1.0, 0.0, 1.0]]))[0].tolist() == [0, DEPTH_ZERO, 255]
+    depth[rows, cols] *= 1 - height / camera_height
+    return depth
+
+
+def test_the_depth_code_is_the_height_above_the_floor_wherever_it_is_in_the_image() -> None:
+    floor = _tilted_floor()
+    # Two blocks 45 mm high, one near the image's top and one near its bottom.
+    depth = _with_block(
+        _with_block(floor, slice(4, 14), slice(4, 14), 0.045), slice(50, 60), slice(50, 60), 0.045
+    )
+    depth = depth.astype(np.float32)
+    noisy = noisy_depth(depth, np.random.default_rng(0))  # the simulated sensor
+    codes = depth_code(height_above_floor(noisy))
+    thousandths = round(1000 * 0.045 / 0.9)  # 50
+    for block in ((slice(4, 14), slice(4, 14)), (slice(50, 60), slice(50, 60))):
+        read = codes[block][codes[block] > 0]  # the sensor's missing pixels read 0
+        assert abs(np.median(read) - (DEPTH_ZERO + thousandths)) <= 1
+    # The floor reads the same near the top as near the bottom: no trace of the tilt.
+    top, bottom = codes[16:24, 20:44], codes[40:48, 20:44]
+    assert (
+        abs(np.median(top[top > 0]) - DEPTH_ZERO) <= 1
+        and abs(np.median(bottom[bottom > 0]) - DEPTH_ZERO) <= 1
+    )
+    # Relative to a patch's centre, as the code first was, this floor reads 7 mm apart between
+    # those two bands: the code showed which way the image's top lay however a patch was turned.
+    assert float(np.median(floor[16:24]) - np.median(floor[40:48])) > 0.006
+    # Missing pixels (the simulated sensor reads them as the farthest depth) are no reading below
+    # the image's top rows, not depths far below the floor.
+    missing = noisy == depth.max()
+    assert (codes[16:][missing[16:]] == 0).mean() > 0.9
+
+
+def test_missing_readings_and_a_crowded_scene_do_not_move_the_floor() -> None:
+    floor = _tilted_floor()
+    # A quarter of the image under one block 8 cm high; a driver's missing pixels as 0 and NaN.
+    depth = _with_block(floor, slice(16, 48), slice(16, 48), 0.08)
+    depth[::7, ::5] = 0.0
+    depth[3::11, 2::9] = np.nan
+    heights = height_above_floor(depth)
+    assert np.isnan(heights[::7, ::5]).all() and np.isnan(heights[3::11, 2::9]).all()
+    codes = depth_code(heights)
+    assert (codes[::7, ::5] == 0).all()
+    outside = np.isfinite(heights) & (np.abs(heights) < 0.01)
+    assert outside.mean() > 0.6 and abs(float(np.nanmedian(heights[outside]))) < 1e-4
+    assert abs(float(np.nanmedian(heights[16:48, 16:48])) - 0.08 / 0.9) < 1e-3
+    assert np.isnan(height_above_floor(np.zeros((SIZE, SIZE)))).all()  # no readings: no floor
 
 
 def test_colour_jitter_leaves_the_depth_channel_as_it_is() -> None:
