@@ -284,6 +284,8 @@ FLAGS = {
     ("agent",): """--robot-id --connect --driver --driver-options --outbox --fleet-id --collect
         --max-episodes --exit-when-done --grasp-interval --epsilon --policy-seed --correct --credentials
         --metrics-listen --verbose""",
+    ("experiment", "noise"): """--episodes-per-robot --trials --seed --stage1-epochs --stage2-epochs
+        --oracle-k --depth --out --work-dir --endpoint""",
     ("sim", "up"): """--robots --homes --seed --config --episodes --connect --listen --data-dir --run-dir
         --clock-speed --image-size --retrain-after""",
 }
