@@ -250,8 +250,10 @@ def test_coordinator_killed_during_a_model_promotion(procs: Processes, tmp_path:
         "--retrain-after",
         "0",
     )
+    # Each grasp is chosen by the model's planner: with both cores busy (a long experiment beside
+    # the suite) that took 0.5 s a grasp, and the last 250 grasps more than 120 s.
     for i, agent in enumerate(agents):
-        assert agent.wait(timeout=120) == 0, procs.log_of(f"r{i}")
+        assert agent.wait(timeout=300) == 0, procs.log_of(f"r{i}")
     # One model promoted, the one the operator chose; both robots run it; nothing lost or doubled.
     assert _query(db, "SELECT version FROM models WHERE status = 'promoted'") == [("v2",)]
     wait_for(
