@@ -9,6 +9,7 @@ from learner.errors import LearnerError
 
 BACKBONES = ("small", "resnet18")
 NOISE_HEADS = ("grid", "gaussian")
+DEPTH_REFERENCES = ("point", "floor")
 
 
 @dataclass(kw_only=True)
@@ -40,12 +41,22 @@ class ModelConfig:
     # RGB alone as the paper does. The robots' RGB-D cameras are noisy in sunlit homes, and the
     # simulator's depth is noisy the same way; training and inference see the same sensor.
     depth: bool = False
+    # What a depth model's fourth channel is measured from (learner/patches.py): point (millimetres
+    # nearer the camera than the grasp point) or floor (height above the image's fitted floor
+    # plane, which leaves no trace of the camera's tilt). Measured in the medium experiment, seed 0:
+    # floor ranks the unseen homes' grasps better and stops the NMN giving an accurate robot a
+    # shift, point chooses better grasps live (docs/learning.md, section 14).
+    depth_reference: str = "point"
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
             raise LearnerError(f"backbone must be one of {BACKBONES}, not {self.backbone!r}")
+        if self.depth_reference not in DEPTH_REFERENCES:
+            raise LearnerError(
+                f"depth_reference must be one of {DEPTH_REFERENCES}, not {self.depth_reference!r}"
+            )
         if self.noise not in NOISE_HEADS:
             raise LearnerError(f"noise must be one of {NOISE_HEADS}, not {self.noise!r}")
         if self.patch_size is None:

@@ -20,7 +20,7 @@ from learner import augment
 from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.errors import DatasetError
-from learner.patches import candidate_patches, height_above_floor
+from learner.patches import candidate_patches, depth_image
 
 
 @dataclass(frozen=True)
@@ -158,13 +158,21 @@ class CropCache:
         def fill(i: int) -> None:
             r = self.records[i]
             rgb = load_rgb(blob_root, r.image_sha256)
-            heights = (
-                height_above_floor(load_depth(blob_root, r.depth_sha256))
+            depth = (
+                depth_image(load_depth(blob_root, r.depth_sha256), config.depth_reference)
                 if config.depth and r.depth_sha256
                 else None
             )
             self.patches[i] = candidate_patches(
-                rgb, r.u, r.v, angle_of_bin(r.angle_bin), size, config.spacing, config.grid, heights
+                rgb,
+                r.u,
+                r.v,
+                angle_of_bin(r.angle_bin),
+                size,
+                config.spacing,
+                config.grid,
+                depth,
+                config.depth_reference,
             )
             self.scenes[i] = cv2.resize(
                 rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA

@@ -19,7 +19,7 @@ from learner.angles import N_BINS, angle_of_bin
 from learner.data import to_batch, to_tensor
 from learner.errors import LearnerError
 from learner.networks import RobustGrasp
-from learner.patches import candidate_offsets, grasp_patch, height_above_floor
+from learner.patches import candidate_offsets, depth_image, grasp_patch
 
 Box = tuple[float, float, float, float]
 BATCH = 2048
@@ -85,13 +85,13 @@ class GraspPlanner:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each
         angle bin. `depth` (HxW metres) is needed by a model that judges by depth."""
-        heights = None
-        if self.model.config.depth:
-            if depth is None:
-                raise LearnerError(
-                    "this model judges grasps by depth too; the observation has no depth image"
-                )
-            heights = height_above_floor(depth)
+        c = self.model.config
+        if not c.depth:
+            depth = None
+        elif depth is None:
+            raise LearnerError("this model judges grasps by depth too; the observation has no depth image")
+        else:
+            depth = depth_image(depth, c.depth_reference)
         h, w = rgb.shape[:2]
         # No detector: a coarse grid over everything (every point costs 18 patches through the GPN).
         step = self.grid_step if boxes else 4 * self.grid_step
@@ -99,7 +99,7 @@ class GraspPlanner:
         size = self.model.config.patch_size
         patches = np.stack(
             [
-                grasp_patch(rgb, heights, u, v, angle_of_bin(b), size)
+                grasp_patch(rgb, depth, u, v, angle_of_bin(b), size, c.depth_reference)
                 for u, v in centres
                 for b in range(N_BINS)
             ]

@@ -15,13 +15,14 @@ the robot's error is. A finer or wider grid (5x5) expresses errors below one spa
 it, that the paper's cannot.
 
 A model may also judge the grasp by depth (`ModelConfig.depth`): its patch then has a fourth
-channel, the depth image cut the same way and coded as the height above the floor under each
-pixel (`height_above_floor`, `depth_code`), so that what the channel says is what stands on the
-floor around the grasp (an edge the jaws would meet, an object narrower than the opening), not how
-far the camera is or how it is tilted. (Measured in `fleet experiment paper --scale medium`, seed
-0, with the depth coded relative to the grasp point as it first was: a GPN trained on the executed
-patches of 5,967 Home grasps ranks the unseen homes' novel objects at AUC 0.799 from RGB and 0.887
-from RGB and the robots' noisy depth; docs/learning.md, sections 13 and 14.)
+channel, the depth image cut the same way and coded one of two ways (`ModelConfig.depth_reference`,
+`depth_code`): as millimetres nearer the camera than the grasp point ("point"), so that the channel
+says what shape surrounds the grasp (an edge the jaws would meet, an object narrower than the
+opening), not how far the camera is; or as the height above the image's fitted floor plane
+("floor", `height_above_floor`), which also leaves out the camera's tilt. (Measured in `fleet
+experiment paper --scale medium`, seed 0: a GPN trained on the executed patches of 5,967 Home
+grasps ranks the unseen homes' novel objects at AUC 0.799 from RGB and 0.887 from RGB and the
+robots' noisy depth measured from the point; docs/learning.md, sections 13 and 14.)
 
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
@@ -86,15 +87,39 @@ def canonical_patch(image: np.ndarray, u: float, v: float, theta_deg: float, siz
     )
 
 
-# The depth code: the height above the floor in thousandths of the camera's own height above it
-# (millimetres, for a camera a metre up), the floor reading this value; 0: no reading (a missing
-# pixel, or one below the floor, where nothing real lies).
-DEPTH_ZERO = 16
+# The depth code measured from the grasp point: millimetres nearer the camera than the patch's
+# centre, this value at the centre; the reference is the median of a window this many pixels
+# either side of the centre (a single pixel would carry the sensor's noise into the whole patch).
+POINT_ZERO = 128
+POINT_WINDOW_HALF = 2
+# The depth code measured from the floor: the height above it in thousandths of the camera's own
+# height above it (millimetres, for a camera a metre up), the floor reading this value; 0: no
+# reading (a missing pixel, or one below the floor, where nothing real lies).
+FLOOR_ZERO = 16
 # Pixels within this share of their floor distance of the floor plane are the floor when the plane
 # is refitted (15 mm at a metre); one farther below it is a missing reading.
 FLOOR_BAND = 0.015
 # The percentile of a row's inverse depths the floor is first taken at (see `_floor_plane`).
 FLOOR_PERCENTILE = 25
+
+
+def depth_image(depth: np.ndarray, reference: str) -> np.ndarray:
+    """What a depth model's patches are cut from, once per image: the depth itself (metres) for
+    `reference` "point", its heights above the floor (`height_above_floor`) for "floor"."""
+    if reference == "floor":
+        return height_above_floor(depth)
+    return np.asarray(depth, np.float32)
+
+
+def depth_code(patch: np.ndarray, reference: str) -> np.ndarray:
+    """A canonical patch of `depth_image` (P, P) as uint8, one byte per pixel."""
+    if reference == "floor":  # thousandths of the camera's height above the floor; 0: no reading
+        code = np.round(np.nan_to_num(patch, nan=-1.0) * 1000.0) + FLOOR_ZERO
+    else:  # millimetres nearer the camera than the grasp point (12.7 cm either way)
+        c, h = patch.shape[0] // 2, POINT_WINDOW_HALF
+        reference_m = float(np.median(patch[c - h : c + h + 1, c - h : c + h + 1]))
+        code = np.round((reference_m - patch) * 1000.0) + POINT_ZERO
+    return np.clip(code, 0, 255).astype(np.uint8)
 
 
 def height_above_floor(depth: np.ndarray) -> np.ndarray:
@@ -156,22 +181,21 @@ def _floor_plane(inverse: np.ndarray) -> np.ndarray | None:
     return (design @ plane).reshape(h, w)
 
 
-def depth_code(heights: np.ndarray) -> np.ndarray:
-    """A canonical patch of heights above the floor (P, P; shares of the camera's height, NaN for
-    no reading) as uint8: DEPTH_ZERO plus thousandths, clipped to one byte; 0 for no reading."""
-    code = np.clip(np.round(np.nan_to_num(heights, nan=-1.0) * 1000.0) + DEPTH_ZERO, 0, 255)
-    return code.astype(np.uint8)
-
-
 def grasp_patch(
-    rgb: np.ndarray, heights: np.ndarray | None, u: float, v: float, theta_deg: float, size: int
+    rgb: np.ndarray,
+    depth: np.ndarray | None,
+    u: float,
+    v: float,
+    theta_deg: float,
+    size: int,
+    reference: str = "point",
 ) -> np.ndarray:
     """(size, size, 3) canonical RGB patch of a grasp, or (size, size, 4) with its depth code when
-    the image's `heights` above the floor (`height_above_floor`) are given."""
+    the image's `depth_image` for `reference` is given."""
     patch = canonical_patch(rgb, u, v, theta_deg, size)
-    if heights is None:
+    if depth is None:
         return patch
-    coded = depth_code(canonical_patch(np.asarray(heights, np.float32), u, v, theta_deg, size))
+    coded = depth_code(canonical_patch(np.asarray(depth, np.float32), u, v, theta_deg, size), reference)
     return np.concatenate([patch, coded[..., None]], axis=2)
 
 
@@ -183,13 +207,14 @@ def candidate_patches(
     size: int,
     spacing: float,
     side: int = 3,
-    heights: np.ndarray | None = None,
+    depth: np.ndarray | None = None,
+    reference: str = "point",
 ) -> np.ndarray:
     """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order
-    (C = 4, with the depth code, when the image's `heights` above the floor are given)."""
+    (C = 4, with each candidate's own depth code, when the image's `depth_image` is given)."""
     return np.stack(
         [
-            grasp_patch(image, heights, u + du, v + dv, theta_deg, size)
+            grasp_patch(image, depth, u + du, v + dv, theta_deg, size, reference)
             for du, dv in candidate_offsets(spacing, side)
         ]
     )

@@ -22,11 +22,12 @@ from learner.networks import RobustGrasp
 
 # /2: the small backbone normalizes after pooling and takes any patch side, and the NMN's scene
 # encoder starts with a 4x4 stem. Files of /1 do not fit these layers: they are refused (retrain).
-# /4: a depth model's fourth channel is the height above the floor, no longer the depth relative to
-# the grasp point (learner/patches.py). An RGB model of /3 sees what it always saw, and loads.
+# /4: the config says what a depth model's fourth channel is measured from (depth_reference). A
+# /3 file has no such key, and its depth models measured from the grasp point, the default: it
+# loads as it was trained.
 FORMAT = "robust-grasp/4"
 _FAMILY, _VERSION = FORMAT.split("/")
-_RGB_ONLY = "robust-grasp/3"
+_STILL_READ = "robust-grasp/3"
 
 
 def sha256_of(path: Path) -> str:
@@ -73,7 +74,7 @@ def save(
 def read_manifest(path: Path) -> dict[str, Any]:
     manifest = json.loads(Path(path).read_text())
     found = str(manifest.get("format"))
-    if found == _RGB_ONLY and not manifest.get("config", {}).get("depth"):
+    if found == _STILL_READ:
         return manifest
     if found != FORMAT:
         family, _, version = found.partition("/")

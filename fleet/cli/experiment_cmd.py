@@ -48,6 +48,15 @@ def paper(
             ),
         ),
     ] = False,
+    depth_reference: Annotated[
+        str,
+        typer.Option(
+            help=(
+                "What a depth model's channel is measured from: point (the grasp point) or floor "
+                "(the height above the image's fitted floor plane)."
+            )
+        ),
+    ] = "point",
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -103,6 +112,7 @@ def paper(
         trials=trials,
         seed=seed,
         depth=depth,
+        depth_reference=depth_reference,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

@@ -35,6 +35,7 @@ MODEL = ConfigOptions(
     "grid",
     "noise",
     "depth",
+    "depth_reference",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

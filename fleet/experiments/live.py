@@ -38,11 +38,14 @@ def model_chooser(policy: GraspPlanner, correct: bool = False) -> Chooser:
     return choose
 
 
-def untrained_policy(seed: int, robot_ids: list[str] | None = None, depth: bool = False) -> GraspPlanner:
+def untrained_policy(
+    seed: int, robot_ids: list[str] | None = None, depth: bool = False, depth_reference: str = "point"
+) -> GraspPlanner:
     """The inference pipeline with a randomly initialised network: the learning ablated (with the
     same inputs as the learned model it stands beside)."""
     torch.manual_seed(seed)
-    return GraspPlanner(RobustGrasp(ModelConfig(robot_ids=list(robot_ids or []), depth=depth)), seed=seed)
+    config = ModelConfig(robot_ids=list(robot_ids or []), depth=depth, depth_reference=depth_reference)
+    return GraspPlanner(RobustGrasp(config), seed=seed)
 
 
 def random_chooser(seed: int) -> Chooser:

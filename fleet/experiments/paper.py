@@ -108,6 +108,8 @@ class PaperConfig:
     # Every model judges grasps by the depth image too, not by RGB alone as the paper's do
     # (ModelConfig.depth); the untrained network beside them gets the same inputs.
     depth: bool = False
+    # What a depth model's channel is measured from (ModelConfig.depth_reference).
+    depth_reference: str = "point"
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -254,7 +256,11 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         model = train(
             data,
             blobs,
-            ModelConfig(robot_ids=sorted({r.robot_id for r in data}), depth=config.depth),
+            ModelConfig(
+                robot_ids=sorted({r.robot_id for r in data}),
+                depth=config.depth,
+                depth_reference=config.depth_reference,
+            ),
             TrainConfig(
                 stage1_epochs=config.stage1_epochs,
                 stage2_epochs=config.stage2_epochs,
@@ -276,7 +282,11 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         models[name] = fit(data, name.startswith("Patch"), name)
     torch.manual_seed(config.seed)
     models["Untrained network"] = RobustGrasp(
-        ModelConfig(robot_ids=sorted({r.robot_id for r in home_train}), depth=config.depth)
+        ModelConfig(
+            robot_ids=sorted({r.robot_id for r in home_train}),
+            depth=config.depth,
+            depth_reference=config.depth_reference,
+        )
     )
     say("evaluating on the held-out sets...")
     for name, model in models.items():
@@ -341,7 +351,9 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
         )
 
-    untrained = untrained_policy(config.seed, sorted(res.biases), depth=config.depth)
+    untrained = untrained_policy(
+        config.seed, sorted(res.biases), depth=config.depth, depth_reference=config.depth_reference
+    )
     trials, s = config.trials, config.seed
 
     def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:

@@ -78,7 +78,9 @@ def write_report(path: Path, r: Results) -> None:
             "the coordinator and its store, with random grasps."
         ),
         (
-            "Every model judges a grasp by its RGB patch and the robot's noisy depth image (`--depth`)."
+            "Every model judges a grasp by its RGB patch and the robot's noisy depth image (`--depth`), "
+            f"measured from the {'floor' if c.depth_reference == 'floor' else 'grasp point'} "
+            f"(`--depth-reference {c.depth_reference}`)."
             if c.depth
             else "Every model judges a grasp by its RGB patch alone, as the paper's do."
         ),

@@ -18,12 +18,24 @@ from learner.errors import DatasetError, LearnerError
 from learner.evaluate import evaluate
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-from learner.patches import DEPTH_ZERO, depth_code, height_above_floor
+from learner.patches import FLOOR_ZERO, POINT_ZERO, depth_code, grasp_patch, height_above_floor
 from learner.train import TrainConfig, train
 from sim_fleet.depth_noise import noisy_depth
 
 SIZE = 64
 FLOOR_M = 0.80
+
+
+def test_the_point_code_is_millimetres_nearer_than_the_grasp_point() -> None:
+    depth = np.full((SIZE, SIZE), FLOOR_M, np.float32)
+    depth[24:40, 24:40] = FLOOR_M - 0.030  # a block 3 cm high under the grasp point
+    patch = grasp_patch(np.zeros((SIZE, SIZE, 3), np.uint8), depth, 32, 32, 0.0, 32, "point")
+    assert patch.shape == (32, 32, 4)
+    assert patch[16, 16, 3] == POINT_ZERO  # the block's top, where the grasp is
+    assert patch[0, 0, 3] == POINT_ZERO - 30  # the floor, 30 mm farther
+    # Beside the block the reference is the floor: the block reads 30 mm nearer.
+    beside = depth_code(np.full((9, 9), FLOOR_M, np.float32) - np.pad(np.full((3, 3), 0.03), 3), "point")
+    assert beside[0, 0] == POINT_ZERO and beside[4, 4] == POINT_ZERO + 30
 
 
 def _tilted_floor(camera_height: float = 0.9) -> np.ndarray:
@@ -41,7 +53,7 @@ def _with_block(floor: np.ndarray, rows: slice, cols: slice, height: float, came
     return depth
 
 
-def test_the_depth_code_is_the_height_above_the_floor_wherever_it_is_in_the_image() -> None:
+def test_the_floor_code_is_the_height_above_the_floor_wherever_it_is_in_the_image() -> None:
     floor = _tilted_floor()
     # Two blocks 45 mm high, one near the image's top and one near its bottom.
     depth = _with_block(
@@ -49,16 +61,16 @@ def test_the_depth_code_is_the_height_above_the_floor_wherever_it_is_in_the_imag
     )
     depth = depth.astype(np.float32)
     noisy = noisy_depth(depth, np.random.default_rng(0))  # the simulated sensor
-    codes = depth_code(height_above_floor(noisy))
+    codes = depth_code(height_above_floor(noisy), "floor")
     thousandths = round(1000 * 0.045 / 0.9)  # 50
     for block in ((slice(4, 14), slice(4, 14)), (slice(50, 60), slice(50, 60))):
         read = codes[block][codes[block] > 0]  # the sensor's missing pixels read 0
-        assert abs(np.median(read) - (DEPTH_ZERO + thousandths)) <= 1
+        assert abs(np.median(read) - (FLOOR_ZERO + thousandths)) <= 1
     # The floor reads the same near the top as near the bottom: no trace of the tilt.
     top, bottom = codes[16:24, 20:44], codes[40:48, 20:44]
     assert (
-        abs(np.median(top[top > 0]) - DEPTH_ZERO) <= 1
-        and abs(np.median(bottom[bottom > 0]) - DEPTH_ZERO) <= 1
+        abs(np.median(top[top > 0]) - FLOOR_ZERO) <= 1
+        and abs(np.median(bottom[bottom > 0]) - FLOOR_ZERO) <= 1
     )
     # Relative to a patch's centre, as the code first was, this floor reads 7 mm apart between
     # those two bands: the code showed which way the image's top lay however a patch was turned.
@@ -77,7 +89,7 @@ def test_missing_readings_and_a_crowded_scene_do_not_move_the_floor() -> None:
     depth[3::11, 2::9] = np.nan
     heights = height_above_floor(depth)
     assert np.isnan(heights[::7, ::5]).all() and np.isnan(heights[3::11, 2::9]).all()
-    codes = depth_code(heights)
+    codes = depth_code(heights, "floor")
     assert (codes[::7, ::5] == 0).all()
     outside = np.isfinite(heights) & (np.abs(heights) < 0.01)
     assert outside.mean() > 0.6 and abs(float(np.nanmedian(heights[outside]))) < 1e-4
@@ -154,19 +166,21 @@ def test_a_depth_model_learns_what_only_the_depth_image_shows(tmp_path: Path) ->
     blobs = tmp_path / "blobs"
     config = TrainConfig(stage1_epochs=6, stage2_epochs=0, patch_only=True, workers=0, seed=0)
     aucs = {}
-    for depth in (False, True):
-        model = train(train_set, blobs, ModelConfig(robot_ids=["r0"], depth=depth), config)[0]
-        aucs[depth] = evaluate(model, test_set, blobs, patch_only=True).scores.auc
-    assert aucs[False].value < 0.62, aucs  # RGB shows nothing of the bar
-    assert aucs[True].lo > 0.8, aucs
-
-    # The planner, given the depth image, closes across a bar it never saw.
-    planner = GraspPlanner(model)
-    rgb, depth_m = _bar_scene(np.random.default_rng(5), 30.0)
-    grasp = planner.choose(rgb, [(20, 20, 44, 44)], depth=depth_m)
-    assert abs((grasp.theta_deg - 120.0 + 90.0) % 180.0 - 90.0) < 30, grasp
-    with pytest.raises(LearnerError, match="depth"):
-        planner.choose(rgb, [(20, 20, 44, 44)])
+    for depth, reference in ((False, "point"), (True, "point"), (True, "floor")):
+        model_config = ModelConfig(robot_ids=["r0"], depth=depth, depth_reference=reference)
+        model = train(train_set, blobs, model_config, config)[0]
+        aucs[(depth, reference)] = evaluate(model, test_set, blobs, patch_only=True).scores.auc
+        if not depth:
+            continue
+        # The planner, given the depth image, closes across a bar it never saw.
+        planner = GraspPlanner(model)
+        rgb, depth_m = _bar_scene(np.random.default_rng(5), 30.0)
+        grasp = planner.choose(rgb, [(20, 20, 44, 44)], depth=depth_m)
+        assert abs((grasp.theta_deg - 120.0 + 90.0) % 180.0 - 90.0) < 30, (reference, grasp)
+        with pytest.raises(LearnerError, match="depth"):
+            planner.choose(rgb, [(20, 20, 44, 44)])
+    assert aucs[(False, "point")].value < 0.62, aucs  # RGB shows nothing of the bar
+    assert aucs[(True, "point")].lo > 0.8 and aucs[(True, "floor")].lo > 0.8, aucs
 
 
 def test_a_depth_model_refuses_episodes_without_depth(tmp_path: Path) -> None:

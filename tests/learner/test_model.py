@@ -86,13 +86,13 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
     with pytest.raises(WeightsError, match="not a robust-grasp/4 manifest") as refused:
         load(manifest)
     assert not isinstance(refused.value, OutdatedWeightsError)
-    # /3 coded depth relative to the grasp point: its RGB models still load, its depth models not.
-    manifest.write_text(json.dumps(data | {"format": "robust-grasp/3"}))
-    assert load(manifest)[1]["format"] == "robust-grasp/3"
-    depth = save(RobustGrasp(ModelConfig(depth=True)), tmp_path, "v2")
-    manifest.write_text(json.dumps(json.loads(depth.read_text()) | {"format": "robust-grasp/3"}))
-    with pytest.raises(OutdatedWeightsError, match="retrain"):
-        load(manifest)
+    # A /3 file has no depth_reference; its depth models measured from the grasp point, as the
+    # default does, so it loads as it was trained.
+    depth = json.loads(save(RobustGrasp(ModelConfig(depth=True)), tmp_path, "v2").read_text())
+    del depth["config"]["depth_reference"]
+    manifest.write_text(json.dumps(depth | {"format": "robust-grasp/3"}))
+    model, read = load(manifest)
+    assert read["format"] == "robust-grasp/3" and model.config.depth_reference == "point"
 
 
 def test_gradients_reach_both_networks_in_stage_2(tmp_path: Path) -> None:
