@@ -132,7 +132,8 @@ def height_above_floor(depth: np.ndarray) -> np.ndarray:
     miss one way learnt to expect the object on that side of the grasp (docs/learning.md, section
     14). Relative to the floor, the tilt is gone: a point at height h on the ray to a floor point
     at depth z_floor lies at depth z_floor (1 - h / H), H the camera's height, so 1 - z / z_floor
-    is h / H wherever in the image it is.
+    is h / H wherever in the image it is. An option, not the default: in the same experiment the
+    learned policy chose worse grasps live from it than from the grasp point (section 14).
     """
     z = np.asarray(depth, np.float64)
     valid = np.isfinite(z) & (z > 0)  # drivers report a missing pixel as 0 or NaN
