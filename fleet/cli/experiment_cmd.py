@@ -97,9 +97,13 @@ def paper(
     from fleet.cli.common import setup_logging
     from fleet.experiments.paper import SCALES, PaperConfig, run_paper
     from fleet.experiments.seeds import run_seeds
+    from learner.config import DEPTH_REFERENCES
 
     if scale not in SCALES:
         raise typer.BadParameter(f"one of {', '.join(sorted(SCALES))}", param_hint="--scale")
+    # Refused before collection starts, not when the first model is built half an hour in.
+    if depth_reference not in DEPTH_REFERENCES:
+        raise typer.BadParameter(f"one of {', '.join(DEPTH_REFERENCES)}", param_hint="--depth-reference")
     try:
         seed_list = [int(s) for s in seeds.split(",")] if seeds else None
     except ValueError:

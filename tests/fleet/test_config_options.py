@@ -518,3 +518,20 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
     comments = {2: ("noqa: E501", False), 3: ("the y", False)}
     x, y = tree.body[0].body
     assert (_help(x, comments), _help(y, comments)) == (None, "the y")
+
+
+def test_the_paper_experiment_refuses_an_unknown_depth_reference_before_collecting(tmp_path: Path) -> None:
+    work = tmp_path / "work"
+    args = [
+        "experiment",
+        "paper",
+        "--depth-reference",
+        "flor",
+        "--work-dir",
+        str(work),
+        "--out",
+        str(tmp_path),
+    ]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and "point, floor" in result.output
+    assert not work.exists()
