@@ -6,13 +6,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from learner.patches import height_above_floor
+
+# A pixel belongs to an object when it stands this share of the camera's height above the floor
+# (a centimetre at the simulated cameras' 0.75-1.05 m).
+RAISED_SHARE = 0.01
+
 
 def depth_grasp(depth: np.ndarray, box: tuple[float, float, float, float]) -> tuple[float, float, float]:
-    """(u, v, theta_deg): centroid of the raised pixels in `box`, closing across the principal axis."""
-    floor = np.median(depth)
+    """(u, v, theta_deg): centroid of the raised pixels in `box`, closing across the principal axis.
+
+    Raised means above the image's fitted floor plane, not nearer than its median depth: a tilted
+    camera sees the floor recede towards the image's top, so near floor in a box low in the image
+    would read as object.
+    """
+    height = np.nan_to_num(height_above_floor(depth), nan=0.0)
     u0, v0, u1, v1 = (int(round(x)) for x in box)
-    window = depth[max(v0, 0) : v1, max(u0, 0) : u1]
-    vs, us = np.nonzero(window < floor - 0.01)
+    window = height[max(v0, 0) : v1, max(u0, 0) : u1]
+    vs, us = np.nonzero(window > RAISED_SHARE)
     if len(us) < 3:
         return (u0 + u1) / 2, (v0 + v1) / 2, 0.0
     pts = np.stack([us + max(u0, 0), vs + max(v0, 0)], 1).astype(float)
