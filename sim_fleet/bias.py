@@ -3,7 +3,8 @@
 executed = commanded + offset(t) + (scale and rotation error) x (distance from the image centre)
            + small random jitter,
 all on the ground plane, in metres. The offset may change over a robot's life: it can drift
-with operating hours (a camera mount that sags) and jump once after a number of grasps (a bump).
+with operating hours (a camera mount that sags) or with grasps made (a gripper that wears), and
+jump once after a number of grasps (a bump).
 The 9 candidate patches are the commanded one (index 0) and its 8 neighbours on a 3x3 grid
 `spacing` pixels apart (equidistant in the max-norm), in ring order from +u counter-clockwise on
 screen: (+1,0) (+1,+1) (0,+1) (-1,+1) (-1,0) (-1,-1) (0,-1) (+1,-1) in units of spacing, u to the
@@ -23,7 +24,7 @@ import numpy as np
 
 # The keys of a fleet file's `bias` table (fleet/admin/fleet_file.py checks the same set; a test
 # ties the two): what each one means is RobotBias's field of that name.
-PAIRS = ("offset_m", "drift_m_per_hour", "step_offset_m")
+PAIRS = ("offset_m", "drift_m_per_hour", "drift_m_per_100_grasps", "step_offset_m")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -38,6 +39,10 @@ class RobotBias:
     jitter_m: float = 0.002
     # Drift of the offset per operating hour of the robot (metres per hour, x and y).
     drift_m_per_hour: tuple[float, float] = (0.0, 0.0)
+    # Drift of the offset per 100 grasps made (metres, x and y). Unlike hours, which run on the
+    # fleet clock (60x the wall time in the experiments, so a loaded machine drifts further per
+    # grasp), grasps make a drift that is the same on every machine.
+    drift_m_per_100_grasps: tuple[float, float] = (0.0, 0.0)
     # A step change of the offset (metres) from the `step_after_grasps`-th grasp on; 0: none.
     step_after_grasps: int = 0
     step_offset_m: tuple[float, float] = (0.0, 0.0)
@@ -87,18 +92,22 @@ class RobotBias:
 
     @property
     def drifts(self) -> bool:
-        return self.drift_m_per_hour != (0.0, 0.0) or (
-            self.step_after_grasps > 0 and self.step_offset_m != (0.0, 0.0)
+        return (
+            self.drift_m_per_hour != (0.0, 0.0)
+            or self.drift_m_per_100_grasps != (0.0, 0.0)
+            or (self.step_after_grasps > 0 and self.step_offset_m != (0.0, 0.0))
         )
 
     def offset_at(self, hours: float = 0.0, grasps: int = 0) -> tuple[float, float]:
         """The offset after `hours` of operation and `grasps` grasps (metres, robot frame)."""
         ox, oy = self.offset_m
         dx, dy = self.drift_m_per_hour
+        gx, gy = self.drift_m_per_100_grasps
         sx, sy = (
             self.step_offset_m if self.step_after_grasps and grasps >= self.step_after_grasps else (0.0, 0.0)
         )
-        return ox + dx * hours + sx, oy + dy * hours + sy
+        worn = grasps / 100.0
+        return ox + dx * hours + gx * worn + sx, oy + dy * hours + gy * worn + sy
 
     def systematic(
         self, xy: np.ndarray, centre: np.ndarray, yaw: float, *, hours: float = 0.0, grasps: int = 0

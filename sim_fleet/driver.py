@@ -1,7 +1,7 @@
 """The `sim` robot driver: `fleet agent --robot-id r1 --driver sim --driver-options '{...}'`.
 
 Options (all optional): home {id, kind, novel_objects}, bias {offset_m, scale, rotation_deg,
-jitter_m, drift_m_per_hour, step_after_grasps, step_offset_m}, battery {base_hours,
+jitter_m, drift_m_per_hour, drift_m_per_100_grasps, step_after_grasps, step_offset_m}, battery {base_hours,
 computer_hours, base_per_grasp, charge_hours}, seed, clock_speed, clock_start, image_size,
 patch_spacing_px; or fleet_file (and any of the others, which override the file's entry), to take
 the robot's entry from a fleet TOML file.

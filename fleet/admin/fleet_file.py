@@ -50,6 +50,7 @@ SIMULATOR_BIAS_KEYS = frozenset(
         "rotation_deg",
         "jitter_m",
         "drift_m_per_hour",
+        "drift_m_per_100_grasps",
         "step_after_grasps",
         "step_offset_m",
     }

@@ -47,8 +47,9 @@ def agent(
         str,
         typer.Option(
             help="JSON object of options for the driver. For `--driver sim`: home {id, kind, novel_objects}, "
-            "bias {offset_m, scale, rotation_deg, jitter_m, drift_m_per_hour, step_after_grasps, "
-            "step_offset_m}, battery {base_hours, computer_hours, base_per_grasp, charge_hours}, seed, "
+            "bias {offset_m, scale, rotation_deg, jitter_m, drift_m_per_hour, "
+            "drift_m_per_100_grasps, step_after_grasps, step_offset_m}, "
+            "battery {base_hours, computer_hours, base_per_grasp, charge_hours}, seed, "
             "clock_speed (fleet-clock seconds per wall second), clock_start, image_size, "
             "patch_spacing_px; or fleet_file, a fleet TOML file to take the robot's entry from."
         ),

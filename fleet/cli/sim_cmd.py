@@ -162,19 +162,20 @@ def describe_bias(b: RobotBias) -> str:
     """A bias in a few words: offset (cm), and scale, rotation or drift where it has them."""
     if b.accurate:
         return "accurate"
-    parts = [f"{100 * b.offset_m[0]:+.1f}, {100 * b.offset_m[1]:+.1f}"] if b.offset_m != (0.0, 0.0) else []
+
+    def cm(pair: tuple[float, float], digits: int = 1) -> str:
+        return f"{100 * pair[0]:+.{digits}f}, {100 * pair[1]:+.{digits}f}"
+
+    parts = [cm(b.offset_m)] if b.offset_m != (0.0, 0.0) else []
     parts += [f"scale {b.scale:+.0%}"] if b.scale else []
     parts += [f"rot {b.rotation_deg:+.1f} deg"] if b.rotation_deg else []
+    parts += [f"drift {cm(b.drift_m_per_hour, 2)}/h"] if b.drift_m_per_hour != (0.0, 0.0) else []
     parts += (
-        [f"drift {100 * b.drift_m_per_hour[0]:+.2f}, {100 * b.drift_m_per_hour[1]:+.2f}/h"]
-        if b.drift_m_per_hour != (0.0, 0.0)
+        [f"drift {cm(b.drift_m_per_100_grasps, 2)}/100 grasps"]
+        if b.drift_m_per_100_grasps != (0.0, 0.0)
         else []
     )
-    parts += (
-        [f"step {100 * b.step_offset_m[0]:+.1f}, {100 * b.step_offset_m[1]:+.1f} after {b.step_after_grasps}"]
-        if b.step_after_grasps
-        else []
-    )
+    parts += [f"step {cm(b.step_offset_m)} after {b.step_after_grasps}"] if b.step_after_grasps else []
     return "; ".join(parts)
 
 

@@ -73,8 +73,8 @@ ROBOTS: dict[str, tuple[str, RobotBias]] = {
     "rotated": ("rotation of its calibration only (8 degrees)", RobotBias(rotation_deg=8.0)),
     "scaled": ("scale of its calibration only (+10%)", RobotBias(scale=0.10)),
     "drifting": (
-        "offset drifting with operating hours (from 0 towards +v)",
-        RobotBias(drift_m_per_hour=offset_px(0, 12)),
+        "offset drifting with its grasps (from 0, +3.5 px towards +v per 100 grasps)",
+        RobotBias(drift_m_per_100_grasps=offset_px(0, 3.5)),
     ),
 }
 # Never in training: calibrated on its own first grasps. Biased like "on-grid", so that its live

@@ -1,5 +1,5 @@
 """A robot's bias as a fleet file declares it: one set of keys for `fleet sim up` and `fleet apply`,
-each refused by name when unknown, and biases that drift with hours or step after a bump."""
+each refused by name when unknown, and biases that drift with hours or grasps or step after a bump."""
 
 from __future__ import annotations
 
@@ -51,18 +51,20 @@ def test_an_unknown_bias_key_is_refused_by_name_by_sim_and_apply(tmp_path: Path)
         RobotBias.from_table({"offset_m": [0.1]})
 
 
-def test_a_bias_drifts_with_hours_and_steps_after_a_bump() -> None:
+def test_a_bias_drifts_with_hours_and_grasps_and_steps_after_a_bump() -> None:
     bias = RobotBias.from_table(
         {
             "offset_m": [0.01, 0.0],
             "drift_m_per_hour": [0.002, 0.0],
+            "drift_m_per_100_grasps": [0.0, -0.004],
             "step_after_grasps": 100,
             "step_offset_m": [0.0, 0.03],
         }
     )
     assert bias.offset_at(0.0, 0) == (0.01, 0.0) and not bias.accurate
-    assert bias.offset_at(5.0, 99) == pytest.approx((0.02, 0.0))
-    assert bias.offset_at(5.0, 100) == pytest.approx((0.02, 0.03))
+    assert bias.offset_at(5.0, 99) == pytest.approx((0.02, -0.00396))
+    assert bias.offset_at(5.0, 100) == pytest.approx((0.02, 0.026))
+    assert RobotBias(drift_m_per_100_grasps=(0.001, 0.0)).drifts
     assert RobotBias.from_table(bias.to_table()) == bias
     # The simulated robot lives it: the same grasp lands elsewhere after the bump.
     robot = SimRobot(
