@@ -47,5 +47,6 @@ class LearnedPolicy:
             robot_id=robot_id,
             correct_for_robot=self.correct_execution,
             depth=observation.depth,
+            now=observation.time,
         )
         return GraspChoice(g.u, g.v, g.angle_bin, g.probability)

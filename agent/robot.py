@@ -22,6 +22,9 @@ class Observation:
     # Candidate object boxes (u0, v0, u1, v1) in pixels from the robot's detector, if it has one.
     objects: list[tuple[float, float, float, float]] = field(default_factory=list)
     base_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m), yaw (rad)
+    # The robot's fleet clock when it looked (s), where it keeps one: what dates its error for a
+    # noise model that follows a drift.
+    time: float | None = None
 
 
 @dataclass(frozen=True)

@@ -2,12 +2,14 @@
 
 A robot that joins the fleet is unknown to the current model's NMN, which gives it the prior
 shared by all robots. Its own error is what its one-hot slot adds: one column of the NMN's first
-layer and one of its per-robot logits (`robot_skip`). Calibration gives the robot a slot (a new
+layer and one of its per-robot logits (`robot_skip`; and of their drift with age, `robot_drift`,
+in a model with a drift term). Calibration gives the robot a slot (a new
 one, starting at zero: the shared prior) and fits those two columns alone, by the same
 marginal likelihood as stage 2 of training, on the robot's own episodes, with the GPN's scores
 computed once. Nothing another robot's prediction depends on changes, so a calibrated model is the
 current model plus one robot, and it takes seconds rather than a retraining. Run on a recent
-window of a known robot's episodes, the same fit follows an error that drifts.
+window of a known robot's episodes, the same fit follows an error that drifts: by refitting its
+error on the window, and in a model with a drift term also the error's trend over the window.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from learner.data import CropCache, EpisodeRecord
 from learner.errors import LearnerError
 from learner.networks import RobustGrasp, marginalize
 from learner.patches import candidate_offsets
-from learner.train import gpn_probabilities, robot_onehot
+from learner.train import ROBOT_OWN, gpn_probabilities, robot_onehot
 
 
 @dataclass(frozen=True)
@@ -55,10 +57,10 @@ def with_robot(model: RobustGrasp, robot_id: str) -> RobustGrasp:
     d = state[first].shape[1] - n - 2  # inputs: scene features, one-hot robot, pixel (u, v)
     w = state[first]
     state[first] = torch.cat([w[:, : d + n], torch.zeros(w.shape[0], 1), w[:, d + n :]], dim=1)
-    state["nmn.robot_skip.weight"] = torch.cat(
-        [state["nmn.robot_skip.weight"][:, :n], torch.zeros(state["nmn.robot_skip.weight"].shape[0], 1)],
-        dim=1,
-    )
+    for own in ROBOT_OWN:
+        key = f"nmn.{own}.weight"
+        if key in state:
+            state[key] = torch.cat([state[key][:, :n], torch.zeros(state[key].shape[0], 1)], dim=1)
     grown.load_state_dict(state)
     return grown.eval()
 
@@ -88,10 +90,12 @@ def calibrate(
     column = model.config.robot_ids.index(robot_id)
     n = len(model.config.robot_ids)
     d = nmn.fc[0].weight.shape[1] - n - 2
-    params = [nmn.fc[0].weight, nmn.robot_skip.weight]
+    own = [getattr(nmn, name).weight for name in ROBOT_OWN if getattr(nmn, name) is not None]
+    params = [nmn.fc[0].weight, *own]
     masks = [torch.zeros_like(p) for p in params]
     masks[0][:, d + column] = 1.0
-    masks[1][:, column] = 1.0
+    for mask in masks[1:]:
+        mask[:, column] = 1.0
     hooks = []
     for p, mask in zip(params, masks, strict=True):
         p.requires_grad_(True)
@@ -105,7 +109,10 @@ def calibrate(
 
         def loss_of(rows: np.ndarray) -> torch.Tensor:
             noise = nmn(
-                scenes["scene"][rows], robot_onehot(scenes["robot"][rows], n), scenes["uv"][rows]
+                scenes["scene"][rows],
+                robot_onehot(scenes["robot"][rows], n),
+                scenes["uv"][rows],
+                scenes["age"][rows],
             ).exp()
             p = marginalize(probs[rows], noise).clamp(1e-6, 1 - 1e-6)
             return nn.functional.binary_cross_entropy(p, scenes["label"][rows])
@@ -125,7 +132,8 @@ def calibrate(
             hook.remove()
         with torch.no_grad():
             after = float(loss_of(everything))
-            noise = nmn(scenes["scene"], robot_onehot(scenes["robot"], n), scenes["uv"]).exp().numpy()
+            onehot = robot_onehot(scenes["robot"], n)
+            noise = nmn(scenes["scene"], onehot, scenes["uv"], scenes["age"]).exp().numpy()
     shift = (noise @ candidate_offsets(model.config.spacing, model.config.grid)).mean(0)
     return model, Calibration(
         robot_id, len(records), new_robot, before, after, (float(shift[0]), float(shift[1]))

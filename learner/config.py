@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
+
 from learner.errors import LearnerError
 
 BACKBONES = ("small", "resnet18")
@@ -47,6 +49,17 @@ class ModelConfig:
     # floor ranks the unseen homes' grasps better and stops the NMN giving an accurate robot a
     # shift, point chooses better grasps live (docs/learning.md, section 14).
     depth_reference: str = "point"
+    # The noise network also takes when a grasp was made, so that a robot's error can change over
+    # its life (a camera mount that sags, a gripper that wears): each robot gets a drift weight per
+    # output, multiplied by the grasp's age (`age`). Without it one distribution is fitted to a
+    # robot's whole life (the paper's).
+    drift: bool = False
+    # The fleet-clock time of age zero (the middle of the training grasps' times, so that a
+    # robot's own error and its drift are fitted apart rather than along one another) and the
+    # seconds one unit of age spans (the training grasps' time span); set by training
+    # (learner/train.py), kept in the manifest.
+    drift_origin: float = 0.0
+    drift_span_s: float = 0.0
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 
@@ -73,6 +86,19 @@ class ModelConfig:
     def channels(self) -> int:
         """Channels of a grasp patch: RGB, and depth when the model judges by it."""
         return 4 if self.depth else 3
+
+    def age(self, times: np.ndarray) -> np.ndarray:
+        """Ages (float32) of grasps made at fleet-clock `times` (s): -0.5 at the oldest training
+        grasp, +0.5 at the newest; all 0 for a model without a drift term."""
+        times = np.asarray(times, np.float64)
+        if not self.drift or self.drift_span_s <= 0:
+            return np.zeros(times.shape, np.float32)
+        return ((times - self.drift_origin) / self.drift_span_s).astype(np.float32)
+
+    @property
+    def trained_until(self) -> float:
+        """The fleet-clock time of the newest training grasp: the present, as the model knows it."""
+        return self.drift_origin + self.drift_span_s / 2
 
     @property
     def candidates(self) -> int:

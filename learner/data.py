@@ -142,6 +142,7 @@ class CropCache:
         self.uv = np.array(
             [(r.u / r.image_width, r.v / r.image_height) for r in self.records], np.float32
         ).reshape(-1, 2)
+        self.age = config.age(np.array([r.time for r in self.records], np.float64)).reshape(-1)
         self.bins = np.array([r.angle_bin for r in self.records], np.int64)
         self.labels = np.array([float(r.success) for r in self.records], np.float32)
         self.true_patch = np.array(
@@ -211,6 +212,7 @@ class CropCache:
             "scene": to_batch(self.scenes[rows]),
             "robot": torch.from_numpy(self.robot[rows]),
             "uv": torch.from_numpy(self.uv[rows]),
+            "age": torch.from_numpy(self.age[rows]),
             "bin": torch.from_numpy(self.bins[rows]),
             "label": torch.from_numpy(self.labels[rows]),
             "true_patch": torch.from_numpy(self.true_patch[rows]),

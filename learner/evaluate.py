@@ -117,7 +117,8 @@ def evaluate_cache(
         batch = {k: v.to(device) for k, v in data.batch(rows).items()}
         patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"]))
         gpn_p = patch_probs[:, 0]
-        noise = model.nmn(batch["scene"], robot_onehot(batch["robot"], len(c.robot_ids)), batch["uv"]).exp()
+        onehot = robot_onehot(batch["robot"], len(c.robot_ids))
+        noise = model.nmn(batch["scene"], onehot, batch["uv"], batch["age"]).exp()
         p = gpn_p if patch_only else marginalize(patch_probs, noise)
         probs[rows], gpn_probs[rows], noise_all[rows] = (
             p.cpu().numpy(),

@@ -116,10 +116,13 @@ class GraspPlanner:
         robot_id: str | None = None,
         correct_for_robot: bool = False,
         depth: np.ndarray | None = None,
+        now: float | None = None,
     ) -> Grasp:
+        """The best grasp; `now` (the robot's fleet clock) dates the robot's error for a model with
+        a drift term (none: as it was at the newest training grasp)."""
         centres, scores = self.score(rgb, objects, depth)
         if correct_for_robot and robot_id is not None:
-            centres = centres - self.correction(rgb, centres, robot_id)
+            centres = centres - self.correction(rgb, centres, robot_id, now)
         flat = np.argsort(scores.ravel())[::-1]
         pick = flat[0]
         if self.epsilon > 0 and self.rng.random() < self.epsilon:
@@ -133,7 +136,9 @@ class GraspPlanner:
             float(scores[i, b]),
         )
 
-    def correction(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> np.ndarray:
+    def correction(
+        self, rgb: np.ndarray, centres: np.ndarray, robot_id: str, now: float | None = None
+    ) -> np.ndarray:
         """The shift (pixels) to command against, per centre: the NMN's expected offset where it is
         confident the robot does not grasp where it is told, and none otherwise.
 
@@ -149,18 +154,20 @@ class GraspPlanner:
             return np.zeros_like(centres)
         if self.correct_robots is not None and robot_id not in self.correct_robots:
             return np.zeros_like(centres)
-        shift, stay = self._shift_and_stay(rgb, centres, robot_id)
+        shift, stay = self._shift_and_stay(rgb, centres, robot_id, now)
         if self.correct_robots is not None:
             return shift
         return shift if float(stay.mean()) < STAY_THRESHOLD else np.zeros_like(centres)
 
-    def expected_shift(self, rgb: np.ndarray, centres: np.ndarray, robot_id: str) -> np.ndarray:
+    def expected_shift(
+        self, rgb: np.ndarray, centres: np.ndarray, robot_id: str, now: float | None = None
+    ) -> np.ndarray:
         """NMN's expected executed offset (pixels) for each commanded centre of this robot."""
-        return self._shift_and_stay(rgb, centres, robot_id)[0]
+        return self._shift_and_stay(rgb, centres, robot_id, now)[0]
 
     @torch.no_grad()
     def _shift_and_stay(
-        self, rgb: np.ndarray, centres: np.ndarray, robot_id: str
+        self, rgb: np.ndarray, centres: np.ndarray, robot_id: str, now: float | None
     ) -> tuple[np.ndarray, np.ndarray]:
         """NMN's expected offset (N, 2) per centre, and its probability (N,) of the commanded patch."""
         c = self.model.config
@@ -170,7 +177,8 @@ class GraspPlanner:
         ].expand(len(centres), -1, -1, -1)
         onehot = self.model.robot_onehot([robot_id] * len(centres))
         uv = torch.tensor(centres / [w, h], dtype=torch.float32)
-        noise = self.model.nmn(scene, onehot, uv).exp().numpy()
+        age = torch.from_numpy(c.age(np.full(len(centres), c.trained_until if now is None else now)))
+        noise = self.model.nmn(scene, onehot, uv, age).exp().numpy()
         return noise @ candidate_offsets(c.spacing, c.grid), noise[:, 0]
 
 

@@ -89,14 +89,17 @@ class NoiseModelNetwork(nn.Module):
         # The one-hot also reaches the outputs directly: a robot's own error is learnt as fast as
         # what all robots share, so the softmax does not saturate on the shared compromise first.
         self.robot_skip = nn.Linear(max(self.n_robots, 1), outputs, bias=False)
+        # A robot's error that changes over its life: per robot, outputs linear in the grasp's age.
+        self.robot_drift = nn.Linear(max(self.n_robots, 1), outputs, bias=False) if config.drift else None
         self.scene_norm = nn.LayerNorm(d)
         nodes = candidate_offsets(1.0, config.grid)  # the candidate centres, in spacings
         self.register_buffer("nodes", torch.tensor(nodes, dtype=torch.float32), persistent=False)
         # Start from a prior that favours the commanded patch (a robot is roughly calibrated):
         # on the grid P(z = 0) = 0.5 and the rest even; the Gaussian centred on it, at
         # START_SIGMA. The robot's own outputs start at zero.
-        for layer in (self.fc[-1], self.robot_skip):
-            nn.init.zeros_(layer.weight)
+        for layer in (self.fc[-1], self.robot_skip, self.robot_drift):
+            if layer is not None:
+                nn.init.zeros_(layer.weight)
         with torch.no_grad():
             self.fc[-1].bias.zero_()
             if config.noise == "grid":
@@ -105,12 +108,20 @@ class NoiseModelNetwork(nn.Module):
                 self.fc[-1].bias[2] = math.log(math.expm1(START_SIGMA - MIN_SIGMA))
 
     def forward(
-        self, scenes: torch.Tensor, robot_onehot: torch.Tensor, pixel_uv: torch.Tensor
+        self,
+        scenes: torch.Tensor,
+        robot_onehot: torch.Tensor,
+        pixel_uv: torch.Tensor,
+        age: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Log-probabilities (B, K) of the candidate patch the grasp was really executed in."""
+        """Log-probabilities (B, K) of the candidate patch the grasp was really executed in; `age`
+        (B,), ModelConfig.age of each grasp, is read by a model with a drift term (none: 0)."""
         x = torch.cat([self.scene_norm(self.scene(scenes)), robot_onehot, pixel_uv], dim=1)
-        skip = self.robot_skip(robot_onehot) if self.n_robots else 0.0
-        out = self.fc(x) + skip
+        out = self.fc(x)
+        if self.n_robots:
+            out = out + self.robot_skip(robot_onehot)
+            if self.robot_drift is not None and age is not None:
+                out = out + self.robot_drift(robot_onehot * age[:, None])
         if self.config.noise == "grid":
             return torch.log_softmax(out, dim=1)
         return gaussian_log_weights(out[:, :2], MIN_SIGMA + nn.functional.softplus(out[:, 2]), self.nodes)
@@ -167,14 +178,3 @@ class RobustGrasp(nn.Module):
             if rid in index:
                 out[row, index[rid]] = 1.0
         return out
-
-    def success_probability(
-        self,
-        candidates: torch.Tensor,
-        scenes: torch.Tensor,
-        robot_onehot: torch.Tensor,
-        pixel_uv: torch.Tensor,
-    ) -> torch.Tensor:
-        patch_probs = torch.sigmoid(self.gpn.candidates(candidates))
-        noise = self.nmn(scenes, robot_onehot, pixel_uv).exp()
-        return marginalize(patch_probs, noise)

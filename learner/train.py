@@ -23,6 +23,10 @@ from learner.config import ModelConfig
 from learner.data import CropCache, EpisodeRecord
 from learner.networks import RobustGrasp, marginalize
 
+# The NMN's parameters that belong to one robot each (its one-hot's outputs): trained at their own
+# learning rate in stage 2, and alone in calibration (learner/calibrate.py).
+ROBOT_OWN = ("robot_skip", "robot_drift")
+
 # progress(stage, epoch, epochs, loss, samples_per_second)
 Progress = Callable[[str, int, int, float, float], None]
 
@@ -96,8 +100,17 @@ def train(
     with tempfile.TemporaryDirectory(prefix="fleet-crops-", dir=cache_dir) as tmp:
         if not model_config.robot_ids:
             model_config.robot_ids = sorted({r.robot_id for r in records})
+        if model_config.drift and model_config.drift_span_s <= 0:
+            set_drift_clock(model_config, records)
         cache = CropCache(records, blob_root, model_config, Path(tmp), threads=max(1, config.workers * 2))
         return train_on_cache(cache, config, progress)
+
+
+def set_drift_clock(model_config: ModelConfig, records: Sequence[EpisodeRecord]) -> None:
+    """Age zero in the middle of `records`' times, one unit of age their span (ModelConfig.age)."""
+    times = [r.time for r in records]
+    model_config.drift_origin = (max(times) + min(times)) / 2
+    model_config.drift_span_s = max(max(times) - min(times), 1.0)
 
 
 class _Stage1Loss(nn.Module):
@@ -175,10 +188,13 @@ def train_on_cache(
         [
             {"params": model.gpn.parameters(), "lr": config.lr * config.stage2_gpn_lr_scale},
             {
-                "params": [p for n, p in model.nmn.named_parameters() if not n.startswith("robot_skip")],
+                "params": [p for n, p in model.nmn.named_parameters() if not n.startswith(ROBOT_OWN)],
                 "lr": config.lr * config.stage2_nmn_shared_lr_scale,
             },
-            {"params": model.nmn.robot_skip.parameters(), "lr": config.lr * config.stage2_nmn_robot_lr_scale},
+            {
+                "params": [p for n, p in model.nmn.named_parameters() if n.startswith(ROBOT_OWN)],
+                "lr": config.lr * config.stage2_nmn_robot_lr_scale,
+            },
         ]
     )
     warmup = round(config.stage2_nmn_warmup * config.stage2_epochs)
@@ -246,7 +262,9 @@ class _NoiseLoss(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         onehot = robot_onehot(batch["robot"].to(self.device), self.n_robots, self.dropout)
-        noise = self.nmn(batch["scene"].to(self.device), onehot, batch["uv"].to(self.device)).exp()
+        noise = self.nmn(
+            batch["scene"].to(self.device), onehot, batch["uv"].to(self.device), batch["age"].to(self.device)
+        ).exp()
         p = marginalize(self.probabilities[batch["rows"]].to(self.device), noise).clamp(1e-6, 1 - 1e-6)
         return nn.functional.binary_cross_entropy(p, batch["label"].to(self.device))
 
@@ -257,6 +275,8 @@ def stage2_loss(
     """Binary cross-entropy of the marginalized success probability against the label."""
     onehot = robot_onehot(batch["robot"].to(device), len(model.config.robot_ids), dropout)
     patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"].to(device)))
-    noise = model.nmn(batch["scene"].to(device), onehot, batch["uv"].to(device)).exp()
+    noise = model.nmn(
+        batch["scene"].to(device), onehot, batch["uv"].to(device), batch["age"].to(device)
+    ).exp()
     p = marginalize(patch_probs, noise).clamp(1e-6, 1 - 1e-6)
     return nn.functional.binary_cross_entropy(p, batch["label"].to(device))

@@ -25,9 +25,11 @@ from learner.networks import RobustGrasp
 # /4: the config says what a depth model's fourth channel is measured from (depth_reference). A
 # /3 file has no such key, and its depth models measured from the grasp point, the default: it
 # loads as it was trained.
-FORMAT = "robust-grasp/4"
+# /5: the NMN may have a drift term (ModelConfig.drift, its clock and its `robot_drift` layer). A
+# /3 or /4 file has none, and loads as it was trained.
+FORMAT = "robust-grasp/5"
 _FAMILY, _VERSION = FORMAT.split("/")
-_STILL_READ = "robust-grasp/3"
+_STILL_READ = ("robust-grasp/3", "robust-grasp/4")
 
 
 def sha256_of(path: Path) -> str:
@@ -74,7 +76,7 @@ def save(
 def read_manifest(path: Path) -> dict[str, Any]:
     manifest = json.loads(Path(path).read_text())
     found = str(manifest.get("format"))
-    if found == _STILL_READ:
+    if found in _STILL_READ:
         return manifest
     if found != FORMAT:
         family, _, version = found.partition("/")

@@ -79,7 +79,7 @@ class SimRobot(Robot):
             depth = noisy_depth(depth, self.depth_rng, self.config.depth_noise_m, self.config.depth_dropout)
         self.clock.advance(OBSERVE_SECONDS)
         self.last_observation = Observation(
-            rgb=rgb, depth=depth, objects=boxes, base_pose=self.world.base_pose
+            rgb=rgb, depth=depth, objects=boxes, base_pose=self.world.base_pose, time=self.clock.now()
         )
         return self.last_observation
 

@@ -36,6 +36,7 @@ MODEL = ConfigOptions(
     "noise",
     "depth",
     "depth_reference",
+    "drift",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

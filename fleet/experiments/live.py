@@ -21,6 +21,7 @@ from learner.config import ModelConfig
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
 from sim_fleet.bias import RobotBias
+from sim_fleet.clock import SimClock
 from sim_fleet.homes import HomeSpec
 from sim_fleet.robot import SimRobot, SimRobotConfig
 
@@ -31,7 +32,12 @@ Chooser = Callable[[Observation, SimRobot], tuple[float, float, float]]
 def model_chooser(policy: GraspPlanner, correct: bool = False) -> Chooser:
     def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
         g = policy.choose(
-            obs.rgb, obs.objects, robot_id=robot.robot_id, correct_for_robot=correct, depth=obs.depth
+            obs.rgb,
+            obs.objects,
+            robot_id=robot.robot_id,
+            correct_for_robot=correct,
+            depth=obs.depth,
+            now=obs.time,
         )
         return g.u, g.v, g.theta_deg
 
@@ -90,15 +96,33 @@ def oracle_chooser(seed: int, k: int = ORACLE_K) -> Chooser:
 
 
 def live_success(
-    choose: Chooser, robot_id: str, homes: list[HomeSpec], bias: RobotBias, trials: int, seed: int
+    choose: Chooser,
+    robot_id: str,
+    homes: list[HomeSpec],
+    bias: RobotBias,
+    trials: int,
+    seed: int,
+    *,
+    life: tuple[float, int] = (0.0, 0),
 ) -> tuple[int, int]:
-    """(successes, trials), the trials spread evenly over `homes`, the same scenes for every policy."""
+    """(successes, trials), the trials spread evenly over `homes`, the same scenes for every policy.
+
+    The robot goes on from `life`, (its fleet clock, grasps made): a drifting bias is as far gone
+    as that many grasps made it (the trials themselves move it on no further), and the clock dates
+    its error for a model with a drift term."""
     successes = n = 0
     per_home = [trials // len(homes) + (1 if i < trials % len(homes) else 0) for i in range(len(homes))]
     for home, k in zip(homes, per_home, strict=True):
-        robot = SimRobot(robot_id, home, bias, config=SimRobotConfig(seed=seed, scene_every=1))
+        robot = SimRobot(
+            robot_id,
+            home,
+            bias,
+            clock=SimClock(start=life[0]),
+            config=SimRobotConfig(seed=seed, scene_every=1),
+        )
         try:
             for _ in range(k):
+                robot.grasps_made = life[1]
                 obs = robot.observe()
                 u, v, theta = choose(obs, robot)
                 successes += robot.grasp(u, v, theta).success

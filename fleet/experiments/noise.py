@@ -89,11 +89,15 @@ HOMES = ("home-1", "home-2", "home-3")
 HOME_OF = {rid: HOMES[i % len(HOMES)] for i, rid in enumerate(ROBOTS)}
 HOME_OF[NEWCOMER[0]] = HOME_OF["on-grid"]
 # The noise models compared: their ModelConfig settings. The first is the paper's.
-NOISE_MODELS: dict[str, dict[str, int | str]] = {
+NOISE_MODELS: dict[str, dict[str, int | str | bool]] = {
     "3x3, 8 px (the paper's)": {"grid": 3, "spacing": 8},
     "5x5, 5 px": {"grid": 5, "spacing": 5},
     "Gaussian on 5x5 nodes, 4 px": {"grid": 5, "spacing": 4, "noise": "gaussian"},
+    "3x3, 8 px, with a drift term": {"grid": 3, "spacing": 8, "drift": True},
 }
+# The noise models the drifting robot is followed with over its life: the paper's, and the same
+# grid with a drift term (ModelConfig.drift).
+DRIFT_MODELS = ("3x3, 8 px (the paper's)", "3x3, 8 px, with a drift term")
 # The run-time correction's two rules: held-out evidence (the default), and the NMN's confidence.
 SUPPORTED = "corrected where held-out evidence supports it"
 CONFIDENT = "corrected where P(commanded patch) < 0.5"
@@ -155,9 +159,9 @@ class NoiseResults:
     # noise model -> the newcomer's curve: (its first N grasps, shift error px, predicted shift)
     calibration: dict[str, list[tuple[int, float, tuple[float, float]]]]
     newcomer_true_px: tuple[float, float]
-    drift: list[
-        tuple[str, tuple[float, float], float, float]
-    ]  # window, true shift, error fixed, error recalibrated
+    # noise model -> per window of the drifting robot's life: window, true shift, error as trained,
+    # error recalibrated on the window before
+    drift: dict[str, list[tuple[str, tuple[float, float], float, float]]]
     episodes: int
     minutes: float
 
@@ -197,7 +201,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     test_set = [r for r in recs if r.robot_id != NEWCOMER[0] and _held_out(r, config.held_out_share)]
     newcomer = sorted((r for r in recs if r.robot_id == NEWCOMER[0]), key=lambda r: r.time)
 
-    def fit(name: str, settings: dict[str, int | str], patch_only: bool = False) -> RobustGrasp:
+    def fit(name: str, settings: dict[str, int | str | bool], patch_only: bool = False) -> RobustGrasp:
         say(f"training {name} on {len(train_set)} episodes...")
         config_ = ModelConfig(
             **settings, robot_ids=sorted({r.robot_id for r in train_set}), depth=config.depth
@@ -252,7 +256,8 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     rows.append(newcomer_row)
 
     say("following the drifting robot over its life...")
-    drift = _follow_drift(models[paper_grid], [r for r in recs if r.robot_id == "drifting"], blobs, config)
+    drifting = [r for r in recs if r.robot_id == "drifting"]
+    drift = {name: _follow_drift(models[name], drifting, blobs, config) for name in DRIFT_MODELS}
 
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), depth=config.depth)
@@ -260,6 +265,11 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
         home = make_home(HOME_OF[row.robot], config.seed + 1)
         s = config.seed
+        # Live trials go on from where the robot's collection left it: a drifting robot is as
+        # far gone as after its last grasp, and its clock says so to a model with a drift term.
+        mine = [r for r in recs if r.robot_id == row.robot]
+        life = (max(r.time for r in mine), len(mine))
+
         baselines = {
             RANDOM: random_chooser(s),
             UNTRAINED: model_chooser(untrained),
@@ -267,7 +277,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             ORACLE: oracle_chooser(s, config.oracle_k),
         }
         for key, choose in baselines.items():
-            row.baselines[key] = live_success(choose, row.robot, [home], bias, config.trials, s)
+            row.baselines[key] = live_success(choose, row.robot, [home], bias, config.trials, s, life=life)
         for name, model in models.items():
             if row.robot == NEWCOMER[0]:
                 model = calibrated[name]
@@ -284,6 +294,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
                     bias,
                     config.trials,
                     config.seed,
+                    life=life,
                 )
     return NoiseResults(
         config,
@@ -416,17 +427,25 @@ def section(r: NoiseResults) -> list[str]:
         f"Live with correction: the calibrated newcomer {fmt(*new.live[key])}, the equally biased "
         f"on-grid robot that was in training {fmt(*on_grid.live[key])}.",
         "",
-        "### A drifting robot over its life (paper grid)",
+        "### A drifting robot over its life",
         "",
-        "The model as trained holds one distribution for the robot, fitted to its whole life; the "
-        "recent-window update recalibrates the robot alone on the window before (what "
-        "`fleet robots calibrate` does on its latest grasps).",
+        "The paper's model holds one distribution for the robot, fitted to its whole life; the one "
+        "with a drift term (ModelConfig.drift) lets the robot's distribution change with the grasp's "
+        "time. The recent-window update recalibrates the robot alone on the window before (what "
+        "`fleet robots calibrate` does on its latest grasps). Live, the robot is as far gone as "
+        "after its last grasp (the table of live success above).",
         "",
-        "| window | true shift (px) | error as trained (px) | error recalibrated on the window before (px) |",
-        "| --- | --- | --- | --- |",
+        "| window | true shift (px) | "
+        + " | ".join(
+            f"{name}: as trained (px) | {name}: recalibrated on the window before (px)" for name in r.drift
+        )
+        + " |",
+        "| --- | --- | " + " | ".join("--- | ---" for _ in r.drift) + " |",
     ]
-    for label, true, fixed, recent in r.drift:
-        lines.append(f"| {label} | {true[0]:+.1f}, {true[1]:+.1f} | {fixed:.1f} | {recent:.1f} |")
+    windows = next(iter(r.drift.values()))
+    for i, (label, true, _, _) in enumerate(windows):
+        cells = " | ".join(f"{rows[i][2]:.1f} | {rows[i][3]:.1f}" for rows in r.drift.values())
+        lines.append(f"| {label} | {true[0]:+.1f}, {true[1]:+.1f} | {cells} |")
     d = r.robust_vs_patch
     lines += [
         "",

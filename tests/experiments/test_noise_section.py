@@ -39,7 +39,10 @@ def _results(shift: float, depth: bool = False) -> NoiseResults:
         120,
         {grid: [(25, 3.0, (5.0, 0.0)), (200, 0.8, (7.2, 0.0))]},
         (8.0, 0.0),
-        [("grasps 1-90", (0.0, 1.0), 1.0, 1.0)],
+        {
+            grid: [("grasps 1-90", (0.0, 1.0), 1.0, 1.0)],
+            "3x3, 8 px, with a drift term": [("grasps 1-90", (0.0, 1.0), 0.4, 0.3)],
+        },
         3600,
         30.0,
     )
@@ -56,6 +59,7 @@ def test_the_section_is_replaced_not_repeated_and_survives_the_paper_page(tmp_pa
     assert "-0.050 [-0.080, -0.020]" in text and "No robot's live success fell" in text
     assert "| 200 | +7.2, +0.0; 0.8 px |" in text  # the newcomer's calibration curve
     assert text.startswith("# The paper's experiments") and "drifting robot" in text.lower()
+    assert "| grasps 1-90 | +0.0, +1.0 | 1.0 | 1.0 | 0.4 | 0.3 |" in text  # both models over its life
     # The paper experiment rewrites the page and keeps what the noise experiment wrote.
     assert report._kept_sections(page).strip() == text[text.index(BEGIN) : text.index(END) + len(END)]
 

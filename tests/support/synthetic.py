@@ -31,7 +31,11 @@ def make_dataset(
     radius: float = 5.0,
     spread: float = 10.0,
     robots: dict[str, tuple[int, int]] = SHIFTS,
+    drift: dict[str, tuple[float, float]] | None = None,
 ) -> list[EpisodeRecord]:
+    """`n` episodes at times 0 .. n-1 s; a robot in `drift` adds to its shift in proportion to
+    the time, reaching its drift (pixels) at the last episode."""
+    drift = drift or {}
     rng = np.random.default_rng(seed)
     blobs = folder / "blobs"
     records = []
@@ -39,7 +43,8 @@ def make_dataset(
     names = sorted(robots)
     for i in range(n):
         robot = names[i % len(names)]
-        su, sv = robots[robot]
+        du, dv = drift.get(robot, (0.0, 0.0))
+        su, sv = robots[robot][0] + du * i / max(n - 1, 1), robots[robot][1] + dv * i / max(n - 1, 1)
         cu, cv_ = rng.uniform(20, size - 20, 2)
         img = np.full((size, size, 3), 40, np.uint8)
         img += rng.integers(0, 20, img.shape, dtype=np.uint8)

@@ -1,0 +1,71 @@
+"""A noise model with a drift term: a robot whose error grows over its life is followed over it,
+where one distribution per robot (the paper's) can only fit the error's average."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from support.synthetic import make_dataset
+
+from learner.calibrate import calibrate
+from learner.config import ModelConfig
+from learner.data import EpisodeRecord
+from learner.evaluate import evaluate
+from learner.inference import GraspPlanner
+from learner.networks import RobustGrasp
+from learner.train import TrainConfig, train
+from learner.weights import load, save
+
+ROBOTS = {"r0": (0, 0), "r1": (8, 0), "d": (0, 0), "r3": (0, 0), "r4": (0, 0)}
+DRIFT = {"d": (8.0, 0.0)}  # from accurate to one paper spacing towards +u over its life
+
+
+def test_the_drift_term_starts_at_zero_and_reads_the_grasps_age() -> None:
+    config = ModelConfig(robot_ids=["r1"], drift=True, drift_origin=100.0, drift_span_s=50.0)
+    assert np.allclose(config.age(np.array([100.0, 50.0, 125.0])), [0.0, -1.0, 0.5])
+    assert np.allclose(ModelConfig(robot_ids=["r1"]).age(np.array([0.0, 7.0])), 0.0)
+    model = RobustGrasp(config).eval()
+    inputs = torch.zeros(2, 3, 32, 32), model.robot_onehot(["r1", "r1"]), torch.zeros(2, 2)
+    with torch.no_grad():  # untrained, age changes nothing: the prior is the paper's
+        assert torch.allclose(model.nmn(*inputs, torch.tensor([0.0, -1.0])), model.nmn(*inputs))
+
+
+def _window(records: list[EpisodeRecord], robot: str, part: int, parts: int = 3) -> list[EpisodeRecord]:
+    mine = sorted((r for r in records if r.robot_id == robot), key=lambda r: r.time)
+    size = len(mine) // parts
+    return mine[part * size : (part + 1) * size]
+
+
+@pytest.mark.slow
+def test_a_drifting_robot_is_followed_over_its_life(tmp_path: Path) -> None:
+    records = make_dataset(tmp_path / "train", 1500, seed=0, robots=ROBOTS, drift=DRIFT)
+    test_records = make_dataset(tmp_path / "test", 1500, seed=1, robots=ROBOTS, drift=DRIFT)
+    blobs, test_blobs = tmp_path / "train" / "blobs", tmp_path / "test" / "blobs"
+    config = TrainConfig(stage1_epochs=2, stage2_epochs=4, batch_size=64, workers=0, turn=False, seed=0)
+    model, _ = train(records, blobs, ModelConfig(drift=True), config)
+    early, late = (
+        evaluate(model, _window(test_records, "d", part), test_blobs).recovery["d"] for part in (0, 2)
+    )
+    # One distribution for the robot's whole life predicts the same shift at both ends of it, so
+    # it is off by at least half the distance between them at one end or the other.
+    constant_bound = abs(late.true_shift_px[0] - early.true_shift_px[0]) / 2
+    assert constant_bound > 2.5, (early, late)
+    assert early.shift_error_px < 2.0 and late.shift_error_px < 2.0, (early, late)
+    assert late.predicted_shift_px[0] - early.predicted_shift_px[0] > 3.0, (early, late)
+
+    # The model keeps its clock; a planner dates the error by the robot's clock.
+    loaded, _ = load(save(model, tmp_path / "models", "d1"))
+    assert loaded.config.drift_origin == 749.5 and loaded.config.drift_span_s == 1499.0
+    planner = GraspPlanner(loaded)
+    image = np.full((64, 64, 3), 40, np.uint8)
+    centre = np.array([[32.0, 32.0]])
+    then, now = (planner.expected_shift(image, centre, "d", now=t)[0, 0] for t in (0.0, None))
+    assert now - then > 3.0, (then, now)
+    # Recalibrated on its latest grasps alone, the robot's error there is refitted.
+    latest = _window(records, "d", 2)
+    recalibrated, report = calibrate(loaded, "d", latest, blobs)
+    assert not report.new_robot and abs(report.shift_px[0] - 6.7) < 1.5, report
+    assert recalibrated.config.drift_origin == loaded.config.drift_origin
