@@ -140,6 +140,7 @@ NOISE = ConfigOptions(
     "stage1_epochs",
     "stage2_epochs",
     "oracle_k",
+    "models",
     "depth",
     "out",
     "work_dir",
@@ -158,6 +159,10 @@ def noise(*, config: NoiseConfig) -> None:
     from fleet.experiments.noise import run_noise, write_section
 
     setup_logging(False)
+    try:
+        config.noise_models()
+    except ValueError as exc:  # before anything is collected
+        raise typer.BadParameter(str(exc), param_hint="--models") from None
     config = dataclasses.replace(config, command=_command_line())
     results = run_noise(config, progress=lambda msg: typer.echo(msg))
     config.out.mkdir(parents=True, exist_ok=True)

@@ -89,15 +89,15 @@ HOMES = ("home-1", "home-2", "home-3")
 HOME_OF = {rid: HOMES[i % len(HOMES)] for i, rid in enumerate(ROBOTS)}
 HOME_OF[NEWCOMER[0]] = HOME_OF["on-grid"]
 # The noise models compared: their ModelConfig settings. The first is the paper's.
-NOISE_MODELS: dict[str, dict[str, int | str | bool]] = {
-    "3x3, 8 px (the paper's)": {"grid": 3, "spacing": 8},
-    "5x5, 5 px": {"grid": 5, "spacing": 5},
-    "Gaussian on 5x5 nodes, 4 px": {"grid": 5, "spacing": 4, "noise": "gaussian"},
-    "3x3, 8 px, with a drift term": {"grid": 3, "spacing": 8, "drift": True},
+# The noise models compared: what `--models` names each, its name in the tables, and its
+# ModelConfig settings. The paper's is always trained: the rest are set beside it.
+NOISE_MODELS: dict[str, tuple[str, dict[str, int | str | bool]]] = {
+    "paper": ("3x3, 8 px (the paper's)", {"grid": 3, "spacing": 8}),
+    "5x5": ("5x5, 5 px", {"grid": 5, "spacing": 5}),
+    "gaussian": ("Gaussian on 5x5 nodes, 4 px", {"grid": 5, "spacing": 4, "noise": "gaussian"}),
+    "drift": ("3x3, 8 px, with a drift term", {"grid": 3, "spacing": 8, "drift": True}),
 }
-# The noise models the drifting robot is followed with over its life: the paper's, and the same
-# grid with a drift term (ModelConfig.drift).
-DRIFT_MODELS = ("3x3, 8 px (the paper's)", "3x3, 8 px, with a drift term")
+PAPER_GRID, DRIFT_MODEL = NOISE_MODELS["paper"][0], NOISE_MODELS["drift"][0]
 # The run-time correction's two rules: held-out evidence (the default), and the NMN's confidence.
 SUPPORTED = "corrected where held-out evidence supports it"
 CONFIDENT = "corrected where P(commanded patch) < 0.5"
@@ -121,6 +121,9 @@ class NoiseConfig:
     stage2_epochs: int = 10
     # Random grasps the oracle tries per scene in saved physics states before executing the best.
     oracle_k: int = 10
+    # Comma-separated noise models to set beside the paper's: 5x5 (a finer, wider grid), gaussian
+    # (a continuous offset), drift (the paper's grid with a drift term).
+    models: str = "5x5,gaussian,drift"
     # Every model judges grasps by the robots' noisy depth images too, not by RGB alone as the
     # paper's do (ModelConfig.depth); the untrained network beside them gets the same inputs.
     depth: bool = False
@@ -136,6 +139,17 @@ class NoiseConfig:
     # Router endpoint of the experiment's coordinator.
     endpoint: str = "tcp/127.0.0.1:7467"
     command: str = "fleet experiment noise"
+
+    def noise_models(self) -> dict[str, dict[str, int | str | bool]]:
+        """Table name -> ModelConfig settings of the models to train, the paper's first; an
+        unknown name is refused, naming the known ones."""
+        keys = ["paper", *(k.strip() for k in self.models.split(",") if k.strip() and k.strip() != "paper")]
+        unknown = [k for k in keys if k not in NOISE_MODELS]
+        if unknown:
+            raise ValueError(
+                f"unknown noise model {', '.join(map(repr, unknown))} (known: {', '.join(NOISE_MODELS)})"
+            )
+        return dict(NOISE_MODELS[k] for k in dict.fromkeys(keys))
 
 
 @dataclass
@@ -215,10 +229,12 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         )
         return train(train_set, blobs, config_, tc)[0]
 
-    models = {name: fit(f"Robust-Grasp ({name})", settings) for name, settings in NOISE_MODELS.items()}
+    models = {
+        name: fit(f"Robust-Grasp ({name})", settings) for name, settings in config.noise_models().items()
+    }
     patch = fit("Patch-Grasp", {}, patch_only=True)
     evaluations: dict[str, Evaluation] = {name: evaluate(m, test_set, blobs) for name, m in models.items()}
-    paper_grid = next(iter(NOISE_MODELS))
+    paper_grid = PAPER_GRID
     biased = np.array([ROBOTS[r.robot_id][0] != "accurate" for r in test_set])
     patch_eval = evaluate(patch, test_set, blobs, patch_only=True)
     robust_vs_patch = paired_logloss_difference(
@@ -257,7 +273,11 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
 
     say("following the drifting robot over its life...")
     drifting = [r for r in recs if r.robot_id == "drifting"]
-    drift = {name: _follow_drift(models[name], drifting, blobs, config) for name in DRIFT_MODELS}
+    drift = {
+        name: _follow_drift(models[name], drifting, blobs, config)
+        for name in (PAPER_GRID, DRIFT_MODEL)
+        if name in models
+    }
 
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), depth=config.depth)
@@ -340,7 +360,7 @@ def write_section(path: Path, r: NoiseResults) -> None:
 
 def section(r: NoiseResults) -> list[str]:
     c = r.config
-    grids = list(NOISE_MODELS)
+    grids = list(r.calibration)  # the noise models trained, the paper's first
     lines = [
         BEGIN,
         "## Beyond the paper's noise model: small, large, rotated, scaled, drifting and new robots",

@@ -277,16 +277,16 @@ FLAGS = {
         --credentials --episode-rate --require-consent --shard --roles --train-args --metrics-listen
         --alert-url --verbose""",
     ("train",): """--data-dir --folder --db --out --held-out-home --held-out-share --backbone --patch-size
-        --noise --depth --depth-reference --spacing --grid --pretrained --stage1-epochs --stage2-epochs
-        --batch-size --workers --patch-only --version --baseline --seed --turn --colour --device
-        --require-consent""",
+        --noise --depth --depth-reference --drift --spacing --grid --pretrained --stage1-epochs
+        --stage2-epochs --batch-size --workers --patch-only --version --baseline --seed --turn --colour
+        --device --require-consent""",
     ("demo",): """--robots --homes --trainings --retrain-after --episodes-per-model --train-args
         --depth --max-minutes --seed --data-dir --viewer --live-trials""",
     ("agent",): """--robot-id --connect --driver --driver-options --outbox --fleet-id --collect
         --max-episodes --exit-when-done --grasp-interval --epsilon --policy-seed --correct --credentials
         --metrics-listen --verbose""",
     ("experiment", "noise"): """--episodes-per-robot --trials --seed --stage1-epochs --stage2-epochs
-        --oracle-k --depth --out --work-dir --endpoint""",
+        --oracle-k --models --depth --out --work-dir --endpoint""",
     ("sim", "up"): """--robots --homes --seed --config --episodes --connect --listen --data-dir --run-dir
         --clock-speed --image-size --retrain-after""",
 }
@@ -534,4 +534,21 @@ def test_the_paper_experiment_refuses_an_unknown_depth_reference_before_collecti
     ]
     result = runner.invoke(app, args)
     assert result.exit_code == 2 and "point, floor" in result.output
+    assert not work.exists()
+
+
+def test_the_noise_experiment_refuses_an_unknown_noise_model_before_collecting(tmp_path: Path) -> None:
+    work = tmp_path / "work"
+    args = [
+        "experiment",
+        "noise",
+        "--models",
+        "drift,gausian",
+        "--work-dir",
+        str(work),
+        "--out",
+        str(tmp_path),
+    ]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and "'gausian'" in result.output and "gaussian" in result.output
     assert not work.exists()
