@@ -15,7 +15,7 @@ import queue
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -337,6 +337,8 @@ class Agent:
 
     def _collect_one(self) -> None:
         obs = self.robot.observe()
+        if obs.time is None:  # a driver that does not date what it sees: the robot's clock does
+            obs = replace(obs, time=self.robot.now())
         choice = self.policy.choose(obs, self.config.robot_id)
         result = self.robot.grasp(choice.u, choice.v, choice.theta_deg)
         episode = self._episode(obs, choice.u, choice.v, choice.angle_bin, choice.theta_deg, result)

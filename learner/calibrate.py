@@ -2,14 +2,15 @@
 
 A robot that joins the fleet is unknown to the current model's NMN, which gives it the prior
 shared by all robots. Its own error is what its one-hot slot adds: one column of the NMN's first
-layer and one of its per-robot logits (`robot_skip`; and of their drift with age, `robot_drift`,
-in a model with a drift term). Calibration gives the robot a slot (a new
+layer and one of its per-robot logits (`robot_skip`). Calibration gives the robot a slot (a new
 one, starting at zero: the shared prior) and fits those two columns alone, by the same
 marginal likelihood as stage 2 of training, on the robot's own episodes, with the GPN's scores
 computed once. Nothing another robot's prediction depends on changes, so a calibrated model is the
 current model plus one robot, and it takes seconds rather than a retraining. Run on a recent
-window of a known robot's episodes, the same fit follows an error that drifts: by refitting its
-error on the window, and in a model with a drift term also the error's trend over the window.
+window of a known robot's episodes, the same fit follows an error that drifts: it refits the
+error's level there. In a model with a drift term the robot's trend (`robot_drift`) stays as
+training fitted it over the robot's whole life, and a new robot's stays at none: within one window
+every grasp has about the same age, so level and trend cannot be told apart there.
 """
 
 from __future__ import annotations
@@ -90,12 +91,10 @@ def calibrate(
     column = model.config.robot_ids.index(robot_id)
     n = len(model.config.robot_ids)
     d = nmn.fc[0].weight.shape[1] - n - 2
-    own = [getattr(nmn, name).weight for name in ROBOT_OWN if getattr(nmn, name) is not None]
-    params = [nmn.fc[0].weight, *own]
+    params = [nmn.fc[0].weight, nmn.robot_skip.weight]
     masks = [torch.zeros_like(p) for p in params]
     masks[0][:, d + column] = 1.0
-    for mask in masks[1:]:
-        mask[:, column] = 1.0
+    masks[1][:, column] = 1.0
     hooks = []
     for p, mask in zip(params, masks, strict=True):
         p.requires_grad_(True)

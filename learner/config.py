@@ -51,8 +51,9 @@ class ModelConfig:
     depth_reference: str = "point"
     # The noise network also takes when a grasp was made, so that a robot's error can change over
     # its life (a camera mount that sags, a gripper that wears): each robot gets a drift weight per
-    # output, multiplied by the grasp's age (`age`). Without it one distribution is fitted to a
-    # robot's whole life (the paper's).
+    # output, multiplied by the grasp's age (`age`) on the fleet clock. A drift with grasps made is
+    # followed as well while a robot grasps at a steady rate. Without it one distribution is
+    # fitted to a robot's whole life (the paper's).
     drift: bool = False
     # The fleet-clock time of age zero (the middle of the training grasps' times, so that a
     # robot's own error and its drift are fitted apart rather than along one another) and the
@@ -91,8 +92,12 @@ class ModelConfig:
         """Ages (float32) of grasps made at fleet-clock `times` (s): -0.5 at the oldest training
         grasp, +0.5 at the newest; all 0 for a model without a drift term."""
         times = np.asarray(times, np.float64)
-        if not self.drift or self.drift_span_s <= 0:
+        if not self.drift:
             return np.zeros(times.shape, np.float32)
+        if self.drift_span_s <= 0:
+            raise LearnerError(
+                "a drift model has no clock yet: learner.train.train sets it from its episodes"
+            )
         return ((times - self.drift_origin) / self.drift_span_s).astype(np.float32)
 
     @property

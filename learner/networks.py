@@ -17,6 +17,7 @@ from torch import nn
 
 from learner.backbones import make_backbone
 from learner.config import ModelConfig
+from learner.errors import LearnerError
 from learner.patches import candidate_offsets
 
 SCENE_DIM = 64
@@ -115,12 +116,14 @@ class NoiseModelNetwork(nn.Module):
         age: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Log-probabilities (B, K) of the candidate patch the grasp was really executed in; `age`
-        (B,), ModelConfig.age of each grasp, is read by a model with a drift term (none: 0)."""
+        (B,), ModelConfig.age of each grasp, is needed by a model with a drift term."""
+        if self.robot_drift is not None and age is None:
+            raise LearnerError("this noise network has a drift term: give each grasp's age")
         x = torch.cat([self.scene_norm(self.scene(scenes)), robot_onehot, pixel_uv], dim=1)
         out = self.fc(x)
         if self.n_robots:
             out = out + self.robot_skip(robot_onehot)
-            if self.robot_drift is not None and age is not None:
+            if self.robot_drift is not None:
                 out = out + self.robot_drift(robot_onehot * age[:, None])
         if self.config.noise == "grid":
             return torch.log_softmax(out, dim=1)

@@ -25,11 +25,13 @@ from learner.networks import RobustGrasp
 # /4: the config says what a depth model's fourth channel is measured from (depth_reference). A
 # /3 file has no such key, and its depth models measured from the grasp point, the default: it
 # loads as it was trained.
-# /5: the NMN may have a drift term (ModelConfig.drift, its clock and its `robot_drift` layer). A
-# /3 or /4 file has none, and loads as it was trained.
+# /5: the NMN has a drift term (ModelConfig.drift, its clock and its `robot_drift` layer). A model
+# without one is still written as /4, so that agents of the Fleet before /5 can run it; a /3 or /4
+# file has none, and loads as it was trained.
 FORMAT = "robust-grasp/5"
 _FAMILY, _VERSION = FORMAT.split("/")
-_STILL_READ = ("robust-grasp/3", "robust-grasp/4")
+_WITHOUT_DRIFT = "robust-grasp/4"
+_STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT)
 
 
 def sha256_of(path: Path) -> str:
@@ -56,7 +58,7 @@ def save(
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     save_file(state, str(weights))
     manifest = {
-        "format": FORMAT,
+        "format": FORMAT if model.config.drift else _WITHOUT_DRIFT,
         "version": version,
         "kind": kind,
         "weights": weights.name,

@@ -9,8 +9,9 @@ import numpy as np
 from learner.patches import height_above_floor
 
 # A pixel belongs to an object when it stands this share of the camera's height above the floor
-# (a centimetre at the simulated cameras' 0.75-1.05 m).
-RAISED_SHARE = 0.01
+# (2-2.6 cm at the simulated cameras' 0.75-1.05 m): three times the share the sensor's noise
+# (6 mm, sim_fleet/depth_noise.py) reaches at the nearest floor, so noise is rarely taken for one.
+RAISED_SHARE = 0.025
 
 
 def depth_grasp(depth: np.ndarray, box: tuple[float, float, float, float]) -> tuple[float, float, float]:

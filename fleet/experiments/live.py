@@ -107,9 +107,10 @@ def live_success(
 ) -> tuple[int, int]:
     """(successes, trials), the trials spread evenly over `homes`, the same scenes for every policy.
 
-    The robot goes on from `life`, (its fleet clock, grasps made): a drifting bias is as far gone
-    as that many grasps made it (the trials themselves move it on no further), and the clock dates
-    its error for a model with a drift term."""
+    The robot goes on from `life`, (its fleet clock, grasps made): a bias that drifts with grasps
+    or steps after a bump is as far gone as that many grasps made it (the trials themselves move
+    it on no further), and the clock dates its error for a model with a drift term. A drift per
+    operating hour starts again from none: the trials' robot has just been switched on."""
     successes = n = 0
     per_home = [trials // len(homes) + (1 if i < trials % len(homes) else 0) for i in range(len(homes))]
     for home, k in zip(homes, per_home, strict=True):

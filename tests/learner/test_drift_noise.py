@@ -3,6 +3,7 @@ where one distribution per robot (the paper's) can only fit the error's average.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from support.synthetic import make_dataset
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
+from learner.errors import LearnerError
 from learner.evaluate import evaluate
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
@@ -30,7 +32,13 @@ def test_the_drift_term_starts_at_zero_and_reads_the_grasps_age() -> None:
     model = RobustGrasp(config).eval()
     inputs = torch.zeros(2, 3, 32, 32), model.robot_onehot(["r1", "r1"]), torch.zeros(2, 2)
     with torch.no_grad():  # untrained, age changes nothing: the prior is the paper's
-        assert torch.allclose(model.nmn(*inputs, torch.tensor([0.0, -1.0])), model.nmn(*inputs))
+        assert torch.allclose(
+            model.nmn(*inputs, torch.tensor([0.0, -1.0])), model.nmn(*inputs, torch.zeros(2))
+        )
+        with pytest.raises(LearnerError, match="drift term"):
+            model.nmn(*inputs)  # a drift model is never run as if its grasps had no date
+    with pytest.raises(LearnerError, match="no clock"):
+        ModelConfig(drift=True).age(np.array([1.0]))
 
 
 def _window(records: list[EpisodeRecord], robot: str, part: int, parts: int = 3) -> list[EpisodeRecord]:
@@ -64,8 +72,16 @@ def test_a_drifting_robot_is_followed_over_its_life(tmp_path: Path) -> None:
     centre = np.array([[32.0, 32.0]])
     then, now = (planner.expected_shift(image, centre, "d", now=t)[0, 0] for t in (0.0, None))
     assert now - then > 3.0, (then, now)
-    # Recalibrated on its latest grasps alone, the robot's error there is refitted.
+    assert json.loads((tmp_path / "models" / "d1.json").read_text())["format"] == "robust-grasp/5"
+    # Recalibrated on its latest grasps alone, the robot's error is refitted there; its trend is
+    # training's (one window cannot tell a trend from a level).
     latest = _window(records, "d", 2)
     recalibrated, report = calibrate(loaded, "d", latest, blobs)
     assert not report.new_robot and abs(report.shift_px[0] - 6.7) < 1.5, report
-    assert recalibrated.config.drift_origin == loaded.config.drift_origin
+    assert torch.equal(recalibrated.nmn.robot_drift.weight, loaded.nmn.robot_drift.weight)
+    # A new robot gets a level of its own and no trend: its error now is what its grasps showed.
+    new = make_dataset(tmp_path / "new", 300, seed=2, robots={"new": (8, 0)})
+    joined, report = calibrate(loaded, "new", new, tmp_path / "new" / "blobs")
+    assert report.new_robot and not joined.nmn.robot_drift.weight[:, -1].any()
+    then, now = (GraspPlanner(joined).expected_shift(image, centre, "new", now=t)[0, 0] for t in (0.0, None))
+    assert abs(now - then) < 1e-4 and now > 4.0, (then, now)

@@ -89,6 +89,7 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
     # A /4 file has no drift term, and a /3 one no depth_reference either; their depth models
     # measured from the grasp point, as the default does, so each loads as it was trained.
     depth = json.loads(save(RobustGrasp(ModelConfig(depth=True)), tmp_path, "v2").read_text())
+    assert depth["format"] == "robust-grasp/4"  # no drift term: what agents before /5 can run
     for key in ("drift", "drift_origin", "drift_span_s"):
         del depth["config"][key]
     manifest.write_text(json.dumps(depth | {"format": "robust-grasp/4"}))
