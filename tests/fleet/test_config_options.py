@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import re
 import subprocess
 import sys
 import threading
@@ -520,35 +521,18 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
     assert (_help(x, comments), _help(y, comments)) == (None, "the y")
 
 
-def test_the_paper_experiment_refuses_an_unknown_depth_reference_before_collecting(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("experiment", "option", "value", "named"),
+    [
+        ("paper", "--depth-reference", "flor", "point, floor"),
+        ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift)"),
+    ],
+)
+def test_an_experiment_refuses_an_unknown_choice_before_collecting(
+    tmp_path: Path, experiment: str, option: str, value: str, named: str
+) -> None:
     work = tmp_path / "work"
-    args = [
-        "experiment",
-        "paper",
-        "--depth-reference",
-        "flor",
-        "--work-dir",
-        str(work),
-        "--out",
-        str(tmp_path),
-    ]
+    args = ["experiment", experiment, option, value, "--work-dir", str(work), "--out", str(tmp_path)]
     result = runner.invoke(app, args)
-    assert result.exit_code == 2 and "point, floor" in result.output
-    assert not work.exists()
-
-
-def test_the_noise_experiment_refuses_an_unknown_noise_model_before_collecting(tmp_path: Path) -> None:
-    work = tmp_path / "work"
-    args = [
-        "experiment",
-        "noise",
-        "--models",
-        "drift,gausian",
-        "--work-dir",
-        str(work),
-        "--out",
-        str(tmp_path),
-    ]
-    result = runner.invoke(app, args)
-    assert result.exit_code == 2 and "'gausian'" in result.output and "gaussian" in result.output
+    assert result.exit_code == 2 and named in re.sub(r"[│\s]+", " ", result.output), result.output
     assert not work.exists()
