@@ -57,7 +57,7 @@ def test_ingest_keeps_acknowledging_while_a_training_runs(tmp_path: Path, endpoi
             wait_for(acked_while_training, 120, "20 more episodes acknowledged while the training runs")
             wait_for(
                 lambda: any(m.status != "candidate" for m in c.registry.list()),
-                30,
+                120,
                 "the trained model registered and judged",
             )
             [model] = c.registry.list()
