@@ -152,7 +152,8 @@ NOISE = ConfigOptions(
 @with_configs(config=NOISE)
 def noise(*, config: NoiseConfig) -> None:
     """Robots whose errors go beyond the paper's (below and beyond the candidate spacing, rotation,
-    scale, drift, a new robot): the NMN's shift error per robot on two candidate grids, live success
+    scale, drift, a new robot): the NMN's shift error per robot on the paper's grid and those of
+    --models, live success
     with and without correction beside the random policy, the untrained network, the depth heuristic
     and the oracle, a new robot's calibration curve and a drifting robot over time."""
     from fleet.cli.common import setup_logging
