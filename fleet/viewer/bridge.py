@@ -30,8 +30,9 @@ CANARY_EVENTS = {
     "canary_rolled_back": "rolled back",
 }
 
-# (rgb image, robot id) -> (commanded points (N, 2), predicted executed offsets (N, 2))
-CorrectionField = Callable[[np.ndarray, str], tuple[np.ndarray, np.ndarray]]
+# (rgb image, robot id, the scene's fleet time) -> (commanded points (N, 2), predicted executed
+# offsets (N, 2)). The time dates the robot's error for a noise model with a drift term.
+CorrectionField = Callable[[np.ndarray, str, float], tuple[np.ndarray, np.ndarray]]
 
 
 def grasp_outline(u: float, v: float, theta_deg: float) -> np.ndarray:
@@ -63,7 +64,7 @@ class FleetBridge:
         self._true: dict[str, collections.deque] = collections.defaultdict(
             lambda: collections.deque(maxlen=200)
         )
-        self._last_rgb: dict[str, np.ndarray] = {}
+        self._last_scene: dict[str, tuple[np.ndarray, float]] = {}  # robot -> (rgb, fleet time)
         self._flagged: dict[str, set[str]] = {}  # robot -> its episodes flagged now
 
     # -- raw Zenoh payloads -------------------------------------------------------------------
@@ -118,7 +119,7 @@ class FleetBridge:
         self._join(e.robot_id)
         self.rec.set_time("fleet_time", timestamp=e.time)
         rgb = e.rgb()
-        self._last_rgb[e.robot_id] = rgb
+        self._last_scene[e.robot_id] = (rgb, e.time)
         cam = robot_path(e.robot_id, "camera")
         self.rec.log(cam, rr.Image(rgb))
         color = GREEN if e.success else RED
@@ -157,11 +158,12 @@ class FleetBridge:
             self.log_correction(e.robot_id)
 
     def log_correction(self, robot_id: str) -> None:
-        """The NMN's predicted correction field for this robot, on its latest scene."""
-        rgb = self._last_rgb.get(robot_id)
-        if rgb is None or self.correction_field is None:
+        """The NMN's predicted correction field for this robot, on its latest scene and at its time."""
+        scene = self._last_scene.get(robot_id)
+        if scene is None or self.correction_field is None:
             return
-        points, shifts = self.correction_field(rgb, robot_id)
+        rgb, now = scene
+        points, shifts = self.correction_field(rgb, robot_id, now)
         self.rec.log(
             robot_path(robot_id, "nmn/predicted"),
             rr.Arrows2D(origins=points, vectors=shifts * 3.0, colors=[(60, 140, 255)]),

@@ -110,11 +110,11 @@ class ViewerService:
         except Exception:
             log.exception("viewer could not load the current model")
 
-    def _correction_field(self, rgb: np.ndarray, robot_id: str) -> tuple[np.ndarray, np.ndarray]:
+    def _correction_field(self, rgb: np.ndarray, robot_id: str, now: float) -> tuple[np.ndarray, np.ndarray]:
         policy = self._policy
         h, w = rgb.shape[:2]
         us, vs = np.meshgrid(np.linspace(w * 0.1, w * 0.9, GRID), np.linspace(h * 0.1, h * 0.9, GRID))
         points = np.stack([us.ravel(), vs.ravel()], 1)
         if policy is None:
             return points, np.zeros_like(points)
-        return points, policy.expected_shift(rgb, points, robot_id)
+        return points, policy.expected_shift(rgb, points, robot_id, now=now)
