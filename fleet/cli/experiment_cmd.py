@@ -87,7 +87,8 @@ def paper(
             help=(
                 "Comma-separated seeds (e.g. 0,1,2): run the experiment for each, "
                 "in OUT/seed-N and WORK_DIR/seed-N, and write OUT/seeds.md, "
-                "which says what holds in every seed. Overrides --seed."
+                "which says what holds in every seed of OUT run with these settings "
+                "(seeds run earlier there join it). Overrides --seed."
             )
         ),
     ] = None,

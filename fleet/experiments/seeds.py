@@ -3,16 +3,22 @@ directions hold in every seed.
 
 One seed's comparison can flip in the next (collection, split, training and live trials all
 change with the seed), so a direction counts as reproduced only if it holds, with intervals
-apart, in every seed. Each seed writes its own full report (`OUT/seed-N/results.md`); the summary
-(`OUT/seeds.md`) is rewritten after every seed, so a run stopped part way keeps what it found.
+apart, in every seed. Each seed writes its own full report (`OUT/seed-N/results.md`) and what it
+showed of each direction (`OUT/seed-N/directions.json`). The summary (`OUT/seeds.md`) is rewritten
+after every seed from every such record in OUT whose settings are this run's: a run stopped part way
+keeps what it found, and a seed run later (`--seeds 2`, even in another session) joins the seeds
+already there. A record of other settings is left out, and the summary says so.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import subprocess
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from fleet.experiments.paper import PaperConfig, paper_results
 from fleet.experiments.report import (
@@ -236,32 +242,102 @@ DIRECTIONS = [
 ]
 
 
+# PaperConfig fields that say where and how a run was made, not what it measured: seeds that
+# differ only in these are summarised together.
+NOT_SETTINGS = ("seed", "out", "work_dir", "endpoint", "command", "reuse_store", "notes")
+RECORD = "directions.json"
+
+
+@dataclass(frozen=True)
+class SeedRecord:
+    """What one seed showed of each direction, as kept beside its report."""
+
+    seed: int
+    settings: dict[str, Any]  # the experiment's settings (PaperConfig less NOT_SETTINGS)
+    commit: str  # the code's git commit, "+changes" when the tree had uncommitted ones
+    shown: dict[str, tuple[str, bool]]  # claim -> (figure, holds)
+
+
+def settings_of(config: PaperConfig) -> dict[str, Any]:
+    """The config's settings in JSON's terms (tuples as lists), so that a record read back compares
+    equal to them."""
+    d = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name not in NOT_SETTINGS}
+    return json.loads(json.dumps(d, default=str))
+
+
+def code_commit() -> str:
+    """The git commit of this code, or "unknown" outside a git checkout."""
+    here = Path(__file__).parent
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, check=True).stdout
+
+    try:
+        commit = git("rev-parse", "--short", "HEAD").strip()
+        return commit + ("+changes" if git("status", "--porcelain", "--untracked-files=no").strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def record_of(res: Results, commit: str = "") -> SeedRecord:
+    return SeedRecord(
+        seed=res.config.seed,
+        settings=settings_of(res.config),
+        commit=commit or code_commit(),
+        shown={d.claim: d.measure(res) for d in DIRECTIONS},
+    )
+
+
+def save_record(folder: Path, record: SeedRecord) -> Path:
+    path = folder / RECORD
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(dataclasses.asdict(record), indent=1) + "\n")
+    return path
+
+
+def load_records(out: Path) -> list[SeedRecord]:
+    """Every seed's record in `out` (`seed-N/directions.json`), by seed."""
+    records = []
+    for path in out.glob(f"seed-*/{RECORD}"):
+        d = json.loads(path.read_text())
+        d["shown"] = {claim: (figure, bool(holds)) for claim, (figure, holds) in d["shown"].items()}
+        records.append(SeedRecord(**d))
+    return sorted(records, key=lambda r: r.seed)
+
+
 def run_seeds(config: PaperConfig, seeds: Sequence[int], progress: Callable[[str], None] = print) -> Path:
     """Run the experiment for each seed in its own folders; return the summary's path."""
     summary = config.out / "seeds.md"
-    done: list[Results] = []
-    for seed in seeds:
-        progress(f"seed {seed} ({len(done) + 1} of {len(seeds)})")
+    for i, seed in enumerate(seeds):
+        progress(f"seed {seed} ({i + 1} of {len(seeds)})")
         one = dataclasses.replace(
             config, seed=seed, out=config.out / f"seed-{seed}", work_dir=config.work_dir / f"seed-{seed}"
         )
         res = paper_results(one, progress)
         write_report(one.out / "results.md", res)
-        done.append(res)
-        write_summary(summary, done, config.command)
+        save_record(one.out, record_of(res))
+        write_summary(summary, load_records(config.out), config.command, settings_of(config))
         progress(f"wrote {one.out / 'results.md'} and {summary}")
     return summary
 
 
-def write_summary(path: Path, results: Sequence[Results], command: str) -> None:
-    seeds = [r.config.seed for r in results]
-    c = results[0].config
+def write_summary(
+    path: Path, records: Sequence[SeedRecord], command: str, settings: dict[str, Any] | None = None
+) -> None:
+    """The directions over the seeds of `records` whose settings are `settings` (all of them when
+    None); the others are named as left out."""
+    kept = [r for r in records if settings is None or r.settings == settings]
+    left_out = [r for r in records if r not in kept]
+    if not kept:
+        raise ValueError("no seed's record has this run's settings")
+    seeds = [r.seed for r in kept]
+    c = kept[0].settings
     L = [
         "# The paper's experiment over seeds: which directions reproduce",
         "",
         (
-            f"Generated by `{command}` ({c.scale} scale, "
-            f"{c.episodes:,} training episodes per dataset, {c.trials} live trials per cell)."
+            f"Generated by `{command}` ({c['scale']} scale, "
+            f"{c['episodes']:,} training episodes per dataset, {c['trials']} live trials per cell)."
         ),
         (
             "Each seed changes the fleets' homes and objects, "
@@ -271,13 +347,18 @@ def write_summary(path: Path, results: Sequence[Results], command: str) -> None:
             "A direction counts as reproduced only if it holds, "
             "with intervals apart (95%), in every seed. Each seed's full"
         ),
-        "tables are in `seed-N/results.md` beside this page.",
+        "tables are in `seed-N/results.md` beside this page, what it showed in `seed-N/directions.json`.",
+        "Code: " + ", ".join(f"seed {r.seed} at {r.commit}" for r in kept) + ".",
+    ]
+    if left_out:
+        L.append("Left out (run with other settings): " + ", ".join(f"seed {r.seed}" for r in left_out) + ".")
+    L += [
         "",
         "| direction | " + " | ".join(f"seed {s}" for s in seeds) + " | reproduced |",
         "| --- | " + " | ".join("---" for _ in seeds) + " | --- |",
     ]
     for d in DIRECTIONS:
-        shown = [d.measure(r) for r in results]
+        shown = [r.shown.get(d.claim, ("not measured", False)) for r in kept]
         cells = [f"{figure}: {'holds' if holds else 'does not hold'}" for figure, holds in shown]
         L.append(
             f"| {d.claim} | " + " | ".join(cells) + f" | {'yes' if all(h for _, h in shown) else 'no'} |"

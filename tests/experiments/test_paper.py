@@ -15,7 +15,16 @@ from support.ports import free_port
 
 from fleet.experiments.paper import PaperConfig, paper_results
 from fleet.experiments.report import write_report
-from fleet.experiments.seeds import DEPTH, LEARNED, RANDOM, write_summary
+from fleet.experiments.seeds import (
+    DEPTH,
+    LEARNED,
+    RANDOM,
+    load_records,
+    record_of,
+    save_record,
+    settings_of,
+    write_summary,
+)
 
 
 def _first_grasps(res: object) -> set[str]:
@@ -94,10 +103,13 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
 
     # Over seeds, a direction is reproduced only if it holds in every seed.
     def seed(k: int, learned: tuple[int, int], depth: tuple[int, int] = (70, 100)) -> object:
-        return dataclasses.replace(
-            res,
-            config=dataclasses.replace(config, seed=k),
-            table3=res.table3 | {LEARNED: learned, RANDOM: (10, 100), DEPTH: depth},
+        return record_of(
+            dataclasses.replace(
+                res,
+                config=dataclasses.replace(config, seed=k),
+                table3=res.table3 | {LEARNED: learned, RANDOM: (10, 100), DEPTH: depth},
+            ),
+            commit="abc1234",
         )
 
     claim = "| Live, accurate robot: Robust-Grasp (Home) above the random policy |"
@@ -128,7 +140,9 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     harmful = harmless | {"r1": ((40, 50), (25, 50))}
     for corrections, verdict in (((harmless, harmless), "| yes |"), ((harmless, harmful), "| no |")):
         write_summary(
-            tmp_path / "seeds.md", [dataclasses.replace(res, correction=c) for c in corrections], "test"
+            tmp_path / "seeds.md",
+            [record_of(dataclasses.replace(res, correction=c), commit="abc1234") for c in corrections],
+            "test",
         )
         row = next(
             line
@@ -136,3 +150,16 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
             if line.startswith("| Do no harm")
         )
         assert row.endswith(verdict) and "r1: 80.0%" in row, row
+
+    # Seeds run at different times join through their records on disk; one of other settings is
+    # left out of the directions, and named.
+    out = tmp_path / "over-seeds"
+    for k, episodes in ((0, 48), (1, 48), (2, 96)):
+        other = dataclasses.replace(config, seed=k, episodes=episodes)
+        save_record(out / f"seed-{k}", record_of(dataclasses.replace(res, config=other), commit=f"c{k}"))
+    records = load_records(out)
+    assert [r.seed for r in records] == [0, 1, 2] and records[0].shown == record_of(res, "c0").shown
+    write_summary(out / "seeds.md", records, "test", settings_of(config))
+    page = (out / "seeds.md").read_text()
+    assert "| direction | seed 0 | seed 1 | reproduced |" in page, page
+    assert "seed 0 at c0, seed 1 at c1." in page and "Left out (run with other settings): seed 2." in page
