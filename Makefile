@@ -40,8 +40,9 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
+# The suite's slowest tests are listed at the end, to keep it within its 15 minutes on 2 cores.
 test: $(STAMP) postgres prometheus lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 # The tests not marked slow (every test over 5 s is), two at a time (pytest-xdist; each test has
 # its own ports and folders): a quick check while editing, not a substitute for `make test`.

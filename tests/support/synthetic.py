@@ -8,6 +8,7 @@ knows each robot's shift explains the labels.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import cv2
@@ -56,8 +57,6 @@ def make_dataset(
         success = bool(np.hypot(eu - cu, ev - cv_) <= radius)
         ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         data = png.tobytes()
-        import hashlib
-
         sha = hashlib.sha256(data).hexdigest()
         path = blobs / sha[:2] / sha
         path.parent.mkdir(parents=True, exist_ok=True)
