@@ -88,7 +88,8 @@ def paper(
                 "Comma-separated seeds (e.g. 0,1,2): run the experiment for each, "
                 "in OUT/seed-N and WORK_DIR/seed-N, and write OUT/seeds.md, "
                 "which says what holds in every seed of OUT run with these settings "
-                "(seeds run earlier there join it). Overrides --seed."
+                "(seeds run earlier there join it through their seed-N/directions.json; "
+                "it names the seeds it cannot count, and why). Overrides --seed."
             )
         ),
     ] = None,

@@ -13,8 +13,6 @@ already there. A record of other settings is left out, and the summary says so.
 from __future__ import annotations
 
 import dataclasses
-import json
-import subprocess
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +27,14 @@ from fleet.experiments.report import (
     robust_minus_patch,
     signed,
     write_report,
+)
+from fleet.experiments.seed_records import (
+    SeedRecord,
+    code_commit,
+    load_records,
+    save_record,
+    settings_differ,
+    settings_of,
 )
 from fleet.experiments.stats import fmt, wilson
 from sim_fleet.bias import RobotBias
@@ -242,72 +248,21 @@ DIRECTIONS = [
 ]
 
 
-# PaperConfig fields that say where and how a run was made, not what it measured: seeds that
-# differ only in these are summarised together.
-NOT_SETTINGS = ("seed", "out", "work_dir", "endpoint", "command", "reuse_store", "notes")
-RECORD = "directions.json"
-
-
-@dataclass(frozen=True)
-class SeedRecord:
-    """What one seed showed of each direction, as kept beside its report."""
-
-    seed: int
-    settings: dict[str, Any]  # the experiment's settings (PaperConfig less NOT_SETTINGS)
-    commit: str  # the code's git commit, "+changes" when the tree had uncommitted ones
-    shown: dict[str, tuple[str, bool]]  # claim -> (figure, holds)
-
-
-def settings_of(config: PaperConfig) -> dict[str, Any]:
-    """The config's settings in JSON's terms (tuples as lists), so that a record read back compares
-    equal to them."""
-    d = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name not in NOT_SETTINGS}
-    return json.loads(json.dumps(d, default=str))
-
-
-def code_commit() -> str:
-    """The git commit of this code, or "unknown" outside a git checkout."""
-    here = Path(__file__).parent
-
-    def git(*args: str) -> str:
-        return subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, check=True).stdout
-
-    try:
-        commit = git("rev-parse", "--short", "HEAD").strip()
-        return commit + ("+changes" if git("status", "--porcelain", "--untracked-files=no").strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def record_of(res: Results, commit: str = "") -> SeedRecord:
+def record_of(res: Results, commit: str, command: str = "") -> SeedRecord:
+    """What `res` shows of each direction, as its seed's record."""
     return SeedRecord(
         seed=res.config.seed,
         settings=settings_of(res.config),
-        commit=commit or code_commit(),
+        commit=commit,
         shown={d.claim: d.measure(res) for d in DIRECTIONS},
+        command=command,
     )
-
-
-def save_record(folder: Path, record: SeedRecord) -> Path:
-    path = folder / RECORD
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(dataclasses.asdict(record), indent=1) + "\n")
-    return path
-
-
-def load_records(out: Path) -> list[SeedRecord]:
-    """Every seed's record in `out` (`seed-N/directions.json`), by seed."""
-    records = []
-    for path in out.glob(f"seed-*/{RECORD}"):
-        d = json.loads(path.read_text())
-        d["shown"] = {claim: (figure, bool(holds)) for claim, (figure, holds) in d["shown"].items()}
-        records.append(SeedRecord(**d))
-    return sorted(records, key=lambda r: r.seed)
 
 
 def run_seeds(config: PaperConfig, seeds: Sequence[int], progress: Callable[[str], None] = print) -> Path:
     """Run the experiment for each seed in its own folders; return the summary's path."""
     summary = config.out / "seeds.md"
+    commit = code_commit()  # the code as loaded now, not as the tree stands when a seed ends
     for i, seed in enumerate(seeds):
         progress(f"seed {seed} ({i + 1} of {len(seeds)})")
         one = dataclasses.replace(
@@ -315,29 +270,43 @@ def run_seeds(config: PaperConfig, seeds: Sequence[int], progress: Callable[[str
         )
         res = paper_results(one, progress)
         write_report(one.out / "results.md", res)
-        save_record(one.out, record_of(res))
-        write_summary(summary, load_records(config.out), config.command, settings_of(config))
+        save_record(one.out, record_of(res, commit, config.command))
+        records, uncounted = load_records(config.out)
+        write_summary(summary, records, settings_of(config), uncounted)
         progress(f"wrote {one.out / 'results.md'} and {summary}")
     return summary
 
 
+def _verdict(shown: Sequence[tuple[str, bool] | None]) -> str:
+    """A direction is reproduced if every seed shows it; a seed whose code did not measure it
+    leaves it unknown, unless another seed already refutes it."""
+    if any(s is not None and not s[1] for s in shown):
+        return "no"
+    return "unknown" if any(s is None for s in shown) else "yes"
+
+
 def write_summary(
-    path: Path, records: Sequence[SeedRecord], command: str, settings: dict[str, Any] | None = None
+    path: Path,
+    records: Sequence[SeedRecord],
+    settings: dict[str, Any] | None = None,
+    uncounted: Sequence[str] = (),
 ) -> None:
-    """The directions over the seeds of `records` whose settings are `settings` (all of them when
-    None); the others are named as left out."""
-    kept = [r for r in records if settings is None or r.settings == settings]
-    left_out = [r for r in records if r not in kept]
+    """The directions over the seeds of `records` whose settings are `settings` (the first
+    record's when None); the page names every seed left out and why (`uncounted`: seed folders
+    with no usable record)."""
+    c = records[0].settings if settings is None and records else settings
+    kept = [r for r in records if r.settings == c]
     if not kept:
         raise ValueError("no seed's record has this run's settings")
-    seeds = [r.seed for r in kept]
-    c = kept[0].settings
+    left_out = [
+        f"seed {r.seed}: run with {settings_differ(r.settings, c)}" for r in records if r.settings != c
+    ]
     L = [
         "# The paper's experiment over seeds: which directions reproduce",
         "",
         (
-            f"Generated by `{command}` ({c['scale']} scale, "
-            f"{c['episodes']:,} training episodes per dataset, {c['trials']} live trials per cell)."
+            f"{c['scale'].capitalize()} scale, {c['episodes']:,} training episodes per dataset, "
+            f"{c['trials']} live trials per cell."
         ),
         (
             "Each seed changes the fleets' homes and objects, "
@@ -348,20 +317,26 @@ def write_summary(
             "with intervals apart (95%), in every seed. Each seed's full"
         ),
         "tables are in `seed-N/results.md` beside this page, what it showed in `seed-N/directions.json`.",
-        "Code: " + ", ".join(f"seed {r.seed} at {r.commit}" for r in kept) + ".",
+        "",
+        "Each seed as it ran (code commit, command):",
+        "",
+        *(f"- seed {r.seed}: {r.commit}, `{r.command or 'not recorded'}`" for r in kept),
     ]
-    if left_out:
-        L.append("Left out (run with other settings): " + ", ".join(f"seed {r.seed}" for r in left_out) + ".")
+    if len({r.commit for r in kept}) > 1:
+        L += ["", "The seeds ran on different code: each figure is as its own seed's code measured it."]
+    if left_out or uncounted:
+        L += ["", "Not counted here:", "", *(f"- {line}" for line in [*left_out, *uncounted])]
+    seeds = [r.seed for r in kept]
     L += [
         "",
         "| direction | " + " | ".join(f"seed {s}" for s in seeds) + " | reproduced |",
         "| --- | " + " | ".join("---" for _ in seeds) + " | --- |",
     ]
     for d in DIRECTIONS:
-        shown = [r.shown.get(d.claim, ("not measured", False)) for r in kept]
-        cells = [f"{figure}: {'holds' if holds else 'does not hold'}" for figure, holds in shown]
-        L.append(
-            f"| {d.claim} | " + " | ".join(cells) + f" | {'yes' if all(h for _, h in shown) else 'no'} |"
-        )
+        shown = [r.shown.get(d.claim) for r in kept]
+        cells = [
+            "not measured" if s is None else f"{s[0]}: {'holds' if s[1] else 'does not hold'}" for s in shown
+        ]
+        L.append(f"| {d.claim} | " + " | ".join(cells) + f" | {_verdict(shown)} |")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")

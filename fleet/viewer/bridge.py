@@ -164,6 +164,7 @@ class FleetBridge:
             return
         rgb, now = scene
         points, shifts = self.correction_field(rgb, robot_id, now)
+        self.rec.set_time("fleet_time", timestamp=now)  # a redraw for a new model: at the scene's time
         self.rec.log(
             robot_path(robot_id, "nmn/predicted"),
             rr.Arrows2D(origins=points, vectors=shifts * 3.0, colors=[(60, 140, 255)]),

@@ -15,16 +15,7 @@ from support.ports import free_port
 
 from fleet.experiments.paper import PaperConfig, paper_results
 from fleet.experiments.report import write_report
-from fleet.experiments.seeds import (
-    DEPTH,
-    LEARNED,
-    RANDOM,
-    load_records,
-    record_of,
-    save_record,
-    settings_of,
-    write_summary,
-)
+from fleet.experiments.seeds import DEPTH, LEARNED, RANDOM, record_of, write_summary
 
 
 def _first_grasps(res: object) -> set[str]:
@@ -119,7 +110,7 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
         ([seed(0, (90, 100)), seed(1, (90, 100), depth=(85, 100))], "| yes |", "| no |"),
         ([seed(0, (90, 100)), seed(1, (15, 100))], "| no |", "| no |"),
     ):
-        write_summary(tmp_path / "seeds.md", seeds, "test")
+        write_summary(tmp_path / "seeds.md", seeds)
         row = next(
             line for line in (tmp_path / "seeds.md").read_text().splitlines() if line.startswith(target)
         )
@@ -142,7 +133,6 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
         write_summary(
             tmp_path / "seeds.md",
             [record_of(dataclasses.replace(res, correction=c), commit="abc1234") for c in corrections],
-            "test",
         )
         row = next(
             line
@@ -150,16 +140,3 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
             if line.startswith("| Do no harm")
         )
         assert row.endswith(verdict) and "r1: 80.0%" in row, row
-
-    # Seeds run at different times join through their records on disk; one of other settings is
-    # left out of the directions, and named.
-    out = tmp_path / "over-seeds"
-    for k, episodes in ((0, 48), (1, 48), (2, 96)):
-        other = dataclasses.replace(config, seed=k, episodes=episodes)
-        save_record(out / f"seed-{k}", record_of(dataclasses.replace(res, config=other), commit=f"c{k}"))
-    records = load_records(out)
-    assert [r.seed for r in records] == [0, 1, 2] and records[0].shown == record_of(res, "c0").shown
-    write_summary(out / "seeds.md", records, "test", settings_of(config))
-    page = (out / "seeds.md").read_text()
-    assert "| direction | seed 0 | seed 1 | reproduced |" in page, page
-    assert "seed 0 at c0, seed 1 at c1." in page and "Left out (run with other settings): seed 2." in page

@@ -12,12 +12,10 @@ from rerun.chunk import RrdReader
 from support.episodes import make_episode
 
 from fleet.protocol import Keys, encode
-from fleet.viewer.bridge import FleetBridge
+from fleet.viewer.service import ViewerService
 from learner.config import ModelConfig
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-
-POINTS = np.array([[16.0, 16.0], [32.0, 40.0]])
 
 
 def _drifting_model() -> RobustGrasp:
@@ -39,27 +37,25 @@ def _predicted_arrows(path: Path) -> list[np.ndarray]:
 
 
 def test_the_field_is_predicted_at_the_scenes_own_time(tmp_path: Path) -> None:
-    planner = GraspPlanner(_drifting_model())
-    asked: list[float] = []
-
-    def field(rgb: np.ndarray, robot_id: str, now: float) -> tuple[np.ndarray, np.ndarray]:
-        asked.append(now)
-        return POINTS, planner.expected_shift(rgb, POINTS, robot_id, now=now)
-
     rrd = tmp_path / "field.rrd"
     rec = rr.RecordingStream("fleet-field-test")
     rec.save(rrd)
-    bridge = FleetBridge(rec, Keys(), correction_field=field)
+    viewer = ViewerService(rec, connect=[])  # not entered: no Zenoh, the bridge is fed directly
+    viewer._policy = GraspPlanner(_drifting_model())  # as a promoted model would be loaded
     # The oldest and the newest grasp of the model's training span; a robot's first episode draws
     # its field by itself, and a new model redraws every robot's (`log_correction`).
-    for time in (950.0, 1050.0):
-        bridge.episode_payload(Keys().episodes("r1"), encode(make_episode("r1", time=time)))
-    bridge.log_correction("r1")
+    episodes = [make_episode("r1", time=t) for t in (950.0, 1050.0)]
+    for e in episodes:
+        viewer.bridge.episode_payload(Keys().episodes("r1"), encode(e))
+    viewer.bridge.log_correction("r1")
     rec.flush()
     rec.disconnect()
+    viewer._model_dir.cleanup()  # what closing the viewer does, less its Zenoh session
 
-    assert asked == [950.0, 1050.0]
     drawn = _predicted_arrows(rrd)
     assert len(drawn) == 2
     early, late = drawn
     assert np.linalg.norm(late - early, axis=1).min() > 1.0, (early, late)
+    for arrows, e in zip(drawn, episodes, strict=True):
+        _, shifts = viewer._correction_field(e.rgb(), "r1", e.time)
+        assert np.allclose(arrows, 3.0 * shifts, atol=1e-4)
