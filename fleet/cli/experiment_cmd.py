@@ -150,6 +150,33 @@ NOISE = ConfigOptions(
 )
 
 
+@app.command("seeds")
+def seeds_summary(
+    out: Annotated[Path, typer.Argument(help="The --out folder of `fleet experiment paper --seeds`.")],
+    like: Annotated[
+        int | None,
+        typer.Option(help="Summarise the seeds run with this seed's settings; default: the lowest seed's."),
+    ] = None,
+) -> None:
+    """Rewrite OUT/seeds.md from the seed records in OUT (seed-N/directions.json), running nothing:
+    after records were copied in from another machine, or to see which seeds count together."""
+    from fleet.experiments.seed_records import load_records
+    from fleet.experiments.seeds import write_summary
+
+    records, uncounted = load_records(out)
+    if not records:
+        raise typer.BadParameter(f"no seed record (seed-N/directions.json) in {out}", param_hint="OUT")
+    chosen = next((r for r in records if r.seed == like), None) if like is not None else records[0]
+    if chosen is None:
+        raise typer.BadParameter(
+            f"no record of seed {like} in {out} (there: {', '.join(str(r.seed) for r in records)})",
+            param_hint="--like",
+        )
+    write_summary(out / "seeds.md", records, chosen.settings, uncounted)
+    counted = [r.seed for r in records if r.settings == chosen.settings]
+    typer.echo(f"wrote {out / 'seeds.md'}: seeds {', '.join(map(str, counted))}")
+
+
 @app.command("noise")
 @with_configs(config=NOISE)
 def noise(*, config: NoiseConfig) -> None:

@@ -7,6 +7,9 @@ import dataclasses
 import re
 from pathlib import Path
 
+from typer.testing import CliRunner
+
+from fleet.cli import app
 from fleet.experiments.paper import PaperConfig
 from fleet.experiments.seed_records import (
     RECORD,
@@ -67,3 +70,21 @@ def test_seeds_on_disk_join_and_what_cannot_count_is_named(tmp_path: Path) -> No
 
 def test_a_record_names_the_code_it_ran() -> None:
     assert re.fullmatch(r"[0-9a-f]{7,}(\+changes)?|unknown", code_commit())
+
+
+def test_fleet_experiment_seeds_rewrites_the_summary_from_the_records(tmp_path: Path) -> None:
+    config = PaperConfig.at_scale("small")
+    every = {d.claim: ("x", True) for d in DIRECTIONS}
+    for seed, episodes in ((0, 1200), (1, 1200), (2, 600)):
+        record = _record(dataclasses.replace(config, episodes=episodes), seed, "aaa1111", every)
+        save_record(tmp_path / f"seed-{seed}", record)
+    runner = CliRunner()
+    result = runner.invoke(app, ["experiment", "seeds", str(tmp_path)])
+    assert result.exit_code == 0 and "seeds 0, 1" in result.output, result.output
+    assert "| direction | seed 0 | seed 1 | reproduced |" in (tmp_path / "seeds.md").read_text()
+    result = runner.invoke(app, ["experiment", "seeds", str(tmp_path), "--like", "2"])
+    assert result.exit_code == 0 and "seeds 2" in result.output, result.output
+    result = runner.invoke(app, ["experiment", "seeds", str(tmp_path), "--like", "7"])
+    assert result.exit_code == 2 and "no record of seed 7" in result.output, result.output
+    result = runner.invoke(app, ["experiment", "seeds", str(tmp_path / "empty")])
+    assert result.exit_code == 2 and "no seed record" in result.output, result.output
