@@ -40,6 +40,7 @@ from fleet.experiments.stats import fmt, wilson
 from sim_fleet.bias import RobotBias
 
 ROBUST_HOME = "Robust-Grasp / Home"
+MIN_SEEDS = 3  # the fewest over which a direction that holds in every one counts as reproduced
 
 
 @dataclass(frozen=True)
@@ -322,6 +323,12 @@ def write_summary(
         "",
         *(f"- seed {r.seed}: {r.commit}, `{r.command or 'not recorded'}`" for r in kept),
     ]
+    if len(kept) < MIN_SEEDS:
+        L += [
+            "",
+            f"Only {len(kept)} seed{'s' if len(kept) > 1 else ''} counted, fewer than {MIN_SEEDS}: "
+            "a yes below says the direction held in the seeds counted, not that it reproduces.",
+        ]
     if len({r.commit for r in kept}) > 1:
         L += ["", "The seeds ran on different code: each figure is as its own seed's code measured it."]
     if left_out or uncounted:

@@ -61,6 +61,7 @@ def test_seeds_on_disk_join_and_what_cannot_count_is_named(tmp_path: Path) -> No
     assert "- seed 2: run with episodes 96, not 6000" in page
     assert "- seed-3: no directions.json" in page and "- seed-4: directions.json unreadable" in page
     assert "- seed-5: holds seed 1's record, not its own" in page
+    assert "Only 2 seeds counted, fewer than 3" in page
     assert "The seeds ran on different code" in page and "- seed 1: bbb2222, `fleet x`" in page
     # Not measured leaves a direction unknown, unless another seed already refutes it.
     assert _row(page, FIRST).endswith("| not measured | unknown |"), _row(page, FIRST)
