@@ -281,7 +281,8 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
 
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), depth=config.depth)
-    for row in rows:
+    for i, row in enumerate(rows):
+        say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
         home = make_home(HOME_OF[row.robot], config.seed + 1)
         s = config.seed

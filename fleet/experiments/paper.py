@@ -370,6 +370,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         }
 
     res.biased_robot = biased.id
+    say(f"  live: table 2, the biased robot {biased.id}")
     res.table2 = baselines(biased.id, biased.bias) | {
         "Patch-Grasp trained on Home": live(
             model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias
@@ -385,6 +386,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         ),
     }
     accurate = RobotBias(jitter_m=0.002)
+    say("  live: table 3, an accurate robot")
     res.table3 = baselines("accurate-test", accurate) | {
         "Patch-Grasp trained on Lab": live(
             model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate
@@ -396,6 +398,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate
         ),
     }
+    say(f"  live: each Home robot with and without correction ({len(fleet.robots)} robots)")
     for r in fleet.robots:
         res.correction[r.id] = (
             live(
