@@ -44,7 +44,7 @@ from learner.metrics import Interval, paired_logloss_difference
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
-from sim_fleet.homes import make_home
+from sim_fleet.homes import HomeSpec, make_home
 
 # Metres on the floor per image pixel at the image centre (measured: an offset of 27.2 mm moved
 # the executed grasp 7.9 px). A robot's +x is the image's -v (up), its +y the image's -u (left).
@@ -88,6 +88,20 @@ HOMES = ("home-1", "home-2", "home-3")
 # Robots take the homes in turn; the newcomer shares on-grid's, so their live figures compare.
 HOME_OF = {rid: HOMES[i % len(HOMES)] for i, rid in enumerate(ROBOTS)}
 HOME_OF[NEWCOMER[0]] = HOME_OF["on-grid"]
+
+
+def home_options(robot_id: str) -> dict[str, str]:
+    """The robot's home as its agent's driver options name it."""
+    return {"id": HOME_OF[robot_id], "kind": "home"}
+
+
+def own_home(robot_id: str, seed: int) -> HomeSpec:
+    """The home a robot collected in (what its agent's driver builds from the job's options): its
+    live trials are there. A home's seed makes the whole home (camera mount, light, objects), so
+    fresh scenes come from the live robot's own seed, not from another home seed."""
+    return make_home(HOME_OF[robot_id], seed, kind=home_options(robot_id)["kind"])
+
+
 # The noise models compared: their ModelConfig settings. The first is the paper's.
 # The noise models compared: what `--models` names each, its name in the tables, and its
 # ModelConfig settings. The paper's is always trained: the rest are set beside it.
@@ -192,7 +206,7 @@ def collect(config: NoiseConfig, progress: Callable[[str], None]) -> tuple[list[
     jobs = [
         Job(
             rid,
-            {"home": {"id": HOME_OF[rid], "kind": "home"}, "bias": bias.to_table()},
+            {"home": home_options(rid), "bias": bias.to_table()},
             config.episodes_per_robot,
         )
         for i, (rid, bias) in enumerate(everyone.items())
@@ -284,8 +298,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     for i, row in enumerate(rows):
         say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
-        home = make_home(HOME_OF[row.robot], config.seed + 1)
+        home = own_home(row.robot, config.seed)
         s = config.seed
+        scenes = s + 1  # the live robot's seed: other scenes than its collection's, in the same home
         # Live trials go on from where the robot's collection left it: a drifting robot is as
         # far gone as after its last grasp, and its clock says so to a model with a drift term.
         mine = [r for r in recs if r.robot_id == row.robot]
@@ -298,7 +313,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             ORACLE: oracle_chooser(s, config.oracle_k),
         }
         for key, choose in baselines.items():
-            row.baselines[key] = live_success(choose, row.robot, [home], bias, config.trials, s, life=life)
+            row.baselines[key] = live_success(
+                choose, row.robot, [home], bias, config.trials, scenes, life=life
+            )
         for name, model in models.items():
             if row.robot == NEWCOMER[0]:
                 model = calibrated[name]
@@ -314,7 +331,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
                     [home],
                     bias,
                     config.trials,
-                    config.seed,
+                    scenes,
                     life=life,
                 )
     return NoiseResults(

@@ -10,15 +10,19 @@ from fleet.experiments.noise import (
     BASELINES,
     BEGIN,
     END,
+    HOME_OF,
     NEWCOMER,
     SUPPORTED,
     NoiseConfig,
     NoiseResults,
     RobotFigures,
+    home_options,
+    own_home,
     write_section,
 )
 from learner.evaluate import NoiseRecovery
 from learner.metrics import Interval
+from sim_fleet.driver import make_robot
 
 
 def _results(shift: float, depth: bool = False) -> NoiseResults:
@@ -85,3 +89,15 @@ def test_the_section_says_what_the_models_judged_grasps_by(tmp_path: Path) -> No
     for depth, words in ((False, "models judge RGB alone"), (True, "models judge RGB and the noisy depth")):
         write_section(tmp_path / "results.md", _results(6.0, depth))
         assert words in (tmp_path / "results.md").read_text()
+
+
+def test_live_trials_are_in_the_home_the_robot_collected_in() -> None:
+    # A home's seed makes the whole home (camera mount, light, objects): live trials in another
+    # seed's home of the same name would judge each robot's noise model in a home it never saw.
+    for rid in HOME_OF:
+        robot = make_robot(rid, {"home": home_options(rid), "seed": 3})
+        try:
+            assert robot.world.home == own_home(rid, 3), rid
+        finally:
+            robot.close()
+    assert own_home("acc-1", 3) != own_home("acc-1", 4)
