@@ -1,4 +1,4 @@
-"""The robot's camera: where it looks, rendering with the TinyRenderer, and pixel <-> floor.
+"""The robot's camera: where it looks, rendering with the TinyRenderer, and pixel <-> world.
 
 Pixel coordinates are continuous: u to the right in [0, W), v down in [0, H); pixel (i, j)
 covers [i, i + 1) x [j, j + 1), its centre at (i + 0.5, j + 0.5). The TinyRenderer samples each
@@ -74,6 +74,19 @@ class Camera:
         a, b = near[:3] / near[3], far[:3] / far[3]
         t = (z - a[2]) / (b[2] - a[2])
         return (a + t * (b - a))[:2]
+
+    def pixel_to_point(self, u: float, v: float, depth_m: float) -> np.ndarray:
+        """The world point (x, y, z) that pixel (u, v) sees at depth `depth_m` (along the view
+        axis, what `render` gives): where a robot that reads its depth camera aims."""
+        u, v = u - RENDER_OFFSET[0], v - RENDER_OFFSET[1]
+        ndc = np.array([2.0 * u / self.width - 1.0, 1.0 - 2.0 * v / self.height])
+        near = self._clip_to_world @ np.array([ndc[0], ndc[1], -1.0, 1.0])
+        far = self._clip_to_world @ np.array([ndc[0], ndc[1], 1.0, 1.0])
+        ray = far[:3] / far[3] - near[:3] / near[3]
+        eye = np.asarray(self.pose.eye, float)
+        forward = np.asarray(self.pose.target, float) - eye
+        forward /= np.linalg.norm(forward)
+        return eye + ray * (depth_m / float(ray @ forward))
 
     def floor_to_pixel(self, xy: np.ndarray, z: float = 0.0) -> tuple[float, float]:
         clip = self._world_to_clip @ np.array([xy[0], xy[1], z, 1.0])

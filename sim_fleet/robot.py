@@ -1,9 +1,15 @@
 """A simulated low-cost robot: implements `agent.robot.Robot` on a pybullet World.
 
-The robot maps a commanded pixel to the floor through its *believed* calibration (the camera
-model), and its arm really goes somewhere else: `RobotBias`. The ground truth of where it went
-(and which of the 9 candidate patches that is) comes back in the GraspResult, which the agent
-keeps apart from the training inputs.
+The robot aims a commanded pixel at the point its depth camera reads there (as the paper's robots
+compute the grasp from their point cloud), through its *believed* calibration (the camera model),
+and its arm really goes somewhere else: `RobotBias`. The ground truth of where it went (and which
+of the 9 candidate patches that is) comes back in the GraspResult, which the agent keeps apart
+from the training inputs.
+
+Why depth and not the floor under the pixel: in a tilted camera the ray through a pixel on top of
+an object meets the floor behind the object, so a robot aiming at the floor would miss in every
+home by its own parallax (about 4 px at a 15 degree tilt), a shift no robot's calibration has,
+which the noise model then learned as each robot's bias (docs/learning.md, section 17).
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ from sim_fleet.world import World
 # Simulated seconds each action takes (the paper's robot: about a grasp every 30 s).
 GRASP_SECONDS = 25.0
 OBSERVE_SECONDS = 5.0
+# Half the side of the depth window a grasp's aim is the median of (pixels): 5 x 5.
+AIM_WINDOW_PX = 2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,22 +91,34 @@ class SimRobot(Robot):
         )
         return self.last_observation
 
+    def _aim(self, u: float, v: float) -> np.ndarray:
+        """The world point (x, y, z) the robot believes pixel (u, v) shows: the median depth of
+        the pixels around it (the sensor's missing pixels and noise outvoted), along its ray."""
+        assert self.last_observation is not None and self.world.camera is not None, "observe() before grasping"
+        depth = self.last_observation.depth
+        i, j = int(np.clip(v, 0, depth.shape[0] - 1)), int(np.clip(u, 0, depth.shape[1] - 1))
+        r = AIM_WINDOW_PX
+        window = depth[max(0, i - r) : i + r + 1, max(0, j - r) : j + r + 1]
+        return self.world.camera.pixel_to_point(u, v, float(np.median(window)))
+
     def _execute(self, u: float, v: float, theta_deg: float) -> tuple[np.ndarray, np.ndarray, bool]:
-        """The believed and the really executed floor point of a commanded grasp, and its outcome."""
+        """The believed and the really executed point of a commanded grasp (x, y, z; the arm keeps
+        the believed height, the bias moves it on the ground), and its outcome."""
         camera = self.world.camera
-        assert camera is not None, "observe() before grasping"
-        believed = camera.pixel_to_floor(u, v)
+        believed = self._aim(u, v)
         centre = camera.pixel_to_floor(camera.width / 2, camera.height / 2)
         hours = (self.clock.now() - self._started_at) / 3600.0
-        executed = self.bias.execute(
-            believed, centre, self.world.base_pose[2], self.rng, hours=hours, grasps=self.grasps_made
+        executed_xy = self.bias.execute(
+            believed[:2], centre, self.world.base_pose[2], self.rng, hours=hours, grasps=self.grasps_made
         )
+        executed = np.array([executed_xy[0], executed_xy[1], believed[2]])
         yaw = camera.image_angle_to_yaw(u, v, theta_deg)
         return believed, executed, self.world.grasp_at(float(executed[0]), float(executed[1]), yaw)
 
     def grasp(self, u: float, v: float, theta_deg: float) -> GraspResult:
         believed, executed, success = self._execute(u, v, theta_deg)
-        executed_uv = self.world.camera.floor_to_pixel(executed)
+        # Where the executed point shows in the image: for an accurate robot, the commanded pixel.
+        executed_uv = self.world.camera.floor_to_pixel(executed[:2], float(executed[2]))
         self._grasps_in_scene += 1
         self.grasps_made += 1
         self.clock.advance(GRASP_SECONDS)
@@ -106,10 +126,10 @@ class SimRobot(Robot):
         self.battery_state.grasped()
         return GraspResult(
             success=success,
-            world_xyz=(float(believed[0]), float(believed[1]), 0.0),
+            world_xyz=tuple(map(float, believed)),
             executed_uv=executed_uv,
             patch_index=patch_index((u, v), executed_uv, self.config.patch_spacing_px),
-            executed_world_xyz=(float(executed[0]), float(executed[1]), 0.0),
+            executed_world_xyz=tuple(map(float, executed)),
         )
 
     def trial(self, u: float, v: float, theta_deg: float) -> bool:

@@ -57,6 +57,7 @@ def _scene(yaw: float) -> tuple[SimRobot, int, np.ndarray]:
     p.changeDynamics(body, -1, lateralFriction=1.0, **c)
     world.in_scene = [body]
     world.settle()
+    robot.observe()  # the grasp aims by this picture's depth
     return robot, body, centre
 
 

@@ -1,5 +1,7 @@
 """The simulated robot's depth sensor: noisy as a cheap RGB-D camera in a sunlit home, on a
-stream of its own, so that turning the noise off changes no grasp."""
+stream of its own. The robot aims its grasps by that depth (the median of a small window), so the
+noise moves a grasp by under a pixel: the first picture (before any grasp moved anything) is the
+same with and without it, and so is the jitter."""
 
 from __future__ import annotations
 
@@ -26,11 +28,12 @@ def _run(config: SimRobotConfig) -> tuple[list[np.ndarray], list[np.ndarray], li
     return rgbs, depths, results
 
 
-def test_depth_is_noisy_and_its_noise_changes_no_grasp() -> None:
+def test_depth_is_noisy_and_moves_a_grasp_by_under_a_pixel() -> None:
     noisy = _run(SimRobotConfig(seed=3))
     exact = _run(SimRobotConfig(seed=3, depth_noise_m=0.0, depth_dropout=0.0))
-    assert noisy[2] == exact[2]  # the same grasps, executed where they were, with the same outcomes
-    assert all(np.array_equal(a, b) for a, b in zip(noisy[0], exact[0], strict=True))
+    moved = [np.linalg.norm(np.subtract(a[1], b[1])) for a, b in zip(noisy[2], exact[2], strict=True)]
+    assert max(moved) < 1.0, moved  # aimed by the median depth, dropped pixels outvoted
+    assert np.array_equal(noisy[0][0], exact[0][0])  # later scenes are what slightly other grasps left
     depth, truth = noisy[1][0], exact[1][0]
     missing = depth == truth.max()  # dropped pixels read as the farthest depth in view
     assert 0.06 < missing.mean() < 0.10
