@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,7 @@ class LocalFleet:
     endpoint: str
     fleet_id: str = "default"
     children: dict[str, subprocess.Popen] = field(default_factory=dict)
+    _previous_sigterm: Any = field(default=None, init=False, repr=False)
 
     def _start(self, name: str, args: list[str]) -> subprocess.Popen:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -137,7 +139,22 @@ class LocalFleet:
                     proc.wait()
 
     def __enter__(self) -> LocalFleet:
+        # A plain `kill` of the process that holds the fleet would end it without unwinding, and
+        # its children (own sessions, so no terminal's signal reaches them) would run on: SIGTERM
+        # becomes SystemExit here, unless the process already handles it (`fleet sim up` does).
+        self._previous_sigterm = None
+        if threading.current_thread() is threading.main_thread():
+            if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+                self._previous_sigterm = signal.signal(signal.SIGTERM, _exit_on_sigterm)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.stop()
+        try:
+            self.stop()
+        finally:
+            if self._previous_sigterm is not None:
+                signal.signal(signal.SIGTERM, self._previous_sigterm)
+
+
+def _exit_on_sigterm(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)

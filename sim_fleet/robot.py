@@ -94,7 +94,7 @@ class SimRobot(Robot):
     def _aim(self, u: float, v: float) -> np.ndarray:
         """The world point (x, y, z) the robot believes pixel (u, v) shows: the median depth of
         the pixels around it (the sensor's missing pixels and noise outvoted), along its ray."""
-        assert self.last_observation is not None and self.world.camera is not None, "observe() before grasping"
+        assert self.last_observation is not None, "observe() before grasping"
         depth = self.last_observation.depth
         i, j = int(np.clip(v, 0, depth.shape[0] - 1)), int(np.clip(u, 0, depth.shape[1] - 1))
         r = AIM_WINDOW_PX

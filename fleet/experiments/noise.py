@@ -102,7 +102,6 @@ def own_home(robot_id: str, seed: int) -> HomeSpec:
     return make_home(HOME_OF[robot_id], seed, kind=home_options(robot_id)["kind"])
 
 
-# The noise models compared: their ModelConfig settings. The first is the paper's.
 # The noise models compared: what `--models` names each, its name in the tables, and its
 # ModelConfig settings. The paper's is always trained: the rest are set beside it.
 NOISE_MODELS: dict[str, tuple[str, dict[str, int | str | bool]]] = {

@@ -68,10 +68,8 @@ def test_a_biased_robot_misses_by_its_bias_not_by_the_cameras_tilt() -> None:
         cam = robot.world.camera
         u, v = cam.floor_to_pixel(centre, 2 * BOX[2])
         result = robot.grasp(u, v, 0.0)
-        yaw = robot.world.base_pose[2]
-        expected = centre + np.array(
-            [np.cos(yaw) * offset[0] - np.sin(yaw) * offset[1], np.sin(yaw) * offset[0] + np.cos(yaw) * offset[1]]
-        )
+        c, s = np.cos(robot.world.base_pose[2]), np.sin(robot.world.base_pose[2])
+        expected = centre + np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
         assert np.linalg.norm(np.array(result.executed_world_xyz[:2]) - expected) < 0.005
         shown = cam.floor_to_pixel(expected, 2 * BOX[2])
         assert np.linalg.norm(np.subtract(result.executed_uv, shown)) < 1.0, (result.executed_uv, shown)
