@@ -135,12 +135,19 @@ def evaluate_cache(
     )
     result.recovery = noise_recovery(data.records, noise_all, c.spacing, c.grid)
     if not patch_only:
-        result.evidence = noise_evidence(data.records, probs, gpn_probs, labels, c.robot_ids)
+        share = DRIFT_EVIDENCE_SHARE if c.drift else 1.0
+        result.evidence = noise_evidence(
+            data.records, probs, gpn_probs, labels, c.robot_ids, newest_share=share
+        )
     return result
 
 
 # Fewer held-out grasps of a robot than this say too little to trust a correction of it.
 MIN_EVIDENCE_GRASPS = 30
+# A model with a drift term corrects a robot as it is now, so its evidence is judged on each
+# robot's newest held-out grasps, this share of them: over a drifting robot's whole life, its early
+# grasps (when its error was small) outvote the late ones a correction acts on.
+DRIFT_EVIDENCE_SHARE = 0.5
 
 
 def noise_evidence(
@@ -149,14 +156,20 @@ def noise_evidence(
     gpn_probabilities: np.ndarray,
     labels: np.ndarray,
     robot_ids: Sequence[str],
+    *,
+    newest_share: float = 1.0,
 ) -> dict[str, metrics.Interval]:
     """Per known robot with enough held-out grasps: Robust-Grasp's log-loss minus the GPN's on the
-    commanded patch (the same model with the robot's error taken as none), paired, bootstrapped."""
+    commanded patch (the same model with the robot's error taken as none), paired, bootstrapped;
+    on the robot's newest `newest_share` of them by the fleet clock."""
     robots = np.array([r.robot_id for r in records])
+    times = np.array([r.time for r in records], float)
     out = {}
     for robot in robot_ids:
-        rows = robots == robot
-        if rows.sum() >= MIN_EVIDENCE_GRASPS:
+        rows = np.flatnonzero(robots == robot)
+        rows = rows[np.argsort(times[rows], kind="stable")]
+        rows = rows[len(rows) - int(round(len(rows) * newest_share)) :]
+        if len(rows) >= MIN_EVIDENCE_GRASPS:
             out[robot] = metrics.paired_logloss_difference(
                 probabilities[rows], gpn_probabilities[rows], labels[rows]
             )

@@ -396,7 +396,9 @@ def section(r: NoiseResults) -> list[str]:
         "",
         "The evidence column is what decides run-time correction: the robot's held-out log-loss under "
         "Robust-Grasp minus that of the same GPN taking the robot's error as none, with its 95% bootstrap "
-        "interval; only a robot whose interval lies below zero is corrected (learner/inference.py).",
+        "interval; only a robot whose interval lies below zero is corrected (learner/inference.py). "
+        "A model with a drift term is judged on each robot's newest half of those grasps (the robot as "
+        "a correction finds it).",
         "",
         "| robot | its error | true shift (px) | "
         + " | ".join(f"{g}: predicted, error | {g}: evidence [95%]" for g in grids)

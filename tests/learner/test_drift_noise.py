@@ -85,3 +85,26 @@ def test_a_drifting_robot_is_followed_over_its_life(tmp_path: Path) -> None:
     assert report.new_robot and not joined.nmn.robot_drift.weight[:, -1].any()
     then, now = (GraspPlanner(joined).expected_shift(image, centre, "new", now=t)[0, 0] for t in (0.0, None))
     assert abs(now - then) < 1e-4 and now > 4.0, (then, now)
+
+
+def test_a_drift_models_evidence_is_judged_on_the_robots_newest_grasps() -> None:
+    """Early in its life the correction cost the robot what it gains late: over all its grasps the
+    evidence straddles zero, over its newest half (what a drift model is judged on) it clears it.
+    The records come shuffled: newest means by the fleet clock, not by position."""
+    from learner.evaluate import DRIFT_EVIDENCE_SHARE, noise_evidence
+
+    n = 80
+    labels = np.tile([1.0, 0.0], n // 2)
+    sharp, flat = np.where(labels == 1, 0.7, 0.3), np.full(n, 0.5)
+    late = np.arange(n) >= n // 2
+    robust, gpn = np.where(late, sharp, flat), np.where(late, flat, sharp)
+    order = np.random.default_rng(0).permutation(n)
+    records = [
+        EpisodeRecord(f"e{i}", "d", "h", "0" * 64, 32, 32, 16.0, 16.0, 0, bool(labels[i]), time=float(i))
+        for i in order
+    ]
+    args = records, robust[order], gpn[order], labels[order], ["d"]
+    whole = noise_evidence(*args)["d"]
+    newest = noise_evidence(*args, newest_share=DRIFT_EVIDENCE_SHARE)["d"]
+    assert whole.lo < 0 < whole.hi, whole
+    assert newest.hi < 0, newest
