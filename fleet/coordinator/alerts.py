@@ -275,6 +275,7 @@ class AlertNotifier:
         self._firing: set[tuple[str, tuple]] = set()  # sent as firing, not yet resolved
         self._pending: deque[tuple[float, dict[str, int]]] = deque()
         self._stop = threading.Event()
+        self.rounds = 0  # rounds judged since start: what a wait for "a few more rounds" counts
         self.worker = Worker("alerts", self._loop)
 
     def start(self) -> None:
@@ -290,6 +291,7 @@ class AlertNotifier:
                 self.evaluate(beat)
             except Exception:  # the store may be away for a round: the next one tries again
                 log.exception("evaluating the alert rules failed")
+            self.rounds += 1
             beat()
 
     def evaluate(self, beat: Callable[[], None] = lambda: None) -> None:

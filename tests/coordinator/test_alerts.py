@@ -336,7 +336,8 @@ def test_a_coordinator_sends_an_alert_through_apprise_once_then_resolved(
             post = receiver.posts[0]
             assert post["type"] == "warning" and "home home-1's owner ends within 7 days" in post["message"]
             # De-duplication is about what does not happen: five more rounds, no second message.
-            time.sleep(5 * config.alert_every_s)
+            done = coordinator.alerts.rounds + 5
+            wait_for(lambda: coordinator.alerts.rounds >= done, 10, "five more alert rounds")
             assert receiver.titles() == [firing] and coordinator.alerts.worker.problems() == []
             consent_until(now + 365 * 86400)
             wait_for(lambda: len(receiver.posts) == 2, 10, "the resolved message")

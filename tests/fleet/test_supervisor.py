@@ -7,12 +7,13 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
+
+from support.waiting import wait_for
 
 HOLDER = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys
     from pathlib import Path
     from fleet.supervisor import LocalFleet
 
@@ -20,7 +21,7 @@ HOLDER = textwrap.dedent(
     with LocalFleet(run / "run", endpoint) as fleet:
         fleet.start_coordinator(run / "store")
         print(fleet.children["coordinator"].pid, flush=True)
-        time.sleep(120)
+        signal.pause()  # until the test's SIGTERM
     """
 )
 
@@ -45,10 +46,7 @@ def test_sigterm_to_the_holder_stops_the_fleets_children(tmp_path: Path, endpoin
         assert _alive(coordinator)
         holder.send_signal(signal.SIGTERM)
         assert holder.wait(timeout=60) == 128 + signal.SIGTERM
-        deadline = time.monotonic() + 10
-        while _alive(coordinator) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not _alive(coordinator)
+        wait_for(lambda: not _alive(coordinator), 10, "the coordinator to stop with its holder")
     finally:
         if coordinator and _alive(coordinator):
             os.kill(coordinator, signal.SIGKILL)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from support.waiting import wait_for
 
 from fleet.store.database import open_engine, session_factory
 from fleet.store.errors import LeaseLost
@@ -23,8 +24,9 @@ def test_a_holder_that_outlived_its_lease_writes_nothing(store_url: str) -> None
     with sessions.begin() as db:  # a write under the lease, while it is held
         db.add(Home(home_id="by-a", name="a", created_at=0.0))
         a.fence(db)
-    time.sleep(0.5)  # a's round outlasts the TTL (a pause, a long query)
-    assert b.acquire() and b.token == a.token + 1
+    # a's round outlasts the TTL (a pause, a long query): b takes the lease once it runs out.
+    wait_for(b.acquire, 5, "b to take the lease after a's TTL")
+    assert b.token == a.token + 1
     with pytest.raises(LeaseLost), sessions.begin() as db:
         db.add(Home(home_id="late-by-a", name="a", created_at=0.0))
         a.fence(db)
