@@ -65,24 +65,25 @@ class Camera:
         depth = FAR * NEAR / (FAR - (FAR - NEAR) * d)
         return np.ascontiguousarray(rgb), depth, np.asarray(seg, np.int32).reshape(self.height, self.width)
 
-    def pixel_to_floor(self, u: float, v: float, z: float = 0.0) -> np.ndarray:
-        """The point at height z that pixel (u, v) sees: (x, y)."""
+    def _ray(self, u: float, v: float) -> tuple[np.ndarray, np.ndarray]:
+        """Where pixel (u, v)'s ray crosses the near and the far plane (world points)."""
         u, v = u - RENDER_OFFSET[0], v - RENDER_OFFSET[1]
         ndc = np.array([2.0 * u / self.width - 1.0, 1.0 - 2.0 * v / self.height])
         near = self._clip_to_world @ np.array([ndc[0], ndc[1], -1.0, 1.0])
         far = self._clip_to_world @ np.array([ndc[0], ndc[1], 1.0, 1.0])
-        a, b = near[:3] / near[3], far[:3] / far[3]
+        return near[:3] / near[3], far[:3] / far[3]
+
+    def pixel_to_floor(self, u: float, v: float, z: float = 0.0) -> np.ndarray:
+        """The point at height z that pixel (u, v) sees: (x, y)."""
+        a, b = self._ray(u, v)
         t = (z - a[2]) / (b[2] - a[2])
         return (a + t * (b - a))[:2]
 
     def pixel_to_point(self, u: float, v: float, depth_m: float) -> np.ndarray:
         """The world point (x, y, z) that pixel (u, v) sees at depth `depth_m` (along the view
         axis, what `render` gives): where a robot that reads its depth camera aims."""
-        u, v = u - RENDER_OFFSET[0], v - RENDER_OFFSET[1]
-        ndc = np.array([2.0 * u / self.width - 1.0, 1.0 - 2.0 * v / self.height])
-        near = self._clip_to_world @ np.array([ndc[0], ndc[1], -1.0, 1.0])
-        far = self._clip_to_world @ np.array([ndc[0], ndc[1], 1.0, 1.0])
-        ray = far[:3] / far[3] - near[:3] / near[3]
+        a, b = self._ray(u, v)
+        ray = b - a
         eye = np.asarray(self.pose.eye, float)
         forward = np.asarray(self.pose.target, float) - eye
         forward /= np.linalg.norm(forward)
