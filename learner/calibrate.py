@@ -3,10 +3,11 @@
 A robot that joins the fleet is unknown to the current model's NMN, which gives it the prior
 shared by all robots. Its own error is what its one-hot slot adds: one column of the NMN's first
 layer and one of its per-robot logits (`robot_skip`). Calibration gives the robot a slot (a new
-one, starting at zero: the shared prior) and fits those two columns alone, by the same
-marginal likelihood as stage 2 of training, on the robot's own episodes, with the GPN's scores
-computed once. Nothing another robot's prediction depends on changes, so a calibrated model is the
-current model plus one robot, and it takes seconds rather than a retraining. Run on a recent
+one, starting at zero: the shared prior) and fits those two columns alone (and in a model with a
+field term the robot's two columns of `robot_field`), by the same marginal likelihood as stage 2
+of training, on the robot's own episodes, with the GPN's scores computed once. Nothing another
+robot's prediction depends on changes, so a calibrated model is the current model plus one
+robot, and it takes seconds rather than a retraining. Run on a recent
 window of a known robot's episodes, the same fit follows an error that drifts: it refits the
 error's level there. In a model with a drift term the robot's trend (`robot_drift`) stays as
 training fitted it over the robot's whole life, and a new robot's stays at none: within one window
@@ -61,7 +62,9 @@ def with_robot(model: RobustGrasp, robot_id: str) -> RobustGrasp:
     for own in ROBOT_OWN:
         key = f"nmn.{own}.weight"
         if key in state:
-            state[key] = torch.cat([state[key][:, :n], torch.zeros(state[key].shape[0], 1)], dim=1)
+            per = grown.state_dict()[key].shape[1] // (n + 1)  # inputs per robot: 2 for its field
+            w = state[key]
+            state[key] = torch.cat([w[:, : per * n], torch.zeros(w.shape[0], per)], dim=1)
     grown.load_state_dict(state)
     return grown.eval()
 
@@ -95,6 +98,10 @@ def calibrate(
     masks = [torch.zeros_like(p) for p in params]
     masks[0][:, d + column] = 1.0
     masks[1][:, column] = 1.0
+    if nmn.robot_field is not None:
+        params.append(nmn.robot_field.weight)
+        masks.append(torch.zeros_like(nmn.robot_field.weight))
+        masks[-1][:, 2 * column : 2 * column + 2] = 1.0
     hooks = []
     for p, mask in zip(params, masks, strict=True):
         p.requires_grad_(True)

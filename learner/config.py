@@ -61,6 +61,12 @@ class ModelConfig:
     # (learner/train.py), kept in the manifest.
     drift_origin: float = 0.0
     drift_span_s: float = 0.0
+    # The noise network also gives each robot outputs linear in the grasp's pixel (`robot_field`),
+    # beside its constant ones (`robot_skip`): a miscalibration's scale and rotation move a grasp
+    # further the further it is from the image centre, so its error is a field over the image,
+    # which one robot's few hundred outcomes pin down far sooner than the shared layers learn it.
+    # Without it a robot's field is left to the shared layers (the paper's).
+    field: bool = False
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 

@@ -92,13 +92,16 @@ class NoiseModelNetwork(nn.Module):
         self.robot_skip = nn.Linear(max(self.n_robots, 1), outputs, bias=False)
         # A robot's error that changes over its life: per robot, outputs linear in the grasp's age.
         self.robot_drift = nn.Linear(max(self.n_robots, 1), outputs, bias=False) if config.drift else None
+        # A robot's error as a field over the image: per robot, outputs linear in the grasp's
+        # pixel, measured from the image centre (two inputs per robot, robot after robot).
+        self.robot_field = nn.Linear(2 * max(self.n_robots, 1), outputs, bias=False) if config.field else None
         self.scene_norm = nn.LayerNorm(d)
         nodes = candidate_offsets(1.0, config.grid)  # the candidate centres, in spacings
         self.register_buffer("nodes", torch.tensor(nodes, dtype=torch.float32), persistent=False)
         # Start from a prior that favours the commanded patch (a robot is roughly calibrated):
         # on the grid P(z = 0) = 0.5 and the rest even; the Gaussian centred on it, at
         # START_SIGMA. The robot's own outputs start at zero.
-        for layer in (self.fc[-1], self.robot_skip, self.robot_drift):
+        for layer in (self.fc[-1], self.robot_skip, self.robot_drift, self.robot_field):
             if layer is not None:
                 nn.init.zeros_(layer.weight)
         with torch.no_grad():
@@ -125,6 +128,9 @@ class NoiseModelNetwork(nn.Module):
             out = out + self.robot_skip(robot_onehot)
             if self.robot_drift is not None:
                 out = out + self.robot_drift(robot_onehot * age[:, None])
+            if self.robot_field is not None:
+                centred = pixel_uv - 0.5  # pixels come as shares of the image's side
+                out = out + self.robot_field((robot_onehot[:, :, None] * centred[:, None, :]).flatten(1))
         if self.config.noise == "grid":
             return torch.log_softmax(out, dim=1)
         return gaussian_log_weights(out[:, :2], MIN_SIGMA + nn.functional.softplus(out[:, 2]), self.nodes)

@@ -25,7 +25,7 @@ from learner.networks import RobustGrasp, marginalize
 
 # The NMN's parameters that belong to one robot each (its one-hot's outputs): trained at their own
 # learning rate in stage 2, and alone in calibration (learner/calibrate.py).
-ROBOT_OWN = ("robot_skip", "robot_drift")
+ROBOT_OWN = ("robot_skip", "robot_drift", "robot_field")
 
 # progress(stage, epoch, epochs, loss, samples_per_second)
 Progress = Callable[[str, int, int, float, float], None]

@@ -28,10 +28,36 @@ from learner.networks import RobustGrasp
 # /5: the NMN has a drift term (ModelConfig.drift, its clock and its `robot_drift` layer). A model
 # without one is still written as /4, so that agents of the Fleet before /5 can run it; a /3 or /4
 # file has none, and loads as it was trained.
-FORMAT = "robust-grasp/5"
+# /6: the NMN has a per-robot field over the image (ModelConfig.field, its `robot_field` layer).
+# As with /5, a model without one is written in the oldest format that holds it.
+FORMAT = "robust-grasp/6"
 _FAMILY, _VERSION = FORMAT.split("/")
+_WITHOUT_FIELD = "robust-grasp/5"
 _WITHOUT_DRIFT = "robust-grasp/4"
-_STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT)
+_STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT, _WITHOUT_FIELD)
+
+
+# The config keys each format added: a file written in an older format leaves them out, so that
+# a Fleet of that format, which refuses a key it does not know, reads it.
+_ADDED_KEYS = {
+    "robust-grasp/5": ("drift", "drift_origin", "drift_span_s"),
+    "robust-grasp/6": ("field",),
+}
+
+
+def format_of(config: ModelConfig) -> str:
+    """The oldest format that holds a model of `config`, so that older agents run what they can."""
+    if config.field:
+        return FORMAT
+    return _WITHOUT_FIELD if config.drift else _WITHOUT_DRIFT
+
+
+def config_in(fmt: str, config: ModelConfig) -> dict[str, Any]:
+    """`config` as a manifest of format `fmt` writes it: without the keys of later formats
+    (at their defaults there, which is what `format_of` chose `fmt` for)."""
+    version = int(fmt.partition("/")[2])
+    later = {k for f, keys in _ADDED_KEYS.items() if int(f.partition("/")[2]) > version for k in keys}
+    return {k: v for k, v in config.to_dict().items() if k not in later}
 
 
 def sha256_of(path: Path) -> str:
@@ -57,8 +83,9 @@ def save(
     weights = folder / f"{version}.safetensors"
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     save_file(state, str(weights))
+    fmt = format_of(model.config)
     manifest = {
-        "format": FORMAT if model.config.drift else _WITHOUT_DRIFT,
+        "format": fmt,
         "version": version,
         "kind": kind,
         "weights": weights.name,
@@ -66,7 +93,7 @@ def save(
         "size_bytes": weights.stat().st_size,
         "created_at": time.time(),
         "backbone": model.config.backbone,
-        "config": model.config.to_dict(),
+        "config": config_in(fmt, model.config),
         "metrics": metrics or {},
         "dataset": dataset or {},
     }

@@ -57,6 +57,16 @@ def paper(
             )
         ),
     ] = "point",
+    nmn_field: Annotated[
+        bool,
+        typer.Option(
+            help=(
+                "Robust-Grasp's noise network also gives each robot a field over the image "
+                "(its error growing away from the image centre), not only the paper's constant "
+                "per-robot term."
+            )
+        ),
+    ] = False,
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -119,6 +129,7 @@ def paper(
         seed=seed,
         depth=depth,
         depth_reference=depth_reference,
+        nmn_field=nmn_field,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

@@ -37,6 +37,7 @@ MODEL = ConfigOptions(
     "depth",
     "depth_reference",
     "drift",
+    "field",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

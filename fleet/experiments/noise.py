@@ -109,6 +109,7 @@ NOISE_MODELS: dict[str, tuple[str, dict[str, int | str | bool]]] = {
     "5x5": ("5x5, 5 px", {"grid": 5, "spacing": 5}),
     "gaussian": ("Gaussian on 5x5 nodes, 4 px", {"grid": 5, "spacing": 4, "noise": "gaussian"}),
     "drift": ("3x3, 8 px, with a drift term", {"grid": 3, "spacing": 8, "drift": True}),
+    "field": ("3x3, 8 px, with a field term", {"grid": 3, "spacing": 8, "field": True}),
 }
 PAPER_GRID, DRIFT_MODEL = NOISE_MODELS["paper"][0], NOISE_MODELS["drift"][0]
 # The run-time correction's two rules: held-out evidence (the default), and the NMN's confidence.
@@ -135,7 +136,8 @@ class NoiseConfig:
     # Random grasps the oracle tries per scene in saved physics states before executing the best.
     oracle_k: int = 10
     # Comma-separated noise models to set beside the paper's: 5x5 (a finer, wider grid), gaussian
-    # (a continuous offset), drift (the paper's grid with a drift term).
+    # (a continuous offset), drift (the paper's grid with a drift term), field (the paper's grid
+    # with a per-robot field over the image).
     models: str = "5x5,gaussian,drift"
     # Every model judges grasps by the robots' noisy depth images too, not by RGB alone as the
     # paper's do (ModelConfig.depth); the untrained network beside them gets the same inputs.

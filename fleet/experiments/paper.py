@@ -110,6 +110,9 @@ class PaperConfig:
     depth: bool = False
     # What a depth model's channel is measured from (ModelConfig.depth_reference).
     depth_reference: str = "point"
+    # Robust-Grasp's noise network gives each robot a field over the image too (ModelConfig.field),
+    # not only the paper's constant per-robot term.
+    nmn_field: bool = False
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -260,6 +263,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 robot_ids=sorted({r.robot_id for r in data}),
                 depth=config.depth,
                 depth_reference=config.depth_reference,
+                field=config.nmn_field,
             ),
             TrainConfig(
                 stage1_epochs=config.stage1_epochs,
@@ -286,6 +290,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             robot_ids=sorted({r.robot_id for r in home_train}),
             depth=config.depth,
             depth_reference=config.depth_reference,
+            field=config.nmn_field,
         )
     )
     say("evaluating on the held-out sets...")

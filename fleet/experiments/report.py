@@ -84,6 +84,14 @@ def write_report(path: Path, r: Results) -> None:
             if c.depth
             else "Every model judges a grasp by its RGB patch alone, as the paper's do."
         ),
+        *(
+            [
+                "Robust-Grasp's noise network gives each robot a field over the image besides its "
+                "constant term (`--nmn-field`, ModelConfig.field)."
+            ]
+            if c.nmn_field
+            else []
+        ),
         (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."
@@ -397,12 +405,17 @@ def _nmn(r: Results) -> list[str]:
             "mean predicted and the mean true executed offset. "
             "Largest weights: NMN's mean distribution, its two heaviest candidates."
         ),
+        (
+            "The pixel alone: the well-defined top-1 of the robot's error fitted as an affine field "
+            "over the image (simulator ground truth), what a noise model that knew that field but "
+            "not each grasp's jitter would score."
+        ),
         "",
         (
-            "| robot | bias | top-1 | well-defined top-1 | predicted mean shift (px) "
+            "| robot | bias | top-1 | well-defined top-1 | the pixel alone | predicted mean shift (px) "
             "| true mean shift (px) | shift error (px) | largest weights |"
         ),
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for robot, rec in sorted(e.recovery.items()):
         top = np.argsort(rec.mean_distribution)[::-1][:2]
@@ -410,9 +423,13 @@ def _nmn(r: Results) -> list[str]:
         top1 = fmt(round(rec.top1 * rec.n), rec.n)
         n = rec.well_defined_n
         well_defined_top1 = fmt(round(rec.well_defined_top1 * n), n) if n else "-"
+        pixel_alone = (
+            "-" if np.isnan(rec.well_defined_field_top1) else f"{100 * rec.well_defined_field_top1:.0f}%"
+        )
         shift, true_shift = rec.predicted_shift_px, rec.true_shift_px
         L.append(
             f"| {robot} | {_bias(r.biases.get(robot, RobotBias()))} | {top1} | {well_defined_top1} | "
+            f"{pixel_alone} | "
             f"{shift[0]:+.1f}, {shift[1]:+.1f} | {true_shift[0]:+.1f}, {true_shift[1]:+.1f} | "
             f"{rec.shift_error_px:.1f} | {weights} |"
         )
@@ -524,7 +541,8 @@ def _verdicts(r: Results) -> list[str]:
                 f"- NMN, {robot} ({rec.n:,} held-out episodes): shift error {rec.shift_error_px:.1f} px "
                 f"({'within' if rec.shift_error_px <= 1.5 else 'not within'} 1.5 px); "
                 f"well-defined top-1 {100 * rec.well_defined_top1:.0f}% "
-                f"({'>=' if rec.well_defined_top1 >= 0.8 else 'below'} 80%)."
+                f"({'>=' if rec.well_defined_top1 >= 0.8 else 'below'} 80%; "
+                f"the pixel alone {100 * rec.well_defined_field_top1:.0f}%)."
             )
     d = robust_minus_patch(r)
     L.append(

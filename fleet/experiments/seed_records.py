@@ -22,6 +22,9 @@ RECORD = "directions.json"
 # PaperConfig fields that say where and how a run was made, not what it measured: seeds that
 # differ only in these are summarised together.
 NOT_SETTINGS = ("seed", "out", "work_dir", "endpoint", "command", "reuse_store", "notes")
+# Settings added after seeds first kept their records, with the value every run before had: an
+# older record is read as having run at it, so that it still joins the runs of the same settings.
+ADDED_SETTINGS: dict[str, Any] = {"nmn_field": False}
 # The packages whose code makes the figures: uncommitted changes there mark a record's commit.
 CODE = ("fleet", "learner", "sim_fleet", "agent")
 
@@ -86,6 +89,7 @@ def load_records(out: Path) -> tuple[list[SeedRecord], list[str]]:
         try:
             d = json.loads(path.read_text())
             d["shown"] = {claim: (str(fig), bool(holds)) for claim, (fig, holds) in d["shown"].items()}
+            d["settings"] = ADDED_SETTINGS | d["settings"]
             record = SeedRecord(**d)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             uncounted.append(f"{folder.name}: {RECORD} unreadable ({type(e).__name__}: {e})")

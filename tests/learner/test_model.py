@@ -83,15 +83,16 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
         load(manifest)
     # A newer Fleet's file is not "outdated": retraining would not help this one read it.
     manifest.write_text(json.dumps(data | {"format": "robust-grasp/9"}))
-    with pytest.raises(WeightsError, match="not a robust-grasp/5 manifest") as refused:
+    with pytest.raises(WeightsError, match="not a robust-grasp/6 manifest") as refused:
         load(manifest)
     assert not isinstance(refused.value, OutdatedWeightsError)
     # A /4 file has no drift term, and a /3 one no depth_reference either; their depth models
     # measured from the grasp point, as the default does, so each loads as it was trained.
     depth = json.loads(save(RobustGrasp(ModelConfig(depth=True)), tmp_path, "v2").read_text())
-    assert depth["format"] == "robust-grasp/4"  # no drift term: what agents before /5 can run
-    for key in ("drift", "drift_origin", "drift_span_s"):
-        del depth["config"][key]
+    # No drift or field term: written as /4, without the keys of later formats, which an agent
+    # before /5 would refuse.
+    assert depth["format"] == "robust-grasp/4"
+    assert not {"drift", "drift_origin", "drift_span_s", "field"} & set(depth["config"])
     manifest.write_text(json.dumps(depth | {"format": "robust-grasp/4"}))
     model, read = load(manifest)
     assert read["format"] == "robust-grasp/4" and not model.config.drift

@@ -33,10 +33,12 @@ def make_dataset(
     spread: float = 10.0,
     robots: dict[str, tuple[int, int]] = SHIFTS,
     drift: dict[str, tuple[float, float]] | None = None,
+    scale: dict[str, float] | None = None,
 ) -> list[EpisodeRecord]:
     """`n` episodes at times 0 .. n-1 s; a robot in `drift` adds to its shift in proportion to
-    the time, reaching its drift (pixels) at the last episode."""
-    drift = drift or {}
+    the time, reaching its drift (pixels) at the last episode; one in `scale` adds that share of
+    the command's distance from the image centre (a calibration's scale error)."""
+    drift, scale = drift or {}, scale or {}
     rng = np.random.default_rng(seed)
     blobs = folder / "blobs"
     records = []
@@ -53,6 +55,8 @@ def make_dataset(
         # Commands scatter around the disc the same way whatever the robot.
         u = float(np.clip(cu + rng.uniform(-spread, spread), 0, size - 1))
         v = float(np.clip(cv_ + rng.uniform(-spread, spread), 0, size - 1))
+        k = scale.get(robot, 0.0)
+        su, sv = su + k * (u - size / 2), sv + k * (v - size / 2)
         eu, ev = u + su, v + sv
         success = bool(np.hypot(eu - cu, ev - cv_) <= radius)
         ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
