@@ -66,7 +66,7 @@ class ModelConfig:
     # further the further it is from the image centre, so its error is a field over the image,
     # which one robot's few hundred outcomes pin down far sooner than the shared layers learn it.
     # Without it a robot's field is left to the shared layers (the paper's).
-    field: bool = False
+    pixel_field: bool = False
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 

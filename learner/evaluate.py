@@ -200,7 +200,7 @@ def noise_recovery(
         true_patch = nearest_candidate(truth, spacing, side)
         hits = noise[idx].argmax(1) == true_patch
         near = np.linalg.norm(truth - offsets[true_patch], axis=1) <= spacing / 3
-        field = field_candidates(np.array([(records[i].u, records[i].v) for i in idx]), truth, spacing, side)
+        fitted = field_candidates(np.array([(records[i].u, records[i].v) for i in idx]), truth, spacing, side)
         out[robot] = NoiseRecovery(
             n=len(idx),
             top1=float(hits.mean()),
@@ -209,8 +209,8 @@ def noise_recovery(
             predicted_shift_px=tuple(float(x) for x in (noise[idx] @ offsets).mean(0)),
             true_shift_px=tuple(float(x) for x in truth.mean(0)),
             mean_distribution=tuple(float(x) for x in noise[idx].mean(0)),
-            well_defined_field_top1=float((field[near] == true_patch[near]).mean())
-            if field is not None and near.any()
+            well_defined_field_top1=float((fitted[near] == true_patch[near]).mean())
+            if fitted is not None and near.any()
             else float("nan"),
         )
     return out
@@ -220,9 +220,10 @@ def field_candidates(
     pixels: np.ndarray, truth: np.ndarray, spacing: float, side: int = 3
 ) -> np.ndarray | None:
     """Per grasp, the candidate nearest to its robot's error at its pixel, that error taken as an
-    affine field over the image (least squares of the true offsets on the pixels): a
-    miscalibration's offset, scale and rotation are one, so what this cannot tell is each grasp's
-    own jitter. (N, 2), (N, 2) -> (N,); None under 6 grasps."""
+    affine field over the image (least squares of the true offsets on the commanded pixels, on
+    these grasps): an approximation of what a miscalibration's offset, scale and rotation do,
+    which leaves each grasp's own jitter untold; not exact under a tilted camera's perspective,
+    so a noise model can beat it. (N, 2), (N, 2) -> (N,); None under 6 grasps."""
     if len(pixels) < 6:
         return None
     x = np.column_stack([pixels, np.ones(len(pixels))])

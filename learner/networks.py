@@ -94,7 +94,9 @@ class NoiseModelNetwork(nn.Module):
         self.robot_drift = nn.Linear(max(self.n_robots, 1), outputs, bias=False) if config.drift else None
         # A robot's error as a field over the image: per robot, outputs linear in the grasp's
         # pixel, measured from the image centre (two inputs per robot, robot after robot).
-        self.robot_field = nn.Linear(2 * max(self.n_robots, 1), outputs, bias=False) if config.field else None
+        self.robot_field = (
+            nn.Linear(2 * max(self.n_robots, 1), outputs, bias=False) if config.pixel_field else None
+        )
         self.scene_norm = nn.LayerNorm(d)
         nodes = candidate_offsets(1.0, config.grid)  # the candidate centres, in spacings
         self.register_buffer("nodes", torch.tensor(nodes, dtype=torch.float32), persistent=False)

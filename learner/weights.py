@@ -28,7 +28,7 @@ from learner.networks import RobustGrasp
 # /5: the NMN has a drift term (ModelConfig.drift, its clock and its `robot_drift` layer). A model
 # without one is still written as /4, so that agents of the Fleet before /5 can run it; a /3 or /4
 # file has none, and loads as it was trained.
-# /6: the NMN has a per-robot field over the image (ModelConfig.field, its `robot_field` layer).
+# /6: the NMN has a per-robot field over the image (ModelConfig.pixel_field, its `robot_field` layer).
 # As with /5, a model without one is written in the oldest format that holds it.
 FORMAT = "robust-grasp/6"
 _FAMILY, _VERSION = FORMAT.split("/")
@@ -41,13 +41,13 @@ _STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT, _WITHOUT_FIELD)
 # a Fleet of that format, which refuses a key it does not know, reads it.
 _ADDED_KEYS = {
     "robust-grasp/5": ("drift", "drift_origin", "drift_span_s"),
-    "robust-grasp/6": ("field",),
+    "robust-grasp/6": ("pixel_field",),
 }
 
 
 def format_of(config: ModelConfig) -> str:
     """The oldest format that holds a model of `config`, so that older agents run what they can."""
-    if config.field:
+    if config.pixel_field:
         return FORMAT
     return _WITHOUT_FIELD if config.drift else _WITHOUT_DRIFT
 

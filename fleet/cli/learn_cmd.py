@@ -37,7 +37,7 @@ MODEL = ConfigOptions(
     "depth",
     "depth_reference",
     "drift",
-    "field",
+    "pixel_field",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

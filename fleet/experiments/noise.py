@@ -109,7 +109,7 @@ NOISE_MODELS: dict[str, tuple[str, dict[str, int | str | bool]]] = {
     "5x5": ("5x5, 5 px", {"grid": 5, "spacing": 5}),
     "gaussian": ("Gaussian on 5x5 nodes, 4 px", {"grid": 5, "spacing": 4, "noise": "gaussian"}),
     "drift": ("3x3, 8 px, with a drift term", {"grid": 3, "spacing": 8, "drift": True}),
-    "field": ("3x3, 8 px, with a field term", {"grid": 3, "spacing": 8, "field": True}),
+    "field": ("3x3, 8 px, with a field term", {"grid": 3, "spacing": 8, "pixel_field": True}),
 }
 PAPER_GRID, DRIFT_MODEL = NOISE_MODELS["paper"][0], NOISE_MODELS["drift"][0]
 # The run-time correction's two rules: held-out evidence (the default), and the NMN's confidence.

@@ -110,7 +110,7 @@ class PaperConfig:
     depth: bool = False
     # What a depth model's channel is measured from (ModelConfig.depth_reference).
     depth_reference: str = "point"
-    # Robust-Grasp's noise network gives each robot a field over the image too (ModelConfig.field),
+    # Robust-Grasp's noise network gives each robot a field over the image too (ModelConfig.pixel_field),
     # not only the paper's constant per-robot term.
     nmn_field: bool = False
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
@@ -263,7 +263,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 robot_ids=sorted({r.robot_id for r in data}),
                 depth=config.depth,
                 depth_reference=config.depth_reference,
-                field=config.nmn_field,
+                pixel_field=config.nmn_field and not patch_only,  # Patch-Grasp has no NMN to change
             ),
             TrainConfig(
                 stage1_epochs=config.stage1_epochs,
@@ -290,7 +290,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             robot_ids=sorted({r.robot_id for r in home_train}),
             depth=config.depth,
             depth_reference=config.depth_reference,
-            field=config.nmn_field,
+            pixel_field=config.nmn_field,
         )
     )
     say("evaluating on the held-out sets...")

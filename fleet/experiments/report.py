@@ -87,7 +87,7 @@ def write_report(path: Path, r: Results) -> None:
         *(
             [
                 "Robust-Grasp's noise network gives each robot a field over the image besides its "
-                "constant term (`--nmn-field`, ModelConfig.field)."
+                "constant term (`--nmn-field`, ModelConfig.pixel_field)."
             ]
             if c.nmn_field
             else []
@@ -387,6 +387,11 @@ def _live(r: Results) -> list[str]:
     return L
 
 
+def _percent(share: float) -> str:
+    """A share as a whole percentage; "-" where there was nothing to measure it on (nan)."""
+    return "-" if np.isnan(share) else f"{100 * share:.0f}%"
+
+
 def _nmn(r: Results) -> list[str]:
     e = r.table1[("Robust-Grasp / Home", "Home")]
     L = [
@@ -423,9 +428,7 @@ def _nmn(r: Results) -> list[str]:
         top1 = fmt(round(rec.top1 * rec.n), rec.n)
         n = rec.well_defined_n
         well_defined_top1 = fmt(round(rec.well_defined_top1 * n), n) if n else "-"
-        pixel_alone = (
-            "-" if np.isnan(rec.well_defined_field_top1) else f"{100 * rec.well_defined_field_top1:.0f}%"
-        )
+        pixel_alone = _percent(rec.well_defined_field_top1)
         shift, true_shift = rec.predicted_shift_px, rec.true_shift_px
         L.append(
             f"| {robot} | {_bias(r.biases.get(robot, RobotBias()))} | {top1} | {well_defined_top1} | "
@@ -540,9 +543,9 @@ def _verdicts(r: Results) -> list[str]:
             L.append(
                 f"- NMN, {robot} ({rec.n:,} held-out episodes): shift error {rec.shift_error_px:.1f} px "
                 f"({'within' if rec.shift_error_px <= 1.5 else 'not within'} 1.5 px); "
-                f"well-defined top-1 {100 * rec.well_defined_top1:.0f}% "
+                f"well-defined top-1 {_percent(rec.well_defined_top1)} "
                 f"({'>=' if rec.well_defined_top1 >= 0.8 else 'below'} 80%; "
-                f"the pixel alone {100 * rec.well_defined_field_top1:.0f}%)."
+                f"the pixel alone {_percent(rec.well_defined_field_top1)})."
             )
     d = robust_minus_patch(r)
     L.append(

@@ -278,7 +278,7 @@ FLAGS = {
         --credentials --episode-rate --require-consent --shard --roles --train-args --metrics-listen
         --alert-url --verbose""",
     ("train",): """--data-dir --folder --db --out --held-out-home --held-out-share --backbone --patch-size
-        --noise --depth --depth-reference --drift --spacing --grid --pretrained --stage1-epochs
+        --noise --depth --depth-reference --drift --pixel-field --spacing --grid --pretrained --stage1-epochs
         --stage2-epochs --batch-size --workers --patch-only --version --baseline --seed --turn --colour
         --device --require-consent""",
     ("demo",): """--robots --homes --trainings --retrain-after --episodes-per-model --train-args
@@ -525,7 +525,7 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
     ("experiment", "option", "value", "named"),
     [
         ("paper", "--depth-reference", "flor", "point, floor"),
-        ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift)"),
+        ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
     ],
 )
 def test_an_experiment_refuses_an_unknown_choice_before_collecting(

@@ -14,7 +14,8 @@ from support.synthetic import make_dataset
 
 from learner.calibrate import calibrate, with_robot
 from learner.config import ModelConfig
-from learner.evaluate import evaluate, field_candidates
+from learner.data import EpisodeRecord
+from learner.evaluate import evaluate, field_candidates, noise_recovery
 from learner.networks import RobustGrasp
 from learner.patches import candidate_offsets, nearest_candidate
 from learner.train import TrainConfig, train
@@ -31,7 +32,7 @@ def _noise(model: RobustGrasp, robots: list[str], pixels: torch.Tensor = PIXELS)
 
 def test_the_field_term_starts_at_zero_and_is_each_robots_own() -> None:
     plain = RobustGrasp(ModelConfig(robot_ids=["a", "b"])).eval()
-    model = RobustGrasp(ModelConfig(robot_ids=["a", "b"], field=True)).eval()
+    model = RobustGrasp(ModelConfig(robot_ids=["a", "b"], pixel_field=True)).eval()
     model.load_state_dict(plain.state_dict(), strict=False)
     # Untrained, the field changes nothing: the prior is the paper's, wherever the grasp is.
     assert torch.allclose(_noise(model, ["a"]), _noise(plain, ["a"]))
@@ -52,7 +53,7 @@ def test_the_field_term_starts_at_zero_and_is_each_robots_own() -> None:
 
 def test_a_new_robot_gets_a_field_of_its_own_and_the_others_keep_theirs(tmp_path: Path) -> None:
     torch.manual_seed(0)
-    model = RobustGrasp(ModelConfig(robot_ids=["a", "b"], field=True)).eval()
+    model = RobustGrasp(ModelConfig(robot_ids=["a", "b"], pixel_field=True)).eval()
     with torch.no_grad():
         model.nmn.robot_field.weight.normal_()
     grown = with_robot(model, "new")
@@ -63,19 +64,42 @@ def test_a_new_robot_gets_a_field_of_its_own_and_the_others_keep_theirs(tmp_path
     calibrated, report = calibrate(model, "new", records, tmp_path / "blobs", epochs=5)
     assert report.new_robot
     field = calibrated.nmn.robot_field.weight
-    assert field[:, 4:].abs().sum() > 0, "calibration fits the new robot's field"
+    assert field[:, 4].abs().sum() > 0 and field[:, 5].abs().sum() > 0, "the new robot's field, u and v"
     assert torch.equal(field[:, :4], grown.nmn.robot_field.weight[:, :4]), "and no other robot's"
 
 
-def test_a_field_model_is_written_as_format_6_and_reads_back(tmp_path: Path) -> None:
-    model = RobustGrasp(ModelConfig(robot_ids=["a"], field=True))
-    manifest = save(model, tmp_path, "f1")
-    assert json.loads(manifest.read_text())["format"] == "robust-grasp/6"
-    loaded, _ = load(manifest)
-    assert loaded.config.field and torch.equal(loaded.nmn.robot_field.weight, model.nmn.robot_field.weight)
-    # A drift model without a field stays /5, readable by the Fleet before fields.
-    drift = json.loads(save(RobustGrasp(ModelConfig(drift=True)), tmp_path, "d1").read_text())
-    assert drift["format"] == "robust-grasp/5" and "field" not in drift["config"]
+# The config keys of the formats before /6, as the Fleet of each wrote them (a Fleet refuses a
+# key it does not know, so a file in an older format must hold these and no others).
+KEYS_4 = {
+    "backbone",
+    "patch_size",
+    "spacing",
+    "grid",
+    "noise",
+    "scene_size",
+    "robot_ids",
+    "nmn_hidden",
+    "robot_dropout",
+    "depth",
+    "depth_reference",
+    "pretrained_path",
+}
+KEYS_5 = KEYS_4 | {"drift", "drift_origin", "drift_span_s"}
+
+
+def test_a_field_model_is_written_as_format_6_and_the_others_as_before(tmp_path: Path) -> None:
+    model = RobustGrasp(ModelConfig(robot_ids=["a"], pixel_field=True, drift=True, drift_span_s=9.0))
+    with torch.no_grad():
+        model.nmn.robot_field.weight.normal_()
+    manifest = json.loads(save(model, tmp_path, "f1").read_text())
+    assert manifest["format"] == "robust-grasp/6" and set(manifest["config"]) == KEYS_5 | {"pixel_field"}
+    loaded, _ = load(tmp_path / "f1.json")
+    assert loaded.config.pixel_field and loaded.config.drift_span_s == 9.0
+    assert torch.equal(loaded.nmn.robot_field.weight, model.nmn.robot_field.weight)
+    # Without a field, a drift model stays /5 and a plain one /4, each with its format's keys only.
+    for config, fmt, keys in ((ModelConfig(drift=True), "5", KEYS_5), (ModelConfig(), "4", KEYS_4)):
+        written = json.loads(save(RobustGrasp(config), tmp_path, f"v{fmt}").read_text())
+        assert written["format"] == f"robust-grasp/{fmt}" and set(written["config"]) == keys, written
 
 
 def test_the_pixel_alone_tells_the_candidate_of_an_error_that_is_a_field_not_of_jitter() -> None:
@@ -93,6 +117,27 @@ def test_the_pixel_alone_tells_the_candidate_of_an_error_that_is_a_field_not_of_
     assert field_candidates(pixels[:5], scaled[:5], 8.0) is None
 
 
+def test_held_out_recovery_reports_what_the_pixel_alone_decides() -> None:
+    """noise_recovery fits each robot's field on its own grasps: half a spacing off at the centre,
+    a robot with a scale error is told apart by where its grasps are, one with jitter alone is not."""
+    rng = np.random.default_rng(1)
+    records, noise = [], np.full((900, 9), 1 / 9)
+    for i in range(900):
+        robot = ("scaled", "jittered", "flat")[i % 3]
+        u, v = rng.uniform(0, 128, 2)
+        du, dv = {"scaled": (4.0 + 0.1 * (u - 64), 0.0), "jittered": (4.0, 0.0), "flat": (8.0, 0.0)}[robot]
+        du, dv = du + rng.normal(0, 1.5 if robot == "jittered" else 0.5), dv + rng.normal(0, 0.5)
+        records.append(
+            EpisodeRecord(
+                f"e{i}", robot, "h", "0" * 64, 128, 128, u, v, 0, True, executed_u=u + du, executed_v=v + dv
+            )
+        )
+    recovery = noise_recovery(records, noise, 8.0)
+    assert recovery["scaled"].well_defined_field_top1 > 0.95, recovery["scaled"]
+    assert 0.3 < recovery["jittered"].well_defined_field_top1 < 0.7, recovery["jittered"]
+    assert recovery["flat"].well_defined_field_top1 == 1.0, recovery["flat"]
+
+
 @pytest.mark.slow
 def test_a_robot_whose_error_grows_across_the_image_is_given_it_where_the_grasp_is(tmp_path: Path) -> None:
     """Robot "s" is half a spacing off (+4 px in u) at the image centre, and its scale error adds a
@@ -104,7 +149,7 @@ def test_a_robot_whose_error_grows_across_the_image_is_given_it_where_the_grasp_
     records = make_dataset(tmp_path / "train", 1600, seed=0, robots=robots, scale={"s": 0.2})
     test_records = make_dataset(tmp_path / "test", 1600, seed=1, robots=robots, scale={"s": 0.2})
     config = TrainConfig(stage1_epochs=2, stage2_epochs=4, batch_size=64, workers=0, turn=False, seed=0)
-    model, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(field=True), config)
+    model, _ = train(records, tmp_path / "train" / "blobs", ModelConfig(pixel_field=True), config)
     sides = [
         [r for r in test_records if r.robot_id == "s" and (r.u < 22 if left else r.u > 42)] for left in (1, 0)
     ]

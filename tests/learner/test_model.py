@@ -92,7 +92,7 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
     # No drift or field term: written as /4, without the keys of later formats, which an agent
     # before /5 would refuse.
     assert depth["format"] == "robust-grasp/4"
-    assert not {"drift", "drift_origin", "drift_span_s", "field"} & set(depth["config"])
+    assert not {"drift", "drift_origin", "drift_span_s", "pixel_field"} & set(depth["config"])
     manifest.write_text(json.dumps(depth | {"format": "robust-grasp/4"}))
     model, read = load(manifest)
     assert read["format"] == "robust-grasp/4" and not model.config.drift
