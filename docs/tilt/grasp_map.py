@@ -1,19 +1,19 @@
 """Where on an object's silhouette a grasp succeeds, at a camera tilt: the simulator's own answer.
 
-    .venv/bin/python docs/tilt/grasp_map.py 2 12     # tilt in degrees, scenes
-    .venv/bin/python docs/tilt/grasp_map.py 22 12
+    .venv/bin/python docs/tilt/grasp_map.py 2 40     # tilt in degrees, scenes
+    .venv/bin/python docs/tilt/grasp_map.py 22 40
 
-An accurate robot (no bias, no jitter) in home-1 of seed 0, its camera tilted as asked. For each
-object wholly inside the image in each scene, grasps are tried (in saved physics states, undone
-after) at the centroid of the object's visible silhouette moved by -8 to +8 px along the image's v
-axis, and, apart, along its u axis, at four angles; a point counts as a success when one of them
-lifts the object. A straight-down camera gives a map symmetric about the centroid. Under a tilt
-the near side of an object shows below its top and the floor behind it is hidden, so grasps below
-the silhouette's centre close on the object and grasps above it reach the floor beyond: the map
-leans towards +v (docs/learning.md, section 19). The lean is measured per object, as its success
-4 to 8 px below the centroid minus 4 to 8 px above it, and the same along u, where no lean is
-expected, with a 95% bootstrap interval over objects. About 10 minutes per tilt for 20 scenes on a
-busy 2-core machine.
+An accurate robot (no bias, no jitter; its depth sensor's noise on) in home-1 of seed 0, its camera
+tilted as asked. For each object whose visible silhouette lies at least 12 px inside the image,
+grasps are tried (in saved physics states, undone after) at the silhouette's centroid moved by -8
+to +8 px along the image's v axis, and apart along its u axis, at four angles; a point counts as a
+success when one of them lifts an object. Each object hides a strip of floor on its side away
+from the camera's nadir, so a grasp just past it on that side reaches the floor beyond: from a
+tilt of half the view's height (15 degrees), where the nadir leaves the image, every object hides
+floor above it and the map leans towards +v (docs/learning.md, section 19). The lean is measured
+per object, as its success 4 to 8 px below the centroid minus 4 to 8 px above it, and the same
+along u (right minus left), with a 95% bootstrap interval over objects. Three to five minutes per
+tilt for 20 scenes, seven to nine for 40, on a busy 2-core machine.
 """
 
 from __future__ import annotations
