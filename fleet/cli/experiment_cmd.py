@@ -27,7 +27,7 @@ def paper(
             help=(
                 "small (minutes: 1,200 episodes per dataset), "
                 "medium (the paper's fleet with 6,000 per dataset, about half an hour) "
-                "or paper (the paper's ~28,000 per dataset, about an hour and a quarter on two cores)."
+                "or paper (the paper's ~28,000 per dataset, about two and a half hours on two cores)."
             )
         ),
     ] = "small",

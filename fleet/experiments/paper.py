@@ -72,7 +72,7 @@ SCALES: dict[str, dict] = {
         lab_robots=2,
         model_curve=False,
     ),
-    # The paper's dataset size (about 28,000 grasps each side), about an hour and a half here.
+    # The paper's dataset size (about 28,000 grasps each side): 153 minutes here with depth.
     # Robust-Grasp's own curve over data is left out at this scale for time (the GPN's is there).
     "paper": dict(
         episodes=28000,
