@@ -101,9 +101,12 @@ class SimRobot(Robot):
         window = depth[max(0, i - r) : i + r + 1, max(0, j - r) : j + r + 1]
         return self.world.camera.pixel_to_point(u, v, float(np.median(window)))
 
-    def _execute(self, u: float, v: float, theta_deg: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _execute(
+        self, u: float, v: float, theta_deg: float, *, settle: bool
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
         """The believed and the really executed point of a commanded grasp (x, y, z; the arm keeps
-        the believed height, the bias moves it on the ground), and its outcome."""
+        the believed height, the bias moves it on the ground), and its outcome; `settle` as in
+        `World.grasp_at`."""
         camera = self.world.camera
         believed = self._aim(u, v)
         centre = camera.pixel_to_floor(camera.width / 2, camera.height / 2)
@@ -113,10 +116,13 @@ class SimRobot(Robot):
         )
         executed = np.array([executed_xy[0], executed_xy[1], believed[2]])
         yaw = camera.image_angle_to_yaw(u, v, theta_deg)
-        return believed, executed, self.world.grasp_at(float(executed[0]), float(executed[1]), yaw)
+        success = self.world.grasp_at(float(executed[0]), float(executed[1]), yaw, settle=settle)
+        return believed, executed, success
 
     def grasp(self, u: float, v: float, theta_deg: float) -> GraspResult:
-        believed, executed, success = self._execute(u, v, theta_deg)
+        # The last grasp of a scene is followed by a new one, not by a picture of this one.
+        pictured_again = self._grasps_in_scene + 1 < self.config.scene_every
+        believed, executed, success = self._execute(u, v, theta_deg, settle=pictured_again)
         # Where the executed point shows in the image: for an accurate robot, the commanded pixel.
         executed_uv = self.world.camera.floor_to_pixel(executed[:2], float(executed[2]))
         self._grasps_in_scene += 1
@@ -142,7 +148,7 @@ class SimRobot(Robot):
         """
         jitter = self.rng.bit_generator.state  # the real grasp after the trials draws the same jitter
         with self.world.saved():
-            success = self._execute(u, v, theta_deg)[2]
+            success = self._execute(u, v, theta_deg, settle=False)[2]
         self.rng.bit_generator.state = jitter
         return success
 

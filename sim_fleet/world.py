@@ -172,8 +172,13 @@ class World:
                 boxes.append((float(us.min()), float(vs.min()), float(us.max() + 1), float(vs.max() + 1)))
         return rgb, depth, boxes
 
-    def grasp_at(self, x: float, y: float, yaw: float) -> bool:
-        """Execute the planar grasp at world (x, y); True when an object rose clear of the floor."""
+    def grasp_at(self, x: float, y: float, yaw: float, *, settle: bool = True) -> bool:
+        """Execute the planar grasp at world (x, y); True when an object rose clear of the floor.
+
+        `settle`: let what the grasp moved or dropped come to rest, for the next picture of this
+        scene. Without one (the scene is replaced next, or the physics restored) the steps are
+        saved: settling after every grasp was about a fifth of a collecting robot's physics.
+        """
         c = dict(physicsClientId=self.client)
         before = {b: p.getBasePositionAndOrientation(b, **c)[0][2] for b in self.in_scene}
         self.gripper.grasp(x, y, yaw, self.step)
@@ -186,7 +191,8 @@ class World:
             p.getBasePositionAndOrientation(b, **c)[0][2] < LIFT_Z + 0.1 for b in lifted
         )
         self.gripper.park()
-        self.settle()  # what the grasp moved or dropped comes to rest before the next picture
+        if settle:
+            self.settle()
         return success
 
     @contextmanager

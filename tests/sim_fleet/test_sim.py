@@ -7,6 +7,7 @@ import sqlite3
 from pathlib import Path
 
 import numpy as np
+import pybullet as p
 import pytest
 from support.processes import Processes
 
@@ -96,6 +97,50 @@ def test_accurate_robot_succeeds_at_a_good_spot_biased_robot_misses_towards_its_
     assert accurate_wins >= 4, accurate_wins
     assert biased_wins <= 2, biased_wins
     assert all(abs(d - 1.0) < 0.05 for d in directions), directions
+
+
+def test_a_grasp_settles_the_scene_only_when_it_is_pictured_again() -> None:
+    """The first grasp of a scene leaves it at rest for the next picture; the last one leaves the
+    settling to the new scene that replaces it; either way the next picture shows nothing moving."""
+    robot = _robot()
+    settles = 0
+    settle = robot.world.settle
+
+    def counted() -> int:
+        nonlocal settles
+        settles += 1
+        return settle()
+
+    robot.world.settle = counted  # type: ignore[method-assign]
+    for k in range(4):
+        obs = robot.observe()
+        # A new scene before grasps 0 and 2, a settle after grasp 0 and 2 only: one per picture.
+        assert settles == k + 1, (k, settles)
+        moving = [
+            np.linalg.norm(p.getBaseVelocity(b, physicsClientId=robot.world.client)[0])
+            for b in robot.world.in_scene
+        ]
+        assert max(moving) < 0.05, (k, moving)
+        u0, v0, u1, v1 = obs.objects[0]
+        robot.grasp((u0 + u1) / 2, (v0 + v1) / 2, 0.0)
+    robot.close()
+
+
+def test_a_trial_foretells_the_grasp_and_leaves_the_scene_as_it_was() -> None:
+    """What the oracle rests on: a grasp tried in a saved physics state has the outcome the real
+    grasp then has, jitter included, and the scene's picture is the same after the trial."""
+    robot = _robot(RobotBias(offset_m=(0.01, 0.0), jitter_m=0.003), kind="lab")
+    agreed, successes = 0, 0
+    for _ in range(6):
+        u, v, theta = _good_spot(robot)
+        before = robot.world.render()[0]
+        foretold = robot.trial(u, v, theta)
+        assert np.array_equal(robot.world.render()[0], before)
+        success = robot.grasp(u, v, theta).success
+        agreed += foretold == success
+        successes += success
+    robot.close()
+    assert agreed == 6 and 0 < successes, (agreed, successes)
 
 
 def test_ground_truth_patch_matches_executed_offset() -> None:
