@@ -67,6 +67,25 @@ def paper(
             )
         ),
     ] = False,
+    grid: Annotated[
+        int,
+        typer.Option(
+            help=(
+                "Side of Robust-Grasp's grid of candidate patches (odd): 3, the paper's 9; 5 with "
+                "--spacing 4 expresses errors between the paper's candidates."
+            )
+        ),
+    ] = 3,
+    spacing: Annotated[int, typer.Option(help="Pixels between neighbouring candidate patches.")] = 8,
+    noise: Annotated[
+        str,
+        typer.Option(
+            help=(
+                "Robust-Grasp's distribution of a robot's offset: grid (a weight per candidate, the "
+                "paper's) or gaussian (a continuous 2-D offset over the candidates)."
+            )
+        ),
+    ] = "grid",
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -109,13 +128,18 @@ def paper(
     from fleet.cli.common import setup_logging
     from fleet.experiments.paper import SCALES, PaperConfig, run_paper
     from fleet.experiments.seeds import run_seeds
-    from learner.config import DEPTH_REFERENCES
+    from learner.config import DEPTH_REFERENCES, ModelConfig
+    from learner.errors import LearnerError
 
     if scale not in SCALES:
         raise typer.BadParameter(f"one of {', '.join(sorted(SCALES))}", param_hint="--scale")
     # Refused before collection starts, not when the first model is built half an hour in.
     if depth_reference not in DEPTH_REFERENCES:
         raise typer.BadParameter(f"one of {', '.join(DEPTH_REFERENCES)}", param_hint="--depth-reference")
+    try:
+        ModelConfig(grid=grid, spacing=spacing, noise=noise)
+    except LearnerError as e:
+        raise typer.BadParameter(str(e), param_hint="--grid, --spacing or --noise") from None
     try:
         seed_list = [int(s) for s in seeds.split(",")] if seeds else None
     except ValueError:
@@ -130,6 +154,9 @@ def paper(
         depth=depth,
         depth_reference=depth_reference,
         nmn_field=nmn_field,
+        grid=grid,
+        spacing=spacing,
+        noise=noise,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

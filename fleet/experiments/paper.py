@@ -113,6 +113,12 @@ class PaperConfig:
     # Robust-Grasp's noise network gives each robot a field over the image too (ModelConfig.pixel_field),
     # not only the paper's constant per-robot term.
     nmn_field: bool = False
+    # Robust-Grasp's noise model (ModelConfig.grid, spacing, noise): the paper's 3x3 grid 8 px
+    # apart by default; a 5x5 grid 4 px apart expresses errors between the paper's candidates, and
+    # a Gaussian offset a mean anywhere among them. Patch-Grasp has no noise model to change.
+    grid: int = 3
+    spacing: int = 8
+    noise: str = "grid"
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -140,6 +146,16 @@ class PaperConfig:
         if scale not in SCALES:
             raise ValueError(f"scale must be one of {sorted(SCALES)}, not {scale!r}")
         return cls(scale=scale, **(SCALES[scale] | {k: v for k, v in overrides.items() if v is not None}))
+
+
+def noise_settings(config: PaperConfig) -> dict[str, object]:
+    """The ModelConfig settings of Robust-Grasp's noise model in this experiment."""
+    return {
+        "pixel_field": config.nmn_field,
+        "grid": config.grid,
+        "spacing": config.spacing,
+        "noise": config.noise,
+    }
 
 
 def _held_out(r: EpisodeRecord, share: float) -> bool:
@@ -263,7 +279,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 robot_ids=sorted({r.robot_id for r in data}),
                 depth=config.depth,
                 depth_reference=config.depth_reference,
-                pixel_field=config.nmn_field and not patch_only,  # Patch-Grasp has no NMN to change
+                **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
             ),
             TrainConfig(
                 stage1_epochs=config.stage1_epochs,
@@ -290,7 +306,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             robot_ids=sorted({r.robot_id for r in home_train}),
             depth=config.depth,
             depth_reference=config.depth_reference,
-            pixel_field=config.nmn_field,
+            **noise_settings(config),
         )
     )
     say("evaluating on the held-out sets...")

@@ -92,6 +92,19 @@ def write_report(path: Path, r: Results) -> None:
             if c.nmn_field
             else []
         ),
+        *(
+            [
+                f"Robust-Grasp's noise network weighs a {c.grid}x{c.grid} grid of candidate patches "
+                f"{c.spacing} px apart (`--grid {c.grid} --spacing {c.spacing}`)"
+                + (
+                    ", as a continuous 2-D offset integrated over them (`--noise gaussian`)."
+                    if c.noise == "gaussian"
+                    else ", a weight per candidate."
+                )
+            ]
+            if (c.grid, c.spacing, c.noise) != (3, 8, "grid")
+            else []
+        ),
         (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."
@@ -399,7 +412,8 @@ def _nmn(r: Results) -> list[str]:
         "## NMN recovery (Robust-Grasp / Home on Home held out)",
         "",
         (
-            "Top-1: NMN's most likely patch is the one the grasp was executed in (chance 1 in 9). "
+            "Top-1: NMN's most likely patch is the one the grasp was executed in "
+            f"(chance 1 in {r.config.grid**2}). "
             "Well-defined top-1: the same over"
         ),
         (

@@ -72,12 +72,16 @@ def test_seeds_on_disk_join_and_what_cannot_count_is_named(tmp_path: Path) -> No
 def test_a_record_from_before_a_setting_existed_joins_the_runs_at_its_default(tmp_path: Path) -> None:
     config = PaperConfig.at_scale("medium", depth=True)
     old = _record(config, 0, "aaa1111", {FIRST: ("0.8", True)})
-    old.settings.pop("nmn_field")  # written before the option was
+    for added in ("nmn_field", "grid", "spacing", "noise"):
+        old.settings.pop(added)  # written before the options were
     save_record(tmp_path / "seed-0", old)
     save_record(tmp_path / "seed-1", _record(dataclasses.replace(config, nmn_field=True), 1, "bbb2222", {}))
+    finer = dataclasses.replace(config, grid=5, spacing=4)
+    save_record(tmp_path / "seed-2", _record(finer, 2, "ccc3333", {}))
     records, _ = load_records(tmp_path)
     assert records[0].settings == settings_of(config), records[0].settings
     assert records[1].settings != settings_of(config), "a run with the field is not one without"
+    assert records[2].settings == settings_of(finer) != settings_of(config), "nor one on another grid"
 
 
 def test_a_record_names_the_code_it_ran() -> None:

@@ -525,6 +525,8 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
     ("experiment", "option", "value", "named"),
     [
         ("paper", "--depth-reference", "flor", "point, floor"),
+        ("paper", "--grid", "4", "odd and at least 3, not 4"),
+        ("paper", "--noise", "gauss", "noise must be one of ('grid', 'gaussian'), not 'gauss'"),
         ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
     ],
 )
