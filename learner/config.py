@@ -67,6 +67,14 @@ class ModelConfig:
     # which one robot's few hundred outcomes pin down far sooner than the shared layers learn it.
     # Without it a robot's field is left to the shared layers (the paper's).
     pixel_field: bool = False
+    # A patch channel that says how far down the image each of the patch's pixels lies from the
+    # grasp point (`view_code`, learner/patches.py). A turned patch keeps no sense of the image's
+    # up, and under a tilted camera up and down differ: an object's near side shows below its top,
+    # and the floor right behind it is hidden, so grasps just below an object's silhouette close on
+    # it and grasps just above it reach the floor beyond (docs/learning.md, section 19). Without it
+    # a GPN cannot tell the two apart, and the noise network takes the difference for the robot's
+    # error (the paper's patches have no such channel).
+    view_channel: bool = False
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 
@@ -91,8 +99,8 @@ class ModelConfig:
 
     @property
     def channels(self) -> int:
-        """Channels of a grasp patch: RGB, and depth when the model judges by it."""
-        return 4 if self.depth else 3
+        """Channels of a grasp patch: RGB, then depth when the model judges by it, then the view code."""
+        return 3 + int(self.depth) + int(self.view_channel)
 
     def age(self, times: np.ndarray) -> np.ndarray:
         """Ages (float32) of grasps made at fleet-clock `times` (s): -0.5 at the oldest training

@@ -174,6 +174,7 @@ class CropCache:
                 config.grid,
                 depth,
                 config.depth_reference,
+                config.view_channel,
             )
             self.scenes[i] = cv2.resize(
                 rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA

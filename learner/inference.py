@@ -99,7 +99,7 @@ class GraspPlanner:
         size = self.model.config.patch_size
         patches = np.stack(
             [
-                grasp_patch(rgb, depth, u, v, angle_of_bin(b), size, c.depth_reference)
+                grasp_patch(rgb, depth, u, v, angle_of_bin(b), size, c.depth_reference, c.view_channel)
                 for u, v in centres
                 for b in range(N_BINS)
             ]

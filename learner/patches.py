@@ -87,6 +87,8 @@ def canonical_patch(image: np.ndarray, u: float, v: float, theta_deg: float, siz
     )
 
 
+# The view code's value at the patch centre (`view_code`).
+VIEW_ZERO = 128
 # The depth code measured from the grasp point: millimetres nearer the camera than the patch's
 # centre, this value at the centre; the reference is the median of a window this many pixels
 # either side of the centre (a single pixel would carry the sensor's noise into the whole patch).
@@ -182,6 +184,21 @@ def _floor_plane(inverse: np.ndarray) -> np.ndarray | None:
     return (design @ plane).reshape(h, w)
 
 
+def view_code(theta_deg: float, size: int) -> np.ndarray:
+    """(size, size) uint8: how far down the image each pixel of a grasp's canonical patch lies from
+    the patch's centre, in shares of the patch's half diagonal (`VIEW_ZERO` at the centre, +-127 at
+    the corners' reach), so that a network on the turned patch knows which way the camera looks.
+
+    The same for every candidate of a grasp (they share its angle), and exact at any grasp point,
+    since it is computed from the turn, not cut from an image whose edges it could run past.
+    """
+    turn = canonical_matrix(0.0, 0.0, theta_deg, size)[:, :2]  # image to patch; its inverse is its transpose
+    c = (size - 1) / 2
+    y, x = np.mgrid[0:size, 0:size] - c
+    down = turn[0, 1] * x + turn[1, 1] * y
+    return np.clip(np.rint(VIEW_ZERO + 127 * down / (c * math.sqrt(2))), 0, 255).astype(np.uint8)
+
+
 def grasp_patch(
     rgb: np.ndarray,
     depth: np.ndarray | None,
@@ -190,14 +207,17 @@ def grasp_patch(
     theta_deg: float,
     size: int,
     reference: str = "point",
+    view: bool = False,
 ) -> np.ndarray:
-    """(size, size, 3) canonical RGB patch of a grasp, or (size, size, 4) with its depth code when
-    the image's `depth_image` for `reference` is given."""
-    patch = canonical_patch(rgb, u, v, theta_deg, size)
-    if depth is None:
-        return patch
-    coded = depth_code(canonical_patch(np.asarray(depth, np.float32), u, v, theta_deg, size), reference)
-    return np.concatenate([patch, coded[..., None]], axis=2)
+    """(size, size, C) canonical patch of a grasp: RGB; then its depth code when the image's
+    `depth_image` for `reference` is given; then its `view_code` when `view`."""
+    channels = [canonical_patch(rgb, u, v, theta_deg, size)]
+    if depth is not None:
+        coded = depth_code(canonical_patch(np.asarray(depth, np.float32), u, v, theta_deg, size), reference)
+        channels.append(coded[..., None])
+    if view:
+        channels.append(view_code(theta_deg, size)[..., None])
+    return channels[0] if len(channels) == 1 else np.concatenate(channels, axis=2)
 
 
 def candidate_patches(
@@ -210,12 +230,14 @@ def candidate_patches(
     side: int = 3,
     depth: np.ndarray | None = None,
     reference: str = "point",
+    view: bool = False,
 ) -> np.ndarray:
-    """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order
-    (C = 4, with each candidate's own depth code, when the image's `depth_image` is given)."""
+    """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order,
+    with each candidate's own depth code when the image's `depth_image` is given, and the grasp's
+    `view_code` when `view` (`grasp_patch`)."""
     return np.stack(
         [
-            grasp_patch(image, depth, u + du, v + dv, theta_deg, size, reference)
+            grasp_patch(image, depth, u + du, v + dv, theta_deg, size, reference, view)
             for du, dv in candidate_offsets(spacing, side)
         ]
     )

@@ -30,11 +30,13 @@ from learner.networks import RobustGrasp
 # file has none, and loads as it was trained.
 # /6: the NMN has a per-robot field over the image (ModelConfig.pixel_field, its `robot_field` layer).
 # As with /5, a model without one is written in the oldest format that holds it.
-FORMAT = "robust-grasp/6"
+# /7: the GPN's patches may have a view channel (ModelConfig.view_channel); likewise.
+FORMAT = "robust-grasp/7"
 _FAMILY, _VERSION = FORMAT.split("/")
+_WITHOUT_VIEW = "robust-grasp/6"
 _WITHOUT_FIELD = "robust-grasp/5"
 _WITHOUT_DRIFT = "robust-grasp/4"
-_STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT, _WITHOUT_FIELD)
+_STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT, _WITHOUT_FIELD, _WITHOUT_VIEW)
 
 
 # The config keys each format added: a file written in an older format leaves them out, so that
@@ -42,13 +44,16 @@ _STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT, _WITHOUT_FIELD)
 _ADDED_KEYS = {
     "robust-grasp/5": ("drift", "drift_origin", "drift_span_s"),
     "robust-grasp/6": ("pixel_field",),
+    "robust-grasp/7": ("view_channel",),
 }
 
 
 def format_of(config: ModelConfig) -> str:
     """The oldest format that holds a model of `config`, so that older agents run what they can."""
-    if config.pixel_field:
+    if config.view_channel:
         return FORMAT
+    if config.pixel_field:
+        return _WITHOUT_VIEW
     return _WITHOUT_FIELD if config.drift else _WITHOUT_DRIFT
 
 

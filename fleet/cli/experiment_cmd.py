@@ -86,6 +86,16 @@ def paper(
             )
         ),
     ] = "grid",
+    view_channel: Annotated[
+        bool,
+        typer.Option(
+            help=(
+                "Every GPN's patches also say which way the image's v axis runs in the turned "
+                "patch, so that under a tilted camera a network can tell an object below the grasp "
+                "point from one above it."
+            )
+        ),
+    ] = False,
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -157,6 +167,7 @@ def paper(
         grid=grid,
         spacing=spacing,
         noise=noise,
+        view_channel=view_channel,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

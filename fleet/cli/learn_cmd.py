@@ -38,6 +38,7 @@ MODEL = ConfigOptions(
     "depth_reference",
     "drift",
     "pixel_field",
+    "view_channel",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

@@ -45,12 +45,21 @@ def model_chooser(policy: GraspPlanner, correct: bool = False) -> Chooser:
 
 
 def untrained_policy(
-    seed: int, robot_ids: list[str] | None = None, depth: bool = False, depth_reference: str = "point"
+    seed: int,
+    robot_ids: list[str] | None = None,
+    depth: bool = False,
+    depth_reference: str = "point",
+    view_channel: bool = False,
 ) -> GraspPlanner:
     """The inference pipeline with a randomly initialised network: the learning ablated (with the
     same inputs as the learned model it stands beside)."""
     torch.manual_seed(seed)
-    config = ModelConfig(robot_ids=list(robot_ids or []), depth=depth, depth_reference=depth_reference)
+    config = ModelConfig(
+        robot_ids=list(robot_ids or []),
+        depth=depth,
+        depth_reference=depth_reference,
+        view_channel=view_channel,
+    )
     return GraspPlanner(RobustGrasp(config), seed=seed)
 
 

@@ -119,6 +119,9 @@ class PaperConfig:
     grid: int = 3
     spacing: int = 8
     noise: str = "grid"
+    # Every GPN's patches have the view channel too (ModelConfig.view_channel): which way the
+    # image's v axis runs in the turned patch. The untrained network gets it as well.
+    view_channel: bool = False
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -280,6 +283,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 depth=config.depth,
                 depth_reference=config.depth_reference,
                 **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
+                view_channel=config.view_channel,
             ),
             TrainConfig(
                 stage1_epochs=config.stage1_epochs,
@@ -307,6 +311,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             depth=config.depth,
             depth_reference=config.depth_reference,
             **noise_settings(config),
+            view_channel=config.view_channel,
         )
     )
     say("evaluating on the held-out sets...")
@@ -373,7 +378,11 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         )
 
     untrained = untrained_policy(
-        config.seed, sorted(res.biases), depth=config.depth, depth_reference=config.depth_reference
+        config.seed,
+        sorted(res.biases),
+        depth=config.depth,
+        depth_reference=config.depth_reference,
+        view_channel=config.view_channel,
     )
     trials, s = config.trials, config.seed
 

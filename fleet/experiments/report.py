@@ -105,6 +105,14 @@ def write_report(path: Path, r: Results) -> None:
             if (c.grid, c.spacing, c.noise) != (3, 8, "grid")
             else []
         ),
+        *(
+            [
+                "Every GPN's patches carry the view channel: which way the image's v axis runs in "
+                "the turned patch (`--view-channel`, ModelConfig.view_channel)."
+            ]
+            if c.view_channel
+            else []
+        ),
         (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."

@@ -24,7 +24,13 @@ RECORD = "directions.json"
 NOT_SETTINGS = ("seed", "out", "work_dir", "endpoint", "command", "reuse_store", "notes")
 # Settings added after seeds first kept their records, with the value every run before had: an
 # older record is read as having run at it, so that it still joins the runs of the same settings.
-ADDED_SETTINGS: dict[str, Any] = {"nmn_field": False, "grid": 3, "spacing": 8, "noise": "grid"}
+ADDED_SETTINGS: dict[str, Any] = {
+    "nmn_field": False,
+    "grid": 3,
+    "spacing": 8,
+    "noise": "grid",
+    "view_channel": False,
+}
 # The packages whose code makes the figures: uncommitted changes there mark a record's commit.
 CODE = ("fleet", "learner", "sim_fleet", "agent")
 

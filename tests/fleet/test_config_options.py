@@ -278,9 +278,9 @@ FLAGS = {
         --credentials --episode-rate --require-consent --shard --roles --train-args --metrics-listen
         --alert-url --verbose""",
     ("train",): """--data-dir --folder --db --out --held-out-home --held-out-share --backbone --patch-size
-        --noise --depth --depth-reference --drift --pixel-field --spacing --grid --pretrained --stage1-epochs
-        --stage2-epochs --batch-size --workers --patch-only --version --baseline --seed --turn --colour
-        --device --require-consent""",
+        --noise --depth --depth-reference --drift --pixel-field --view-channel --spacing --grid --pretrained
+        --stage1-epochs --stage2-epochs --batch-size --workers --patch-only --version --baseline --seed
+        --turn --colour --device --require-consent""",
     ("demo",): """--robots --homes --trainings --retrain-after --episodes-per-model --train-args
         --depth --max-minutes --seed --data-dir --viewer --live-trials""",
     ("agent",): """--robot-id --connect --driver --driver-options --outbox --fleet-id --collect
