@@ -25,7 +25,7 @@ def turn_half(patches: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def jitter_colour(images: torch.Tensor, rng: np.random.Generator, strength: float = 0.3) -> torch.Tensor:
     """(B, ..., C, H, W) in [-0.5, 0.5]: per sample, the colour channels (the first 3) shuffled,
-    then gain, contrast and brightness; a depth channel (the 4th) is left as it is.
+    then gain, contrast and brightness; the channels after RGB (depth, view) are left as they are.
 
     Shuffling the channels keeps every edge and shading an object has while making its colour
     (and the floor's) no clue to the outcome. All patches of one sample get the same change.

@@ -55,8 +55,8 @@ class SmallCNN(nn.Module):
 class ResNet18(nn.Module):
     """torchvision's ResNet-18 trunk (512-d), ImageNet weights from a local file if given.
 
-    With a depth channel, the first convolution gets a fourth input whose weights start at zero:
-    pretrained RGB features are kept as they are, and the depth channel is learnt from there.
+    With channels beyond RGB (depth, view), the first convolution gets inputs for them whose weights
+    start at zero: pretrained RGB features are kept as they are, and the rest is learnt from there.
     """
 
     out_dim = 512

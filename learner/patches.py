@@ -24,6 +24,10 @@ experiment paper --scale medium`, seed 0: a GPN trained on the executed patches 
 grasps ranks the unseen homes' novel objects at AUC 0.799 from RGB and 0.887 from RGB and the
 robots' noisy depth measured from the point; docs/learning.md, sections 13 and 14.)
 
+A model may also have a view channel last (`ModelConfig.view_channel`, `view_code`): how far down
+the image each patch pixel lies from the centre, turned with the patch, so that a network judging
+a turned patch both ways round can still tell the image's up from its down (sections 19 and 20).
+
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
 """

@@ -172,12 +172,14 @@ class World:
                 boxes.append((float(us.min()), float(vs.min()), float(us.max() + 1), float(vs.max() + 1)))
         return rgb, depth, boxes
 
-    def grasp_at(self, x: float, y: float, yaw: float, *, settle: bool = True) -> bool:
+    def grasp_at(self, x: float, y: float, yaw: float, *, settle: bool) -> bool:
         """Execute the planar grasp at world (x, y); True when an object rose clear of the floor.
 
         `settle`: let what the grasp moved or dropped come to rest, for the next picture of this
         scene. Without one (the scene is replaced next, or the physics restored) the steps are
-        saved: settling after every grasp was about a fifth of a collecting robot's physics.
+        saved: settling after every grasp was about a fifth of a collecting robot's physics. Not
+        bit for bit the same as settling: the physics' history leaks into the next scene by
+        micrometres of depth (its pictures and outcomes were the same in a check of 10 grasps).
         """
         c = dict(physicsClientId=self.client)
         before = {b: p.getBasePositionAndOrientation(b, **c)[0][2] for b in self.in_scene}

@@ -2,6 +2,11 @@
 constant shift, judged by a GPN trained on the executed patches (the simulator's ground truth).
 
     .venv/bin/python docs/tilt/shift_likelihood.py STORE [--seed 2] [--robots r1,r3,r5,r6]
+        [--commanded | --recut 'r5=+7.3,+0.1 ...'] [--view-channel]
+
+With --recut the GPN is trained on the commanded patches moved by the shifts a noise model gave
+each robot: one step of alternating GPN and noise model, which should move the likeliest shifts
+towards the truth if alternating helps.
 
 With --commanded the GPN is trained on the commanded patches instead (Patch-Grasp: what a
 fleet without ground truth has), which says whether the outcomes reveal the shift to a model
@@ -19,6 +24,7 @@ A shift the outcomes reveal has its peak near the truth; one they do not has a f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -26,14 +32,16 @@ import numpy as np
 import torch
 
 from fleet.experiments.collection import store_records
-from fleet.experiments.paper import PaperConfig, _first, _held_out, executed
+from fleet.experiments.paper import PaperConfig, _first, _held_out, executed, training_of
 from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.data import load_depth, load_rgb, to_batch
 from learner.patches import depth_image, grasp_patch
-from learner.train import TrainConfig, train
+from learner.train import train
 
-SHIFTS = np.arange(-8, 11)  # pixels, along u and along v
+# Pixels, along u and along v: one candidate spacing either way, and 2 px more on the + side,
+# where seed 2's largest true shift lies (r4, +9.7 px in u).
+SHIFTS = np.arange(-8, 11)
 
 
 def main() -> None:
@@ -42,6 +50,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--robots", default="r1,r3,r5,r6")
     ap.add_argument("--view-channel", action="store_true", help="the GPN has the view channel too")
+    ap.add_argument(
+        "--recut",
+        default="",
+        help=(
+            "train the GPN on the commanded patches moved by each robot's shift as a noise model "
+            "predicted it, e.g. 'r5=+7.3,+0.1 r6=+8.0,+0.3' (one step of alternating the two)"
+        ),
+    )
     ap.add_argument(
         "--commanded",
         action="store_true",
@@ -59,19 +75,23 @@ def main() -> None:
         robot_ids=sorted({r.robot_id for r in train_set}), depth=True, view_channel=args.view_channel
     )
     t = time.time()
+    shifts = {k: tuple(map(float, v.split(","))) for k, v in (x.split("=") for x in args.recut.split())}
+    if shifts:
+        patches_of = [
+            dataclasses.replace(
+                r, u=r.u + shifts.get(r.robot_id, (0, 0))[0], v=r.v + shifts.get(r.robot_id, (0, 0))[1]
+            )
+            for r in train_set
+        ]
+    else:
+        patches_of = train_set if args.commanded else executed(train_set)
     model = train(
-        train_set if args.commanded else executed(train_set),
+        patches_of,
         blobs,
         model_config,
-        TrainConfig(
-            stage1_epochs=config.stage1_epochs,
-            stage2_epochs=config.stage2_epochs,
-            workers=1,
-            seed=args.seed,
-            patch_only=True,
-        ),
+        training_of(config, patch_only=True),
     )[0].eval()
-    which = "commanded" if args.commanded else "executed"
+    which = "recut" if shifts else "commanded" if args.commanded else "executed"
     print(f"GPN on {len(train_set)} {which} patches trained in {time.time() - t:.0f} s", flush=True)
     c = model.config
     for robot in args.robots.split(","):

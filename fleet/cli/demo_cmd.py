@@ -101,7 +101,13 @@ def _learning_table(config: DemoConfig, fleet, *, trials: int, seed: int) -> Tab
     policies = {
         "random policy": lambda: random_chooser(seed),
         "untrained network, same pipeline": lambda: model_chooser(
-            untrained_policy(seed, [r.id for r in fleet.robots], depth=depth)
+            untrained_policy(
+                seed,
+                [r.id for r in fleet.robots],
+                depth=depth,
+                depth_reference=model.config.depth_reference if model is not None else "point",
+                view_channel=model.config.view_channel if model is not None else False,
+            )
         ),
         "depth heuristic (centroid and axis)": lambda: depth_chooser(seed),
         f"simulator oracle (best of {ORACLE_K} tried in saved states): the ceiling": lambda: oracle_chooser(

@@ -161,6 +161,17 @@ def noise_settings(config: PaperConfig) -> dict[str, object]:
     }
 
 
+def training_of(config: PaperConfig, *, patch_only: bool) -> TrainConfig:
+    """How every model of this experiment is trained: the scale's epochs, the experiment's seed."""
+    return TrainConfig(
+        stage1_epochs=config.stage1_epochs,
+        stage2_epochs=config.stage2_epochs,
+        workers=1,
+        seed=config.seed,
+        patch_only=patch_only,
+    )
+
+
 def _held_out(r: EpisodeRecord, share: float) -> bool:
     """A stable share of episodes by what they are (robot, image, grasp), not by their random ids,
     so that the same seed holds out the same episodes."""
@@ -285,13 +296,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
                 view_channel=config.view_channel,
             ),
-            TrainConfig(
-                stage1_epochs=config.stage1_epochs,
-                stage2_epochs=config.stage2_epochs,
-                workers=1,
-                seed=config.seed,
-                patch_only=patch_only,
-            ),
+            training_of(config, patch_only=patch_only),
         )[0]
         res.timings[f"train {name}"] = time.time() - t
         return model

@@ -12,11 +12,16 @@ import numpy as np
 
 from fleet.experiments.stats import fmt, wilson
 from learner import metrics
+from learner.config import ModelConfig
 from learner.evaluate import Evaluation
 from learner.metrics import Interval, Scores, paired_logloss_difference
 from sim_fleet.bias import RobotBias
 
 UNSEEN = "Unseen homes, novel objects"
+
+
+# The paper's noise model (its grid, spacing and distribution): the report names any other.
+PAPERS_NOISE_MODEL = (ModelConfig().grid, ModelConfig().spacing, ModelConfig().noise)
 
 
 @dataclass
@@ -102,7 +107,7 @@ def write_report(path: Path, r: Results) -> None:
                     else ", a weight per candidate."
                 )
             ]
-            if (c.grid, c.spacing, c.noise) != (3, 8, "grid")
+            if (c.grid, c.spacing, c.noise) != PAPERS_NOISE_MODEL
             else []
         ),
         *(

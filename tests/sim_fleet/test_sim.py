@@ -99,7 +99,7 @@ def test_accurate_robot_succeeds_at_a_good_spot_biased_robot_misses_towards_its_
     assert all(abs(d - 1.0) < 0.05 for d in directions), directions
 
 
-def test_a_grasp_settles_the_scene_only_when_it_is_pictured_again() -> None:
+def test_a_grasp_settles_the_scene_only_when_it_is_pictured_again(monkeypatch: pytest.MonkeyPatch) -> None:
     """The first grasp of a scene leaves it at rest for the next picture; the last one leaves the
     settling to the new scene that replaces it; either way the next picture shows nothing moving."""
     robot = _robot()
@@ -111,7 +111,7 @@ def test_a_grasp_settles_the_scene_only_when_it_is_pictured_again() -> None:
         settles += 1
         return settle()
 
-    robot.world.settle = counted  # type: ignore[method-assign]
+    monkeypatch.setattr(robot.world, "settle", counted)
     for k in range(4):
         obs = robot.observe()
         # A new scene before grasps 0 and 2, a settle after grasp 0 and 2 only: one per picture.
