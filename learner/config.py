@@ -73,9 +73,9 @@ class ModelConfig:
     # and the floor right behind it is hidden, so grasps just below an object's silhouette close on
     # it and grasps just above it reach the floor beyond (docs/learning.md, section 19). Without it
     # a GPN cannot tell the two apart by position (only by appearance or the depth's gradient), and
-    # the noise network takes the difference for the robot's error. Measured on seed 2's medium
-    # store: it took an accurate robot's 2.4-px shift away on the paper's grid, not on the 5x5,
-    # and left the biased robots' errors (section 20). The paper's patches have no such channel.
+    # the noise network takes the difference for the robot's error. Measured on medium stores: it
+    # took an accurate robot's 2.4-px shift away (seed 2, the paper's grid; not on the 5x5), left
+    # seed 2's biased robots' errors and made seed 1's worse (section 20), so it is off by default.
     view_channel: bool = False
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
