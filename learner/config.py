@@ -77,6 +77,18 @@ class ModelConfig:
     # took an accurate robot's 2.4-px shift away (seed 2, the paper's grid; not on the 5x5), left
     # seed 2's biased robots' errors and made seed 1's worse (section 20), so it is off by default.
     view_channel: bool = False
+    # A patch channel like the view channel, but pointed at the camera's nadir (the point straight
+    # below it) and scaled by how far a point's height moves its floor in the image there
+    # (`parallax_code`, learner/patches.py): the geometry that decides which side of an object
+    # hides floor beyond it. It is computed from the floor plane each depth image shows and the
+    # camera's field of view (`camera_fov_deg`), so it needs `depth`. For a camera straight above
+    # the grasp it is flat, whatever the camera's tilt, which leaves a robot's shift nothing in
+    # the GPN to go to there (docs/learning.md, section 21).
+    parallax_channel: bool = False
+    # The fleet's cameras' vertical field of view (degrees; square pixels, the principal point at
+    # the image centre): what the parallax channel needs besides the depth image. One camera
+    # model for the fleet's robots.
+    camera_fov_deg: float | None = None
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
 
@@ -97,12 +109,26 @@ class ModelConfig:
             raise LearnerError(f"the candidate grid's side must be odd and at least 3, not {self.grid}")
         if self.backbone == "small" and self.patch_size < 24:
             raise LearnerError("the small backbone needs patches of at least 24 pixels")
+        if self.parallax_channel and not self.depth:
+            raise LearnerError("the parallax channel is computed from the depth image: it needs depth")
+        if self.parallax_channel and not (self.camera_fov_deg is not None and 0 < self.camera_fov_deg < 180):
+            raise LearnerError(
+                "the parallax channel needs the cameras' vertical field of view (camera_fov_deg, "
+                f"degrees between 0 and 180), not {self.camera_fov_deg!r}"
+            )
         self.nmn_hidden = tuple(self.nmn_hidden)
 
     @property
     def channels(self) -> int:
-        """Channels of a grasp patch: RGB, then depth when the model judges by it, then the view code."""
-        return 3 + int(self.depth) + int(self.view_channel)
+        """Channels of a grasp patch: RGB, then depth when the model judges by it, then the view
+        code, then the parallax code."""
+        return 3 + int(self.depth) + int(self.view_channel) + int(self.parallax_channel)
+
+    def patch_inputs(self) -> dict[str, Any]:
+        """The fields that say what a GPN's patches carry: a network of the same inputs (an
+        untrained one beside it, say) is `ModelConfig(**config.patch_inputs(), ...)`."""
+        names = ("depth", "depth_reference", "view_channel", "parallax_channel", "camera_fov_deg")
+        return {n: getattr(self, n) for n in names}
 
     def age(self, times: np.ndarray) -> np.ndarray:
         """Ages (float32) of grasps made at fleet-clock `times` (s): -0.5 at the oldest training

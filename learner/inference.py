@@ -19,7 +19,7 @@ from learner.angles import N_BINS, angle_of_bin
 from learner.data import to_batch, to_tensor
 from learner.errors import LearnerError
 from learner.networks import RobustGrasp
-from learner.patches import candidate_offsets, depth_image, grasp_patch
+from learner.patches import candidate_offsets, depth_image, floor_view, grasp_patch
 
 Box = tuple[float, float, float, float]
 BATCH = 2048
@@ -86,11 +86,13 @@ class GraspPlanner:
         """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each
         angle bin. `depth` (HxW metres) is needed by a model that judges by depth."""
         c = self.model.config
+        floor = None
         if not c.depth:
             depth = None
         elif depth is None:
             raise LearnerError("this model judges grasps by depth too; the observation has no depth image")
         else:
+            floor = floor_view(depth, c.camera_fov_deg) if c.parallax_channel else None
             depth = depth_image(depth, c.depth_reference)
         h, w = rgb.shape[:2]
         # No detector: a coarse grid over everything (every point costs 18 patches through the GPN).
@@ -99,7 +101,18 @@ class GraspPlanner:
         size = self.model.config.patch_size
         patches = np.stack(
             [
-                grasp_patch(rgb, depth, u, v, angle_of_bin(b), size, c.depth_reference, c.view_channel)
+                grasp_patch(
+                    rgb,
+                    depth,
+                    u,
+                    v,
+                    angle_of_bin(b),
+                    size,
+                    c.depth_reference,
+                    c.view_channel,
+                    parallax=c.parallax_channel,
+                    floor=floor,
+                )
                 for u, v in centres
                 for b in range(N_BINS)
             ]

@@ -27,6 +27,9 @@ robots' noisy depth measured from the point; docs/learning.md, sections 13 and 1
 A model may also have a view channel last (`ModelConfig.view_channel`, `view_code`): how far down
 the image each patch pixel lies from the centre, turned with the patch, so that a network judging
 a turned patch both ways round can still tell the image's up from its down (sections 19 and 20).
+And a parallax channel after it (`ModelConfig.parallax_channel`, `parallax_code`): the same, but
+pointed at the camera's nadir and as strong as a point's height moves its floor there in the
+image, from the floor plane the depth image shows and the camera's field of view (section 21).
 
 Pixel coordinates are continuous: pixel i covers [i, i + 1), so its centre is at i + 0.5.
 Angles run from +u towards +v (clockwise on screen, v down).
@@ -35,6 +38,7 @@ Angles run from +u towards +v (clockwise on screen, v down).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -105,7 +109,7 @@ FLOOR_ZERO = 16
 # Pixels within this share of their floor distance of the floor plane are the floor when the plane
 # is refitted (15 mm at a metre); one farther below it is a missing reading.
 FLOOR_BAND = 0.015
-# The percentile of a row's inverse depths the floor is first taken at (see `_floor_plane`).
+# The percentile of a row's inverse depths the floor is first taken at (see `_floor_coefficients`).
 FLOOR_PERCENTILE = 25
 
 
@@ -155,7 +159,19 @@ def height_above_floor(depth: np.ndarray) -> np.ndarray:
 
 def _floor_plane(inverse: np.ndarray) -> np.ndarray | None:
     """HxW inverse depth of the floor, from an image's inverse depths (NaN where missing); None
-    where fewer than two rows or columns have readings in most of their pixels.
+    where `_floor_coefficients` finds no floor."""
+    plane = _floor_coefficients(inverse)
+    if plane is None:
+        return None
+    h, w = inverse.shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    return plane[0] * uu + plane[1] * vv + plane[2]
+
+
+def _floor_coefficients(inverse: np.ndarray) -> np.ndarray | None:
+    """(a, b, c): the floor's inverse depth a * i + b * j + c at pixel index (i, j) (column, row),
+    from an image's inverse depths (NaN where missing); None where fewer than two rows or columns
+    have readings in most of their pixels.
 
     A pinhole camera sees a plane with an inverse depth affine in the pixel coordinates. Objects
     stand above the floor, nearer (a larger inverse depth), and a sensor's missing pixels may read
@@ -185,7 +201,7 @@ def _floor_plane(inverse: np.ndarray) -> np.ndarray | None:
         if floor.sum() < 3:
             break
         plane = np.linalg.lstsq(design[floor], flat[floor], rcond=None)[0]
-    return (design @ plane).reshape(h, w)
+    return plane
 
 
 def view_code(theta_deg: float, size: int) -> np.ndarray:
@@ -203,6 +219,92 @@ def view_code(theta_deg: float, size: int) -> np.ndarray:
     return np.clip(np.rint(VIEW_ZERO + 127 * down / (c * math.sqrt(2))), 0, 255).astype(np.uint8)
 
 
+# The parallax code's full scale: a parallax of this many pixels per share of the camera's height
+# (the nadir about two image sides away) reaches +-127 at the patch's corners (`parallax_code`).
+PARALLAX_FULL_PX = 256.0
+
+
+@dataclass(frozen=True)
+class FloorView:
+    """Where one image's floor lies for its camera: the floor's inverse depth, a * u + b * v + c
+    at continuous pixel (u, v) in 1/m, and the camera's focal length and principal point (pixels).
+
+    It says where the camera's nadir (the point straight below it) lies in the image, and how far
+    from a point the floor below it shows (`parallax`): what a grasp's jaws close on, when a robot
+    aims at the surface its depth camera reads and closes on that point's place on the floor.
+    """
+
+    plane: tuple[float, float, float]
+    focal_px: float
+    centre: tuple[float, float]
+
+    def _normal_over_height(self) -> np.ndarray:
+        """The floor's unit normal (towards the floor) divided by the camera's height above it,
+        in camera axes: a pinhole camera's floor plane n . X = H has the inverse depth
+        (n_x (u - cx) / f + n_y (v - cy) / f + n_z) / H."""
+        a, b, c = self.plane
+        (cu, cv), f = self.centre, self.focal_px
+        return np.array([a * f, b * f, c + a * cu + b * cv])
+
+    def nadir(self) -> tuple[float, float]:
+        """The pixel straight below the camera (the image of every vertical line's foot): where a
+        point's floor lies towards. Outside the image for a camera tilted more than half its view."""
+        m = self._normal_over_height()
+        (cu, cv), f = self.centre, self.focal_px
+        return cu + f * m[0] / m[2], cv + f * m[1] / m[2]
+
+    def parallax(self, u: float, v: float) -> np.ndarray:
+        """(2,) pixels: how far, and which way, the floor below a point seen at (u, v) lies from it
+        in the image, per share of the camera's height the point stands above the floor (to first
+        order: a point at height share s has its floor s * parallax away). Towards the nadir; zero
+        at it, and for a camera straight above, the vector to the image centre."""
+        m = self._normal_over_height()
+        a, b, c = self.plane
+        # H n_z / z_floor(u, v): the floor's depth at the pixel against the camera's height.
+        k = m[2] / float(m @ m) * (a * u + b * v + c)
+        nu, nv = self.nadir()
+        return k * np.array([nu - u, nv - v])
+
+
+def floor_view(depth: np.ndarray, fov_deg: float) -> FloorView | None:
+    """The FloorView of a depth image (metres along the optical axis; 0 or NaN where missing) from
+    a camera whose view is `fov_deg` high, its principal point at the image centre and its pixels
+    square; None where the image shows too little floor to fit, or a floor not in front of it."""
+    z = np.asarray(depth, np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    inverse = np.full(z.shape, np.nan)
+    inverse[valid] = 1.0 / z[valid]
+    coefficients = _floor_coefficients(inverse)
+    if coefficients is None:
+        return None
+    a, b, c = (float(x) for x in coefficients)
+    h, w = z.shape
+    # Pixel index i is continuous coordinate i + 0.5.
+    view = FloorView((a, b, c - 0.5 * (a + b)), (h / 2) / math.tan(math.radians(fov_deg) / 2), (w / 2, h / 2))
+    return view if view._normal_over_height()[2] > 0 else None
+
+
+def parallax_code(theta_deg: float, size: int, parallax: np.ndarray | None) -> np.ndarray:
+    """(size, size) uint8: how far towards the nadir each pixel of a grasp's canonical patch lies
+    from its centre, scaled by the grasp's `FloorView.parallax` (`VIEW_ZERO` at the centre; the
+    same everywhere where it is None, a floor not found). The view code pointed at the nadir and
+    as strong as a point's height moves its floor there: zero for a camera straight above the
+    grasp, whatever the camera's tilt elsewhere, so that a GPN can tell which side of an object
+    hides floor beyond it (docs/learning.md, sections 19 and 21).
+
+    Turned with the patch like the view code, so a patch and its half turn carry opposite codes.
+    """
+    if parallax is None:
+        return np.full((size, size), VIEW_ZERO, np.uint8)
+    turn = canonical_matrix(0.0, 0.0, theta_deg, size)[:, :2]  # image to patch; its inverse is its transpose
+    c = (size - 1) / 2
+    y, x = np.mgrid[0:size, 0:size] - c
+    right, down = turn[0, 0] * x + turn[1, 0] * y, turn[0, 1] * x + turn[1, 1] * y  # in the image
+    towards = parallax[0] * right + parallax[1] * down
+    scaled = 127 * towards / (PARALLAX_FULL_PX * c * math.sqrt(2))
+    return np.clip(np.rint(VIEW_ZERO + scaled), 0, 255).astype(np.uint8)
+
+
 def grasp_patch(
     rgb: np.ndarray,
     depth: np.ndarray | None,
@@ -212,15 +314,22 @@ def grasp_patch(
     size: int,
     reference: str = "point",
     view: bool = False,
+    *,
+    parallax: bool = False,
+    floor: FloorView | None = None,
 ) -> np.ndarray:
     """(size, size, C) canonical patch of a grasp: RGB; then its depth code when the image's
-    `depth_image` for `reference` is given; then its `view_code` when `view`."""
+    `depth_image` for `reference` is given; then its `view_code` when `view`; then its
+    `parallax_code` when `parallax`, from the image's `floor_view` (flat where it is None)."""
     channels = [canonical_patch(rgb, u, v, theta_deg, size)]
     if depth is not None:
         coded = depth_code(canonical_patch(np.asarray(depth, np.float32), u, v, theta_deg, size), reference)
         channels.append(coded[..., None])
     if view:
         channels.append(view_code(theta_deg, size)[..., None])
+    if parallax:
+        shift = None if floor is None else floor.parallax(u, v)
+        channels.append(parallax_code(theta_deg, size, shift)[..., None])
     return channels[0] if len(channels) == 1 else np.concatenate(channels, axis=2)
 
 
@@ -235,13 +344,19 @@ def candidate_patches(
     depth: np.ndarray | None = None,
     reference: str = "point",
     view: bool = False,
+    *,
+    parallax: bool = False,
+    floor: FloorView | None = None,
 ) -> np.ndarray:
     """(side^2, size, size, C): the canonical patch of each candidate centre, in candidate order,
-    with each candidate's own depth code when the image's `depth_image` is given, and the grasp's
-    `view_code` when `view` (`grasp_patch`)."""
+    with each candidate's own depth code when the image's `depth_image` is given, the grasp's
+    `view_code` when `view`, and each candidate's own `parallax_code` when `parallax`
+    (`grasp_patch`)."""
     return np.stack(
         [
-            grasp_patch(image, depth, u + du, v + dv, theta_deg, size, reference, view)
+            grasp_patch(
+                image, depth, u + du, v + dv, theta_deg, size, reference, view, parallax=parallax, floor=floor
+            )
             for du, dv in candidate_offsets(spacing, side)
         ]
     )

@@ -31,12 +31,14 @@ from learner.networks import RobustGrasp
 # /6: the NMN has a per-robot field over the image (ModelConfig.pixel_field, its `robot_field` layer).
 # As with /5, a model without one is written in the oldest format that holds it.
 # /7: the GPN's patches may have a view channel (ModelConfig.view_channel); likewise.
-FORMAT = "robust-grasp/7"
+# /8: the GPN's patches may have a parallax channel (ModelConfig.parallax_channel, camera_fov_deg); likewise.
+FORMAT = "robust-grasp/8"
 _FAMILY, _VERSION = FORMAT.split("/")
+_WITHOUT_PARALLAX = "robust-grasp/7"
 _WITHOUT_VIEW = "robust-grasp/6"
 _WITHOUT_FIELD = "robust-grasp/5"
 _WITHOUT_DRIFT = "robust-grasp/4"
-_STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT, _WITHOUT_FIELD, _WITHOUT_VIEW)
+_STILL_READ = ("robust-grasp/3", _WITHOUT_DRIFT, _WITHOUT_FIELD, _WITHOUT_VIEW, _WITHOUT_PARALLAX)
 
 
 # The config keys each format added: a file written in an older format leaves them out, so that
@@ -45,13 +47,16 @@ _ADDED_KEYS = {
     "robust-grasp/5": ("drift", "drift_origin", "drift_span_s"),
     "robust-grasp/6": ("pixel_field",),
     "robust-grasp/7": ("view_channel",),
+    "robust-grasp/8": ("parallax_channel", "camera_fov_deg"),
 }
 
 
 def format_of(config: ModelConfig) -> str:
     """The oldest format that holds a model of `config`, so that older agents run what they can."""
-    if config.view_channel:
+    if config.parallax_channel:
         return FORMAT
+    if config.view_channel:
+        return _WITHOUT_PARALLAX
     if config.pixel_field:
         return _WITHOUT_VIEW
     return _WITHOUT_FIELD if config.drift else _WITHOUT_DRIFT

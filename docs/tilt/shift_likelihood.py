@@ -2,7 +2,7 @@
 constant shift, judged by a GPN trained on the executed patches (the simulator's ground truth).
 
     .venv/bin/python docs/tilt/shift_likelihood.py STORE [--seed 2] [--robots r1,r3,r5,r6]
-        [--commanded | --recut 'r5=+7.3,+0.1 ...'] [--view-channel]
+        [--commanded | --recut 'r5=+7.3,+0.1 ...'] [--view-channel] [--parallax-channel]
 
 With --recut the GPN is trained on the commanded patches moved by the shifts a noise model gave
 each robot: one step of alternating GPN and noise model, which should move the likeliest shifts
@@ -36,8 +36,9 @@ from fleet.experiments.paper import PaperConfig, _first, _held_out, executed, tr
 from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.data import load_depth, load_rgb, to_batch
-from learner.patches import depth_image, grasp_patch
+from learner.patches import depth_image, floor_view, grasp_patch
 from learner.train import train
+from sim_fleet.camera import FOV_DEG
 
 # Pixels, along u and along v: one candidate spacing either way, and 2 px more on the + side,
 # where seed 2's largest true shift lies (r4, +9.7 px in u).
@@ -50,6 +51,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--robots", default="r1,r3,r5,r6")
     ap.add_argument("--view-channel", action="store_true", help="the GPN has the view channel too")
+    ap.add_argument("--parallax-channel", action="store_true", help="the GPN has the parallax channel too")
     ap.add_argument(
         "--recut",
         default="",
@@ -72,7 +74,11 @@ def main() -> None:
     test_set = [r for r in home if _held_out(r, config.held_out_share)]
     train_set = _first(train_set, min(len(train_set), config.episodes))
     model_config = ModelConfig(
-        robot_ids=sorted({r.robot_id for r in train_set}), depth=True, view_channel=args.view_channel
+        robot_ids=sorted({r.robot_id for r in train_set}),
+        depth=True,
+        view_channel=args.view_channel,
+        parallax_channel=args.parallax_channel,
+        camera_fov_deg=FOV_DEG if args.parallax_channel else None,
     )
     t = time.time()
     shifts = {k: tuple(map(float, v.split(","))) for k, v in (x.split("=") for x in args.recut.split())}
@@ -100,12 +106,23 @@ def main() -> None:
         loglik = np.zeros((len(SHIFTS), len(SHIFTS)))  # [v, u]
         for r in rows:
             rgb = load_rgb(blobs, r.image_sha256)
-            depth = depth_image(load_depth(blobs, r.depth_sha256), c.depth_reference)
+            raw = load_depth(blobs, r.depth_sha256)
+            depth = depth_image(raw, c.depth_reference)
+            floor = floor_view(raw, c.camera_fov_deg) if c.parallax_channel else None
             theta = angle_of_bin(r.angle_bin)
             patches = np.stack(
                 [
                     grasp_patch(
-                        rgb, depth, r.u + du, r.v + dv, theta, c.patch_size, c.depth_reference, c.view_channel
+                        rgb,
+                        depth,
+                        r.u + du,
+                        r.v + dv,
+                        theta,
+                        c.patch_size,
+                        c.depth_reference,
+                        c.view_channel,
+                        parallax=c.parallax_channel,
+                        floor=floor,
                     )
                     for dv in SHIFTS
                     for du in SHIFTS

@@ -104,9 +104,7 @@ def _learning_table(config: DemoConfig, fleet, *, trials: int, seed: int) -> Tab
             untrained_policy(
                 seed,
                 [r.id for r in fleet.robots],
-                depth=depth,
-                depth_reference=model.config.depth_reference if model is not None else "point",
-                view_channel=model.config.view_channel if model is not None else False,
+                **(model.config.patch_inputs() if model is not None else {"depth": depth}),
             )
         ),
         "depth heuristic (centroid and axis)": lambda: depth_chooser(seed),

@@ -96,6 +96,16 @@ def paper(
             )
         ),
     ] = False,
+    parallax_channel: Annotated[
+        bool,
+        typer.Option(
+            help=(
+                "Every GPN's patches also say which side of the grasp the camera's nadir lies and "
+                "how far a point's height moves its floor in the image there, from each depth "
+                "image's floor plane; needs --depth."
+            )
+        ),
+    ] = False,
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -150,6 +160,10 @@ def paper(
         ModelConfig(grid=grid, spacing=spacing, noise=noise)
     except LearnerError as e:
         raise typer.BadParameter(str(e), param_hint="--grid, --spacing or --noise") from None
+    if parallax_channel and not depth:
+        raise typer.BadParameter(
+            "the parallax channel is computed from depth: add --depth", param_hint="--parallax-channel"
+        )
     try:
         seed_list = [int(s) for s in seeds.split(",")] if seeds else None
     except ValueError:
@@ -168,6 +182,7 @@ def paper(
         spacing=spacing,
         noise=noise,
         view_channel=view_channel,
+        parallax_channel=parallax_channel,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

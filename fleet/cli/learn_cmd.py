@@ -39,6 +39,8 @@ MODEL = ConfigOptions(
     "drift",
     "pixel_field",
     "view_channel",
+    "parallax_channel",
+    "camera_fov_deg",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )
 TRAINING = ConfigOptions(

@@ -10,6 +10,7 @@ state before one is executed): the ceiling.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -44,22 +45,11 @@ def model_chooser(policy: GraspPlanner, correct: bool = False) -> Chooser:
     return choose
 
 
-def untrained_policy(
-    seed: int,
-    robot_ids: list[str] | None = None,
-    depth: bool = False,
-    depth_reference: str = "point",
-    view_channel: bool = False,
-) -> GraspPlanner:
+def untrained_policy(seed: int, robot_ids: list[str] | None = None, **patch_inputs: Any) -> GraspPlanner:
     """The inference pipeline with a randomly initialised network: the learning ablated (with the
-    same inputs as the learned model it stands beside)."""
+    same inputs as the learned model it stands beside: its `ModelConfig.patch_inputs()`)."""
     torch.manual_seed(seed)
-    config = ModelConfig(
-        robot_ids=list(robot_ids or []),
-        depth=depth,
-        depth_reference=depth_reference,
-        view_channel=view_channel,
-    )
+    config = ModelConfig(robot_ids=list(robot_ids or []), **patch_inputs)
     return GraspPlanner(RobustGrasp(config), seed=seed)
 
 

@@ -43,6 +43,7 @@ from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
+from sim_fleet.camera import FOV_DEG
 from sim_fleet.config import FleetConfig, make_fleet
 from sim_fleet.homes import make_home
 
@@ -122,6 +123,10 @@ class PaperConfig:
     # Every GPN's patches have the view channel too (ModelConfig.view_channel): which way the
     # image's v axis runs in the turned patch. The untrained network gets it as well.
     view_channel: bool = False
+    # Every GPN's patches have the parallax channel too (ModelConfig.parallax_channel; it needs
+    # `depth`): which side of the grasp the camera's nadir lies and how far a point's height moves
+    # its floor in the image there, from each depth image's floor and the simulator's field of view.
+    parallax_channel: bool = False
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -149,6 +154,17 @@ class PaperConfig:
         if scale not in SCALES:
             raise ValueError(f"scale must be one of {sorted(SCALES)}, not {scale!r}")
         return cls(scale=scale, **(SCALES[scale] | {k: v for k, v in overrides.items() if v is not None}))
+
+
+def patch_inputs(config: PaperConfig) -> dict[str, object]:
+    """The ModelConfig settings of what every GPN of this experiment sees in a grasp's patch."""
+    return {
+        "depth": config.depth,
+        "depth_reference": config.depth_reference,
+        "view_channel": config.view_channel,
+        "parallax_channel": config.parallax_channel,
+        "camera_fov_deg": FOV_DEG if config.parallax_channel else None,
+    }
 
 
 def noise_settings(config: PaperConfig) -> dict[str, object]:
@@ -291,10 +307,8 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             blobs,
             ModelConfig(
                 robot_ids=sorted({r.robot_id for r in data}),
-                depth=config.depth,
-                depth_reference=config.depth_reference,
+                **patch_inputs(config),
                 **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
-                view_channel=config.view_channel,
             ),
             training_of(config, patch_only=patch_only),
         )[0]
@@ -313,10 +327,8 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     models["Untrained network"] = RobustGrasp(
         ModelConfig(
             robot_ids=sorted({r.robot_id for r in home_train}),
-            depth=config.depth,
-            depth_reference=config.depth_reference,
+            **patch_inputs(config),
             **noise_settings(config),
-            view_channel=config.view_channel,
         )
     )
     say("evaluating on the held-out sets...")
@@ -382,13 +394,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
         )
 
-    untrained = untrained_policy(
-        config.seed,
-        sorted(res.biases),
-        depth=config.depth,
-        depth_reference=config.depth_reference,
-        view_channel=config.view_channel,
-    )
+    untrained = untrained_policy(config.seed, sorted(res.biases), **patch_inputs(config))
     trials, s = config.trials, config.seed
 
     def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:

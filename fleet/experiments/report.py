@@ -118,6 +118,15 @@ def write_report(path: Path, r: Results) -> None:
             if c.view_channel
             else []
         ),
+        *(
+            [
+                "Every GPN's patches carry the parallax channel: which side of the grasp the camera's "
+                "nadir lies and how far a point's height moves its floor there (`--parallax-channel`, "
+                "ModelConfig.parallax_channel)."
+            ]
+            if c.parallax_channel
+            else []
+        ),
         (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."

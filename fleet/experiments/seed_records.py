@@ -30,6 +30,7 @@ ADDED_SETTINGS: dict[str, Any] = {
     "spacing": 8,
     "noise": "grid",
     "view_channel": False,
+    "parallax_channel": False,
 }
 # The packages whose code makes the figures: uncommitted changes there mark a record's commit.
 CODE = ("fleet", "learner", "sim_fleet", "agent")

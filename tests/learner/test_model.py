@@ -83,7 +83,7 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
         load(manifest)
     # A newer Fleet's file is not "outdated": retraining would not help this one read it.
     manifest.write_text(json.dumps(data | {"format": "robust-grasp/9"}))
-    with pytest.raises(WeightsError, match="not a robust-grasp/7 manifest") as refused:
+    with pytest.raises(WeightsError, match="not a robust-grasp/8 manifest") as refused:
         load(manifest)
     assert not isinstance(refused.value, OutdatedWeightsError)
     # A /4 file has no drift term, and a /3 one no depth_reference either; their depth models
@@ -92,7 +92,8 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
     # No drift or field term: written as /4, without the keys of later formats, which an agent
     # before /5 would refuse.
     assert depth["format"] == "robust-grasp/4"
-    assert not {"drift", "drift_origin", "drift_span_s", "pixel_field", "view_channel"} & set(depth["config"])
+    later = {"drift", "drift_origin", "drift_span_s", "pixel_field", "view_channel", "parallax_channel"}
+    assert not (later | {"camera_fov_deg"}) & set(depth["config"])
     manifest.write_text(json.dumps(depth | {"format": "robust-grasp/4"}))
     model, read = load(manifest)
     assert read["format"] == "robust-grasp/4" and not model.config.drift
