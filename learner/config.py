@@ -85,9 +85,16 @@ class ModelConfig:
     # the grasp it is flat, whatever the camera's tilt, which leaves a robot's shift nothing in
     # the GPN to go to there (docs/learning.md, section 21).
     parallax_channel: bool = False
+    # Patches cut from the image as the floor below each point shows it (`floor_warp`,
+    # learner/floor_frame.py), centred where the jaws close: every point drawn at its place on the
+    # floor, the floor hidden behind objects left black. What a patch shows is then what the jaws
+    # meet, at any tilt, and a GPN judging it both ways round loses nothing the grasp depends on.
+    # Needs `depth` and `camera_fov_deg`; the noise network's candidates are offsets on the floor
+    # there, where a robot's error is (docs/learning.md, section 21).
+    floor_patches: bool = False
     # The fleet's cameras' vertical field of view (degrees; square pixels, the principal point at
-    # the image centre): what the parallax channel needs besides the depth image. One camera
-    # model for the fleet's robots.
+    # the image centre): what the parallax channel and floor patches need besides the depth image.
+    # One camera model for the fleet's robots.
     camera_fov_deg: float | None = None
     # ImageNet ResNet-18 weights (.safetensors) from a local file (nothing is downloaded).
     pretrained_path: str | None = None
@@ -109,13 +116,15 @@ class ModelConfig:
             raise LearnerError(f"the candidate grid's side must be odd and at least 3, not {self.grid}")
         if self.backbone == "small" and self.patch_size < 24:
             raise LearnerError("the small backbone needs patches of at least 24 pixels")
-        if self.parallax_channel and not self.depth:
-            raise LearnerError("the parallax channel is computed from the depth image: it needs depth")
-        if self.parallax_channel and not (self.camera_fov_deg is not None and 0 < self.camera_fov_deg < 180):
-            raise LearnerError(
-                "the parallax channel needs the cameras' vertical field of view (camera_fov_deg, "
-                f"degrees between 0 and 180), not {self.camera_fov_deg!r}"
-            )
+        made_of_depth = (self.parallax_channel, "the parallax channel"), (self.floor_patches, "floor patches")
+        for wanted, name in made_of_depth:
+            if wanted and not self.depth:
+                raise LearnerError(f"{name}: made from the depth image, so the model needs depth")
+            if wanted and not (self.camera_fov_deg is not None and 0 < self.camera_fov_deg < 180):
+                raise LearnerError(
+                    f"{name}: made with the cameras' vertical field of view (camera_fov_deg, degrees "
+                    f"between 0 and 180), not {self.camera_fov_deg!r}"
+                )
         self.nmn_hidden = tuple(self.nmn_hidden)
 
     @property
@@ -127,7 +136,14 @@ class ModelConfig:
     def patch_inputs(self) -> dict[str, Any]:
         """The fields that say what a GPN's patches carry: a network of the same inputs (an
         untrained one beside it, say) is `ModelConfig(**config.patch_inputs(), ...)`."""
-        names = ("depth", "depth_reference", "view_channel", "parallax_channel", "camera_fov_deg")
+        names = (
+            "depth",
+            "depth_reference",
+            "view_channel",
+            "parallax_channel",
+            "floor_patches",
+            "camera_fov_deg",
+        )
         return {n: getattr(self, n) for n in names}
 
     def age(self, times: np.ndarray) -> np.ndarray:

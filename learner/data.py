@@ -20,7 +20,7 @@ from learner import augment
 from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.errors import DatasetError
-from learner.patches import candidate_patches, depth_image, floor_view
+from learner.grasp_image import GraspImage
 
 
 @dataclass(frozen=True)
@@ -159,24 +159,9 @@ class CropCache:
         def fill(i: int) -> None:
             r = self.records[i]
             rgb = load_rgb(blob_root, r.image_sha256)
-            raw = load_depth(blob_root, r.depth_sha256) if config.depth and r.depth_sha256 else None
-            depth = None if raw is None else depth_image(raw, config.depth_reference)
-            with_floor = config.parallax_channel and raw is not None
-            floor = floor_view(raw, config.camera_fov_deg) if with_floor else None
-            self.patches[i] = candidate_patches(
-                rgb,
-                r.u,
-                r.v,
-                angle_of_bin(r.angle_bin),
-                size,
-                config.spacing,
-                config.grid,
-                depth,
-                config.depth_reference,
-                config.view_channel,
-                parallax=config.parallax_channel,
-                floor=floor,
-            )
+            depth = load_depth(blob_root, r.depth_sha256) if config.depth and r.depth_sha256 else None
+            image = GraspImage.of(rgb, depth, config)
+            self.patches[i] = image.candidates(r.u, r.v, angle_of_bin(r.angle_bin))
             self.scenes[i] = cv2.resize(
                 rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA
             )

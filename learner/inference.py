@@ -17,9 +17,9 @@ import torch
 
 from learner.angles import N_BINS, angle_of_bin
 from learner.data import to_batch, to_tensor
-from learner.errors import LearnerError
+from learner.grasp_image import GraspImage
 from learner.networks import RobustGrasp
-from learner.patches import candidate_offsets, depth_image, floor_view, grasp_patch
+from learner.patches import candidate_offsets
 
 Box = tuple[float, float, float, float]
 BATCH = 2048
@@ -85,38 +85,12 @@ class GraspPlanner:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each
         angle bin. `depth` (HxW metres) is needed by a model that judges by depth."""
-        c = self.model.config
-        floor = None
-        if not c.depth:
-            depth = None
-        elif depth is None:
-            raise LearnerError("this model judges grasps by depth too; the observation has no depth image")
-        else:
-            floor = floor_view(depth, c.camera_fov_deg) if c.parallax_channel else None
-            depth = depth_image(depth, c.depth_reference)
+        image = GraspImage.of(rgb, depth, self.model.config)
         h, w = rgb.shape[:2]
         # No detector: a coarse grid over everything (every point costs 18 patches through the GPN).
         step = self.grid_step if boxes else 4 * self.grid_step
         centres = grid_points(w, h, step, boxes)
-        size = self.model.config.patch_size
-        patches = np.stack(
-            [
-                grasp_patch(
-                    rgb,
-                    depth,
-                    u,
-                    v,
-                    angle_of_bin(b),
-                    size,
-                    c.depth_reference,
-                    c.view_channel,
-                    parallax=c.parallax_channel,
-                    floor=floor,
-                )
-                for u, v in centres
-                for b in range(N_BINS)
-            ]
-        )
+        patches = np.stack([image.patch(u, v, angle_of_bin(b)) for u, v in centres for b in range(N_BINS)])
         logits = torch.cat(
             [self.model.gpn(to_batch(patches[i : i + BATCH])) for i in range(0, len(patches), BATCH)]
         )

@@ -38,10 +38,11 @@ Angles run from +u towards +v (clockwise on screen, v down).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from learner.floor_frame import FLOOR_BAND, FloorView, floor_coefficients
 
 
 def candidate_grid(side: int = 3) -> tuple[tuple[int, int], ...]:
@@ -106,11 +107,6 @@ POINT_WINDOW_HALF = 2
 # height above it (millimetres, for a camera a metre up), the floor reading this value; 0: no
 # reading (a missing pixel, or one below the floor, where nothing real lies).
 FLOOR_ZERO = 16
-# Pixels within this share of their floor distance of the floor plane are the floor when the plane
-# is refitted (15 mm at a metre); one farther below it is a missing reading.
-FLOOR_BAND = 0.015
-# The percentile of a row's inverse depths the floor is first taken at (see `_floor_coefficients`).
-FLOOR_PERCENTILE = 25
 
 
 def depth_image(depth: np.ndarray, reference: str) -> np.ndarray:
@@ -159,49 +155,13 @@ def height_above_floor(depth: np.ndarray) -> np.ndarray:
 
 def _floor_plane(inverse: np.ndarray) -> np.ndarray | None:
     """HxW inverse depth of the floor, from an image's inverse depths (NaN where missing); None
-    where `_floor_coefficients` finds no floor."""
-    plane = _floor_coefficients(inverse)
+    where `floor_coefficients` finds no floor."""
+    plane = floor_coefficients(inverse)
     if plane is None:
         return None
     h, w = inverse.shape
     vv, uu = np.mgrid[0:h, 0:w]
     return plane[0] * uu + plane[1] * vv + plane[2]
-
-
-def _floor_coefficients(inverse: np.ndarray) -> np.ndarray | None:
-    """(a, b, c): the floor's inverse depth a * i + b * j + c at pixel index (i, j) (column, row),
-    from an image's inverse depths (NaN where missing); None where fewer than two rows or columns
-    have readings in most of their pixels.
-
-    A pinhole camera sees a plane with an inverse depth affine in the pixel coordinates. Objects
-    stand above the floor, nearer (a larger inverse depth), and a sensor's missing pixels may read
-    as far, below it. So the plane is first fitted to a low percentile of each row's and then each
-    column's inverse depths, which stays on the floor while objects and missing pixels cover up to
-    three quarters of a row (rows and columns mostly missing are left out), then three times to the
-    pixels within FLOOR_BAND of it.
-    """
-    h, w = inverse.shape
-    seen = np.isfinite(inverse)
-    rows, cols = np.flatnonzero(seen.mean(axis=1) > 0.5), np.flatnonzero(seen.mean(axis=0) > 0.5)
-    if len(rows) < 2 or len(cols) < 2:
-        return None
-    # A missing pixel counts as nearer than the floor here (np.percentile is vectorised where
-    # np.nanpercentile loops), so the low percentile stays on the floor.
-    near = np.where(seen, inverse, np.inf)
-    b, c = np.polyfit(rows, np.percentile(near[rows], FLOOR_PERCENTILE, axis=1), 1)
-    level = near - (b * np.arange(h)[:, None] + c)
-    a, c_u = np.polyfit(cols, np.percentile(level[:, cols], FLOOR_PERCENTILE, axis=0), 1)
-    plane = np.array([a, b, c + c_u])
-    vv, uu = np.mgrid[0:h, 0:w]
-    design = np.stack([uu.ravel(), vv.ravel(), np.ones(h * w)], axis=1)
-    flat = inverse.ravel()
-    for _ in range(3):
-        with np.errstate(invalid="ignore"):  # NaN, a missing pixel, is never the floor
-            floor = np.abs(flat / (design @ plane) - 1.0) < FLOOR_BAND
-        if floor.sum() < 3:
-            break
-        plane = np.linalg.lstsq(design[floor], flat[floor], rcond=None)[0]
-    return plane
 
 
 def view_code(theta_deg: float, size: int) -> np.ndarray:
@@ -222,66 +182,6 @@ def view_code(theta_deg: float, size: int) -> np.ndarray:
 # The parallax code's full scale: a parallax of this many pixels per share of the camera's height
 # (the nadir about two image sides away) reaches +-127 at the patch's corners (`parallax_code`).
 PARALLAX_FULL_PX = 256.0
-
-
-@dataclass(frozen=True)
-class FloorView:
-    """Where one image's floor lies for its camera: the floor's inverse depth, a * u + b * v + c
-    at continuous pixel (u, v) in 1/m, and the camera's focal length and principal point (pixels).
-
-    It says where the camera's nadir (the point straight below it) lies in the image, and how far
-    from a point the floor below it shows (`parallax`): what a grasp's jaws close on, when a robot
-    aims at the surface its depth camera reads and closes on that point's place on the floor.
-    """
-
-    plane: tuple[float, float, float]
-    focal_px: float
-    centre: tuple[float, float]
-
-    def _normal_over_height(self) -> np.ndarray:
-        """The floor's unit normal (towards the floor) divided by the camera's height above it,
-        in camera axes: a pinhole camera's floor plane n . X = H has the inverse depth
-        (n_x (u - cx) / f + n_y (v - cy) / f + n_z) / H."""
-        a, b, c = self.plane
-        (cu, cv), f = self.centre, self.focal_px
-        return np.array([a * f, b * f, c + a * cu + b * cv])
-
-    def nadir(self) -> tuple[float, float]:
-        """The pixel straight below the camera (the image of every vertical line's foot): where a
-        point's floor lies towards. Outside the image for a camera tilted more than half its view."""
-        m = self._normal_over_height()
-        (cu, cv), f = self.centre, self.focal_px
-        return cu + f * m[0] / m[2], cv + f * m[1] / m[2]
-
-    def parallax(self, u: float, v: float) -> np.ndarray:
-        """(2,) pixels: how far, and which way, the floor below a point seen at (u, v) lies from it
-        in the image, per share of the camera's height the point stands above the floor (to first
-        order: a point at height share s has its floor s * parallax away). Towards the nadir; zero
-        at it, and for a camera straight above, the vector to the image centre."""
-        m = self._normal_over_height()
-        a, b, c = self.plane
-        # H n_z / z_floor(u, v): the floor's depth at the pixel against the camera's height.
-        k = m[2] / float(m @ m) * (a * u + b * v + c)
-        nu, nv = self.nadir()
-        return k * np.array([nu - u, nv - v])
-
-
-def floor_view(depth: np.ndarray, fov_deg: float) -> FloorView | None:
-    """The FloorView of a depth image (metres along the optical axis; 0 or NaN where missing) from
-    a camera whose view is `fov_deg` high, its principal point at the image centre and its pixels
-    square; None where the image shows too little floor to fit, or a floor not in front of it."""
-    z = np.asarray(depth, np.float64)
-    valid = np.isfinite(z) & (z > 0)
-    inverse = np.full(z.shape, np.nan)
-    inverse[valid] = 1.0 / z[valid]
-    coefficients = _floor_coefficients(inverse)
-    if coefficients is None:
-        return None
-    a, b, c = (float(x) for x in coefficients)
-    h, w = z.shape
-    # Pixel index i is continuous coordinate i + 0.5.
-    view = FloorView((a, b, c - 0.5 * (a + b)), (h / 2) / math.tan(math.radians(fov_deg) / 2), (w / 2, h / 2))
-    return view if view._normal_over_height()[2] > 0 else None
 
 
 def parallax_code(theta_deg: float, size: int, parallax: np.ndarray | None) -> np.ndarray:

@@ -31,7 +31,8 @@ from learner.networks import RobustGrasp
 # /6: the NMN has a per-robot field over the image (ModelConfig.pixel_field, its `robot_field` layer).
 # As with /5, a model without one is written in the oldest format that holds it.
 # /7: the GPN's patches may have a view channel (ModelConfig.view_channel); likewise.
-# /8: the GPN's patches may have a parallax channel (ModelConfig.parallax_channel, camera_fov_deg); likewise.
+# /8: the GPN's patches may have a parallax channel or show the floor below each point
+# (ModelConfig.parallax_channel, floor_patches, camera_fov_deg); likewise.
 FORMAT = "robust-grasp/8"
 _FAMILY, _VERSION = FORMAT.split("/")
 _WITHOUT_PARALLAX = "robust-grasp/7"
@@ -47,13 +48,13 @@ _ADDED_KEYS = {
     "robust-grasp/5": ("drift", "drift_origin", "drift_span_s"),
     "robust-grasp/6": ("pixel_field",),
     "robust-grasp/7": ("view_channel",),
-    "robust-grasp/8": ("parallax_channel", "camera_fov_deg"),
+    "robust-grasp/8": ("parallax_channel", "floor_patches", "camera_fov_deg"),
 }
 
 
 def format_of(config: ModelConfig) -> str:
     """The oldest format that holds a model of `config`, so that older agents run what they can."""
-    if config.parallax_channel:
+    if config.parallax_channel or config.floor_patches:
         return FORMAT
     if config.view_channel:
         return _WITHOUT_PARALLAX

@@ -2,7 +2,7 @@
 constant shift, judged by a GPN trained on the executed patches (the simulator's ground truth).
 
     .venv/bin/python docs/tilt/shift_likelihood.py STORE [--seed 2] [--robots r1,r3,r5,r6]
-        [--commanded | --recut 'r5=+7.3,+0.1 ...'] [--view-channel] [--parallax-channel]
+        [--commanded | --recut 'r5=+7.3,+0.1 ...'] [--view-channel] [--parallax-channel] [--floor-patches]
 
 With --recut the GPN is trained on the commanded patches moved by the shifts a noise model gave
 each robot: one step of alternating GPN and noise model, which should move the likeliest shifts
@@ -36,7 +36,7 @@ from fleet.experiments.paper import PaperConfig, _first, _held_out, executed, tr
 from learner.angles import angle_of_bin
 from learner.config import ModelConfig
 from learner.data import load_depth, load_rgb, to_batch
-from learner.patches import depth_image, floor_view, grasp_patch
+from learner.grasp_image import GraspImage
 from learner.train import train
 from sim_fleet.camera import FOV_DEG
 
@@ -52,6 +52,9 @@ def main() -> None:
     ap.add_argument("--robots", default="r1,r3,r5,r6")
     ap.add_argument("--view-channel", action="store_true", help="the GPN has the view channel too")
     ap.add_argument("--parallax-channel", action="store_true", help="the GPN has the parallax channel too")
+    ap.add_argument(
+        "--floor-patches", action="store_true", help="the GPN's patches show what the jaws meet on the floor"
+    )
     ap.add_argument(
         "--recut",
         default="",
@@ -78,7 +81,8 @@ def main() -> None:
         depth=True,
         view_channel=args.view_channel,
         parallax_channel=args.parallax_channel,
-        camera_fov_deg=FOV_DEG if args.parallax_channel else None,
+        floor_patches=args.floor_patches,
+        camera_fov_deg=FOV_DEG if args.parallax_channel or args.floor_patches else None,
     )
     t = time.time()
     shifts = {k: tuple(map(float, v.split(","))) for k, v in (x.split("=") for x in args.recut.split())}
@@ -106,28 +110,9 @@ def main() -> None:
         loglik = np.zeros((len(SHIFTS), len(SHIFTS)))  # [v, u]
         for r in rows:
             rgb = load_rgb(blobs, r.image_sha256)
-            raw = load_depth(blobs, r.depth_sha256)
-            depth = depth_image(raw, c.depth_reference)
-            floor = floor_view(raw, c.camera_fov_deg) if c.parallax_channel else None
+            image = GraspImage.of(rgb, load_depth(blobs, r.depth_sha256), c)
             theta = angle_of_bin(r.angle_bin)
-            patches = np.stack(
-                [
-                    grasp_patch(
-                        rgb,
-                        depth,
-                        r.u + du,
-                        r.v + dv,
-                        theta,
-                        c.patch_size,
-                        c.depth_reference,
-                        c.view_channel,
-                        parallax=c.parallax_channel,
-                        floor=floor,
-                    )
-                    for dv in SHIFTS
-                    for du in SHIFTS
-                ]
-            )
+            patches = np.stack([image.patch(r.u, r.v, theta, (du, dv)) for dv in SHIFTS for du in SHIFTS])
             with torch.no_grad():
                 p = torch.sigmoid(model.gpn(to_batch(patches))).numpy().clip(1e-4, 1 - 1e-4)
             loglik += (np.log(p) if r.success else np.log1p(-p)).reshape(loglik.shape)

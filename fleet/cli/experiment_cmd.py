@@ -106,6 +106,15 @@ def paper(
             )
         ),
     ] = False,
+    floor_patches: Annotated[
+        bool,
+        typer.Option(
+            help=(
+                "Every GPN's patches show what a grasp meets: the image as the floor below each "
+                "point shows it, centred where the jaws close; needs --depth."
+            )
+        ),
+    ] = False,
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -160,10 +169,9 @@ def paper(
         ModelConfig(grid=grid, spacing=spacing, noise=noise)
     except LearnerError as e:
         raise typer.BadParameter(str(e), param_hint="--grid, --spacing or --noise") from None
-    if parallax_channel and not depth:
-        raise typer.BadParameter(
-            "the parallax channel is computed from depth: add --depth", param_hint="--parallax-channel"
-        )
+    for wanted, flag in ((parallax_channel, "--parallax-channel"), (floor_patches, "--floor-patches")):
+        if wanted and not depth:
+            raise typer.BadParameter("made from the depth image: add --depth", param_hint=flag)
     try:
         seed_list = [int(s) for s in seeds.split(",")] if seeds else None
     except ValueError:
@@ -183,6 +191,7 @@ def paper(
         noise=noise,
         view_channel=view_channel,
         parallax_channel=parallax_channel,
+        floor_patches=floor_patches,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

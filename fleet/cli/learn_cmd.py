@@ -40,6 +40,7 @@ MODEL = ConfigOptions(
     "pixel_field",
     "view_channel",
     "parallax_channel",
+    "floor_patches",
     "camera_fov_deg",
     Flag("pretrained_path", "--pretrained", PATH_TEXT),
 )

@@ -127,6 +127,9 @@ class PaperConfig:
     # `depth`): which side of the grasp the camera's nadir lies and how far a point's height moves
     # its floor in the image there, from each depth image's floor and the simulator's field of view.
     parallax_channel: bool = False
+    # Every GPN's patches show the image as the floor below each point shows it, centred where the
+    # jaws close (ModelConfig.floor_patches; it needs `depth`), so that they show what a grasp meets.
+    floor_patches: bool = False
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -163,7 +166,8 @@ def patch_inputs(config: PaperConfig) -> dict[str, object]:
         "depth_reference": config.depth_reference,
         "view_channel": config.view_channel,
         "parallax_channel": config.parallax_channel,
-        "camera_fov_deg": FOV_DEG if config.parallax_channel else None,
+        "floor_patches": config.floor_patches,
+        "camera_fov_deg": FOV_DEG if config.parallax_channel or config.floor_patches else None,
     }
 
 

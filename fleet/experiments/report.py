@@ -127,6 +127,14 @@ def write_report(path: Path, r: Results) -> None:
             if c.parallax_channel
             else []
         ),
+        *(
+            [
+                "Every GPN's patches show what a grasp meets: the image as the floor below each point "
+                "shows it, centred where the jaws close (`--floor-patches`, ModelConfig.floor_patches)."
+            ]
+            if c.floor_patches
+            else []
+        ),
         (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."

@@ -31,6 +31,7 @@ ADDED_SETTINGS: dict[str, Any] = {
     "noise": "grid",
     "view_channel": False,
     "parallax_channel": False,
+    "floor_patches": False,
 }
 # The packages whose code makes the figures: uncommitted changes there mark a record's commit.
 CODE = ("fleet", "learner", "sim_fleet", "agent")

@@ -72,7 +72,15 @@ def test_seeds_on_disk_join_and_what_cannot_count_is_named(tmp_path: Path) -> No
 def test_a_record_from_before_a_setting_existed_joins_the_runs_at_its_default(tmp_path: Path) -> None:
     config = PaperConfig.at_scale("medium", depth=True)
     old = _record(config, 0, "aaa1111", {FIRST: ("0.8", True)})
-    for added in ("nmn_field", "grid", "spacing", "noise", "view_channel", "parallax_channel"):
+    for added in (
+        "nmn_field",
+        "grid",
+        "spacing",
+        "noise",
+        "view_channel",
+        "parallax_channel",
+        "floor_patches",
+    ):
         old.settings.pop(added)  # written before the options were
     save_record(tmp_path / "seed-0", old)
     save_record(tmp_path / "seed-1", _record(dataclasses.replace(config, nmn_field=True), 1, "bbb2222", {}))

@@ -279,7 +279,7 @@ FLAGS = {
         --alert-url --verbose""",
     ("train",): """--data-dir --folder --db --out --held-out-home --held-out-share --backbone --patch-size
         --noise --depth --depth-reference --drift --pixel-field --view-channel --parallax-channel
-        --camera-fov-deg --spacing --grid --pretrained
+        --floor-patches --camera-fov-deg --spacing --grid --pretrained
         --stage1-epochs --stage2-epochs --batch-size --workers --patch-only --version --baseline --seed
         --turn --colour --device --require-consent""",
     ("demo",): """--robots --homes --trainings --retrain-after --episodes-per-model --train-args
@@ -528,7 +528,8 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
         ("paper", "--depth-reference", "flor", "point, floor"),
         ("paper", "--grid", "4", "odd and at least 3, not 4"),
         ("paper", "--noise", "gauss", "noise must be one of ('grid', 'gaussian'), not 'gauss'"),
-        ("paper", "--parallax-channel", "--trials=4", "computed from depth: add --depth"),
+        ("paper", "--parallax-channel", "--trials=4", "made from the depth image: add --depth"),
+        ("paper", "--floor-patches", "--trials=4", "made from the depth image: add --depth"),
         ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
     ],
 )

@@ -1,4 +1,5 @@
-"""The parallax channel: where the floor below a point lies in the image, from one depth image.
+"""The floor frame: where the floor below a point lies in the image, from one depth image, and
+the parallax channel and floor patches made of it.
 
 A robot aims at the surface its depth camera reads and closes its jaws on that point's place on
 the floor, so what a grasp meets depends on where in the image that floor lies: towards the
@@ -19,9 +20,11 @@ import pytest
 
 from learner.config import ModelConfig
 from learner.errors import LearnerError
+from learner.floor_frame import floor_view, floor_warp
+from learner.grasp_image import GraspImage
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-from learner.patches import VIEW_ZERO, floor_view, grasp_patch, parallax_code
+from learner.patches import VIEW_ZERO, grasp_patch, parallax_code
 from learner.weights import load, save
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
@@ -94,10 +97,11 @@ def test_a_patch_and_its_half_turn_carry_opposite_parallax_codes() -> None:
 def test_the_parallax_channel_is_an_option_of_its_own_format_that_needs_depth_and_the_field_of_view(
     tmp_path: Path,
 ) -> None:
-    with pytest.raises(LearnerError, match="needs depth"):
-        ModelConfig(parallax_channel=True, camera_fov_deg=FOV_DEG)
-    with pytest.raises(LearnerError, match="field of view"):
-        ModelConfig(depth=True, parallax_channel=True)
+    for option in ("parallax_channel", "floor_patches"):
+        with pytest.raises(LearnerError, match="needs depth"):
+            ModelConfig(**{option: True}, camera_fov_deg=FOV_DEG)
+        with pytest.raises(LearnerError, match="field of view"):
+            ModelConfig(**{option: True}, depth=True)
     config = ModelConfig(robot_ids=["r1"], depth=True, parallax_channel=True, camera_fov_deg=FOV_DEG)
     assert config.channels == 5
     assert ModelConfig(**config.patch_inputs()).channels == 5
@@ -121,3 +125,39 @@ def test_the_parallax_channel_is_an_option_of_its_own_format_that_needs_depth_an
         rgb, depth, 40.0, 30.0, 0.0, 32, "point", parallax=True, floor=floor_view(depth, FOV_DEG)
     )
     assert patch.shape == (32, 32, 5) and patch[..., 4].std() > 1.0
+
+
+def test_floor_patches_show_what_the_jaws_meet_where_they_close() -> None:
+    robot, place, depth = _observed_box(22.0)
+    try:
+        cam, rgb = robot.world.camera, robot.last_observation.rgb
+        view = floor_view(depth, FOV_DEG)
+        warped, warped_depth = floor_warp(rgb, depth, view)
+        top_uv = cam.floor_to_pixel(place, 2 * BOX[2])  # the pixel that shows the box's top
+        foot_uv = cam.floor_to_pixel(place, 0.0)  # the box's place on the floor, 14 px nearer the nadir
+        red = np.array([204, 76, 51])
+
+        def colour(image: np.ndarray, uv: tuple[float, float]) -> np.ndarray:
+            return image[int(uv[1]), int(uv[0])].astype(int)
+
+        assert np.abs(colour(rgb, top_uv) - red).max() < 60  # the box's top, as the camera sees it
+        # Drawn at its place on the floor; where its top showed, the floor it hides: black, at the
+        # floor's depth.
+        assert np.abs(colour(warped, foot_uv) - red).max() < 60
+        assert (colour(warped, top_uv) == 0).all()
+        hidden = warped_depth[int(top_uv[1]), int(top_uv[0])]
+        assert abs(hidden - 1.0 / view.floor_inverse(*top_uv)) < 1e-3
+        # The floor away from the box stays as it was.
+        assert np.array_equal(warped[100:, :], rgb[100:, :])
+        # A grasp commanded at the top's pixel closes at the box's place on the floor, and its
+        # patch is centred there.
+        config = ModelConfig(depth=True, floor_patches=True, camera_fov_deg=FOV_DEG)
+        image = GraspImage.of(rgb, depth, config)
+        assert np.linalg.norm(np.subtract(image.centre(*top_uv), foot_uv)) < 1.0
+        patch = image.patch(*top_uv, 0.0)
+        assert np.abs(patch[16, 16, :3].astype(int) - red).max() < 60
+        # Without floor patches the grasp's patch is centred where it was commanded.
+        plain = GraspImage.of(rgb, depth, ModelConfig(depth=True))
+        assert plain.centre(*top_uv) == top_uv
+    finally:
+        robot.close()
