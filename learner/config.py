@@ -125,6 +125,12 @@ class ModelConfig:
                     f"{name}: made with the cameras' vertical field of view (camera_fov_deg, degrees "
                     f"between 0 and 180), not {self.camera_fov_deg!r}"
                 )
+        if self.floor_patches and self.depth_reference != "point":
+            # Heights above the floor would be read at the pixel a point lands on, not where it
+            # was seen, and come out low by as much as the point moved.
+            raise LearnerError(
+                "floor patches measure depth from the grasp point: use depth_reference 'point'"
+            )
         self.nmn_hidden = tuple(self.nmn_hidden)
 
     @property

@@ -42,6 +42,12 @@ class EpisodeRecord:
     executed_v: float | None = None
     # The depth image (16-bit PNG, millimetres), where the robot sent one.
     depth_sha256: str | None = None
+    # Pixels a diagnostic moves the grasp's patches by from where they are cut for the commanded
+    # grasp (to where a simulator says it went): an error on the floor, applied after the patch is
+    # centred, which for floor patches is not the same as commanding the grasp elsewhere. Zero for
+    # every episode a robot sends.
+    patch_du: float = 0.0
+    patch_dv: float = 0.0
 
 
 def write_records(path: Path, records: Iterable[EpisodeRecord]) -> int:
@@ -161,7 +167,7 @@ class CropCache:
             rgb = load_rgb(blob_root, r.image_sha256)
             depth = load_depth(blob_root, r.depth_sha256) if config.depth and r.depth_sha256 else None
             image = GraspImage.of(rgb, depth, config)
-            self.patches[i] = image.candidates(r.u, r.v, angle_of_bin(r.angle_bin))
+            self.patches[i] = image.candidates(r.u, r.v, angle_of_bin(r.angle_bin), (r.patch_du, r.patch_dv))
             self.scenes[i] = cv2.resize(
                 rgb, (config.scene_size, config.scene_size), interpolation=cv2.INTER_AREA
             )

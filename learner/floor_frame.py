@@ -134,9 +134,14 @@ def floor_view(depth: np.ndarray, fov_deg: float) -> FloorView | None:
         return None
     a, b, c = (float(x) for x in coefficients)
     h, w = z.shape
-    # Pixel index i is continuous coordinate i + 0.5.
+    # Pixel index i is continuous coordinate i + 0.5. The principal point is taken at the image
+    # centre: the simulator's projection puts it half a pixel off, and its depth images fit the
+    # centre better (the nadir within 0.3 px at tilts up to 22 degrees).
     view = FloorView((a, b, c - 0.5 * (a + b)), (h / 2) / math.tan(math.radians(fov_deg) / 2), (w / 2, h / 2))
-    return view if view._normal_over_height()[2] > 0 else None
+    corners = [view.floor_inverse(u, v) for u in (0, w) for v in (0, h)]
+    # A floor not in front of the camera, or a horizon in view (the floor's inverse depth reaching
+    # zero), is no floor a grasp could be judged on.
+    return view if view._normal_over_height()[2] > 0 and min(corners) > 0 else None
 
 
 def floor_warp(rgb: np.ndarray, depth: np.ndarray, view: FloorView) -> tuple[np.ndarray, np.ndarray]:

@@ -74,13 +74,16 @@ class GraspImage:
             floor=self.floor,
         )
 
-    def candidates(self, u: float, v: float, theta_deg: float) -> np.ndarray:
-        """(K, P, P, C): the canonical patches of the noise model's candidates of that grasp."""
+    def candidates(
+        self, u: float, v: float, theta_deg: float, offset: tuple[float, float] = (0.0, 0.0)
+    ) -> np.ndarray:
+        """(K, P, P, C): the canonical patches of the noise model's candidates of that grasp, all
+        moved by `offset` as `patch` moves its one."""
         c, (cu, cv) = self.config, self.centre(u, v)
         return candidate_patches(
             self.rgb,
-            cu,
-            cv,
+            cu + offset[0],
+            cv + offset[1],
             theta_deg,
             c.patch_size,
             c.spacing,

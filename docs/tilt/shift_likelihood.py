@@ -89,7 +89,7 @@ def main() -> None:
     if shifts:
         patches_of = [
             dataclasses.replace(
-                r, u=r.u + shifts.get(r.robot_id, (0, 0))[0], v=r.v + shifts.get(r.robot_id, (0, 0))[1]
+                r, patch_du=shifts.get(r.robot_id, (0, 0))[0], patch_dv=shifts.get(r.robot_id, (0, 0))[1]
             )
             for r in train_set
         ]

@@ -224,8 +224,13 @@ def unseen_robots(home_fleet: FleetConfig) -> dict[str, RobotBias]:
 
 
 def executed(rs: list[EpisodeRecord]) -> list[EpisodeRecord]:
-    """The episodes as if commanded where they were really executed (simulator ground truth)."""
-    return [dataclasses.replace(r, u=r.executed_u, v=r.executed_v) for r in rs if r.executed_u is not None]
+    """The episodes with their patches cut where they were really executed (simulator ground
+    truth): moved by the execution error from where the commanded grasp's patches are centred."""
+    return [
+        dataclasses.replace(r, patch_du=r.executed_u - r.u, patch_dv=r.executed_v - r.v)
+        for r in rs
+        if r.executed_u is not None
+    ]
 
 
 def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[EpisodeRecord], Path]:

@@ -102,6 +102,8 @@ def test_the_parallax_channel_is_an_option_of_its_own_format_that_needs_depth_an
             ModelConfig(**{option: True}, camera_fov_deg=FOV_DEG)
         with pytest.raises(LearnerError, match="field of view"):
             ModelConfig(**{option: True}, depth=True)
+    with pytest.raises(LearnerError, match="from the grasp point"):
+        ModelConfig(depth=True, depth_reference="floor", floor_patches=True, camera_fov_deg=FOV_DEG)
     config = ModelConfig(robot_ids=["r1"], depth=True, parallax_channel=True, camera_fov_deg=FOV_DEG)
     assert config.channels == 5
     assert ModelConfig(**config.patch_inputs()).channels == 5
@@ -156,6 +158,11 @@ def test_floor_patches_show_what_the_jaws_meet_where_they_close() -> None:
         assert np.linalg.norm(np.subtract(image.centre(*top_uv), foot_uv)) < 1.0
         patch = image.patch(*top_uv, 0.0)
         assert np.abs(patch[16, 16, :3].astype(int) - red).max() < 60
+        # An execution error is an offset on the floor: applied after the patch is centred there.
+        cu, cv = image.centre(*top_uv)
+        moved = grasp_patch(image.rgb, image.depth, cu + 4.0, cv, 0.0, 32, "point")
+        assert np.array_equal(image.patch(*top_uv, 0.0, (4.0, 0.0)), moved)
+        assert np.array_equal(image.candidates(*top_uv, 0.0, (4.0, 0.0))[0], moved)
         # Without floor patches the grasp's patch is centred where it was commanded.
         plain = GraspImage.of(rgb, depth, ModelConfig(depth=True))
         assert plain.centre(*top_uv) == top_uv

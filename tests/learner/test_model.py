@@ -92,7 +92,15 @@ def test_a_manifest_of_the_older_format_is_refused_with_the_way_out(tmp_path: Pa
     # No drift or field term: written as /4, without the keys of later formats, which an agent
     # before /5 would refuse.
     assert depth["format"] == "robust-grasp/4"
-    later = {"drift", "drift_origin", "drift_span_s", "pixel_field", "view_channel", "parallax_channel"}
+    later = {
+        "drift",
+        "drift_origin",
+        "drift_span_s",
+        "pixel_field",
+        "view_channel",
+        "parallax_channel",
+        "floor_patches",
+    }
     assert not (later | {"camera_fov_deg"}) & set(depth["config"])
     manifest.write_text(json.dumps(depth | {"format": "robust-grasp/4"}))
     model, read = load(manifest)
