@@ -9,7 +9,9 @@ For each backbone it prints, in the same run:
       precompute), and the ratio;
   scene inference: every (point, angle) on a 4-pixel grid over a detected object, 18 angles, in
       batches of canonical patches, against one patch at a time; and the GPN judging each patch
-      both ways round (the patch and its half turn), against one way round;
+      both ways round (the patch and its half turn), against one way round; and an episode's
+      patches prepared and a scene scored with the parallax channel and with floor patches,
+      against plain RGB-D;
 and, for the small backbone, end-to-end stage-1 and stage-2 throughput with images streamed from
 PNG files on disk, the time a retraining on 28,000 episodes would take at those rates (5 + 25
 epochs, the paper's schedule, half of stage 2 as the NMN's warm-up), and the peak memory.
@@ -37,6 +39,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, to_batch
+from learner.grasp_image import GraspImage
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp, marginalize
 from learner.patches import canonical_patch
@@ -131,6 +134,40 @@ def depth_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
             policy.score(rgb, boxes, depth)
         times.append((time.perf_counter() - t0) / repeats)
     return times[0], times[1]
+
+
+def floor_frame_cost(config: ModelConfig, repeats: int) -> dict[str, tuple[float, float]]:
+    """Seconds to prepare one episode for training (the image and its 9 candidate patches) and to
+    score one scene, from RGB and depth, with the parallax channel, and with floor patches
+    (learner/floor_frame.py): a synthetic floor under a camera 0.9 m up tilted 15 degrees, with
+    a box 10 cm tall, so that the floor fit and the warp have their real work to do."""
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    f, tilt = 64 / np.tan(np.radians(15)), np.radians(15)
+    vv, uu = np.mgrid[0:128, 0:128] + 0.5
+    inverse = (np.cos(tilt) + np.sin(tilt) * (vv - 64) / f) / 0.9  # the floor's, n . X = H
+    depth = (1 / inverse).astype(np.float32)
+    depth[50:70, 50:70] *= 1 - 0.1 / 0.9  # the box's top
+    boxes = [(40.0, 40.0, 80.0, 80.0)]
+    options = {
+        "RGB-D": {},
+        "parallax channel": {"parallax_channel": True, "camera_fov_deg": 30.0},
+        "floor patches": {"floor_patches": True, "camera_fov_deg": 30.0},
+    }
+    out = {}
+    for name, extra in options.items():
+        c = dataclasses.replace(config, depth=True, **extra)
+        policy = GraspPlanner(RobustGrasp(c).eval())
+        policy.score(rgb, boxes, depth)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            policy.score(rgb, boxes, depth)
+        scene = (time.perf_counter() - t0) / repeats
+        t0 = time.perf_counter()
+        for _ in range(20 * repeats):
+            GraspImage.of(rgb, depth, c).candidates(60.0, 60.0, 30.0)
+        out[name] = ((time.perf_counter() - t0) / (20 * repeats), scene)
+    return out
 
 
 def both_ways_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
@@ -234,6 +271,14 @@ def main() -> None:
                 f"{name:14s} scene scoring: {1000 * rgb_only:7.1f} ms from RGB, "
                 f"{1000 * rgbd:7.1f} ms from RGB and depth, ratio {rgbd / rgb_only:.2f}"
             )
+            costs = floor_frame_cost(config, repeats=3)
+            base_prep, base_scene = costs["RGB-D"]
+            for option, (prep, scene) in costs.items():
+                print(
+                    f"{name:14s} {option:17s} {1000 * prep:6.2f} ms to prepare an episode's patches "
+                    f"(ratio {prep / base_prep:.2f}), {1000 * scene:7.1f} ms to score a scene "
+                    f"(ratio {scene / base_scene:.2f})"
+                )
             one, both = both_ways_cost(config, repeats=5)
             print(
                 f"{name:14s} GPN on 180 patches: {1000 * one:7.1f} ms one way round, "
