@@ -217,6 +217,8 @@ NOISE = ConfigOptions(
     "oracle_k",
     "models",
     "depth",
+    "parallax_channel",
+    "floor_patches",
     "out",
     "work_dir",
     "endpoint",

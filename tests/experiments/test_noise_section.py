@@ -25,7 +25,7 @@ from learner.metrics import Interval
 from sim_fleet.driver import make_robot
 
 
-def _results(shift: float, depth: bool = False) -> NoiseResults:
+def _results(shift: float, depth: bool = False, **patch_inputs: bool) -> NoiseResults:
     rec = NoiseRecovery(100, 0.9, 80, 0.95, (shift, 0.0), (8.0, 0.0), (0.1,) * 9)
     grid = "3x3, 8 px (the paper's)"
     live = {grid: (20, 50), f"{grid}, {SUPPORTED}": (30, 50)}
@@ -37,7 +37,7 @@ def _results(shift: float, depth: bool = False) -> NoiseResults:
         RobotFigures(NEWCOMER[0], NEWCOMER[1], {grid: rec}, evidence, live=dict(live)),
     ]
     return NoiseResults(
-        NoiseConfig(depth=depth),
+        NoiseConfig(depth=depth, **patch_inputs),
         rows,
         Interval(-0.05, -0.08, -0.02),
         120,
@@ -86,9 +86,26 @@ def test_the_live_table_sets_each_robot_beside_the_policies_without_learning(tmp
 
 
 def test_the_section_says_what_the_models_judged_grasps_by(tmp_path: Path) -> None:
-    for depth, words in ((False, "models judge RGB alone"), (True, "models judge RGB and the noisy depth")):
-        write_section(tmp_path / "results.md", _results(6.0, depth))
-        assert words in (tmp_path / "results.md").read_text()
+    cases = [
+        ({}, "models judge RGB alone"),
+        ({"depth": True}, "models judge RGB and the noisy depth image)"),
+        ({"depth": True, "floor_patches": True}, "the noisy depth image, with floor patches)"),
+        (
+            {"depth": True, "parallax_channel": True, "floor_patches": True},
+            "with the parallax channel and floor patches)",
+        ),
+    ]
+    for inputs, words in cases:
+        write_section(tmp_path / "results.md", _results(6.0, **inputs))
+        assert words in (tmp_path / "results.md").read_text(), inputs
+
+
+def test_the_models_and_the_untrained_network_see_the_same_patches() -> None:
+    from learner.config import ModelConfig
+
+    inputs = NoiseConfig(depth=True, floor_patches=True).patch_inputs()
+    assert ModelConfig(**inputs).patch_inputs()["floor_patches"] is True
+    assert inputs["camera_fov_deg"] is not None and NoiseConfig().patch_inputs()["camera_fov_deg"] is None
 
 
 def test_live_trials_are_in_the_home_the_robot_collected_in() -> None:

@@ -288,7 +288,7 @@ FLAGS = {
         --max-episodes --exit-when-done --grasp-interval --epsilon --policy-seed --correct --credentials
         --metrics-listen --verbose""",
     ("experiment", "noise"): """--episodes-per-robot --trials --seed --stage1-epochs --stage2-epochs
-        --oracle-k --models --depth --out --work-dir --endpoint""",
+        --oracle-k --models --depth --parallax-channel --floor-patches --out --work-dir --endpoint""",
     ("sim", "up"): """--robots --homes --seed --config --episodes --connect --listen --data-dir --run-dir
         --clock-speed --image-size --retrain-after""",
 }
@@ -530,6 +530,12 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
         ("paper", "--noise", "gauss", "noise must be one of ('grid', 'gaussian'), not 'gauss'"),
         ("paper", "--parallax-channel", "--trials=4", "made from the depth image: add --depth"),
         ("paper", "--floor-patches", "--trials=4", "made from the depth image: add --depth"),
+        (
+            "noise",
+            "--floor-patches",
+            "--trials=4",
+            "--floor-patches is made from the depth image: add --depth",
+        ),
         ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
     ],
 )
