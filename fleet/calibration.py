@@ -17,7 +17,7 @@ from fleet.coordinator.model_registry import ModelRegistry
 from fleet.store.export import records
 from fleet.versions import new_version
 from learner.calibrate import Calibration, calibrate
-from learner.evaluate import evaluate
+from learner.evaluate import Evaluator
 from learner.inference import EVIDENCE_HI
 from learner.weights import load, save
 
@@ -76,8 +76,9 @@ def calibrate_robot(
     calibrated, report = calibrate(model, robot_id, fit_on, blob_root)
     check, evidence = None, {}
     if check_on:
-        after = evaluate(calibrated, check_on, blob_root)
-        check = (evaluate(model, check_on, blob_root).logloss, after.logloss)
+        with Evaluator(blob_root) as judge:  # both judged on crops cut once
+            after = judge(calibrated, check_on)
+            check = (judge(model, check_on).logloss, after.logloss)
         if require_better and check[1] >= check[0]:  # no better on what the robot does now
             return Calibrated(None, current.version, report, check)
         if robot_id in after.evidence:

@@ -18,7 +18,7 @@ from learner import distributed
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, split
 from learner.errors import OutdatedWeightsError
-from learner.evaluate import Evaluation, evaluate
+from learner.evaluate import Evaluation, Evaluator
 from learner.inference import EVIDENCE_HI
 from learner.metrics import paired_logloss_difference
 from learner.train import Progress, TrainConfig, train
@@ -51,7 +51,7 @@ def split_for_training(
 
 
 def _baseline_metrics(
-    baseline: Path, eval_records: Sequence[EpisodeRecord], blob_root: Path, mine: Evaluation
+    baseline: Path, eval_records: Sequence[EpisodeRecord], judge: Evaluator, mine: Evaluation
 ) -> dict[str, float]:
     """The current model on the same held-out episodes, and the paired difference of log-losses."""
     try:
@@ -60,9 +60,7 @@ def _baseline_metrics(
         # A model from before an upgrade: no agent of this version can run it, so there is
         # nothing to compare against; the registry lets this model replace it (if it beats a constant).
         return {"baseline_outdated": 1.0}
-    base = evaluate(
-        base_model, eval_records, blob_root, patch_only=base_manifest.get("kind") == "patch-grasp"
-    )
+    base = judge(base_model, eval_records, patch_only=base_manifest.get("kind") == "patch-grasp")
     diff = paired_logloss_difference(mine.probabilities, base.probabilities, mine.labels)
     return {
         "baseline_heldout_accuracy": base.accuracy,
@@ -98,21 +96,21 @@ def train_model(
     model, curves = train(train_records, blob_root, model_config, train_config, progress)
     if not distributed.is_main():  # under torchrun, rank 0 evaluates and writes the model
         return None
-    result = (
-        evaluate(model, eval_records, blob_root, patch_only=train_config.patch_only) if eval_records else None
-    )
-    metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
-    if result is not None:
-        metrics |= result.scores.to_metrics() | {"heldout_gpn_accuracy": result.gpn_accuracy}
-        metrics |= {f"nmn_top1/{robot}": rec.top1 for robot, rec in result.recovery.items()}
-        metrics |= {
-            f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()
-        }
-        for robot, e in result.evidence.items():  # whether correcting each robot is supported
-            metrics |= {f"nmn_evidence/{robot}": e.value, f"nmn_evidence_lo/{robot}": e.lo}
-            metrics[f"{EVIDENCE_HI}{robot}"] = e.hi
-        if baseline is not None:
-            metrics |= _baseline_metrics(baseline, eval_records, blob_root, result)
+    # The current model is judged on the crops this one was.
+    with Evaluator(blob_root) as judge:
+        result = judge(model, eval_records, patch_only=train_config.patch_only) if eval_records else None
+        metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
+        if result is not None:
+            metrics |= result.scores.to_metrics() | {"heldout_gpn_accuracy": result.gpn_accuracy}
+            metrics |= {f"nmn_top1/{robot}": rec.top1 for robot, rec in result.recovery.items()}
+            metrics |= {
+                f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()
+            }
+            for robot, e in result.evidence.items():  # whether correcting each robot is supported
+                metrics |= {f"nmn_evidence/{robot}": e.value, f"nmn_evidence_lo/{robot}": e.lo}
+                metrics[f"{EVIDENCE_HI}{robot}"] = e.hi
+            if baseline is not None:
+                metrics |= _baseline_metrics(baseline, eval_records, judge, result)
     # A figure that does not exist (AUC of a one-class held-out set) is left out, not written as
     # NaN, which is not JSON: the gate then refuses the model for want of it.
     metrics = {k: v for k, v in metrics.items() if math.isfinite(v)}

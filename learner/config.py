@@ -152,6 +152,12 @@ class ModelConfig:
         )
         return {n: getattr(self, n) for n in names}
 
+    def crop_key(self) -> tuple:
+        """What decides the patches and scenes a crop cache holds for this model (learner/data.py):
+        two models with the same key read the same crops of an episode, whatever their robots,
+        noise head or drift term."""
+        return (self.patch_size, self.spacing, self.grid, self.scene_size, *self.patch_inputs().items())
+
     def age(self, times: np.ndarray) -> np.ndarray:
         """Ages (float32) of grasps made at fleet-clock `times` (s): -0.5 at the oldest training
         grasp, +0.5 at the newest; all 0 for a model without a drift term."""

@@ -7,6 +7,7 @@ decoded once per training run into a memory-mapped crop cache; nothing holds the
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
@@ -143,12 +144,10 @@ class CropCache:
             dtype=np.uint8,
             shape=(max(n, 1), config.scene_size, config.scene_size, 3),
         )
-        index = {r: i for i, r in enumerate(config.robot_ids)}
-        self.robot = np.array([index.get(r.robot_id, -1) for r in self.records], np.int64)
+        self._index_robots(config)
         self.uv = np.array(
             [(r.u / r.image_width, r.v / r.image_height) for r in self.records], np.float32
         ).reshape(-1, 2)
-        self.age = config.age(np.array([r.time for r in self.records], np.float64)).reshape(-1)
         self.bins = np.array([r.angle_bin for r in self.records], np.int64)
         self.labels = np.array([float(r.success) for r in self.records], np.float32)
         self.true_patch = np.array(
@@ -176,6 +175,23 @@ class CropCache:
 
         with ThreadPoolExecutor(threads) as pool:  # cv2 decodes outside the GIL
             list(pool.map(fill, range(n)))
+
+    def _index_robots(self, config: ModelConfig) -> None:
+        """What of an episode depends on the model beyond its crops: its robot's one-hot index and
+        its age on the model's clock."""
+        index = {r: i for i, r in enumerate(config.robot_ids)}
+        self.robot = np.array([index.get(r.robot_id, -1) for r in self.records], np.int64)
+        self.age = config.age(np.array([r.time for r in self.records], np.float64)).reshape(-1)
+
+    def for_config(self, config: ModelConfig) -> CropCache:
+        """The same crops as another model of the same `crop_key` reads them (its robots, its
+        clock), sharing the memory-mapped patches and scenes: cut once, judged by many models."""
+        if config.crop_key() != self.config.crop_key():
+            raise DatasetError("these crops were cut for a model whose patches differ from this one's")
+        other = copy.copy(self)
+        other.config = config
+        other._index_robots(config)
+        return other
 
     def __len__(self) -> int:
         return len(self.records)

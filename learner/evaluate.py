@@ -97,13 +97,52 @@ def evaluate(
     patch_only: bool = False,
     batch_size: int = 256,
 ) -> Evaluation:
-    with tempfile.TemporaryDirectory(prefix="fleet-eval-") as tmp:
-        return evaluate_cache(
-            model,
-            CropCache(records, blob_root, model.config, Path(tmp)),
-            patch_only=patch_only,
-            batch_size=batch_size,
-        )
+    """One model on these episodes; to judge several on the same ones, an `Evaluator`."""
+    with Evaluator(blob_root) as judge:
+        return judge(model, records, patch_only=patch_only, batch_size=batch_size)
+
+
+class Evaluator:
+    """Judges models on episodes, cutting each set of episodes' crops once per kind of patch
+    (ModelConfig.crop_key) and keeping them, in a temporary folder, until it is closed.
+
+    Decoding the images and cutting 9 candidate patches costs about as much as the networks'
+    pass over them (several times as much for floor patches): an experiment that judges five
+    models on the same three held-out sets cuts three sets of crops, not fifteen.
+    """
+
+    def __init__(self, blob_root: Path) -> None:
+        self.blob_root = Path(blob_root)
+        self._folder = tempfile.TemporaryDirectory(prefix="fleet-eval-")
+        self._caches: dict[tuple, CropCache] = {}
+
+    def __enter__(self) -> Evaluator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._caches.clear()
+        self._folder.cleanup()
+
+    def __call__(
+        self,
+        model: RobustGrasp,
+        records: Sequence[EpisodeRecord],
+        *,
+        patch_only: bool = False,
+        batch_size: int = 256,
+    ) -> Evaluation:
+        records = list(records)
+        # The same episodes moved to other patches (simulator ground truth) are other crops.
+        episodes = tuple((r.episode_id, r.patch_du, r.patch_dv) for r in records)
+        key = (model.config.crop_key(), episodes)
+        if key not in self._caches:
+            folder = Path(self._folder.name) / str(len(self._caches))
+            self._caches[key] = CropCache(records, self.blob_root, model.config, folder)
+        cache = self._caches[key].for_config(model.config)
+        return evaluate_cache(model, cache, patch_only=patch_only, batch_size=batch_size)
 
 
 @torch.no_grad()
@@ -118,12 +157,16 @@ def evaluate_cache(
     noise_all = np.zeros((n, c.candidates))
     for start in range(0, n, batch_size):
         rows = np.arange(start, min(start + batch_size, n))
-        batch = {k: v.to(device) for k, v in data.batch(rows).items()}
-        patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"]))
-        gpn_p = patch_probs[:, 0]
+        # A patch-only judgement needs the commanded patch alone: a ninth of the GPN's work.
+        which = "commanded" if patch_only else "all"
+        batch = {k: v.to(device) for k, v in data.batch(rows, patches=which).items()}
         onehot = robot_onehot(batch["robot"], len(c.robot_ids))
         noise = model.nmn(batch["scene"], onehot, batch["uv"], batch["age"]).exp()
-        p = gpn_p if patch_only else marginalize(patch_probs, noise)
+        if patch_only:
+            gpn_p = p = torch.sigmoid(model.gpn(batch["patches"]))
+        else:
+            patch_probs = torch.sigmoid(model.gpn.candidates(batch["patches"]))
+            gpn_p, p = patch_probs[:, 0], marginalize(patch_probs, noise)
         probs[rows], gpn_probs[rows], noise_all[rows] = (
             p.cpu().numpy(),
             gpn_p.cpu().numpy(),

@@ -38,7 +38,7 @@ from fleet.experiments.stats import fmt, wilson
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
-from learner.evaluate import Evaluation, NoiseRecovery, evaluate
+from learner.evaluate import Evaluation, Evaluator, NoiseRecovery
 from learner.inference import GraspPlanner
 from learner.metrics import Interval, paired_logloss_difference
 from learner.networks import RobustGrasp
@@ -266,130 +266,132 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         "through the fleet..."
     )
     recs, blobs = collect(config, say)
-    train_set = [r for r in recs if r.robot_id != NEWCOMER[0] and not _held_out(r, config.held_out_share)]
-    test_set = [r for r in recs if r.robot_id != NEWCOMER[0] and _held_out(r, config.held_out_share)]
-    newcomer = sorted((r for r in recs if r.robot_id == NEWCOMER[0]), key=lambda r: r.time)
+    # Every model is judged on crops cut once per set of grasps and kind of patch.
+    with Evaluator(blobs) as judge:
+        train_set = [r for r in recs if r.robot_id != NEWCOMER[0] and not _held_out(r, config.held_out_share)]
+        test_set = [r for r in recs if r.robot_id != NEWCOMER[0] and _held_out(r, config.held_out_share)]
+        newcomer = sorted((r for r in recs if r.robot_id == NEWCOMER[0]), key=lambda r: r.time)
 
-    def fit(name: str, settings: dict[str, int | str | bool], patch_only: bool = False) -> RobustGrasp:
-        say(f"training {name} on {len(train_set)} episodes...")
-        config_ = ModelConfig(
-            **settings, robot_ids=sorted({r.robot_id for r in train_set}), **config.patch_inputs()
-        )
-        tc = TrainConfig(
-            stage1_epochs=config.stage1_epochs,
-            stage2_epochs=config.stage2_epochs,
-            workers=1,
-            seed=config.seed,
-            patch_only=patch_only,
-        )
-        return train(train_set, blobs, config_, tc)[0]
-
-    models = {
-        name: fit(f"Robust-Grasp ({name})", settings) for name, settings in config.noise_models().items()
-    }
-    patch = fit("Patch-Grasp", {}, patch_only=True)
-    evaluations: dict[str, Evaluation] = {name: evaluate(m, test_set, blobs) for name, m in models.items()}
-    paper_grid = PAPER_GRID
-    biased = np.array([ROBOTS[r.robot_id][0] != "accurate" for r in test_set])
-    patch_eval = evaluate(patch, test_set, blobs, patch_only=True)
-    robust_vs_patch = paired_logloss_difference(
-        evaluations[paper_grid].probabilities[biased],
-        patch_eval.probabilities[biased],
-        evaluations[paper_grid].labels[biased],
-    )
-    rows = [
-        RobotFigures(
-            rid,
-            what,
-            {name: e.recovery[rid] for name, e in evaluations.items()},
-            {name: e.evidence[rid] for name, e in evaluations.items() if rid in e.evidence},
-        )
-        for rid, (what, _) in ROBOTS.items()
-    ]
-
-    say("calibrating the newcomer on its first grasps...")
-    calib_test = [r for r in newcomer if _held_out(r, config.held_out_share)]
-    calib_pool = [r for r in newcomer if not _held_out(r, config.held_out_share)]
-    sizes = sorted({min(n, len(calib_pool)) for n in config.calibration_sizes})
-    calibration: dict[str, list[tuple[int, float, tuple[float, float]]]] = {}
-    calibrated: dict[str, RobustGrasp] = {}  # noise model -> calibrated on the newcomer's most grasps
-    newcomer_row = RobotFigures(NEWCOMER[0], NEWCOMER[1], {})
-    for name, model in models.items():
-        calibration[name] = []
-        for n in sizes:
-            calibrated[name], _ = calibrate(model, NEWCOMER[0], calib_pool[:n], blobs, seed=config.seed)
-            rec = evaluate(calibrated[name], calib_test, blobs).recovery[NEWCOMER[0]]
-            calibration[name].append((n, rec.shift_error_px, rec.predicted_shift_px))
-        after = evaluate(calibrated[name], calib_test, blobs)
-        newcomer_row.recovery[name] = after.recovery[NEWCOMER[0]]
-        if NEWCOMER[0] in after.evidence:
-            newcomer_row.evidence[name] = after.evidence[NEWCOMER[0]]
-    rows.append(newcomer_row)
-
-    say("following the drifting robot over its life...")
-    drifting = [r for r in recs if r.robot_id == "drifting"]
-    drift = {
-        name: _follow_drift(models[name], drifting, blobs, config)
-        for name in (PAPER_GRID, DRIFT_MODEL)
-        if name in models
-    }
-
-    say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
-    untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
-    for i, row in enumerate(rows):
-        say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
-        bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
-        home = own_home(row.robot, config.seed)
-        s = config.seed
-        scenes = s + 1  # the live robot's seed: other scenes than its collection's, in the same home
-        # Live trials go on from where the robot's collection left it: a drifting robot is as
-        # far gone as after its last grasp, and its clock says so to a model with a drift term.
-        mine = [r for r in recs if r.robot_id == row.robot]
-        life = (max(r.time for r in mine), len(mine))
-
-        baselines = {
-            RANDOM: random_chooser(s),
-            UNTRAINED: model_chooser(untrained),
-            DEPTH: depth_chooser(s),
-            ORACLE: oracle_chooser(s, config.oracle_k),
-        }
-        for key, choose in baselines.items():
-            row.baselines[key] = live_success(
-                choose, row.robot, [home], bias, config.trials, scenes, life=life
+        def fit(name: str, settings: dict[str, int | str | bool], patch_only: bool = False) -> RobustGrasp:
+            say(f"training {name} on {len(train_set)} episodes...")
+            config_ = ModelConfig(
+                **settings, robot_ids=sorted({r.robot_id for r in train_set}), **config.patch_inputs()
             )
+            tc = TrainConfig(
+                stage1_epochs=config.stage1_epochs,
+                stage2_epochs=config.stage2_epochs,
+                workers=1,
+                seed=config.seed,
+                patch_only=patch_only,
+            )
+            return train(train_set, blobs, config_, tc)[0]
+
+        models = {
+            name: fit(f"Robust-Grasp ({name})", settings) for name, settings in config.noise_models().items()
+        }
+        patch = fit("Patch-Grasp", {}, patch_only=True)
+        evaluations: dict[str, Evaluation] = {name: judge(m, test_set) for name, m in models.items()}
+        paper_grid = PAPER_GRID
+        biased = np.array([ROBOTS[r.robot_id][0] != "accurate" for r in test_set])
+        patch_eval = judge(patch, test_set, patch_only=True)
+        robust_vs_patch = paired_logloss_difference(
+            evaluations[paper_grid].probabilities[biased],
+            patch_eval.probabilities[biased],
+            evaluations[paper_grid].labels[biased],
+        )
+        rows = [
+            RobotFigures(
+                rid,
+                what,
+                {name: e.recovery[rid] for name, e in evaluations.items()},
+                {name: e.evidence[rid] for name, e in evaluations.items() if rid in e.evidence},
+            )
+            for rid, (what, _) in ROBOTS.items()
+        ]
+
+        say("calibrating the newcomer on its first grasps...")
+        calib_test = [r for r in newcomer if _held_out(r, config.held_out_share)]
+        calib_pool = [r for r in newcomer if not _held_out(r, config.held_out_share)]
+        sizes = sorted({min(n, len(calib_pool)) for n in config.calibration_sizes})
+        calibration: dict[str, list[tuple[int, float, tuple[float, float]]]] = {}
+        calibrated: dict[str, RobustGrasp] = {}  # noise model -> calibrated on the newcomer's most grasps
+        newcomer_row = RobotFigures(NEWCOMER[0], NEWCOMER[1], {})
         for name, model in models.items():
-            if row.robot == NEWCOMER[0]:
-                model = calibrated[name]
-            supported = {row.robot} if name in row.evidence and row.evidence[name].hi < 0 else set()
-            policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
-            if name == paper_grid:  # the rule before evidence: the NMN's own confidence
-                policies[f"{name}, {CONFIDENT}"] = (None, True)
-            for key, (correct_robots, correct) in policies.items():
-                policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots)
-                row.live[key] = live_success(
-                    model_chooser(policy, correct=correct),
-                    row.robot,
-                    [home],
-                    bias,
-                    config.trials,
-                    scenes,
-                    life=life,
+            calibration[name] = []
+            for n in sizes:
+                calibrated[name], _ = calibrate(model, NEWCOMER[0], calib_pool[:n], blobs, seed=config.seed)
+                rec = judge(calibrated[name], calib_test).recovery[NEWCOMER[0]]
+                calibration[name].append((n, rec.shift_error_px, rec.predicted_shift_px))
+            after = judge(calibrated[name], calib_test)
+            newcomer_row.recovery[name] = after.recovery[NEWCOMER[0]]
+            if NEWCOMER[0] in after.evidence:
+                newcomer_row.evidence[name] = after.evidence[NEWCOMER[0]]
+        rows.append(newcomer_row)
+
+        say("following the drifting robot over its life...")
+        drifting = [r for r in recs if r.robot_id == "drifting"]
+        drift = {
+            name: _follow_drift(models[name], drifting, blobs, judge, config)
+            for name in (PAPER_GRID, DRIFT_MODEL)
+            if name in models
+        }
+
+        say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
+        untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
+        for i, row in enumerate(rows):
+            say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
+            bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
+            home = own_home(row.robot, config.seed)
+            s = config.seed
+            scenes = s + 1  # the live robot's seed: other scenes than its collection's, in the same home
+            # Live trials go on from where the robot's collection left it: a drifting robot is as
+            # far gone as after its last grasp, and its clock says so to a model with a drift term.
+            mine = [r for r in recs if r.robot_id == row.robot]
+            life = (max(r.time for r in mine), len(mine))
+
+            baselines = {
+                RANDOM: random_chooser(s),
+                UNTRAINED: model_chooser(untrained),
+                DEPTH: depth_chooser(s),
+                ORACLE: oracle_chooser(s, config.oracle_k),
+            }
+            for key, choose in baselines.items():
+                row.baselines[key] = live_success(
+                    choose, row.robot, [home], bias, config.trials, scenes, life=life
                 )
-    return NoiseResults(
-        config,
-        rows,
-        robust_vs_patch,
-        int(biased.sum()),
-        calibration,
-        newcomer_row.recovery[paper_grid].true_shift_px,
-        drift,
-        len(recs),
-        (time.time() - t0) / 60,
-    )
+            for name, model in models.items():
+                if row.robot == NEWCOMER[0]:
+                    model = calibrated[name]
+                supported = {row.robot} if name in row.evidence and row.evidence[name].hi < 0 else set()
+                policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
+                if name == paper_grid:  # the rule before evidence: the NMN's own confidence
+                    policies[f"{name}, {CONFIDENT}"] = (None, True)
+                for key, (correct_robots, correct) in policies.items():
+                    policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots)
+                    row.live[key] = live_success(
+                        model_chooser(policy, correct=correct),
+                        row.robot,
+                        [home],
+                        bias,
+                        config.trials,
+                        scenes,
+                        life=life,
+                    )
+        return NoiseResults(
+            config,
+            rows,
+            robust_vs_patch,
+            int(biased.sum()),
+            calibration,
+            newcomer_row.recovery[paper_grid].true_shift_px,
+            drift,
+            len(recs),
+            (time.time() - t0) / 60,
+        )
 
 
 def _follow_drift(
-    model: RobustGrasp, episodes: list[EpisodeRecord], blobs: Path, config: NoiseConfig
+    model: RobustGrasp, episodes: list[EpisodeRecord], blobs: Path, judge: Evaluator, config: NoiseConfig
 ) -> list[tuple[str, tuple[float, float], float, float]]:
     """Per window of the robot's life: its true mean shift, the error of the model as trained, and
     that of the model recalibrated on the window before (the recent-window update)."""
@@ -398,12 +400,12 @@ def _follow_drift(
     windows = [episodes[i : i + size] for i in range(0, len(episodes), size)]
     out = []
     for i, window in enumerate(windows):
-        fixed = evaluate(model, window, blobs).recovery["drifting"]
+        fixed = judge(model, window).recovery["drifting"]
         if i == 0:
             recent = fixed
         else:
             updated, _ = calibrate(model, "drifting", windows[i - 1], blobs, seed=config.seed)
-            recent = evaluate(updated, window, blobs).recovery["drifting"]
+            recent = judge(updated, window).recovery["drifting"]
         label = f"grasps {i * size + 1}-{i * size + len(window)}"
         out.append((label, fixed.true_shift_px, fixed.shift_error_px, recent.shift_error_px))
     return out

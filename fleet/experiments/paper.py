@@ -38,7 +38,7 @@ from fleet.experiments.report import Results, write_report
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
-from learner.evaluate import evaluate
+from learner.evaluate import Evaluator
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
 from learner.train import TrainConfig, train
@@ -281,200 +281,208 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
 
     say(f"collecting the Lab, Home and unseen-home datasets through the fleet ({config.scale} scale)...")
     recs, blobs = collect(config, say)
-    res = Results(config=config)
-    res.timings["collection"] = time.time() - t0
-    lab = [r for r in recs if r.home_id == "lab"]
-    home = [r for r in recs if r.home_id.startswith("home-")]
-    unseen = [r for r in recs if r.home_id.startswith("unseen-")]
-    lab_train, lab_test = (
-        [r for r in lab if not _held_out(r, config.held_out_share)],
-        [r for r in lab if _held_out(r, config.held_out_share)],
-    )
-    home_train, home_test = (
-        [r for r in home if not _held_out(r, config.held_out_share)],
-        [r for r in home if _held_out(r, config.held_out_share)],
-    )
-    # Equal sizes, as in the paper, unless one side's collection fell short (a stopped run reused
-    # with --reuse-store): then each side takes what it has, and the report says so.
-    n = min(len(home_train), config.episodes)
-    lab_train, home_train = _first(lab_train, min(len(lab_train), n)), _first(home_train, n)
-    res.n, res.n_lab = n, len(lab_train)
-    res.tests = {"Lab": lab_test, "Home": home_test, "Unseen homes, novel objects": unseen}
-    res.success_rates = {
-        "Lab": _rate(lab_train),
-        "Home": _rate(home_train),
-        "Unseen homes, novel objects": _rate(unseen),
-    }
-    fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots)
-    res.biases = {r.id: r.bias for r in fleet.robots}
+    # Every model is judged on crops cut once per held-out set and kind of patch.
+    with Evaluator(blobs) as judge:
+        res = Results(config=config)
+        res.timings["collection"] = time.time() - t0
+        lab = [r for r in recs if r.home_id == "lab"]
+        home = [r for r in recs if r.home_id.startswith("home-")]
+        unseen = [r for r in recs if r.home_id.startswith("unseen-")]
+        lab_train, lab_test = (
+            [r for r in lab if not _held_out(r, config.held_out_share)],
+            [r for r in lab if _held_out(r, config.held_out_share)],
+        )
+        home_train, home_test = (
+            [r for r in home if not _held_out(r, config.held_out_share)],
+            [r for r in home if _held_out(r, config.held_out_share)],
+        )
+        # Equal sizes, as in the paper, unless one side's collection fell short (a stopped run reused
+        # with --reuse-store): then each side takes what it has, and the report says so.
+        n = min(len(home_train), config.episodes)
+        lab_train, home_train = _first(lab_train, min(len(lab_train), n)), _first(home_train, n)
+        res.n, res.n_lab = n, len(lab_train)
+        res.tests = {"Lab": lab_test, "Home": home_test, "Unseen homes, novel objects": unseen}
+        res.success_rates = {
+            "Lab": _rate(lab_train),
+            "Home": _rate(home_train),
+            "Unseen homes, novel objects": _rate(unseen),
+        }
+        fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots)
+        res.biases = {r.id: r.bias for r in fleet.robots}
 
-    def fit(data: list[EpisodeRecord], patch_only: bool, name: str) -> RobustGrasp:
-        say(f"training {name} on {len(data)} episodes...")
-        t = time.time()
-        model = train(
-            data,
-            blobs,
+        def fit(data: list[EpisodeRecord], patch_only: bool, name: str) -> RobustGrasp:
+            say(f"training {name} on {len(data)} episodes...")
+            t = time.time()
+            model = train(
+                data,
+                blobs,
+                ModelConfig(
+                    robot_ids=sorted({r.robot_id for r in data}),
+                    **patch_inputs(config),
+                    **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
+                ),
+                training_of(config, patch_only=patch_only),
+            )[0]
+            res.timings[f"train {name}"] = time.time() - t
+            return model
+
+        models: dict[str, RobustGrasp] = {}
+        for name, data in (
+            ("Patch-Grasp / Lab", lab_train),
+            ("Robust-Grasp / Lab", lab_train),
+            ("Patch-Grasp / Home", home_train),
+            ("Robust-Grasp / Home", home_train),
+        ):
+            models[name] = fit(data, name.startswith("Patch"), name)
+        torch.manual_seed(config.seed)
+        models["Untrained network"] = RobustGrasp(
             ModelConfig(
-                robot_ids=sorted({r.robot_id for r in data}),
+                robot_ids=sorted({r.robot_id for r in home_train}),
                 **patch_inputs(config),
-                **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
+                **noise_settings(config),
+            )
+        )
+        say("evaluating on the held-out sets...")
+        for name, model in models.items():
+            for test_name, test in res.tests.items():
+                res.table1[(name, test_name)] = judge(model, test, patch_only=name.startswith("Patch"))
+        exec_train, exec_unseen, exec_home = executed(home_train), executed(unseen), executed(home_test)
+        # The unseen homes' robots are unknown to every NMN, and one of them is biased: its commanded
+        # patch is not where it grasped. Each GPN alone on the executed patches says what it learnt
+        # from the camera, apart from what no model can know about a robot it never saw.
+        res.unseen_robots = unseen_robots(fleet)
+        for name, model in models.items():
+            res.gpn_executed[name] = judge(model, exec_unseen, patch_only=True)
+        say("calibrating the unseen robots on their first grasps...")
+        _calibrated_unseen(res, models, unseen, blobs, judge, config)
+
+        say("learnability: a GPN trained on the true executed patch...")
+        # The held-out share is by hash, so a dataset can fall a little short of `episodes`: its
+        # largest curve point is then all there is.
+        sizes = sorted({min(k, n) for k in config.curve_sizes})
+        for k in sizes:
+            if k <= len(exec_train):
+                model = fit(exec_train[:k], True, f"GPN on executed patches ({k})")
+                res.learnability[k] = (
+                    judge(model, exec_home, patch_only=True),
+                    judge(model, exec_unseen, patch_only=True),
+                )
+        say("learning curves over dataset size and over homes...")
+        for k in sizes if config.model_curve else []:
+            row = {}
+            for kind in ("Patch-Grasp", "Robust-Grasp"):
+                model = (
+                    models[f"{kind} / Home"]
+                    if k == n
+                    else fit(home_train[:k], kind == "Patch-Grasp", f"{kind} / Home ({k})")
+                )
+                row[kind] = judge(model, unseen, patch_only=kind == "Patch-Grasp")
+            res.size_curve[k] = row
+        homes_sorted = sorted({r.home_id for r in home_train})
+        per_count = (
+            min(len([r for r in exec_train if r.home_id == h]) for h in homes_sorted) if homes_sorted else 0
+        )
+        for h in config.home_counts:
+            if h <= len(homes_sorted) and per_count:
+                subset = _first([r for r in exec_train if r.home_id in homes_sorted[:h]], per_count)
+                model = fit(subset, True, f"GPN on executed patches, {h} home(s)")
+                res.home_curve[h] = (
+                    len({r.robot_id for r in subset}),
+                    len(subset),
+                    judge(model, exec_unseen, patch_only=True),
+                )
+
+        say("live grasps in unseen homes with novel objects...")
+        t = time.time()
+        live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]
+        biased = next(r for r in fleet.robots if not r.bias.accurate)
+
+        def policy(name: str) -> GraspPlanner:
+            """The model as the agents run it: correcting only the robots its Home held-out grasps
+            support correcting."""
+            evidence = res.table1[(name, "Home")].evidence
+            return GraspPlanner(
+                models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
+            )
+
+        untrained = untrained_policy(config.seed, sorted(res.biases), **patch_inputs(config))
+        trials, s = config.trials, config.seed
+
+        def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:
+            return live_success(choose, robot_id, live_homes, bias, k, s)
+
+        def baselines(rid: str, bias: RobotBias) -> dict[str, tuple[int, int]]:
+            return {
+                "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
+                "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
+                "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
+                f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
+                    oracle_chooser(s, config.oracle_k), rid, bias
+                ),
+            }
+
+        res.biased_robot = biased.id
+        say(f"  live: table 2, the biased robot {biased.id}")
+        res.table2 = baselines(biased.id, biased.bias) | {
+            "Patch-Grasp trained on Home": live(
+                model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias
             ),
-            training_of(config, patch_only=patch_only),
-        )[0]
-        res.timings[f"train {name}"] = time.time() - t
-        return model
-
-    models: dict[str, RobustGrasp] = {}
-    for name, data in (
-        ("Patch-Grasp / Lab", lab_train),
-        ("Robust-Grasp / Lab", lab_train),
-        ("Patch-Grasp / Home", home_train),
-        ("Robust-Grasp / Home", home_train),
-    ):
-        models[name] = fit(data, name.startswith("Patch"), name)
-    torch.manual_seed(config.seed)
-    models["Untrained network"] = RobustGrasp(
-        ModelConfig(
-            robot_ids=sorted({r.robot_id for r in home_train}),
-            **patch_inputs(config),
-            **noise_settings(config),
-        )
-    )
-    say("evaluating on the held-out sets...")
-    for name, model in models.items():
-        for test_name, test in res.tests.items():
-            res.table1[(name, test_name)] = evaluate(model, test, blobs, patch_only=name.startswith("Patch"))
-    exec_train, exec_unseen, exec_home = executed(home_train), executed(unseen), executed(home_test)
-    # The unseen homes' robots are unknown to every NMN, and one of them is biased: its commanded
-    # patch is not where it grasped. Each GPN alone on the executed patches says what it learnt
-    # from the camera, apart from what no model can know about a robot it never saw.
-    res.unseen_robots = unseen_robots(fleet)
-    for name, model in models.items():
-        res.gpn_executed[name] = evaluate(model, exec_unseen, blobs, patch_only=True)
-    say("calibrating the unseen robots on their first grasps...")
-    _calibrated_unseen(res, models, unseen, blobs, config)
-
-    say("learnability: a GPN trained on the true executed patch...")
-    # The held-out share is by hash, so a dataset can fall a little short of `episodes`: its
-    # largest curve point is then all there is.
-    sizes = sorted({min(k, n) for k in config.curve_sizes})
-    for k in sizes:
-        if k <= len(exec_train):
-            model = fit(exec_train[:k], True, f"GPN on executed patches ({k})")
-            res.learnability[k] = (
-                evaluate(model, exec_home, blobs, patch_only=True),
-                evaluate(model, exec_unseen, blobs, patch_only=True),
-            )
-    say("learning curves over dataset size and over homes...")
-    for k in sizes if config.model_curve else []:
-        row = {}
-        for kind in ("Patch-Grasp", "Robust-Grasp"):
-            model = (
-                models[f"{kind} / Home"]
-                if k == n
-                else fit(home_train[:k], kind == "Patch-Grasp", f"{kind} / Home ({k})")
-            )
-            row[kind] = evaluate(model, unseen, blobs, patch_only=kind == "Patch-Grasp")
-        res.size_curve[k] = row
-    homes_sorted = sorted({r.home_id for r in home_train})
-    per_count = (
-        min(len([r for r in exec_train if r.home_id == h]) for h in homes_sorted) if homes_sorted else 0
-    )
-    for h in config.home_counts:
-        if h <= len(homes_sorted) and per_count:
-            subset = _first([r for r in exec_train if r.home_id in homes_sorted[:h]], per_count)
-            model = fit(subset, True, f"GPN on executed patches, {h} home(s)")
-            res.home_curve[h] = (
-                len({r.robot_id for r in subset}),
-                len(subset),
-                evaluate(model, exec_unseen, blobs, patch_only=True),
-            )
-
-    say("live grasps in unseen homes with novel objects...")
-    t = time.time()
-    live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]
-    biased = next(r for r in fleet.robots if not r.bias.accurate)
-
-    def policy(name: str) -> GraspPlanner:
-        """The model as the agents run it: correcting only the robots its Home held-out grasps
-        support correcting."""
-        evidence = res.table1[(name, "Home")].evidence
-        return GraspPlanner(
-            models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
-        )
-
-    untrained = untrained_policy(config.seed, sorted(res.biases), **patch_inputs(config))
-    trials, s = config.trials, config.seed
-
-    def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:
-        return live_success(choose, robot_id, live_homes, bias, k, s)
-
-    def baselines(rid: str, bias: RobotBias) -> dict[str, tuple[int, int]]:
-        return {
-            "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
-            "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
-            "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
-            f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
-                oracle_chooser(s, config.oracle_k), rid, bias
+            "Robust-Grasp trained on Lab": live(
+                model_chooser(policy("Robust-Grasp / Lab")), biased.id, biased.bias
+            ),
+            "Robust-Grasp trained on Home": live(
+                model_chooser(policy("Robust-Grasp / Home")), biased.id, biased.bias
+            ),
+            "Robust-Grasp trained on Home, execution corrected by its NMN": live(
+                model_chooser(policy("Robust-Grasp / Home"), correct=True), biased.id, biased.bias
             ),
         }
+        accurate = RobotBias(jitter_m=0.002)
+        say("  live: table 3, an accurate robot")
+        res.table3 = baselines("accurate-test", accurate) | {
+            "Patch-Grasp trained on Lab": live(
+                model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate
+            ),
+            "Patch-Grasp trained on Home": live(
+                model_chooser(policy("Patch-Grasp / Home")), "accurate-test", accurate
+            ),
+            "Robust-Grasp trained on Home": live(
+                model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate
+            ),
+        }
+        say(f"  live: each Home robot with and without correction ({len(fleet.robots)} robots)")
+        for r in fleet.robots:
+            res.correction[r.id] = (
+                live(
+                    model_chooser(policy("Robust-Grasp / Home"), correct=False),
+                    r.id,
+                    r.bias,
+                    max(trials // 2, 2),
+                ),
+                live(
+                    model_chooser(policy("Robust-Grasp / Home"), correct=True),
+                    r.id,
+                    r.bias,
+                    max(trials // 2, 2),
+                ),
+            )
+        res.timings["live trials"] = time.time() - t
 
-    res.biased_robot = biased.id
-    say(f"  live: table 2, the biased robot {biased.id}")
-    res.table2 = baselines(biased.id, biased.bias) | {
-        "Patch-Grasp trained on Home": live(
-            model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias
-        ),
-        "Robust-Grasp trained on Lab": live(
-            model_chooser(policy("Robust-Grasp / Lab")), biased.id, biased.bias
-        ),
-        "Robust-Grasp trained on Home": live(
-            model_chooser(policy("Robust-Grasp / Home")), biased.id, biased.bias
-        ),
-        "Robust-Grasp trained on Home, execution corrected by its NMN": live(
-            model_chooser(policy("Robust-Grasp / Home"), correct=True), biased.id, biased.bias
-        ),
-    }
-    accurate = RobotBias(jitter_m=0.002)
-    say("  live: table 3, an accurate robot")
-    res.table3 = baselines("accurate-test", accurate) | {
-        "Patch-Grasp trained on Lab": live(
-            model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate
-        ),
-        "Patch-Grasp trained on Home": live(
-            model_chooser(policy("Patch-Grasp / Home")), "accurate-test", accurate
-        ),
-        "Robust-Grasp trained on Home": live(
-            model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate
-        ),
-    }
-    say(f"  live: each Home robot with and without correction ({len(fleet.robots)} robots)")
-    for r in fleet.robots:
-        res.correction[r.id] = (
-            live(
-                model_chooser(policy("Robust-Grasp / Home"), correct=False), r.id, r.bias, max(trials // 2, 2)
-            ),
-            live(
-                model_chooser(policy("Robust-Grasp / Home"), correct=True), r.id, r.bias, max(trials // 2, 2)
-            ),
+        config.out.mkdir(parents=True, exist_ok=True)
+        res.fields_png = config.out / "results-nmn-field.png"
+        draw_fields(models["Robust-Grasp / Home"], home_test, blobs, res.fields_png)
+        res.reliability_png = config.out / "results-reliability.png"
+        target = "Unseen homes, novel objects"
+        draw_reliability(
+            {
+                name: (res.table1[(name, target)].probabilities, res.table1[(name, target)].labels)
+                for name in ("Robust-Grasp / Home", "Patch-Grasp / Home", "Robust-Grasp / Lab")
+            },
+            res.reliability_png,
+            "Reliability, unseen homes with novel objects (held out)",
         )
-    res.timings["live trials"] = time.time() - t
-
-    config.out.mkdir(parents=True, exist_ok=True)
-    res.fields_png = config.out / "results-nmn-field.png"
-    draw_fields(models["Robust-Grasp / Home"], home_test, blobs, res.fields_png)
-    res.reliability_png = config.out / "results-reliability.png"
-    target = "Unseen homes, novel objects"
-    draw_reliability(
-        {
-            name: (res.table1[(name, target)].probabilities, res.table1[(name, target)].labels)
-            for name in ("Robust-Grasp / Home", "Patch-Grasp / Home", "Robust-Grasp / Lab")
-        },
-        res.reliability_png,
-        "Reliability, unseen homes with novel objects (held out)",
-    )
-    res.timings["total"] = time.time() - t0
-    return res
+        res.timings["total"] = time.time() - t0
+        return res
 
 
 def _calibrated_unseen(
@@ -482,6 +490,7 @@ def _calibrated_unseen(
     models: dict[str, RobustGrasp],
     unseen: list[EpisodeRecord],
     blobs: Path,
+    judge: Evaluator,
     config: PaperConfig,
 ) -> None:
     """Table 1e: what a fleet does with a robot its model never saw. Each unseen robot's first
@@ -501,13 +510,13 @@ def _calibrated_unseen(
         if name == "Untrained network":
             continue
         patch_only = name.startswith("Patch")
-        res.calibrated[(name, "as trained")] = evaluate(model, later, blobs, patch_only=patch_only)
+        res.calibrated[(name, "as trained")] = judge(model, later, patch_only=patch_only)
         if patch_only:
             continue
         calibrated = model
         for rid, rs in per_robot.items():
             calibrated, _ = calibrate(calibrated, rid, rs[:k], blobs, seed=config.seed)
-        res.calibrated[(name, "calibrated")] = evaluate(calibrated, later, blobs)
+        res.calibrated[(name, "calibrated")] = judge(calibrated, later)
 
 
 def _rate(rs: list[EpisodeRecord]) -> float:
