@@ -11,7 +11,8 @@ For each backbone it prints, in the same run:
       batches of canonical patches, against one patch at a time; and the GPN judging each patch
       both ways round (the patch and its half turn), against one way round; and an episode's
       patches prepared and a scene scored with the parallax channel and with floor patches,
-      against plain RGB-D;
+      against plain RGB-D; five models judged on the same episodes, each cutting its own crops,
+      against an Evaluator cutting them once, and a patch-only judgement against Robust-Grasp's;
 and, for the small backbone, end-to-end stage-1 and stage-2 throughput with images streamed from
 PNG files on disk, the time a retraining on 28,000 episodes would take at those rates (5 + 25
 epochs, the paper's schedule, half of stage 2 as the NMN's warm-up), and the peak memory.
@@ -39,6 +40,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, to_batch
+from learner.evaluate import Evaluator, evaluate
 from learner.grasp_image import GraspImage
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp, marginalize
@@ -136,18 +138,24 @@ def depth_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
     return times[0], times[1]
 
 
+def tilted_floor(size: int) -> np.ndarray:
+    """Depth (metres) of a floor under a camera 0.9 m up tilted 15 degrees (a 30-degree field of
+    view), with a box 10 cm tall in the middle: the floor fit and the warp have their real work."""
+    f, tilt = size / 2 / np.tan(np.radians(15)), np.radians(15)
+    vv = np.mgrid[0:size, 0:size][0] + 0.5
+    inverse = (np.cos(tilt) + np.sin(tilt) * (vv - size / 2) / f) / 0.9  # the floor's, n . X = H
+    depth = (1 / inverse).astype(np.float32)
+    box = slice(size * 50 // 128, size * 70 // 128)
+    depth[box, box] *= 1 - 0.1 / 0.9  # the box's top
+    return depth
+
+
 def floor_frame_cost(config: ModelConfig, repeats: int) -> dict[str, tuple[float, float]]:
     """Seconds to prepare one episode for training (the image and its 9 candidate patches) and to
     score one scene, from RGB and depth, with the parallax channel, and with floor patches
-    (learner/floor_frame.py): a synthetic floor under a camera 0.9 m up tilted 15 degrees, with
-    a box 10 cm tall, so that the floor fit and the warp have their real work to do."""
-    rng = np.random.default_rng(0)
-    rgb = rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)
-    f, tilt = 64 / np.tan(np.radians(15)), np.radians(15)
-    vv, uu = np.mgrid[0:128, 0:128] + 0.5
-    inverse = (np.cos(tilt) + np.sin(tilt) * (vv - 64) / f) / 0.9  # the floor's, n . X = H
-    depth = (1 / inverse).astype(np.float32)
-    depth[50:70, 50:70] *= 1 - 0.1 / 0.9  # the box's top
+    (learner/floor_frame.py), on the `tilted_floor`."""
+    rgb = np.random.default_rng(0).integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    depth = tilted_floor(128)
     boxes = [(40.0, 40.0, 80.0, 80.0)]
     options = {
         "RGB-D": {},
@@ -195,17 +203,51 @@ def both_ways_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
     return times["one way"], times["both ways"]
 
 
-def write_episodes(folder: Path, n: int, size: int = 128) -> list[EpisodeRecord]:
+def evaluation_cost(config: ModelConfig, episodes: int, models: int = 5) -> dict[str, float]:
+    """Seconds to judge `models` models of one kind of patch on the same held-out episodes (as the
+    paper experiment judges five on each set; 128-px images, the simulator's): each cutting its
+    own crops (`evaluate`), against
+    one Evaluator cutting them once; and one patch-only judgement (the GPN on the commanded patch)
+    against Robust-Grasp's (all 9 candidates)."""
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-eval-") as tmp:
+        records = write_episodes(Path(tmp), episodes, depth=config.depth)
+        nets = [RobustGrasp(dataclasses.replace(config, robot_ids=[f"r{i}"])) for i in range(models)]
+        out = {}
+        t0 = time.perf_counter()
+        for net in nets:
+            evaluate(net, records, Path(tmp))
+        out["each its own crops"] = time.perf_counter() - t0
+        with Evaluator(Path(tmp)) as judge:
+            t0 = time.perf_counter()
+            for net in nets:
+                judge(net, records)
+            out["crops cut once"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            judge(nets[0], records)
+            out["robust, crops cut"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            judge(nets[0], records, patch_only=True)
+            out["patch-only, crops cut"] = time.perf_counter() - t0
+    return out
+
+
+def write_blob(folder: Path, image: np.ndarray) -> str:
+    """The image as a PNG blob in the store's layout; its sha256."""
+    data = cv2.imencode(".png", image)[1].tobytes()
+    sha = hashlib.sha256(data).hexdigest()
+    path = folder / sha[:2] / sha
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return sha
+
+
+def write_episodes(folder: Path, n: int, size: int = 128, depth: bool = False) -> list[EpisodeRecord]:
+    """Episodes of random images (with the `tilted_floor`'s depth image, in millimetres, if asked)."""
     rng = np.random.default_rng(0)
+    depth_sha = write_blob(folder, (1000 * tilted_floor(size)).astype(np.uint16)) if depth else None
     records = []
     for i in range(n):
-        img = rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
-        ok, png = cv2.imencode(".png", img)
-        data = png.tobytes()
-        sha = hashlib.sha256(data).hexdigest()
-        path = folder / sha[:2] / sha
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(data)
+        sha = write_blob(folder, rng.integers(0, 256, (size, size, 3), dtype=np.uint8))
         records.append(
             EpisodeRecord(
                 f"e{i}",
@@ -218,6 +260,7 @@ def write_episodes(folder: Path, n: int, size: int = 128) -> list[EpisodeRecord]
                 float(rng.uniform(0, size)),
                 int(rng.integers(18)),
                 bool(rng.random() < 0.3),
+                depth_sha256=depth_sha,
             )
         )
     return records
@@ -237,6 +280,9 @@ def main() -> None:
     ap.add_argument("--resnet-patch", type=int, default=64, help="ResNet-18 patch side (the paper: 224)")
     ap.add_argument("--episodes", type=int, default=1500, help="episodes on disk for the end-to-end run")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--eval-episodes", type=int, default=600, help="held-out episodes the evaluation is timed on"
+    )
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu")
     configs = {
@@ -278,6 +324,20 @@ def main() -> None:
                     f"{name:14s} {option:17s} {1000 * prep:6.2f} ms to prepare an episode's patches "
                     f"(ratio {prep / base_prep:.2f}), {1000 * scene:7.1f} ms to score a scene "
                     f"(ratio {scene / base_scene:.2f})"
+                )
+            floor = {"depth": True, "floor_patches": True, "camera_fov_deg": 30.0}
+            for inputs, extra in (("RGB", {}), ("floor patches", floor)):
+                cost = evaluation_cost(dataclasses.replace(config, **extra), args.eval_episodes)
+                each, once = cost["each its own crops"], cost["crops cut once"]
+                print(
+                    f"{name:14s} {inputs}: 5 models judged on {args.eval_episodes} episodes: {each:6.1f} s "
+                    f"each cutting its own crops, {once:6.1f} s on crops cut once, ratio {each / once:.2f}"
+                )
+                robust, patch = cost["robust, crops cut"], cost["patch-only, crops cut"]
+                print(
+                    f"{name:14s} {inputs}: one judgement on cut crops: {robust:6.2f} s Robust-Grasp "
+                    f"(9 candidates), {patch:6.2f} s patch-only (the commanded patch), "
+                    f"ratio {robust / patch:.1f}"
                 )
             one, both = both_ways_cost(config, repeats=5)
             print(
