@@ -206,9 +206,8 @@ def both_ways_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
 def evaluation_cost(config: ModelConfig, episodes: int, models: int = 5) -> dict[str, float]:
     """Seconds to judge `models` models of one kind of patch on the same held-out episodes (as the
     paper experiment judges five on each set; 128-px images, the simulator's): each cutting its
-    own crops (`evaluate`), against
-    one Evaluator cutting them once; and one patch-only judgement (the GPN on the commanded patch)
-    against Robust-Grasp's (all 9 candidates)."""
+    own crops (`evaluate`), against one Evaluator cutting them once; and one patch-only judgement
+    (the GPN on the commanded patch) against Robust-Grasp's (all 9 candidates)."""
     with tempfile.TemporaryDirectory(prefix="fleet-bench-eval-") as tmp:
         records = write_episodes(Path(tmp), episodes, depth=config.depth)
         nets = [RobustGrasp(dataclasses.replace(config, robot_ids=[f"r{i}"])) for i in range(models)]
