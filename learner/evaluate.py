@@ -106,15 +106,18 @@ class Evaluator:
     """Judges models on episodes, cutting each set of episodes' crops once per kind of patch
     (ModelConfig.crop_key) and keeping them, in a temporary folder, until it is closed.
 
-    Decoding the images and cutting 9 candidate patches costs about as much as the networks'
-    pass over them (several times as much for floor patches): an experiment that judges five
-    models on the same three held-out sets cuts three sets of crops, not fifteen.
+    Decoding the images and cutting the candidate patches can cost more than the networks' pass
+    over them (for floor patches, bench/learner.py): an experiment that judges five models of one
+    kind of patch on the same three held-out sets cuts three sets of crops, not fifteen. The crops
+    stay on disk (about 30 KB an episode for RGB) until the evaluator is closed: close it when the
+    judging is done.
     """
 
     def __init__(self, blob_root: Path) -> None:
         self.blob_root = Path(blob_root)
         self._folder = tempfile.TemporaryDirectory(prefix="fleet-eval-")
         self._caches: dict[tuple, CropCache] = {}
+        self._closed = False
 
     def __enter__(self) -> Evaluator:
         return self
@@ -125,6 +128,7 @@ class Evaluator:
     def close(self) -> None:
         self._caches.clear()
         self._folder.cleanup()
+        self._closed = True
 
     def __call__(
         self,
@@ -134,13 +138,14 @@ class Evaluator:
         patch_only: bool = False,
         batch_size: int = 256,
     ) -> Evaluation:
-        records = list(records)
-        # The same episodes moved to other patches (simulator ground truth) are other crops.
-        episodes = tuple((r.episode_id, r.patch_du, r.patch_dv) for r in records)
-        key = (model.config.crop_key(), episodes)
+        if self._closed:
+            raise RuntimeError("this evaluator is closed: its crops are gone")
+        # The records whole: the same episodes moved to other patches (simulator ground truth)
+        # are other crops, and episode ids are unique only within one store.
+        key = (model.config.crop_key(), tuple(records))
         if key not in self._caches:
             folder = Path(self._folder.name) / str(len(self._caches))
-            self._caches[key] = CropCache(records, self.blob_root, model.config, folder)
+            self._caches[key] = CropCache(list(records), self.blob_root, model.config, folder)
         cache = self._caches[key].for_config(model.config)
         return evaluate_cache(model, cache, patch_only=patch_only, batch_size=batch_size)
 
@@ -157,7 +162,7 @@ def evaluate_cache(
     noise_all = np.zeros((n, c.candidates))
     for start in range(0, n, batch_size):
         rows = np.arange(start, min(start + batch_size, n))
-        # A patch-only judgement needs the commanded patch alone: a ninth of the GPN's work.
+        # A patch-only judgement needs the commanded patch alone, not every candidate's.
         which = "commanded" if patch_only else "all"
         batch = {k: v.to(device) for k, v in data.batch(rows, patches=which).items()}
         onehot = robot_onehot(batch["robot"], len(c.robot_ids))

@@ -336,58 +336,58 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             if name in models
         }
 
-        say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
-        untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
-        for i, row in enumerate(rows):
-            say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
-            bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
-            home = own_home(row.robot, config.seed)
-            s = config.seed
-            scenes = s + 1  # the live robot's seed: other scenes than its collection's, in the same home
-            # Live trials go on from where the robot's collection left it: a drifting robot is as
-            # far gone as after its last grasp, and its clock says so to a model with a drift term.
-            mine = [r for r in recs if r.robot_id == row.robot]
-            life = (max(r.time for r in mine), len(mine))
+    say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
+    untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
+    for i, row in enumerate(rows):
+        say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
+        bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
+        home = own_home(row.robot, config.seed)
+        s = config.seed
+        scenes = s + 1  # the live robot's seed: other scenes than its collection's, in the same home
+        # Live trials go on from where the robot's collection left it: a drifting robot is as
+        # far gone as after its last grasp, and its clock says so to a model with a drift term.
+        mine = [r for r in recs if r.robot_id == row.robot]
+        life = (max(r.time for r in mine), len(mine))
 
-            baselines = {
-                RANDOM: random_chooser(s),
-                UNTRAINED: model_chooser(untrained),
-                DEPTH: depth_chooser(s),
-                ORACLE: oracle_chooser(s, config.oracle_k),
-            }
-            for key, choose in baselines.items():
-                row.baselines[key] = live_success(
-                    choose, row.robot, [home], bias, config.trials, scenes, life=life
+        baselines = {
+            RANDOM: random_chooser(s),
+            UNTRAINED: model_chooser(untrained),
+            DEPTH: depth_chooser(s),
+            ORACLE: oracle_chooser(s, config.oracle_k),
+        }
+        for key, choose in baselines.items():
+            row.baselines[key] = live_success(
+                choose, row.robot, [home], bias, config.trials, scenes, life=life
+            )
+        for name, model in models.items():
+            if row.robot == NEWCOMER[0]:
+                model = calibrated[name]
+            supported = {row.robot} if name in row.evidence and row.evidence[name].hi < 0 else set()
+            policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
+            if name == paper_grid:  # the rule before evidence: the NMN's own confidence
+                policies[f"{name}, {CONFIDENT}"] = (None, True)
+            for key, (correct_robots, correct) in policies.items():
+                policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots)
+                row.live[key] = live_success(
+                    model_chooser(policy, correct=correct),
+                    row.robot,
+                    [home],
+                    bias,
+                    config.trials,
+                    scenes,
+                    life=life,
                 )
-            for name, model in models.items():
-                if row.robot == NEWCOMER[0]:
-                    model = calibrated[name]
-                supported = {row.robot} if name in row.evidence and row.evidence[name].hi < 0 else set()
-                policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
-                if name == paper_grid:  # the rule before evidence: the NMN's own confidence
-                    policies[f"{name}, {CONFIDENT}"] = (None, True)
-                for key, (correct_robots, correct) in policies.items():
-                    policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots)
-                    row.live[key] = live_success(
-                        model_chooser(policy, correct=correct),
-                        row.robot,
-                        [home],
-                        bias,
-                        config.trials,
-                        scenes,
-                        life=life,
-                    )
-        return NoiseResults(
-            config,
-            rows,
-            robust_vs_patch,
-            int(biased.sum()),
-            calibration,
-            newcomer_row.recovery[paper_grid].true_shift_px,
-            drift,
-            len(recs),
-            (time.time() - t0) / 60,
-        )
+    return NoiseResults(
+        config,
+        rows,
+        robust_vs_patch,
+        int(biased.sum()),
+        calibration,
+        newcomer_row.recovery[paper_grid].true_shift_px,
+        drift,
+        len(recs),
+        (time.time() - t0) / 60,
+    )
 
 
 def _follow_drift(

@@ -392,97 +392,97 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                     judge(model, exec_unseen, patch_only=True),
                 )
 
-        say("live grasps in unseen homes with novel objects...")
-        t = time.time()
-        live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]
-        biased = next(r for r in fleet.robots if not r.bias.accurate)
+    say("live grasps in unseen homes with novel objects...")
+    t = time.time()
+    live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]
+    biased = next(r for r in fleet.robots if not r.bias.accurate)
 
-        def policy(name: str) -> GraspPlanner:
-            """The model as the agents run it: correcting only the robots its Home held-out grasps
-            support correcting."""
-            evidence = res.table1[(name, "Home")].evidence
-            return GraspPlanner(
-                models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
-            )
-
-        untrained = untrained_policy(config.seed, sorted(res.biases), **patch_inputs(config))
-        trials, s = config.trials, config.seed
-
-        def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:
-            return live_success(choose, robot_id, live_homes, bias, k, s)
-
-        def baselines(rid: str, bias: RobotBias) -> dict[str, tuple[int, int]]:
-            return {
-                "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
-                "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
-                "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
-                f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
-                    oracle_chooser(s, config.oracle_k), rid, bias
-                ),
-            }
-
-        res.biased_robot = biased.id
-        say(f"  live: table 2, the biased robot {biased.id}")
-        res.table2 = baselines(biased.id, biased.bias) | {
-            "Patch-Grasp trained on Home": live(
-                model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias
-            ),
-            "Robust-Grasp trained on Lab": live(
-                model_chooser(policy("Robust-Grasp / Lab")), biased.id, biased.bias
-            ),
-            "Robust-Grasp trained on Home": live(
-                model_chooser(policy("Robust-Grasp / Home")), biased.id, biased.bias
-            ),
-            "Robust-Grasp trained on Home, execution corrected by its NMN": live(
-                model_chooser(policy("Robust-Grasp / Home"), correct=True), biased.id, biased.bias
-            ),
-        }
-        accurate = RobotBias(jitter_m=0.002)
-        say("  live: table 3, an accurate robot")
-        res.table3 = baselines("accurate-test", accurate) | {
-            "Patch-Grasp trained on Lab": live(
-                model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate
-            ),
-            "Patch-Grasp trained on Home": live(
-                model_chooser(policy("Patch-Grasp / Home")), "accurate-test", accurate
-            ),
-            "Robust-Grasp trained on Home": live(
-                model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate
-            ),
-        }
-        say(f"  live: each Home robot with and without correction ({len(fleet.robots)} robots)")
-        for r in fleet.robots:
-            res.correction[r.id] = (
-                live(
-                    model_chooser(policy("Robust-Grasp / Home"), correct=False),
-                    r.id,
-                    r.bias,
-                    max(trials // 2, 2),
-                ),
-                live(
-                    model_chooser(policy("Robust-Grasp / Home"), correct=True),
-                    r.id,
-                    r.bias,
-                    max(trials // 2, 2),
-                ),
-            )
-        res.timings["live trials"] = time.time() - t
-
-        config.out.mkdir(parents=True, exist_ok=True)
-        res.fields_png = config.out / "results-nmn-field.png"
-        draw_fields(models["Robust-Grasp / Home"], home_test, blobs, res.fields_png)
-        res.reliability_png = config.out / "results-reliability.png"
-        target = "Unseen homes, novel objects"
-        draw_reliability(
-            {
-                name: (res.table1[(name, target)].probabilities, res.table1[(name, target)].labels)
-                for name in ("Robust-Grasp / Home", "Patch-Grasp / Home", "Robust-Grasp / Lab")
-            },
-            res.reliability_png,
-            "Reliability, unseen homes with novel objects (held out)",
+    def policy(name: str) -> GraspPlanner:
+        """The model as the agents run it: correcting only the robots its Home held-out grasps
+        support correcting."""
+        evidence = res.table1[(name, "Home")].evidence
+        return GraspPlanner(
+            models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
         )
-        res.timings["total"] = time.time() - t0
-        return res
+
+    untrained = untrained_policy(config.seed, sorted(res.biases), **patch_inputs(config))
+    trials, s = config.trials, config.seed
+
+    def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:
+        return live_success(choose, robot_id, live_homes, bias, k, s)
+
+    def baselines(rid: str, bias: RobotBias) -> dict[str, tuple[int, int]]:
+        return {
+            "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
+            "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
+            "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
+            f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
+                oracle_chooser(s, config.oracle_k), rid, bias
+            ),
+        }
+
+    res.biased_robot = biased.id
+    say(f"  live: table 2, the biased robot {biased.id}")
+    res.table2 = baselines(biased.id, biased.bias) | {
+        "Patch-Grasp trained on Home": live(
+            model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias
+        ),
+        "Robust-Grasp trained on Lab": live(
+            model_chooser(policy("Robust-Grasp / Lab")), biased.id, biased.bias
+        ),
+        "Robust-Grasp trained on Home": live(
+            model_chooser(policy("Robust-Grasp / Home")), biased.id, biased.bias
+        ),
+        "Robust-Grasp trained on Home, execution corrected by its NMN": live(
+            model_chooser(policy("Robust-Grasp / Home"), correct=True), biased.id, biased.bias
+        ),
+    }
+    accurate = RobotBias(jitter_m=0.002)
+    say("  live: table 3, an accurate robot")
+    res.table3 = baselines("accurate-test", accurate) | {
+        "Patch-Grasp trained on Lab": live(
+            model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate
+        ),
+        "Patch-Grasp trained on Home": live(
+            model_chooser(policy("Patch-Grasp / Home")), "accurate-test", accurate
+        ),
+        "Robust-Grasp trained on Home": live(
+            model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate
+        ),
+    }
+    say(f"  live: each Home robot with and without correction ({len(fleet.robots)} robots)")
+    for r in fleet.robots:
+        res.correction[r.id] = (
+            live(
+                model_chooser(policy("Robust-Grasp / Home"), correct=False),
+                r.id,
+                r.bias,
+                max(trials // 2, 2),
+            ),
+            live(
+                model_chooser(policy("Robust-Grasp / Home"), correct=True),
+                r.id,
+                r.bias,
+                max(trials // 2, 2),
+            ),
+        )
+    res.timings["live trials"] = time.time() - t
+
+    config.out.mkdir(parents=True, exist_ok=True)
+    res.fields_png = config.out / "results-nmn-field.png"
+    draw_fields(models["Robust-Grasp / Home"], home_test, blobs, res.fields_png)
+    res.reliability_png = config.out / "results-reliability.png"
+    target = "Unseen homes, novel objects"
+    draw_reliability(
+        {
+            name: (res.table1[(name, target)].probabilities, res.table1[(name, target)].labels)
+            for name in ("Robust-Grasp / Home", "Patch-Grasp / Home", "Robust-Grasp / Lab")
+        },
+        res.reliability_png,
+        "Reliability, unseen homes with novel objects (held out)",
+    )
+    res.timings["total"] = time.time() - t0
+    return res
 
 
 def _calibrated_unseen(

@@ -63,3 +63,20 @@ def test_crops_of_another_kind_of_patch_are_refused(tmp_path: Path) -> None:
         cache = next(iter(judge._caches.values()))
     with pytest.raises(DatasetError, match="patches differ"):
         cache.for_config(ModelConfig(spacing=5))
+    with pytest.raises(RuntimeError, match="closed"):  # its crops were deleted with it
+        judge(_model(0), records)
+
+
+def test_episodes_of_another_store_with_the_same_ids_are_other_crops(tmp_path: Path) -> None:
+    ours, theirs = make_dataset(tmp_path / "a", 30, seed=7), make_dataset(tmp_path / "b", 30, seed=8)
+    assert [r.episode_id for r in ours] == [r.episode_id for r in theirs]
+    model = _model(0, robot_ids=["r0", "r1"])
+    for r in theirs:  # one blob folder for both
+        sha = r.image_sha256
+        dst = tmp_path / "a" / "blobs" / sha[:2] / sha
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes((tmp_path / "b" / "blobs" / sha[:2] / sha).read_bytes())
+    with Evaluator(tmp_path / "a" / "blobs") as judge:
+        mine, other = judge(model, ours), judge(model, theirs)
+    assert not np.allclose(mine.probabilities, other.probabilities)
+    np.testing.assert_array_equal(other.labels, [float(r.success) for r in theirs])
