@@ -280,7 +280,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1500, help="episodes on disk for the end-to-end run")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
-        "--eval-episodes", type=int, default=600, help="held-out episodes the evaluation is timed on"
+        "--eval-episodes", type=int, default=100, help="held-out episodes the evaluation is timed on"
     )
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu")
