@@ -40,9 +40,11 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-# The suite's slowest tests are listed at the end, to keep it within its 15 minutes on 2 cores.
+# Two tests at a time (pytest-xdist; each test has its own ports and folders): many of them wait
+# on processes, sockets and servers rather than compute, and one at a time the suite outgrew its
+# 15 minutes on 2 cores. The slowest are listed at the end, to keep it within them.
 test: $(STAMP) postgres prometheus lint
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q --durations=15 -n 2
 
 # The tests not marked slow (every test over 5 s is), two at a time (pytest-xdist; each test has
 # its own ports and folders): a quick check while editing, not a substitute for `make test`.
