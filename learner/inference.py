@@ -17,9 +17,11 @@ import torch
 
 from learner.angles import N_BINS, angle_of_bin
 from learner.data import to_batch, to_tensor
+from learner.errors import LearnerError
 from learner.grasp_image import GraspImage
 from learner.networks import RobustGrasp
 from learner.patches import candidate_offsets
+from learner.score_cache import ScoreCache
 
 Box = tuple[float, float, float, float]
 BATCH = 2048
@@ -68,8 +70,13 @@ class GraspPlanner:
         top_k: int = 5,
         seed: int | None = None,
         correct_robots: Collection[str] | None = None,
+        scores: ScoreCache | None = None,
     ) -> None:
+        if scores is not None and scores.model is not model:
+            raise LearnerError("a score cache holds one model's scores: give the planner that model's")
         self.model = model.eval()
+        # Shared by the planners of one model that judge the same scenes (learner/score_cache.py).
+        self.scores = scores
         self.version = version
         # The robots whose correction held-out evidence supports (`correctable_robots`); None:
         # the model carries no such evidence, and the NMN's own confidence decides.
@@ -85,16 +92,22 @@ class GraspPlanner:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Centres (N, 2) on the grid and the success probability (N, 18) of a grasp there at each
         angle bin. `depth` (HxW metres) is needed by a model that judges by depth."""
-        image = GraspImage.of(rgb, depth, self.model.config)
-        h, w = rgb.shape[:2]
         # No detector: a coarse grid over everything (every point costs 18 patches through the GPN).
         step = self.grid_step if boxes else 4 * self.grid_step
+        key = None
+        if self.scores is not None:
+            key = ScoreCache.key(rgb, boxes, depth, step)
+            if (known := self.scores.get(key)) is not None:
+                return known
+        image = GraspImage.of(rgb, depth, self.model.config)
+        h, w = rgb.shape[:2]
         centres = grid_points(w, h, step, boxes)
         patches = np.stack([image.patch(u, v, angle_of_bin(b)) for u, v in centres for b in range(N_BINS)])
         logits = torch.cat(
             [self.model.gpn(to_batch(patches[i : i + BATCH])) for i in range(0, len(patches), BATCH)]
         )
-        return centres, torch.sigmoid(logits).view(len(centres), N_BINS).numpy()
+        scored = centres, torch.sigmoid(logits).view(len(centres), N_BINS).numpy()
+        return scored if key is None else self.scores.put(key, scored)
 
     def choose(
         self,

@@ -42,6 +42,7 @@ from learner.evaluate import Evaluation, Evaluator, NoiseRecovery
 from learner.inference import GraspPlanner
 from learner.metrics import Interval, paired_logloss_difference
 from learner.networks import RobustGrasp
+from learner.score_cache import ScoreCache
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
@@ -366,8 +367,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
             if name == paper_grid:  # the rule before evidence: the NMN's own confidence
                 policies[f"{name}, {CONFIDENT}"] = (None, True)
+            scores = ScoreCache(model)  # the model's policies meet the same scenes: judged once
             for key, (correct_robots, correct) in policies.items():
-                policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots)
+                policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots, scores=scores)
                 row.live[key] = live_success(
                     model_chooser(policy, correct=correct),
                     row.robot,

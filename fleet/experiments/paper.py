@@ -41,6 +41,7 @@ from learner.data import EpisodeRecord
 from learner.evaluate import Evaluator
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
+from learner.score_cache import ScoreCache
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
@@ -397,12 +398,18 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]
     biased = next(r for r in fleet.robots if not r.bias.accurate)
 
+    # Each model's policies meet the same scenes (with and without correction): judged once.
+    scores = {name: ScoreCache(model) for name, model in models.items()}
+
     def policy(name: str) -> GraspPlanner:
         """The model as the agents run it: correcting only the robots its Home held-out grasps
         support correcting."""
         evidence = res.table1[(name, "Home")].evidence
         return GraspPlanner(
-            models[name], seed=config.seed, correct_robots={r for r, e in evidence.items() if e.hi < 0}
+            models[name],
+            seed=config.seed,
+            correct_robots={r for r, e in evidence.items() if e.hi < 0},
+            scores=scores[name],
         )
 
     untrained = untrained_policy(config.seed, sorted(res.biases), **patch_inputs(config))
