@@ -21,9 +21,8 @@ from learner.errors import LearnerError
 from learner.grasp_image import GraspImage
 from learner.networks import RobustGrasp
 from learner.patches import candidate_offsets
-from learner.score_cache import ScoreCache
+from learner.score_cache import Box, ScoreCache
 
-Box = tuple[float, float, float, float]
 BATCH = 2048
 # Correct a robot's execution only while the NMN gives its commanded patch less than this weight.
 STAY_THRESHOLD = 0.5
@@ -96,7 +95,7 @@ class GraspPlanner:
         step = self.grid_step if boxes else 4 * self.grid_step
         key = None
         if self.scores is not None:
-            key = ScoreCache.key(rgb, boxes, depth, step)
+            key = self.scores.key(rgb, boxes, depth, step)
             if (known := self.scores.get(key)) is not None:
                 return known
         image = GraspImage.of(rgb, depth, self.model.config)

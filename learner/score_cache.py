@@ -4,14 +4,16 @@ The experiments run one model as several policies (without run-time correction, 
 one rule or another) on the very same scenes. What a scene's grasps score (`GraspPlanner.score`)
 depends on the model, the image, its object boxes and the planner's grid, never on the policy,
 and it is most of what a learned policy's trial costs: the policies of one model share one cache
-and the model judges each scene once. An agent has no use for one: each image it sees is new.
+and the model judges each scene once (the live trials' scenes are the same to the byte whatever
+the grasps before them did: sim_fleet's new_scene). An agent has no use for one: each image it
+sees is new.
 """
 
 from __future__ import annotations
 
 import hashlib
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,12 +21,15 @@ import numpy as np
 if TYPE_CHECKING:
     from learner.networks import RobustGrasp
 
-Box = tuple[float, float, float, float]
+Box = tuple[float, float, float, float]  # an object's box in the image: u0, v0, u1, v1 (pixels)
 Scores = tuple[np.ndarray, np.ndarray]  # centres (N, 2), success probabilities (N, 18)
 
 
 class ScoreCache:
-    """The scores of the last `size` scenes one model judged, by what the planner was given."""
+    """The scores of the last `size` scenes one model judged, by what the planner was given.
+
+    The model must stay as it is while the cache lives: a model trained or calibrated further is
+    another model (learner/calibrate.py works on a copy) and gets a cache of its own."""
 
     def __init__(self, model: RobustGrasp, size: int = 1024) -> None:
         self.model = model
@@ -33,18 +38,19 @@ class ScoreCache:
         self.misses = 0
         self._entries: OrderedDict[bytes, Scores] = OrderedDict()
 
-    @staticmethod
-    def key(rgb: np.ndarray, boxes: Sequence[Box], depth: np.ndarray | None, step: float) -> bytes:
-        """What the scores depend on besides the model, as a digest: the pixels, depth, boxes, grid."""
+    def key(self, rgb: np.ndarray, boxes: Sequence[Box], depth: np.ndarray | None, step: float) -> bytes:
+        """What the scores depend on besides the model, as a digest: the pixels, the boxes, the
+        grid's step, and the depth image where the model judges by it (the others ignore it)."""
         digest = hashlib.blake2b(digest_size=16)
         digest.update(repr((rgb.shape, rgb.dtype.str, [tuple(b) for b in boxes], step)).encode())
         digest.update(np.ascontiguousarray(rgb).tobytes())
-        if depth is not None:
+        if depth is not None and self.model.config.depth:
             digest.update(repr((depth.shape, depth.dtype.str)).encode())
             digest.update(np.ascontiguousarray(depth).tobytes())
         return digest.digest()
 
     def get(self, key: bytes) -> Scores | None:
+        """The scores remembered under `key` (now the newest), or None; counted either way."""
         found = self._entries.get(key)
         if found is None:
             self.misses += 1
@@ -65,3 +71,10 @@ class ScoreCache:
 
     def __len__(self) -> int:
         return len(self._entries)
+
+
+def reused(caches: Iterable[ScoreCache]) -> str:
+    """In words, how many of the scenes the caches' models were asked about they judged once."""
+    caches = list(caches)
+    hits, asked = sum(c.hits for c in caches), sum(c.hits + c.misses for c in caches)
+    return f"{hits} of {asked} scenes met by learned policies had been scored for another policy of the model"

@@ -42,7 +42,7 @@ from learner.evaluate import Evaluation, Evaluator, NoiseRecovery
 from learner.inference import GraspPlanner
 from learner.metrics import Interval, paired_logloss_difference
 from learner.networks import RobustGrasp
-from learner.score_cache import ScoreCache
+from learner.score_cache import ScoreCache, reused
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
@@ -339,6 +339,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
 
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
+    caches: list[ScoreCache] = []
     for i, row in enumerate(rows):
         say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
@@ -367,7 +368,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
             if name == paper_grid:  # the rule before evidence: the NMN's own confidence
                 policies[f"{name}, {CONFIDENT}"] = (None, True)
-            scores = ScoreCache(model)  # the model's policies meet the same scenes: judged once
+            # The model's policies meet the same scenes, one cell after another: judged once.
+            scores = ScoreCache(model, size=config.trials)
+            caches.append(scores)
             for key, (correct_robots, correct) in policies.items():
                 policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots, scores=scores)
                 row.live[key] = live_success(
@@ -379,6 +382,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
                     scenes,
                     life=life,
                 )
+    say(f"  live: {reused(caches)}")
     return NoiseResults(
         config,
         rows,

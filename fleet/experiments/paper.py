@@ -41,7 +41,7 @@ from learner.data import EpisodeRecord
 from learner.evaluate import Evaluator
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-from learner.score_cache import ScoreCache
+from learner.score_cache import ScoreCache, reused
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
@@ -399,7 +399,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
     biased = next(r for r in fleet.robots if not r.bias.accurate)
 
     # Each model's policies meet the same scenes (with and without correction): judged once.
-    scores = {name: ScoreCache(model) for name, model in models.items()}
+    scores = {name: ScoreCache(model, size=config.trials) for name, model in models.items()}
 
     def policy(name: str) -> GraspPlanner:
         """The model as the agents run it: correcting only the robots its Home held-out grasps
@@ -474,6 +474,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             ),
         )
     res.timings["live trials"] = time.time() - t
+    say(f"  live: {reused(scores.values())}")
 
     config.out.mkdir(parents=True, exist_ok=True)
     res.fields_png = config.out / "results-nmn-field.png"
