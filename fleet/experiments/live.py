@@ -30,12 +30,15 @@ from sim_fleet.robot import SimRobot, SimRobotConfig
 Chooser = Callable[[Observation, SimRobot], tuple[float, float, float]]
 
 
-def model_chooser(policy: GraspPlanner, correct: bool = False) -> Chooser:
+def model_chooser(policy: GraspPlanner, correct: bool = False, as_robot: str | None = None) -> Chooser:
+    """`as_robot`: the robot whose noise parameters correct the grasps, if not the robot's own (a
+    new robot's scenes corrected as an equally biased robot's that was in training)."""
+
     def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
         g = policy.choose(
             obs.rgb,
             obs.objects,
-            robot_id=robot.robot_id,
+            robot_id=as_robot or robot.robot_id,
             correct_for_robot=correct,
             depth=obs.depth,
             now=obs.time,

@@ -90,6 +90,8 @@ HOMES = ("home-1", "home-2", "home-3")
 # Robots take the homes in turn; the newcomer shares on-grid's, so their live figures compare.
 HOME_OF = {rid: HOMES[i % len(HOMES)] for i, rid in enumerate(ROBOTS)}
 HOME_OF[NEWCOMER[0]] = HOME_OF["on-grid"]
+# The robot in training that the newcomer is biased like, in the same home.
+TWIN = "on-grid"
 
 
 def home_options(robot_id: str) -> dict[str, str]:
@@ -234,6 +236,9 @@ class NoiseResults:
     drift: dict[str, list[tuple[str, tuple[float, float], float, float]]]
     episodes: int
     minutes: float
+    # The newcomer's live scenes corrected by its twin's noise parameters as trained (paper grid):
+    # the same scenes as its own calibrated correction, the robots' difference alone.
+    newcomer_as_twin: tuple[int, int] | None = None
 
 
 def _held_out(r: EpisodeRecord, share: float) -> bool:
@@ -340,6 +345,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
     caches: list[ScoreCache] = []
+    newcomer_as_twin = None
     for i, row in enumerate(rows):
         say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
         bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
@@ -382,6 +388,21 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
                     scenes,
                     life=life,
                 )
+            if row.robot == NEWCOMER[0] and name == paper_grid:
+                twin = next(r for r in rows if r.robot == TWIN)
+                supports = name in twin.evidence and twin.evidence[name].hi < 0
+                as_trained = GraspPlanner(
+                    models[name], seed=config.seed, correct_robots={TWIN} if supports else set()
+                )
+                newcomer_as_twin = live_success(
+                    model_chooser(as_trained, correct=True, as_robot=TWIN),
+                    row.robot,
+                    [home],
+                    bias,
+                    config.trials,
+                    scenes,
+                    life=life,
+                )
     say(f"  live: {reused(caches)}")
     return NoiseResults(
         config,
@@ -393,6 +414,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         drift,
         len(recs),
         (time.time() - t0) / 60,
+        newcomer_as_twin,
     )
 
 
@@ -507,14 +529,8 @@ def section(r: NoiseResults) -> list[str]:
         lines.append(
             f"| {n} | " + " | ".join(f"{_px(curve[i][2])}; {curve[i][1]:.1f} px" for curve in curves) + " |"
         )
-    on_grid = next(row for row in r.rows if row.robot == "on-grid")
-    new = next(row for row in r.rows if row.robot == NEWCOMER[0])
-    key = f"{grids[0]}, {SUPPORTED}"
+    lines += ["", _newcomer_live(r, f"{grids[0]}, {SUPPORTED}"), ""]
     lines += [
-        "",
-        f"Live with correction: the calibrated newcomer {fmt(*new.live[key])}, the equally biased "
-        f"on-grid robot that was in training {fmt(*on_grid.live[key])}.",
-        "",
         "### A drifting robot over its life",
         "",
         "The paper's model holds one distribution for the robot, fitted to its whole life; the one "
@@ -545,6 +561,29 @@ def section(r: NoiseResults) -> list[str]:
         END,
     ]
     return lines
+
+
+def _newcomer_live(r: NoiseResults, key: str) -> str:
+    """The calibrated newcomer live beside its twin that was in training: on the twin's own scenes
+    (the robots' scenes differ), and on the newcomer's scenes corrected by the twin's parameters."""
+    twin = next(row for row in r.rows if row.robot == TWIN)
+    new = next(row for row in r.rows if row.robot == NEWCOMER[0])
+    s, n = new.live[key]
+
+    def within(other: tuple[int, int]) -> str:
+        lo, hi = wilson(*other)
+        return "within its interval" if n and lo <= s / n <= hi else "outside its interval"
+
+    text = (
+        f"Live with correction: the calibrated newcomer {fmt(s, n)}; the equally biased {TWIN} robot "
+        f"that was in training {fmt(*twin.live[key])} on its own scenes ({within(twin.live[key])})"
+    )
+    if r.newcomer_as_twin is None:
+        return text + "."
+    return (
+        text + f"; on the newcomer's scenes, corrected by {TWIN}'s noise parameters as trained, "
+        f"{fmt(*r.newcomer_as_twin)} ({within(r.newcomer_as_twin)})."
+    )
 
 
 def _harm(r: NoiseResults) -> str:

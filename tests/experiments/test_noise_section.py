@@ -25,7 +25,9 @@ from learner.metrics import Interval
 from sim_fleet.driver import make_robot
 
 
-def _results(shift: float, depth: bool = False, **patch_inputs: bool) -> NoiseResults:
+def _results(
+    shift: float, depth: bool = False, as_twin: tuple[int, int] | None = None, **patch_inputs: bool
+) -> NoiseResults:
     rec = NoiseRecovery(100, 0.9, 80, 0.95, (shift, 0.0), (8.0, 0.0), (0.1,) * 9)
     grid = "3x3, 8 px (the paper's)"
     live = {grid: (20, 50), f"{grid}, {SUPPORTED}": (30, 50)}
@@ -49,6 +51,7 @@ def _results(shift: float, depth: bool = False, **patch_inputs: bool) -> NoiseRe
         },
         3600,
         30.0,
+        as_twin,
     )
 
 
@@ -83,6 +86,18 @@ def test_the_live_table_sets_each_robot_beside_the_policies_without_learning(tmp
     assert [c.split("%")[0] for c in cells[1:6]] == ["20.0", "22.0", "24.0", "26.0", "40.0"]
     newcomer = next(line for line in lines if line.startswith(f"| {NEWCOMER[0]} | -"))
     assert newcomer.count("| - ") == 4  # no baselines measured for it here: shown as missing, not zero
+
+
+def test_the_newcomer_is_set_beside_its_twin_on_its_scenes_and_on_the_twins(tmp_path: Path) -> None:
+    page = tmp_path / "results.md"
+    write_section(page, _results(6.0))
+    text = page.read_text()
+    # Both 30 of 50 on their own scenes; without the same-scenes cell, that comparison alone.
+    assert "the calibrated newcomer 60.0%" in text and "on its own scenes (within its interval)." in text
+    write_section(page, _results(6.0, as_twin=(10, 50)))
+    text = page.read_text()
+    assert "corrected by on-grid's noise parameters as trained, 20.0%" in text
+    assert "as trained, 20.0% [11.2, 33.0] (n=50) (outside its interval)." in text
 
 
 def test_the_section_says_what_the_models_judged_grasps_by(tmp_path: Path) -> None:
