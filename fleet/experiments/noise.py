@@ -248,6 +248,9 @@ def _held_out(r: EpisodeRecord, share: float) -> bool:
 
 
 def collect(config: NoiseConfig, progress: Callable[[str], None]) -> tuple[list[EpisodeRecord], Path]:
+    """Every robot's episodes, robot by robot, each robot's in the order it made them: not in the
+    order they reached the store (ten agents deliver side by side), which training would follow
+    and a rerun of the same seed would not repeat."""
     shutil.rmtree(config.work_dir, ignore_errors=True)
     everyone = {rid: bias for rid, (_, bias) in ROBOTS.items()} | {NEWCOMER[0]: NEWCOMER[2]}
     jobs = [
@@ -258,7 +261,10 @@ def collect(config: NoiseConfig, progress: Callable[[str], None]) -> tuple[list[
         )
         for i, (rid, bias) in enumerate(everyone.items())
     ]
-    return store_records(collect_through_fleet(jobs, config.work_dir, config.endpoint, config.seed, progress))
+    recs, blobs = store_records(
+        collect_through_fleet(jobs, config.work_dir, config.endpoint, config.seed, progress)
+    )
+    return sorted(recs, key=lambda r: (r.robot_id, r.time)), blobs
 
 
 def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> NoiseResults:
