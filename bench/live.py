@@ -1,6 +1,6 @@
 """Live trials of one model's policies: each scoring its own scenes, against a shared ScoreCache.
 
-    .venv/bin/python bench/live.py                  # 3 policies x 20 trials, RGB-D
+    .venv/bin/python bench/live.py                  # 3 policies x 10 trials, RGB-D (under a minute)
     .venv/bin/python bench/live.py --trials 50 --floor-patches
 
 The experiments judge one model as several policies on the same scenes: without correction, with
@@ -74,7 +74,7 @@ def run_cells(model: RobustGrasp, trials: int, shared: bool) -> tuple[float, flo
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--trials", type=int, default=20, help="live trials per cell")
+    ap.add_argument("--trials", type=int, default=10, help="live trials per cell")
     ap.add_argument("--floor-patches", action="store_true", help="a model with floor patches (RGB-D)")
     args = ap.parse_args()
     torch.manual_seed(0)
