@@ -21,6 +21,7 @@ import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -362,6 +363,15 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         # far gone as after its last grasp, and its clock says so to a model with a drift term.
         mine = [r for r in recs if r.robot_id == row.robot]
         life = (max(r.time for r in mine), len(mine))
+        trial = partial(
+            live_success,
+            robot_id=row.robot,
+            homes=[home],
+            bias=bias,
+            trials=config.trials,
+            seed=scenes,
+            life=life,
+        )
 
         baselines = {
             RANDOM: random_chooser(s),
@@ -370,9 +380,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             ORACLE: oracle_chooser(s, config.oracle_k),
         }
         for key, choose in baselines.items():
-            row.baselines[key] = live_success(
-                choose, row.robot, [home], bias, config.trials, scenes, life=life
-            )
+            row.baselines[key] = trial(choose)
         for name, model in models.items():
             if row.robot == NEWCOMER[0]:
                 model = calibrated[name]
@@ -385,30 +393,14 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             caches.append(scores)
             for key, (correct_robots, correct) in policies.items():
                 policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots, scores=scores)
-                row.live[key] = live_success(
-                    model_chooser(policy, correct=correct),
-                    row.robot,
-                    [home],
-                    bias,
-                    config.trials,
-                    scenes,
-                    life=life,
-                )
+                row.live[key] = trial(model_chooser(policy, correct=correct))
             if row.robot == NEWCOMER[0] and name == paper_grid:
                 twin = next(r for r in rows if r.robot == TWIN)
                 supports = name in twin.evidence and twin.evidence[name].hi < 0
                 as_trained = GraspPlanner(
                     models[name], seed=config.seed, correct_robots={TWIN} if supports else set()
                 )
-                newcomer_as_twin = live_success(
-                    model_chooser(as_trained, correct=True, as_robot=TWIN),
-                    row.robot,
-                    [home],
-                    bias,
-                    config.trials,
-                    scenes,
-                    life=life,
-                )
+                newcomer_as_twin = trial(model_chooser(as_trained, correct=True, as_robot=TWIN))
     say(f"  live: {reused(caches)}")
     return NoiseResults(
         config,
