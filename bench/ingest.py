@@ -34,6 +34,7 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import ModuleType
 
@@ -61,18 +62,24 @@ INGEST_BATCH_MAX = inspect.signature(IngestPipeline).parameters["batch_max"].def
 
 
 def make_payloads(n: int, side: int, robots: int) -> list[tuple[str, bytes]]:
-    """n distinct episodes (distinct images too, so every blob is really written)."""
+    """n distinct episodes (distinct images too, so every blob is really written).
+
+    Set-up, not measured: the PNGs are encoded two at a time (OpenCV lets go of the GIL), and the
+    episodes are built without validation (`model_construct`), since the coordinator validates
+    each one on receipt, which is part of what is measured."""
     rng = np.random.default_rng(0)
+    images = (rng.integers(0, 256, (side, side, 3), dtype=np.uint8) for _ in range(n))
+    with ThreadPoolExecutor(2) as pool:
+        pngs = list(pool.map(encode_png, images))
     out = []
-    for i in range(n):
-        rgb = rng.integers(0, 256, (side, side, 3), dtype=np.uint8)
+    for i, png in enumerate(pngs):
         robot = f"r{i % robots}"
-        episode = Episode(
+        episode = Episode.model_construct(
             episode_id=str(uuid.uuid4()),
             robot_id=robot,
             home_id=f"home-{i % robots % 3}",
             time=float(i),
-            image_png=encode_png(rgb),
+            image_png=png,
             image_width=side,
             image_height=side,
             grasp=Grasp(u=side / 2, v=side / 2, theta_deg=0.0, angle_bin=9),
