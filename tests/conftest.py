@@ -4,6 +4,7 @@ support package (tests/support/), which is what tests import: never this file.""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -11,6 +12,17 @@ import pytest
 from support.pg_server import PostgresServer, binaries
 from support.ports import free_port
 from support.processes import Processes
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under pytest-xdist (`make test` runs two tests at a time on two cores), each test and every
+    process it starts computes on one thread: two workers at torch's default of a thread per core
+    were measured a quarter slower on the learner's tests than two workers of one thread each."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        import torch
+
+        torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
 @pytest.fixture(scope="session")

@@ -211,6 +211,7 @@ NOISE = ConfigOptions(
     "fleet.experiments.noise:NoiseConfig",
     "episodes_per_robot",
     "trials",
+    "newcomer_trials",
     "seed",
     "stage1_epochs",
     "stage2_epochs",

@@ -48,6 +48,17 @@ def model_chooser(policy: GraspPlanner, correct: bool = False, as_robot: str | N
     return choose
 
 
+def shifted_chooser(policy: GraspPlanner, shift_px: tuple[float, float]) -> Chooser:
+    """The policy's uncorrected grasps commanded against a fixed shift: the correction that knowing
+    the robot's true mean shift (simulator ground truth) would make, everywhere alike."""
+
+    def choose(obs: Observation, robot: SimRobot) -> tuple[float, float, float]:
+        g = policy.choose(obs.rgb, obs.objects, robot_id=robot.robot_id, depth=obs.depth, now=obs.time)
+        return g.u - shift_px[0], g.v - shift_px[1], g.theta_deg
+
+    return choose
+
+
 def untrained_policy(seed: int, robot_ids: list[str] | None = None, **patch_inputs: Any) -> GraspPlanner:
     """The inference pipeline with a randomly initialised network: the learning ablated (with the
     same inputs as the learned model it stands beside: its `ModelConfig.patch_inputs()`)."""

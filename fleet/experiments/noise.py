@@ -20,7 +20,7 @@ import math
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 
@@ -33,6 +33,7 @@ from fleet.experiments.live import (
     model_chooser,
     oracle_chooser,
     random_chooser,
+    shifted_chooser,
     untrained_policy,
 )
 from fleet.experiments.stats import fmt, wilson
@@ -132,6 +133,11 @@ class NoiseConfig:
     episodes_per_robot: int = 360
     # Live grasp trials per policy and robot.
     trials: int = 50
+    # Live trials of each cell that sets the calibrated newcomer beside the equally biased robot
+    # that was in training (its scenes corrected as calibrated, by the twin's trained parameters and
+    # against its true mean shift; the twin on its own); 0: as many as --trials. More narrows that
+    # comparison's intervals without running every other cell as often.
+    newcomer_trials: int = 0
     # Seed of homes, collection, training and trials.
     seed: int = 0
     # Epochs of the GPN alone.
@@ -223,6 +229,22 @@ class RobotFigures:
     baselines: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class BesideTwin:
+    """The calibrated newcomer beside the equally biased robot that was in training (the paper's
+    grid, corrected where held-out evidence supports it), each live cell (successes, trials)."""
+
+    calibrated: tuple[int, int]  # the newcomer's scenes, its calibrated noise parameters
+    as_twin: tuple[int, int]  # the same scenes, corrected by the twin's parameters as trained
+    twin: tuple[int, int]  # the twin on its own scenes, in its own home
+    # The same scenes, commanded against the newcomer's true mean shift: what an exact calibration
+    # of a constant shift would reach with this GPN.
+    true_shift: tuple[int, int]
+    # The mean shift each set of parameters predicts on the newcomer's held-out grasps (px).
+    calibrated_shift_px: tuple[float, float]
+    twin_shift_px: tuple[float, float]
+
+
 @dataclass
 class NoiseResults:
     config: NoiseConfig
@@ -237,9 +259,7 @@ class NoiseResults:
     drift: dict[str, list[tuple[str, tuple[float, float], float, float]]]
     episodes: int
     minutes: float
-    # The newcomer's live scenes corrected by its twin's noise parameters as trained (paper grid):
-    # the same scenes as its own calibrated correction, the robots' difference alone.
-    newcomer_as_twin: tuple[int, int] | None = None
+    beside_twin: BesideTwin | None = None
 
 
 def _held_out(r: EpisodeRecord, share: float) -> bool:
@@ -340,6 +360,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             if NEWCOMER[0] in after.evidence:
                 newcomer_row.evidence[name] = after.evidence[NEWCOMER[0]]
         rows.append(newcomer_row)
+        # What the twin's trained parameters make of the newcomer's grasps, as if it had made them.
+        as_twin = [replace(r, robot_id=TWIN) for r in calib_test]
+        twin_on_newcomer = judge(models[paper_grid], as_twin).recovery[TWIN].predicted_shift_px
 
         say("following the drifting robot over its life...")
         drifting = [r for r in recs if r.robot_id == "drifting"]
@@ -352,27 +375,10 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
     caches: list[ScoreCache] = []
-    newcomer_as_twin = None
     for i, row in enumerate(rows):
         say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
-        bias = NEWCOMER[2] if row.robot == NEWCOMER[0] else ROBOTS[row.robot][1]
-        home = own_home(row.robot, config.seed)
+        trial = _live_trial(row.robot, recs, config, config.trials)
         s = config.seed
-        scenes = s + 1  # the live robot's seed: other scenes than its collection's, in the same home
-        # Live trials go on from where the robot's collection left it: a drifting robot is as
-        # far gone as after its last grasp, and its clock says so to a model with a drift term.
-        mine = [r for r in recs if r.robot_id == row.robot]
-        life = (max(r.time for r in mine), len(mine))
-        trial = partial(
-            live_success,
-            robot_id=row.robot,
-            homes=[home],
-            bias=bias,
-            trials=config.trials,
-            seed=scenes,
-            life=life,
-        )
-
         baselines = {
             RANDOM: random_chooser(s),
             UNTRAINED: model_chooser(untrained),
@@ -394,14 +400,10 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             for key, (correct_robots, correct) in policies.items():
                 policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots, scores=scores)
                 row.live[key] = trial(model_chooser(policy, correct=correct))
-            if row.robot == NEWCOMER[0] and name == paper_grid:
-                twin = next(r for r in rows if r.robot == TWIN)
-                supports = name in twin.evidence and twin.evidence[name].hi < 0
-                as_trained = GraspPlanner(
-                    models[name], seed=config.seed, correct_robots={TWIN} if supports else set()
-                )
-                newcomer_as_twin = trial(model_chooser(as_trained, correct=True, as_robot=TWIN))
     say(f"  live: {reused(caches)}")
+    beside_twin = _beside_twin(
+        rows, models[paper_grid], calibrated[paper_grid], recs, config, newcomer_row, twin_on_newcomer
+    )
     return NoiseResults(
         config,
         rows,
@@ -412,7 +414,62 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         drift,
         len(recs),
         (time.time() - t0) / 60,
-        newcomer_as_twin,
+        beside_twin,
+    )
+
+
+def _live_trial(robot: str, recs: list[EpisodeRecord], config: NoiseConfig, trials: int) -> Callable:
+    """`live_success` of `robot` in its own home for `trials` fresh scenes, given a chooser."""
+    bias = NEWCOMER[2] if robot == NEWCOMER[0] else ROBOTS[robot][1]
+    # Live trials go on from where the robot's collection left it: a drifting robot is as far gone
+    # as after its last grasp, and its clock says so to a model with a drift term.
+    mine = [r for r in recs if r.robot_id == robot]
+    return partial(
+        live_success,
+        robot_id=robot,
+        homes=[own_home(robot, config.seed)],
+        bias=bias,
+        trials=trials,
+        seed=config.seed + 1,  # other scenes than its collection's, in the same home
+        life=(max(r.time for r in mine), len(mine)),
+    )
+
+
+def _beside_twin(
+    rows: list[RobotFigures],
+    trained: RobustGrasp,
+    calibrated: RobustGrasp,
+    recs: list[EpisodeRecord],
+    config: NoiseConfig,
+    newcomer_row: RobotFigures,
+    twin_on_newcomer: tuple[float, float],
+) -> BesideTwin:
+    """The newcomer's three comparison cells (paper grid, corrected where evidence supports it):
+    taken from the live table where they are as long as it, run at `newcomer_trials` otherwise."""
+    key = f"{PAPER_GRID}, {SUPPORTED}"
+    twin = next(r for r in rows if r.robot == TWIN)
+
+    def supported(row: RobotFigures) -> set[str]:
+        e = row.evidence.get(PAPER_GRID)
+        return {row.robot} if e is not None and e.hi < 0 else set()
+
+    n = config.newcomer_trials or config.trials
+    if n == config.trials:
+        mine, theirs = newcomer_row.live[key], twin.live[key]
+    else:
+        calibrated_policy = GraspPlanner(calibrated, seed=config.seed, correct_robots=supported(newcomer_row))
+        twin_policy = GraspPlanner(trained, seed=config.seed, correct_robots=supported(twin))
+        mine = _live_trial(NEWCOMER[0], recs, config, n)(model_chooser(calibrated_policy, correct=True))
+        theirs = _live_trial(TWIN, recs, config, n)(model_chooser(twin_policy, correct=True))
+    # The trained model judges the newcomer's scenes twice (its GPN is the calibrated one's too).
+    scores = ScoreCache(trained, size=n)
+    on_newcomer = _live_trial(NEWCOMER[0], recs, config, n)
+    as_trained = GraspPlanner(trained, seed=config.seed, correct_robots=supported(twin), scores=scores)
+    as_twin = on_newcomer(model_chooser(as_trained, correct=True, as_robot=TWIN))
+    true = newcomer_row.recovery[PAPER_GRID].true_shift_px
+    exact = on_newcomer(shifted_chooser(GraspPlanner(trained, seed=config.seed, scores=scores), true))
+    return BesideTwin(
+        mine, as_twin, theirs, exact, newcomer_row.recovery[PAPER_GRID].predicted_shift_px, twin_on_newcomer
     )
 
 
@@ -527,7 +584,7 @@ def section(r: NoiseResults) -> list[str]:
         lines.append(
             f"| {n} | " + " | ".join(f"{_px(curve[i][2])}; {curve[i][1]:.1f} px" for curve in curves) + " |"
         )
-    lines += ["", _newcomer_live(r, f"{grids[0]}, {SUPPORTED}"), ""]
+    lines += ["", _newcomer_live(r), ""]
     lines += [
         "### A drifting robot over its life",
         "",
@@ -561,26 +618,27 @@ def section(r: NoiseResults) -> list[str]:
     return lines
 
 
-def _newcomer_live(r: NoiseResults, key: str) -> str:
+def _newcomer_live(r: NoiseResults) -> str:
     """The calibrated newcomer live beside its twin that was in training: on the twin's own scenes
     (the robots' scenes differ), and on the newcomer's scenes corrected by the twin's parameters."""
-    twin = next(row for row in r.rows if row.robot == TWIN)
-    new = next(row for row in r.rows if row.robot == NEWCOMER[0])
-    s, n = new.live[key]
+    b = r.beside_twin
+    if b is None:
+        return ""
+    s, n = b.calibrated
 
     def within(other: tuple[int, int]) -> str:
         lo, hi = wilson(*other)
         return "within its interval" if n and lo <= s / n <= hi else "outside its interval"
 
-    text = (
-        f"Live with correction: the calibrated newcomer {fmt(s, n)}; the equally biased {TWIN} robot "
-        f"that was in training {fmt(*twin.live[key])} on its own scenes ({within(twin.live[key])})"
-    )
-    if r.newcomer_as_twin is None:
-        return text + "."
     return (
-        text + f"; on the newcomer's scenes, corrected by {TWIN}'s noise parameters as trained, "
-        f"{fmt(*r.newcomer_as_twin)} ({within(r.newcomer_as_twin)})."
+        f"Live with correction ({PAPER_GRID}, {SUPPORTED}): the calibrated newcomer {fmt(s, n)}; "
+        f"the equally biased {TWIN} robot that was in training {fmt(*b.twin)} on its own scenes "
+        f"({within(b.twin)}); on the newcomer's scenes, corrected by {TWIN}'s noise parameters as "
+        f"trained, {fmt(*b.as_twin)} ({within(b.as_twin)}); on them, commanded against the "
+        f"newcomer's true mean shift (simulator ground truth), {fmt(*b.true_shift)} "
+        f"({within(b.true_shift)}). On the newcomer's held-out grasps its "
+        f"calibrated parameters predict a mean shift of {_px(b.calibrated_shift_px)} px, {TWIN}'s "
+        f"as trained {_px(b.twin_shift_px)} px (true {_px(r.newcomer_true_px)})."
     )
 
 

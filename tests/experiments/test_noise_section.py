@@ -13,6 +13,7 @@ from fleet.experiments.noise import (
     HOME_OF,
     NEWCOMER,
     SUPPORTED,
+    BesideTwin,
     NoiseConfig,
     NoiseResults,
     RobotFigures,
@@ -26,7 +27,7 @@ from sim_fleet.driver import make_robot
 
 
 def _results(
-    shift: float, depth: bool = False, as_twin: tuple[int, int] | None = None, **patch_inputs: bool
+    shift: float, depth: bool = False, beside_twin: BesideTwin | None = None, **patch_inputs: bool
 ) -> NoiseResults:
     rec = NoiseRecovery(100, 0.9, 80, 0.95, (shift, 0.0), (8.0, 0.0), (0.1,) * 9)
     grid = "3x3, 8 px (the paper's)"
@@ -51,7 +52,7 @@ def _results(
         },
         3600,
         30.0,
-        as_twin,
+        beside_twin,
     )
 
 
@@ -91,13 +92,16 @@ def test_the_live_table_sets_each_robot_beside_the_policies_without_learning(tmp
 def test_the_newcomer_is_set_beside_its_twin_on_its_scenes_and_on_the_twins(tmp_path: Path) -> None:
     page = tmp_path / "results.md"
     write_section(page, _results(6.0))
-    text = page.read_text()
-    # Both 30 of 50 on their own scenes; without the same-scenes cell, that comparison alone.
-    assert "the calibrated newcomer 60.0%" in text and "on its own scenes (within its interval)." in text
-    write_section(page, _results(6.0, as_twin=(10, 50)))
-    text = page.read_text()
-    assert "corrected by on-grid's noise parameters as trained, 20.0%" in text
-    assert "as trained, 20.0% [11.2, 33.0] (n=50) (outside its interval)." in text
+    assert "the calibrated newcomer" not in page.read_text()  # no comparison run: none claimed
+    beside = BesideTwin((75, 100), (90, 100), (80, 100), (70, 100), (7.2, 0.1), (6.0, -2.2))
+    write_section(page, _results(6.0, beside_twin=beside))
+    text = " ".join(page.read_text().split())
+    # 75 of 100 lies inside 80 of 100's interval [71.1, 86.7] and outside 90 of 100's [82.6, 94.5].
+    assert "the calibrated newcomer 75.0% [65.7, 82.5] (n=100)" in text
+    assert "80.0% [71.1, 86.7] (n=100) on its own scenes (within its interval)" in text
+    assert "as trained, 90.0% [82.6, 94.5] (n=100) (outside its interval)" in text
+    assert "(simulator ground truth), 70.0% [60.4, 78.1] (n=100) (within its interval)" in text
+    assert "mean shift of +7.2, +0.1 px, on-grid's as trained +6.0, -2.2 px (true +8.0, +0.0)" in text
 
 
 def test_the_section_says_what_the_models_judged_grasps_by(tmp_path: Path) -> None:

@@ -287,8 +287,9 @@ FLAGS = {
     ("agent",): """--robot-id --connect --driver --driver-options --outbox --fleet-id --collect
         --max-episodes --exit-when-done --grasp-interval --epsilon --policy-seed --correct --credentials
         --metrics-listen --verbose""",
-    ("experiment", "noise"): """--episodes-per-robot --trials --seed --stage1-epochs --stage2-epochs
-        --oracle-k --models --depth --parallax-channel --floor-patches --out --work-dir --endpoint""",
+    ("experiment", "noise"): """--episodes-per-robot --trials --newcomer-trials --seed --stage1-epochs
+        --stage2-epochs --oracle-k --models --depth --parallax-channel --floor-patches --out --work-dir
+        --endpoint""",
     ("sim", "up"): """--robots --homes --seed --config --episodes --connect --listen --data-dir --run-dir
         --clock-speed --image-size --retrain-after""",
 }
