@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from fleet.versions import new_version
 from learner import distributed
 from learner.config import ModelConfig
@@ -20,8 +22,8 @@ from learner.data import EpisodeRecord, split
 from learner.errors import OutdatedWeightsError
 from learner.evaluate import Evaluation, Evaluator
 from learner.inference import EVIDENCE_HI
-from learner.metrics import paired_logloss_difference
-from learner.train import Progress, TrainConfig, train
+from learner.metrics import paired_auc_difference, paired_logloss_difference
+from learner.train import Progress, TrainConfig, initial_model, train
 from learner.weights import load, save
 
 
@@ -72,6 +74,29 @@ def _baseline_metrics(
     }
 
 
+def _untrained_metrics(
+    model_config: ModelConfig,
+    train_config: TrainConfig,
+    eval_records: Sequence[EpisodeRecord],
+    judge: Evaluator,
+    mine: Evaluation,
+) -> dict[str, float]:
+    """The network this training started from, on the same held-out episodes: how much of the
+    model's ranking it learnt. (A random network can rank grasps well where the outcome shows
+    plainly in the image: on such images one trained on shuffled labels, having learnt only the
+    base rate, beat the base-rate predictor and cleared an AUC of 0.5.)"""
+    with torch.random.fork_rng():
+        start = initial_model(model_config, train_config.seed)
+    before = judge(start, eval_records, patch_only=train_config.patch_only)
+    diff = paired_auc_difference(mine.probabilities, before.probabilities, mine.labels)
+    return {
+        "untrained_heldout_auc": before.scores.auc.value,
+        "heldout_auc_vs_untrained": diff.value,
+        "heldout_auc_vs_untrained_lo": diff.lo,
+        "heldout_auc_vs_untrained_hi": diff.hi,
+    }
+
+
 def train_model(
     train_records: Sequence[EpisodeRecord],
     eval_records: Sequence[EpisodeRecord],
@@ -102,6 +127,7 @@ def train_model(
         metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
         if result is not None:
             metrics |= result.scores.to_metrics() | {"heldout_gpn_accuracy": result.gpn_accuracy}
+            metrics |= _untrained_metrics(model.config, train_config, eval_records, judge, result)
             metrics |= {f"nmn_top1/{robot}": rec.top1 for robot, rec in result.recovery.items()}
             metrics |= {
                 f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()

@@ -150,3 +150,8 @@ def score(p: np.ndarray, y: np.ndarray, *, seed: int = 0) -> Scores:
 def paired_logloss_difference(p_a: np.ndarray, p_b: np.ndarray, y: np.ndarray, *, seed: int = 0) -> Interval:
     """Log-loss of A minus log-loss of B on the same episodes: below zero, A is better."""
     return bootstrap(lambda a, b, y: logloss(a, y) - logloss(b, y), p_a, p_b, y, seed=seed)
+
+
+def paired_auc_difference(p_a: np.ndarray, p_b: np.ndarray, y: np.ndarray, *, seed: int = 0) -> Interval:
+    """AUC of A minus AUC of B on the same episodes: above zero, A ranks them better."""
+    return bootstrap(lambda a, b, y: roc_auc(a, y) - roc_auc(b, y), p_a, p_b, y, seed=seed)

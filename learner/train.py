@@ -143,18 +143,24 @@ def adam(params: Any, **kwargs: Any) -> torch.optim.Adam:
     return torch.optim.Adam(params, fused=True, **kwargs)
 
 
+def initial_model(model_config: ModelConfig, seed: int) -> RobustGrasp:
+    """The network a training of this seed starts from (it seeds torch's generator for the rest of
+    the run): what the training is judged against, so that what a ranking owes to the untrained
+    network's own preferences is not counted as learnt."""
+    torch.manual_seed(seed)
+    return RobustGrasp(model_config)
+
+
 def train_on_cache(
     cache: CropCache, config: TrainConfig, progress: Progress | None = None
 ) -> tuple[RobustGrasp, dict[str, list[float]]]:
     """Both stages on the crop cache. Under torchrun each rank takes its share of every batch."""
-    torch.manual_seed(config.seed)
+    model = initial_model(cache.config, config.seed).to(config.device)
     rank, world = distributed.rank_and_size()
     # Under torchrun: the same order of samples on every rank, augmentation from each rank's own
     # stream. Alone: one stream for both, as it always was (seeded runs reproduce exactly).
     rng = np.random.default_rng(config.seed) if world == 1 else np.random.default_rng([config.seed, rank])
     order_rng = rng if world == 1 else np.random.default_rng(config.seed)
-    model_config = cache.config
-    model = RobustGrasp(model_config).to(config.device)
     curves: dict[str, list[float]] = {"stage1": [], "stage2": []}
     stage1 = config.stage1_epochs + (config.stage2_epochs if config.patch_only else 0)
     step1 = distributed.wrap(_Stage1Loss(model))

@@ -49,6 +49,7 @@ def list_models(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
         "created",
         "episodes used",
         "held-out AUC [95%]",
+        "untrained's AUC",
         "held-out log-loss",
         "base rate's",
         "current's then",
@@ -57,12 +58,13 @@ def list_models(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
     ):
         table.add_column(col)
     for m in models:
-        auc, lo, hi, loss, base, then = (
+        auc, lo, hi, untrained, loss, base, then = (
             m.metrics.get(k)
             for k in (
                 "heldout_auc",
                 "heldout_auc_lo",
                 "heldout_auc_hi",
+                "untrained_heldout_auc",
                 "heldout_logloss",
                 "heldout_base_logloss",
                 "baseline_heldout_logloss",
@@ -74,6 +76,7 @@ def list_models(data_dir: DataDir = DEFAULT_DATA_DIR, db: Db = None) -> None:
             dt.datetime.fromtimestamp(m.created_at).strftime("%Y-%m-%d %H:%M:%S"),
             str(m.episodes_used),
             "-" if auc is None else f"{auc:.3f} [{lo:.3f}, {hi:.3f}]",
+            "-" if untrained is None else f"{untrained:.3f}",
             _f(loss),
             _f(base),
             _f(then),

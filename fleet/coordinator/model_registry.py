@@ -1,7 +1,8 @@
 """The model registry: every trained model with its metrics; one of them promoted at a time.
 
 A candidate is promoted only if it does better than a constant on its held-out episodes (AUC
-clear of 0.5, log-loss below the base-rate predictor's) and beats the current model on the same
+clear of 0.5, log-loss below the base-rate predictor's), ranks them better than the untrained
+network its training started from, and beats the current model on the same
 episodes by `margin`: its held-out log-loss must be lower by at least that much. (Log-loss rather
 than accuracy: with success rates of 20-40%, models that differ in how well they rank grasps often
 tie on accuracy at the majority class; log-loss still tells them apart.) `promote` and `rollback`
@@ -36,12 +37,15 @@ GATE_METRIC = "heldout_logloss"  # lower is better
 Fence = Callable[[Session], None]
 
 
-def constant_gate(metrics: dict[str, float]) -> str | None:
-    """Why a model with these held-out metrics does no better than a constant; None if it does.
+def learning_gate(metrics: dict[str, float]) -> str | None:
+    """Why a model with these held-out metrics shows no learning; None if it does.
 
-    It must rank held-out grasps better than chance (AUC above 0.5, its 95% interval clear of
-    it) and predict them better than the base-rate predictor (log-loss below the constant's at
-    the held-out success rate).
+    It must predict held-out grasps better than the base-rate predictor (log-loss below the
+    constant's at the held-out success rate), rank them better than chance (AUC above 0.5, its
+    95% interval clear of it), and rank them better than the network its training started from
+    (the paired AUC difference's interval above zero). The last, because a random network ranks
+    grasps well wherever the outcome shows plainly in the image: there, one trained on shuffled
+    labels learnt the base rate alone and passed the first two (tests/learner/test_metrics.py).
     """
     auc, auc_lo, ll, base = (
         metrics.get(k) for k in ("heldout_auc", "heldout_auc_lo", "heldout_logloss", "heldout_base_logloss")
@@ -52,6 +56,15 @@ def constant_gate(metrics: dict[str, float]) -> str | None:
         return f"held-out log-loss {ll:.3f} is not below the base-rate predictor's {base:.3f}"
     if not auc_lo > 0.5:
         return f"held-out AUC {auc:.3f} (95% interval from {auc_lo:.3f}) is not clear of chance (0.5)"
+    gain, gain_lo = metrics.get("heldout_auc_vs_untrained"), metrics.get("heldout_auc_vs_untrained_lo")
+    if gain is None or gain_lo is None:
+        return "no held-out comparison with the untrained network its training started from"
+    if not gain_lo > 0:
+        return (
+            f"held-out AUC {auc:.3f} is not clear of the untrained network's "
+            f"{metrics.get('untrained_heldout_auc', float('nan')):.3f} "
+            f"(difference {gain:+.3f}, 95% interval from {gain_lo:+.3f})"
+        )
     return None
 
 
@@ -62,6 +75,7 @@ def describe(metrics: dict[str, float]) -> str:
         f"vs base rate {metrics['heldout_base_logloss']:.3f}, "
         f"AUC {metrics['heldout_auc']:.3f} [{metrics['heldout_auc_lo']:.3f}, "
         f"{metrics.get('heldout_auc_hi', float('nan')):.3f}] "
+        f"({metrics.get('heldout_auc_vs_untrained', float('nan')):+.3f} over the untrained network) "
         f"on {int(metrics.get('heldout_n', 0))}"
     )
 
@@ -147,15 +161,15 @@ class ModelRegistry:
     def judge(
         self, version: str, margin: float, fence: Fence | None = None, *, canary: bool = False
     ) -> Verdict:
-        """Promote the candidate if it beats a constant and the current model; reject it otherwise.
+        """Promote the candidate if it shows learning and beats the current model; reject it otherwise.
 
         Every candidate, the first one and any replacement included, must first beat the
-        base-rate predictor on its held-out episodes (`constant_gate`). Then it replaces a
-        tainted or outdated current model outright; otherwise its log-loss must be below the
-        current model's on the same episodes by `margin`. With `canary`, a model that passes and
-        would replace a current one in good standing goes to a canary first (status "canary").
-        `fence` (the trainer lease's) runs in the transaction that records the verdict: a trainer
-        that lost its lease records nothing.
+        base-rate predictor and its own untrained network on its held-out episodes
+        (`learning_gate`). Then it replaces a tainted or outdated current model outright;
+        otherwise its log-loss must be below the current model's on the same episodes by
+        `margin`. With `canary`, a model that passes and would replace a current one in good
+        standing goes to a canary first (status "canary"). `fence` (the trainer lease's) runs in
+        the transaction that records the verdict: a trainer that lost its lease records nothing.
         """
         candidate = self.get(version)
         current = self.current()
@@ -174,7 +188,7 @@ class ModelRegistry:
         m = candidate.metrics
         if candidate.tainted:
             return Verdict(False, candidate.taint_note)
-        refusal = constant_gate(m)
+        refusal = learning_gate(m)
         if refusal is not None:
             return Verdict(False, refusal)
         figures = describe(m)

@@ -225,6 +225,10 @@ def test_forgetting_a_home_removes_its_blobs_and_rows_and_the_next_training_excl
         "heldout_auc": 0.74,
         "heldout_auc_lo": 0.70,
         "heldout_auc_hi": 0.78,
+        # Above the untrained network its training started from, too (fleet/coordinator/model_registry.py).
+        "untrained_heldout_auc": 0.5,
+        "heldout_auc_vs_untrained": 0.24,
+        "heldout_auc_vs_untrained_lo": 0.19,
         "heldout_n": 400.0,
     }
     only_b = save(

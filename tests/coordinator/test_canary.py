@@ -44,6 +44,10 @@ def _model(folder: Path, version: str, baseline: float | None = None) -> Path:
         "heldout_auc": 0.8,
         "heldout_auc_lo": 0.75,
         "heldout_auc_hi": 0.85,
+        # Above the untrained network its training started from, too (fleet/coordinator/model_registry.py).
+        "untrained_heldout_auc": 0.5,
+        "heldout_auc_vs_untrained": 0.3,
+        "heldout_auc_vs_untrained_lo": 0.25,
         "heldout_n": 500.0,
     }
     if baseline is not None:

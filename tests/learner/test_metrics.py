@@ -7,6 +7,7 @@ shows (a disc under the grasp), saved, registered and judged by the coordinator'
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ import torch
 from sqlalchemy.orm import Session, sessionmaker
 from support.synthetic import make_dataset
 
-from fleet.coordinator.model_registry import ModelRegistry, constant_gate
+from fleet.coordinator.model_registry import ModelRegistry, learning_gate
 from fleet.store.database import open_engine, session_factory, sqlite_url
 from fleet.training import train_model
 from learner import metrics
@@ -43,11 +44,25 @@ def test_a_constant_predictor_scores_chance_and_the_base_rate() -> None:
     s = metrics.score(np.full(len(y), y.mean()), y)
     assert s.auc.value == 0.5 and abs(s.logloss - s.base_logloss) < 1e-9
     assert s.accuracy == s.majority_rate  # accuracy of a constant is the majority share, nothing more
-    assert constant_gate(s.to_metrics()) is not None
+    assert learning_gate(s.to_metrics()) is not None
     # Random scores: AUC near 0.5, its interval covering it.
     r = metrics.score(rng.random(len(y)), y)
     assert abs(r.auc.value - 0.5) < 0.05 and r.auc.lo < 0.5 < r.auc.hi
-    assert constant_gate(r.to_metrics()) is not None
+    assert learning_gate(r.to_metrics()) is not None
+
+
+def test_the_gate_asks_for_a_ranking_above_the_untrained_networks() -> None:
+    beats_a_constant = {
+        "heldout_logloss": 0.50,
+        "heldout_base_logloss": 0.62,
+        "heldout_auc": 0.74,
+        "heldout_auc_lo": 0.70,
+        "untrained_heldout_auc": 0.72,
+    }
+    assert "no held-out comparison with the untrained network" in learning_gate(beats_a_constant)
+    level = beats_a_constant | {"heldout_auc_vs_untrained": 0.02, "heldout_auc_vs_untrained_lo": -0.01}
+    assert "not clear of the untrained network's 0.720" in learning_gate(level)
+    assert learning_gate(level | {"heldout_auc_vs_untrained_lo": 0.01}) is None
 
 
 def test_calibration_error_tells_calibrated_from_overconfident() -> None:
@@ -93,24 +108,32 @@ def test_a_constant_and_a_shuffled_label_model_fail_the_gate_and_a_learnt_one_pa
     verdict = registry.judge("constant", margin=0.0)
     assert not verdict.promoted and ("AUC" in verdict.reason or "base-rate" in verdict.reason)
 
-    # Shuffled labels: whatever it learns cannot be about the outcome.
-    rng = np.random.default_rng(3)
-    labels = rng.permutation([r.success for r in train_records])
-    shuffled = [dataclasses.replace(r, success=bool(s)) for r, s in zip(train_records, labels, strict=True)]
-    trained = train_model(
-        shuffled,
-        test_records,
-        blobs_train,
-        tmp_path / "models",
-        ModelConfig(robot_ids=["r0"]),
-        config,
-        version="shuffled",
-    )
-    s = trained.evaluation.scores
-    assert s.auc.lo < 0.5 + 0.05 and s.auc.value < 0.6, s.auc
-    registry.register(trained.manifest_path)
-    verdict = registry.judge("shuffled", margin=0.0)
-    assert not verdict.promoted, verdict.reason
+    # Shuffled labels: whatever the network learns cannot be about the outcome. On these images
+    # the untrained network already ranks held-out grasps far above chance (a bright disc under
+    # the patch's centre is what any random network responds to), so training on shuffled labels
+    # can keep that ranking and learn the base rate: measured, one of these shuffles beat the
+    # base-rate predictor with an AUC clear of 0.5. Only the untrained network's ranking tells.
+    for shuffle in (3, 4, 5):
+        labels = np.random.default_rng(shuffle).permutation([r.success for r in train_records])
+        shuffled = [
+            dataclasses.replace(r, success=bool(s)) for r, s in zip(train_records, labels, strict=True)
+        ]
+        trained = train_model(
+            shuffled,
+            test_records,
+            blobs_train,
+            tmp_path / "models",
+            ModelConfig(robot_ids=["r0"]),
+            config,
+            version=f"shuffled-{shuffle}",
+        )
+        m = json.loads(trained.manifest_path.read_text())["metrics"]
+        assert m["untrained_heldout_auc"] > 0.7, m  # the premise: ranking without learning
+        assert not m["heldout_auc_vs_untrained_lo"] > 0, m
+        registry.register(trained.manifest_path)
+        verdict = registry.judge(f"shuffled-{shuffle}", margin=0.0)
+        assert not verdict.promoted, verdict.reason
+        assert "untrained network" in verdict.reason or "base-rate" in verdict.reason, verdict.reason
 
     # The same training on the true labels learns, and passes.
     trained = train_model(
@@ -124,6 +147,7 @@ def test_a_constant_and_a_shuffled_label_model_fail_the_gate_and_a_learnt_one_pa
     )
     s = trained.evaluation.scores
     assert s.auc.lo > 0.7 and s.logloss < s.base_logloss, (s.auc, s.logloss, s.base_logloss)
+    assert json.loads(trained.manifest_path.read_text())["metrics"]["heldout_auc_vs_untrained_lo"] > 0
     registry.register(trained.manifest_path)
     verdict = registry.judge("learnt", margin=0.0)
     assert verdict.promoted and "base rate" in verdict.reason, verdict.reason
