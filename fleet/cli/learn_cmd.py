@@ -169,19 +169,24 @@ def train(
     if trained is None:  # another rank than 0 under torchrun
         return
     console.print(f"model {trained.version}: {trained.manifest_path}")
+    import json
+
+    m = json.loads(trained.manifest_path.read_text())["metrics"]
     if trained.evaluation is not None:
         console.print(scores_table(f"held out ({trained.version})", trained.evaluation))
-    if baseline is not None:
-        import json
-
-        m = json.loads(trained.manifest_path.read_text())["metrics"]
-        if "logloss_vs_baseline" in m:
-            console.print(
-                f"baseline {baseline.name} on the same held-out episodes: "
-                f"log-loss {m['baseline_heldout_logloss']:.4f}, AUC {m['baseline_heldout_auc']:.3f}; "
-                f"new minus baseline log-loss {m['logloss_vs_baseline']:+.4f} "
-                f"[{m['logloss_vs_baseline_lo']:+.4f}, {m['logloss_vs_baseline_hi']:+.4f}]"
-            )
+    if "heldout_auc_vs_untrained" in m:
+        console.print(
+            f"the untrained network it started from, on the same held-out episodes: AUC "
+            f"{m['untrained_heldout_auc']:.3f}; new minus untrained AUC {m['heldout_auc_vs_untrained']:+.3f} "
+            f"[{m['heldout_auc_vs_untrained_lo']:+.3f}, {m['heldout_auc_vs_untrained_hi']:+.3f}]"
+        )
+    if baseline is not None and "logloss_vs_baseline" in m:
+        console.print(
+            f"baseline {baseline.name} on the same held-out episodes: "
+            f"log-loss {m['baseline_heldout_logloss']:.4f}, AUC {m['baseline_heldout_auc']:.3f}; "
+            f"new minus baseline log-loss {m['logloss_vs_baseline']:+.4f} "
+            f"[{m['logloss_vs_baseline_lo']:+.4f}, {m['logloss_vs_baseline_hi']:+.4f}]"
+        )
 
 
 def scores_table(title: str, e: Evaluation, *, nmn: bool = True) -> Table:

@@ -37,6 +37,8 @@ def test_eval_on_what_training_held_out_per_robot(tmp_path: Path) -> None:
     trained = _fleet(tmp_path, "train", *common, "--out", "m", "--version", "rg", "--held-out-share", "0.3")
     held_out = int(re.search(r"(\d+) held out", trained).group(1))
     assert 60 < held_out < 120  # about 30% of 300
+    # What training added to the ranking of the network it started from, on the same episodes.
+    assert re.search(r"it started from, on the same held-out episodes: AUC \d\.\d{3}; new minus", trained)
     scored = _fleet(tmp_path, "eval", "m/rg.json", "--folder", str(data), "--held-out")
     assert f"{held_out} episodes" in scored and "held-out episodes" in scored
     per_robot = [int(n) for n in re.findall(r"│ r\d\s+│\s+(\d+)\s+│", scored)]
