@@ -23,6 +23,7 @@ from learner.errors import OutdatedWeightsError
 from learner.evaluate import Evaluation, Evaluator
 from learner.inference import EVIDENCE_HI
 from learner.metrics import paired_auc_difference, paired_logloss_difference
+from learner.networks import RobustGrasp
 from learner.train import Progress, TrainConfig, initial_model, train
 from learner.weights import load, save
 
@@ -60,7 +61,7 @@ def _baseline_metrics(
         base_model, base_manifest = load(baseline)
     except OutdatedWeightsError:
         # A model from before an upgrade: no agent of this version can run it, so there is
-        # nothing to compare against; the registry lets this model replace it (if it beats a constant).
+        # nothing to compare against; the registry lets this model replace it (if it shows learning).
         return {"baseline_outdated": 1.0}
     base = judge(base_model, eval_records, patch_only=base_manifest.get("kind") == "patch-grasp")
     diff = paired_logloss_difference(mine.probabilities, base.probabilities, mine.labels)
@@ -75,7 +76,7 @@ def _baseline_metrics(
 
 
 def _untrained_metrics(
-    model_config: ModelConfig,
+    trained: RobustGrasp,
     train_config: TrainConfig,
     eval_records: Sequence[EpisodeRecord],
     judge: Evaluator,
@@ -85,9 +86,10 @@ def _untrained_metrics(
     model's ranking it learnt. (A random network can rank grasps well where the outcome shows
     plainly in the image: on such images one trained on shuffled labels, having learnt only the
     base rate, beat the base-rate predictor and cleared an AUC of 0.5.)"""
-    with torch.random.fork_rng():
-        start = initial_model(model_config, train_config.seed)
-    before = judge(start, eval_records, patch_only=train_config.patch_only)
+    with torch.random.fork_rng(devices=[]):  # built on the CPU: only its generator to restore
+        start = initial_model(trained.config, train_config.seed)
+    device = next(trained.parameters()).device
+    before = judge(start.to(device), eval_records, patch_only=train_config.patch_only)
     diff = paired_auc_difference(mine.probabilities, before.probabilities, mine.labels)
     return {
         "untrained_heldout_auc": before.scores.auc.value,
@@ -127,7 +129,7 @@ def train_model(
         metrics = {"train_loss": (curves["stage2"] or curves["stage1"])[-1]}
         if result is not None:
             metrics |= result.scores.to_metrics() | {"heldout_gpn_accuracy": result.gpn_accuracy}
-            metrics |= _untrained_metrics(model.config, train_config, eval_records, judge, result)
+            metrics |= _untrained_metrics(model, train_config, eval_records, judge, result)
             metrics |= {f"nmn_top1/{robot}": rec.top1 for robot, rec in result.recovery.items()}
             metrics |= {
                 f"nmn_shift_error_px/{robot}": rec.shift_error_px for robot, rec in result.recovery.items()

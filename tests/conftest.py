@@ -18,11 +18,10 @@ def pytest_configure(config: pytest.Config) -> None:
     """Under pytest-xdist (`make test` runs two tests at a time on two cores), each test and every
     process it starts computes on one thread: two workers at torch's default of a thread per core
     were measured a quarter slower on the learner's tests than two workers of one thread each."""
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.setdefault("OMP_NUM_THREADS", "1") == "1":
         import torch
 
-        torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+        torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

@@ -10,10 +10,10 @@ are also what an operator runs (`fleet models promote|rollback`); the coordinato
 change and pushes the weights. With a canary (`--canary SHARE`), a model that passes goes to a share
 of the robots first and is promoted only once it has proved itself live there (canary_rollout.py).
 A model trained on a home that was since forgotten is tainted: it is never promoted again, and
-while it is the current one, any model trained without that home that beats a constant replaces
-it (until one does, it stays current and `fleet status` warns of it; `fleet models rollback`
-takes an earlier one at once); so does any such model while the current one is in a weight format
-older than this Fleet loads (after an upgrade).
+while it is the current one, any model trained without that home that shows learning (the same
+`learning_gate` as every candidate's) replaces it (until one does, it stays current and `fleet
+status` warns of it; `fleet models rollback` takes an earlier one at once); so does any such
+model while the current one is in a weight format older than this Fleet loads (after an upgrade).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def learning_gate(metrics: dict[str, float]) -> str | None:
     95% interval clear of it), and rank them better than the network its training started from
     (the paired AUC difference's interval above zero). The last, because a random network ranks
     grasps well wherever the outcome shows plainly in the image: there, one trained on shuffled
-    labels learnt the base rate alone and passed the first two (tests/learner/test_metrics.py).
+    labels learnt the base rate alone and passed the first two (docs/learning.md, section 23).
     """
     auc, auc_lo, ll, base = (
         metrics.get(k) for k in ("heldout_auc", "heldout_auc_lo", "heldout_logloss", "heldout_base_logloss")

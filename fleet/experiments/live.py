@@ -13,14 +13,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import torch
 
 from agent.policy import RandomGraspPolicy
 from agent.robot import Observation
 from fleet.experiments.depth_baseline import depth_grasp
 from learner.config import ModelConfig
 from learner.inference import GraspPlanner
-from learner.networks import RobustGrasp
+from learner.train import initial_model
 from sim_fleet.bias import RobotBias
 from sim_fleet.clock import SimClock
 from sim_fleet.homes import HomeSpec
@@ -62,9 +61,8 @@ def shifted_chooser(policy: GraspPlanner, shift_px: tuple[float, float]) -> Choo
 def untrained_policy(seed: int, robot_ids: list[str] | None = None, **patch_inputs: Any) -> GraspPlanner:
     """The inference pipeline with a randomly initialised network: the learning ablated (with the
     same inputs as the learned model it stands beside: its `ModelConfig.patch_inputs()`)."""
-    torch.manual_seed(seed)
     config = ModelConfig(robot_ids=list(robot_ids or []), **patch_inputs)
-    return GraspPlanner(RobustGrasp(config), seed=seed)
+    return GraspPlanner(initial_model(config, seed), seed=seed)
 
 
 def random_chooser(seed: int) -> Chooser:

@@ -28,6 +28,7 @@ import numpy as np
 
 from fleet.experiments.collection import Job, collect_through_fleet, store_records
 from fleet.experiments.live import (
+    Chooser,
     depth_chooser,
     live_success,
     model_chooser,
@@ -180,6 +181,8 @@ class NoiseConfig:
         ):
             if wanted and not self.depth:
                 raise ValueError(f"{flag} is made from the depth image: add --depth")
+        if self.newcomer_trials < 0:
+            raise ValueError(f"--newcomer-trials is a count of trials, not {self.newcomer_trials}")
 
     def patch_inputs(self) -> dict[str, object]:
         """The ModelConfig settings of what every GPN of this experiment sees in a grasp's patch
@@ -243,6 +246,10 @@ class BesideTwin:
     # The mean shift each set of parameters predicts on the newcomer's held-out grasps (px).
     calibrated_shift_px: tuple[float, float]
     twin_shift_px: tuple[float, float]
+    # Whether each robot's held-out evidence supported correcting it: where not, its cells ran
+    # uncorrected (the newcomer's calibrated cell; the twin's own and as-twin cells).
+    newcomer_corrected: bool = True
+    twin_corrected: bool = True
 
 
 @dataclass
@@ -401,8 +408,10 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
                 policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots, scores=scores)
                 row.live[key] = trial(model_chooser(policy, correct=correct))
     say(f"  live: {reused(caches)}")
+    if config.newcomer_trials:
+        say(f"  live: the newcomer beside {TWIN}, {config.newcomer_trials} trials a cell...")
     beside_twin = _beside_twin(
-        rows, models[paper_grid], calibrated[paper_grid], recs, config, newcomer_row, twin_on_newcomer
+        rows, models[paper_grid], calibrated[paper_grid], recs, config, twin_on_newcomer
     )
     return NoiseResults(
         config,
@@ -418,7 +427,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     )
 
 
-def _live_trial(robot: str, recs: list[EpisodeRecord], config: NoiseConfig, trials: int) -> Callable:
+def _live_trial(
+    robot: str, recs: list[EpisodeRecord], config: NoiseConfig, trials: int
+) -> Callable[[Chooser], tuple[int, int]]:
     """`live_success` of `robot` in its own home for `trials` fresh scenes, given a chooser."""
     bias = NEWCOMER[2] if robot == NEWCOMER[0] else ROBOTS[robot][1]
     # Live trials go on from where the robot's collection left it: a drifting robot is as far gone
@@ -441,13 +452,14 @@ def _beside_twin(
     calibrated: RobustGrasp,
     recs: list[EpisodeRecord],
     config: NoiseConfig,
-    newcomer_row: RobotFigures,
     twin_on_newcomer: tuple[float, float],
 ) -> BesideTwin:
-    """The newcomer's three comparison cells (paper grid, corrected where evidence supports it):
-    taken from the live table where they are as long as it, run at `newcomer_trials` otherwise."""
+    """The newcomer's four comparison cells (paper grid, corrected where evidence supports it):
+    the calibrated newcomer and the twin on its own scenes taken from the live table where that
+    is as long, run at `newcomer_trials` otherwise; the as-twin and true-shift cells run here."""
     key = f"{PAPER_GRID}, {SUPPORTED}"
     twin = next(r for r in rows if r.robot == TWIN)
+    newcomer_row = next(r for r in rows if r.robot == NEWCOMER[0])
 
     def supported(row: RobotFigures) -> set[str]:
         e = row.evidence.get(PAPER_GRID)
@@ -461,7 +473,8 @@ def _beside_twin(
         twin_policy = GraspPlanner(trained, seed=config.seed, correct_robots=supported(twin))
         mine = _live_trial(NEWCOMER[0], recs, config, n)(model_chooser(calibrated_policy, correct=True))
         theirs = _live_trial(TWIN, recs, config, n)(model_chooser(twin_policy, correct=True))
-    # The trained model judges the newcomer's scenes twice (its GPN is the calibrated one's too).
+    # Both cells run the trained model, so one cache serves them; its GPN is the calibrated
+    # model's too, so every newcomer cell commands against the same pick of grasp.
     scores = ScoreCache(trained, size=n)
     on_newcomer = _live_trial(NEWCOMER[0], recs, config, n)
     as_trained = GraspPlanner(trained, seed=config.seed, correct_robots=supported(twin), scores=scores)
@@ -469,7 +482,14 @@ def _beside_twin(
     true = newcomer_row.recovery[PAPER_GRID].true_shift_px
     exact = on_newcomer(shifted_chooser(GraspPlanner(trained, seed=config.seed, scores=scores), true))
     return BesideTwin(
-        mine, as_twin, theirs, exact, newcomer_row.recovery[PAPER_GRID].predicted_shift_px, twin_on_newcomer
+        mine,
+        as_twin,
+        theirs,
+        exact,
+        newcomer_row.recovery[PAPER_GRID].predicted_shift_px,
+        twin_on_newcomer,
+        newcomer_corrected=bool(supported(newcomer_row)),
+        twin_corrected=bool(supported(twin)),
     )
 
 
@@ -511,7 +531,8 @@ def section(r: NoiseResults) -> list[str]:
         "",
         f"Generated by `{c.command}` (seed {c.seed}; {r.episodes:,} episodes, "
         f"{c.episodes_per_robot} per robot, a fifth held out; {c.stage1_epochs} + {c.stage2_epochs} "
-        f"epochs; {c.trials} live trials per cell; models judge {c.inputs_in_words()}) "
+        f"epochs; {c.trials} live trials per cell{_newcomer_trials(c)}; "
+        f"models judge {c.inputs_in_words()}) "
         f"in {r.minutes:.1f} minutes on this machine. "
         f"Shifts are in image pixels (about {1000 * M_PER_PX:.1f} mm on the floor per pixel at the "
         "image centre); the true shift is the mean of where each held-out grasp really went minus "
@@ -618,6 +639,10 @@ def section(r: NoiseResults) -> list[str]:
     return lines
 
 
+def _newcomer_trials(c: NoiseConfig) -> str:
+    return f", the newcomer beside {TWIN} {c.newcomer_trials}" if c.newcomer_trials else ""
+
+
 def _newcomer_live(r: NoiseResults) -> str:
     """The calibrated newcomer live beside its twin that was in training: on the twin's own scenes
     (the robots' scenes differ), and on the newcomer's scenes corrected by the twin's parameters."""
@@ -630,9 +655,11 @@ def _newcomer_live(r: NoiseResults) -> str:
         lo, hi = wilson(*other)
         return "within its interval" if n and lo <= s / n <= hi else "outside its interval"
 
+    unsupported = " (uncorrected: its held-out evidence does not support correcting it)"
     return (
-        f"Live with correction ({PAPER_GRID}, {SUPPORTED}): the calibrated newcomer {fmt(s, n)}; "
-        f"the equally biased {TWIN} robot that was in training {fmt(*b.twin)} on its own scenes "
+        f"Live with correction ({PAPER_GRID}, {SUPPORTED}): the calibrated newcomer {fmt(s, n)}"
+        f"{'' if b.newcomer_corrected else unsupported}; the equally biased {TWIN} robot that was "
+        f"in training {fmt(*b.twin)} on its own scenes{'' if b.twin_corrected else unsupported} "
         f"({within(b.twin)}); on the newcomer's scenes, corrected by {TWIN}'s noise parameters as "
         f"trained, {fmt(*b.as_twin)} ({within(b.as_twin)}); on them, commanded against the "
         f"newcomer's true mean shift (simulator ground truth), {fmt(*b.true_shift)} "

@@ -3,6 +3,7 @@ when the paper experiment rewrites the rest of the page."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from fleet.experiments import report
@@ -102,6 +103,11 @@ def test_the_newcomer_is_set_beside_its_twin_on_its_scenes_and_on_the_twins(tmp_
     assert "as trained, 90.0% [82.6, 94.5] (n=100) (outside its interval)" in text
     assert "(simulator ground truth), 70.0% [60.4, 78.1] (n=100) (within its interval)" in text
     assert "mean shift of +7.2, +0.1 px, on-grid's as trained +6.0, -2.2 px (true +8.0, +0.0)" in text
+    assert "(uncorrected: its held-out evidence" not in text
+    # Where the twin's evidence did not support correcting it, its cells say they ran uncorrected.
+    write_section(page, _results(6.0, beside_twin=dataclasses.replace(beside, twin_corrected=False)))
+    text = " ".join(page.read_text().split())
+    assert "on its own scenes (uncorrected: its held-out evidence does not support correcting it)" in text
 
 
 def test_the_section_says_what_the_models_judged_grasps_by(tmp_path: Path) -> None:
