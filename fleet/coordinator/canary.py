@@ -6,15 +6,21 @@ against two references (`decide`):
 
 - the same canary robots on the current model before (their history, weighted to the candidate's
   mix of robots): robot and home effects cancel, a change over time does not;
-- the other robots on the current model during the canary: a change over time (light, wear,
-  a season of clutter) cancels, differences between robots do not, which is why the canaries are
-  spread over homes and over robots the current model's noise network knows and does not.
+- the other robots' change on the current model over the same time: the canaries' gain over
+  their own past minus the other robots' gain over theirs (during the canary against before it,
+  weighted alike), a difference in differences. A change over time (light, wear, a season of
+  clutter) cancels, and so do differences between robots. (The other robots' rates during the
+  canary, compared as they were, carried those differences: in a demo run the canaries were the
+  two biased robots, the others an accurate one at 89%, and two models that had passed the gate
+  were rolled back as "shown worse than the other robots meanwhile" while against their own past
+  they were within a few points of it, intervals across zero.)
 
-It is promoted only when it is shown better than both: each one-sided lower bound of the
-difference of success rates above 0 (Newcombe's hybrid score interval of a difference of two
-proportions). By the intersection-union principle no correction is owed for asking both, and the
-chance of promoting a model no better than the current one is bounded by the level of the one
-comparison that is unbiased. The test looks at the data at `min_grasps` candidate grasps, then
+It is promoted only when it is shown better than both: each one-sided lower bound above 0 (for a
+difference of two success rates Newcombe's hybrid score interval; for the difference in
+differences the same construction over four rates, Zou and Donner's MOVER). By the
+intersection-union principle no correction is owed for asking both, and the chance of promoting
+a model no better than the current one is bounded by the level of the one comparison that is
+unbiased. The test looks at the data at `min_grasps` candidate grasps, then
 every `min_grasps` more, and last at `max_grasps` (K looks in all); each look tests at alpha / K
 (Bonferroni), so over the whole canary P(false promotion) <= alpha, however the looks fall.
 It is rolled back at a look where it is shown worse than either reference, and at `max_grasps` if
@@ -94,6 +100,9 @@ class Figures:
     look: int  # looks taken, this one included
     looks: int  # looks in all
     level: float  # one-sided level of each look's tests: alpha / looks
+    # The other robots on the current model before the canary, weighted to their mix during it
+    # (None in figures recorded before the comparison was a difference in differences).
+    others_before: Tally | None = None
 
 
 class Action(enum.StrEnum):
@@ -117,7 +126,7 @@ def look_points(min_grasps: int, max_grasps: int) -> list[int]:
 def decide(
     candidate: Tally,
     same_robots: Tally,
-    others: Tally | None,
+    others: tuple[Tally, Tally] | None,
     *,
     min_grasps: int,
     max_grasps: int,
@@ -127,20 +136,30 @@ def decide(
     """Continue, promote or roll back, with the figures and their intervals.
 
     `candidate`: the canaries' grasps on the candidate; `same_robots`: the same robots' on the
-    current model before; `others`: the other robots' on the current model during the canary
-    (None when there are none). `looks_done`: looks already taken (persisted across restarts):
-    a decision other than CONTINUE is taken only at a new look.
+    current model before; `others`: the other robots' on the current model during the canary and
+    before it (weighted to their mix during it), or None when there are none. `looks_done`: looks
+    already taken (persisted across restarts): a decision other than CONTINUE is taken only at a
+    new look.
     """
     points = look_points(min_grasps, max_grasps)
     level = alpha / len(points)
     z = NormalDist().inv_cdf(1.0 - level)
-    comparisons = tuple(
-        difference(versus, candidate, ref, z)
-        for versus, ref in ((SAME_ROBOTS, same_robots), (OTHERS, others))
-        if ref is not None
-    )
+    comparisons = [difference(SAME_ROBOTS, candidate, same_robots, z)]
+    meanwhile, before = others if others is not None else (None, None)
+    if others is not None:
+        terms = ((1, candidate), (-1, same_robots), (-1, meanwhile), (1, before))
+        comparisons.append(combination(OTHERS, terms, z))
     due = sum(1 for p in points if candidate.trials >= p)
-    figures = Figures(candidate, same_robots, others, comparisons, max(due, looks_done), len(points), level)
+    figures = Figures(
+        candidate,
+        same_robots,
+        meanwhile,
+        tuple(comparisons),
+        max(due, looks_done),
+        len(points),
+        level,
+        before,
+    )
     if due <= looks_done:
         next_at = points[min(looks_done, len(points) - 1)]
         return Decision(Action.CONTINUE, f"{candidate.trials:.0f} grasps; next look at {next_at}", figures)
@@ -160,15 +179,23 @@ def decide(
 
 def difference(versus: str, a: Tally, b: Tally, z: float) -> Comparison:
     """a's rate minus b's with Newcombe's hybrid score interval (his method 10), at z each side."""
-    if not a.trials or not b.trials:
+    return combination(versus, ((1, a), (-1, b)), z)
+
+
+def combination(versus: str, terms: Sequence[tuple[int, Tally]], z: float) -> Comparison:
+    """The sum of coefficient x rate over `terms` (independent proportions), with the interval that
+    recovers its variance from each rate's Wilson interval (MOVER, Zou and Donner 2008): for two
+    terms of +1 and -1, Newcombe's method 10."""
+    if not all(t.trials for _, t in terms):
         return Comparison(versus, None, -1.0, 1.0)
-    pa, pb = a.rate, b.rate
-    la, ua = wilson(a.successes, a.trials, z)
-    lb, ub = wilson(b.successes, b.trials, z)
-    d = pa - pb
-    lower = d - math.sqrt((pa - la) ** 2 + (ub - pb) ** 2)
-    upper = d + math.sqrt((ua - pa) ** 2 + (pb - lb) ** 2)
-    return Comparison(versus, d, lower, upper)
+    value = low = high = 0.0
+    for c, t in terms:
+        lo, hi = wilson(t.successes, t.trials, z)
+        down, up = (t.rate - lo, hi - t.rate) if c > 0 else (hi - t.rate, t.rate - lo)
+        value += c * t.rate
+        low += (c * down) ** 2
+        high += (c * up) ** 2
+    return Comparison(versus, value, value - math.sqrt(low), value + math.sqrt(high))
 
 
 def wilson(successes: float, n: float, z: float) -> tuple[float, float]:
@@ -240,7 +267,10 @@ def _against(comparisons: Sequence[Comparison]) -> str:
     return " and ".join(f"{_NAMES[c.versus]} ({_points(c)})" for c in comparisons)
 
 
-_NAMES = {SAME_ROBOTS: "the same robots before", OTHERS: "the other robots meanwhile"}
+_NAMES = {
+    SAME_ROBOTS: "the same robots before",
+    OTHERS: "the same robots before, less the other robots' change meanwhile",
+}
 
 
 def _points(c: Comparison) -> str:
@@ -254,6 +284,8 @@ def describe(f: Figures) -> str:
     parts = [f"candidate {_rate(f.candidate)}", f"same robots before {_rate(f.same_robots)}"]
     if f.others is not None:
         parts.append(f"others meanwhile {_rate(f.others)}")
+    if f.others_before is not None:
+        parts.append(f"others before {_rate(f.others_before)}")
     parts += [f"vs {_NAMES[c.versus]}: {_points(c)}" for c in f.comparisons]
     parts.append(f"look {f.look} of {f.looks} at one-sided {100 * f.level:.2g}%")
     return "; ".join(parts)
@@ -269,7 +301,7 @@ def figures_json(f: Figures) -> dict:
 
 
 def figures_from_json(data: dict) -> Figures:
-    others = data.get("others")
+    others, before = data.get("others"), data.get("others_before")
     return Figures(
         Tally(**data["candidate"]),
         Tally(**data["same_robots"]),
@@ -278,4 +310,5 @@ def figures_from_json(data: dict) -> Figures:
         data["look"],
         data["looks"],
         data["level"],
+        Tally(**before) if before is not None else None,
     )

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sqlalchemy import case, func, select
+from sqlalchemy import ColumnElement, case, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from fleet.coordinator.canary import (
@@ -215,7 +215,7 @@ class CanaryRollout:
         decision = decide(
             pooled(candidate),
             weighted_history(candidate, history),
-            others,
+            None if others is None else (pooled(others[0]), weighted_history(*others)),
             min_grasps=row.min_grasps,
             max_grasps=row.max_grasps,
             alpha=row.alpha,
@@ -302,10 +302,13 @@ def _close(db: Session, version: str, status: str, reason: str, figures: Figures
         stored.figures, stored.looks = figures_json(figures), figures.look
 
 
-def read_tallies(db: Session, row: Canary) -> tuple[dict[str, Tally], dict[str, Tally], Tally | None]:
-    """Per canary robot, its grasps on the candidate and on the current model; the other robots' on the
-    current model since the canary started (None when no active robot is left outside it). Flagged
-    episodes are left out, as they are of every evaluation."""
+Tallies = dict[str, Tally]  # per robot
+
+
+def read_tallies(db: Session, row: Canary) -> tuple[Tallies, Tallies, tuple[Tallies, Tallies] | None]:
+    """Per canary robot, its grasps on the candidate and on the current model; per other robot, its
+    grasps on the current model since the canary started and before it (None when no active robot
+    is left outside it). Flagged episodes are left out, as they are of every evaluation."""
     wins = func.sum(case((EpisodeRow.success, 1), else_=0))
     counted = EpisodeRow.flagged.is_(False)
     candidate: dict[str, Tally] = {}
@@ -327,15 +330,21 @@ def read_tallies(db: Session, row: Canary) -> tuple[dict[str, Tally], dict[str, 
     )
     if not outside:
         return candidate, history, None
-    n, s = db.execute(
-        select(func.count(), wins).where(
-            counted,
-            EpisodeRow.robot_id.not_in(row.robots),
-            EpisodeRow.model_version == row.base_version,
-            EpisodeRow.received_at >= row.started_at,
+
+    def others(when: ColumnElement[bool]) -> Tallies:
+        on_current = EpisodeRow.model_version == row.base_version
+        query = (
+            select(EpisodeRow.robot_id, func.count(), wins)
+            .where(counted, EpisodeRow.robot_id.not_in(row.robots), on_current, when)
+            .group_by(EpisodeRow.robot_id)
         )
-    ).one()
-    return candidate, history, Tally(int(s or 0), n)
+        return {robot: Tally(int(s or 0), n) for robot, n, s in db.execute(query)}
+
+    meanwhile, before = (
+        others(EpisodeRow.received_at >= row.started_at),
+        others(EpisodeRow.received_at < row.started_at),
+    )
+    return candidate, history, (meanwhile, before)
 
 
 def running_canary(sessions: sessionmaker[Session]) -> Canary | None:

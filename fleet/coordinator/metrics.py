@@ -333,7 +333,7 @@ def _canary(f: FleetFigures) -> Iterator[Metric]:
         "fleet_canary_grasps",
         "Grasps the canary is judged on: the canaries on the candidate (candidate), the same robots on the "
         "current model before (same_robots; weighted to the candidate's robots, effective size), the other "
-        "robots on it meanwhile (others).",
+        "robots on it meanwhile (others) and before (others_before; weighted to their mix meanwhile).",
         labels=["group"],
     )
     success = GaugeMetricFamily(
@@ -343,6 +343,7 @@ def _canary(f: FleetFigures) -> Iterator[Metric]:
         "candidate": c.figures.candidate,
         "same_robots": c.figures.same_robots,
         "others": c.figures.others,
+        "others_before": c.figures.others_before,
     }
     for group, tally in groups.items():
         if tally is not None:
