@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.exc import DBAPIError
 
 from fleet.protocol import AckStatus
 from fleet.protocol import Episode as EpisodeMessage
@@ -44,6 +45,18 @@ class Outcome(NamedTuple):
         return self.refusal.explain(self.detail) if self.refusal is not None else ""
 
 
+# PostgreSQL's deadlock detected and serialization failure: no episode's fault, and gone when the
+# transaction runs again. (Measured: a batch that met the coordinator's other writers in a
+# deadlock was stored one by one, met it again alone, and its episode was refused as if at fault.)
+TRANSIENT_SQLSTATES = frozenset({"40P01", "40001"})
+# Runs of a transaction that meets one of them, the first included, before it raises.
+ATTEMPTS = 4
+
+
+def transient(exc: BaseException) -> bool:
+    return isinstance(exc, DBAPIError) and getattr(exc.orig, "sqlstate", None) in TRANSIENT_SQLSTATES
+
+
 class EpisodeStore:
     def __init__(self, engine: Engine, blobs: BlobStore, *, require_consent: bool = False) -> None:
         self.engine = engine
@@ -69,26 +82,41 @@ class EpisodeStore:
         failing blob disk (OSError) raises at once: no episode is at fault.
         """
         try:
-            return self._store(episodes)
+            return self._store_again_if_transient(episodes)
         except OSError:
             raise
-        except Exception:
-            if len(episodes) <= 1:
+        except Exception as exc:
+            if len(episodes) <= 1 or transient(exc):
                 raise
         statuses: list[Outcome] = []
         errors: list[Exception] = []
         for episode in episodes:
             try:
-                statuses.extend(self._store([episode]))
+                statuses.extend(self._store_again_if_transient([episode]))
             except OSError:
                 raise
             except Exception as exc:
+                if transient(exc):  # the database's contention, not the episode: nothing acknowledged
+                    raise
                 errors.append(exc)
                 first_line = (str(exc).splitlines() or [""])[0][:200]
                 statuses.append(Outcome.refused(Refusal.STORE_REFUSED, f"{type(exc).__name__}: {first_line}"))
         if len(errors) == len(episodes):
             raise errors[0]
         return statuses
+
+    def _store_again_if_transient(self, episodes: Sequence[EpisodeMessage]) -> list[Outcome]:
+        """`_store`, run again (up to ATTEMPTS in all, a short growing pause between) while the
+        database answers with a deadlock or serialization failure: the standard remedy, since
+        PostgreSQL chose this transaction to roll back so that another could go on."""
+        for attempt in range(ATTEMPTS):
+            try:
+                return self._store(episodes)
+            except DBAPIError as exc:
+                if not transient(exc) or attempt == ATTEMPTS - 1:
+                    raise
+                time.sleep(0.02 * 2**attempt)
+        raise AssertionError("unreachable")
 
     def _store(self, episodes: Sequence[EpisodeMessage]) -> list[Outcome]:
         """One transaction for the batch.
@@ -144,8 +172,11 @@ class EpisodeStore:
                     _row(m, now, image, next(depth_of) if m.depth_png is not None else None)
                     for m, image in zip(messages, images, strict=True)
                 ]
-                self._ensure_homes_and_robots(db, messages, now)
+                added = self._ensure_homes_and_robots(db, messages, now)
                 db.execute(self._insert_episodes, rows)
+        if new:  # known only once committed: a transaction rolled back must add them again
+            self._known_homes |= added[0]
+            self._known_robots |= added[1]
         return statuses
 
     @staticmethod
@@ -166,7 +197,10 @@ class EpisodeStore:
             if p
         }
 
-    def _ensure_homes_and_robots(self, db: Connection, messages: list[EpisodeMessage], now: float) -> None:
+    def _ensure_homes_and_robots(
+        self, db: Connection, messages: list[EpisodeMessage], now: float
+    ) -> tuple[set[str], set[str]]:
+        """Insert the homes and robots of `messages` not yet known; return those (homes, robots)."""
         homes = {m.home_id for m in messages} - self._known_homes
         if homes:
             db.execute(
@@ -182,8 +216,7 @@ class EpisodeStore:
                     .where(RobotRow.robot_id == robot_id, RobotRow.home_id.is_(None))
                     .values(home_id=home_id)
                 )
-        self._known_homes |= homes
-        self._known_robots |= robots.keys()
+        return homes, set(robots)
 
 
 def _robot_row(robot_id: str, home_id: str, now: float) -> dict:
