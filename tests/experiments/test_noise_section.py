@@ -108,6 +108,7 @@ def test_the_newcomer_is_set_beside_its_twin_on_its_scenes_and_on_the_twins(tmp_
     write_section(page, _results(6.0, beside_twin=dataclasses.replace(beside, twin_corrected=False)))
     text = " ".join(page.read_text().split())
     assert "on its own scenes (uncorrected: its held-out evidence does not support correcting it)" in text
+    assert "as trained, 90.0% [82.6, 94.5] (n=100) (uncorrected: its held-out evidence" in text
 
 
 def test_the_section_says_what_the_models_judged_grasps_by(tmp_path: Path) -> None:
