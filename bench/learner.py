@@ -8,7 +8,8 @@ For each backbone it prints, in the same run:
       scores all 9 candidate patches through the GPN (what the warm-up would cost without the
       precompute), and the ratio;
   scene inference: every (point, angle) on a 4-pixel grid over a detected object, 18 angles, in
-      batches of canonical patches, against one patch at a time; and the GPN judging each patch
+      batches of canonical patches, against one patch at a time; a scene of the simulator's size
+      at the planner's patches per GPN pass, against 2,048 a pass; and the GPN judging each patch
       both ways round (the patch and its half turn), against one way round; and an episode's
       patches prepared and a scene scored with the parallax channel and with floor patches,
       against plain RGB-D; five models judged on the same episodes, each cutting its own crops,
@@ -38,12 +39,13 @@ import torch
 # name would hide the learner package it measures: that one entry goes, the installed packages stay.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
+import learner.evaluate as evaluate_module
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord, to_batch
 from learner.evaluate import Evaluator, evaluate
 from learner.grasp_image import GraspImage
 from learner.inference import GraspPlanner
-from learner.networks import RobustGrasp, marginalize
+from learner.networks import PATCHES_PER_PASS, RobustGrasp, marginalize
 from learner.patches import canonical_patch
 from learner.train import TrainConfig, adam, train
 
@@ -203,11 +205,31 @@ def both_ways_cost(config: ModelConfig, repeats: int) -> tuple[float, float]:
     return times["one way"], times["both ways"]
 
 
+@torch.no_grad()
+def pass_size_cost(config: ModelConfig, repeats: int, baseline: int = 2048) -> tuple[float, float, int]:
+    """Seconds to score a scene as large as the simulator's (224 pixels, an object of 48: about
+    2,600 canonical patches) at the planner's patches per GPN pass and at `baseline` per pass,
+    and the patches scored."""
+    model = RobustGrasp(config).eval()
+    rgb = np.random.default_rng(0).integers(0, 256, (224, 224, 3), dtype=np.uint8)
+    boxes = [(80.0, 80.0, 128.0, 128.0)]
+    times = []
+    for size in (PATCHES_PER_PASS, baseline):
+        policy = GraspPlanner(model, grid_step=4, batch_size=size)
+        centres, _ = policy.score(rgb, boxes)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            policy.score(rgb, boxes)
+        times.append((time.perf_counter() - t0) / repeats)
+    return times[0], times[1], len(centres) * 18
+
+
 def evaluation_cost(config: ModelConfig, episodes: int, models: int = 5) -> dict[str, float]:
     """Seconds to judge `models` models of one kind of patch on the same held-out episodes (as the
     paper experiment judges five on each set; 128-px images, the simulator's): each cutting its
     own crops (`evaluate`), against one Evaluator cutting them once; and one patch-only judgement
-    (the GPN on the commanded patch) against Robust-Grasp's (all 9 candidates)."""
+    (the GPN on the commanded patch) against Robust-Grasp's (all 9 candidates), and Robust-Grasp's
+    at 256 episodes a pass (2,304 patches) instead of PATCHES_PER_PASS."""
     with tempfile.TemporaryDirectory(prefix="fleet-bench-eval-") as tmp:
         records = write_episodes(Path(tmp), episodes, depth=config.depth)
         nets = [RobustGrasp(dataclasses.replace(config, robot_ids=[f"r{i}"])) for i in range(models)]
@@ -227,6 +249,13 @@ def evaluation_cost(config: ModelConfig, episodes: int, models: int = 5) -> dict
             t0 = time.perf_counter()
             judge(nets[0], records, patch_only=True)
             out["patch-only, crops cut"] = time.perf_counter() - t0
+            evaluate_module.PATCHES_PER_PASS = 256 * config.candidates
+            try:
+                t0 = time.perf_counter()
+                judge(nets[0], records)
+                out["robust, 256 episodes a pass"] = time.perf_counter() - t0
+            finally:
+                evaluate_module.PATCHES_PER_PASS = PATCHES_PER_PASS
     return out
 
 
@@ -311,6 +340,11 @@ def main() -> None:
                 f"{name:14s} scene inference ({n} canonical patches): {1000 * batched:7.1f} ms batched, "
                 f"{1000 * single:7.1f} ms one at a time, ratio {single / batched:.1f}"
             )
+            ours, large, n = pass_size_cost(config, repeats=3)
+            print(
+                f"{name:14s} scene of {n} patches: {1000 * ours:7.1f} ms at {PATCHES_PER_PASS} "
+                f"patches a GPN pass, {1000 * large:7.1f} ms at 2048, ratio {large / ours:.2f}"
+            )
             rgb_only, rgbd = depth_cost(config, repeats=3)
             print(
                 f"{name:14s} scene scoring: {1000 * rgb_only:7.1f} ms from RGB, "
@@ -337,6 +371,12 @@ def main() -> None:
                     f"{name:14s} {inputs}: one judgement on cut crops: {robust:6.2f} s Robust-Grasp "
                     f"(9 candidates), {patch:6.2f} s patch-only (the commanded patch), "
                     f"ratio {robust / patch:.1f}"
+                )
+                large = cost["robust, 256 episodes a pass"]
+                print(
+                    f"{name:14s} {inputs}: Robust-Grasp's judgement {robust:6.2f} s at "
+                    f"{PATCHES_PER_PASS // config.candidates} episodes a pass, {large:6.2f} s at 256, "
+                    f"ratio {large / robust:.2f}"
                 )
             one, both = both_ways_cost(config, repeats=5)
             print(

@@ -20,7 +20,7 @@ import torch
 
 from learner import metrics
 from learner.data import CropCache, EpisodeRecord
-from learner.networks import RobustGrasp, marginalize
+from learner.networks import PATCHES_PER_PASS, RobustGrasp, marginalize
 from learner.patches import candidate_offsets, nearest_candidate
 from learner.train import robot_onehot
 
@@ -95,11 +95,10 @@ def evaluate(
     blob_root: Path,
     *,
     patch_only: bool = False,
-    batch_size: int = 256,
 ) -> Evaluation:
     """One model on these episodes; to judge several on the same ones, an `Evaluator`."""
     with Evaluator(blob_root) as judge:
-        return judge(model, records, patch_only=patch_only, batch_size=batch_size)
+        return judge(model, records, patch_only=patch_only)
 
 
 class Evaluator:
@@ -136,7 +135,6 @@ class Evaluator:
         records: Sequence[EpisodeRecord],
         *,
         patch_only: bool = False,
-        batch_size: int = 256,
     ) -> Evaluation:
         if self._closed:
             raise RuntimeError("this evaluator is closed: its crops are gone")
@@ -147,23 +145,22 @@ class Evaluator:
             folder = Path(self._folder.name) / str(len(self._caches))
             self._caches[key] = CropCache(list(records), self.blob_root, model.config, folder)
         cache = self._caches[key].for_config(model.config)
-        return evaluate_cache(model, cache, patch_only=patch_only, batch_size=batch_size)
+        return evaluate_cache(model, cache, patch_only=patch_only)
 
 
 @torch.no_grad()
-def evaluate_cache(
-    model: RobustGrasp, data: CropCache, *, patch_only: bool = False, batch_size: int = 256
-) -> Evaluation:
+def evaluate_cache(model: RobustGrasp, data: CropCache, *, patch_only: bool = False) -> Evaluation:
     model.eval()
     c = model.config
+    # A patch-only judgement needs the commanded patch alone, not every candidate's.
+    which = "commanded" if patch_only else "all"
+    batch_size = max(1, PATCHES_PER_PASS // (1 if patch_only else c.candidates))
     device = next(model.parameters()).device
     n = len(data)
     probs, gpn_probs = np.zeros(n), np.zeros(n)
     noise_all = np.zeros((n, c.candidates))
     for start in range(0, n, batch_size):
         rows = np.arange(start, min(start + batch_size, n))
-        # A patch-only judgement needs the commanded patch alone, not every candidate's.
-        which = "commanded" if patch_only else "all"
         batch = {k: v.to(device) for k, v in data.batch(rows, patches=which).items()}
         onehot = robot_onehot(batch["robot"], len(c.robot_ids))
         noise = model.nmn(batch["scene"], onehot, batch["uv"], batch["age"]).exp()

@@ -19,11 +19,10 @@ from learner.angles import N_BINS, angle_of_bin
 from learner.data import to_batch, to_tensor
 from learner.errors import LearnerError
 from learner.grasp_image import GraspImage
-from learner.networks import RobustGrasp
+from learner.networks import PATCHES_PER_PASS, RobustGrasp
 from learner.patches import candidate_offsets
 from learner.score_cache import Box, ScoreCache
 
-BATCH = 2048
 # Correct a robot's execution only while the NMN gives its commanded patch less than this weight.
 STAY_THRESHOLD = 0.5
 
@@ -70,6 +69,7 @@ class GraspPlanner:
         seed: int | None = None,
         correct_robots: Collection[str] | None = None,
         scores: ScoreCache | None = None,
+        batch_size: int = PATCHES_PER_PASS,
     ) -> None:
         if scores is not None and scores.model is not model:
             raise LearnerError("a score cache holds one model's scores: give the planner that model's")
@@ -81,6 +81,7 @@ class GraspPlanner:
         # the model carries no such evidence, and the NMN's own confidence decides.
         self.correct_robots = None if correct_robots is None else frozenset(correct_robots)
         self.grid_step = grid_step
+        self.batch_size = batch_size
         self.epsilon = epsilon
         self.top_k = top_k
         self.rng = np.random.default_rng(seed)
@@ -103,7 +104,10 @@ class GraspPlanner:
         centres = grid_points(w, h, step, boxes)
         patches = np.stack([image.patch(u, v, angle_of_bin(b)) for u, v in centres for b in range(N_BINS)])
         logits = torch.cat(
-            [self.model.gpn(to_batch(patches[i : i + BATCH])) for i in range(0, len(patches), BATCH)]
+            [
+                self.model.gpn(to_batch(patches[i : i + self.batch_size]))
+                for i in range(0, len(patches), self.batch_size)
+            ]
         )
         scored = centres, torch.sigmoid(logits).view(len(centres), N_BINS).numpy()
         return scored if key is None else self.scores.put(key, scored)

@@ -21,6 +21,13 @@ from learner.errors import LearnerError
 from learner.patches import candidate_offsets
 
 SCENE_DIM = 64
+# Patches per GPN pass wherever many are judged at once (a scene's candidates, held-out episodes,
+# the warm-up's precomputed scores). Small enough that a pass's activations stay in the CPU's
+# cache (judging, the GPN takes each patch both ways round, so a pass holds twice this many):
+# a scene of about 2,600 patches scored in 0.34 s at 256 a pass and 0.77 s at 2,048, and
+# Robust-Grasp judged 2,000 episodes in 2.3 s at 16 episodes (144 patches) a pass and 5.5 s at 256
+# (2,304) (bench/learner.py).
+PATCHES_PER_PASS = 256
 # The Gaussian noise head's smallest spread, in units of the candidate spacing. The narrower a
 # discretized Gaussian, the more its mean snaps to the nearest node (at 0.4 spacings it is off by
 # at most 0.085 of a spacing); the wider, the more weight an offset near the grid's edge puts on

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import hashlib
 from collections import OrderedDict
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -71,10 +71,3 @@ class ScoreCache:
 
     def __len__(self) -> int:
         return len(self._entries)
-
-
-def reused(caches: Iterable[ScoreCache]) -> str:
-    """In words, how many of the scenes the caches' models were asked about they judged once."""
-    caches = list(caches)
-    hits, asked = sum(c.hits for c in caches), sum(c.hits + c.misses for c in caches)
-    return f"{hits} of {asked} scenes met by learned policies had been scored for another policy of the model"

@@ -21,7 +21,7 @@ from torch import nn
 from learner import distributed
 from learner.config import ModelConfig
 from learner.data import CropCache, EpisodeRecord
-from learner.networks import RobustGrasp, marginalize
+from learner.networks import PATCHES_PER_PASS, RobustGrasp, marginalize
 
 # The NMN's parameters that belong to one robot each (its one-hot's outputs): trained at their own
 # learning rate in stage 2, and alone in calibration (learner/calibrate.py).
@@ -241,10 +241,9 @@ def train_on_cache(
 
 
 @torch.no_grad()
-def gpn_probabilities(
-    model: RobustGrasp, cache: CropCache, device: str, batch_size: int = 256
-) -> torch.Tensor:
+def gpn_probabilities(model: RobustGrasp, cache: CropCache, device: str) -> torch.Tensor:
     """(N, K): the GPN's success probability of every episode's candidates, in eval mode."""
+    batch_size = max(1, PATCHES_PER_PASS // cache.config.candidates)
     was_training = model.gpn.training
     model.gpn.eval()
     out = torch.zeros(len(cache), cache.config.candidates)

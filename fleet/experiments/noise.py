@@ -19,9 +19,8 @@ import hashlib
 import math
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field, replace
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -30,13 +29,13 @@ from fleet.experiments.collection import Job, collect_through_fleet, store_recor
 from fleet.experiments.live import (
     Chooser,
     depth_chooser,
-    live_success,
     model_chooser,
     oracle_chooser,
     random_chooser,
     shifted_chooser,
     untrained_policy,
 )
+from fleet.experiments.live_pool import Cell, cores, run_cells
 from fleet.experiments.stats import fmt, wilson
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
@@ -45,7 +44,7 @@ from learner.evaluate import Evaluation, Evaluator, NoiseRecovery
 from learner.inference import GraspPlanner
 from learner.metrics import Interval, paired_logloss_difference
 from learner.networks import RobustGrasp
-from learner.score_cache import ScoreCache, reused
+from learner.score_cache import ScoreCache
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
@@ -381,11 +380,10 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
 
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
-    caches: list[ScoreCache] = []
-    for i, row in enumerate(rows):
-        say(f"  live: {row.robot} ({i + 1} of {len(rows)} robots)")
-        trial = _live_trial(row.robot, recs, config, config.trials)
-        s = config.seed
+    s = config.seed
+    cells: dict[tuple[str, str, str], Cell] = {}
+    for row in rows:
+        # Made afresh for each cell: a chooser's own random draws start where the cell starts.
         baselines = {
             RANDOM: random_chooser(s),
             UNTRAINED: model_chooser(untrained),
@@ -393,7 +391,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             ORACLE: oracle_chooser(s, config.oracle_k),
         }
         for key, choose in baselines.items():
-            row.baselines[key] = trial(choose)
+            cells[(row.robot, "baselines", key)] = _live_cell(row.robot, recs, config, config.trials, choose)
         for name, model in models.items():
             if row.robot == NEWCOMER[0]:
                 model = calibrated[name]
@@ -401,17 +399,30 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             policies = {name: (None, False), f"{name}, {SUPPORTED}": (supported, True)}
             if name == paper_grid:  # the rule before evidence: the NMN's own confidence
                 policies[f"{name}, {CONFIDENT}"] = (None, True)
-            # The model's policies meet the same scenes, one cell after another: judged once.
+            # The model's policies meet the same scenes, in one worker: each scene judged once.
             scores = ScoreCache(model, size=config.trials)
-            caches.append(scores)
             for key, (correct_robots, correct) in policies.items():
                 policy = GraspPlanner(model, seed=config.seed, correct_robots=correct_robots, scores=scores)
-                row.live[key] = trial(model_chooser(policy, correct=correct))
-    say(f"  live: {reused(caches)}")
-    if config.newcomer_trials:
-        say(f"  live: the newcomer beside {TWIN}, {config.newcomer_trials} trials a cell...")
+                cells[(row.robot, "live", key)] = _live_cell(
+                    row.robot,
+                    recs,
+                    config,
+                    config.trials,
+                    model_chooser(policy, correct=correct),
+                    (name, row.robot),
+                )
+    twin_cells = _beside_twin_cells(rows, models[paper_grid], calibrated[paper_grid], recs, config)
+    say(
+        f"  live: {len(cells) + len(twin_cells)} cells ({len(rows)} robots; the newcomer beside {TWIN} at "
+        f"{config.newcomer_trials or config.trials} trials a cell) in {min(cores(), len(cells))} processes"
+    )
+    outcome = run_cells(cells | {("twin", "", k): c for k, c in twin_cells.items()}, progress=say)
+    for (robot, table, key), result in outcome.items():
+        row = next((r for r in rows if r.robot == robot), None)
+        if row is not None:
+            (row.baselines if table == "baselines" else row.live)[key] = result
     beside_twin = _beside_twin(
-        rows, models[paper_grid], calibrated[paper_grid], recs, config, twin_on_newcomer
+        rows, {k: outcome[("twin", "", k)] for k in twin_cells}, config, twin_on_newcomer
     )
     return NoiseResults(
         config,
@@ -427,69 +438,97 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     )
 
 
-def _live_trial(
-    robot: str, recs: list[EpisodeRecord], config: NoiseConfig, trials: int
-) -> Callable[[Chooser], tuple[int, int]]:
-    """`live_success` of `robot` in its own home for `trials` fresh scenes, given a chooser."""
+def _live_cell(
+    robot: str,
+    recs: list[EpisodeRecord],
+    config: NoiseConfig,
+    trials: int,
+    choose: Chooser,
+    group: Hashable = None,
+) -> Cell:
+    """`robot` in its own home for `trials` fresh scenes, choosing with `choose`."""
     bias = NEWCOMER[2] if robot == NEWCOMER[0] else ROBOTS[robot][1]
     # Live trials go on from where the robot's collection left it: a drifting robot is as far gone
     # as after its last grasp, and its clock says so to a model with a drift term.
     mine = [r for r in recs if r.robot_id == robot]
-    return partial(
-        live_success,
-        robot_id=robot,
-        homes=[own_home(robot, config.seed)],
-        bias=bias,
-        trials=trials,
-        seed=config.seed + 1,  # other scenes than its collection's, in the same home
+    return Cell(
+        choose,
+        robot,
+        bias,
+        trials,
+        [own_home(robot, config.seed)],
+        config.seed + 1,  # other scenes than its collection's, in the same home
+        group=group,
         life=(max(r.time for r in mine), len(mine)),
     )
 
 
-def _beside_twin(
+def _supported(row: RobotFigures) -> set[str]:
+    """The row's robot where its held-out evidence supports correcting it by the paper's grid."""
+    e = row.evidence.get(PAPER_GRID)
+    return {row.robot} if e is not None and e.hi < 0 else set()
+
+
+def _beside_twin_cells(
     rows: list[RobotFigures],
     trained: RobustGrasp,
     calibrated: RobustGrasp,
     recs: list[EpisodeRecord],
     config: NoiseConfig,
+) -> dict[str, Cell]:
+    """The newcomer's comparison cells (paper grid, corrected where evidence supports it) that the
+    live table does not hold: the calibrated newcomer and the twin on its own scenes where
+    `newcomer_trials` differs from the table's trials; the as-twin and true-shift cells always."""
+    twin = next(r for r in rows if r.robot == TWIN)
+    newcomer_row = next(r for r in rows if r.robot == NEWCOMER[0])
+    n = config.newcomer_trials or config.trials
+    cells: dict[str, Cell] = {}
+    if n != config.trials:
+        calibrated_policy = GraspPlanner(
+            calibrated, seed=config.seed, correct_robots=_supported(newcomer_row)
+        )
+        twin_policy = GraspPlanner(trained, seed=config.seed, correct_robots=_supported(twin))
+        cells["calibrated"] = _live_cell(
+            NEWCOMER[0], recs, config, n, model_chooser(calibrated_policy, correct=True)
+        )
+        cells["twin"] = _live_cell(TWIN, recs, config, n, model_chooser(twin_policy, correct=True))
+    # Both cells run the trained model, so one cache serves them (one worker runs them); its GPN
+    # is the calibrated model's too, so every newcomer cell commands against the same pick of grasp.
+    scores = ScoreCache(trained, size=n)
+    as_trained = GraspPlanner(trained, seed=config.seed, correct_robots=_supported(twin), scores=scores)
+    true = newcomer_row.recovery[PAPER_GRID].true_shift_px
+    exact = GraspPlanner(trained, seed=config.seed, scores=scores)
+    cells["as_twin"] = _live_cell(
+        NEWCOMER[0], recs, config, n, model_chooser(as_trained, correct=True, as_robot=TWIN), "twin's model"
+    )
+    cells["true_shift"] = _live_cell(
+        NEWCOMER[0], recs, config, n, shifted_chooser(exact, true), "twin's model"
+    )
+    return cells
+
+
+def _beside_twin(
+    rows: list[RobotFigures],
+    outcome: dict[str, tuple[int, int]],
+    config: NoiseConfig,
     twin_on_newcomer: tuple[float, float],
 ) -> BesideTwin:
-    """The newcomer's four comparison cells (paper grid, corrected where evidence supports it):
-    the calibrated newcomer and the twin on its own scenes taken from the live table where that
-    is as long, run at `newcomer_trials` otherwise; the as-twin and true-shift cells run here."""
+    """The newcomer beside its twin from the cells of `_beside_twin_cells` (`outcome`) and, where
+    those did not run them, the live table's cells of the same length."""
     key = f"{PAPER_GRID}, {SUPPORTED}"
     twin = next(r for r in rows if r.robot == TWIN)
     newcomer_row = next(r for r in rows if r.robot == NEWCOMER[0])
-
-    def supported(row: RobotFigures) -> set[str]:
-        e = row.evidence.get(PAPER_GRID)
-        return {row.robot} if e is not None and e.hi < 0 else set()
-
-    n = config.newcomer_trials or config.trials
-    if n == config.trials:
-        mine, theirs = newcomer_row.live[key], twin.live[key]
-    else:
-        calibrated_policy = GraspPlanner(calibrated, seed=config.seed, correct_robots=supported(newcomer_row))
-        twin_policy = GraspPlanner(trained, seed=config.seed, correct_robots=supported(twin))
-        mine = _live_trial(NEWCOMER[0], recs, config, n)(model_chooser(calibrated_policy, correct=True))
-        theirs = _live_trial(TWIN, recs, config, n)(model_chooser(twin_policy, correct=True))
-    # Both cells run the trained model, so one cache serves them; its GPN is the calibrated
-    # model's too, so every newcomer cell commands against the same pick of grasp.
-    scores = ScoreCache(trained, size=n)
-    on_newcomer = _live_trial(NEWCOMER[0], recs, config, n)
-    as_trained = GraspPlanner(trained, seed=config.seed, correct_robots=supported(twin), scores=scores)
-    as_twin = on_newcomer(model_chooser(as_trained, correct=True, as_robot=TWIN))
-    true = newcomer_row.recovery[PAPER_GRID].true_shift_px
-    exact = on_newcomer(shifted_chooser(GraspPlanner(trained, seed=config.seed, scores=scores), true))
+    mine = outcome.get("calibrated", newcomer_row.live[key])
+    theirs = outcome.get("twin", twin.live[key])
     return BesideTwin(
         mine,
-        as_twin,
+        outcome["as_twin"],
         theirs,
-        exact,
+        outcome["true_shift"],
         newcomer_row.recovery[PAPER_GRID].predicted_shift_px,
         twin_on_newcomer,
-        newcomer_corrected=bool(supported(newcomer_row)),
-        twin_corrected=bool(supported(twin)),
+        newcomer_corrected=bool(_supported(newcomer_row)),
+        twin_corrected=bool(_supported(twin)),
     )
 
 

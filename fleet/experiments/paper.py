@@ -27,13 +27,14 @@ import torch
 from fleet.experiments.collection import Job, collect_through_fleet, store_records, stored
 from fleet.experiments.figures import draw_fields, draw_reliability
 from fleet.experiments.live import (
+    Chooser,
     depth_chooser,
-    live_success,
     model_chooser,
     oracle_chooser,
     random_chooser,
     untrained_policy,
 )
+from fleet.experiments.live_pool import Cell, cores, run_cells
 from fleet.experiments.report import Results, write_report
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
@@ -41,7 +42,7 @@ from learner.data import EpisodeRecord
 from learner.evaluate import Evaluator
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-from learner.score_cache import ScoreCache, reused
+from learner.score_cache import ScoreCache
 from learner.train import TrainConfig, train
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
@@ -413,68 +414,78 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         )
 
     untrained = untrained_policy(config.seed, sorted(res.biases), **patch_inputs(config))
-    trials, s = config.trials, config.seed
+    s = config.seed
+    oracle = f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)"
+    # Made afresh for each cell: a chooser's own random draws start where the cell starts.
+    baselines: dict[str, Callable[[], Chooser]] = {
+        "Random policy (the data-collection policy)": lambda: random_chooser(s),
+        "Untrained network, same inference pipeline": lambda: model_chooser(untrained),
+        "Depth heuristic (centroid and axis, noisy depth)": lambda: depth_chooser(s),
+        oracle: lambda: oracle_chooser(s, config.oracle_k),
+    }
+    robust_home = policy("Robust-Grasp / Home")
+    accurate = RobotBias(jitter_m=0.002)
+    cells: dict[tuple[str, str], Cell] = {}
 
-    def live(choose, robot_id: str, bias: RobotBias, k: int = trials) -> tuple[int, int]:
-        return live_success(choose, robot_id, live_homes, bias, k, s)
-
-    def baselines(rid: str, bias: RobotBias) -> dict[str, tuple[int, int]]:
-        return {
-            "Random policy (the data-collection policy)": live(random_chooser(s), rid, bias),
-            "Untrained network, same inference pipeline": live(model_chooser(untrained), rid, bias),
-            "Depth heuristic (centroid and axis, noisy depth)": live(depth_chooser(s), rid, bias),
-            f"Simulator oracle (best of {config.oracle_k} random grasps tried in saved states)": live(
-                oracle_chooser(s, config.oracle_k), rid, bias
-            ),
-        }
+    def add(
+        table: str, row: str, choose: Chooser, robot_id: str, bias: RobotBias, group: str, trials: int
+    ) -> None:
+        # Cells of one policy's model on one robot share a worker: they meet the same scenes.
+        cells[(table, row)] = Cell(choose, robot_id, bias, trials, live_homes, s, group=(group, robot_id))
 
     res.biased_robot = biased.id
-    say(f"  live: table 2, the biased robot {biased.id}")
-    res.table2 = baselines(biased.id, biased.bias) | {
-        "Patch-Grasp trained on Home": live(
-            model_chooser(policy("Patch-Grasp / Home")), biased.id, biased.bias
+    for table, rid, bias, learned in (
+        (
+            "table2",
+            biased.id,
+            biased.bias,
+            {
+                "Patch-Grasp trained on Home": ("Patch-Grasp / Home", False),
+                "Robust-Grasp trained on Lab": ("Robust-Grasp / Lab", False),
+                "Robust-Grasp trained on Home": ("Robust-Grasp / Home", False),
+                "Robust-Grasp trained on Home, execution corrected by its NMN": ("Robust-Grasp / Home", True),
+            },
         ),
-        "Robust-Grasp trained on Lab": live(
-            model_chooser(policy("Robust-Grasp / Lab")), biased.id, biased.bias
+        (
+            "table3",
+            "accurate-test",
+            accurate,
+            {
+                "Patch-Grasp trained on Lab": ("Patch-Grasp / Lab", False),
+                "Patch-Grasp trained on Home": ("Patch-Grasp / Home", False),
+                "Robust-Grasp trained on Home": ("Robust-Grasp / Home", False),
+            },
         ),
-        "Robust-Grasp trained on Home": live(
-            model_chooser(policy("Robust-Grasp / Home")), biased.id, biased.bias
-        ),
-        "Robust-Grasp trained on Home, execution corrected by its NMN": live(
-            model_chooser(policy("Robust-Grasp / Home"), correct=True), biased.id, biased.bias
-        ),
-    }
-    accurate = RobotBias(jitter_m=0.002)
-    say("  live: table 3, an accurate robot")
-    res.table3 = baselines("accurate-test", accurate) | {
-        "Patch-Grasp trained on Lab": live(
-            model_chooser(policy("Patch-Grasp / Lab")), "accurate-test", accurate
-        ),
-        "Patch-Grasp trained on Home": live(
-            model_chooser(policy("Patch-Grasp / Home")), "accurate-test", accurate
-        ),
-        "Robust-Grasp trained on Home": live(
-            model_chooser(policy("Robust-Grasp / Home")), "accurate-test", accurate
-        ),
-    }
-    say(f"  live: each Home robot with and without correction ({len(fleet.robots)} robots)")
+    ):
+        for row, chooser in baselines.items():
+            add(table, row, chooser(), rid, bias, row, config.trials)
+        for row, (name, correct) in learned.items():
+            planner = robust_home if name == "Robust-Grasp / Home" else policy(name)
+            add(table, row, model_chooser(planner, correct=correct), rid, bias, name, config.trials)
+    for r in fleet.robots:
+        for correct in (False, True):
+            add(
+                "correction",
+                f"{r.id} {correct}",
+                model_chooser(robust_home, correct=correct),
+                r.id,
+                r.bias,
+                "Robust-Grasp / Home",
+                max(config.trials // 2, 2),
+            )
+    say(
+        f"  live: {len(cells)} cells (tables 2 and 3, and each of {len(fleet.robots)} Home robots with "
+        f"and without correction) in {min(cores(), len(cells))} processes"
+    )
+    outcome = run_cells(cells, progress=say)
+    res.table2 = {row: outcome[("table2", row)] for table, row in cells if table == "table2"}
+    res.table3 = {row: outcome[("table3", row)] for table, row in cells if table == "table3"}
     for r in fleet.robots:
         res.correction[r.id] = (
-            live(
-                model_chooser(policy("Robust-Grasp / Home"), correct=False),
-                r.id,
-                r.bias,
-                max(trials // 2, 2),
-            ),
-            live(
-                model_chooser(policy("Robust-Grasp / Home"), correct=True),
-                r.id,
-                r.bias,
-                max(trials // 2, 2),
-            ),
+            outcome[("correction", f"{r.id} False")],
+            outcome[("correction", f"{r.id} True")],
         )
     res.timings["live trials"] = time.time() - t
-    say(f"  live: {reused(scores.values())}")
 
     config.out.mkdir(parents=True, exist_ok=True)
     res.fields_png = config.out / "results-nmn-field.png"

@@ -10,7 +10,7 @@ from learner.config import ModelConfig
 from learner.errors import LearnerError
 from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
-from learner.score_cache import ScoreCache, reused
+from learner.score_cache import ScoreCache
 
 BOXES = [(12.0, 10.0, 40.0, 30.0), (30.0, 36.0, 56.0, 60.0)]
 
@@ -40,7 +40,6 @@ def test_a_second_policy_of_the_model_scores_a_scene_without_the_gpn_and_chooses
     again = correcting.choose(rgb, BOXES, robot_id="r1", correct_for_robot=True)
     assert len(calls) == judged, "the second policy ran the GPN on a scene the cache holds"
     assert (cache.hits, cache.misses) == (1, 1)
-    assert reused([cache]).startswith("1 of 2 scenes")
     alone = GraspPlanner(model).choose(rgb, BOXES, robot_id="r1", correct_for_robot=True)
     assert again == alone
     assert (first.angle_bin, first.probability) == (alone.angle_bin, alone.probability)
