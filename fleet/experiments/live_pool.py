@@ -1,10 +1,8 @@
 """Live trials of many policies at once, spread over this machine's cores.
 
 An experiment's live tables are cells: a policy on a robot for some trials (`live_success`). The
-cells are independent, and each is a single-core job (physics steps and one GPN pass at a time),
-so they run in worker processes, one per core, each computing on one thread. The workers are
-forked: they start with the experiment's models, score caches and choosers as they are, and
-nothing but each cell's (successes, trials) travels back.
+cells are independent single-core jobs (physics steps and one GPN pass at a time), run in forked
+worker processes (fleet/experiments/workers.py); each cell's (successes, trials) travels back.
 
 Cells of one group run in one worker, in order: cells of one model on one robot meet the same
 scenes, and a score cache shared between them (learner/score_cache.py) scores each scene once.
@@ -13,14 +11,11 @@ A cell's outcome does not depend on where or with what it ran.
 
 from __future__ import annotations
 
-import multiprocessing
-import os
 from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass
 
-import torch
-
 from fleet.experiments.live import Chooser, live_success
+from fleet.experiments.workers import in_workers
 from sim_fleet.bias import RobotBias
 from sim_fleet.homes import HomeSpec
 
@@ -39,23 +34,6 @@ class Cell:
     group: Hashable = None
     # (fleet clock, grasps made) the robot goes on from (`live_success`'s `life`).
     life: tuple[float, int] = (0.0, 0)
-
-
-def cores() -> int:
-    """The cores this process may run on."""
-    return len(os.sched_getaffinity(0))
-
-
-# What the forked workers run: set just before they are forked, so that they inherit it.
-_JOBS: list[Callable[[], list[tuple[int, int]]]] = []
-
-
-def _one_thread() -> None:
-    torch.set_num_threads(1)
-
-
-def _run(job: int) -> list[tuple[int, int]]:
-    return _JOBS[job]()
 
 
 def run_cells(
@@ -81,22 +59,10 @@ def run_cells(
 
         return run
 
-    workers = min(workers or cores(), len(order))
-    out: dict[Hashable, tuple[int, int]] = {}
-    if workers <= 1:
-        for keys in order:
-            out.update(zip(keys, job(keys)(), strict=True))
-        return {k: out[k] for k in cells}
-    global _JOBS
-    _JOBS = [job(keys) for keys in order]
-    try:
-        with multiprocessing.get_context("fork").Pool(workers, initializer=_one_thread) as pool:
-            for done, (keys, results) in enumerate(
-                zip(order, pool.imap(_run, range(len(order))), strict=True), 1
-            ):
-                out.update(zip(keys, results, strict=True))
-                if progress:
-                    progress(f"  live: {done} of {len(order)} groups of cells done")
-    finally:
-        _JOBS = []
+    def report(i: int, _: object) -> None:
+        if progress:
+            progress(f"  live: {i + 1} of {len(order)} groups of cells done")
+
+    results = in_workers([job(keys) for keys in order], workers=workers, done=report)
+    out = {k: r for keys, rs in zip(order, results, strict=True) for k, r in zip(keys, rs, strict=True)}
     return {k: out[k] for k in cells}

@@ -35,8 +35,9 @@ from fleet.experiments.live import (
     shifted_chooser,
     untrained_policy,
 )
-from fleet.experiments.live_pool import Cell, cores, run_cells
+from fleet.experiments.live_pool import Cell, run_cells
 from fleet.experiments.stats import fmt, wilson
+from fleet.experiments.workers import cores
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord

@@ -34,8 +34,9 @@ from fleet.experiments.live import (
     random_chooser,
     untrained_policy,
 )
-from fleet.experiments.live_pool import Cell, cores, run_cells
+from fleet.experiments.live_pool import Cell, run_cells
 from fleet.experiments.report import Results, write_report
+from fleet.experiments.workers import cores, in_workers
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
@@ -265,6 +266,47 @@ def collect(config: PaperConfig, progress: Callable[[str], None]) -> tuple[list[
     return store_records(collect_through_fleet(jobs, config.work_dir, config.endpoint, config.seed, progress))
 
 
+def fit_models(
+    jobs: dict[str, tuple[list[EpisodeRecord], bool]],
+    blobs: Path,
+    config: PaperConfig,
+    timings: dict[str, float],
+    say: Callable[[str], None],
+) -> dict[str, RobustGrasp]:
+    """Each named model trained on its episodes (Patch-Grasp where the flag says so), the trainings
+    spread over the cores (fleet/experiments/workers.py), the costliest first (Robust-Grasp's stage
+    2 scores 9 patches a grasp); each one's seconds go into `timings`."""
+    names = sorted(jobs, key=lambda k: (not jobs[k][1], len(jobs[k][0])), reverse=True)
+    say(
+        f"training {len(names)} models in {min(cores(), len(names))} processes: "
+        + "; ".join(f"{k} on {len(jobs[k][0])} episodes" for k in names)
+    )
+
+    def job(data: list[EpisodeRecord], patch_only: bool) -> Callable[[], tuple[RobustGrasp, float]]:
+        def run() -> tuple[RobustGrasp, float]:
+            t = time.time()
+            model = train(
+                data,
+                blobs,
+                ModelConfig(
+                    robot_ids=sorted({r.robot_id for r in data}),
+                    **patch_inputs(config),
+                    **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
+                ),
+                training_of(config, patch_only=patch_only),
+            )[0]
+            return model, time.time() - t
+
+        return run
+
+    def done(i: int, result: tuple[RobustGrasp, float]) -> None:
+        timings[f"train {names[i]}"] = result[1]
+        say(f"  trained {names[i]} in {result[1] / 60:.1f} min")
+
+    trained = in_workers([job(*jobs[k]) for k in names], done=done)
+    return {k: model for k, (model, _) in zip(names, trained, strict=True)}
+
+
 def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> Path:
     """Run the experiment and write docs/results.md (in `config.out`) with its figures."""
     res = paper_results(config, progress)
@@ -312,30 +354,14 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         fleet = make_fleet(config.home_robots, config.homes, config.seed, accurate=config.accurate_robots)
         res.biases = {r.id: r.bias for r in fleet.robots}
 
-        def fit(data: list[EpisodeRecord], patch_only: bool, name: str) -> RobustGrasp:
-            say(f"training {name} on {len(data)} episodes...")
-            t = time.time()
-            model = train(
-                data,
-                blobs,
-                ModelConfig(
-                    robot_ids=sorted({r.robot_id for r in data}),
-                    **patch_inputs(config),
-                    **({} if patch_only else noise_settings(config)),  # Patch-Grasp has no NMN to change
-                ),
-                training_of(config, patch_only=patch_only),
-            )[0]
-            res.timings[f"train {name}"] = time.time() - t
-            return model
-
-        models: dict[str, RobustGrasp] = {}
-        for name, data in (
-            ("Patch-Grasp / Lab", lab_train),
-            ("Robust-Grasp / Lab", lab_train),
-            ("Patch-Grasp / Home", home_train),
-            ("Robust-Grasp / Home", home_train),
-        ):
-            models[name] = fit(data, name.startswith("Patch"), name)
+        main = {
+            "Patch-Grasp / Lab": (lab_train, True),
+            "Robust-Grasp / Lab": (lab_train, False),
+            "Patch-Grasp / Home": (home_train, True),
+            "Robust-Grasp / Home": (home_train, False),
+        }
+        trained = fit_models(main, blobs, config, res.timings, say)
+        models: dict[str, RobustGrasp] = {name: trained[name] for name in main}
         torch.manual_seed(config.seed)
         models["Untrained network"] = RobustGrasp(
             ModelConfig(
@@ -358,41 +384,48 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         say("calibrating the unseen robots on their first grasps...")
         _calibrated_unseen(res, models, unseen, blobs, judge, config)
 
-        say("learnability: a GPN trained on the true executed patch...")
         # The held-out share is by hash, so a dataset can fall a little short of `episodes`: its
         # largest curve point is then all there is.
         sizes = sorted({min(k, n) for k in config.curve_sizes})
-        for k in sizes:
-            if k <= len(exec_train):
-                model = fit(exec_train[:k], True, f"GPN on executed patches ({k})")
-                res.learnability[k] = (
-                    judge(model, exec_home, patch_only=True),
-                    judge(model, exec_unseen, patch_only=True),
-                )
-        say("learning curves over dataset size and over homes...")
+        learnability = {k: f"GPN on executed patches ({k})" for k in sizes if k <= len(exec_train)}
+        jobs = {name: (exec_train[:k], True) for k, name in learnability.items()}
         for k in sizes if config.model_curve else []:
-            row = {}
-            for kind in ("Patch-Grasp", "Robust-Grasp"):
-                model = (
-                    models[f"{kind} / Home"]
-                    if k == n
-                    else fit(home_train[:k], kind == "Patch-Grasp", f"{kind} / Home ({k})")
-                )
-                row[kind] = judge(model, unseen, patch_only=kind == "Patch-Grasp")
-            res.size_curve[k] = row
+            for kind in ("Patch-Grasp", "Robust-Grasp") if k != n else ():
+                jobs[f"{kind} / Home ({k})"] = (home_train[:k], kind == "Patch-Grasp")
         homes_sorted = sorted({r.home_id for r in home_train})
         per_count = (
             min(len([r for r in exec_train if r.home_id == h]) for h in homes_sorted) if homes_sorted else 0
         )
-        for h in config.home_counts:
-            if h <= len(homes_sorted) and per_count:
-                subset = _first([r for r in exec_train if r.home_id in homes_sorted[:h]], per_count)
-                model = fit(subset, True, f"GPN on executed patches, {h} home(s)")
-                res.home_curve[h] = (
-                    len({r.robot_id for r in subset}),
-                    len(subset),
-                    judge(model, exec_unseen, patch_only=True),
+        by_homes = {
+            h: f"GPN on executed patches, {h} home(s)"
+            for h in config.home_counts
+            if h <= len(homes_sorted) and per_count
+        }
+        for h, name in by_homes.items():
+            jobs[name] = (_first([r for r in exec_train if r.home_id in homes_sorted[:h]], per_count), True)
+        say("learnability (a GPN trained on the true executed patch) and learning curves...")
+        curve_models = fit_models(jobs, blobs, config, res.timings, say)
+        for k, name in learnability.items():
+            res.learnability[k] = (
+                judge(curve_models[name], exec_home, patch_only=True),
+                judge(curve_models[name], exec_unseen, patch_only=True),
+            )
+        for k in sizes if config.model_curve else []:
+            res.size_curve[k] = {
+                kind: judge(
+                    models[f"{kind} / Home"] if k == n else curve_models[f"{kind} / Home ({k})"],
+                    unseen,
+                    patch_only=kind == "Patch-Grasp",
                 )
+                for kind in ("Patch-Grasp", "Robust-Grasp")
+            }
+        for h, name in by_homes.items():
+            subset = jobs[name][0]
+            res.home_curve[h] = (
+                len({r.robot_id for r in subset}),
+                len(subset),
+                judge(curve_models[name], exec_unseen, patch_only=True),
+            )
 
     say("live grasps in unseen homes with novel objects...")
     t = time.time()
