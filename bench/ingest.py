@@ -104,8 +104,9 @@ def send_all(
             for answer in answers:
                 if isinstance(answer, str):
                     break  # busy or no answer yet: retry from here, as an agent's outbox would
-                if expect_ack and answer.status is not AckStatus.STORED:
-                    errors.append("not stored")
+                # A duplicate was committed by an earlier try whose answer came too late.
+                if expect_ack and answer.status is AckStatus.REJECTED:
+                    errors.append(answer.reason)
                 done += 1
             chunk = chunk[done:]
             if done < len(answers):
@@ -120,7 +121,7 @@ def send_all(
         t.join()
     elapsed = time.perf_counter() - t0
     if errors:
-        raise SystemExit(f"{len(errors)} episodes were not stored")
+        raise SystemExit(f"{len(errors)} episodes were refused, first: {errors[0]}")
     return elapsed
 
 
