@@ -62,8 +62,8 @@ SCALES: dict[str, dict] = {
         accurate_robots=1,
         lab_robots=1,
     ),
-    # The paper's fleet (six homes, two accurate robots) at a fifth of its data: about half an
-    # hour here, so that several seeds fit in a session (`--seeds 0,1,2`).
+    # The paper's fleet (six homes, two accurate robots) at a fifth of its data: 22 minutes here
+    # with depth, so that several seeds fit in a session (`--seeds 0,1,2`).
     "medium": dict(
         episodes=6000,
         trials=100,
@@ -76,7 +76,8 @@ SCALES: dict[str, dict] = {
         lab_robots=2,
         model_curve=False,
     ),
-    # The paper's dataset size (about 28,000 grasps each side): 153 minutes here with depth.
+    # The paper's dataset size (about 28,000 grasps each side): 153 minutes here with depth, before
+    # the trainings and live trials ran on both cores (docs/learning.md, section 24).
     # Robust-Grasp's own curve over data is left out at this scale for time (the GPN's is there).
     "paper": dict(
         episodes=28000,
@@ -360,7 +361,9 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             "Patch-Grasp / Home": (home_train, True),
             "Robust-Grasp / Home": (home_train, False),
         }
+        t = time.time()
         trained = fit_models(main, blobs, config, res.timings, say)
+        res.timings["training"] = time.time() - t
         models: dict[str, RobustGrasp] = {name: trained[name] for name in main}
         torch.manual_seed(config.seed)
         models["Untrained network"] = RobustGrasp(
@@ -371,6 +374,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
             )
         )
         say("evaluating on the held-out sets...")
+        t = time.time()
         for name, model in models.items():
             for test_name, test in res.tests.items():
                 res.table1[(name, test_name)] = judge(model, test, patch_only=name.startswith("Patch"))
@@ -403,7 +407,9 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         }
         for h, name in by_homes.items():
             jobs[name] = (_first([r for r in exec_train if r.home_id in homes_sorted[:h]], per_count), True)
+        res.timings["judging"] = time.time() - t
         say("learnability (a GPN trained on the true executed patch) and learning curves...")
+        t = time.time()
         curve_models = fit_models(jobs, blobs, config, res.timings, say)
         for k, name in learnability.items():
             res.learnability[k] = (
@@ -427,6 +433,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 judge(curve_models[name], exec_unseen, patch_only=True),
             )
 
+        res.timings["curves"] = time.time() - t
     say("live grasps in unseen homes with novel objects...")
     t = time.time()
     live_homes = [make_home(f"eval-{i}", config.seed + 100, novel_objects=True) for i in range(3)]

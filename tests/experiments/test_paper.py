@@ -14,7 +14,7 @@ import pytest
 from support.ports import free_port
 
 from fleet.experiments.paper import PaperConfig, paper_results
-from fleet.experiments.report import write_report
+from fleet.experiments.report import PHASES, write_report
 from fleet.experiments.seeds import DEPTH, LEARNED, RANDOM, record_of, write_summary
 
 
@@ -76,6 +76,8 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     ):
         assert row in report, row
     assert report.count("[") > 60 and "(n=" in report  # every figure with its interval and count
+    # The header says where the run's minutes went, phase by phase.
+    assert "(collection " in report and all(words in report for words in PHASES.values())
     for figure in ("results-nmn-field.png", "results-reliability.png"):
         assert (tmp_path / "docs" / figure).stat().st_size > 1000
     assert "| u1 (accurate) | u2 (offset" in report and "GPN alone, executed patches" in report
