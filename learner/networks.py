@@ -23,10 +23,10 @@ from learner.patches import candidate_offsets
 SCENE_DIM = 64
 # Patches per GPN pass wherever many are judged at once (a scene's candidates, held-out episodes,
 # the warm-up's precomputed scores). Small enough that a pass's activations stay in the CPU's
-# cache (judging, the GPN takes each patch both ways round, so a pass holds twice this many):
-# a scene of about 2,600 patches scored in 0.34 s at 256 a pass and 0.77 s at 2,048, and
-# Robust-Grasp judged 2,000 episodes in 2.3 s at 16 episodes (144 patches) a pass and 5.5 s at 256
-# (2,304) (bench/learner.py).
+# cache (in eval mode the GPN takes each patch both ways round, so a pass holds twice this many):
+# a scene of 2,592 patches scored in 0.29 s at 256 a pass and 0.73 s at 2,048, and Robust-Grasp
+# judged 100 episodes in 0.15 s at 28 episodes (252 patches) a pass and 0.27 s at 256 (2,304)
+# (bench/learner.py, on this project's 2-core CPU; not measured on a GPU).
 PATCHES_PER_PASS = 256
 # The Gaussian noise head's smallest spread, in units of the candidate spacing. The narrower a
 # discretized Gaussian, the more its mean snaps to the nearest node (at 0.4 spacings it is off by

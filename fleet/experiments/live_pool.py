@@ -15,7 +15,7 @@ from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass
 
 from fleet.experiments.live import Chooser, live_success
-from fleet.experiments.workers import in_workers
+from fleet.experiments.workers import cores, in_workers
 from sim_fleet.bias import RobotBias
 from sim_fleet.homes import HomeSpec
 
@@ -44,9 +44,9 @@ def run_cells(
 ) -> dict[Hashable, tuple[int, int]]:
     """Every cell's (successes, trials), keyed and ordered as given. `workers`: processes (default
     one per core; 1 runs the cells here, one group after another)."""
-    groups: dict[Hashable, list[Hashable]] = {}
+    groups: dict[tuple[str, Hashable], list[Hashable]] = {}
     for key, cell in cells.items():
-        groups.setdefault(key if cell.group is None else cell.group, []).append(key)
+        groups.setdefault(("cell", key) if cell.group is None else ("group", cell.group), []).append(key)
     # The longest groups first, so that no worker is left with a long one at the end.
     order = sorted(groups.values(), key=lambda keys: -sum(cells[k].trials for k in keys))
 
@@ -59,8 +59,15 @@ def run_cells(
 
         return run
 
+    if progress:
+        progress(
+            f"  live: {len(cells)} cells in {len(order)} groups, "
+            f"{min(workers or cores(), len(order))} processes"
+        )
+
     def report(i: int, _: object) -> None:
-        if progress:
+        # A line a tenth of the way, not one a group.
+        if progress and (i + 1) * 10 // len(order) > i * 10 // len(order):
             progress(f"  live: {i + 1} of {len(order)} groups of cells done")
 
     results = in_workers([job(keys) for keys in order], workers=workers, done=report)

@@ -37,7 +37,7 @@ from fleet.experiments.live import (
 )
 from fleet.experiments.live_pool import Cell, run_cells
 from fleet.experiments.stats import fmt, wilson
-from fleet.experiments.workers import cores
+from fleet.experiments.workers import in_workers
 from learner.calibrate import calibrate
 from learner.config import ModelConfig
 from learner.data import EpisodeRecord
@@ -312,24 +312,31 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         test_set = [r for r in recs if r.robot_id != NEWCOMER[0] and _held_out(r, config.held_out_share)]
         newcomer = sorted((r for r in recs if r.robot_id == NEWCOMER[0]), key=lambda r: r.time)
 
-        def fit(name: str, settings: dict[str, int | str | bool], patch_only: bool = False) -> RobustGrasp:
-            say(f"training {name} on {len(train_set)} episodes...")
-            config_ = ModelConfig(
-                **settings, robot_ids=sorted({r.robot_id for r in train_set}), **config.patch_inputs()
-            )
-            tc = TrainConfig(
-                stage1_epochs=config.stage1_epochs,
-                stage2_epochs=config.stage2_epochs,
-                workers=1,
-                seed=config.seed,
-                patch_only=patch_only,
-            )
-            return train(train_set, blobs, config_, tc)[0]
+        def fit(settings: dict[str, int | str | bool], patch_only: bool = False) -> Callable[[], RobustGrasp]:
+            def run() -> RobustGrasp:
+                config_ = ModelConfig(
+                    **settings, robot_ids=sorted({r.robot_id for r in train_set}), **config.patch_inputs()
+                )
+                tc = TrainConfig(
+                    stage1_epochs=config.stage1_epochs,
+                    stage2_epochs=config.stage2_epochs,
+                    workers=1,
+                    seed=config.seed,
+                    patch_only=patch_only,
+                )
+                return train(train_set, blobs, config_, tc)[0]
 
-        models = {
-            name: fit(f"Robust-Grasp ({name})", settings) for name, settings in config.noise_models().items()
-        }
-        patch = fit("Patch-Grasp", {}, patch_only=True)
+            return run
+
+        settings = config.noise_models()
+        say(
+            "training "
+            + ", ".join(f"Robust-Grasp ({name})" for name in settings)
+            + f" and Patch-Grasp on {len(train_set)} episodes, spread over the cores..."
+        )
+        # Patch-Grasp, the cheapest (no noise network), last.
+        *robust, patch = in_workers([fit(s) for s in settings.values()] + [fit({}, patch_only=True)])
+        models = dict(zip(settings, robust, strict=True))
         evaluations: dict[str, Evaluation] = {name: judge(m, test_set) for name, m in models.items()}
         paper_grid = PAPER_GRID
         biased = np.array([ROBOTS[r.robot_id][0] != "accurate" for r in test_set])
@@ -382,7 +389,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
     say(f"live trials ({config.trials} per cell), with and without the NMN's correction...")
     untrained = untrained_policy(config.seed, sorted(ROBOTS), **config.patch_inputs())
     s = config.seed
-    cells: dict[tuple[str, str, str], Cell] = {}
+    cells: dict[tuple[str, str, str], Cell] = {}  # (robot, baselines or live, policy)
     for row in rows:
         # Made afresh for each cell: a chooser's own random draws start where the cell starts.
         baselines = {
@@ -414,16 +421,17 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
                 )
     twin_cells = _beside_twin_cells(rows, models[paper_grid], calibrated[paper_grid], recs, config)
     say(
-        f"  live: {len(cells) + len(twin_cells)} cells ({len(rows)} robots; the newcomer beside {TWIN} at "
-        f"{config.newcomer_trials or config.trials} trials a cell) in {min(cores(), len(cells))} processes"
+        f"  live: {len(rows)} robots; the newcomer beside {TWIN} at "
+        f"{config.newcomer_trials or config.trials} trials a cell"
     )
-    outcome = run_cells(cells | {("twin", "", k): c for k, c in twin_cells.items()}, progress=say)
-    for (robot, table, key), result in outcome.items():
-        row = next((r for r in rows if r.robot == robot), None)
-        if row is not None:
-            (row.baselines if table == "baselines" else row.live)[key] = result
+    beside = {("beside twin", k): c for k, c in twin_cells.items()}
+    outcome = run_cells(cells | beside, progress=say)
+    for row in rows:
+        for robot, table, key in cells:
+            if robot == row.robot:
+                (row.baselines if table == "baselines" else row.live)[key] = outcome[(robot, table, key)]
     beside_twin = _beside_twin(
-        rows, {k: outcome[("twin", "", k)] for k in twin_cells}, config, twin_on_newcomer
+        rows, {k: outcome[("beside twin", k)] for k in twin_cells}, config, twin_on_newcomer
     )
     return NoiseResults(
         config,

@@ -513,10 +513,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 "Robust-Grasp / Home",
                 max(config.trials // 2, 2),
             )
-    say(
-        f"  live: {len(cells)} cells (tables 2 and 3, and each of {len(fleet.robots)} Home robots with "
-        f"and without correction) in {min(cores(), len(cells))} processes"
-    )
+    say(f"  live: tables 2 and 3, and each of {len(fleet.robots)} Home robots with and without correction")
     outcome = run_cells(cells, progress=say)
     res.table2 = {row: outcome[("table2", row)] for table, row in cells if table == "table2"}
     res.table3 = {row: outcome[("table3", row)] for table, row in cells if table == "table3"}

@@ -4,16 +4,20 @@ Training a model, or running a policy's live trials, is a job that one core does
 two: torch's second thread bought 1.2-1.6x here (bench/learner.py), physics none. So the
 experiments run such jobs in worker processes, one per core, each computing on one thread. The
 workers are forked: they start with the experiment's records, models and choosers as they are, and
-only each job's result travels back (pickled).
+only each job's result travels back (pickled). Jobs run here instead (one worker) compute on one
+thread too, so that a job's result does not depend on where it ran.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from typing import TypeVar
 
+import cv2
 import torch
 
 T = TypeVar("T")
@@ -29,10 +33,26 @@ def cores() -> int:
 
 def _one_thread() -> None:
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
+@contextmanager
+def _one_thread_here() -> Iterator[None]:
+    torch_threads, cv2_threads = torch.get_num_threads(), cv2.getNumThreads()
+    _one_thread()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(torch_threads)
+        cv2.setNumThreads(cv2_threads)
 
 
 def _run(job: int) -> object:
-    return _JOBS[job]()
+    try:
+        return _JOBS[job]()
+    except Exception as e:
+        e.add_note(f"in the experiment's job {job + 1} of {len(_JOBS)}, run in a worker process")
+        raise
 
 
 def in_workers(
@@ -41,27 +61,32 @@ def in_workers(
     workers: int | None = None,
     done: Callable[[int, T], None] | None = None,
 ) -> list[T]:
-    """Each job's result, in the jobs' order. `workers`: processes (default one per core; 1 runs
-    the jobs here, one after another). `done(i, result)` is called as each job's result comes
-    back, in the jobs' order; give the longest jobs first, so that no worker is left with a long
-    one at the end."""
+    """Each job's result, in the jobs' order. `workers`: processes at most (default one per core;
+    1 runs the jobs here, one after another). `done(i, result)` is called as each job's result
+    comes back, in the jobs' order; give the longest jobs first, so that no worker is left with a
+    long one at the end. A job's exception is raised here; a worker that dies (killed for memory,
+    a crash in native code) raises BrokenProcessPool rather than leaving the run waiting."""
     workers = min(workers or cores(), len(jobs))
+    results: list[T] = []
     if workers <= 1:
-        results = []
-        for i, job in enumerate(jobs):
-            results.append(job())
-            if done:
-                done(i, results[-1])
+        with _one_thread_here():
+            for i, job in enumerate(jobs):
+                results.append(job())
+                if done:
+                    done(i, results[-1])
         return results
     global _JOBS
     _JOBS = jobs
+    pool = ProcessPoolExecutor(
+        workers, mp_context=multiprocessing.get_context("fork"), initializer=_one_thread
+    )
     try:
-        with multiprocessing.get_context("fork").Pool(workers, initializer=_one_thread) as pool:
-            results = []
-            for i, result in enumerate(pool.imap(_run, range(len(jobs)))):
-                results.append(result)
-                if done:
-                    done(i, result)
-            return results
+        for i, result in enumerate(pool.map(_run, range(len(jobs)))):
+            results.append(result)
+            if done:
+                done(i, result)
+        return results
     finally:
+        # After a failure the jobs not yet started are dropped; those running finish first.
+        pool.shutdown(wait=True, cancel_futures=True)
         _JOBS = ()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import torch
-
 from fleet.experiments.live import depth_chooser, model_chooser, random_chooser, untrained_policy
 from fleet.experiments.live_pool import Cell, run_cells
 from learner.score_cache import ScoreCache
@@ -31,7 +29,6 @@ def cells() -> dict[str, Cell]:
 
 
 def test_cells_in_worker_processes_match_the_same_cells_run_here() -> None:
-    torch.set_num_threads(1)  # as the workers compute
     here = run_cells(cells(), workers=1)
     seen: list[str] = []
     pooled = run_cells(cells(), workers=2, progress=seen.append)
@@ -39,4 +36,5 @@ def test_cells_in_worker_processes_match_the_same_cells_run_here() -> None:
     assert set(pooled) == set(cells())
     assert [n for _, n in pooled.values()] == [6, 6, 2, 2, 4]
     # Four groups (the two untrained cells are one), each reported as it comes back.
-    assert len(seen) == 4 and seen[-1].endswith("4 of 4 groups of cells done")
+    assert seen[0] == "  live: 5 cells in 4 groups, 2 processes"
+    assert len(seen) == 5 and seen[-1].endswith("4 of 4 groups of cells done")
