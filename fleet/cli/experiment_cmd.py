@@ -26,8 +26,8 @@ def paper(
         typer.Option(
             help=(
                 "small (minutes: 1,200 episodes per dataset), "
-                "medium (the paper's fleet with 6,000 per dataset, about half an hour) "
-                "or paper (the paper's ~28,000 per dataset, about two and a half hours on two cores)."
+                "medium (the paper's fleet with 6,000 per dataset, about 20 minutes on two cores) "
+                "or paper (the paper's ~28,000 per dataset, about an hour on two cores)."
             )
         ),
     ] = "small",
@@ -129,6 +129,16 @@ def paper(
     endpoint: Annotated[
         str, typer.Option(help="Router endpoint of the experiment's coordinator.")
     ] = "tcp/127.0.0.1:7457",
+    workers: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help=(
+                "Worker processes for the trainings and the live trials; 0: one per core this "
+                "process may use (its CPU quota counted). The figures do not depend on it."
+            ),
+        ),
+    ] = 0,
     reuse_store: Annotated[
         bool,
         typer.Option(
@@ -199,6 +209,7 @@ def paper(
         endpoint=endpoint,
         command=command,
         reuse_store=reuse_store,
+        workers=workers,
     )
     if seed_list:
         run_seeds(config, seed_list, progress=lambda msg: typer.echo(msg))
@@ -223,6 +234,7 @@ NOISE = ConfigOptions(
     "out",
     "work_dir",
     "endpoint",
+    "workers",
 )
 
 

@@ -171,6 +171,8 @@ class NoiseConfig:
     work_dir: Path = Path("fleet-data/noise")
     # Router endpoint of the experiment's coordinator.
     endpoint: str = "tcp/127.0.0.1:7467"
+    # Worker processes for the trainings and the live trials (0: one per core this process may use).
+    workers: int = 0
     command: str = "fleet experiment noise"
 
     def __post_init__(self) -> None:
@@ -183,6 +185,8 @@ class NoiseConfig:
                 raise ValueError(f"{flag} is made from the depth image: add --depth")
         if self.newcomer_trials < 0:
             raise ValueError(f"--newcomer-trials is a count of trials, not {self.newcomer_trials}")
+        if self.workers < 0:
+            raise ValueError(f"--workers is a count of processes (0: one per core), not {self.workers}")
 
     def patch_inputs(self) -> dict[str, object]:
         """The ModelConfig settings of what every GPN of this experiment sees in a grasp's patch
@@ -335,7 +339,9 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
             + f" and Patch-Grasp on {len(train_set)} episodes, spread over the cores..."
         )
         # Patch-Grasp, the cheapest (no noise network), last.
-        *robust, patch = in_workers([fit(s) for s in settings.values()] + [fit({}, patch_only=True)])
+        *robust, patch = in_workers(
+            [fit(s) for s in settings.values()] + [fit({}, patch_only=True)], workers=config.workers or None
+        )
         models = dict(zip(settings, robust, strict=True))
         evaluations: dict[str, Evaluation] = {name: judge(m, test_set) for name, m in models.items()}
         paper_grid = PAPER_GRID
@@ -425,7 +431,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
         f"{config.newcomer_trials or config.trials} trials a cell"
     )
     beside = {("beside twin", k): c for k, c in twin_cells.items()}
-    outcome = run_cells(cells | beside, progress=say)
+    outcome = run_cells(cells | beside, workers=config.workers or None, progress=say)
     for row in rows:
         for robot, table, key in cells:
             if robot == row.robot:

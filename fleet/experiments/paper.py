@@ -148,6 +148,9 @@ class PaperConfig:
     # A robot new to the model is calibrated on its first this many grasps (the coordinator's
     # --calibrate-after) before its other grasps are judged (table 1e); at most half of its grasps.
     calibrate_after: int = 200
+    # Worker processes for the trainings and the live trials (0: one per core this process may use).
+    # The figures do not depend on it: every job computes on one thread wherever it runs.
+    workers: int = 0
     out: Path = Path("docs")
     work_dir: Path = Path("fleet-data/experiment")
     endpoint: str = "tcp/127.0.0.1:7457"
@@ -279,7 +282,7 @@ def fit_models(
     2 scores 9 patches a grasp); each one's seconds go into `timings`."""
     names = sorted(jobs, key=lambda k: (not jobs[k][1], len(jobs[k][0])), reverse=True)
     say(
-        f"training {len(names)} models in {min(cores(), len(names))} processes: "
+        f"training {len(names)} models in {min(config.workers or cores(), len(names))} processes: "
         + "; ".join(f"{k} on {len(jobs[k][0])} episodes" for k in names)
     )
 
@@ -304,7 +307,7 @@ def fit_models(
         timings[f"train {names[i]}"] = result[1]
         say(f"  trained {names[i]} in {result[1] / 60:.1f} min")
 
-    trained = in_workers([job(*jobs[k]) for k in names], done=done)
+    trained = in_workers([job(*jobs[k]) for k in names], workers=config.workers or None, done=done)
     return {k: model for k, (model, _) in zip(names, trained, strict=True)}
 
 
@@ -514,7 +517,7 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
                 max(config.trials // 2, 2),
             )
     say(f"  live: tables 2 and 3, and each of {len(fleet.robots)} Home robots with and without correction")
-    outcome = run_cells(cells, progress=say)
+    outcome = run_cells(cells, workers=config.workers or None, progress=say)
     res.table2 = {row: outcome[("table2", row)] for table, row in cells if table == "table2"}
     res.table3 = {row: outcome[("table3", row)] for table, row in cells if table == "table3"}
     for r in fleet.robots:

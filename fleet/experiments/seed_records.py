@@ -21,7 +21,7 @@ from typing import Any
 RECORD = "directions.json"
 # PaperConfig fields that say where and how a run was made, not what it measured: seeds that
 # differ only in these are summarised together.
-NOT_SETTINGS = ("seed", "out", "work_dir", "endpoint", "command", "reuse_store", "notes")
+NOT_SETTINGS = ("seed", "out", "work_dir", "endpoint", "command", "reuse_store", "notes", "workers")
 # Settings added after seeds first kept their records, with the value every run before had: an
 # older record is read as having run at it, so that it still joins the runs of the same settings.
 ADDED_SETTINGS: dict[str, Any] = {

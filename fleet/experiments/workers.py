@@ -10,11 +10,13 @@ thread too, so that a job's result does not depend on where it ran.
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
+from pathlib import Path
 from typing import TypeVar
 
 import cv2
@@ -26,9 +28,22 @@ T = TypeVar("T")
 _JOBS: Sequence[Callable[[], object]] = ()
 
 
-def cores() -> int:
-    """The cores this process may run on."""
-    return len(os.sched_getaffinity(0))
+# Where cgroup v2 states a container's CPU quota: "<quota> <period>" (microseconds), or "max ...".
+CPU_MAX = Path("/sys/fs/cgroup/cpu.max")
+
+
+def cores(cpu_max: Path = CPU_MAX) -> int:
+    """The cores this process may use: those it may run on, fewer where a CPU quota allows less
+    (a container given 2 CPUs on a 16-core host sees 16 in its affinity mask, and 16 workers there
+    would share 2 cores' time)."""
+    allowed = len(os.sched_getaffinity(0))
+    try:
+        quota, period = cpu_max.read_text().split()[:2]
+        if quota != "max":
+            allowed = min(allowed, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass  # no cgroup v2 quota to read: the affinity mask is all there is
+    return allowed
 
 
 def _one_thread() -> None:

@@ -1,11 +1,15 @@
-"""Jobs in worker processes: results in order, each on one thread, and a failing job named."""
+"""Jobs in worker processes: results in order, each on one thread, a failing job named, and as many
+workers as the CPU quota allows."""
 
 from __future__ import annotations
+
+import os
+from pathlib import Path
 
 import pytest
 import torch
 
-from fleet.experiments.workers import in_workers
+from fleet.experiments.workers import cores, in_workers
 
 
 def threads_and(value: int) -> tuple[int, int]:
@@ -31,3 +35,15 @@ def test_a_job_that_fails_in_a_worker_fails_the_call_and_says_which() -> None:
     with pytest.raises(ValueError, match="no such robot") as failed:
         in_workers([lambda: 1, fail, lambda: 3], workers=2)
     assert "job 2 of 3" in "".join(failed.value.__notes__)
+
+
+@pytest.mark.parametrize(
+    ("cpu_max", "quota_cores"),
+    [("50000 100000", 1), ("100000 100000", 1), ("150000 100000", 2), ("max 100000", None), ("", None)],
+)
+def test_workers_stay_within_the_cpu_quota(tmp_path: Path, cpu_max: str, quota_cores: int | None) -> None:
+    allowed = len(os.sched_getaffinity(0))
+    path = tmp_path / "cpu.max"
+    path.write_text(cpu_max + "\n")
+    assert cores(path) == (allowed if quota_cores is None else min(allowed, quota_cores))
+    assert cores(tmp_path / "absent") == allowed

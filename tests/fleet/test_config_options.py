@@ -289,7 +289,7 @@ FLAGS = {
         --metrics-listen --verbose""",
     ("experiment", "noise"): """--episodes-per-robot --trials --newcomer-trials --seed --stage1-epochs
         --stage2-epochs --oracle-k --models --depth --parallax-channel --floor-patches --out --work-dir
-        --endpoint""",
+        --endpoint --workers""",
     ("sim", "up"): """--robots --homes --seed --config --episodes --connect --listen --data-dir --run-dir
         --clock-speed --image-size --retrain-after""",
 }
@@ -538,6 +538,8 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
             "--floor-patches is made from the depth image: add --depth",
         ),
         ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
+        ("paper", "--workers", "-1", "greater than or equal to 0"),
+        ("noise", "--workers", "-1", "a count of processes (0: one per core), not -1"),
     ],
 )
 def test_an_experiment_refuses_an_unknown_choice_before_collecting(
