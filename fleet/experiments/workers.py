@@ -92,16 +92,20 @@ def in_workers(
         return results
     global _JOBS
     _JOBS = jobs
-    pool = ProcessPoolExecutor(
-        workers, mp_context=multiprocessing.get_context("fork"), initializer=_one_thread
-    )
-    try:
-        for i, result in enumerate(pool.map(_run, range(len(jobs)))):
-            results.append(result)
-            if done:
-                done(i, result)
-        return results
-    finally:
-        # After a failure the jobs not yet started are dropped; those running finish first.
-        pool.shutdown(wait=True, cancel_futures=True)
-        _JOBS = ()
+    # Fork only while this process computes on one thread: OpenCV's pool threads, once they have
+    # run, are stopped here first. Forked beside them, a worker's first OpenCV call (its thread
+    # setting) waited forever on a lock that those threads, absent in the child, held.
+    with _one_thread_here():
+        pool = ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("fork"), initializer=_one_thread
+        )
+        try:
+            for i, result in enumerate(pool.map(_run, range(len(jobs)))):
+                results.append(result)
+                if done:
+                    done(i, result)
+            return results
+        finally:
+            # After a failure the jobs not yet started are dropped; those running finish first.
+            pool.shutdown(wait=True, cancel_futures=True)
+            _JOBS = ()

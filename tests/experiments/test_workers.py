@@ -4,6 +4,9 @@ workers as the CPU quota allows."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -47,3 +50,28 @@ def test_workers_stay_within_the_cpu_quota(tmp_path: Path, cpu_max: str, quota_c
     path.write_text(cpu_max + "\n")
     assert cores(path) == (allowed if quota_cores is None else min(allowed, quota_cores))
     assert cores(tmp_path / "absent") == allowed
+
+
+AFTER_OPENCV_RAN_ON_THREADS = textwrap.dedent(
+    """
+    import cv2, numpy as np
+    from fleet.experiments.workers import in_workers
+    cv2.setNumThreads(2)
+    image = np.zeros((1024, 1024, 3), np.uint8)
+    for _ in range(3):
+        for _ in range(20):
+            cv2.resize(image, (512, 512), interpolation=cv2.INTER_AREA)
+        assert in_workers([lambda: 1, lambda: 2], workers=2) == [1, 2]
+    assert cv2.getNumThreads() == 2  # the caller's threads come back
+    print("done")
+    """
+)
+
+
+def test_workers_start_after_opencv_ran_on_threads_here() -> None:
+    """Forked beside OpenCV's pool threads, a worker's first OpenCV call waited forever (seen in a
+    paper-scale run's second seed). In a child process, so that a hang fails by its timeout."""
+    ran = subprocess.run(
+        [sys.executable, "-c", AFTER_OPENCV_RAN_ON_THREADS], capture_output=True, text=True, timeout=120
+    )
+    assert ran.returncode == 0 and ran.stdout.strip() == "done", ran.stderr
