@@ -109,7 +109,7 @@ def calibrate(
     opt = torch.optim.Adam(params, lr=lr)
     with tempfile.TemporaryDirectory(prefix="fleet-calibrate-") as tmp:
         cache = CropCache(records, blob_root, model.config, Path(tmp))
-        probs = gpn_probabilities(model, cache, "cpu")
+        probs = gpn_probabilities(model.gpn, cache, "cpu")
         model.eval()  # batch norm on its running statistics: the shared layers stay as they are
         scenes = cache.batch(np.arange(len(cache)), patches=None)
 

@@ -201,16 +201,24 @@ class CropCache:
         rows: np.ndarray,
         *,
         patches: str | None = "all",
+        pick: np.ndarray | None = None,
         turn: bool = False,
         colour: bool = False,
         rng: np.random.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
         """Rows as tensors, with "patches" (B, 9, C, P, P) of all candidates, or (B, C, P, P) of
-        the commanded one (`patches="commanded"`), or none; optionally augmented (learner/augment.py)."""
+        one (`patches="commanded"`: the commanded one, or candidate `pick[row]` of each row where
+        `pick`, one index per row of the cache, is given), or none; optionally augmented
+        (learner/augment.py)."""
         rows = np.sort(rows)  # memmap reads in file order
         out: dict[str, torch.Tensor] = {}
         if patches is not None:
-            chosen = self.patches[rows] if patches == "all" else self.patches[rows, 0]
+            if patches == "all":
+                chosen = self.patches[rows]
+            elif pick is None:
+                chosen = self.patches[rows, 0]
+            else:
+                chosen = self.patches[rows, pick[rows]]
             rng = rng or np.random.default_rng()
             if turn:
                 chosen = augment.turn_half(chosen, rng)

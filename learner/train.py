@@ -3,6 +3,10 @@
 Stage 1: GPN alone on the noisy patch (binary cross-entropy on the bin that was tried).
 Stage 2: GPN and NMN jointly through the marginalization. Without stage 1, NMN collapses onto
 one patch whatever its input. Patch-Grasp is stage 1 alone, run for as many epochs in all.
+
+Cross-fitted (`TrainConfig.crossfit_folds`): the NMN warms up on scores from GPNs that never saw
+the scored robot's grasps, and the GPN's own stage 1 then trains on the patches that NMN says
+were executed, so that no robot's error is learnt by the GPN as part of what a grasp looks like.
 """
 
 from __future__ import annotations
@@ -66,6 +70,21 @@ class TrainConfig:
     device: str = "cpu"
     # Train the Patch-Grasp baseline instead: the GPN alone for stage1 + stage2 epochs, no NMN.
     patch_only: bool = False
+    # Folds of robots for the NMN's warm-up; 0: the paper's order. With k folds, each fold's
+    # episodes are scored by a GPN trained (as in stage 1) on the other folds' robots alone; the NMN
+    # warms up on those scores, and only then is the GPN's stage 1 run, on the patches the NMN
+    # gives each grasp. Why: a GPN that sees a robot's grasps at their commanded patches can learn
+    # that robot's error as part of what a good grasp looks like (where no accurate robot shares its
+    # home and its images tell it apart), and then leaves its NMN no error to explain. A robot is
+    # best judged by GPNs of most other robots: as many folds as robots (more are cut to that), one
+    # robot out at a time. Costs k - 1 more stage 1s.
+    crossfit_folds: int = 0
+
+    def __post_init__(self) -> None:
+        if self.crossfit_folds < 0 or self.crossfit_folds == 1:
+            raise ValueError(f"crossfit_folds must be 0 (off) or at least 2, not {self.crossfit_folds}")
+        if self.crossfit_folds and self.stage2_nmn_warmup <= 0:
+            raise ValueError("crossfit_folds needs a warm-up of the NMN (stage2_nmn_warmup > 0)")
 
 
 def robot_onehot(robot: torch.Tensor, n_robots: int, dropout: float = 0.0) -> torch.Tensor:
@@ -116,9 +135,9 @@ def set_drift_clock(model_config: ModelConfig, records: Sequence[EpisodeRecord])
 class _Stage1Loss(nn.Module):
     """Stage 1 as a module (so DistributedDataParallel can wrap it): GPN on the noisy patch."""
 
-    def __init__(self, model: RobustGrasp) -> None:
+    def __init__(self, gpn: nn.Module) -> None:
         super().__init__()
-        self.gpn = model.gpn
+        self.gpn = gpn
         self.bce = nn.BCEWithLogitsLoss()
 
     def forward(self, patch: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -151,44 +170,42 @@ def initial_model(model_config: ModelConfig, seed: int) -> RobustGrasp:
     return RobustGrasp(model_config)
 
 
+def _streams(seed: Sequence[int], rank: int, world: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """(augmentation, order) random streams. Under torchrun: the same order of samples on every
+    rank, augmentation from each rank's own stream. Alone: one stream for both, as it always was
+    (seeded runs reproduce exactly)."""
+    rng = np.random.default_rng(list(seed)) if world == 1 else np.random.default_rng([*seed, rank])
+    return rng, rng if world == 1 else np.random.default_rng(list(seed))
+
+
 def train_on_cache(
     cache: CropCache, config: TrainConfig, progress: Progress | None = None
 ) -> tuple[RobustGrasp, dict[str, list[float]]]:
     """Both stages on the crop cache. Under torchrun each rank takes its share of every batch."""
     model = initial_model(cache.config, config.seed).to(config.device)
     rank, world = distributed.rank_and_size()
-    # Under torchrun: the same order of samples on every rank, augmentation from each rank's own
-    # stream. Alone: one stream for both, as it always was (seeded runs reproduce exactly).
-    rng = np.random.default_rng(config.seed) if world == 1 else np.random.default_rng([config.seed, rank])
-    order_rng = rng if world == 1 else np.random.default_rng(config.seed)
+    rng, order_rng = _streams([config.seed], rank, world)
     curves: dict[str, list[float]] = {"stage1": [], "stage2": []}
-    stage1 = config.stage1_epochs + (config.stage2_epochs if config.patch_only else 0)
-    step1 = distributed.wrap(_Stage1Loss(model))
-    opt = adam(model.gpn.parameters(), lr=config.lr)
-    for epoch in range(stage1):
-        model.train()
-        total, n, t0 = 0.0, 0, time.perf_counter()
-        for rows in _batches(len(cache), config.batch_size, order_rng):
-            rows = rows[rank::world]
-            batch = cache.batch(rows, patches="commanded", turn=config.turn, colour=config.colour, rng=rng)
-            loss = step1(batch["patches"].to(config.device), batch["label"].to(config.device))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += loss.item() * len(rows)
-            n += len(rows)
-        total, n = distributed.total(total, n)
-        curves["stage1"].append(total / max(n, 1))
-        if progress:
-            progress(
-                "stage 1 (GPN)" if not config.patch_only else "Patch-Grasp",
-                epoch + 1,
-                stage1,
-                total / max(n, 1),
-                n / (time.perf_counter() - t0),
-            )
+    everything = np.arange(len(cache))
     if config.patch_only:
+        epochs = config.stage1_epochs + config.stage2_epochs
+        curves["stage1"] = _stage1(
+            model.gpn, cache, everything, config, epochs, (rng, order_rng), progress, "Patch-Grasp"
+        )
         return model, curves
+    folds = min(config.crossfit_folds, len(np.unique(cache.robot)))
+    folds = folds if folds >= 2 else 0  # one robot alone has no others to be scored by
+    if not folds:
+        curves["stage1"] = _stage1(
+            model.gpn,
+            cache,
+            everything,
+            config,
+            config.stage1_epochs,
+            (rng, order_rng),
+            progress,
+            "stage 1 (GPN)",
+        )
     step2 = distributed.wrap(_Stage2Loss(model, config.device))
     opt = adam(
         [
@@ -205,13 +222,28 @@ def train_on_cache(
     )
     warmup = round(config.stage2_nmn_warmup * config.stage2_epochs)
     if warmup:
-        # The GPN is held fixed while the NMN warms up: score every candidate once, as stage 1
-        # left the GPN, rather than in every epoch (the 9 patches are most of stage 2's work).
-        frozen = distributed.wrap(
-            _NoiseLoss(model, gpn_probabilities(model, cache, config.device), config.device)
+        # The GPN is held fixed while the NMN warms up: score every candidate once, rather than in
+        # every epoch (the 9 patches are most of stage 2's work).
+        scores = (
+            crossfit_probabilities(cache, config, folds, progress)
+            if folds
+            else gpn_probabilities(model.gpn, cache, config.device)
         )
+        frozen = distributed.wrap(_NoiseLoss(model, scores, config.device))
     for epoch in range(config.stage2_epochs):
         warming_up = epoch < warmup
+        if folds and epoch == warmup:
+            curves["stage1"] = _stage1(
+                model.gpn,
+                cache,
+                everything,
+                config,
+                config.stage1_epochs,
+                (rng, order_rng),
+                progress,
+                "stage 1 (GPN on the NMN's patches)",
+                picks=nmn_probabilities(model, cache, config.device),
+            )
         opt.param_groups[0]["lr"] = 0.0 if warming_up else config.lr * config.stage2_gpn_lr_scale
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
@@ -240,17 +272,121 @@ def train_on_cache(
     return model, curves
 
 
-@torch.no_grad()
-def gpn_probabilities(model: RobustGrasp, cache: CropCache, device: str) -> torch.Tensor:
-    """(N, K): the GPN's success probability of every episode's candidates, in eval mode."""
-    batch_size = max(1, PATCHES_PER_PASS // cache.config.candidates)
-    was_training = model.gpn.training
-    model.gpn.eval()
+def _stage1(
+    gpn: nn.Module,
+    cache: CropCache,
+    rows_of: np.ndarray,
+    config: TrainConfig,
+    epochs: int,
+    streams: tuple[np.random.Generator, np.random.Generator],
+    progress: Progress | None,
+    stage: str,
+    *,
+    picks: torch.Tensor | None = None,
+) -> list[float]:
+    """The GPN alone on one patch per grasp of the cache's rows `rows_of`: the commanded patch, or
+    one drawn each epoch from `picks` (N, K), a distribution over each grasp's candidates.
+    Returns the loss of each epoch."""
+    rank, world = distributed.rank_and_size()
+    rng, order_rng = streams
+    step = distributed.wrap(_Stage1Loss(gpn))
+    opt = adam(gpn.parameters(), lr=config.lr)
+    curve = []
+    for epoch in range(epochs):
+        gpn.train()
+        pick = None if picks is None else _draw(picks, rng)
+        total, n, t0 = 0.0, 0, time.perf_counter()
+        for rows in _batches(len(rows_of), config.batch_size, order_rng):
+            rows = rows_of[rows[rank::world]]
+            batch = cache.batch(
+                rows, patches="commanded", pick=pick, turn=config.turn, colour=config.colour, rng=rng
+            )
+            loss = step(batch["patches"].to(config.device), batch["label"].to(config.device))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(rows)
+            n += len(rows)
+        total, n = distributed.total(total, n)
+        curve.append(total / max(n, 1))
+        if progress:
+            progress(stage, epoch + 1, epochs, total / max(n, 1), n / (time.perf_counter() - t0))
+    return curve
+
+
+def _draw(probabilities: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
+    """One candidate per row, drawn from each row's distribution."""
+    cumulative = probabilities.double().cumsum(1).numpy()
+    u = rng.random(len(cumulative)) * cumulative[:, -1]
+    return np.minimum((cumulative < u[:, None]).sum(1), cumulative.shape[1] - 1)
+
+
+def crossfit_probabilities(
+    cache: CropCache, config: TrainConfig, folds: int, progress: Progress | None = None
+) -> torch.Tensor:
+    """(N, K): every episode's candidates scored by a GPN trained, as in stage 1, on the robots of
+    the other folds alone (robots dealt to folds in turn, in the model's order). Torch's own random
+    stream is left as it was, so the rest of the training draws what it would have drawn."""
+    robots = np.unique(cache.robot)
+    fold_of_robot = {int(robot): i % folds for i, robot in enumerate(robots)}
+    fold = np.array([fold_of_robot[int(r)] for r in cache.robot])
+    rank, world = distributed.rank_and_size()
     out = torch.zeros(len(cache), cache.config.candidates)
-    for start in range(0, len(cache), batch_size):
-        rows = np.arange(start, min(start + batch_size, len(cache)))
-        out[rows] = torch.sigmoid(model.gpn.candidates(cache.batch(rows)["patches"].to(device))).cpu()
-    model.gpn.train(was_training)
+    with torch.random.fork_rng():
+        for f in range(folds):
+            torch.manual_seed(config.seed + 1 + f)
+            gpn = RobustGrasp(cache.config).gpn.to(config.device)
+            _stage1(
+                gpn,
+                cache,
+                np.flatnonzero(fold != f),
+                config,
+                config.stage1_epochs,
+                _streams([config.seed, 1 + f], rank, world),
+                progress,
+                f"stage 1 (GPN of fold {f + 1} of {folds})",
+            )
+            mine = np.flatnonzero(fold == f)
+            out[mine] = gpn_probabilities(gpn, cache, config.device, rows=mine)
+    return out
+
+
+@torch.no_grad()
+def gpn_probabilities(
+    gpn: nn.Module, cache: CropCache, device: str, rows: np.ndarray | None = None
+) -> torch.Tensor:
+    """(len(rows), K): the GPN's success probability of the candidates of the cache's `rows` (all
+    by default, in order), in eval mode."""
+    rows = np.arange(len(cache)) if rows is None else np.sort(rows)
+    batch_size = max(1, PATCHES_PER_PASS // cache.config.candidates)
+    was_training = gpn.training
+    gpn.eval()
+    out = torch.zeros(len(rows), cache.config.candidates)
+    for start in range(0, len(rows), batch_size):
+        part = rows[start : start + batch_size]
+        out[start : start + len(part)] = torch.sigmoid(
+            gpn.candidates(cache.batch(part)["patches"].to(device))
+        ).cpu()
+    gpn.train(was_training)
+    return out
+
+
+@torch.no_grad()
+def nmn_probabilities(model: RobustGrasp, cache: CropCache, device: str) -> torch.Tensor:
+    """(N, K): the NMN's distribution over every episode's candidates, in eval mode."""
+    was_training = model.nmn.training
+    model.nmn.eval()
+    out = torch.zeros(len(cache), cache.config.candidates)
+    for start in range(0, len(cache), PATCHES_PER_PASS):
+        rows = np.arange(start, min(start + PATCHES_PER_PASS, len(cache)))
+        batch = cache.batch(rows, patches=None)
+        onehot = robot_onehot(batch["robot"].to(device), len(model.config.robot_ids))
+        out[rows] = (
+            model.nmn(batch["scene"].to(device), onehot, batch["uv"].to(device), batch["age"].to(device))
+            .exp()
+            .cpu()
+        )
+    model.nmn.train(was_training)
     return out
 
 

@@ -2,6 +2,7 @@
 Home retrained on the store that seed collected, its NMN watched epoch by epoch.
 
     .venv/bin/python docs/paper-seeds/diagnose_nmn.py STORE [--seed 0] [--robots r3,r6] [--episodes N]
+        [--crossfit K]
 
 STORE is a paper-scale run's store (WORK_DIR/seed-N/store of `fleet experiment paper --seeds N`).
 The model is trained exactly as that run trained it (the same episodes, settings, seed, and one
@@ -11,7 +12,8 @@ then, per watched robot, the GPN's AUC at the commanded patch and at the execute
 ground truth) on its training and its held-out grasps, and its shift after calibrating the robot
 alone (learner/calibrate.py, the rest frozen) on half of its held-out grasps, judged on the other
 half. A GPN that ranks a biased robot's training grasps as well at the commanded patch as at the
-executed one has absorbed the robot's error, and leaves its NMN nothing to explain.
+executed one has absorbed the robot's error, and leaves its NMN nothing to explain. `--crossfit K`
+trains as `fleet experiment paper --crossfit-folds K` would (learner/train.py's cross-fitted order).
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--robots", default="r3,r6")
     ap.add_argument("--episodes", type=int, default=0, help="training episodes (default: the scale's)")
+    ap.add_argument("--crossfit", type=int, default=0, help="folds of robots (0: the paper's order)")
     args = ap.parse_args()
     robots = args.robots.split(",")
     torch.set_num_threads(1)  # as in the experiment's worker processes
@@ -111,7 +114,8 @@ def main() -> None:
     model_config = ModelConfig(
         robot_ids=sorted({r.robot_id for r in train_set}), **patch_inputs(config), **noise_settings(config)
     )
-    model, _ = training.train(train_set, blobs, model_config, training_of(config, patch_only=False), progress)
+    how = dataclasses.replace(training_of(config, patch_only=False), crossfit_folds=args.crossfit)
+    model, _ = training.train(train_set, blobs, model_config, how, progress)
 
     with Evaluator(blobs) as judge:
         for rid in robots:

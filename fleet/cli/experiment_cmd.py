@@ -115,6 +115,18 @@ def paper(
             )
         ),
     ] = False,
+    crossfit_folds: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help=(
+                "Robust-Grasp's NMN first learns each robot's error from GPNs that never saw that "
+                "robot's grasps (robots in this many folds, at least 2; as many as the robots: one "
+                "robot out at a time), then its GPN learns on the patches the NMN says were "
+                "executed; 0: the paper's order."
+            ),
+        ),
+    ] = 0,
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -179,6 +191,8 @@ def paper(
         ModelConfig(grid=grid, spacing=spacing, noise=noise)
     except LearnerError as e:
         raise typer.BadParameter(str(e), param_hint="--grid, --spacing or --noise") from None
+    if crossfit_folds == 1:
+        raise typer.BadParameter("0 (off) or at least 2 folds", param_hint="--crossfit-folds")
     for wanted, flag in ((parallax_channel, "--parallax-channel"), (floor_patches, "--floor-patches")):
         if wanted and not depth:
             raise typer.BadParameter("made from the depth image: add --depth", param_hint=flag)
@@ -202,6 +216,7 @@ def paper(
         view_channel=view_channel,
         parallax_channel=parallax_channel,
         floor_patches=floor_patches,
+        crossfit_folds=crossfit_folds,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

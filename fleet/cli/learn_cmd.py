@@ -51,6 +51,7 @@ TRAINING = ConfigOptions(
     "batch_size",
     "workers",
     "patch_only",
+    "crossfit_folds",
     "seed",
     "turn",
     "colour",

@@ -134,6 +134,10 @@ class PaperConfig:
     # Every GPN's patches show the image as the floor below each point shows it, centred where the
     # jaws close (ModelConfig.floor_patches; it needs `depth`), so that they show what a grasp meets.
     floor_patches: bool = False
+    # Robust-Grasp's NMN warms up on scores from GPNs that did not see the scored robot's grasps,
+    # in this many folds of robots, before its GPN's stage 1 (TrainConfig.crossfit_folds; 0: the
+    # paper's order).
+    crossfit_folds: int = 0
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -196,6 +200,7 @@ def training_of(config: PaperConfig, *, patch_only: bool) -> TrainConfig:
         workers=1,
         seed=config.seed,
         patch_only=patch_only,
+        crossfit_folds=0 if patch_only else config.crossfit_folds,
     )
 
 

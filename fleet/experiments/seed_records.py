@@ -32,6 +32,7 @@ ADDED_SETTINGS: dict[str, Any] = {
     "view_channel": False,
     "parallax_channel": False,
     "floor_patches": False,
+    "crossfit_folds": 0,
 }
 # The packages whose code makes the figures: uncommitted changes there mark a record's commit.
 CODE = ("fleet", "learner", "sim_fleet", "agent")

@@ -34,11 +34,13 @@ def make_dataset(
     robots: dict[str, tuple[int, int]] = SHIFTS,
     drift: dict[str, tuple[float, float]] | None = None,
     scale: dict[str, float] | None = None,
+    tint: dict[str, tuple[int, int, int]] | None = None,
 ) -> list[EpisodeRecord]:
     """`n` episodes at times 0 .. n-1 s; a robot in `drift` adds to its shift in proportion to
     the time, reaching its drift (pixels) at the last episode; one in `scale` adds that share of
-    the command's distance from the image centre (a calibration's scale error)."""
-    drift, scale = drift or {}, scale or {}
+    the command's distance from the image centre (a calibration's scale error); one in `tint` adds
+    that colour to its background (a camera of its own, which tells its images apart)."""
+    drift, scale, tint = drift or {}, scale or {}, tint or {}
     rng = np.random.default_rng(seed)
     blobs = folder / "blobs"
     records = []
@@ -51,6 +53,7 @@ def make_dataset(
         cu, cv_ = rng.uniform(20, size - 20, 2)
         img = np.full((size, size, 3), 40, np.uint8)
         img += rng.integers(0, 20, img.shape, dtype=np.uint8)
+        img += np.array(tint.get(robot, (0, 0, 0)), np.uint8)
         cv2.circle(img, (int(round(cu)), int(round(cv_))), 5, (230, 230, 230), -1)
         # Commands scatter around the disc the same way whatever the robot.
         u = float(np.clip(cu + rng.uniform(-spread, spread), 0, size - 1))
