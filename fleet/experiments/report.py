@@ -134,6 +134,16 @@ def write_report(path: Path, r: Results) -> None:
             if c.floor_patches
             else []
         ),
+        *(
+            [
+                "Robust-Grasp's noise network first learns each robot's error from GPNs that never "
+                f"saw that robot's grasps (robots in {c.crossfit_folds} folds, `--crossfit-folds "
+                f"{c.crossfit_folds}`), and its GPN then learns on the patches that network says "
+                "were executed (TrainConfig.crossfit_folds)."
+            ]
+            if c.crossfit_folds
+            else []
+        ),
         (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."
