@@ -142,3 +142,13 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
             if line.startswith("| Do no harm")
         )
         assert row.endswith(verdict) and "r1: 80.0%" in row, row
+
+
+def test_robust_grasp_alone_is_trained_cross_fitted_where_asked() -> None:
+    """Patch-Grasp has no noise network to warm up, so only Robust-Grasp takes the folds."""
+    from fleet.experiments.paper import training_of
+
+    config = PaperConfig(crossfit_folds=6)
+    assert training_of(config, patch_only=False).crossfit_folds == 6
+    assert training_of(config, patch_only=True).crossfit_folds == 0
+    assert training_of(PaperConfig(), patch_only=False).crossfit_folds == 0

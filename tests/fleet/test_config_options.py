@@ -280,7 +280,8 @@ FLAGS = {
     ("train",): """--data-dir --folder --db --out --held-out-home --held-out-share --backbone --patch-size
         --noise --depth --depth-reference --drift --pixel-field --view-channel --parallax-channel
         --floor-patches --camera-fov-deg --spacing --grid --pretrained
-        --stage1-epochs --stage2-epochs --batch-size --workers --patch-only --version --baseline --seed
+        --stage1-epochs --stage2-epochs --batch-size --workers --patch-only --crossfit-folds --version
+        --baseline --seed
         --turn --colour --device --require-consent""",
     ("demo",): """--robots --homes --trainings --retrain-after --episodes-per-model --train-args
         --depth --max-minutes --seed --data-dir --viewer --live-trials""",
@@ -411,7 +412,7 @@ def test_train_hands_its_model_and_training_configs_to_the_training(
     )
     args = ["train", "--grid", "5", "--spacing", "4", "--pretrained", "w.safetensors"]
     args += ["--stage1-epochs", "1", "--no-turn", "--workers", "0", "--batch-size", "16"]
-    result = runner.invoke(app, args)
+    result = runner.invoke(app, [*args, "--crossfit-folds", "3"])
     assert result.exit_code == 0, result.output
     from learner.config import ModelConfig
     from learner.train import TrainConfig
@@ -419,9 +420,11 @@ def test_train_hands_its_model_and_training_configs_to_the_training(
     assert seen == [
         (
             ModelConfig(grid=5, spacing=4, pretrained_path="w.safetensors"),
-            TrainConfig(stage1_epochs=1, turn=False, workers=0, batch_size=16),
+            TrainConfig(stage1_epochs=1, turn=False, workers=0, batch_size=16, crossfit_folds=3),
         )
     ]
+    refused = runner.invoke(app, [*args, "--crossfit-folds", "1"])
+    assert refused.exit_code == 2 and "crossfit_folds must be 0 (off) or at least 2" in refused.output
 
 
 def test_demo_runs_on_the_config_its_flags_make(monkeypatch: pytest.MonkeyPatch, quiet: None) -> None:
@@ -539,6 +542,7 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
         ),
         ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
         ("paper", "--workers", "-1", "greater than or equal to 0"),
+        ("paper", "--crossfit-folds", "1", "0 (off) or at least 2 folds"),
         ("noise", "--workers", "-1", "a count of processes (0: one per core), not -1"),
     ],
 )
