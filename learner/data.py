@@ -207,18 +207,22 @@ class CropCache:
         rng: np.random.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
         """Rows as tensors, with "patches" (B, 9, C, P, P) of all candidates, or (B, C, P, P) of
-        one (`patches="commanded"`: the commanded one, or candidate `pick[row]` of each row where
-        `pick`, one index per row of the cache, is given), or none; optionally augmented
-        (learner/augment.py)."""
+        one: the commanded one (`patches="commanded"`), or each row's candidate `pick[row]`
+        (`patches="picked"`; `pick` holds one index per row of the cache); or none; optionally
+        augmented (learner/augment.py)."""
+        if (patches == "picked") != (pick is not None):
+            raise ValueError('a pick of candidates goes with patches="picked", and only with it')
         rows = np.sort(rows)  # memmap reads in file order
         out: dict[str, torch.Tensor] = {}
         if patches is not None:
             if patches == "all":
                 chosen = self.patches[rows]
-            elif pick is None:
+            elif patches == "commanded":
                 chosen = self.patches[rows, 0]
-            else:
+            elif patches == "picked":
                 chosen = self.patches[rows, pick[rows]]
+            else:
+                raise ValueError(f'patches is "all", "commanded", "picked" or None, not {patches!r}')
             rng = rng or np.random.default_rng()
             if turn:
                 chosen = augment.turn_half(chosen, rng)

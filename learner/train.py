@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +26,7 @@ from torch import nn
 from learner import distributed
 from learner.config import ModelConfig
 from learner.data import CropCache, EpisodeRecord
-from learner.networks import PATCHES_PER_PASS, RobustGrasp, marginalize
+from learner.networks import PATCHES_PER_PASS, GraspPredictionNetwork, RobustGrasp, marginalize
 
 # The NMN's parameters that belong to one robot each (its one-hot's outputs): trained at their own
 # learning rate in stage 2, and alone in calibration (learner/calibrate.py).
@@ -76,15 +77,18 @@ class TrainConfig:
     # gives each grasp. Why: a GPN that sees a robot's grasps at their commanded patches can learn
     # that robot's error as part of what a good grasp looks like (where no accurate robot shares its
     # home and its images tell it apart), and then leaves its NMN no error to explain. A robot is
-    # best judged by GPNs of most other robots: as many folds as robots (more are cut to that), one
-    # robot out at a time. Costs k - 1 more stage 1s.
+    # best judged by GPNs of most other robots: as many folds as robots, one robot out at a time
+    # (more folds than robots are cut to that; a model of one robot is trained in the paper's
+    # order). Costs k - 1 more stage 1s in epochs over the data.
     crossfit_folds: int = 0
 
     def __post_init__(self) -> None:
         if self.crossfit_folds < 0 or self.crossfit_folds == 1:
             raise ValueError(f"crossfit_folds must be 0 (off) or at least 2, not {self.crossfit_folds}")
-        if self.crossfit_folds and self.stage2_nmn_warmup <= 0:
-            raise ValueError("crossfit_folds needs a warm-up of the NMN (stage2_nmn_warmup > 0)")
+        if self.crossfit_folds and (self.stage2_nmn_warmup <= 0 or self.stage2_epochs < 1):
+            raise ValueError(
+                "crossfit_folds needs the NMN's warm-up: stage2_epochs >= 1 and stage2_nmn_warmup > 0"
+            )
 
 
 def robot_onehot(robot: torch.Tensor, n_robots: int, dropout: float = 0.0) -> torch.Tensor:
@@ -133,7 +137,8 @@ def set_drift_clock(model_config: ModelConfig, records: Sequence[EpisodeRecord])
 
 
 class _Stage1Loss(nn.Module):
-    """Stage 1 as a module (so DistributedDataParallel can wrap it): GPN on the noisy patch."""
+    """Stage 1 as a module (so DistributedDataParallel can wrap it): the GPN on one patch per grasp
+    (the noisy patch, or the one the NMN picked)."""
 
     def __init__(self, gpn: nn.Module) -> None:
         super().__init__()
@@ -170,12 +175,12 @@ def initial_model(model_config: ModelConfig, seed: int) -> RobustGrasp:
     return RobustGrasp(model_config)
 
 
-def _streams(seed: Sequence[int], rank: int, world: int) -> tuple[np.random.Generator, np.random.Generator]:
+def _streams(seed: int, rank: int, world: int) -> tuple[np.random.Generator, np.random.Generator]:
     """(augmentation, order) random streams. Under torchrun: the same order of samples on every
     rank, augmentation from each rank's own stream. Alone: one stream for both, as it always was
     (seeded runs reproduce exactly)."""
-    rng = np.random.default_rng(list(seed)) if world == 1 else np.random.default_rng([*seed, rank])
-    return rng, rng if world == 1 else np.random.default_rng(list(seed))
+    rng = np.random.default_rng(seed) if world == 1 else np.random.default_rng([seed, rank])
+    return rng, rng if world == 1 else np.random.default_rng(seed)
 
 
 def train_on_cache(
@@ -184,27 +189,20 @@ def train_on_cache(
     """Both stages on the crop cache. Under torchrun each rank takes its share of every batch."""
     model = initial_model(cache.config, config.seed).to(config.device)
     rank, world = distributed.rank_and_size()
-    rng, order_rng = _streams([config.seed], rank, world)
+    rng, order_rng = _streams(config.seed, rank, world)
     curves: dict[str, list[float]] = {"stage1": [], "stage2": []}
     everything = np.arange(len(cache))
+    streams = (rng, order_rng)
     if config.patch_only:
         epochs = config.stage1_epochs + config.stage2_epochs
         curves["stage1"] = _stage1(
-            model.gpn, cache, everything, config, epochs, (rng, order_rng), progress, "Patch-Grasp"
+            model.gpn, cache, everything, epochs, config, streams, progress, "Patch-Grasp"
         )
         return model, curves
-    folds = min(config.crossfit_folds, len(np.unique(cache.robot)))
-    folds = folds if folds >= 2 else 0  # one robot alone has no others to be scored by
+    folds = robot_fold_count(cache, config.crossfit_folds)
     if not folds:
         curves["stage1"] = _stage1(
-            model.gpn,
-            cache,
-            everything,
-            config,
-            config.stage1_epochs,
-            (rng, order_rng),
-            progress,
-            "stage 1 (GPN)",
+            model.gpn, cache, everything, config.stage1_epochs, config, streams, progress, "stage 1 (GPN)"
         )
     step2 = distributed.wrap(_Stage2Loss(model, config.device))
     opt = adam(
@@ -220,35 +218,14 @@ def train_on_cache(
             },
         ]
     )
-    warmup = round(config.stage2_nmn_warmup * config.stage2_epochs)
-    if warmup:
-        # The GPN is held fixed while the NMN warms up: score every candidate once, rather than in
-        # every epoch (the 9 patches are most of stage 2's work).
-        scores = (
-            crossfit_probabilities(cache, config, folds, progress)
-            if folds
-            else gpn_probabilities(model.gpn, cache, config.device)
-        )
-        frozen = distributed.wrap(_NoiseLoss(model, scores, config.device))
-    for epoch in range(config.stage2_epochs):
-        warming_up = epoch < warmup
-        if folds and epoch == warmup:
-            curves["stage1"] = _stage1(
-                model.gpn,
-                cache,
-                everything,
-                config,
-                config.stage1_epochs,
-                (rng, order_rng),
-                progress,
-                "stage 1 (GPN on the NMN's patches)",
-                picks=nmn_probabilities(model, cache, config.device),
-            )
-        opt.param_groups[0]["lr"] = 0.0 if warming_up else config.lr * config.stage2_gpn_lr_scale
+
+    def epoch_of_stage2(epoch: int, frozen: nn.Module | None) -> None:
+        """One epoch of stage 2: the NMN alone on fixed GPN scores (`frozen`), or both networks."""
+        opt.param_groups[0]["lr"] = 0.0 if frozen is not None else config.lr * config.stage2_gpn_lr_scale
         model.train()
         total, n, t0 = 0.0, 0, time.perf_counter()
         for rows in _batches(len(cache), config.batch_size, order_rng):
-            if warming_up:
+            if frozen is not None:
                 batch = cache.batch(rows[rank::world], patches=None)
                 loss = frozen(batch)
             else:
@@ -263,30 +240,59 @@ def train_on_cache(
         curves["stage2"].append(total / max(n, 1))
         if progress:
             progress(
-                "stage 2 (NMN, GPN fixed)" if warming_up else "stage 2 (GPN+NMN)",
+                "stage 2 (NMN, GPN fixed)" if frozen is not None else "stage 2 (GPN+NMN)",
                 epoch + 1,
                 config.stage2_epochs,
                 total / max(n, 1),
                 n / (time.perf_counter() - t0),
             )
+
+    warmup = round(config.stage2_nmn_warmup * config.stage2_epochs)
+    warmup = max(warmup, 1) if folds else warmup  # cross-fitting is the warm-up's scores
+    if warmup:
+        # The GPN is held fixed while the NMN warms up: score every candidate once, rather than in
+        # every epoch (the 9 patches are most of stage 2's work).
+        scores = (
+            crossfit_probabilities(cache, config, folds, progress)
+            if folds
+            else gpn_probabilities(model.gpn, cache, config.device)
+        )
+        frozen = distributed.wrap(_NoiseLoss(model, scores, config.device))
+        for epoch in range(warmup):
+            epoch_of_stage2(epoch, frozen)
+    if folds:
+        picks = nmn_probabilities(model, cache, config.device)
+        curves["stage1"] = _stage1(
+            model.gpn,
+            cache,
+            everything,
+            config.stage1_epochs,
+            config,
+            streams,
+            progress,
+            "stage 1 (GPN on the NMN's patches)",
+            picks=picks,
+        )
+    for epoch in range(warmup, config.stage2_epochs):
+        epoch_of_stage2(epoch, None)
     return model, curves
 
 
 def _stage1(
     gpn: nn.Module,
     cache: CropCache,
-    rows_of: np.ndarray,
-    config: TrainConfig,
+    rows: np.ndarray,
     epochs: int,
+    config: TrainConfig,
     streams: tuple[np.random.Generator, np.random.Generator],
     progress: Progress | None,
     stage: str,
     *,
     picks: torch.Tensor | None = None,
 ) -> list[float]:
-    """The GPN alone on one patch per grasp of the cache's rows `rows_of`: the commanded patch, or
-    one drawn each epoch from `picks` (N, K), a distribution over each grasp's candidates.
-    Returns the loss of each epoch."""
+    """`epochs` of the GPN alone on one patch per grasp of the cache's `rows`: the commanded patch,
+    or one drawn each epoch from `picks` (N, K), a distribution over every grasp's candidates.
+    `streams`: (augmentation, order) random streams. Returns each epoch's loss."""
     rank, world = distributed.rank_and_size()
     rng, order_rng = streams
     step = distributed.wrap(_Stage1Loss(gpn))
@@ -296,17 +302,22 @@ def _stage1(
         gpn.train()
         pick = None if picks is None else _draw(picks, rng)
         total, n, t0 = 0.0, 0, time.perf_counter()
-        for rows in _batches(len(rows_of), config.batch_size, order_rng):
-            rows = rows_of[rows[rank::world]]
+        for batch_rows in _batches(len(rows), config.batch_size, order_rng):
+            mine = rows[batch_rows[rank::world]]
             batch = cache.batch(
-                rows, patches="commanded", pick=pick, turn=config.turn, colour=config.colour, rng=rng
+                mine,
+                patches="commanded" if pick is None else "picked",
+                pick=pick,
+                turn=config.turn,
+                colour=config.colour,
+                rng=rng,
             )
             loss = step(batch["patches"].to(config.device), batch["label"].to(config.device))
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += loss.item() * len(rows)
-            n += len(rows)
+            total += loss.item() * len(mine)
+            n += len(mine)
         total, n = distributed.total(total, n)
         curve.append(total / max(n, 1))
         if progress:
@@ -321,34 +332,67 @@ def _draw(probabilities: torch.Tensor, rng: np.random.Generator) -> np.ndarray:
     return np.minimum((cumulative < u[:, None]).sum(1), cumulative.shape[1] - 1)
 
 
+# Tag of the cross-fitted GPNs' random streams, so that they are none of a seed's other streams.
+CROSSFIT_STREAM = 0xC0F
+
+
+def robot_folds(cache: CropCache, folds: int) -> np.ndarray:
+    """Each episode's fold: its robot's, the robots (by id, in sorted order) dealt to `folds` folds
+    in turn. Robots unknown to the model count by their ids like the others."""
+    _, robot = np.unique([r.robot_id for r in cache.records], return_inverse=True)
+    return robot.reshape(-1) % folds
+
+
+def robot_fold_count(cache: CropCache, wanted: int) -> int:
+    """Folds that cross-fitting uses: `wanted`, at most one per robot; 0 (the paper's order) where
+    it is off or the cache has a single robot, which no other robot's GPN could score."""
+    robots = len({r.robot_id for r in cache.records})
+    if wanted and robots < 2:
+        warnings.warn(f"crossfit_folds={wanted} with one robot: trained in the paper's order", stacklevel=3)
+        return 0
+    return min(wanted, robots)
+
+
 def crossfit_probabilities(
     cache: CropCache, config: TrainConfig, folds: int, progress: Progress | None = None
 ) -> torch.Tensor:
     """(N, K): every episode's candidates scored by a GPN trained, as in stage 1, on the robots of
-    the other folds alone (robots dealt to folds in turn, in the model's order). Torch's own random
-    stream is left as it was, so the rest of the training draws what it would have drawn."""
-    robots = np.unique(cache.robot)
-    fold_of_robot = {int(robot): i % folds for i, robot in enumerate(robots)}
-    fold = np.array([fold_of_robot[int(r)] for r in cache.robot])
+    the other folds alone (robot_folds). Each fold's GPN has its own seeded streams; torch's global
+    stream is the same after as before, so the rest of the training does not depend on the folds."""
+    fold = robot_folds(cache, folds)
     rank, world = distributed.rank_and_size()
     out = torch.zeros(len(cache), cache.config.candidates)
-    with torch.random.fork_rng():
+    device = torch.device(config.device)
+    forked = (
+        [device.index if device.index is not None else torch.cuda.current_device()]
+        if device.type == "cuda"
+        else []
+    )
+    with torch.random.fork_rng(devices=forked):
         for f in range(folds):
-            torch.manual_seed(config.seed + 1 + f)
-            gpn = RobustGrasp(cache.config).gpn.to(config.device)
+            torch_seed, streams = _fold_streams(config.seed, f, rank, world)
+            torch.manual_seed(torch_seed)
+            gpn = GraspPredictionNetwork(cache.config).to(config.device)
+            stage = f"stage 1 (GPN of fold {f + 1} of {folds})"
             _stage1(
-                gpn,
-                cache,
-                np.flatnonzero(fold != f),
-                config,
-                config.stage1_epochs,
-                _streams([config.seed, 1 + f], rank, world),
-                progress,
-                f"stage 1 (GPN of fold {f + 1} of {folds})",
+                gpn, cache, np.flatnonzero(fold != f), config.stage1_epochs, config, streams, progress, stage
             )
             mine = np.flatnonzero(fold == f)
             out[mine] = gpn_probabilities(gpn, cache, config.device, rows=mine)
     return out
+
+
+def _fold_streams(
+    seed: int, fold: int, rank: int, world: int
+) -> tuple[int, tuple[np.random.Generator, np.random.Generator]]:
+    """A fold GPN's torch seed and its (augmentation, order) streams, as `_streams` lays them out,
+    all spawned from the seed, CROSSFIT_STREAM and the fold."""
+    torch_part, order_part, *rank_parts = np.random.SeedSequence([seed, CROSSFIT_STREAM, fold]).spawn(
+        2 + world
+    )
+    order = np.random.default_rng(order_part)
+    rng = order if world == 1 else np.random.default_rng(rank_parts[rank])
+    return int(torch_part.generate_state(1)[0]), (rng, order)
 
 
 @torch.no_grad()
@@ -356,17 +400,16 @@ def gpn_probabilities(
     gpn: nn.Module, cache: CropCache, device: str, rows: np.ndarray | None = None
 ) -> torch.Tensor:
     """(len(rows), K): the GPN's success probability of the candidates of the cache's `rows` (all
-    by default, in order), in eval mode."""
-    rows = np.arange(len(cache)) if rows is None else np.sort(rows)
+    by default), in the order given, in eval mode."""
+    rows = np.arange(len(cache)) if rows is None else np.asarray(rows)
+    order = np.argsort(rows, kind="stable")
     batch_size = max(1, PATCHES_PER_PASS // cache.config.candidates)
     was_training = gpn.training
     gpn.eval()
     out = torch.zeros(len(rows), cache.config.candidates)
     for start in range(0, len(rows), batch_size):
-        part = rows[start : start + batch_size]
-        out[start : start + len(part)] = torch.sigmoid(
-            gpn.candidates(cache.batch(part)["patches"].to(device))
-        ).cpu()
+        part = order[start : start + batch_size]
+        out[part] = torch.sigmoid(gpn.candidates(cache.batch(rows[part])["patches"].to(device))).cpu()
     gpn.train(was_training)
     return out
 

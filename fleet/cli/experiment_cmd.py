@@ -181,6 +181,7 @@ def paper(
     from fleet.experiments.seeds import run_seeds
     from learner.config import DEPTH_REFERENCES, ModelConfig
     from learner.errors import LearnerError
+    from learner.train import TrainConfig
 
     if scale not in SCALES:
         raise typer.BadParameter(f"one of {', '.join(sorted(SCALES))}", param_hint="--scale")
@@ -191,8 +192,10 @@ def paper(
         ModelConfig(grid=grid, spacing=spacing, noise=noise)
     except LearnerError as e:
         raise typer.BadParameter(str(e), param_hint="--grid, --spacing or --noise") from None
-    if crossfit_folds == 1:
-        raise typer.BadParameter("0 (off) or at least 2 folds", param_hint="--crossfit-folds")
+    try:
+        TrainConfig(crossfit_folds=crossfit_folds)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--crossfit-folds") from None
     for wanted, flag in ((parallax_channel, "--parallax-channel"), (floor_patches, "--floor-patches")):
         if wanted and not depth:
             raise typer.BadParameter("made from the depth image: add --depth", param_hint=flag)

@@ -137,9 +137,10 @@ def write_report(path: Path, r: Results) -> None:
         *(
             [
                 "Robust-Grasp's noise network first learns each robot's error from GPNs that never "
-                f"saw that robot's grasps (robots in {c.crossfit_folds} folds, `--crossfit-folds "
-                f"{c.crossfit_folds}`), and its GPN then learns on the patches that network says "
-                "were executed (TrainConfig.crossfit_folds)."
+                f"saw that robot's grasps (robots in at most {c.crossfit_folds} folds, one robot out "
+                "at a time where a model has fewer, and the paper's order for a model of one robot; "
+                f"`--crossfit-folds {c.crossfit_folds}`), and its GPN then learns on the patches "
+                "that network says were executed (TrainConfig.crossfit_folds)."
             ]
             if c.crossfit_folds
             else []

@@ -542,7 +542,7 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
         ),
         ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
         ("paper", "--workers", "-1", "greater than or equal to 0"),
-        ("paper", "--crossfit-folds", "1", "0 (off) or at least 2 folds"),
+        ("paper", "--crossfit-folds", "1", "crossfit_folds must be 0 (off) or at least 2, not 1"),
         ("noise", "--workers", "-1", "a count of processes (0: one per core), not -1"),
     ],
 )

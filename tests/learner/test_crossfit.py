@@ -14,7 +14,9 @@ from support.synthetic import make_dataset
 from learner.config import ModelConfig
 from learner.data import CropCache
 from learner.evaluate import evaluate
-from learner.train import TrainConfig, _draw, crossfit_probabilities, train
+from learner.networks import RobustGrasp
+from learner.train import TrainConfig, _draw, crossfit_probabilities, gpn_probabilities, train
+from learner.weights import state_equal
 
 ROBOTS = {"r0": (0, 0), "r1": (8, 0), "r2": (0, 0), "r3": (0, 8)}
 
@@ -23,8 +25,9 @@ def test_folds_are_none_or_at_least_two_and_need_the_warm_up() -> None:
     for folds in (-1, 1):
         with pytest.raises(ValueError, match="crossfit_folds"):
             TrainConfig(crossfit_folds=folds)
-    with pytest.raises(ValueError, match="warm-up"):
-        TrainConfig(crossfit_folds=2, stage2_nmn_warmup=0.0)
+    for no_warm_up in (dict(stage2_nmn_warmup=0.0), dict(stage2_epochs=0)):
+        with pytest.raises(ValueError, match="warm-up"):
+            TrainConfig(crossfit_folds=2, **no_warm_up)
     assert TrainConfig(crossfit_folds=3).crossfit_folds == 3
 
 
@@ -39,13 +42,55 @@ def test_draw_takes_each_rows_candidate_by_its_weight() -> None:
 
 
 def test_a_picked_candidate_is_that_candidates_patch(tmp_path: Path) -> None:
-    records = make_dataset(tmp_path, 6, robots=ROBOTS)
+    records = make_dataset(tmp_path, 12, robots=ROBOTS)
     cache = CropCache(records, tmp_path / "blobs", ModelConfig(robot_ids=sorted(ROBOTS)), tmp_path / "crops")
-    rows, pick = np.arange(6), np.array([0, 1, 2, 3, 4, 5])
-    every = cache.batch(rows)["patches"]
-    picked = cache.batch(rows, patches="commanded", pick=pick)["patches"]
-    assert torch.equal(picked, every[rows, pick])
-    assert torch.equal(cache.batch(rows, patches="commanded")["patches"], every[:, 0])
+    pick = np.arange(12) % 9
+    rows = np.array([7, 1, 10, 4])  # the batch comes in the cache's order: 1, 4, 7, 10
+    every = cache.batch(np.arange(12))["patches"]
+    picked = cache.batch(rows, patches="picked", pick=pick)["patches"]
+    assert torch.equal(picked, every[[1, 4, 7, 10], [1, 4, 7, 1]])
+    assert torch.equal(cache.batch(rows, patches="commanded")["patches"], every[[1, 4, 7, 10], 0])
+    for patches, given in (("commanded", pick), ("picked", None)):
+        with pytest.raises(ValueError, match="picked"):
+            cache.batch(rows, patches=patches, pick=given)
+
+
+def test_the_gpn_scores_rows_in_the_order_asked(tmp_path: Path) -> None:
+    records = make_dataset(tmp_path, 10, robots=ROBOTS)
+    cache = CropCache(records, tmp_path / "blobs", ModelConfig(robot_ids=sorted(ROBOTS)), tmp_path / "crops")
+    gpn = RobustGrasp(cache.config).gpn
+    every = gpn_probabilities(gpn, cache, "cpu")
+    assert torch.equal(gpn_probabilities(gpn, cache, "cpu", rows=np.array([8, 2, 5])), every[[8, 2, 5]])
+
+
+def test_cross_fitting_warms_the_nmn_up_before_the_gpn_learns(tmp_path: Path) -> None:
+    """The order of the stages, each fold's GPN first; and a model of one robot, which no other
+    robot's GPN could score, is trained in the paper's order, bit for bit, with a warning."""
+    records = make_dataset(tmp_path, 96, robots=ROBOTS)
+    blobs = tmp_path / "blobs"
+    stages: list[str] = []
+
+    def progress(stage: str, epoch: int, epochs: int, loss: float, rate: float) -> None:
+        stages.append(f"{stage} {epoch}/{epochs}")
+
+    how = TrainConfig(stage1_epochs=1, stage2_epochs=2, batch_size=32, workers=0, crossfit_folds=4)
+    model, curves = train(records, blobs, ModelConfig(), how, progress)
+    assert stages == [
+        *(f"stage 1 (GPN of fold {f} of 4) 1/1" for f in (1, 2, 3, 4)),
+        "stage 2 (NMN, GPN fixed) 1/2",
+        "stage 1 (GPN on the NMN's patches) 1/1",
+        "stage 2 (GPN+NMN) 2/2",
+    ]
+    assert len(curves["stage1"]) == 1 and len(curves["stage2"]) == 2
+    torch.manual_seed(0)  # the seed's own initial network (learner.train.initial_model)
+    untrained = RobustGrasp(model.config)
+    assert not torch.equal(next(model.gpn.parameters()), next(untrained.gpn.parameters())), "the GPN learnt"
+
+    alone = [r for r in records if r.robot_id == "r1"]
+    paper, _ = train(alone, blobs, ModelConfig(), replace(how, crossfit_folds=0))
+    with pytest.warns(UserWarning, match="one robot"):
+        cut, _ = train(alone, blobs, ModelConfig(), how)
+    assert state_equal(paper, cut)
 
 
 def test_a_robots_scores_come_from_gpns_that_never_saw_its_grasps(tmp_path: Path) -> None:
