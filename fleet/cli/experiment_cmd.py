@@ -249,6 +249,7 @@ NOISE = ConfigOptions(
     "depth",
     "parallax_channel",
     "floor_patches",
+    "crossfit_folds",
     "out",
     "work_dir",
     "endpoint",

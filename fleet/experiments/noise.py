@@ -160,6 +160,10 @@ class NoiseConfig:
     # Every model's patches show the image as the floor below each point shows it, centred where the
     # jaws close (ModelConfig.floor_patches); needs --depth.
     floor_patches: bool = False
+    # Every Robust-Grasp is trained cross-fitted in at most this many folds of robots: its NMN warms
+    # up on scores from GPNs that never saw the scored robot's grasps (TrainConfig.crossfit_folds);
+    # 0: the paper's order.
+    crossfit_folds: int = 0
     # The newcomer's calibration curve: its first N grasps.
     calibration_sizes: tuple[int, ...] = (25, 50, 100, 200)
     # The drifting robot's life in this many windows, each recalibrated on the one before.
@@ -187,6 +191,9 @@ class NoiseConfig:
             raise ValueError(f"--newcomer-trials is a count of trials, not {self.newcomer_trials}")
         if self.workers < 0:
             raise ValueError(f"--workers is a count of processes (0: one per core), not {self.workers}")
+        TrainConfig(
+            crossfit_folds=self.crossfit_folds, stage2_epochs=self.stage2_epochs
+        )  # refused as training would
 
     def patch_inputs(self) -> dict[str, object]:
         """The ModelConfig settings of what every GPN of this experiment sees in a grasp's patch
@@ -327,6 +334,7 @@ def run_noise(config: NoiseConfig, progress: Callable[[str], None] = print) -> N
                     workers=1,
                     seed=config.seed,
                     patch_only=patch_only,
+                    crossfit_folds=0 if patch_only else config.crossfit_folds,
                 )
                 return train(train_set, blobs, config_, tc)[0]
 

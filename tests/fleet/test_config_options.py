@@ -289,8 +289,8 @@ FLAGS = {
         --max-episodes --exit-when-done --grasp-interval --epsilon --policy-seed --correct --credentials
         --metrics-listen --verbose""",
     ("experiment", "noise"): """--episodes-per-robot --trials --newcomer-trials --seed --stage1-epochs
-        --stage2-epochs --oracle-k --models --depth --parallax-channel --floor-patches --out --work-dir
-        --endpoint --workers""",
+        --stage2-epochs --oracle-k --models --depth --parallax-channel --floor-patches --crossfit-folds
+        --out --work-dir --endpoint --workers""",
     ("sim", "up"): """--robots --homes --seed --config --episodes --connect --listen --data-dir --run-dir
         --clock-speed --image-size --retrain-after""",
 }
@@ -544,6 +544,7 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
         ("paper", "--workers", "-1", "greater than or equal to 0"),
         ("paper", "--crossfit-folds", "1", "crossfit_folds must be 0 (off) or at least 2, not 1"),
         ("noise", "--workers", "-1", "a count of processes (0: one per core), not -1"),
+        ("noise", "--crossfit-folds", "1", "crossfit_folds must be 0 (off) or at least 2, not 1"),
     ],
 )
 def test_an_experiment_refuses_an_unknown_choice_before_collecting(
