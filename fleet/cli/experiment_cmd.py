@@ -136,7 +136,11 @@ def paper(
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for results.md and its figures.")] = Path("docs"),
     work_dir: Annotated[
-        Path, typer.Option(help="Folder for the experiment's store and logs (wiped first).")
+        Path,
+        typer.Option(
+            help="Folder for the experiment's store, logs and its four trained models (models/, "
+            "for `fleet eval`); wiped first."
+        ),
     ] = DEFAULT_DATA_DIR / "experiment",
     endpoint: Annotated[
         str, typer.Option(help="Router endpoint of the experiment's coordinator.")

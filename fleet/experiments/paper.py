@@ -45,6 +45,7 @@ from learner.inference import GraspPlanner
 from learner.networks import RobustGrasp
 from learner.score_cache import ScoreCache
 from learner.train import TrainConfig, train
+from learner.weights import save
 from sim_fleet.bias import RobotBias
 from sim_fleet.camera import FOV_DEG
 from sim_fleet.config import FleetConfig, make_fleet
@@ -316,6 +317,28 @@ def fit_models(
     return {k: model for k, (model, _) in zip(names, trained, strict=True)}
 
 
+def keep_models(models: dict[str, RobustGrasp], data: dict[str, list[EpisodeRecord]], folder: Path) -> Path:
+    """Each trained model as a weight file and manifest in `folder`, named for it ("Robust-Grasp /
+    Home": robust-grasp-home.json), with what it was trained on: so that a model the report judged
+    can be judged again (`fleet eval`) or taken apart without training it again."""
+    for name, model in models.items():
+        version = name.lower().replace(" / ", "-").replace(" ", "-")
+        train_set = data[name]
+        save(
+            model,
+            folder,
+            version,
+            kind="patch-grasp" if name.startswith("Patch-Grasp") else "robust-grasp",
+            dataset={
+                "episodes": len(train_set),
+                "homes": sorted({r.home_id for r in train_set}),
+                "robots": sorted({r.robot_id for r in train_set}),
+                "success_rate": _rate(train_set),
+            },
+        )
+    return folder
+
+
 def run_paper(config: PaperConfig, progress: Callable[[str], None] = print) -> Path:
     """Run the experiment and write docs/results.md (in `config.out`) with its figures."""
     res = paper_results(config, progress)
@@ -373,6 +396,8 @@ def paper_results(config: PaperConfig, progress: Callable[[str], None] = print) 
         trained = fit_models(main, blobs, config, res.timings, say)
         res.timings["training"] = time.time() - t
         models: dict[str, RobustGrasp] = {name: trained[name] for name in main}
+        kept = keep_models(models, {k: data for k, (data, _) in main.items()}, config.work_dir / "models")
+        say(f"  the four models are in {kept} (`fleet eval` takes --data-dir {config.work_dir / 'store'})")
         torch.manual_seed(config.seed)
         models["Untrained network"] = RobustGrasp(
             ModelConfig(

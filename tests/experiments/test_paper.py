@@ -10,12 +10,15 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 from support.ports import free_port
 
 from fleet.experiments.paper import PaperConfig, paper_results
 from fleet.experiments.report import PHASES, write_report
 from fleet.experiments.seeds import DEPTH, LEARNED, RANDOM, record_of, write_summary
+from learner.evaluate import evaluate
+from learner.weights import load
 
 
 def _first_grasps(res: object) -> set[str]:
@@ -45,6 +48,16 @@ def test_ci_sized_paper_experiment_writes_every_table(tmp_path: Path) -> None:
     )
     res = paper_results(config, progress=lambda msg: None)
     write_report(config.out / "results.md", res)
+    # The four models are kept in the work folder as the report judged them.
+    for name, version in (
+        ("Patch-Grasp / Lab", "patch-grasp-lab"),
+        ("Robust-Grasp / Home", "robust-grasp-home"),
+    ):
+        kept, manifest = load(config.work_dir / "models" / f"{version}.json")
+        patch_only = manifest["kind"] == "patch-grasp"
+        assert patch_only == name.startswith("Patch-Grasp")
+        again = evaluate(kept, res.tests["Home"], config.work_dir / "store" / "blobs", patch_only=patch_only)
+        assert np.allclose(again.probabilities, res.table1[(name, "Home")].probabilities, atol=1e-6), name
     report = (config.out / "results.md").read_text()
     for heading in (
         "Table 1a: held-out ROC-AUC",
