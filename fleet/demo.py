@@ -44,8 +44,11 @@ class DemoConfig:
     episodes_per_model: int = 60
     # Arguments for each `fleet train` run. The gate judges each model on a fifth of the episodes
     # (stable by id) of the homes it serves; how it does in a home it never saw is the closing
-    # table's question (home-eval, live).
-    train_args: str = "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-share 0.2"
+    # table's question (home-eval, live). Cross-fitted, as the coordinator retrains by default
+    # (one robot out at a time: the folds are cut to the demo's four robots).
+    train_args: str = (
+        "--stage1-epochs 4 --stage2-epochs 10 --workers 1 --held-out-share 0.2 --crossfit-folds 6"
+    )
     # Models judge grasps by the robots' depth images too (`fleet train --depth`), not by RGB
     # alone as the paper's do (docs/learning.md, section 13).
     depth: bool = True

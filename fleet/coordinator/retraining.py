@@ -46,8 +46,14 @@ class RetrainConfig:
     # made this many more (a camera that sags, a gripper that wears); the result is promoted only if
     # it predicts the robot's newest, held-out grasps better. 0: never.
     recalibrate_every: int = 0
-    # Extra arguments for each `fleet train` run (epochs, backbone, held-out homes...).
-    train_args: list[str] = field(default_factory=lambda: ["--stage1-epochs", "5", "--stage2-epochs", "25"])
+    # Extra arguments for each `fleet train` run (epochs, backbone, held-out homes...); they replace
+    # the default ones. By default cross-fitted in six folds of robots (`--crossfit-folds 6`): over
+    # three paper-scale seeds the biased robots' corrected live success then beat the uncorrected
+    # and Patch-Grasp's in every seed, which the paper's order did in one (docs/learning.md,
+    # sections 26 and 27), for about twice the training time.
+    train_args: list[str] = field(
+        default_factory=lambda: ["--stage1-epochs", "5", "--stage2-epochs", "25", "--crossfit-folds", "6"]
+    )
 
 
 class Retrainer:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import re
+import shlex
 import subprocess
 import sys
 import threading
@@ -425,6 +426,14 @@ def test_train_hands_its_model_and_training_configs_to_the_training(
     ]
     refused = runner.invoke(app, [*args, "--crossfit-folds", "1"])
     assert refused.exit_code == 2 and "crossfit_folds must be 0 (off) or at least 2" in refused.output
+    # What the coordinator and the demo retrain with unless told otherwise: cross-fitted.
+    from fleet.coordinator.retraining import RetrainConfig
+    from fleet.demo import DemoConfig
+
+    for defaults in (RetrainConfig().train_args, shlex.split(DemoConfig().train_args)):
+        seen.clear()
+        assert runner.invoke(app, ["train", *defaults]).exit_code == 0
+        assert seen[0][1].crossfit_folds == 6, defaults
 
 
 def test_demo_runs_on_the_config_its_flags_make(monkeypatch: pytest.MonkeyPatch, quiet: None) -> None:
