@@ -2,7 +2,7 @@
 Home retrained on the store that seed collected, its NMN watched epoch by epoch.
 
     .venv/bin/python docs/paper-seeds/diagnose_nmn.py STORE [--seed 0] [--robots r3,r6] [--episodes N]
-        [--crossfit K]
+        [--crossfit K] [--lab]
 
 STORE is a paper-scale run's store (WORK_DIR/seed-N/store of `fleet experiment paper --seeds N`).
 The model is trained exactly as that run trained it (the same episodes, settings, seed, and one
@@ -14,6 +14,10 @@ alone (learner/calibrate.py, the rest frozen) on half of its held-out grasps, ju
 half. A GPN that ranks a biased robot's training grasps as well at the commanded patch as at the
 executed one has absorbed the robot's error, and leaves its NMN nothing to explain. `--crossfit K`
 trains as `fleet experiment paper --crossfit-folds K` would (learner/train.py's cross-fitted order).
+`--lab` also judges the Lab's held-out grasps, whose robots the Home model never saw and whose scene
+is like none of its homes: as Robust-Grasp judges them (through its NMN's distribution for a robot
+it does not know) and by its GPN alone at the commanded patch (the Lab's robots are accurate), and
+the NMN's mean distribution there beside an unseen home's accurate robot's.
 """
 
 from __future__ import annotations
@@ -78,6 +82,7 @@ def main() -> None:
     ap.add_argument("--robots", default="r3,r6")
     ap.add_argument("--episodes", type=int, default=0, help="training episodes (default: the scale's)")
     ap.add_argument("--crossfit", type=int, default=0, help="folds of robots (0: the paper's order)")
+    ap.add_argument("--lab", action="store_true", help="also judge the Lab's held-out grasps")
     args = ap.parse_args()
     robots = args.robots.split(",")
     torch.set_num_threads(1)  # as in the experiment's worker processes
@@ -118,6 +123,18 @@ def main() -> None:
     model, _ = training.train(train_set, blobs, model_config, how, progress)
 
     with Evaluator(blobs) as judge:
+        if args.lab:
+            lab = [r for r in recs if r.home_id == "lab" and _held_out(r, config.held_out_share)]
+            u1 = [r for r in recs if r.robot_id == "u1"]
+            whole, alone = judge(model, lab), judge(model, lab, patch_only=True)
+            print(
+                f"Lab, {len(lab)} held-out grasps: AUC {whole.scores.auc.value:.3f} as Robust-Grasp judges "
+                f"them, {alone.scores.auc.value:.3f} by its GPN alone at the commanded patch"
+            )
+            for rid, rec in sorted((whole.recovery | judge(model, u1).recovery).items()):
+                top = np.argsort(rec.mean_distribution)[::-1][:3]
+                weights = ", ".join(f"#{k} {rec.mean_distribution[k]:.2f}" for k in top)
+                print(f"{rid} (unknown to the NMN): {weights}; shift {shifts(rec)}")
         for rid in robots:
             mine_train = [r for r in train_set if r.robot_id == rid]
             mine_test = [r for r in test_set if r.robot_id == rid]
