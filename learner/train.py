@@ -7,6 +7,8 @@ one patch whatever its input. Patch-Grasp is stage 1 alone, run for as many epoc
 Cross-fitted (`TrainConfig.crossfit_folds`): the NMN warms up on scores from GPNs that never saw
 the scored robot's grasps, and the GPN's own stage 1 then trains on the patches that NMN says
 were executed, so that no robot's error is learnt by the GPN as part of what a grasp looks like.
+With `crossfit_rounds` > 1 the fold GPNs are trained again, on the patches that warmed-up NMN names,
+and the NMN warms up once more on their scores.
 """
 
 from __future__ import annotations
@@ -81,10 +83,22 @@ class TrainConfig:
     # (more folds than robots are cut to that; a model of one robot is trained in the paper's
     # order). Costs k - 1 more stage 1s in epochs over the data.
     crossfit_folds: int = 0
+    # Rounds of the fold GPNs (with crossfit_folds). In each after the first, every fold's GPN
+    # trains on the other folds' grasps at the patches the NMN, warmed up on the round before,
+    # says were executed, and the NMN warms up again on its scores. Why: a fold GPN trained on the
+    # other robots' commanded patches learns part of their mean error as what a good grasp looks
+    # like, and the left-out robot's NMN is pushed against it (an accurate robot given a shift
+    # opposite the fleet's). Each round costs the folds' stage 1s once more.
+    crossfit_rounds: int = 1
 
     def __post_init__(self) -> None:
         if self.crossfit_folds < 0 or self.crossfit_folds == 1:
             raise ValueError(f"crossfit_folds must be 0 (off) or at least 2, not {self.crossfit_folds}")
+        if self.crossfit_rounds < 1 or (self.crossfit_rounds > 1 and not self.crossfit_folds):
+            raise ValueError(
+                f"crossfit_rounds must be at least 1, and above 1 only with crossfit_folds, "
+                f"not {self.crossfit_rounds}"
+            )
         if self.crossfit_folds and (self.stage2_nmn_warmup <= 0 or self.stage2_epochs < 1):
             raise ValueError(
                 "crossfit_folds needs the NMN's warm-up: stage2_epochs >= 1 and stage2_nmn_warmup > 0"
@@ -219,7 +233,7 @@ def train_on_cache(
         ]
     )
 
-    def epoch_of_stage2(epoch: int, frozen: nn.Module | None) -> None:
+    def epoch_of_stage2(epoch: int, frozen: nn.Module | None, label: str = "") -> None:
         """One epoch of stage 2: the NMN alone on fixed GPN scores (`frozen`), or both networks."""
         opt.param_groups[0]["lr"] = 0.0 if frozen is not None else config.lr * config.stage2_gpn_lr_scale
         model.train()
@@ -240,7 +254,7 @@ def train_on_cache(
         curves["stage2"].append(total / max(n, 1))
         if progress:
             progress(
-                "stage 2 (NMN, GPN fixed)" if frozen is not None else "stage 2 (GPN+NMN)",
+                f"stage 2 (NMN, GPN fixed{label})" if frozen is not None else "stage 2 (GPN+NMN)",
                 epoch + 1,
                 config.stage2_epochs,
                 total / max(n, 1),
@@ -260,6 +274,12 @@ def train_on_cache(
         frozen = distributed.wrap(_NoiseLoss(model, scores, config.device))
         for epoch in range(warmup):
             epoch_of_stage2(epoch, frozen)
+    for round_ in range(2, (config.crossfit_rounds if folds else 1) + 1):
+        picks = nmn_probabilities(model, cache, config.device)
+        scores = crossfit_probabilities(cache, config, folds, progress, picks=picks, round_=round_)
+        frozen = distributed.wrap(_NoiseLoss(model, scores, config.device))
+        for epoch in range(warmup):
+            epoch_of_stage2(epoch, frozen, f", round {round_}")
     if folds:
         picks = nmn_probabilities(model, cache, config.device)
         curves["stage1"] = _stage1(
@@ -354,11 +374,19 @@ def robot_fold_count(cache: CropCache, wanted: int) -> int:
 
 
 def crossfit_probabilities(
-    cache: CropCache, config: TrainConfig, folds: int, progress: Progress | None = None
+    cache: CropCache,
+    config: TrainConfig,
+    folds: int,
+    progress: Progress | None = None,
+    *,
+    picks: torch.Tensor | None = None,
+    round_: int = 1,
 ) -> torch.Tensor:
     """(N, K): every episode's candidates scored by a GPN trained, as in stage 1, on the robots of
-    the other folds alone (robot_folds). Each fold's GPN has its own seeded streams; torch's global
-    stream is the same after as before, so the rest of the training does not depend on the folds."""
+    the other folds alone (robot_folds): at their commanded patches, or at patches drawn from
+    `picks` (N, K), the NMN's distribution over each grasp's candidates (round 2 on). Each fold's
+    GPN has its own seeded streams, per round; torch's global stream is the same after as before,
+    so the rest of the training does not depend on the folds."""
     fold = robot_folds(cache, folds)
     rank, world = distributed.rank_and_size()
     out = torch.zeros(len(cache), cache.config.candidates)
@@ -370,26 +398,24 @@ def crossfit_probabilities(
     )
     with torch.random.fork_rng(devices=forked):
         for f in range(folds):
-            torch_seed, streams = _fold_streams(config.seed, f, rank, world)
+            torch_seed, streams = _fold_streams(config.seed, f, rank, world, round_)
             torch.manual_seed(torch_seed)
             gpn = GraspPredictionNetwork(cache.config).to(config.device)
-            stage = f"stage 1 (GPN of fold {f + 1} of {folds})"
-            _stage1(
-                gpn, cache, np.flatnonzero(fold != f), config.stage1_epochs, config, streams, progress, stage
-            )
+            stage = f"stage 1 (GPN of fold {f + 1} of {folds}{f', round {round_}' if round_ > 1 else ''})"
+            others = np.flatnonzero(fold != f)
+            _stage1(gpn, cache, others, config.stage1_epochs, config, streams, progress, stage, picks=picks)
             mine = np.flatnonzero(fold == f)
             out[mine] = gpn_probabilities(gpn, cache, config.device, rows=mine)
     return out
 
 
 def _fold_streams(
-    seed: int, fold: int, rank: int, world: int
+    seed: int, fold: int, rank: int, world: int, round_: int = 1
 ) -> tuple[int, tuple[np.random.Generator, np.random.Generator]]:
     """A fold GPN's torch seed and its (augmentation, order) streams, as `_streams` lays them out,
-    all spawned from the seed, CROSSFIT_STREAM and the fold."""
-    torch_part, order_part, *rank_parts = np.random.SeedSequence([seed, CROSSFIT_STREAM, fold]).spawn(
-        2 + world
-    )
+    all spawned from the seed, CROSSFIT_STREAM, the fold and (after the first) the round."""
+    entropy = [seed, CROSSFIT_STREAM, fold] + ([round_] if round_ > 1 else [])
+    torch_part, order_part, *rank_parts = np.random.SeedSequence(entropy).spawn(2 + world)
     order = np.random.default_rng(order_part)
     rng = order if world == 1 else np.random.default_rng(rank_parts[rank])
     return int(torch_part.generate_state(1)[0]), (rng, order)

@@ -127,6 +127,16 @@ def paper(
             ),
         ),
     ] = 0,
+    crossfit_rounds: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help=(
+                "Rounds of --crossfit-folds' GPNs: each after the first trains on the patches the "
+                "NMN, warmed up on the round before, says were executed."
+            ),
+        ),
+    ] = 1,
     stage1_epochs: Annotated[
         int | None, typer.Option(help="Epochs of GPN alone; default: the scale's (5).")
     ] = None,
@@ -197,9 +207,9 @@ def paper(
     except LearnerError as e:
         raise typer.BadParameter(str(e), param_hint="--grid, --spacing or --noise") from None
     try:
-        TrainConfig(crossfit_folds=crossfit_folds)
+        TrainConfig(crossfit_folds=crossfit_folds, crossfit_rounds=crossfit_rounds)
     except ValueError as e:
-        raise typer.BadParameter(str(e), param_hint="--crossfit-folds") from None
+        raise typer.BadParameter(str(e), param_hint="--crossfit-folds or --crossfit-rounds") from None
     for wanted, flag in ((parallax_channel, "--parallax-channel"), (floor_patches, "--floor-patches")):
         if wanted and not depth:
             raise typer.BadParameter("made from the depth image: add --depth", param_hint=flag)
@@ -224,6 +234,7 @@ def paper(
         parallax_channel=parallax_channel,
         floor_patches=floor_patches,
         crossfit_folds=crossfit_folds,
+        crossfit_rounds=crossfit_rounds,
         stage1_epochs=stage1_epochs,
         stage2_epochs=stage2_epochs,
         out=out,

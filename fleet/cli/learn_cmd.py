@@ -52,6 +52,7 @@ TRAINING = ConfigOptions(
     "workers",
     "patch_only",
     "crossfit_folds",
+    "crossfit_rounds",
     "seed",
     "turn",
     "colour",

@@ -139,6 +139,9 @@ class PaperConfig:
     # in this many folds of robots, before its GPN's stage 1 (TrainConfig.crossfit_folds; 0: the
     # paper's order).
     crossfit_folds: int = 0
+    # Rounds of those folds' GPNs, each after the first trained on the patches the NMN warmed up on
+    # the round before names (TrainConfig.crossfit_rounds).
+    crossfit_rounds: int = 1
     # Reuse the store a previous run collected in `work_dir` (same scale and seed) instead of
     # collecting; where there is none, collect.
     reuse_store: bool = False
@@ -202,6 +205,7 @@ def training_of(config: PaperConfig, *, patch_only: bool) -> TrainConfig:
         seed=config.seed,
         patch_only=patch_only,
         crossfit_folds=0 if patch_only else config.crossfit_folds,
+        crossfit_rounds=1 if patch_only else config.crossfit_rounds,
     )
 
 

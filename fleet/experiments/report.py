@@ -145,6 +145,15 @@ def write_report(path: Path, r: Results) -> None:
             if c.crossfit_folds
             else []
         ),
+        *(
+            [
+                f"The folds' GPNs are trained in {c.crossfit_rounds} rounds (`--crossfit-rounds "
+                f"{c.crossfit_rounds}`): each after the first on the patches the NMN, warmed up on "
+                "the round before, says were executed (TrainConfig.crossfit_rounds)."
+            ]
+            if c.crossfit_folds and c.crossfit_rounds > 1
+            else []
+        ),
         (
             "Run the same command to regenerate this page; "
             "the figures are what they came out as, nothing is tuned per table."

@@ -33,6 +33,7 @@ ADDED_SETTINGS: dict[str, Any] = {
     "parallax_channel": False,
     "floor_patches": False,
     "crossfit_folds": 0,
+    "crossfit_rounds": 1,
 }
 # The packages whose code makes the figures: uncommitted changes there mark a record's commit.
 CODE = ("fleet", "learner", "sim_fleet", "agent")

@@ -29,6 +29,10 @@ def test_folds_are_none_or_at_least_two_and_need_the_warm_up() -> None:
         with pytest.raises(ValueError, match="warm-up"):
             TrainConfig(crossfit_folds=2, **no_warm_up)
     assert TrainConfig(crossfit_folds=3).crossfit_folds == 3
+    for rounds, folds in ((0, 3), (2, 0)):
+        with pytest.raises(ValueError, match="crossfit_rounds"):
+            TrainConfig(crossfit_folds=folds, crossfit_rounds=rounds)
+    assert TrainConfig(crossfit_folds=3, crossfit_rounds=2).crossfit_rounds == 2
 
 
 def test_draw_takes_each_rows_candidate_by_its_weight() -> None:
@@ -86,6 +90,18 @@ def test_cross_fitting_warms_the_nmn_up_before_the_gpn_learns(tmp_path: Path) ->
     untrained = RobustGrasp(model.config)
     assert not torch.equal(next(model.gpn.parameters()), next(untrained.gpn.parameters())), "the GPN learnt"
 
+    stages.clear()
+    twice, _ = train(records, blobs, ModelConfig(), replace(how, crossfit_rounds=2), progress)
+    assert stages == [
+        *(f"stage 1 (GPN of fold {f} of 4) 1/1" for f in (1, 2, 3, 4)),
+        "stage 2 (NMN, GPN fixed) 1/2",
+        *(f"stage 1 (GPN of fold {f} of 4, round 2) 1/1" for f in (1, 2, 3, 4)),
+        "stage 2 (NMN, GPN fixed, round 2) 1/2",
+        "stage 1 (GPN on the NMN's patches) 1/1",
+        "stage 2 (GPN+NMN) 2/2",
+    ]
+    assert not state_equal(model, twice), "the second round's scores moved the NMN"
+
     alone = [r for r in records if r.robot_id == "r1"]
     paper, _ = train(alone, blobs, ModelConfig(), replace(how, crossfit_folds=0))
     with pytest.warns(UserWarning, match="one robot"):
@@ -108,6 +124,23 @@ def test_a_robots_scores_come_from_gpns_that_never_saw_its_grasps(tmp_path: Path
         assert torch.equal(torch.random.get_rng_state(), before), "torch's stream is left as it was"
     fold = np.array([r.robot_id in ("r1", "r3") for r in records])
     assert scores[0].shape == (160, 9)
+    assert torch.equal(scores[0][fold], scores[1][fold])
+    assert not torch.allclose(scores[0][~fold], scores[1][~fold])
+
+
+def test_a_later_rounds_gpns_learn_the_other_folds_at_the_nmns_patches(tmp_path: Path) -> None:
+    """Round 2's fold GPNs train on patches drawn from the NMN's distribution (`picks`): moving r1's
+    picks leaves the scores of r1's fold (r1 and r3) bit for bit, and moves the other fold's,
+    whose GPN trained on r1's grasps at those patches."""
+    records = make_dataset(tmp_path, 160, robots=ROBOTS)
+    cache = CropCache(records, tmp_path / "blobs", ModelConfig(robot_ids=sorted(ROBOTS)), tmp_path / "c")
+    config = TrainConfig(stage1_epochs=1, batch_size=32, workers=0, crossfit_folds=2)
+    r1 = np.array([r.robot_id == "r1" for r in records])
+    commanded = torch.eye(9)[[0] * len(records)]
+    moved = commanded.clone()
+    moved[r1] = torch.eye(9)[4]
+    scores = [crossfit_probabilities(cache, config, 2, picks=p, round_=2) for p in (commanded, moved)]
+    fold = np.array([r.robot_id in ("r1", "r3") for r in records])
     assert torch.equal(scores[0][fold], scores[1][fold])
     assert not torch.allclose(scores[0][~fold], scores[1][~fold])
 
