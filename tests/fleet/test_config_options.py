@@ -281,7 +281,8 @@ FLAGS = {
     ("train",): """--data-dir --folder --db --out --held-out-home --held-out-share --backbone --patch-size
         --noise --depth --depth-reference --drift --pixel-field --view-channel --parallax-channel
         --floor-patches --camera-fov-deg --spacing --grid --pretrained
-        --stage1-epochs --stage2-epochs --batch-size --workers --patch-only --crossfit-folds --version
+        --stage1-epochs --stage2-epochs --batch-size --workers --patch-only --crossfit-folds --crossfit-rounds
+        --version
         --baseline --seed
         --turn --colour --device --require-consent""",
     ("demo",): """--robots --homes --trainings --retrain-after --episodes-per-model --train-args
@@ -552,6 +553,7 @@ def test_a_help_is_shown_as_written_and_a_pragma_is_no_help() -> None:
         ("noise", "--models", "drift,gausian", "'gausian' (known: paper, 5x5, gaussian, drift, field)"),
         ("paper", "--workers", "-1", "greater than or equal to 0"),
         ("paper", "--crossfit-folds", "1", "crossfit_folds must be 0 (off) or at least 2, not 1"),
+        ("paper", "--crossfit-rounds", "2", "above 1 only with crossfit_folds, not 2"),
         ("noise", "--workers", "-1", "a count of processes (0: one per core), not -1"),
         ("noise", "--crossfit-folds", "1", "crossfit_folds must be 0 (off) or at least 2, not 1"),
     ],
